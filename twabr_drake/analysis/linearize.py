@@ -1,0 +1,113 @@
+"""Linearization of the nonlinear plant (lab section 3.1, Q1) and its checks.
+
+x_dot = A x + B u with x = [x, v, alpha, alpha_dot, theta, theta_dot] and
+u = [T_r, T_l], about upright (theta = 0) or downward (theta = pi).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from pydrake.systems.primitives import Linearize
+
+from twabr_drake.model.params import RobotParams, load_params
+from twabr_drake.model.plant import MEASURED, NUM_CONTINUOUS_STATES, NUM_INPUTS, NUM_STATES, THETA, TwabrPlant
+
+EQUILIBRIA = {"upright": 0.0, "downward": np.pi}
+# Rank decisions use a relative singular-value tolerance well above round-off.
+RANK_TOL = 1e-9
+
+
+def check_equilibrium(equilibrium: str) -> float:
+    if equilibrium not in EQUILIBRIA:
+        raise ValueError(f"equilibrium must be one of {list(EQUILIBRIA)}, got {equilibrium!r}")
+    return EQUILIBRIA[equilibrium]
+
+
+def equilibrium_state(equilibrium: str = "upright") -> np.ndarray:
+    x0 = np.zeros(NUM_STATES)
+    x0[THETA] = check_equilibrium(equilibrium)
+    return x0
+
+
+def output_matrix(indices=MEASURED) -> np.ndarray:
+    """The matrix picking the given state indices (default: measured x, alpha, theta)."""
+    return np.eye(NUM_STATES)[list(indices)]
+
+
+def linearize(params: RobotParams | None = None, equilibrium: str = "upright", rotor: str = "lab"):
+    """Linearize the nonlinear plant with Drake's ``Linearize`` (AutoDiffXd).
+
+    Parameters
+    ----------
+    params : RobotParams, optional
+        Default: the packaged BalanceBug.
+    equilibrium : {"upright", "downward"}
+        theta = 0 or theta = pi, at rest, zero torque.
+    rotor : {"lab", "relative"}
+
+    Returns
+    -------
+    A : (6, 6) ndarray, 1/s
+    B : (6, 2) ndarray, input in N m
+    """
+    params = params if params is not None else load_params()
+    theta0 = check_equilibrium(equilibrium)
+    plant = TwabrPlant(params, rotor)
+    context = plant.CreateDefaultContext()
+    state = np.zeros(NUM_CONTINUOUS_STATES)
+    state[THETA] = theta0
+    context.SetContinuousState(state)
+    plant.get_input_port(0).FixValue(context, np.zeros(NUM_INPUTS))
+    linear = Linearize(plant, context, input_port_index=plant.get_input_port(0).get_index(),
+                       output_port_index=plant.GetOutputPort("state").get_index())
+    # The floor position (X, Y) only integrates the lab's states: the lab's
+    # 6x6 block is exact and the coupling block is zero.
+    A_full, B_full = linear.A(), linear.B()
+    assert np.all(A_full[:NUM_STATES, NUM_STATES:] == 0)
+    return A_full[:NUM_STATES, :NUM_STATES].copy(), B_full[:NUM_STATES].copy()
+
+
+@dataclasses.dataclass(frozen=True)
+class RankReport:
+    """Rank and 2-norm condition number of a controllability/observability matrix."""
+
+    rank: int
+    full_rank: bool
+    condition_number: float
+
+
+def _rank_report(matrix, n) -> RankReport:
+    sv = np.linalg.svd(matrix, compute_uv=False)
+    rank = int(np.sum(sv > RANK_TOL * sv[0]))
+    cond = float(sv[0] / sv[n - 1]) if sv[n - 1] > 0 else float("inf")
+    return RankReport(rank, rank == n, cond)
+
+
+def controllability(A, B) -> RankReport:
+    """Rank of [B, AB, ..., A^(n-1) B] by SVD, with its condition number."""
+    import control
+
+    return _rank_report(control.ctrb(A, B), A.shape[0])
+
+
+def observability(A, C) -> RankReport:
+    """Rank of [C; CA; ...; C A^(n-1)]."""
+    import control
+
+    return _rank_report(control.obsv(A, C), A.shape[0])
+
+
+def require_controllable(A, B, what="design"):
+    report = controllability(A, B)
+    if not report.full_rank:
+        raise ValueError(f"{what}: the model (A, B) is not controllable "
+                         f"(controllability rank {report.rank} < {A.shape[0]})")
+
+
+def require_observable(A, C, what="design"):
+    report = observability(A, C)
+    if not report.full_rank:
+        raise ValueError(f"{what}: the model (A, C) is not observable "
+                         f"(observability rank {report.rank} < {A.shape[0]})")

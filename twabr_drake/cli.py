@@ -1,0 +1,180 @@
+"""The ``twabr`` command line.
+
+Every sub-command takes ``--params FILE`` (default: the packaged BalanceBug) and
+prints a readable report, or one JSON object on stdout with ``--json``. Bad
+input is one line on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+import numpy as np
+
+EXIT_BAD_INPUT = 2
+EXIT_FAULT = 3
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        raise SystemExit(EXIT_BAD_INPUT)
+
+
+def _finite_float(name, lo=None, lo_strict=False, hi=None):
+    def parse(text):
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        if not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"{name} must be finite, got {text!r}")
+        if lo is not None and (value <= lo if lo_strict else value < lo):
+            raise argparse.ArgumentTypeError(f"{name} must be {'>' if lo_strict else '>='} {lo}, got {text!r}")
+        if hi is not None and value > hi:
+            raise argparse.ArgumentTypeError(f"{name} must be <= {hi}, got {text!r}")
+        return value
+    return parse
+
+
+def _positive_int(name, lo=1, hi=None):
+    def parse(text):
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") from None
+        if value < lo or (hi is not None and value > hi):
+            raise argparse.ArgumentTypeError(f"{name} must be in [{lo}, {hi}], got {text!r}")
+        return value
+    return parse
+
+
+def _to_json(value):
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (np.floating, np.integer, np.bool_)):
+        return value.item()
+    raise TypeError(f"not JSON serializable: {type(value).__name__}")
+
+
+def _print_json(obj):
+    print(json.dumps(obj, default=_to_json))
+
+
+def _format_matrix(name, M, row_names=None, col_names=None):
+    M = np.atleast_2d(M)
+    row_names = row_names or [""] * M.shape[0]
+    col_names = col_names or [str(j) for j in range(M.shape[1])]
+    width = max(12, *(len(c) + 2 for c in col_names))
+    lines = [f"{name} =", " " * 11 + "".join(f"{c:>{width}}" for c in col_names)]
+    for rn, row in zip(row_names, M):
+        lines.append(f"{rn:>11}" + "".join(f"{v:>{width}.6g}" for v in row))
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------- linearize
+
+def _add_model_args(p):
+    p.add_argument("--params", metavar="FILE", help="robot parameter YAML (default: packaged BalanceBug)")
+    p.add_argument("--equilibrium", choices=["upright", "downward"], default="upright")
+    p.add_argument("--rotor", choices=["lab", "relative"], default="lab")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def _linear_report(args, discrete):
+    from twabr_drake.analysis.discretize import discretize
+    from twabr_drake.analysis.linearize import controllability, linearize, observability, output_matrix
+    from twabr_drake.model.params import load_params
+    from twabr_drake.model.plant import INPUT_NAMES, MEASUREMENT_NAMES, STATE_NAMES
+
+    params = load_params(args.params)
+    A, B = linearize(params, args.equilibrium, args.rotor)
+    C = output_matrix()
+    eig = np.linalg.eigvals(A)
+    eig = eig[np.lexsort((eig.imag, eig.real))]
+    ctrb, obsv = controllability(A, B), observability(A, C)
+    result = {
+        "equilibrium": args.equilibrium, "rotor": args.rotor,
+        "state_names": list(STATE_NAMES), "input_names": list(INPUT_NAMES),
+        "output_names": list(MEASUREMENT_NAMES),
+        "A": A, "B": B, "C": C,
+        "eigenvalues": [[float(e.real), float(e.imag)] for e in eig],
+        "controllable": ctrb.full_rank, "observable": obsv.full_rank,
+        "controllability_rank": ctrb.rank, "controllability_condition": ctrb.condition_number,
+        "observability_rank": obsv.rank, "observability_condition": obsv.condition_number,
+    }
+    if discrete:
+        Ts = params.sample_time if args.Ts is None else args.Ts
+        Ad, Bd = discretize(A, B, Ts)
+        result.update(Ts=Ts, Ad=Ad, Bd=Bd,
+                      eigenvalues_discrete=[[float(z.real), float(z.imag)] for z in np.linalg.eigvals(Ad)])
+    if args.json:
+        _print_json(result)
+        return 0
+    title = "Discretized" if discrete else "Linearized"
+    print(f"{title} TWABR about {args.equilibrium} (rotor: {args.rotor}), x_dot = A x + B u")
+    print(_format_matrix("A", A, STATE_NAMES, STATE_NAMES))
+    print(_format_matrix("B", B, STATE_NAMES, INPUT_NAMES))
+    print(_format_matrix("C", C, MEASUREMENT_NAMES, STATE_NAMES))
+    print("open-loop poles (1/s): " + ", ".join(f"{e.real:.6g}{e.imag:+.6g}j" if e.imag else f"{e.real:.6g}"
+                                               for e in eig))
+    print(f"controllable: {ctrb.full_rank} (rank {ctrb.rank}, condition {ctrb.condition_number:.3g}); "
+          f"observable from {list(MEASUREMENT_NAMES)}: {obsv.full_rank} (rank {obsv.rank}, "
+          f"condition {obsv.condition_number:.3g})")
+    if discrete:
+        print(f"\nzero-order hold, Ts = {result['Ts']} s: x(k+1) = A_d x(k) + B_d u(k)")
+        print(_format_matrix("A_d", result["Ad"], STATE_NAMES, STATE_NAMES))
+        print(_format_matrix("B_d", result["Bd"], STATE_NAMES, INPUT_NAMES))
+    return 0
+
+
+def cmd_linearize(args):
+    return _linear_report(args, discrete=False)
+
+
+def cmd_discretize(args):
+    return _linear_report(args, discrete=True)
+
+
+# ---------------------------------------------------------------- main
+
+def build_parser():
+    parser = _Parser(prog="twabr", description="Two-wheeled auto-balancing robot with Drake")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    p = sub.add_parser("linearize", help="A, B about an equilibrium (lab Q1)")
+    _add_model_args(p)
+    p.set_defaults(func=cmd_linearize)
+
+    p = sub.add_parser("discretize", help="zero-order-hold A_d, B_d (lab Q2)")
+    _add_model_args(p)
+    p.add_argument("--Ts", type=_finite_float("--Ts", lo=0, lo_strict=True), metavar="SECONDS",
+                   help="sample time (default: sample_time of the parameter file)")
+    p.set_defaults(func=cmd_discretize)
+
+    _add_later_commands(sub)
+    return parser
+
+
+def _add_later_commands(sub):
+    """Sub-commands of the control, MPC and hardware modules."""
+
+
+def main(argv=None):
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except ValueError as err:
+        sys.stderr.write(f"twabr {args.command}: error: {err}\n")
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        sys.stderr.write(f"twabr {args.command}: interrupted\n")
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,109 @@
+"""The nonlinear TWABR as a Drake ``LeafSystem`` (float, AutoDiffXd, Expression).
+
+Continuous state ``[x, v, alpha, alpha_dot, theta, theta_dot, X, Y]``: the lab's
+six states, then the position on the floor, integrated from v and alpha. The
+wheel angles need no state: with no slip they follow from x and alpha.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.systems.framework import LeafSystem_
+from pydrake.systems.scalar_conversion import TemplateSystem
+
+from twabr_drake.model.derivation import DYNAMIC_PARAMS, ROTOR_CONVENTIONS, numeric_dynamics, solve_spd
+from twabr_drake.model.params import RobotParams, load_params
+
+# Indices of the lab's state x = [x, v, alpha, alpha_dot, theta, theta_dot].
+X, V, ALPHA, ALPHA_DOT, THETA, THETA_DOT = range(6)
+STATE_NAMES = ("x", "v", "alpha", "alpha_dot", "theta", "theta_dot")
+NUM_STATES = 6
+# The plant's extra continuous states: world position on the floor.
+POS_X, POS_Y = 6, 7
+NUM_CONTINUOUS_STATES = 8
+INPUT_NAMES = ("T_r", "T_l")
+NUM_INPUTS = 2
+# measurement = [x, alpha, theta], what the encoders and the IMU give.
+MEASURED = (X, ALPHA, THETA)
+MEASUREMENT_NAMES = tuple(STATE_NAMES[i] for i in MEASURED)
+POSE_NAMES = ("X", "Y", "alpha", "theta", "beta_r", "beta_l")
+
+
+@TemplateSystem.define("TwabrPlant_")
+def TwabrPlant_(T):
+    class Impl(LeafSystem_[T]):
+        """Nonlinear two-wheeled balancing robot.
+
+        Input ``torque`` = [T_r, T_l] (N m, motor on wheel, reaction on body).
+        Outputs ``state`` = [x, v, alpha, alpha_dot, theta, theta_dot],
+        ``measurement`` = [x, alpha, theta] and
+        ``pose`` = [X, Y, alpha, theta, beta_r, beta_l] (m, rad).
+
+        Parameters
+        ----------
+        params : RobotParams, optional
+            Default: the packaged BalanceBug.
+        rotor : {"lab", "relative"}
+            Rotor inertia convention (see :mod:`twabr_drake.model.derivation`).
+        """
+
+        def _construct(self, params: RobotParams | None = None, rotor: str = "lab", converter=None):
+            LeafSystem_[T].__init__(self, converter)
+            if rotor not in ROTOR_CONVENTIONS:
+                raise ValueError(f"rotor must be one of {ROTOR_CONVENTIONS}, got {rotor!r}")
+            self.params = params if params is not None else load_params()
+            self.rotor = rotor
+            self._dynamics = numeric_dynamics(rotor)
+            self._p = [getattr(self.params, k) for k in DYNAMIC_PARAMS]
+            self.DeclareContinuousState(NUM_CONTINUOUS_STATES)
+            self.DeclareVectorInputPort("torque", NUM_INPUTS)
+            state_only = {self.xc_ticket()}
+            self.DeclareVectorOutputPort("state", NUM_STATES, self.CalcState, prerequisites_of_calc=state_only)
+            self.DeclareVectorOutputPort("measurement", len(MEASURED), self.CalcMeasurement,
+                                         prerequisites_of_calc=state_only)
+            self.DeclareVectorOutputPort("pose", len(POSE_NAMES), self.CalcPose, prerequisites_of_calc=state_only)
+
+        def _construct_copy(self, other, converter=None):
+            Impl._construct(self, other.params, other.rotor, converter=converter)
+
+        def DoCalcTimeDerivatives(self, context, derivatives):
+            s = context.get_continuous_state_vector().CopyToVector()
+            tau = self.get_input_port(0).Eval(context)
+            alpha, theta = s[ALPHA], s[THETA]
+            nu = (s[V], s[ALPHA_DOT], s[THETA_DOT])
+            # M_hat nu_dot = E_hat tau - V_hat nu - H_hat (lab eq. 19)
+            M_hat = self._dynamics.mass_matrix(alpha, theta, *self._p)
+            f = self._dynamics.forces(alpha, theta, *nu, tau[0], tau[1], *self._p)
+            nu_dot = solve_spd(M_hat, f)
+            derivatives.get_mutable_vector().SetFromVector(np.array([
+                s[V], nu_dot[0], s[ALPHA_DOT], nu_dot[1], s[THETA_DOT], nu_dot[2],
+                s[V] * np.cos(alpha), s[V] * np.sin(alpha)]))
+
+        def CalcState(self, context, output):
+            output.SetFromVector(context.get_continuous_state_vector().CopyToVector()[:NUM_STATES])
+
+        def CalcMeasurement(self, context, output):
+            s = context.get_continuous_state_vector().CopyToVector()
+            output.SetFromVector(s[list(MEASURED)])
+
+        def CalcPose(self, context, output):
+            s = context.get_continuous_state_vector().CopyToVector()
+            beta_r, beta_l = wheel_angles(s[X], s[ALPHA], self.params)
+            output.SetFromVector(np.array([s[POS_X], s[POS_Y], s[ALPHA], s[THETA], beta_r, beta_l]))
+
+    return Impl
+
+
+TwabrPlant = TwabrPlant_[None]
+
+
+def wheel_angles(x, alpha, params: RobotParams):
+    """Wheel angles from distance and heading (no slip, zero at x = alpha = 0)."""
+    return (x + params.b * alpha) / params.r, (x - params.b * alpha) / params.r
+
+
+def set_initial_state(plant, context, state):
+    """Set the lab's six states of ``plant`` in ``context`` (X = Y = 0)."""
+    full = np.zeros(NUM_CONTINUOUS_STATES)
+    full[:NUM_STATES] = state
+    plant.GetMyContextFromRoot(context).get_mutable_continuous_state_vector().SetFromVector(full)
