@@ -1,0 +1,24 @@
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+
+@pytest.fixture(scope="session")
+def params():
+    from twabr_drake.model.params import load_params
+    return load_params()
+
+
+def run_cli(*args, timeout=300, check=False):
+    """Run the installed ``twabr`` entry point as a user would."""
+    cmd = [sys.executable, "-m", "twabr_drake.cli", *map(str, args)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=REPO)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"{cmd} failed ({proc.returncode}):\n{proc.stderr}")
+    return proc
