@@ -139,6 +139,56 @@ def cmd_discretize(args):
     return _linear_report(args, discrete=True)
 
 
+# ---------------------------------------------------------------- simulate
+
+def cmd_simulate(args):
+    import time
+
+    from twabr_drake.model.params import load_params
+    from twabr_drake.model.sensors import SensorNoise
+    from twabr_drake.simulation.closed_loop import LoopOptions, simulate_closed_loop
+
+    params = load_params(args.params)
+    mpc = {"horizon": args.horizon, "backend": args.backend} if args.controller == "mpc" else {}
+    options = LoopOptions(controller=args.controller, estimator=args.estimator,
+                          use_observer=args.observer and args.controller in ("lqr", "mpc"),
+                          noise=SensorNoise() if args.noise else None, delay=args.delay, seed=args.seed, mpc=mpc)
+    start = time.perf_counter()
+    result = simulate_closed_loop(params, options, args.theta0, (args.ref_x, args.ref_alpha), args.duration)
+    wall = time.perf_counter() - start
+    d = result.design
+    out = {"controller": args.controller, **result.metrics, "K": d.K, "N": d.N}
+    if d.L is not None:
+        out["L"] = d.L
+    out.update(result.extra)
+    out.update(reference=[args.ref_x, args.ref_alpha], theta0=args.theta0, Ts=d.Ts, noise=args.noise,
+               delay=args.delay, wall_time_s=wall)
+    if args.plot:
+        from twabr_drake.simulation.plotting import plot_closed_loop
+
+        plot_closed_loop(result, args.plot, title=f"twabr simulate --controller {args.controller}",
+                         torque_limit=params.torque_limit)
+    if args.json:
+        _print_json(out)
+    else:
+        m = result.metrics
+        print(f"controller {args.controller}: simulated {m['t_final']:.2f} s of the nonlinear plant "
+              f"in {wall:.2f} s ({out['realtime_factor']:.0f}x real time)")
+        print("  fell over" if m["fell"] else
+              f"  settling time: {m['settling_time'] if m['settling_time'] is None else round(m['settling_time'], 3)} s")
+        print(f"  final error [x - x_r, alpha - alpha_r, theta]: {np.array2string(np.array(m['final_error']), precision=6)}")
+        print(f"  max |theta| {m['max_abs_theta']:.4f} rad, max |torque| {m['max_abs_torque']:.4f} N m "
+              f"(limit {params.torque_limit}), saturated {100 * m['saturated_fraction']:.1f} % of samples")
+        for key in ("mpc_solve_time_median_s", "mpc_solve_time_max_s", "mpc_iterations_median", "mpc_fallbacks"):
+            if key in out:
+                print(f"  {key}: {out[key]}")
+        if args.plot:
+            print(f"  figure: {args.plot}")
+    if result.metrics["fell"]:
+        sys.stderr.write("twabr simulate: warning: the robot fell over\n")
+    return 0
+
+
 # ---------------------------------------------------------------- main
 
 def build_parser():
@@ -160,7 +210,28 @@ def build_parser():
 
 
 def _add_later_commands(sub):
-    """Sub-commands of the control, MPC and hardware modules."""
+    p = sub.add_parser("simulate", help="closed loop on the nonlinear plant (the main job)")
+    p.add_argument("--params", metavar="FILE", help="robot parameter YAML (default: packaged BalanceBug)")
+    p.add_argument("--controller", choices=["pole", "observer", "lqr", "mpc"], default="pole")
+    p.add_argument("--theta0", type=_finite_float("--theta0", lo=-1.5707, hi=1.5707), default=0.0, metavar="RAD",
+                   help="initial tilt (default 0)")
+    p.add_argument("--ref-x", type=_finite_float("--ref-x"), default=0.0, metavar="M", help="distance reference")
+    p.add_argument("--ref-alpha", type=_finite_float("--ref-alpha"), default=0.0, metavar="RAD",
+                   help="heading reference")
+    p.add_argument("--duration", type=_finite_float("--duration", lo=0, lo_strict=True, hi=3600), default=10.0,
+                   metavar="S")
+    p.add_argument("--noise", action="store_true", help="quantized encoders and a noisy IMU")
+    p.add_argument("--delay", action="store_true", help="one sample of actuation delay")
+    p.add_argument("--estimator", choices=["luenberger", "kalman"], default="luenberger",
+                   help="observer gain for --controller observer (or mpc with --observer)")
+    p.add_argument("--observer", action="store_true", help="mpc/lqr on the observer's estimate")
+    p.add_argument("--horizon", type=_positive_int("--horizon", 1, 500), default=20, metavar="N",
+                   help="MPC horizon (samples)")
+    p.add_argument("--backend", choices=["osqp", "drake"], default="osqp", help="MPC QP backend")
+    p.add_argument("--seed", type=_positive_int("--seed", 0, 2**31 - 1), default=0, help="sensor noise seed")
+    p.add_argument("--plot", metavar="FILE.png", help="write a figure of the run")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_simulate)
 
 
 def main(argv=None):

@@ -1,0 +1,103 @@
+"""Discrete pole placement with reference tracking (lab section 4.1.1, Q3, eqs 22-26).
+
+u(k) = -K x(k) + N y_r(k), y = C_d x = [x, alpha],
+N = [C_d (I - (A_d - B_d K))^-1 B_d]^-1.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.signal
+
+from twabr_drake.analysis.linearize import require_controllable
+from twabr_drake.model.plant import ALPHA, NUM_STATES, X
+
+# Tracked outputs y = [x, alpha] (eq. 24).
+TRACKED = (X, ALPHA)
+NUM_REFERENCES = len(TRACKED)
+
+# Default continuous closed-loop poles for the BalanceBug (1/s): the distance
+# and tilt modes at -2.5, -3.5, -10, -14 (slow enough that a 1 m step stays near
+# the 0.4 N m torque limit), the heading at -4, -5 (a pi/2 turn in about 1.5 s).
+DEFAULT_POLES = (-2.5, -3.5, -4.0, -5.0, -10.0, -14.0)
+# Default observer poles: about three times faster than the controller's.
+DEFAULT_OBSERVER_POLES = (-20.0, -22.0, -24.0, -26.0, -28.0, -30.0)
+
+
+def tracking_output_matrix() -> np.ndarray:
+    """C_d picking the tracked outputs [x, alpha] from the state."""
+    return np.eye(NUM_STATES)[list(TRACKED)]
+
+
+def check_continuous_poles(poles, n: int, max_multiplicity: int, what: str = "poles") -> np.ndarray:
+    """Validate requested continuous poles s_i (1/s); returns them as a complex array."""
+    try:
+        s = np.asarray(poles, dtype=complex).reshape(-1)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} must be numbers, got {poles!r}") from None
+    if s.size != n:
+        raise ValueError(f"{what}: need exactly {n} poles, got {s.size}")
+    if not np.all(np.isfinite(s)):
+        raise ValueError(f"{what} must be finite, got {list(s)}")
+    bad = [p for p in s if p.real >= 0]
+    if bad:
+        raise ValueError(f"{what} must have negative real parts (stable, left half-plane), got {bad}")
+    for p in s[s.imag != 0]:
+        if np.sum(np.isclose(s, p.conjugate(), rtol=0, atol=1e-12 * max(1, abs(p)))) != \
+                np.sum(np.isclose(s, p, rtol=0, atol=1e-12 * max(1, abs(p)))):
+            raise ValueError(f"{what}: complex pole {p} needs its conjugate {p.conjugate()} (same multiplicity)")
+    for p in s:
+        count = np.sum(np.isclose(s, p, rtol=0, atol=1e-12 * max(1, abs(p))))
+        if count > max_multiplicity:
+            raise ValueError(f"{what}: pole {p} is repeated {count} times, more than rank(B) = {max_multiplicity}")
+    return s
+
+
+def discrete_poles(poles, Ts: float) -> np.ndarray:
+    """z_i = e^{s_i Ts}."""
+    return np.exp(np.asarray(poles, dtype=complex) * Ts)
+
+
+def place_discrete(A_d, B_d, poles, Ts: float) -> np.ndarray:
+    """K such that eig(A_d - B_d K) = {e^{s_i Ts}}.
+
+    Parameters
+    ----------
+    A_d : (n, n) array_like, B_d : (n, m) array_like
+        Discrete model.
+    poles : sequence of n complex
+        Continuous poles s_i, 1/s, negative real parts, conjugate pairs.
+    Ts : float
+        Sample time, s.
+
+    Returns
+    -------
+    K : (m, n) ndarray
+    """
+    A_d = np.asarray(A_d, dtype=float)
+    B_d = np.asarray(B_d, dtype=float)
+    n = A_d.shape[0]
+    s = check_continuous_poles(poles, n, np.linalg.matrix_rank(B_d))
+    require_controllable(A_d, B_d, "pole placement")
+    z = discrete_poles(s, Ts)
+    # scipy's robust (Tits-Yang) multi-input placement; it wants exact conjugates.
+    z = np.where(np.abs(z.imag) < 1e-14, z.real, z)
+    result = scipy.signal.place_poles(A_d, B_d, z, method="YT", maxiter=100)
+    return np.asarray(result.gain_matrix)
+
+
+def reference_gain(A_d, B_d, K, C_d=None) -> np.ndarray:
+    """N = [C_d (I - (A_d - B_d K))^-1 B_d]^-1 (eq. 26)."""
+    C_d = tracking_output_matrix() if C_d is None else np.asarray(C_d, dtype=float)
+    n = A_d.shape[0]
+    dc_gain = C_d @ np.linalg.solve(np.eye(n) - (A_d - B_d @ K), B_d)
+    if np.linalg.cond(dc_gain) > 1e12:
+        raise ValueError("reference gain: C_d (I - (A_d - B_d K))^-1 B_d is singular; "
+                         "the closed loop cannot track these outputs")
+    return np.linalg.inv(dc_gain)
+
+
+def design_pole_placement(A_d, B_d, Ts, poles=DEFAULT_POLES):
+    """K (eq. 22) and N (eq. 26) for the continuous poles ``poles``."""
+    K = place_discrete(A_d, B_d, poles, Ts)
+    return K, reference_gain(A_d, B_d, K)

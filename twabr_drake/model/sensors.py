@@ -1,0 +1,78 @@
+"""What the robot's sensors make of the true state: encoder quantization and noise."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from pydrake.systems.framework import LeafSystem
+
+from twabr_drake.model.params import RobotParams
+from twabr_drake.model.plant import ALPHA, MEASURED, NUM_STATES, X, wheel_angles
+
+
+@dataclasses.dataclass(frozen=True)
+class SensorNoise:
+    """Sensor imperfections (SI units, standard deviations per sample).
+
+    The defaults are those of the BalanceBug: wheel angle known to one
+    microstep of a 200-step motor at 1/16 stepping (3200 counts per turn);
+    a complementary-filtered MPU-6050 tilt with 2 mrad noise; and, for
+    full-state feedback, rates differentiated from the same sensors.
+    """
+
+    counts_per_rev: int = 3200
+    theta_std: float = 0.002  # rad
+    v_std: float = 0.005  # m/s
+    alpha_dot_std: float = 0.01  # rad/s
+    theta_dot_std: float = 0.01  # rad/s, gyro
+
+    def __post_init__(self):
+        if not isinstance(self.counts_per_rev, int) or self.counts_per_rev < 1:
+            raise ValueError(f"counts_per_rev must be an integer >= 1, got {self.counts_per_rev!r}")
+        for name in ("theta_std", "v_std", "alpha_dot_std", "theta_dot_std"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value < 0:
+                raise ValueError(f"{name} must be >= 0, got {value!r}")
+
+    def state_std(self) -> np.ndarray:
+        """Noise added to [x, v, alpha, alpha_dot, theta, theta_dot] (x, alpha: quantized instead)."""
+        return np.array([0.0, self.v_std, 0.0, self.alpha_dot_std, self.theta_std, self.theta_dot_std])
+
+
+class SensorModel(LeafSystem):
+    """Quantized encoders and noisy IMU between the plant and the estimator.
+
+    Inputs ``state`` (true state) and ``noise`` (6 unit-variance Gaussian
+    samples, e.g. from a ``RandomSource``); outputs ``measurement``
+    [x, alpha, theta] (x and alpha from quantized wheel angles, theta noisy)
+    and ``state`` (the full state with the same x, alpha, theta and noisy rates,
+    for full-state feedback).
+    """
+
+    def __init__(self, params: RobotParams, noise: SensorNoise = SensorNoise()):
+        super().__init__()
+        self.params = params
+        self.noise = noise
+        self._std = noise.state_std()
+        self._count = 2 * np.pi / noise.counts_per_rev
+        self.DeclareVectorInputPort("state", NUM_STATES)
+        self.DeclareVectorInputPort("noise", NUM_STATES)
+        self.DeclareVectorOutputPort("measurement", len(MEASURED), self.CalcMeasurement)
+        self.DeclareVectorOutputPort("state", NUM_STATES, self.CalcState)
+
+    def _sensed_state(self, context):
+        s = self.GetInputPort("state").Eval(context)
+        w = self.GetInputPort("noise").Eval(context)
+        beta_r, beta_l = wheel_angles(s[X], s[ALPHA], self.params)
+        beta_r, beta_l = (np.round(beta / self._count) * self._count for beta in (beta_r, beta_l))
+        sensed = s + self._std * w
+        sensed[X] = self.params.r * (beta_r + beta_l) / 2
+        sensed[ALPHA] = self.params.r * (beta_r - beta_l) / (2 * self.params.b)
+        return sensed
+
+    def CalcMeasurement(self, context, output):
+        output.SetFromVector(self._sensed_state(context)[list(MEASURED)])
+
+    def CalcState(self, context, output):
+        output.SetFromVector(self._sensed_state(context))
