@@ -173,7 +173,7 @@ def cmd_simulate(args):
     else:
         m = result.metrics
         print(f"controller {args.controller}: simulated {m['t_final']:.2f} s of the nonlinear plant "
-              f"in {wall:.2f} s ({out['realtime_factor']:.0f}x real time)")
+              f"in {out['sim_wall_time_s']:.2f} s ({out['realtime_factor']:.0f}x real time)")
         print("  fell over" if m["fell"] else
               f"  settling time: {m['settling_time'] if m['settling_time'] is None else round(m['settling_time'], 3)} s")
         print(f"  final error [x - x_r, alpha - alpha_r, theta]: {np.array2string(np.array(m['final_error']), precision=6)}")

@@ -6,7 +6,10 @@ N = [C_d (I - (A_d - B_d K))^-1 B_d]^-1.
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
+import scipy.optimize
 import scipy.signal
 
 from twabr_drake.analysis.linearize import require_controllable
@@ -80,10 +83,37 @@ def place_discrete(A_d, B_d, poles, Ts: float) -> np.ndarray:
     s = check_continuous_poles(poles, n, np.linalg.matrix_rank(B_d))
     require_controllable(A_d, B_d, "pole placement")
     z = discrete_poles(s, Ts)
-    # scipy's robust (Tits-Yang) multi-input placement; it wants exact conjugates.
-    z = np.where(np.abs(z.imag) < 1e-14, z.real, z)
-    result = scipy.signal.place_poles(A_d, B_d, z, method="YT", maxiter=100)
-    return np.asarray(result.gain_matrix)
+    z = np.where(np.abs(z.imag) < 1e-14, z.real, z)  # exact conjugates and reals
+    # scipy's robust Tits-Yang placement first; it can miss repeated poles, and
+    # then Varga's Schur method (SLICOT, through python-control) takes over.
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        try:
+            K = np.asarray(scipy.signal.place_poles(A_d, B_d, z, method="YT", maxiter=100).gain_matrix)
+        except ValueError:
+            K = None
+    if K is None or placement_error(A_d - B_d @ K, z) > PLACEMENT_TOL:
+        import control
+
+        K = np.asarray(control.place_varga(A_d, B_d, z, dtime=True))
+    error = placement_error(A_d - B_d @ K, z)
+    if error > PLACEMENT_TOL:
+        raise ValueError(f"pole placement: the poles could not be placed to {PLACEMENT_TOL:g} "
+                         f"(off by {error:.3g}); choose poles further apart")
+    return K
+
+
+# Accepted distance of the placed from the requested discrete poles; a pole
+# repeated twice is only determined to about sqrt(machine epsilon).
+PLACEMENT_TOL = 1e-6
+
+
+def placement_error(F, z) -> float:
+    """Largest distance between eig(F) and z, matched one to one."""
+    got = np.linalg.eigvals(F)
+    cost = np.abs(got[:, None] - np.asarray(z)[None, :])
+    rows, cols = scipy.optimize.linear_sum_assignment(cost)
+    return float(cost[rows, cols].max())
 
 
 def reference_gain(A_d, B_d, K, C_d=None) -> np.ndarray:

@@ -66,8 +66,7 @@ class LuenbergerObserver(LeafSystem):
     Inputs ``measurement`` [x, alpha, theta] and ``torque`` [T_r, T_l] (the
     torque applied since the previous sample); output ``estimate``
     xi(k) = xi(k | k-1) of [x, v, alpha, alpha_dot, theta, theta_dot], as a
-    controller sampling at t_k sees it, and ``held_estimate``, the same xi(k)
-    held from t_k to t_(k+1) (for logs and plots).
+    controller (or a logger) sampling at t_k sees it.
 
     A controller sampling ``estimate`` at t_k must see xi(k), which needs
     u(k-1) and y(k-1): the discrete state holds [xi(k-1), y(k-1)], and
@@ -100,8 +99,6 @@ class LuenbergerObserver(LeafSystem):
                                      prerequisites_of_calc={self.xd_ticket(),
                                                             self.input_port_ticket(self.GetInputPort("torque")
                                                                                    .get_index())})
-        self.DeclareVectorOutputPort("held_estimate", NUM_STATES, self.CalcHeldEstimate,
-                                     prerequisites_of_calc={self.xd_ticket()})
 
     def _estimate(self, context):
         s = context.get_discrete_state(self._state).value()
@@ -111,9 +108,6 @@ class LuenbergerObserver(LeafSystem):
 
     def CalcEstimate(self, context, output):
         output.SetFromVector(self._estimate(context))
-
-    def CalcHeldEstimate(self, context, output):
-        output.SetFromVector(context.get_discrete_state(self._state).value()[:NUM_STATES])
 
     def Update(self, context, discrete_state):
         y = self.GetInputPort("measurement").Eval(context)

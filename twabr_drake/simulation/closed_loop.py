@@ -189,7 +189,7 @@ def build_closed_loop(params: RobotParams | None = None, options: LoopOptions = 
     log("command", controller.GetOutputPort("torque"))
     log("measurement", measurement_port)
     if observer is not None:
-        log("estimate", observer.GetOutputPort("held_estimate"))
+        log("estimate", observer.GetOutputPort("estimate"))
     if controller.HasOutputPort("status"):
         log("status", controller.GetOutputPort("status"))
     diagram = builder.Build()
@@ -200,7 +200,10 @@ def build_closed_loop(params: RobotParams | None = None, options: LoopOptions = 
 @dataclasses.dataclass
 class SimulationResult:
     t: np.ndarray
-    logs: dict  # name -> (size, k) array, sampled every Ts
+    # name -> (size, k) array sampled at t_k = k Ts, before the updates at t_k:
+    # state and estimate are x(k) and xi(k); torque and command are the values
+    # held over (t_(k-1), t_k].
+    logs: dict
     reference: np.ndarray
     metrics: dict
     design: Design
@@ -236,9 +239,12 @@ def simulate_closed_loop(params: RobotParams | None = None, options: LoopOptions
     integrator.set_target_accuracy(1e-6)
     plant_context = loop.plant.GetMyContextFromRoot(context)
 
+    fell = []
+
     def stop_if_fallen(root_context):
         theta = plant_context.get_continuous_state_vector().GetAtIndex(THETA)
         if abs(theta) > FELL_ANGLE:
+            fell.append(root_context.get_time())
             return EventStatus.ReachedTermination(loop.plant, "the robot fell")
         return EventStatus.DidNothing()
 
@@ -249,7 +255,8 @@ def simulate_closed_loop(params: RobotParams | None = None, options: LoopOptions
     wall = time.perf_counter() - start
     data = {name: sink.FindLog(context).data() for name, sink in loop.logs.items()}
     t = loop.logs["state"].FindLog(context).sample_times()
-    metrics = step_metrics(t, data["state"], data["torque"], data["command"], reference, x0, params.torque_limit)
+    metrics = step_metrics(t, data["state"], data["torque"], data["command"], reference, x0, params.torque_limit,
+                           fell=bool(fell))
     extra = {"sim_wall_time_s": wall, "realtime_factor": metrics["t_final"] / wall}
     if hasattr(loop.controller, "summary"):
         extra.update(loop.controller.summary())

@@ -35,13 +35,14 @@ def overshoot(signal, initial, target):
     return float(max(0.0, np.max((signal - target) * np.sign(step)) / abs(step)))
 
 
-def step_metrics(t, state, applied_torque, command, reference, initial, torque_limit):
+def step_metrics(t, state, applied_torque, command, reference, initial, torque_limit, fell=False):
     """The closed-loop figures of ``twabr simulate --json``.
 
     t : (k,) s; state : (6, k); applied_torque, command : (2, k) N m;
-    reference : [x_r, alpha_r]; initial : initial state (6,).
+    reference : [x_r, alpha_r]; initial : initial state (6,); fell : the run
+    was stopped because the robot fell (between two logged samples).
     """
-    fell = bool(np.any(np.abs(state[THETA]) > FELL_ANGLE))
+    fell = bool(fell or np.any(np.abs(state[THETA]) > FELL_ANGLE))
     limit = torque_limit * (1 - 1e-9)
     return {
         "t_final": float(t[-1]),

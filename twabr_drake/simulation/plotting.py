@@ -31,8 +31,9 @@ def plot_closed_loop(result, path=None, title=None, torque_limit=None):
         for a, i in ((ax[0, 0], X), (ax[0, 1], ALPHA), (ax[0, 2], THETA)):
             a.plot(t, logs["estimate"][i], ":", label="estimate")
     ax[0, 2].set(ylabel="theta [rad]", title="tilt")
-    ax[1, 0].step(t, torque[0], where="post", label="T_r")
-    ax[1, 0].step(t, torque[1], where="post", label="T_l")
+    # torque logged at t_k is the one applied over (t_(k-1), t_k]
+    ax[1, 0].step(t, torque[0], where="pre", label="T_r")
+    ax[1, 0].step(t, torque[1], where="pre", label="T_l")
     if torque_limit is not None:
         for sign in (1, -1):
             ax[1, 0].axhline(sign * torque_limit, color="r", ls="--", lw=1)

@@ -1,0 +1,27 @@
+"""Render a Drake diagram with Graphviz's ``dot`` (``apt-get install graphviz``)."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from pathlib import Path
+
+FORMATS = {".svg": "svg", ".png": "png", ".pdf": "pdf", ".dot": None}
+
+
+def render_diagram(diagram, path, max_depth: int = 1) -> Path:
+    """Write ``diagram.GetGraphvizString()`` to ``path`` (.svg, .png, .pdf or .dot)."""
+    path = Path(path)
+    if path.suffix not in FORMATS:
+        raise ValueError(f"diagram file must end in one of {list(FORMATS)}, got {path.name!r}")
+    dot_source = diagram.GetGraphvizString(max_depth=max_depth)
+    if FORMATS[path.suffix] is None:
+        path.write_text(dot_source)
+        return path
+    dot = shutil.which("dot")
+    if dot is None:
+        raise RuntimeError(f"cannot write {path.name}: Graphviz's 'dot' is not installed "
+                           "(apt-get install graphviz); a .dot file needs no Graphviz")
+    subprocess.run([dot, f"-T{FORMATS[path.suffix]}", "-o", str(path)], input=dot_source, text=True, check=True,
+                   capture_output=True)
+    return path
