@@ -1,0 +1,86 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: py:percent
+#   kernelspec:
+#     display_name: Python 3
+#     name: python3
+# ---
+
+# %% [markdown]
+# # 4. Pole placement with reference tracking (lab 4.1.1, Q3)
+#
+# 1. Choose stable continuous poles s_i, map them to z_i = e^{s_i Ts}.
+# 2. Place them: K with eig(A_d - B_d K) = {z_i} (MATLAB's `place`; here
+#    scipy's robust multi-input placement).
+# 3. Track y = [x, alpha] with N = [C_d (I - (A_d - B_d K))^-1 B_d]^-1 (eq. 26).
+# 4. Close the loop around the *nonlinear* plant in a Drake diagram, with the
+#    torque limit, and check it.
+
+# %%
+import matplotlib.pyplot as plt
+import numpy as np
+
+from twabr_drake.analysis.discretize import discretize
+from twabr_drake.analysis.linearize import linearize
+from twabr_drake.controllers.pole_placement import (DEFAULT_POLES, discrete_poles, place_discrete,
+                                                    reference_gain)
+from twabr_drake.model.params import load_params
+from twabr_drake.model.plant import ALPHA, THETA, X
+from twabr_drake.simulation.closed_loop import LoopOptions, simulate_closed_loop
+from twabr_drake.simulation.plotting import plot_closed_loop
+
+np.set_printoptions(precision=4, suppress=True, linewidth=120)
+params = load_params()
+Ts = params.sample_time
+A, B = linearize(params)
+A_d, B_d = discretize(A, B, Ts)
+
+# %% [markdown]
+# ## Poles: s-plane to z-plane
+
+# %%
+s = np.array(DEFAULT_POLES)
+z = discrete_poles(s, Ts)
+print("s =", s)
+print("z =", z.real)
+assert np.all(np.abs(z) < 1)
+
+# %% [markdown]
+# ## K and N
+
+# %%
+K = place_discrete(A_d, B_d, s, Ts)
+N = reference_gain(A_d, B_d, K)
+print("K =\n", K)
+print("N =\n", N)
+closed = np.sort(np.linalg.eigvals(A_d - B_d @ K).real)
+print("eig(A_d - B_d K) =", closed)
+assert np.allclose(closed, np.sort(z.real), atol=1e-8)
+
+# %% [markdown]
+# ## Closed loop on the nonlinear plant
+# From a 0.15 rad tilt, then a step to x_r = 1 m and alpha_r = pi/2.
+
+# %%
+balance = simulate_closed_loop(params, LoopOptions("pole"), theta0=0.15, duration=5.0)
+print("balancing from 0.15 rad:", {k: balance.metrics[k] for k in ("settling_time", "max_abs_torque", "fell")})
+assert not balance.metrics["fell"] and balance.metrics["settling_time"] < 4
+
+step = simulate_closed_loop(params, LoopOptions("pole"), theta0=0.0, reference=(1.0, np.pi / 2), duration=10.0)
+plot_closed_loop(step, title="pole placement: 1 m, pi/2 step", torque_limit=params.torque_limit)
+plt.show()
+err = step.metrics["final_error"]
+print("final error [x - x_r, alpha - alpha_r, theta] =", np.array(err))
+assert abs(err[0]) < 1e-3 and abs(err[1]) < 1e-3
+
+# %% [markdown]
+# ## Faster poles ask for more torque than the motors have
+# The torque limit (0.4 N m) then clips the command: pole placement knows nothing
+# of it. This is what MPC (tutorial 07) fixes.
+
+# %%
+fast = simulate_closed_loop(params, LoopOptions("pole", poles=(-6, -7, -8, -9, -25, -30)), 0.0, (1.0, np.pi / 2), 10.0)
+print("saturated fraction of samples:", fast.metrics["saturated_fraction"])
+print("max |theta|: default %.3f rad, fast %.3f rad" % (step.metrics["max_abs_theta"], fast.metrics["max_abs_theta"]))
+assert fast.metrics["saturated_fraction"] > 0
