@@ -42,7 +42,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 
-import numpy as np
 import sympy as sp
 
 ROTOR_CONVENTIONS = ("lab", "relative")
@@ -173,57 +172,25 @@ def derive(rotor: str = "lab") -> Derivation:
     return Derivation(rotor, equations, M, V, H, E, A_q, S_q, M_hat, V_hat, H_hat, E_hat)
 
 
+@functools.lru_cache(maxsize=None)
 def reduced_state_derivative(rotor: str = "lab") -> sp.Matrix:
     """nu_dot = M_hat^-1 (E_hat tau - V_hat nu - H_hat), as a sympy column."""
     d = derive(rotor)
     return d.M_hat.LUsolve(d.E_hat * sp.Matrix([T_r, T_l]) - d.V_hat * nu - d.H_hat)
 
 
-@dataclasses.dataclass(frozen=True)
-class NumericDynamics:
-    """The reduced model as plain functions of (alpha, theta, nu, tau, params).
-
-    They use numpy's ``sin``/``cos`` only, so they evaluate on ``float``,
-    ``AutoDiffXd`` and ``symbolic.Expression`` alike.
-    """
-
-    mass_matrix: object  # (alpha, theta, *params) -> M_hat, 3x3
-    forces: object  # (alpha, theta, v, alpha_dot, theta_dot, T_r, T_l, *params) -> E_hat tau - V_hat nu - H_hat
-
-
 @functools.lru_cache(maxsize=None)
-def numeric_dynamics(rotor: str = "lab") -> NumericDynamics:
-    d = derive(rotor)
-    params = [SYMBOLS[k] for k in DYNAMIC_PARAMS]
-    config = [q[2], q[3]]
-    forces = d.E_hat * sp.Matrix([T_r, T_l]) - d.V_hat * nu - d.H_hat
-    mass_fn = sp.lambdify(config + params, d.M_hat, modules="numpy", cse=True)
-    forces_fn = sp.lambdify(config + list(nu) + [T_r, T_l] + params, forces, modules="numpy", cse=True)
-    return NumericDynamics(mass_fn, forces_fn)
+def numeric_dynamics(rotor: str = "lab"):
+    """nu_dot(alpha, theta, v, alpha_dot, theta_dot, T_r, T_l, *params) as a plain function.
 
-
-def solve_spd(A, b):
-    """Solve A x = b for a small symmetric positive definite A of any scalar type.
-
-    numpy's solver takes floats only; Gaussian elimination without pivoting is
-    safe for SPD matrices and works on AutoDiffXd and Expression too.
+    It is the sympy solution of M_hat nu_dot = E_hat tau - V_hat nu - H_hat,
+    turned into numpy code that uses ``sin``/``cos`` only, so it evaluates on
+    ``float``, ``AutoDiffXd`` and ``symbolic.Expression`` alike; ``params`` in
+    the order of ``DYNAMIC_PARAMS``.
     """
-    A = np.array(A)
-    b = np.array(b).reshape(-1)
-    if A.dtype != object and b.dtype != object:
-        return np.linalg.solve(A.astype(float), b.astype(float))
-    n = len(b)
-    A = A.astype(object).copy()
-    b = b.astype(object).copy()
-    for k in range(n):
-        for i in range(k + 1, n):
-            f = A[i, k] / A[k, k]
-            A[i, k:] = A[i, k:] - f * A[k, k:]
-            b[i] = b[i] - f * b[k]
-    x = np.empty(n, dtype=object)
-    for i in reversed(range(n)):
-        x[i] = (b[i] - A[i, i + 1:].dot(x[i + 1:])) / A[i, i]
-    return x
+    params = [SYMBOLS[k] for k in DYNAMIC_PARAMS]
+    args = [q[2], q[3], *nu, T_r, T_l, *params]
+    return sp.lambdify(args, list(reduced_state_derivative(rotor)), modules="numpy", cse=True)
 
 
 def lab_equations() -> sp.Matrix:

@@ -11,7 +11,7 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from twabr_drake.model.derivation import DYNAMIC_PARAMS, ROTOR_CONVENTIONS, numeric_dynamics, solve_spd
+from twabr_drake.model.derivation import DYNAMIC_PARAMS, ROTOR_CONVENTIONS, numeric_dynamics
 from twabr_drake.model.params import RobotParams, load_params
 
 # Indices of the lab's state x = [x, v, alpha, alpha_dot, theta, theta_dot].
@@ -53,7 +53,7 @@ def TwabrPlant_(T):
                 raise ValueError(f"rotor must be one of {ROTOR_CONVENTIONS}, got {rotor!r}")
             self.params = params if params is not None else load_params()
             self.rotor = rotor
-            self._dynamics = numeric_dynamics(rotor)
+            self._nu_dot = numeric_dynamics(rotor)
             self._p = [getattr(self.params, k) for k in DYNAMIC_PARAMS]
             self.DeclareContinuousState(NUM_CONTINUOUS_STATES)
             self.DeclareVectorInputPort("torque", NUM_INPUTS)
@@ -71,10 +71,8 @@ def TwabrPlant_(T):
             tau = self.get_input_port(0).Eval(context)
             alpha, theta = s[ALPHA], s[THETA]
             nu = (s[V], s[ALPHA_DOT], s[THETA_DOT])
-            # M_hat nu_dot = E_hat tau - V_hat nu - H_hat (lab eq. 19)
-            M_hat = self._dynamics.mass_matrix(alpha, theta, *self._p)
-            f = self._dynamics.forces(alpha, theta, *nu, tau[0], tau[1], *self._p)
-            nu_dot = solve_spd(M_hat, f)
+            # M_hat nu_dot + V_hat nu + H_hat = E_hat tau (lab eq. 19), solved for nu_dot
+            nu_dot = self._nu_dot(alpha, theta, *nu, tau[0], tau[1], *self._p)
             derivatives.get_mutable_vector().SetFromVector(np.array([
                 s[V], nu_dot[0], s[ALPHA_DOT], nu_dot[1], s[THETA_DOT], nu_dot[2],
                 s[V] * np.cos(alpha), s[V] * np.sin(alpha)]))

@@ -213,10 +213,12 @@ class SimulationResult:
 
 def simulate_closed_loop(params: RobotParams | None = None, options: LoopOptions = LoopOptions(),
                          theta0: float = 0.0, reference=(0.0, 0.0), duration: float = 10.0,
-                         initial_state=None) -> SimulationResult:
+                         initial_state=None, accuracy: float = 1e-5) -> SimulationResult:
     """Simulate the nonlinear closed loop from rest at tilt ``theta0`` (rad).
 
-    Stops early if the robot falls (|theta| > pi/2).
+    Stops early if the robot falls (|theta| > pi/2). ``accuracy`` is the
+    integrator's target (relative) accuracy; the controllers' 100 Hz events
+    bound the step to Ts anyway.
     """
     params = params if params is not None else load_params()
     if not np.isfinite(duration) or duration <= 0:
@@ -236,7 +238,7 @@ def simulate_closed_loop(params: RobotParams | None = None, options: LoopOptions
     set_initial_state(loop.plant, context, x0)
     integrator = simulator.get_mutable_integrator()
     integrator.set_maximum_step_size(loop.design.Ts)
-    integrator.set_target_accuracy(1e-6)
+    integrator.set_target_accuracy(accuracy)
     plant_context = loop.plant.GetMyContextFromRoot(context)
 
     fell = []

@@ -1,0 +1,312 @@
+"""Constrained linear-quadratic MPC (lab section 4.2, eqs 31-36).
+
+Over the horizon j = 0..N-1, with x_0 the measured (or estimated) state:
+
+    min   sum_j (z_j - z_bar)' Q (z_j - z_bar) + (x_N - x_bar)' P (x_N - x_bar) + rho 1's + s's
+    s.t.  x_(j+1) = A_d x_j + B_d u_j                        (eq. 31)
+          -T_max <= u_j <= T_max                              (eq. 35, hard)
+          x_lo - s_j <= x_j <= x_hi + s_j,  s_j >= 0, j >= 1   (eq. 34, soft)
+
+with z = C_z x + D_z u = [x; u] and Q = blkdiag(Q_x, R), so the stage cost is
+(x - x_bar)' Q_x (x - x_bar) + u' R u; x_bar = [x_r, 0, alpha_r, 0, 0, 0] is
+the robot at rest at the reference (where u = 0 holds it). P is the discrete
+Riccati solution for (Q_x, R): where no constraint is active, the first input is
+the LQR's, -K (x_0 - x_bar) = -K x_0 + N y_r. The slack's linear weight rho
+makes the penalty exact: a state bound is violated only when it must be.
+
+The QP is assembled once as a Drake ``MathematicalProgram``; each sample only
+changes the bounds on x_0 and the reference terms of the costs. Backends:
+``"drake"`` (Drake's ``OsqpSolver``, which sets up OSQP on every call) and
+``"osqp"`` (one persistent OSQP workspace from the same program's matrices,
+warm-started with the previous primal and dual solution).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+import scipy.sparse as sp
+from pydrake.solvers import MathematicalProgram, OsqpSolver, SolverOptions
+
+from twabr_drake.analysis.linearize import require_controllable
+from twabr_drake.controllers.lqr import DEFAULT_Q, DEFAULT_R, check_weights, design_lqr
+from twabr_drake.model.plant import ALPHA, NUM_INPUTS, NUM_STATES, THETA, V, X
+
+BACKENDS = ("osqp", "drake")
+INITIAL_STATE = "initial state"
+MAX_HORIZON = 500
+
+# Status codes on the controller's ``status`` port.
+STATUS_SOLVED = 1
+STATUS_INACCURATE = 2  # OSQP's "solved inaccurate": used, reported
+STATUS_FAILED = -1  # no usable solution: LQR fallback
+STATUS_TIMEOUT = -2  # time limit hit: LQR fallback
+
+
+@dataclasses.dataclass(frozen=True)
+class MpcSettings:
+    """MPC design choices (SI units).
+
+    horizon : prediction horizon N, samples.
+    Q, R : state and input weights (Q = blkdiag(Q, R) on z = [x; u]).
+    P : terminal weight; None = discrete Riccati solution (LQR cost-to-go).
+    theta_max : soft bound on |theta|, rad. v_max : soft bound on |v|, m/s.
+    slack_weight : linear (exact-penalty) weight rho on the slack; a small
+        quadratic weight slack_weight / 100 keeps the QP strictly convex.
+    eps : OSQP's absolute and relative tolerance. max_iter : OSQP iterations.
+    check_termination : OSQP checks convergence every this many iterations.
+    time_limit : seconds per solve (0 = none); past it the LQR input is used.
+    backend : "osqp" or "drake".
+    """
+
+    horizon: int = 20
+    Q: np.ndarray = dataclasses.field(default_factory=lambda: DEFAULT_Q.copy())
+    R: np.ndarray = dataclasses.field(default_factory=lambda: DEFAULT_R.copy())
+    P: np.ndarray | None = None
+    theta_max: float = 0.35
+    v_max: float = 1.5
+    slack_weight: float = 1e4
+    eps: float = 1e-6
+    max_iter: int = 4000
+    check_termination: int = 10
+    time_limit: float = 0.0
+    backend: str = "osqp"
+
+    def __post_init__(self):
+        if isinstance(self.horizon, bool) or not isinstance(self.horizon, (int, np.integer)) \
+                or not 1 <= self.horizon <= MAX_HORIZON:
+            raise ValueError(f"horizon must be an integer in [1, {MAX_HORIZON}], got {self.horizon!r}")
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
+        for name in ("theta_max", "v_max", "slack_weight", "eps"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value <= 0:
+                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        if not np.isfinite(self.time_limit) or self.time_limit < 0:
+            raise ValueError(f"time_limit must be >= 0 s, got {self.time_limit!r}")
+        check_weights(self.Q, self.R, NUM_STATES, NUM_INPUTS)
+
+
+def settings_from_dict(options: dict | None) -> MpcSettings:
+    """Build MpcSettings from a plain dict (unknown keys are an error)."""
+    options = dict(options or {})
+    known = {f.name for f in dataclasses.fields(MpcSettings)}
+    unknown = sorted(set(options) - known)
+    if unknown:
+        raise ValueError(f"unknown MPC setting(s) {unknown}; allowed: {sorted(known)}")
+    return MpcSettings(**options)
+
+
+def reference_state(y_r) -> np.ndarray:
+    """x_bar: at rest, upright, at distance x_r and heading alpha_r."""
+    x_bar = np.zeros(NUM_STATES)
+    x_bar[X], x_bar[ALPHA] = y_r[0], y_r[1]
+    return x_bar
+
+
+@dataclasses.dataclass
+class MpcSolution:
+    u: np.ndarray  # first input, N m
+    status: int
+    iterations: int
+    solve_time: float  # s, solver only
+    max_slack: float
+    fallback: bool
+
+
+def _qp_matrices(prog: MathematicalProgram):
+    """OSQP form (P upper-triangular, q, A, l, u) of a program of quadratic
+    costs and linear constraints; the rows of the first constraint of each description."""
+    n = prog.num_vars()
+    P = sp.csc_matrix((n, n))
+    q = np.zeros(n)
+    for binding in prog.quadratic_costs():
+        idx = prog.FindDecisionVariableIndices(binding.variables())
+        e = binding.evaluator()
+        Qb = sp.coo_matrix(e.Q())
+        P = P + sp.csc_matrix((Qb.data, (np.asarray(idx)[Qb.row], np.asarray(idx)[Qb.col])), shape=(n, n))
+        np.add.at(q, idx, e.b())
+    for binding in prog.linear_costs():
+        np.add.at(q, prog.FindDecisionVariableIndices(binding.variables()), binding.evaluator().a())
+    blocks, lows, highs, rows = [], [], [], {}
+    start = 0
+    constraints = (list(prog.linear_equality_constraints()) + list(prog.linear_constraints())
+                   + list(prog.bounding_box_constraints()))
+    for binding in constraints:
+        idx = np.asarray(prog.FindDecisionVariableIndices(binding.variables()))
+        e = binding.evaluator()
+        Ab = sp.coo_matrix(e.GetDenseA())
+        blocks.append(sp.csc_matrix((Ab.data, (Ab.row, idx[Ab.col])), shape=(Ab.shape[0], n)))
+        lows.append(e.lower_bound())
+        highs.append(e.upper_bound())
+        rows.setdefault(e.get_description(), slice(start, start + Ab.shape[0]))
+        start += Ab.shape[0]
+    A = sp.vstack(blocks, format="csc")
+    return sp.triu(P, format="csc"), q, A, np.concatenate(lows), np.concatenate(highs), rows
+
+
+class MpcProblem:
+    """The MPC quadratic program, built once; ``solve`` updates and solves it.
+
+    Parameters
+    ----------
+    A_d, B_d : discrete model; torque_limit : N m; settings : MpcSettings.
+    """
+
+    def __init__(self, A_d, B_d, torque_limit, settings: MpcSettings = MpcSettings()):
+        self.A_d = np.asarray(A_d, dtype=float)
+        self.B_d = np.asarray(B_d, dtype=float)
+        self.settings = s = settings
+        require_controllable(self.A_d, self.B_d, "MPC")
+        self.K, S = design_lqr(self.A_d, self.B_d, s.Q, s.R)
+        self.P = S if s.P is None else np.asarray(s.P, dtype=float)
+        self.torque_limit = float(torque_limit)
+        N, n, m = s.horizon, NUM_STATES, NUM_INPUTS
+
+        prog = self.prog = MathematicalProgram()
+        self.x = [prog.NewContinuousVariables(n, f"x{j}") for j in range(N + 1)]
+        self.u = [prog.NewContinuousVariables(m, f"u{j}") for j in range(N)]
+        self.constrained = [THETA, V]
+        bound = np.array([s.theta_max, s.v_max])
+        self.slack = [prog.NewContinuousVariables(len(bound), f"s{j}") for j in range(1, N + 1)]
+
+        self.initial = prog.AddBoundingBoxConstraint(np.zeros(n), np.zeros(n), self.x[0])
+        self.initial.evaluator().set_description(INITIAL_STATE)
+        for j in range(N):
+            # x_(j+1) - A_d x_j - B_d u_j = 0
+            prog.AddLinearEqualityConstraint(np.hstack([np.eye(n), -self.A_d, -self.B_d]), np.zeros(n),
+                                             np.concatenate([self.x[j + 1], self.x[j], self.u[j]]))
+            prog.AddBoundingBoxConstraint(-self.torque_limit, self.torque_limit, self.u[j])
+        select = np.eye(n)[self.constrained]
+        for j in range(1, N + 1):
+            # -bound <= x_c -/+ s <= bound, as two rows each
+            xs = np.concatenate([self.x[j], self.slack[j - 1]])
+            prog.AddLinearConstraint(np.hstack([select, -np.eye(len(bound))]), np.full(len(bound), -np.inf), bound,
+                                     xs)
+            prog.AddLinearConstraint(np.hstack([select, np.eye(len(bound))]), -bound, np.full(len(bound), np.inf),
+                                     xs)
+            prog.AddBoundingBoxConstraint(0, np.inf, self.slack[j - 1])
+            prog.AddLinearCost(np.full(len(bound), s.slack_weight), 0.0, self.slack[j - 1])
+            prog.AddQuadraticCost(np.eye(len(bound)) * s.slack_weight / 100 * 2, np.zeros(len(bound)),
+                                  self.slack[j - 1], is_convex=True)
+        self.state_costs = [prog.AddQuadraticErrorCost(s.Q, np.zeros(n), self.x[j]) for j in range(N)]
+        self.state_costs.append(prog.AddQuadraticErrorCost(self.P, np.zeros(n), self.x[N]))
+        for j in range(N):
+            prog.AddQuadraticCost(2 * s.R, np.zeros(m), self.u[j], is_convex=True)
+        self._weights = [s.Q] * N + [self.P]
+        self._u0_index = prog.FindDecisionVariableIndices(self.u[0])
+        self._slack_index = np.concatenate([prog.FindDecisionVariableIndices(v) for v in self.slack])
+        self._x_bar = np.zeros(n)
+        if s.backend == "osqp":
+            self._setup_osqp()
+        else:
+            self._setup_drake()
+
+    # ------------------------------------------------------------ updates
+    def _set_problem_data(self, x0, x_bar):
+        """What changes every sample: the bounds on x_0 and the reference terms."""
+        self.initial.evaluator().set_bounds(x0, x0)
+        if not np.array_equal(x_bar, self._x_bar):
+            for binding, W in zip(self.state_costs, self._weights):
+                binding.evaluator().UpdateCoefficients(2 * W, -2 * W @ x_bar, x_bar @ W @ x_bar)
+            self._x_bar = x_bar.copy()
+
+    # ------------------------------------------------------------ drake backend
+    def _setup_drake(self):
+        self._solver = OsqpSolver()
+        self._options = SolverOptions()
+        sid = OsqpSolver.id()
+        for name, value in (("eps_abs", self.settings.eps), ("eps_rel", self.settings.eps),
+                            ("max_iter", self.settings.max_iter), ("polishing", 0), ("warm_starting", 1),
+                            ("adaptive_rho_interval", 25), ("check_termination", self.settings.check_termination)):
+            self._options.SetOption(sid, name, value)
+        if self.settings.time_limit > 0:
+            self._options.SetOption(sid, "time_limit", self.settings.time_limit)
+        self._guess = None
+
+    def _solve_drake(self):
+        start = time.perf_counter()
+        result = self._solver.Solve(self.prog, self._guess, self._options)
+        elapsed = time.perf_counter() - start
+        details = result.get_solver_details()
+        z = result.GetSolution()
+        ok = result.is_success() and np.all(np.isfinite(z))
+        self._guess = z if ok else None
+        status = STATUS_SOLVED if ok else (STATUS_TIMEOUT if details.status_val == -6 else STATUS_FAILED)
+        return z, status, int(details.iter), elapsed
+
+    # ------------------------------------------------------------ osqp backend
+    def _setup_osqp(self):
+        import osqp
+
+        P, q0, A, lo, hi, rows = _qp_matrices(self.prog)
+        self._rows_x0 = rows[INITIAL_STATE]
+        self._lo, self._hi = lo, hi
+        # The linear cost is affine in the reference: q = q0 + G x_bar, with
+        # G = -2 W on the rows of each state cost's variables.
+        G = np.zeros((self.prog.num_vars(), NUM_STATES))
+        for binding, W in zip(self.state_costs, self._weights):
+            G[self.prog.FindDecisionVariableIndices(binding.variables())] = -2 * W
+        q0 = q0 - G @ self._x_bar
+        self._q0, self._G = q0, G
+        self._osqp = osqp.OSQP()
+        settings = dict(eps_abs=self.settings.eps, eps_rel=self.settings.eps, max_iter=self.settings.max_iter,
+                        polishing=False, warm_starting=True, verbose=False, adaptive_rho_interval=25,
+                        check_termination=self.settings.check_termination)
+        if self.settings.time_limit > 0:
+            settings["time_limit"] = self.settings.time_limit
+        self._osqp.setup(P, q0, A, lo, hi, **settings)
+        self._osqp_status = {osqp.constant("OSQP_SOLVED"): STATUS_SOLVED,
+                             osqp.constant("OSQP_SOLVED_INACCURATE"): STATUS_INACCURATE,
+                             osqp.constant("OSQP_TIME_LIMIT_REACHED"): STATUS_TIMEOUT}
+        self._osqp_x_bar = np.zeros(NUM_STATES)
+
+    def _solve_osqp(self, x0, x_bar):
+        self._lo[self._rows_x0] = x0
+        self._hi[self._rows_x0] = x0
+        if np.array_equal(x_bar, self._osqp_x_bar):
+            self._osqp.update(l=self._lo, u=self._hi)
+        else:
+            self._osqp.update(q=self._q0 + self._G @ x_bar, l=self._lo, u=self._hi)
+            self._osqp_x_bar = x_bar.copy()
+        # OSQP starts from its previous primal and dual iterates (warm_starting).
+        start = time.perf_counter()
+        result = self._osqp.solve(raise_error=False)
+        elapsed = time.perf_counter() - start
+        info = result.info
+        status = self._osqp_status.get(info.status_val, STATUS_FAILED)
+        if status > 0 and not np.all(np.isfinite(result.x)):
+            status = STATUS_FAILED
+        if status < 0:
+            self._osqp.warm_start(x=np.zeros(self.prog.num_vars()), y=np.zeros(len(self._lo)))
+        return result.x, status, int(info.iter), elapsed
+
+    # ------------------------------------------------------------ public
+    def lqr_input(self, x0, y_r) -> np.ndarray:
+        """The fallback: -K (x_0 - x_bar), clipped to the torque limit."""
+        u = -self.K @ (np.asarray(x0, dtype=float) - reference_state(y_r))
+        return np.clip(u, -self.torque_limit, self.torque_limit)
+
+    def solve(self, x0, y_r) -> MpcSolution:
+        """First input of the MPC solution for state x0 and reference y_r = [x_r, alpha_r]."""
+        x0 = np.asarray(x0, dtype=float)
+        if x0.shape != (NUM_STATES,) or not np.all(np.isfinite(x0)):
+            return MpcSolution(np.zeros(NUM_INPUTS), STATUS_FAILED, 0, 0.0, 0.0, True)
+        x_bar = reference_state(y_r)
+        if self.settings.backend == "osqp":
+            z, status, iterations, elapsed = self._solve_osqp(x0, x_bar)
+        else:
+            self._set_problem_data(x0, x_bar)
+            z, status, iterations, elapsed = self._solve_drake()
+        if status < 0:
+            return MpcSolution(self.lqr_input(x0, y_r), status, iterations, elapsed, 0.0, True)
+        u = np.clip(z[self._u0_index], -self.torque_limit, self.torque_limit)
+        return MpcSolution(u, status, iterations, elapsed, float(np.max(z[self._slack_index], initial=0.0)), False)
+
+    def qp_matrices(self, x0, y_r):
+        """The QP of state x0 and reference y_r in OSQP form (P, q, A, l, u)."""
+        self._set_problem_data(np.asarray(x0, dtype=float), reference_state(y_r))
+        P, q, A, lo, hi, _ = _qp_matrices(self.prog)
+        return P, q, A, lo, hi

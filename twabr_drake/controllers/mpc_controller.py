@@ -1,0 +1,76 @@
+"""``MpcController``: the constrained MPC as a discrete Drake system."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from twabr_drake.analysis.discretize import check_sample_time
+from twabr_drake.controllers.mpc import MpcProblem, MpcSettings, settings_from_dict
+from twabr_drake.controllers.pole_placement import NUM_REFERENCES
+from twabr_drake.model.plant import NUM_INPUTS, NUM_STATES
+
+# The ``status`` port: [solver status code, iterations, solve time (s),
+# fallback used (0/1), largest state-bound slack].
+STATUS_NAMES = ("status", "iterations", "solve_time", "fallback", "max_slack")
+STATUS, ITERATIONS, SOLVE_TIME, FALLBACK, MAX_SLACK = range(len(STATUS_NAMES))
+
+
+class MpcController(LeafSystem):
+    """Solves the MPC QP every Ts and holds its first input on ``torque``.
+
+    Inputs ``state`` (plant state or observer estimate) and ``reference``
+    [x_r, alpha_r]; outputs ``torque`` and ``status`` (see ``STATUS_NAMES``).
+    On a solver failure or time-out it holds the LQR input clipped to the
+    torque limit, and says so on ``status``; it never outputs NaN.
+
+    The OSQP workspace (warm start) lives in the ``MpcProblem``, outside the
+    context: use one controller per simulation.
+    """
+
+    def __init__(self, problem: MpcProblem, Ts: float):
+        super().__init__()
+        self.problem = problem
+        self.Ts = check_sample_time(Ts)
+        self.DeclareVectorInputPort("state", NUM_STATES)
+        self.DeclareVectorInputPort("reference", NUM_REFERENCES)
+        self._u = self.DeclareDiscreteState(BasicVector(np.zeros(NUM_INPUTS)))
+        self._status = self.DeclareDiscreteState(BasicVector(np.zeros(len(STATUS_NAMES))))
+        self.DeclarePeriodicDiscreteUpdateEvent(self.Ts, 0.0, self.UpdateTorque)
+        self.DeclareStateOutputPort("torque", self._u)
+        self.DeclareStateOutputPort("status", self._status)
+        self.history = []  # one MpcSolution per sample, for the run's summary
+
+    def UpdateTorque(self, context, discrete_state):
+        x = self.GetInputPort("state").Eval(context)
+        y_r = self.GetInputPort("reference").Eval(context)
+        sol = self.problem.solve(x, y_r)
+        self.history.append(sol)
+        discrete_state.set_value(self._u, sol.u)
+        discrete_state.set_value(self._status, [sol.status, sol.iterations, sol.solve_time, float(sol.fallback),
+                                                sol.max_slack])
+
+    def summary(self) -> dict:
+        """Solve-time figures of the samples so far (the ``twabr simulate`` JSON keys)."""
+        if not self.history:
+            return {}
+        times = np.array([s.solve_time for s in self.history])
+        return {
+            "mpc_solve_time_median_s": float(np.median(times)),
+            "mpc_solve_time_max_s": float(np.max(times)),
+            "mpc_iterations_median": float(np.median([s.iterations for s in self.history])),
+            "mpc_fallbacks": int(sum(s.fallback for s in self.history)),
+            "mpc_max_slack": float(max(s.max_slack for s in self.history)),
+            "mpc_horizon": self.problem.settings.horizon,
+            "mpc_backend": self.problem.settings.backend,
+        }
+
+
+def make_mpc_controller(params, design, options: dict | None = None) -> MpcController:
+    """An MpcController for a loop design (A_d, B_d, Ts) and a dict of MpcSettings."""
+    settings = settings_from_dict(options)
+    problem = MpcProblem(design.A_d, design.B_d, params.torque_limit, settings)
+    return MpcController(problem, design.Ts)
+
+
+__all__ = ["MpcController", "MpcSettings", "make_mpc_controller", "STATUS_NAMES"]
