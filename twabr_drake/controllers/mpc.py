@@ -258,9 +258,9 @@ class MpcProblem:
         if self.settings.time_limit > 0:
             settings["time_limit"] = self.settings.time_limit
         self._osqp.setup(P, q0, A, lo, hi, **settings)
-        self._osqp_status = {osqp.constant("OSQP_SOLVED"): STATUS_SOLVED,
-                             osqp.constant("OSQP_SOLVED_INACCURATE"): STATUS_INACCURATE,
-                             osqp.constant("OSQP_TIME_LIMIT_REACHED"): STATUS_TIMEOUT}
+        self._osqp_status = {int(osqp.SolverStatus.OSQP_SOLVED): STATUS_SOLVED,
+                             int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE): STATUS_INACCURATE,
+                             int(osqp.SolverStatus.OSQP_TIME_LIMIT_REACHED): STATUS_TIMEOUT}
         self._osqp_x_bar = np.zeros(NUM_STATES)
 
     def _solve_osqp(self, x0, x_bar):
@@ -276,7 +276,7 @@ class MpcProblem:
         result = self._osqp.solve(raise_error=False)
         elapsed = time.perf_counter() - start
         info = result.info
-        status = self._osqp_status.get(info.status_val, STATUS_FAILED)
+        status = self._osqp_status.get(int(info.status_val), STATUS_FAILED)
         if status > 0 and not np.all(np.isfinite(result.x)):
             status = STATUS_FAILED
         if status < 0:
