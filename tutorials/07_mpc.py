@@ -1,0 +1,119 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: py:percent
+#   kernelspec:
+#     display_name: Python 3
+#     name: python3
+# ---
+
+# %% [markdown]
+# # 7. Model predictive control (lab 4.2, eqs 31-36)
+#
+# At every sample the controller
+# 1. takes the current state (measured, or the observer's estimate),
+# 2. predicts N samples ahead with the discrete model x(j+1) = A_d x(j) + B_d u(j) (eq. 31),
+# 3. minimizes the tracking cost (eq. 36, with its missing minus sign restored)
+#    subject to input bounds (eq. 35, the motors' 0.4 N m) and state bounds
+#    (eq. 34: |theta| <= 0.35 rad, |v| <= 1.5 m/s, soft),
+# 4. applies only the first input.
+#
+# The quadratic program is built once with Drake's `MathematicalProgram` and
+# solved by OSQP; each sample only changes the initial state and the reference.
+
+# %%
+import matplotlib.pyplot as plt
+import numpy as np
+
+from twabr_drake.analysis.discretize import discretize
+from twabr_drake.analysis.linearize import linearize
+from twabr_drake.controllers.lqr import DEFAULT_Q, DEFAULT_R, design_lqr
+from twabr_drake.controllers.mpc import MpcProblem, MpcSettings, reference_state
+from twabr_drake.model.params import load_params
+from twabr_drake.model.plant import THETA, X
+from twabr_drake.simulation.closed_loop import LoopOptions, simulate_closed_loop
+
+np.set_printoptions(precision=4, suppress=True, linewidth=120)
+params = load_params()
+A_d, B_d = discretize(*linearize(params), params.sample_time)
+settings = MpcSettings(horizon=20)
+mpc = MpcProblem(A_d, B_d, params.torque_limit, settings)
+print("decision variables:", mpc.prog.num_vars(), " constraints:", len(mpc.prog.GetAllConstraints()))
+
+# %% [markdown]
+# ## Terminal cost = the LQR cost-to-go, so unconstrained MPC is LQR
+# With P from the discrete Riccati equation, where no bound is active the MPC's
+# first input is exactly -K_lqr (x - x_bar).
+
+# %%
+K, P = design_lqr(A_d, B_d, DEFAULT_Q, DEFAULT_R)
+x0 = np.array([0.0, 0.0, 0.0, 0.0, 0.03, 0.0])
+sol = mpc.solve(x0, (0.0, 0.0))
+print("MPC u0 =", sol.u, " LQR u =", -K @ x0, " OSQP iterations:", sol.iterations)
+assert np.allclose(sol.u, -K @ x0, atol=1e-5)
+
+# %% [markdown]
+# ## Where the bounds bite: MPC beside pole placement of the same speed
+# Fast weights (x to within 2 cm) give a loop whose poles, placed by pole
+# placement, ask for far more than 0.4 N m: the saturated loop loses the robot.
+# MPC knows the limit and keeps theta near its bound instead.
+
+# %%
+FAST_Q = np.diag(1 / np.array([0.02, 0.5, 0.1, 1.0, 0.05, 1.0]) ** 2)
+K_fast, _ = design_lqr(A_d, B_d, FAST_Q, DEFAULT_R)
+poles = tuple(np.log(np.linalg.eigvals(A_d - B_d @ K_fast).astype(complex)) / params.sample_time)
+step = (1.0, np.pi / 2)
+pole = simulate_closed_loop(params, LoopOptions("pole", poles=poles), 0.0, step, 10.0)
+fast_mpc = simulate_closed_loop(params, LoopOptions("mpc", mpc={"Q": FAST_Q}), 0.0, step, 10.0)
+
+fig, ax = plt.subplots(1, 3, figsize=(15, 4), constrained_layout=True)
+for name, run in (("pole placement", pole), ("MPC", fast_mpc)):
+    ax[0].plot(run.t, run.logs["state"][X], label=name)
+    ax[1].plot(run.t, run.logs["state"][THETA], label=name)
+    ax[2].step(run.t, run.logs["torque"][0], where="pre", label=name)
+ax[0].axhline(1.0, color="k", ls="--", lw=1)
+for sign in (1, -1):
+    ax[1].axhline(sign * settings.theta_max, color="r", ls="--", lw=1)
+    ax[2].axhline(sign * params.torque_limit, color="r", ls="--", lw=1)
+ax[0].set(title="distance x [m]", xlabel="t [s]")
+ax[1].set(title="tilt theta [rad] (bound dashed)", xlabel="t [s]", ylim=(-1.7, 1.7))
+ax[2].set(title="T_r [N m] (limit dashed)", xlabel="t [s]", xlim=(0, 3))
+for a in ax:
+    a.grid(True)
+    a.legend()
+plt.show()
+
+print("pole placement: fell", pole.metrics["fell"], " saturated", round(pole.metrics["saturated_fraction"], 2))
+print("MPC: max |theta| = %.3f rad, final error" % fast_mpc.metrics["max_abs_theta"],
+      np.array(fast_mpc.metrics["final_error"]))
+assert pole.metrics["max_abs_theta"] > settings.theta_max + 0.2
+assert fast_mpc.metrics["max_abs_theta"] < settings.theta_max + 0.03
+assert abs(fast_mpc.metrics["final_error"][0]) < 1e-3
+
+# %% [markdown]
+# ## Constraint activity and solver effort over the run
+
+# %%
+status = fast_mpc.logs["status"]
+theta = fast_mpc.logs["state"][THETA]
+fig, ax = plt.subplots(1, 2, figsize=(12, 3.5), constrained_layout=True)
+ax[0].plot(fast_mpc.t, np.abs(theta) >= settings.theta_max - 1e-3, label="|theta| at its bound")
+ax[0].plot(fast_mpc.t, np.any(np.abs(fast_mpc.logs["command"]) >= params.torque_limit - 1e-6, axis=0),
+           label="torque at its limit")
+ax[0].set(xlim=(0, 3), xlabel="t [s]", title="active constraints")
+ax[0].legend()
+ax[1].semilogy(fast_mpc.t[1:], status[2, 1:] * 1e3)
+ax[1].set(xlabel="t [s]", ylabel="ms", title="OSQP solve time per sample")
+plt.show()
+print({k: fast_mpc.extra[k] for k in ("mpc_solve_time_median_s", "mpc_iterations_median", "mpc_fallbacks")})
+
+# %% [markdown]
+# ## The same MPC on the observer's estimate
+# (the robot measures only x, alpha, theta)
+
+# %%
+observed = simulate_closed_loop(params, LoopOptions("mpc", use_observer=True), 0.1, step, 10.0)
+print("final error:", np.array(observed.metrics["final_error"]))
+assert abs(observed.metrics["final_error"][0]) < 1e-3
+x_bar = reference_state(step)
+print("x_bar (the reference state) =", x_bar)
