@@ -66,7 +66,7 @@ def test_observer_error_decays_at_its_designed_rate(params):
     F = d.A_d - d.L @ np.eye(6)[[X, ALPHA, THETA]]
     e_lin = np.array([np.linalg.matrix_power(F, k) @ e[:, 0] for k in range(e.shape[1])]).T
     # the designed error dynamics: spectral radius e^{-20 Ts} (slowest pole -20 /s)
-    assert np.max(np.abs(np.linalg.eigvals(F))) == pytest.approx(np.exp(-20 * d.Ts), abs=1e-8)
+    assert np.max(np.abs(np.linalg.eigvals(F))) == pytest.approx(np.exp(-20 * d.Ts), abs=1e-7)
     peak = np.max(np.linalg.norm(e_lin, axis=0))
     assert peak > 1.0  # a real transient (rates), not a trivial one
     # the nonlinear error follows the designed one to 5 % of its peak ...

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+import scipy.optimize
 
 from twabr_drake.analysis.discretize import discretize
 from twabr_drake.analysis.linearize import linearize
@@ -17,10 +18,11 @@ def model(params):
 
 
 def _assert_poles(F, z, tol):
+    """eig(F) equals z as a multiset: matched one to one, every pair within tol."""
     got = np.linalg.eigvals(F)
-    for p in z:  # each requested pole has an eigenvalue next to it
-        assert np.min(np.abs(got - p)) < tol, (p, got)
-    assert np.max(np.abs(np.poly(got) - np.poly(z))) < tol  # same multiset
+    cost = np.abs(got[:, None] - np.asarray(z)[None, :])
+    rows, cols = scipy.optimize.linear_sum_assignment(cost)
+    assert np.max(cost[rows, cols]) < tol, (got, z)
 
 
 @pytest.mark.parametrize("poles", [
