@@ -189,6 +189,55 @@ def cmd_simulate(args):
     return 0
 
 
+# ---------------------------------------------------------------- hardware
+
+def cmd_robot_emulator(args):
+    from twabr_drake.hardware.emulator import EmulatorSettings, RobotEmulator, serve_pty, serve_tcp
+    from twabr_drake.model.params import load_params
+
+    params = load_params(args.params)
+    settings = EmulatorSettings(counts_per_rev=args.counts_per_rev, sensor_rate=args.sensor_rate,
+                                accel_noise=args.accel_noise, gyro_noise=args.gyro_noise, gyro_bias=args.gyro_bias,
+                                drop=args.drop, corrupt=args.corrupt, latency=args.latency,
+                                disconnect_after=args.disconnect_after, theta0=args.theta0, seed=args.seed,
+                                max_time=args.max_time)
+    emulator = RobotEmulator(params, settings, truth_path=args.truth)
+
+    def log(line):
+        print(line, flush=True)
+
+    if args.pty:
+        serve_pty(emulator, log)
+    else:
+        serve_tcp(emulator, args.listen, log)
+    return 0
+
+
+def cmd_run(args):
+    from twabr_drake.hardware.run import run_on_robot
+    from twabr_drake.model.params import load_params
+
+    params = load_params(args.params)
+    print(f"twabr run: {args.controller} on {args.port}, {args.duration} s; Ctrl-C disarms", flush=True)
+    try:
+        result = run_on_robot(args.port, params, args.controller, args.duration, (args.ref_x, args.ref_alpha),
+                              args.log, args.horizon, args.tilt_limit)
+    except ConnectionError as err:
+        sys.stderr.write(f"twabr run: {err}; robot not armed\n")
+        return EXIT_FAULT
+    if args.log:
+        print(f"twabr run: logged {result.samples} samples to {args.log}")
+    if result.interrupted:
+        sys.stderr.write(f"twabr run: interrupted at t = {result.t_end:.2f} s; zero torque sent, robot disarmed\n")
+        return 130
+    if result.fault:
+        sys.stderr.write(f"twabr run: fault at t = {result.fault_time:.2f} s: {result.message}; "
+                         "zero torque sent, robot disarmed\n")
+        return EXIT_FAULT
+    print(f"twabr run: done at t = {result.t_end:.2f} s, disarmed")
+    return 0
+
+
 # ---------------------------------------------------------------- main
 
 def build_parser():
@@ -232,6 +281,43 @@ def _add_later_commands(sub):
     p.add_argument("--plot", metavar="FILE.png", help="write a figure of the run")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("robot-emulator", help="the nonlinear robot behind the wire protocol, in real time")
+    where = p.add_mutually_exclusive_group(required=True)
+    where.add_argument("--listen", metavar="HOST:PORT", help="TCP server (connect with socket://HOST:PORT); "
+                       "port 0 picks a free one, printed on stdout")
+    where.add_argument("--pty", action="store_true", help="create a pseudo-terminal and print its path")
+    p.add_argument("--params", metavar="FILE", help="robot parameter YAML (default: packaged BalanceBug)")
+    p.add_argument("--counts-per-rev", type=_positive_int("--counts-per-rev", 1, 10**7), default=3200)
+    p.add_argument("--sensor-rate", type=_finite_float("--sensor-rate", lo=0, lo_strict=True, hi=10000),
+                   default=200.0, metavar="HZ")
+    p.add_argument("--accel-noise", type=_finite_float("--accel-noise", lo=0), default=0.04, metavar="M/S2")
+    p.add_argument("--gyro-noise", type=_finite_float("--gyro-noise", lo=0), default=0.002, metavar="RAD/S")
+    p.add_argument("--gyro-bias", type=_finite_float("--gyro-bias"), default=0.005, metavar="RAD/S")
+    p.add_argument("--drop", type=_finite_float("--drop", lo=0, hi=1), default=0.0, metavar="P")
+    p.add_argument("--corrupt", type=_finite_float("--corrupt", lo=0, hi=1), default=0.0, metavar="P")
+    p.add_argument("--latency", type=_finite_float("--latency", lo=0, hi=10), default=0.0, metavar="S")
+    p.add_argument("--disconnect-after", type=_finite_float("--disconnect-after", lo=0), metavar="S")
+    p.add_argument("--theta0", type=_finite_float("--theta0", lo=-1.5, hi=1.5), default=0.02, metavar="RAD")
+    p.add_argument("--truth", metavar="FILE.csv", help="log the true state every sample")
+    p.add_argument("--seed", type=_positive_int("--seed", 0, 2**31 - 1), default=0)
+    p.add_argument("--max-time", type=_finite_float("--max-time", lo=0, lo_strict=True), default=3600.0,
+                   metavar="S", help="stop by itself after this long")
+    p.set_defaults(func=cmd_robot_emulator)
+
+    p = sub.add_parser("run", help="the closed loop on the robot (or the emulator), in real time")
+    p.add_argument("--port", required=True, metavar="URL", help="pyserial URL: /dev/ttyUSB0, socket://HOST:PORT")
+    p.add_argument("--params", metavar="FILE", help="robot parameter YAML (default: packaged BalanceBug)")
+    p.add_argument("--controller", choices=["pole", "observer", "mpc"], default="observer")
+    p.add_argument("--duration", type=_finite_float("--duration", lo=0, lo_strict=True, hi=86400), default=10.0,
+                   metavar="S")
+    p.add_argument("--ref-x", type=_finite_float("--ref-x"), default=0.0, metavar="M")
+    p.add_argument("--ref-alpha", type=_finite_float("--ref-alpha"), default=0.0, metavar="RAD")
+    p.add_argument("--horizon", type=_positive_int("--horizon", 1, 500), default=20, metavar="N")
+    p.add_argument("--tilt-limit", type=_finite_float("--tilt-limit", lo=0, lo_strict=True, hi=1.5), default=0.8,
+                   metavar="RAD")
+    p.add_argument("--log", metavar="FILE.csv", help="log every sample")
+    p.set_defaults(func=cmd_run)
 
 
 def main(argv=None):

@@ -120,7 +120,7 @@ def design(params: RobotParams, options: LoopOptions) -> Design:
 @dataclasses.dataclass
 class ClosedLoop:
     diagram: object
-    plant: TwabrPlant
+    plant: object  # TwabrPlant, or a HardwareDriver in its place
     controller: object
     observer: object | None
     logs: dict
@@ -137,12 +137,17 @@ def _make_controller(params, options, d):
 
 
 def build_closed_loop(params: RobotParams | None = None, options: LoopOptions = LoopOptions(),
-                      reference=(0.0, 0.0)) -> ClosedLoop:
-    """Assemble plant, sensors, estimator, controller, limits and loggers."""
+                      reference=(0.0, 0.0), plant=None) -> ClosedLoop:
+    """Assemble plant, sensors, estimator, controller, limits and loggers.
+
+    ``plant`` is any system with the plant's ports (input ``torque``, outputs
+    ``state`` and ``measurement``): by default the nonlinear ``TwabrPlant``;
+    a ``HardwareDriver`` runs the same diagram on the robot.
+    """
     params = params if params is not None else load_params()
     d = design(params, options)
     builder = DiagramBuilder()
-    plant = builder.AddNamedSystem("plant", TwabrPlant(params, options.rotor))
+    plant = builder.AddNamedSystem("plant", plant if plant is not None else TwabrPlant(params, options.rotor))
     controller = builder.AddNamedSystem("controller", _make_controller(params, options, d))
     ref = builder.AddNamedSystem("reference", ConstantVectorSource(np.asarray(reference, dtype=float)))
     builder.Connect(ref.get_output_port(), controller.GetInputPort("reference"))
@@ -184,7 +189,9 @@ def build_closed_loop(params: RobotParams | None = None, options: LoopOptions = 
         logs[name] = sink
 
     log("state", plant.GetOutputPort("state"))
-    log("pose", plant.GetOutputPort("pose"))
+    for name in ("pose", "status"):
+        if plant.HasOutputPort(name):
+            log(f"plant_{name}" if name == "status" else name, plant.GetOutputPort(name))
     log("torque", saturation.get_output_port())
     log("command", controller.GetOutputPort("torque"))
     log("measurement", measurement_port)

@@ -1,0 +1,311 @@
+"""A real-time robot emulator: the nonlinear plant behind the robot side of the protocol.
+
+It behaves as the BalanceBug's firmware would: it streams sensor frames
+(quantized encoders, an IMU with noise and bias) at ``sensor_rate``, applies the
+last torque command (clipped to the torque limit) while armed, zeroes the
+torque if commands stop for ``watchdog`` seconds, and holds the robot upright,
+as a hand would, until it is first armed. Faults can be injected: dropped,
+corrupted or delayed frames, and a link cut. ``truth`` logs the true state.
+"""
+
+from __future__ import annotations
+
+import collections
+import csv
+import dataclasses
+import math
+import os
+import select
+import socket
+import time
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+
+from twabr_drake.hardware import protocol
+from twabr_drake.model.params import RobotParams
+from twabr_drake.model.plant import (ALPHA, ALPHA_DOT, THETA, THETA_DOT, V, X, TwabrPlant, set_initial_state,
+                                     wheel_angles)
+
+FELL_ANGLE = math.pi / 2
+
+
+@dataclasses.dataclass(frozen=True)
+class EmulatorSettings:
+    counts_per_rev: int = 3200
+    sensor_rate: float = 200.0  # Hz
+    accel_noise: float = 0.04  # m/s^2, standard deviation per sample
+    gyro_noise: float = 0.002  # rad/s
+    gyro_bias: float = 0.005  # rad/s, on the pitch axis
+    drop: float = 0.0  # probability a sensor frame is not sent
+    corrupt: float = 0.0  # probability one byte of a frame is changed
+    latency: float = 0.0  # s, added to every sensor frame
+    disconnect_after: float | None = None  # s after the host's first frame (its ARM, usually)
+    watchdog: float = 0.1  # s without a command: zero torque
+    theta0: float = 0.02  # rad, initial tilt
+    seed: int = 0
+    max_time: float = 3600.0  # s, the emulator stops by itself
+
+    def __post_init__(self):
+        for name in ("drop", "corrupt"):
+            p = getattr(self, name)
+            if not 0 <= p <= 1:
+                raise ValueError(f"--{name} must be a probability in [0, 1], got {p!r}")
+        if not self.sensor_rate > 0:
+            raise ValueError(f"sensor_rate must be > 0 Hz, got {self.sensor_rate!r}")
+        if self.latency < 0:
+            raise ValueError(f"--latency must be >= 0 s, got {self.latency!r}")
+        if self.disconnect_after is not None and self.disconnect_after < 0:
+            raise ValueError(f"--disconnect-after must be >= 0 s, got {self.disconnect_after!r}")
+        if not abs(self.theta0) < FELL_ANGLE:
+            raise ValueError(f"theta0 must be within (-pi/2, pi/2) rad, got {self.theta0!r}")
+        if not isinstance(self.counts_per_rev, int) or self.counts_per_rev < 1:
+            raise ValueError(f"counts_per_rev must be an integer >= 1, got {self.counts_per_rev!r}")
+
+
+class _SocketLink:
+    def __init__(self, conn):
+        self.conn = conn
+        conn.setblocking(False)
+        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+
+    def read(self):
+        try:
+            data = self.conn.recv(4096)
+        except (BlockingIOError, InterruptedError):
+            return b""
+        if data == b"":
+            raise ConnectionError("host closed the link")
+        return data
+
+    def write(self, data):
+        self.conn.sendall(data)
+
+    def close(self):
+        try:
+            self.conn.shutdown(socket.SHUT_RDWR)
+        except OSError:
+            pass
+        self.conn.close()
+
+
+class _FdLink:
+    def __init__(self, fd):
+        self.fd = fd
+        os.set_blocking(fd, False)
+
+    def read(self):
+        try:
+            return os.read(self.fd, 4096)
+        except (BlockingIOError, InterruptedError):
+            return b""
+
+    def write(self, data):
+        try:
+            os.write(self.fd, data)
+        except BlockingIOError:
+            pass  # nobody reads the pty: the frame is lost, as on a real UART
+
+    def close(self):
+        os.close(self.fd)
+
+
+class RobotEmulator:
+    """The robot side of the link, in real time."""
+
+    def __init__(self, params: RobotParams, settings: EmulatorSettings = EmulatorSettings(), truth_path=None,
+                 rotor: str = "lab"):
+        self.params = params
+        self.settings = settings
+        self.dt = 1.0 / settings.sensor_rate
+        self.rng = np.random.default_rng(settings.seed)
+        self.plant = TwabrPlant(params, rotor)
+        self.simulator = Simulator(self.plant)
+        self.context = self.simulator.get_mutable_context()
+        x0 = np.zeros(6)
+        x0[THETA] = settings.theta0
+        set_initial_state(self.plant, self.context, x0)
+        self.plant.get_input_port(0).FixValue(self.context, np.zeros(2))
+        self.decoder = protocol.FrameDecoder(accept=(protocol.TORQUE, protocol.ARM, protocol.DISARM,
+                                                     protocol.HEARTBEAT))
+        self.armed = False
+        self.ever_armed = False
+        self.fell = False
+        self.watchdog_tripped = False
+        self.torque = np.zeros(2)
+        self.last_command_time = None
+        self.seq = 0
+        self.t = 0.0  # robot time, s
+        self._prev_v = 0.0
+        self._outbox = collections.deque()  # (due time, frame) for the latency fault
+        self.truth_path = truth_path
+
+    # ------------------------------------------------------------ robot
+    def state(self):
+        return self.context.get_continuous_state_vector().CopyToVector()[:6]
+
+    def handle(self, frame: protocol.Frame, now: float):
+        if frame.type == protocol.ARM:
+            self.armed = self.ever_armed = True
+            self.last_command_time = now
+        elif frame.type == protocol.DISARM:
+            self.armed = False
+            self.torque = np.zeros(2)
+        elif frame.type == protocol.TORQUE:
+            self.last_command_time = now
+            u = np.array(frame.payload, dtype=float)
+            self.torque = np.clip(np.nan_to_num(u, nan=0.0, posinf=0.0, neginf=0.0),
+                                  -self.params.torque_limit, self.params.torque_limit)
+        elif frame.type == protocol.HEARTBEAT:
+            self.last_command_time = now
+
+    def step(self, now: float):
+        """Advance the physics by one sensor period with the held torque."""
+        watchdog = self.last_command_time is None or now - self.last_command_time > self.settings.watchdog
+        self.watchdog_tripped = self.armed and watchdog
+        applied = self.torque if self.armed and not watchdog else np.zeros(2)
+        self._prev_v = self.state()[V]
+        if self.ever_armed and not self.fell:
+            self.plant.get_input_port(0).FixValue(self.context, applied)
+            self.simulator.AdvanceTo(self.context.get_time() + self.dt)
+            if abs(self.state()[THETA]) > FELL_ANGLE:
+                self.fell = True  # lying on the floor: the emulation of this robot ends here
+        self.t += self.dt
+
+    def sensor_frame(self) -> bytes:
+        s = self.state()
+        st = self.settings
+        beta_r, beta_l = wheel_angles(s[X], s[ALPHA], self.params)
+        counts = [int(round(b / (2 * math.pi) * st.counts_per_rev)) for b in (beta_r, beta_l)]
+        v_dot = 0.0 if not self.ever_armed else (s[V] - self._prev_v) / self.dt
+        g, theta = self.params.g, s[THETA]
+        noise = self.rng.normal(size=6)
+        accel = np.array([v_dot * math.cos(theta) - g * math.sin(theta), 0.0,
+                          v_dot * math.sin(theta) + g * math.cos(theta)]) + st.accel_noise * noise[:3]
+        gyro = np.array([-s[ALPHA_DOT] * math.sin(theta), s[THETA_DOT] + st.gyro_bias,
+                         s[ALPHA_DOT] * math.cos(theta)]) + st.gyro_noise * noise[3:]
+        a_raw = np.clip(np.round(accel * protocol.ACCEL_LSB_PER_MS2), -32768, 32767).astype(int)
+        g_raw = np.clip(np.round(gyro * protocol.GYRO_LSB_PER_RADS), -32768, 32767).astype(int)
+        flags = ((protocol.FLAG_ARMED if self.armed else 0) | (protocol.FLAG_FELL if self.fell else 0)
+                 | (protocol.FLAG_WATCHDOG if self.watchdog_tripped else 0))
+        t_us = int(self.t * 1e6) % 2**32
+        frame = protocol.encode(protocol.SENSOR, self.seq, (t_us, counts[0], counts[1], *a_raw, *g_raw, flags))
+        self.seq = (self.seq + 1) & 0xFFFF
+        return frame
+
+    def _faulty(self, frame: bytes) -> bytes | None:
+        st = self.settings
+        if self.rng.random() < st.drop:
+            return None
+        if self.rng.random() < st.corrupt:
+            frame = bytearray(frame)
+            i = int(self.rng.integers(0, len(frame) - 1))
+            frame[i] ^= int(self.rng.integers(1, 256))
+            frame = bytes(frame)
+        return frame
+
+    # ------------------------------------------------------------ real time
+    def serve(self, link, log=print):
+        """Run the robot on an open link until the host leaves, the link is cut
+        or ``max_time`` passes."""
+        st = self.settings
+        start = time.monotonic()
+        next_tick = start + self.dt
+        truth_file = open(self.truth_path, "w", newline="") if self.truth_path else None
+        writer = csv.writer(truth_file) if truth_file else None
+        if writer:
+            writer.writerow(["t", "x", "v", "alpha", "alpha_dot", "theta", "theta_dot", "armed", "fell"])
+        reason = "max time reached"
+        first_frame = None  # time of the host's first frame
+        try:
+            while True:
+                now = time.monotonic() - start
+                if st.disconnect_after is not None and first_frame is not None \
+                        and now >= first_frame + st.disconnect_after:
+                    reason = (f"link cut {st.disconnect_after} s after the host's first frame "
+                              f"(fault injection) at unix time {time.time():.3f}")
+                    break
+                if now >= st.max_time:
+                    break
+                try:
+                    data = link.read()
+                except ConnectionError:
+                    reason = "host closed the link"
+                    break
+                for frame in self.decoder.feed(data):
+                    first_frame = now if first_frame is None else first_frame
+                    self.handle(frame, now)
+                self.step(now)
+                if writer:
+                    writer.writerow([f"{self.t:.6f}", *(f"{v:.9g}" for v in self.state()), int(self.armed),
+                                     int(self.fell)])
+                frame = self._faulty(self.sensor_frame())
+                if frame is not None:
+                    self._outbox.append((now + st.latency, frame))
+                try:
+                    while self._outbox and self._outbox[0][0] <= now:
+                        link.write(self._outbox.popleft()[1])
+                except (BrokenPipeError, ConnectionError, OSError):
+                    reason = "host closed the link"
+                    break
+                next_tick += self.dt
+                delay = next_tick - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                elif delay < -10 * self.dt:
+                    next_tick = time.monotonic()  # fell behind: do not try to catch up
+        finally:
+            link.close()
+            if truth_file:
+                truth_file.close()
+        log(f"robot-emulator: stopped: {reason}; decoder {dataclasses.asdict(self.decoder.stats)}")
+        return reason
+
+
+def parse_listen(text: str):
+    host, sep, port = text.rpartition(":")
+    if not sep or not host:
+        raise ValueError(f"--listen must be HOST:PORT, got {text!r}")
+    try:
+        port_number = int(port)
+    except ValueError:
+        raise ValueError(f"--listen port must be an integer in [0, 65535], got {port!r}") from None
+    if not 0 <= port_number <= 65535:
+        raise ValueError(f"--listen port must be an integer in [0, 65535], got {port!r}")
+    return host, port_number
+
+
+def serve_tcp(emulator: RobotEmulator, listen: str, log=print):
+    """Listen on HOST:PORT, announce the address, serve one host."""
+    host, port = parse_listen(listen)
+    server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        server.bind((host, port))
+    except OSError as err:
+        raise ValueError(f"cannot listen on {listen}: {err.strerror}") from None
+    server.listen(1)
+    bound_host, bound_port = server.getsockname()[:2]
+    log(f"robot-emulator: listening on socket://{bound_host}:{bound_port}")
+    try:
+        ready, _, _ = select.select([server], [], [], emulator.settings.max_time)
+        if not ready:
+            return "nobody connected"
+        conn, peer = server.accept()
+        log(f"robot-emulator: host connected from {peer[0]}:{peer[1]}")
+        return emulator.serve(_SocketLink(conn), log)
+    finally:
+        server.close()
+
+
+def serve_pty(emulator: RobotEmulator, log=print):
+    """Create a pseudo-terminal, announce its path, serve whoever opens it."""
+    import tty
+
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    log(f"robot-emulator: pty {os.ttyname(slave)}")
+    try:
+        return emulator.serve(_FdLink(master), log)
+    finally:
+        os.close(slave)

@@ -1,0 +1,171 @@
+"""The robot link's wire protocol (documented in ``docs/protocol.md``).
+
+A frame is ``version | type | seq | payload | crc`` (little-endian), CRC-16/CCITT
+(poly 0x1021, init 0xFFFF, ``binascii.crc_hqx``) over everything before it,
+COBS-encoded and ended by a zero byte. Every message type has a fixed payload
+size; anything else is dropped and counted, never decoded into numbers.
+"""
+
+from __future__ import annotations
+
+import binascii
+import dataclasses
+import struct
+
+VERSION = 1
+DELIMITER = b"\x00"
+
+# Message types.
+SENSOR = 0x01  # robot -> host
+TORQUE = 0x10  # host -> robot
+ARM = 0x11
+DISARM = 0x12
+HEARTBEAT = 0x13
+
+HEADER = struct.Struct("<BBH")  # version, type, seq
+CRC = struct.Struct("<H")
+PAYLOADS = {
+    # t_us, enc_r, enc_l, acc_x, acc_y, acc_z, gyro_x, gyro_y, gyro_z, flags
+    SENSOR: struct.Struct("<IiihhhhhhH"),
+    TORQUE: struct.Struct("<ff"),  # T_r, T_l in N m
+    ARM: struct.Struct("<"),
+    DISARM: struct.Struct("<"),
+    HEARTBEAT: struct.Struct("<"),
+}
+MAX_FRAME = HEADER.size + max(p.size for p in PAYLOADS.values()) + CRC.size
+MAX_ENCODED = MAX_FRAME + MAX_FRAME // 254 + 1  # COBS overhead
+
+# IMU scaling (MPU-6050 at +-4 g and +-1000 deg/s).
+ACCEL_LSB_PER_MS2 = 8192 / 9.80665
+GYRO_LSB_PER_RADS = 32.8 * 180 / 3.141592653589793
+# Status flags of a sensor frame.
+FLAG_ARMED = 1 << 0
+FLAG_FELL = 1 << 1
+FLAG_WATCHDOG = 1 << 2
+
+
+def cobs_encode(data: bytes) -> bytes:
+    """Consistent Overhead Byte Stuffing: the result holds no zero byte."""
+    out = bytearray()
+    block = bytearray()
+    for byte in data:
+        if byte == 0:
+            out.append(len(block) + 1)
+            out += block
+            block.clear()
+        else:
+            block.append(byte)
+            if len(block) == 254:
+                out.append(255)
+                out += block
+                block.clear()
+    out.append(len(block) + 1)
+    out += block
+    return bytes(out)
+
+
+def cobs_decode(data: bytes) -> bytes | None:
+    """Inverse of :func:`cobs_encode`; None for a malformed encoding."""
+    out = bytearray()
+    i, n = 0, len(data)
+    while i < n:
+        code = data[i]
+        if code == 0 or i + code > n:
+            return None
+        block = data[i + 1:i + code]
+        if 0 in block:
+            return None
+        out += block
+        i += code
+        if code < 255 and i < n:
+            out.append(0)
+    return bytes(out)
+
+
+def encode(msg_type: int, seq: int, payload: tuple = ()) -> bytes:
+    """One complete frame on the wire, delimiter included."""
+    body = HEADER.pack(VERSION, msg_type, seq & 0xFFFF) + PAYLOADS[msg_type].pack(*payload)
+    return cobs_encode(body + CRC.pack(binascii.crc_hqx(body, 0xFFFF))) + DELIMITER
+
+
+@dataclasses.dataclass(frozen=True)
+class Frame:
+    type: int
+    seq: int
+    payload: tuple
+
+
+@dataclasses.dataclass
+class DecoderStats:
+    frames: int = 0  # valid frames decoded
+    crc_errors: int = 0
+    malformed: int = 0  # bad COBS, version, type or size
+    oversized: int = 0  # longer than any valid frame
+    replayed: int = 0  # sequence number not newer than the last one
+
+
+class FrameDecoder:
+    """Splits a byte stream into validated frames.
+
+    Feed it any bytes; it returns the valid frames of the accepted types and
+    counts everything it drops. It never raises on input data.
+
+    Parameters
+    ----------
+    accept : message types to return (others are dropped as malformed).
+    """
+
+    REPLAY_WINDOW = 1 << 15  # a newer seq is at most this far ahead (mod 2^16)
+
+    def __init__(self, accept=(SENSOR,)):
+        self.accept = frozenset(accept)
+        self.stats = DecoderStats()
+        self._buffer = bytearray()
+        self._discarding = False  # inside an oversized run, until the next delimiter
+        self._last_seq = {}
+
+    def feed(self, data: bytes) -> list[Frame]:
+        frames = []
+        for byte in data:
+            if byte == 0:
+                if self._discarding:
+                    self._discarding = False
+                elif self._buffer:
+                    frame = self._parse(bytes(self._buffer))
+                    if frame is not None:
+                        frames.append(frame)
+                self._buffer.clear()
+            elif not self._discarding:
+                self._buffer.append(byte)
+                if len(self._buffer) > MAX_ENCODED:
+                    self.stats.oversized += 1
+                    self._buffer.clear()
+                    self._discarding = True
+        return frames
+
+    def _parse(self, encoded: bytes) -> Frame | None:
+        raw = cobs_decode(encoded)
+        if raw is None or len(raw) < HEADER.size + CRC.size:
+            self.stats.malformed += 1
+            return None
+        body, (crc,) = raw[:-CRC.size], CRC.unpack(raw[-CRC.size:])
+        if binascii.crc_hqx(body, 0xFFFF) != crc:
+            self.stats.crc_errors += 1
+            return None
+        version, msg_type, seq = HEADER.unpack(body[:HEADER.size])
+        layout = PAYLOADS.get(msg_type)
+        if version != VERSION or msg_type not in self.accept or layout is None \
+                or len(body) != HEADER.size + layout.size:
+            self.stats.malformed += 1
+            return None
+        last = self._last_seq.get(msg_type)
+        if last is not None and not 0 < (seq - last) % 65536 < self.REPLAY_WINDOW:
+            self.stats.replayed += 1
+            return None
+        self._last_seq[msg_type] = seq
+        self.stats.frames += 1
+        return Frame(msg_type, seq, layout.unpack(body[HEADER.size:]))
+
+    def reset_sequence(self):
+        """Forget the last sequence numbers (a robot that restarted)."""
+        self._last_seq.clear()
