@@ -1,0 +1,134 @@
+"""The emulator and ``twabr run`` as real processes on a loopback socket, in real time."""
+
+import csv
+import os
+import re
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from conftest import REPO
+
+TWABR = [sys.executable, "-m", "twabr_drake.cli"]
+
+
+class Emulator:
+    def __init__(self, tmp_path, *flags):
+        self.truth = tmp_path / "truth.csv"
+        self.out = tmp_path / "emulator.log"
+        self.proc = subprocess.Popen([*TWABR, "robot-emulator", "--truth", str(self.truth), "--max-time", "60",
+                                      *map(str, flags)], stdout=open(self.out, "w"), stderr=subprocess.STDOUT,
+                                     cwd=REPO)
+        self.where = self._wait_for(r"(socket://\S+|pty (/dev/\S+))")
+
+    def _wait_for(self, pattern, timeout=60):
+        end = time.time() + timeout
+        while time.time() < end:
+            m = re.search(pattern, self.out.read_text())
+            if m:
+                return m.group(2) or m.group(1)
+            if self.proc.poll() is not None:
+                raise AssertionError("emulator died: " + self.out.read_text())
+            time.sleep(0.05)
+        raise AssertionError("emulator did not start: " + self.out.read_text())
+
+    def text(self):
+        return self.out.read_text()
+
+    def stop(self):
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+
+    def armed_truth(self):
+        with open(self.truth) as f:
+            rows = [r for r in csv.DictReader(f) if r["armed"] == "1"]
+        return np.array([[float(r[k]) for k in ("t", "x", "theta")] for r in rows])
+
+
+@pytest.fixture
+def emulator(tmp_path):
+    started = []
+
+    def start(*flags):
+        emu = Emulator(tmp_path, *flags)
+        started.append(emu)
+        return emu
+
+    yield start
+    for emu in started:
+        emu.stop()
+
+
+def run(url, tmp_path, *args, duration=5):
+    log = tmp_path / "run.csv"
+    proc = subprocess.Popen([*TWABR, "run", "--port", url, "--duration", str(duration), "--log", str(log),
+                             *map(str, args)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
+    try:
+        while proc.poll() is None:
+            time.sleep(0.01)
+        exited = time.time()
+        out, err = proc.communicate(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    with open(log) as f:
+        rows = list(csv.DictReader(f))
+    return proc.returncode, out, err, rows, exited
+
+
+def test_balances_on_the_emulator(emulator, tmp_path):
+    emu = emulator("--listen", "127.0.0.1:0")
+    code, out, err, rows, _ = run(emu.where, tmp_path)
+    assert code == 0, err
+    truth = emu.armed_truth()
+    assert truth[-1, 0] - truth[0, 0] > 4.5  # it ran ~5 s of real time
+    assert np.max(np.abs(truth[:, 2])) < 0.05  # the true robot balanced
+    assert abs(truth[-1, 1]) < 0.05
+    assert len(rows) >= 490 and {"x", "alpha", "theta", "est_theta", "command_T_r", "fault"} <= set(rows[0])
+    assert all(float(r["fault"]) == 0 for r in rows)
+
+
+def test_balances_despite_dropped_and_corrupted_frames(emulator, tmp_path):
+    emu = emulator("--listen", "127.0.0.1:0", "--drop", 0.1, "--corrupt", 0.05, "--seed", 3)
+    code, out, err, rows, _ = run(emu.where, tmp_path)
+    assert code == 0, err
+    truth = emu.armed_truth()
+    assert np.max(np.abs(truth[:, 2])) < 0.05
+    last = rows[-1]
+    assert float(last["crc_errors"]) + float(last["malformed"]) > 10  # the faults really happened
+
+
+def test_link_cut_ends_in_zero_torque_and_a_clear_exit(emulator, tmp_path):
+    emu = emulator("--listen", "127.0.0.1:0", "--disconnect-after", 2)
+    code, out, err, rows, exited = run(emu.where, tmp_path)
+    assert code != 0
+    assert "fault" in err and "zero torque sent, robot disarmed" in err and len(err.strip().splitlines()) == 1
+    cut = float(re.search(r"link cut .* at unix time ([0-9.]+)", emu.text()).group(1))
+    assert 0 < exited - cut < 1.0
+    t = np.array([float(r["t"]) for r in rows])
+    assert 1.8 < t[-1] < 2.5
+    fault_rows = [r for r in rows if float(r["fault"]) != 0]
+    assert fault_rows and all(float(r["sent_T_r"]) == float(r["sent_T_l"]) == 0 for r in fault_rows[1:])
+    assert float(rows[-1]["armed"]) == 0 and float(rows[-1]["sent_T_r"]) == 0
+
+
+def test_pty_link(emulator, tmp_path):
+    emu = emulator("--pty")
+    assert os.path.exists(emu.where)
+    code, out, err, rows, _ = run(emu.where, tmp_path, "--controller", "pole", duration=2)
+    assert code == 0, err
+    assert np.max(np.abs(emu.armed_truth()[:, 2])) < 0.05
+
+
+def test_no_robot_is_a_clear_error(tmp_path):
+    proc = subprocess.run([*TWABR, "run", "--port", "socket://127.0.0.1:9", "--duration", "1"], capture_output=True,
+                          text=True, timeout=60, cwd=REPO)
+    assert proc.returncode == 2 and "cannot open robot link" in proc.stderr
