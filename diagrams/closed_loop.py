@@ -32,7 +32,10 @@ def main(argv=None):
     options = LoopOptions(controller=args.controller, noise=SensorNoise() if args.noise else None,
                           delay=args.delay)
     loop = build_closed_loop(params, options, reference=(1.0, np.pi / 2))
-    print("wrote", render_diagram(loop.diagram, args.output))
+    try:
+        print("wrote", render_diagram(loop.diagram, args.output))
+    except (ValueError, RuntimeError) as err:
+        parser.error(str(err))
 
     simulator = Simulator(loop.diagram)
     set_initial_state(loop.plant, simulator.get_mutable_context(), [0, 0, 0, 0, 0.1, 0])

@@ -132,3 +132,43 @@ def test_no_robot_is_a_clear_error(tmp_path):
     proc = subprocess.run([*TWABR, "run", "--port", "socket://127.0.0.1:9", "--duration", "1"], capture_output=True,
                           text=True, timeout=60, cwd=REPO)
     assert proc.returncode == 2 and "cannot open robot link" in proc.stderr
+
+
+def test_ctrl_c_disarms(emulator, tmp_path):
+    import signal
+
+    emu = emulator("--listen", "127.0.0.1:0")
+    proc = subprocess.Popen([*TWABR, "run", "--port", emu.where, "--duration", "30"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, cwd=REPO)
+    try:
+        end = time.time() + 60
+        while "host connected" not in emu.text() or emu.truth.stat().st_size < 20000:
+            assert time.time() < end and proc.poll() is None
+            time.sleep(0.1)
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130 and "interrupted" in err and "robot disarmed" in err
+    emu.proc.wait(10)
+    with open(emu.truth) as f:
+        rows = list(csv.DictReader(f))
+    assert any(r["armed"] == "1" for r in rows) and rows[-1]["armed"] == "0"  # the robot got the DISARM
+
+
+@pytest.mark.parametrize("args, message", [
+    (["robot-emulator"], "one of the arguments --listen --pty is required"),
+    (["robot-emulator", "--listen", "nonsense"], "--listen must be HOST:PORT"),
+    (["robot-emulator", "--listen", "127.0.0.1:99999"], "--listen port must be an integer in [0, 65535]"),
+    (["robot-emulator", "--listen", "127.0.0.1:0", "--drop", "1.5"], "--drop must be <= 1"),
+    (["robot-emulator", "--listen", "127.0.0.1:0", "--latency", "-1"], "--latency must be >= 0"),
+    (["run"], "the following arguments are required: --port"),
+    (["run", "--port", "loop://", "--duration", "0"], "--duration must be > 0"),
+    (["run", "--port", "loop://", "--controller", "lqr"], "invalid choice: 'lqr'"),
+])
+def test_hardware_cli_bad_input(args, message):
+    proc = subprocess.run([*TWABR, *args], capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert proc.returncode == 2
+    assert len(proc.stderr.strip().splitlines()) == 1 and message in proc.stderr, proc.stderr

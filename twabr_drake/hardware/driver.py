@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import collections
 import math
+import socket
 
 import numpy as np
 import serial
@@ -174,7 +175,16 @@ class HardwareDriver(LeafSystem):
         finally:
             sock = getattr(self.port, "_socket", None)
             if sock is not None:
-                # pyserial's socket close() sleeps 0.3 s "for quick reconnects"; we don't reconnect
+                # pyserial's socket close() sleeps 0.3 s "for quick reconnects", and closing
+                # with unread input sends a reset that can destroy the DISARM in flight:
+                # end the stream after it, drain, then close.
+                try:
+                    sock.shutdown(socket.SHUT_WR)
+                    sock.setblocking(False)
+                    while sock.recv(READ_CHUNK):
+                        pass
+                except OSError:
+                    pass
                 sock.close()
                 self.port._socket = None
                 self.port.is_open = False
