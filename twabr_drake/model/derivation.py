@@ -180,17 +180,20 @@ def reduced_state_derivative(rotor: str = "lab") -> sp.Matrix:
 
 
 @functools.lru_cache(maxsize=None)
-def numeric_dynamics(rotor: str = "lab"):
+def numeric_dynamics(rotor: str = "lab", module: str = "numpy"):
     """nu_dot(alpha, theta, v, alpha_dot, theta_dot, T_r, T_l, *params) as a plain function.
 
     It is the sympy solution of M_hat nu_dot = E_hat tau - V_hat nu - H_hat,
-    turned into numpy code that uses ``sin``/``cos`` only, so it evaluates on
-    ``float``, ``AutoDiffXd`` and ``symbolic.Expression`` alike; ``params`` in
-    the order of ``DYNAMIC_PARAMS``.
+    turned into code that uses ``sin``/``cos`` only; ``params`` in the order of
+    ``DYNAMIC_PARAMS``. With ``module="numpy"`` it evaluates on ``float``,
+    ``AutoDiffXd`` and ``symbolic.Expression`` alike; ``module="math"`` is the
+    same code for Python floats only, about twice as fast.
     """
+    if module not in ("numpy", "math"):
+        raise ValueError(f"module must be 'numpy' or 'math', got {module!r}")
     params = [SYMBOLS[k] for k in DYNAMIC_PARAMS]
     args = [q[2], q[3], *nu, T_r, T_l, *params]
-    return sp.lambdify(args, list(reduced_state_derivative(rotor)), modules="numpy", cse=True)
+    return sp.lambdify(args, list(reduced_state_derivative(rotor)), modules=module, cse=True)
 
 
 def lab_equations() -> sp.Matrix:

@@ -103,9 +103,18 @@ def params_from_dict(data: dict, source: str = "parameters") -> RobotParams:
         raise ValueError(f"{source}: {err}") from None
 
 
+def _models_dir() -> Path:
+    """The installed ``models/`` (package ``twabr_drake.models``), or the source
+    checkout's when the package is imported from the checkout itself."""
+    try:
+        return Path(str(resources.files("twabr_drake.models")))
+    except ModuleNotFoundError:
+        return Path(__file__).resolve().parents[2] / "models"
+
+
 def packaged_params_path(name: str = DEFAULT_ROBOT) -> Path:
     """Path of a parameter file shipped with the package (``models/NAME.yaml``)."""
-    path = Path(str(resources.files("twabr_drake.models").joinpath(f"{name}.yaml")))
+    path = _models_dir() / f"{name}.yaml"
     if not path.is_file():
         raise ValueError(f"no packaged robot named {name!r}")
     return path

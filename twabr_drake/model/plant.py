@@ -53,7 +53,8 @@ def TwabrPlant_(T):
                 raise ValueError(f"rotor must be one of {ROTOR_CONVENTIONS}, got {rotor!r}")
             self.params = params if params is not None else load_params()
             self.rotor = rotor
-            self._nu_dot = numeric_dynamics(rotor)
+            self._float = T == float
+            self._nu_dot = numeric_dynamics(rotor, "math" if self._float else "numpy")
             self._p = [getattr(self.params, k) for k in DYNAMIC_PARAMS]
             self.DeclareContinuousState(NUM_CONTINUOUS_STATES)
             self.DeclareVectorInputPort("torque", NUM_INPUTS)
@@ -69,6 +70,8 @@ def TwabrPlant_(T):
         def DoCalcTimeDerivatives(self, context, derivatives):
             s = context.get_continuous_state_vector().CopyToVector()
             tau = self.get_input_port(0).Eval(context)
+            if self._float:  # Python floats for the math-module dynamics
+                s, tau = s.tolist(), tau.tolist()
             alpha, theta = s[ALPHA], s[THETA]
             nu = (s[V], s[ALPHA_DOT], s[THETA_DOT])
             # M_hat nu_dot + V_hat nu + H_hat = E_hat tau (lab eq. 19), solved for nu_dot
