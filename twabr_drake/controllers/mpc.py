@@ -70,7 +70,7 @@ class MpcSettings:
     slack_weight: float = 1e4
     eps: float = 1e-6
     max_iter: int = 4000
-    check_termination: int = 10
+    check_termination: int = 5
     time_limit: float = 0.0
     backend: str = "osqp"
 
@@ -258,6 +258,13 @@ class MpcProblem:
         if self.settings.time_limit > 0:
             settings["time_limit"] = self.settings.time_limit
         self._osqp.setup(P, q0, A, lo, hi, **settings)
+        # osqp's Python solve()/update() wrap each call in checks and namespaces
+        # (about 0.1 ms, as long as the solve itself); the real-time path calls
+        # the workspace's extension object directly, with the bounds clipped to
+        # OSQP's infinity as update() would.
+        self._ext = getattr(self._osqp, "_solver", None)
+        infinity = osqp.constant("OSQP_INFTY")
+        self._lo, self._hi = np.maximum(lo, -infinity), np.minimum(hi, infinity)
         self._osqp_status = {int(osqp.SolverStatus.OSQP_SOLVED): STATUS_SOLVED,
                              int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE): STATUS_INACCURATE,
                              int(osqp.SolverStatus.OSQP_TIME_LIMIT_REACHED): STATUS_TIMEOUT}
@@ -266,22 +273,27 @@ class MpcProblem:
     def _solve_osqp(self, x0, x_bar):
         self._lo[self._rows_x0] = x0
         self._hi[self._rows_x0] = x0
-        if np.array_equal(x_bar, self._osqp_x_bar):
-            self._osqp.update(l=self._lo, u=self._hi)
-        else:
-            self._osqp.update(q=self._q0 + self._G @ x_bar, l=self._lo, u=self._hi)
+        q = None
+        if not np.array_equal(x_bar, self._osqp_x_bar):
+            q = self._q0 + self._G @ x_bar
             self._osqp_x_bar = x_bar.copy()
         # OSQP starts from its previous primal and dual iterates (warm_starting).
         start = time.perf_counter()
-        result = self._osqp.solve(raise_error=False)
+        if self._ext is not None:
+            self._ext.update_data_vec(q=q, l=self._lo, u=self._hi)
+            self._ext.solve()
+            info, z = self._ext.info, self._ext.solution.x
+        else:
+            self._osqp.update(**({} if q is None else {"q": q}), l=self._lo, u=self._hi)
+            result = self._osqp.solve(raise_error=False)
+            info, z = result.info, result.x
         elapsed = time.perf_counter() - start
-        info = result.info
         status = self._osqp_status.get(int(info.status_val), STATUS_FAILED)
-        if status > 0 and not np.all(np.isfinite(result.x)):
+        if status > 0 and not np.all(np.isfinite(z)):
             status = STATUS_FAILED
         if status < 0:
             self._osqp.warm_start(x=np.zeros(self.prog.num_vars()), y=np.zeros(len(self._lo)))
-        return result.x, status, int(info.iter), elapsed
+        return z, status, int(info.iter), elapsed
 
     # ------------------------------------------------------------ public
     def lqr_input(self, x0, y_r) -> np.ndarray:

@@ -7,6 +7,8 @@ wheel angles need no state: with no slip they follow from x and alpha.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from pydrake.systems.framework import LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
@@ -55,9 +57,10 @@ def TwabrPlant_(T):
             self.rotor = rotor
             self._float = T == float
             self._nu_dot = numeric_dynamics(rotor, "math" if self._float else "numpy")
+            self._cos, self._sin = (math.cos, math.sin) if self._float else (np.cos, np.sin)
             self._p = [getattr(self.params, k) for k in DYNAMIC_PARAMS]
             self.DeclareContinuousState(NUM_CONTINUOUS_STATES)
-            self.DeclareVectorInputPort("torque", NUM_INPUTS)
+            self._torque = self.DeclareVectorInputPort("torque", NUM_INPUTS)
             state_only = {self.xc_ticket()}
             self.DeclareVectorOutputPort("state", NUM_STATES, self.CalcState, prerequisites_of_calc=state_only)
             self.DeclareVectorOutputPort("measurement", len(MEASURED), self.CalcMeasurement,
@@ -69,7 +72,7 @@ def TwabrPlant_(T):
 
         def DoCalcTimeDerivatives(self, context, derivatives):
             s = context.get_continuous_state_vector().CopyToVector()
-            tau = self.get_input_port(0).Eval(context)
+            tau = self._torque.Eval(context)
             if self._float:  # Python floats for the math-module dynamics
                 s, tau = s.tolist(), tau.tolist()
             alpha, theta = s[ALPHA], s[THETA]
@@ -78,7 +81,7 @@ def TwabrPlant_(T):
             nu_dot = self._nu_dot(alpha, theta, *nu, tau[0], tau[1], *self._p)
             derivatives.get_mutable_vector().SetFromVector(np.array([
                 s[V], nu_dot[0], s[ALPHA_DOT], nu_dot[1], s[THETA_DOT], nu_dot[2],
-                s[V] * np.cos(alpha), s[V] * np.sin(alpha)]))
+                s[V] * self._cos(alpha), s[V] * self._sin(alpha)]))
 
         def CalcState(self, context, output):
             output.SetFromVector(context.get_continuous_state_vector().CopyToVector()[:NUM_STATES])
