@@ -229,3 +229,22 @@ def test_cli_simulate_mpc_json():
 def test_cli_bad_horizon():
     proc = run_cli("simulate", "--controller", "mpc", "--horizon", "0")
     assert proc.returncode == 2 and "--horizon must be in [1, 500]" in proc.stderr
+
+
+def test_latency_benchmark_runs_and_reports_its_keys():
+    import subprocess
+    import sys
+
+    from conftest import REPO
+
+    proc = subprocess.run([sys.executable, str(REPO / "benchmarks" / "mpc_latency.py"), "--json", "--horizons", "10",
+                           "--duration", "1"], capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    (row,) = out["results"]
+    for key in ("N", "osqp_median_s", "osqp_p99_s", "drake_median_s", "plain_osqp_median_s", "ratio_osqp_to_plain"):
+        assert key in row
+    assert row["N"] == 10 and row["samples"] == 101
+    assert 0 < row["plain_osqp_median_s"] and row["ratio_osqp_to_plain"] == pytest.approx(
+        row["osqp_median_s"] / row["plain_osqp_median_s"])
+    assert out["closed_loop"]["realtime_factor"] > 0

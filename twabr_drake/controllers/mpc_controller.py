@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import collections
+
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from twabr_drake.analysis.discretize import check_sample_time
-from twabr_drake.controllers.mpc import MpcProblem, MpcSettings, settings_from_dict
+from twabr_drake.controllers.mpc import MpcProblem, settings_from_dict
 from twabr_drake.controllers.pole_placement import NUM_REFERENCES
 from twabr_drake.model.plant import NUM_INPUTS, NUM_STATES
 
@@ -14,6 +16,7 @@ from twabr_drake.model.plant import NUM_INPUTS, NUM_STATES
 # fallback used (0/1), largest state-bound slack].
 STATUS_NAMES = ("status", "iterations", "solve_time", "fallback", "max_slack")
 STATUS, ITERATIONS, SOLVE_TIME, FALLBACK, MAX_SLACK = range(len(STATUS_NAMES))
+HISTORY_SAMPLES = 360_000  # one hour at 100 Hz
 
 
 class MpcController(LeafSystem):
@@ -39,7 +42,8 @@ class MpcController(LeafSystem):
         self.DeclarePeriodicDiscreteUpdateEvent(self.Ts, 0.0, self.UpdateTorque)
         self.DeclareStateOutputPort("torque", self._u)
         self.DeclareStateOutputPort("status", self._status)
-        self.history = []  # one MpcSolution per sample, for the run's summary
+        # The last samples' MpcSolutions, for the run's summary (bounded for long runs).
+        self.history = collections.deque(maxlen=HISTORY_SAMPLES)
 
     def UpdateTorque(self, context, discrete_state):
         x = self.GetInputPort("state").Eval(context)
@@ -51,7 +55,8 @@ class MpcController(LeafSystem):
                                                 sol.max_slack])
 
     def summary(self) -> dict:
-        """Solve-time figures of the samples so far (the ``twabr simulate`` JSON keys)."""
+        """Solve-time figures of the samples so far, at most the last
+        ``HISTORY_SAMPLES`` (the ``twabr simulate`` JSON keys)."""
         if not self.history:
             return {}
         times = np.array([s.solve_time for s in self.history])
@@ -72,5 +77,3 @@ def make_mpc_controller(params, design, options: dict | None = None) -> MpcContr
     problem = MpcProblem(design.A_d, design.B_d, params.torque_limit, settings)
     return MpcController(problem, design.Ts)
 
-
-__all__ = ["MpcController", "MpcSettings", "make_mpc_controller", "STATUS_NAMES"]

@@ -80,11 +80,17 @@ def run_on_robot(url: str, params: RobotParams, controller: str = "observer", du
 
 
 def _write_log(loop, context, path) -> int:
-    """One row per sample: time, measurement, estimate, command, driver status."""
+    """One row per sample: time, measurement, estimate, command, driver status.
+
+    Logged at each control sample t_k before the updates at t_k: the command
+    is the one held over (t_(k-1), t_k], ``sent_T_*`` what the driver last sent.
+    """
     columns, blocks = ["t"], []
     t = loop.logs["measurement"].FindLog(context).sample_times()
     n = len(t)
-    for name, labels in (("measurement", MEASUREMENT_NAMES), ("estimate", tuple(f"est_{s}" for s in STATE_NAMES)),
+    # the state the controller acted on: the observer's estimate, or the driver's sensed state
+    estimate = "estimate" if "estimate" in loop.logs else "state"
+    for name, labels in (("measurement", MEASUREMENT_NAMES), (estimate, tuple(f"est_{s}" for s in STATE_NAMES)),
                          ("command", ("command_T_r", "command_T_l")), ("plant_status", STATUS_NAMES)):
         if name in loop.logs:
             data = loop.logs[name].FindLog(context).data()[:, :n]
