@@ -25,7 +25,7 @@ import osqp
 
 from twabr_drake.analysis.discretize import discretize
 from twabr_drake.analysis.linearize import linearize
-from twabr_drake.controllers.mpc import INITIAL_STATE, MpcProblem, MpcSettings, _qp_matrices, reference_state
+from twabr_drake.controllers.mpc import INITIAL_STATE, MpcProblem, MpcSettings, _qp_matrices
 from twabr_drake.model.params import load_params
 from twabr_drake.simulation.closed_loop import LoopOptions, simulate_closed_loop
 
@@ -106,7 +106,8 @@ def main(argv=None):
     print(f"{'N':>4} {'osqp med':>9} {'p99':>7} {'max':>7} {'drake med':>10} {'p99':>7} {'plain med':>10} "
           f"{'osqp/plain':>11} {'drake/plain':>12}")
     for r in results:
-        print(f"{r['N']:>4} {1e3 * r['osqp_median_s']:>9.3f} {1e3 * r['osqp_p99_s']:>7.3f} {1e3 * r['osqp_max_s']:>7.3f}"
+        print(f"{r['N']:>4} {1e3 * r['osqp_median_s']:>9.3f} {1e3 * r['osqp_p99_s']:>7.3f}"
+              f" {1e3 * r['osqp_max_s']:>7.3f}"
               f" {1e3 * r['drake_median_s']:>10.3f} {1e3 * r['drake_p99_s']:>7.3f}"
               f" {1e3 * r['plain_osqp_median_s']:>10.3f} {r['ratio_osqp_to_plain']:>11.2f}"
               f" {r['ratio_drake_to_plain']:>12.2f}")

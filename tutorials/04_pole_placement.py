@@ -26,7 +26,6 @@ from twabr_drake.analysis.linearize import linearize
 from twabr_drake.controllers.pole_placement import (DEFAULT_POLES, discrete_poles, place_discrete,
                                                     reference_gain)
 from twabr_drake.model.params import load_params
-from twabr_drake.model.plant import ALPHA, THETA, X
 from twabr_drake.simulation.closed_loop import LoopOptions, simulate_closed_loop
 from twabr_drake.simulation.plotting import plot_closed_loop
 

@@ -174,9 +174,14 @@ def cmd_simulate(args):
         m = result.metrics
         print(f"controller {args.controller}: simulated {m['t_final']:.2f} s of the nonlinear plant "
               f"in {out['sim_wall_time_s']:.2f} s ({out['realtime_factor']:.0f}x real time)")
-        print("  fell over" if m["fell"] else
-              f"  settling time: {m['settling_time'] if m['settling_time'] is None else round(m['settling_time'], 3)} s")
-        print(f"  final error [x - x_r, alpha - alpha_r, theta]: {np.array2string(np.array(m['final_error']), precision=6)}")
+        if m["fell"]:
+            print("  fell over")
+        elif m["settling_time"] is None:
+            print("  did not settle within the run")
+        else:
+            print(f"  settling time: {m['settling_time']:.3f} s")
+        error = np.array2string(np.array(m["final_error"]), precision=6)
+        print(f"  final error [x - x_r, alpha - alpha_r, theta]: {error}")
         print(f"  max |theta| {m['max_abs_theta']:.4f} rad, max |torque| {m['max_abs_torque']:.4f} N m "
               f"(limit {params.torque_limit}), saturated {100 * m['saturated_fraction']:.1f} % of samples")
         for key in ("mpc_solve_time_median_s", "mpc_solve_time_max_s", "mpc_iterations_median", "mpc_fallbacks"):

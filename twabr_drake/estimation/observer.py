@@ -60,6 +60,20 @@ def kalman_gain(A_d, C_d, W, V) -> np.ndarray:
     return DiscreteTimeSteadyStateKalmanFilter(A_d, C_d, W, V)
 
 
+def sensor_noise_covariances(params, noise, B_d, torque_disturbance: float = 0.02):
+    """(W, V) for the Kalman filter from the sensor model.
+
+    V: encoder quantization (uniform over one count, variance count^2 / 12 per
+    wheel, propagated to x = r (beta_r + beta_l) / 2 and alpha = r (beta_r -
+    beta_l) / (2 b)) and the IMU's tilt noise. W: a torque disturbance of
+    ``torque_disturbance`` times the torque limit on each wheel, through B_d.
+    """
+    beta_var = (2 * np.pi / noise.counts_per_rev) ** 2 / 12
+    V = np.diag([params.r**2 * beta_var / 2, (params.r / params.b) ** 2 * beta_var / 2, noise.theta_std**2])
+    W = (torque_disturbance * params.torque_limit) ** 2 * B_d @ B_d.T + 1e-12 * np.eye(B_d.shape[0])
+    return W, V
+
+
 class LuenbergerObserver(LeafSystem):
     """The lab's prediction observer as a discrete Drake system, period Ts.
 

@@ -149,7 +149,7 @@ def derive(rotor: str = "lab") -> Derivation:
     V = sp.Matrix(6, 6, lambda i, j: sp.diff(D, qd[i], qd[j]))  # D is the quadratic form q_dot' V q_dot / 2
     H = sp.expand(lagrange - M * qdd - V * qd)
 
-    x, y, alpha = q[0], q[1], q[2]
+    alpha = q[2]
     r, b = SYMBOLS["r"], SYMBOLS["b"]
     # No-slip constraints A_q q_dot = 0 (eqs 12-16) and their null space (eq. 17).
     A_q = sp.Matrix([[sp.sin(alpha), -sp.cos(alpha), 0, 0, 0, 0],

@@ -55,7 +55,7 @@ def TwabrPlant_(T):
                 raise ValueError(f"rotor must be one of {ROTOR_CONVENTIONS}, got {rotor!r}")
             self.params = params if params is not None else load_params()
             self.rotor = rotor
-            self._float = T == float
+            self._float = T is float
             self._nu_dot = numeric_dynamics(rotor, "math" if self._float else "numpy")
             self._cos, self._sin = (math.cos, math.sin) if self._float else (np.cos, np.sin)
             self._p = [getattr(self.params, k) for k in DYNAMIC_PARAMS]

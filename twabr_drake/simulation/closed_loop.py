@@ -33,7 +33,8 @@ from twabr_drake.controllers.lqr import DEFAULT_Q, DEFAULT_R, design_lqr
 from twabr_drake.controllers.pole_placement import (DEFAULT_OBSERVER_POLES, DEFAULT_POLES, design_pole_placement,
                                                     reference_gain)
 from twabr_drake.controllers.pole_placement_controller import PolePlacementController
-from twabr_drake.estimation.observer import LuenbergerObserver, design_observer, kalman_gain
+from twabr_drake.estimation.observer import (LuenbergerObserver, design_observer, kalman_gain,
+                                             sensor_noise_covariances)
 from twabr_drake.model.params import RobotParams, load_params
 from twabr_drake.model.plant import NUM_INPUTS, NUM_STATES, THETA, TwabrPlant, set_initial_state
 from twabr_drake.model.sensors import SensorModel, SensorNoise
@@ -55,6 +56,8 @@ class LoopOptions:
     noise : sensor quantization and noise, or None for perfect sensors.
     delay : one sample of actuation delay between controller and motors.
     seed : seed of the sensor noise.
+    rotor : rotor convention of the plant and of the design model.
+    mpc : MpcSettings fields as a dict (its Q and R are also the LQR's weights).
     """
 
     controller: str = "pole"
@@ -107,10 +110,7 @@ def design(params: RobotParams, options: LoopOptions) -> Design:
     if options.observed:
         C_d = output_matrix()
         if options.estimator == "kalman":
-            noise = options.noise or SensorNoise()
-            count = 2 * np.pi / noise.counts_per_rev * params.r
-            V = np.diag([count**2 / 12, (count / params.b) ** 2 / 12, noise.theta_std**2])
-            W = B_d @ B_d.T * (0.02 * params.torque_limit) ** 2 + 1e-12 * np.eye(NUM_STATES)
+            W, V = sensor_noise_covariances(params, options.noise or SensorNoise(), B_d)
             L = kalman_gain(A_d, C_d, W, V)
         else:
             L = design_observer(A_d, C_d, options.observer_poles, Ts)
