@@ -172,3 +172,13 @@ def test_hardware_cli_bad_input(args, message):
     proc = subprocess.run([*TWABR, *args], capture_output=True, text=True, timeout=60, cwd=REPO)
     assert proc.returncode == 2
     assert len(proc.stderr.strip().splitlines()) == 1 and message in proc.stderr, proc.stderr
+
+
+def test_mpc_drives_the_emulated_robot(emulator, tmp_path):
+    emu = emulator("--listen", "127.0.0.1:0")
+    code, out, err, rows, _ = run(emu.where, tmp_path, "--controller", "mpc", "--ref-x", 0.2, duration=4)
+    assert code == 0, err
+    truth = emu.armed_truth()
+    assert np.max(np.abs(truth[:, 2])) < 0.2  # it leans to drive ...
+    assert np.max(np.abs(truth[truth[:, 0] > truth[-1, 0] - 1, 2])) < 0.01  # ... and is upright at the end
+    assert 0.15 < truth[-1, 1] < 0.25  # having driven most of the 0.2 m
