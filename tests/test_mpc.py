@@ -134,11 +134,12 @@ def test_infeasible_start_gives_a_finite_command_and_a_slack(model, params):
         assert sol.max_slack > 0.1
 
 
-def test_solver_failure_and_time_out_fall_back_to_clipped_lqr(model, params):
+@pytest.mark.parametrize("backend", ["osqp", "drake"])
+def test_solver_failure_and_time_out_fall_back_to_clipped_lqr(model, params, backend):
     A_d, B_d = model
     x0 = np.array([0.0, 0.0, 0.0, 0.0, 0.2, 0.0])
-    for settings, expected in ((MpcSettings(max_iter=1, check_termination=1), STATUS_FAILED),
-                               (MpcSettings(time_limit=1e-9), STATUS_TIMEOUT)):
+    for settings, expected in ((MpcSettings(max_iter=1, check_termination=1, backend=backend), STATUS_FAILED),
+                               (MpcSettings(time_limit=1e-9, backend=backend), STATUS_TIMEOUT)):
         mpc = MpcProblem(A_d, B_d, params.torque_limit, settings)
         sol = mpc.solve(x0, (0.0, 0.0))
         assert sol.fallback and sol.status == expected

@@ -36,6 +36,8 @@ from twabr_drake.model.plant import ALPHA, NUM_INPUTS, NUM_STATES, THETA, V, X
 
 BACKENDS = ("osqp", "drake")
 INITIAL_STATE = "initial state"
+# The slack's quadratic weight, as a fraction of its linear (exact-penalty) weight.
+SLACK_QUADRATIC_FRACTION = 0.01
 MAX_HORIZON = 500
 
 # Status codes on the controller's ``status`` port.
@@ -54,7 +56,7 @@ class MpcSettings:
     P : terminal weight; None = discrete Riccati solution (LQR cost-to-go).
     theta_max : soft bound on |theta|, rad. v_max : soft bound on |v|, m/s.
     slack_weight : linear (exact-penalty) weight rho on the slack; a small
-        quadratic weight slack_weight / 100 keeps the QP strictly convex.
+        quadratic weight (SLACK_QUADRATIC_FRACTION rho) keeps the QP strictly convex.
     eps : OSQP's absolute and relative tolerance. max_iter : OSQP iterations.
     check_termination : OSQP checks convergence every this many iterations.
     time_limit : seconds per solve (0 = none); past it the LQR input is used.
@@ -189,8 +191,8 @@ class MpcProblem:
                                      xs)
             prog.AddBoundingBoxConstraint(0, np.inf, self.slack[j - 1])
             prog.AddLinearCost(np.full(len(bound), s.slack_weight), 0.0, self.slack[j - 1])
-            prog.AddQuadraticCost(np.eye(len(bound)) * s.slack_weight / 100 * 2, np.zeros(len(bound)),
-                                  self.slack[j - 1], is_convex=True)
+            prog.AddQuadraticCost(2 * SLACK_QUADRATIC_FRACTION * s.slack_weight * np.eye(len(bound)),
+                                  np.zeros(len(bound)), self.slack[j - 1], is_convex=True)
         self.state_costs = [prog.AddQuadraticErrorCost(s.Q, np.zeros(n), self.x[j]) for j in range(N)]
         self.state_costs.append(prog.AddQuadraticErrorCost(self.P, np.zeros(n), self.x[N]))
         for j in range(N):
@@ -215,6 +217,9 @@ class MpcProblem:
 
     # ------------------------------------------------------------ drake backend
     def _setup_drake(self):
+        import osqp  # Drake vendors the same OSQP major version: same status codes
+
+        self._time_limit_status = int(osqp.SolverStatus.OSQP_TIME_LIMIT_REACHED)
         self._solver = OsqpSolver()
         self._options = SolverOptions()
         sid = OsqpSolver.id()
@@ -234,7 +239,8 @@ class MpcProblem:
         z = result.GetSolution()
         ok = result.is_success() and np.all(np.isfinite(z))
         self._guess = z if ok else None
-        status = STATUS_SOLVED if ok else (STATUS_TIMEOUT if details.status_val == -6 else STATUS_FAILED)
+        timed_out = details.status_val == self._time_limit_status
+        status = STATUS_SOLVED if ok else (STATUS_TIMEOUT if timed_out else STATUS_FAILED)
         return z, status, int(details.iter), elapsed
 
     # ------------------------------------------------------------ osqp backend
