@@ -40,7 +40,7 @@ def _finite_float(name, lo=None, lo_strict=False, hi=None):
     return parse
 
 
-def _positive_int(name, lo=1, hi=None):
+def _int_in_range(name, lo=1, hi=None):
     def parse(text):
         try:
             value = int(text)
@@ -60,8 +60,19 @@ def _to_json(value):
     raise TypeError(f"not JSON serializable: {type(value).__name__}")
 
 
+def _finite_or_none(value):
+    """Strict JSON has no NaN or infinity: such numbers become null."""
+    if isinstance(value, dict):
+        return {k: _finite_or_none(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return [_finite_or_none(v) for v in (value.tolist() if isinstance(value, np.ndarray) else value)]
+    if isinstance(value, (float, np.floating)) and not math.isfinite(value):
+        return None
+    return value
+
+
 def _print_json(obj):
-    print(json.dumps(obj, default=_to_json))
+    print(json.dumps(_finite_or_none(obj), default=_to_json, allow_nan=False))
 
 
 def _format_matrix(name, M, row_names=None, col_names=None):
@@ -279,10 +290,10 @@ def _add_later_commands(sub):
     p.add_argument("--estimator", choices=["luenberger", "kalman"], default="luenberger",
                    help="observer gain for --controller observer (or mpc with --observer)")
     p.add_argument("--observer", action="store_true", help="mpc/lqr on the observer's estimate")
-    p.add_argument("--horizon", type=_positive_int("--horizon", 1, 500), default=20, metavar="N",
+    p.add_argument("--horizon", type=_int_in_range("--horizon", 1, 500), default=20, metavar="N",
                    help="MPC horizon (samples)")
     p.add_argument("--backend", choices=["osqp", "drake"], default="osqp", help="MPC QP backend")
-    p.add_argument("--seed", type=_positive_int("--seed", 0, 2**31 - 1), default=0, help="sensor noise seed")
+    p.add_argument("--seed", type=_int_in_range("--seed", 0, 2**31 - 1), default=0, help="sensor noise seed")
     p.add_argument("--plot", metavar="FILE.png", help="write a figure of the run")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_simulate)
@@ -293,7 +304,7 @@ def _add_later_commands(sub):
                        "port 0 picks a free one, printed on stdout")
     where.add_argument("--pty", action="store_true", help="create a pseudo-terminal and print its path")
     p.add_argument("--params", metavar="FILE", help="robot parameter YAML (default: packaged BalanceBug)")
-    p.add_argument("--counts-per-rev", type=_positive_int("--counts-per-rev", 1, 10**7), default=3200)
+    p.add_argument("--counts-per-rev", type=_int_in_range("--counts-per-rev", 1, 10**7), default=3200)
     p.add_argument("--sensor-rate", type=_finite_float("--sensor-rate", lo=0, lo_strict=True, hi=10000),
                    default=200.0, metavar="HZ")
     p.add_argument("--accel-noise", type=_finite_float("--accel-noise", lo=0), default=0.04, metavar="M/S2")
@@ -305,7 +316,7 @@ def _add_later_commands(sub):
     p.add_argument("--disconnect-after", type=_finite_float("--disconnect-after", lo=0), metavar="S")
     p.add_argument("--theta0", type=_finite_float("--theta0", lo=-1.5, hi=1.5), default=0.02, metavar="RAD")
     p.add_argument("--truth", metavar="FILE.csv", help="log the true state every sample")
-    p.add_argument("--seed", type=_positive_int("--seed", 0, 2**31 - 1), default=0)
+    p.add_argument("--seed", type=_int_in_range("--seed", 0, 2**31 - 1), default=0)
     p.add_argument("--max-time", type=_finite_float("--max-time", lo=0, lo_strict=True), default=3600.0,
                    metavar="S", help="stop by itself after this long")
     p.set_defaults(func=cmd_robot_emulator)
@@ -318,7 +329,7 @@ def _add_later_commands(sub):
                    metavar="S")
     p.add_argument("--ref-x", type=_finite_float("--ref-x"), default=0.0, metavar="M")
     p.add_argument("--ref-alpha", type=_finite_float("--ref-alpha"), default=0.0, metavar="RAD")
-    p.add_argument("--horizon", type=_positive_int("--horizon", 1, 500), default=20, metavar="N")
+    p.add_argument("--horizon", type=_int_in_range("--horizon", 1, 500), default=20, metavar="N")
     p.add_argument("--tilt-limit", type=_finite_float("--tilt-limit", lo=0, lo_strict=True, hi=1.5), default=0.8,
                    metavar="RAD")
     p.add_argument("--log", metavar="FILE.csv", help="log every sample")
