@@ -162,7 +162,7 @@ def cmd_simulate(args):
     params = load_params(args.params)
     mpc = {"horizon": args.horizon, "backend": args.backend} if args.controller == "mpc" else {}
     options = LoopOptions(controller=args.controller, estimator=args.estimator,
-                          use_observer=args.observer and args.controller in ("lqr", "mpc"),
+                          use_observer=args.observer,
                           noise=SensorNoise() if args.noise else None, delay=args.delay, seed=args.seed, mpc=mpc)
     start = time.perf_counter()
     result = simulate_closed_loop(params, options, args.theta0, (args.ref_x, args.ref_alpha), args.duration)
@@ -257,7 +257,10 @@ def cmd_run(args):
 # ---------------------------------------------------------------- main
 
 def build_parser():
+    from twabr_drake import __version__
+
     parser = _Parser(prog="twabr", description="Two-wheeled auto-balancing robot with Drake")
+    parser.add_argument("--version", action="version", version=f"twabr-drake {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     p = sub.add_parser("linearize", help="A, B about an equilibrium (lab Q1)")
@@ -289,7 +292,7 @@ def _add_later_commands(sub):
     p.add_argument("--delay", action="store_true", help="one sample of actuation delay")
     p.add_argument("--estimator", choices=["luenberger", "kalman"], default="luenberger",
                    help="observer gain for --controller observer (or mpc with --observer)")
-    p.add_argument("--observer", action="store_true", help="mpc/lqr on the observer's estimate")
+    p.add_argument("--observer", action="store_true", help="act on the observer's estimate (pole, lqr, mpc)")
     p.add_argument("--horizon", type=_int_in_range("--horizon", 1, 500), default=20, metavar="N",
                    help="MPC horizon (samples)")
     p.add_argument("--backend", choices=["osqp", "drake"], default="osqp", help="MPC QP backend")
