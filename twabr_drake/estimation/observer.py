@@ -114,15 +114,13 @@ class LuenbergerObserver(LeafSystem):
                                                             self.input_port_ticket(self.GetInputPort("torque")
                                                                                    .get_index())})
 
-    def _estimate(self, context):
+    def CalcEstimate(self, context, output):
         s = context.get_discrete_state(self._state).value()
         xi_prev, y_prev = s[:NUM_STATES], s[NUM_STATES:]
         u_prev = self.GetInputPort("torque").Eval(context)
-        return self.A_d @ xi_prev + self.B_d @ u_prev + self.L @ (y_prev - self.C_d @ xi_prev)
-
-    def CalcEstimate(self, context, output):
-        output.SetFromVector(self._estimate(context))
+        output.SetFromVector(self.A_d @ xi_prev + self.B_d @ u_prev + self.L @ (y_prev - self.C_d @ xi_prev))
 
     def Update(self, context, discrete_state):
         y = self.GetInputPort("measurement").Eval(context)
-        discrete_state.set_value(self._state, np.concatenate([self._estimate(context), y]))
+        xi = self.GetOutputPort("estimate").Eval(context)  # cached: computed once per sample
+        discrete_state.set_value(self._state, np.concatenate([xi, y]))

@@ -26,8 +26,7 @@ from twabr_drake.hardware import protocol
 from twabr_drake.model.params import RobotParams
 from twabr_drake.model.plant import (ALPHA, ALPHA_DOT, THETA, THETA_DOT, V, X, TwabrPlant, set_initial_state,
                                      wheel_angles)
-
-FELL_ANGLE = math.pi / 2
+from twabr_drake.simulation.metrics import FELL_ANGLE
 
 
 @dataclasses.dataclass(frozen=True)

@@ -165,7 +165,3 @@ class FrameDecoder:
         self._last_seq[msg_type] = seq
         self.stats.frames += 1
         return Frame(msg_type, seq, layout.unpack(body[HEADER.size:]))
-
-    def reset_sequence(self):
-        """Forget the last sequence numbers (a robot that restarted)."""
-        self._last_seq.clear()

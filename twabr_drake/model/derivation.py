@@ -75,8 +75,8 @@ def energies(rotor: str = "lab"):
     M, m, r, l, g = (SYMBOLS[k] for k in ("M", "m", "r", "l", "g"))
     Jxx, Jyy, Jzz, Jwa, Jwd, Jra, Jrd, gamma, c_r, c_l = (
         SYMBOLS[k] for k in ("Jxx", "Jyy", "Jzz", "Jwa", "Jwd", "Jra", "Jrd", "gamma", "c_r", "c_l"))
-    x, y, alpha, theta, beta_r, beta_l = q
-    x_d, y_d, alpha_d, theta_d, beta_r_d, beta_l_d = qd
+    x, y, alpha, theta = q[:4]
+    alpha_d, theta_d, beta_r_d, beta_l_d = qd[2:]
 
     # Body centre of mass (eq. 1, with its height r + l cos(theta)); its velocity
     # by the chain rule, so the velocity can't disagree with the position.
@@ -202,8 +202,8 @@ def lab_equations() -> sp.Matrix:
     M, m, l, g, r = s["M"], s["m"], s["l"], s["g"], s["r"]
     Jxx, Jyy, Jzz, Jwa, Jwd, Jra, Jrd, gamma, c_r, c_l = (
         s[k] for k in ("Jxx", "Jyy", "Jzz", "Jwa", "Jwd", "Jra", "Jrd", "gamma", "c_r", "c_l"))
-    x, y, alpha, theta, beta_r, beta_l = q
-    x_d, y_d, a_d, th_d, br_d, bl_d = qd
+    alpha, theta = q[2], q[3]
+    a_d, th_d, br_d, bl_d = qd[2:]
     x_dd, y_dd, a_dd, th_dd, br_dd, bl_dd = qdd
     sa, ca, st, ct = sp.sin(alpha), sp.cos(alpha), sp.sin(theta), sp.cos(theta)
     eq1 = (M * x_dd - M * l * ca * st * a_d**2 - M * l * ca * st * th_d**2 + M * l * ca * ct * th_dd

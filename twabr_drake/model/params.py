@@ -72,9 +72,6 @@ class RobotParams:
         """A copy with some values changed (validated again)."""
         return dataclasses.replace(self, **changes)
 
-    def as_dict(self) -> dict:
-        return dataclasses.asdict(self)
-
 
 def _check_value(key, value, allowed):
     if isinstance(value, bool) or not isinstance(value, (int, float)):
