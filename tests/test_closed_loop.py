@@ -167,3 +167,15 @@ def test_cli_simulate_bad_input(args, message):
     proc = run_cli("simulate", *args)
     assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
     assert message in proc.stderr
+
+
+def test_nxtway_with_the_default_gains():
+    """README: the NXTway-GS balances and tracks small steps with the BalanceBug's
+    default gains, but its motors cannot carry the 1 m step at that speed."""
+    from twabr_drake.model.params import load_params
+
+    nxt = load_params("nxtway_gs")
+    assert not simulate_closed_loop(nxt, LoopOptions("pole"), theta0=0.1, duration=5.0).metrics["fell"]
+    small = simulate_closed_loop(nxt, LoopOptions("pole"), 0.0, (0.3, np.pi / 2), 10.0)
+    assert not small.metrics["fell"] and abs(small.metrics["final_error"][0]) < 1e-3
+    assert simulate_closed_loop(nxt, LoopOptions("pole"), 0.0, STEP, 10.0).metrics["fell"]

@@ -12,7 +12,7 @@ from pydrake.systems.primitives import ConstantVectorSource
 
 from twabr_drake.hardware import protocol
 from twabr_drake.hardware.driver import (ARMED, FAULT, FAULT_BAD_COMMAND, FAULT_CRC_BURST, FAULT_SENSOR_TIMEOUT,
-                                         FAULT_TILT, NO_FAULT, SENT_T_R, HardwareDriver)
+                                         FAULT_TILT, FRAMES, NO_FAULT, SENT_T_R, HardwareDriver)
 from twabr_drake.hardware.sensing import ComplementaryFilter
 
 G = 9.81
@@ -151,6 +151,6 @@ def test_fuzzed_link_never_raises_and_never_yields_a_value(params, chunks):
         for chunk in chunks:
             meas, status = rig.sample(chunk)
             np.testing.assert_array_equal(meas, before)  # garbage changed nothing
-            assert status[FAULT] == NO_FAULT or status[ARMED] == 0
+            assert status[FRAMES] == 1  # and decoded to no frame
     finally:
         rig.driver.port.close()

@@ -109,7 +109,7 @@ def test_balances_despite_dropped_and_corrupted_frames(emulator, tmp_path):
 def test_link_cut_ends_in_zero_torque_and_a_clear_exit(emulator, tmp_path):
     emu = emulator("--listen", "127.0.0.1:0", "--disconnect-after", 2)
     code, out, err, rows, exited = run(emu.where, tmp_path)
-    assert code != 0
+    assert code == 3
     assert "fault" in err and "zero torque sent, robot disarmed" in err and len(err.strip().splitlines()) == 1
     cut = float(re.search(r"link cut .* at unix time ([0-9.]+)", emu.text()).group(1))
     assert 0 < exited - cut < 1.0

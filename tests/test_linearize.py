@@ -5,7 +5,6 @@ import json
 import numpy as np
 import pytest
 import sympy as sp
-from pydrake.autodiffutils import AutoDiffXd
 from pydrake.symbolic import Expression
 
 from conftest import run_cli
@@ -57,6 +56,10 @@ def closed_form_linear_model(p, theta0=0.0):
 @pytest.mark.parametrize("rotor", ["lab", "relative"])
 @pytest.mark.parametrize("equilibrium, theta0", [("upright", 0.0), ("downward", np.pi)])
 def test_linearize_matches_symbolic_jacobian(params, rotor, equilibrium, theta0):
+    """Drake's AutoDiff Linearize of the plant against sympy's exact Jacobian of the
+    same derived model: this checks the plant's code path (lambdify, ports, state
+    order). The model itself is checked against independent references below
+    (hand derivation, published NXTway-GS eigenvalues, MultibodyPlant in test_urdf)."""
     A, B = linearize(params, equilibrium, rotor)
     A_sym, B_sym = symbolic_jacobian(params, rotor, theta0)
     scale_A, scale_B = np.abs(A_sym).max(), np.abs(B_sym).max()
@@ -160,15 +163,14 @@ def test_plant_converts_to_autodiff_and_symbolic(params):
     lin = Linearize(diagram, diagram.CreateDefaultContext())
     A, _ = linearize(params)
     np.testing.assert_allclose(lin.A()[:6, :6], A, atol=1e-12)
-    assert isinstance(AutoDiffXd(1.0), AutoDiffXd)
 
 
 def test_cli_linearize_json(params):
     proc = run_cli("linearize", "--json", check=True)
     out = json.loads(proc.stdout)
-    A, B = linearize(params)
-    np.testing.assert_allclose(out["A"], A, rtol=1e-15)
-    np.testing.assert_allclose(out["B"], B, rtol=1e-15)
+    A, B = closed_form_linear_model(params)  # the hand derivation, not the code under test
+    np.testing.assert_allclose(out["A"], A, rtol=1e-9, atol=1e-9 * np.abs(A).max())
+    np.testing.assert_allclose(out["B"], B, rtol=1e-9, atol=1e-9 * np.abs(B).max())
     np.testing.assert_array_equal(out["C"], output_matrix())
     key = lambda z: (round(z.real, 6), z.imag)  # noqa: E731
     eig = sorted((complex(*e) for e in out["eigenvalues"]), key=key)

@@ -7,7 +7,7 @@ import scipy.optimize
 from twabr_drake.analysis.discretize import discretize
 from twabr_drake.analysis.linearize import linearize
 from twabr_drake.controllers.pole_placement import (DEFAULT_POLES, design_pole_placement, place_discrete,
-                                                    reference_gain, tracking_output_matrix)
+                                                    tracking_output_matrix)
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +58,6 @@ def test_reference_gain_gives_unit_dc_gain(model):
         x = F @ x + B_d @ N @ y_r
     np.testing.assert_allclose(C_d @ x, y_r, atol=1e-10)
     np.testing.assert_allclose(x[[1, 3, 4, 5]], 0, atol=1e-10)  # at rest, upright
-    np.testing.assert_allclose(N, reference_gain(A_d, B_d, K), rtol=1e-15)
 
 
 @pytest.mark.parametrize("poles, message", [
