@@ -21,6 +21,7 @@ TORQUE = 0x10  # host -> robot
 ARM = 0x11
 DISARM = 0x12
 HEARTBEAT = 0x13
+SYNC = 0x02  # robot -> host, lockstep test mode only: "step done, robot time t_us"
 
 HEADER = struct.Struct("<BBH")  # version, type, seq
 CRC = struct.Struct("<H")
@@ -31,6 +32,7 @@ PAYLOADS = {
     ARM: struct.Struct("<"),
     DISARM: struct.Struct("<"),
     HEARTBEAT: struct.Struct("<"),
+    SYNC: struct.Struct("<I"),  # t_us
 }
 MAX_FRAME = HEADER.size + max(p.size for p in PAYLOADS.values()) + CRC.size
 MAX_ENCODED = MAX_FRAME + MAX_FRAME // 254 + 1  # COBS overhead
@@ -38,10 +40,12 @@ MAX_ENCODED = MAX_FRAME + MAX_FRAME // 254 + 1  # COBS overhead
 # IMU scaling (MPU-6050 at +-4 g and +-1000 deg/s).
 ACCEL_LSB_PER_MS2 = 8192 / 9.80665
 GYRO_LSB_PER_RADS = 32.8 * 180 / 3.141592653589793
+GYRO_RAW_LIMIT = 32767  # a reading at the end of the int16 range is out of the gyro's range
 # Status flags of a sensor frame.
 FLAG_ARMED = 1 << 0
 FLAG_FELL = 1 << 1
 FLAG_WATCHDOG = 1 << 2
+FLAG_NAMES = {FLAG_FELL: "FELL", FLAG_WATCHDOG: "WATCHDOG"}
 
 
 def cobs_encode(data: bytes) -> bytes:
@@ -113,34 +117,47 @@ class FrameDecoder:
     Parameters
     ----------
     accept : message types to return (others are dropped as malformed).
+    session : message types that start a new host session (the robot's ARM and
+        DISARM): they are accepted whatever their sequence number, and replay
+        tracking restarts from them, so a new host is never taken for a replay.
     """
 
     REPLAY_WINDOW = 1 << 15  # a newer seq is at most this far ahead (mod 2^16)
 
-    def __init__(self, accept=(SENSOR,)):
+    def __init__(self, accept=(SENSOR,), session=()):
         self.accept = frozenset(accept)
+        self.session = frozenset(session)
         self.stats = DecoderStats()
-        self._buffer = bytearray()
+        self._pending = b""  # bytes after the last delimiter
         self._discarding = False  # inside an oversized run, until the next delimiter
         self._last_seq = {}
 
+    def reset_replay(self):
+        """Forget the sequence numbers seen (a new session starts)."""
+        self._last_seq.clear()
+
     def feed(self, data: bytes) -> list[Frame]:
+        data = bytes(data)
         frames = []
-        for byte in data:
-            if byte == 0:
-                if self._discarding:
-                    self._discarding = False
-                elif self._buffer:
-                    frame = self._parse(bytes(self._buffer))
-                    if frame is not None:
-                        frames.append(frame)
-                self._buffer.clear()
-            elif not self._discarding:
-                self._buffer.append(byte)
-                if len(self._buffer) > MAX_ENCODED:
-                    self.stats.oversized += 1
-                    self._buffer.clear()
-                    self._discarding = True
+        if self._discarding:  # inside an oversized run: skip to its delimiter
+            end = data.find(DELIMITER)
+            if end < 0:
+                return frames
+            self._discarding = False
+            data = data[end + 1:]
+        chunks = (self._pending + data).split(DELIMITER)
+        self._pending = chunks.pop()
+        if len(self._pending) > MAX_ENCODED:
+            self.stats.oversized += 1
+            self._pending = b""
+            self._discarding = True
+        for encoded in chunks:
+            if len(encoded) > MAX_ENCODED:
+                self.stats.oversized += 1
+            elif encoded:
+                frame = self._parse(encoded)
+                if frame is not None:
+                    frames.append(frame)
         return frames
 
     def _parse(self, encoded: bytes) -> Frame | None:
@@ -158,6 +175,8 @@ class FrameDecoder:
                 or len(body) != HEADER.size + layout.size:
             self.stats.malformed += 1
             return None
+        if msg_type in self.session:
+            self.reset_replay()
         last = self._last_seq.get(msg_type)
         if last is not None and not 0 < (seq - last) % 65536 < self.REPLAY_WINDOW:
             self.stats.replayed += 1
