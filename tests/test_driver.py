@@ -171,8 +171,8 @@ def test_stale_frames_are_a_fault(rig):
         _, status = rig.sample(rig.frame(t_us=t_us + k * 1000))  # robot time advances 1 ms per 10 ms
         if status[FAULT] != NO_FAULT:
             break
-    assert status[FAULT] == FAULT_STALE and "s old (limit 0.1 s)" in rig.driver.fault_message()
-    assert 0.1 < status[SENSOR_AGE] < 0.1 + 0.01  # caught at the first tick past the limit
+    assert status[FAULT] == FAULT_STALE and "s old when it arrived (limit 0.1 s)" in rig.driver.fault_message()
+    assert 0.1 < status[SENSOR_AGE] < 0.1 + 0.02  # caught at the first tick past the limit (+ the ARM round trip)
 
 
 def test_a_flood_is_drained_and_the_newest_frame_used(rig, params):

@@ -291,12 +291,14 @@ class HardwareDriver(LeafSystem):
         self._counts = frame.payload[1:3]
         return implausible
 
+    def _sampled(self) -> float:
+        """When the newest frame was sampled, on the host clock (at the earliest the
+        round trip allows: ages are upper bounds)."""
+        return self._robot_time + min(self._offset) - self._round_trip
+
     def sensor_age(self, now: float) -> float:
         """s since the newest frame was sampled (host clock), inf before any frame."""
-        if self._arrival is None:
-            return math.inf
-        sampled = self._robot_time + min(self._offset) - self._round_trip
-        return max(now - sampled, now - self._arrival)
+        return math.inf if self._arrival is None else max(now - self._sampled(), now - self._arrival)
 
     def _implausible(self, frame, dt):
         _, enc_r, enc_l, *_ = frame.payload
@@ -346,7 +348,7 @@ class HardwareDriver(LeafSystem):
             self._missed += 1
         age = self.sensor_age(now)
         if self.armed:
-            self._check_safety(t, now, lag, age, sensed[THETA], implausible)
+            self._check_safety(t, now, lag, sensed[THETA], implausible)
         timing = self.timing
         timing["wall"].append(now)
         timing["lag"].append(lag)
@@ -358,16 +360,16 @@ class HardwareDriver(LeafSystem):
             float(self.armed), self.fault, stats.frames, stats.crc_errors, stats.malformed + stats.oversized,
             stats.replayed, self._missed, self.sent[0], self.sent[1], age, now, lag, sensors])
 
-    def _check_safety(self, t, now, lag, age, theta, implausible):
+    def _check_safety(self, t, now, lag, theta, implausible):
         link = self.link
         since = math.inf if self._arrival is None else now - self._arrival
         flags = self._flags
         if since > link.sensor_timeout:
             self._set_fault(FAULT_SENSOR_TIMEOUT, t, f"no valid sensor frame for {since:.3f} s "
                             f"(limit {link.sensor_timeout} s)")
-        elif age > link.sensor_timeout:
-            self._set_fault(FAULT_STALE, t, f"the newest sensor frame is {age:.3f} s old (limit "
-                            f"{link.sensor_timeout} s): link latency or a flood")
+        elif self._arrival - self._sampled() > link.sensor_timeout:
+            self._set_fault(FAULT_STALE, t, f"the newest sensor frame was {self._arrival - self._sampled():.3f} s "
+                            f"old when it arrived (limit {link.sensor_timeout} s): link latency or a flood")
         elif lag > link.max_lag:
             self._set_fault(FAULT_OVERRUN, t, f"this computer could not keep up: the control loop fell {lag:.3f} s "
                             f"behind real time (limit {link.max_lag} s)")
