@@ -52,6 +52,18 @@ def _int_in_range(name, lo=1, hi=None):
     return parse
 
 
+def _flag_at(text):
+    name, sep, at = text.partition(":")
+    try:
+        value = float(at)
+    except ValueError:
+        value = math.nan
+    if not sep or name not in ("fell", "watchdog") or not 0 <= value < math.inf:
+        raise argparse.ArgumentTypeError(f"--raise-flag must be NAME:T with NAME fell or watchdog and T >= 0 s, "
+                                         f"got {text!r}")
+    return name, value
+
+
 def _to_json(value):
     if isinstance(value, np.ndarray):
         return value.tolist()
@@ -208,6 +220,8 @@ def cmd_simulate(args):
 # ---------------------------------------------------------------- hardware
 
 def cmd_robot_emulator(args):
+    import signal
+
     from twabr_drake.hardware.emulator import EmulatorSettings, RobotEmulator, serve_pty, serve_tcp
     from twabr_drake.model.params import load_params
 
@@ -216,42 +230,62 @@ def cmd_robot_emulator(args):
                                 accel_noise=args.accel_noise, gyro_noise=args.gyro_noise, gyro_bias=args.gyro_bias,
                                 drop=args.drop, corrupt=args.corrupt, latency=args.latency,
                                 disconnect_after=args.disconnect_after, theta0=args.theta0, seed=args.seed,
-                                max_time=args.max_time)
+                                max_time=args.max_time, raise_flags=tuple(args.raise_flag),
+                                encoder_jump=args.encoder_jump)
     emulator = RobotEmulator(params, settings, truth_path=args.truth)
 
     def log(line):
         print(line, flush=True)
 
+    def stop(signum, frame):
+        raise KeyboardInterrupt  # unwinds through serve(): link and truth file closed
+
+    for signum in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(signum, stop)
     if args.pty:
-        serve_pty(emulator, log)
+        serve_pty(emulator, log, args.lockstep)
     else:
-        serve_tcp(emulator, args.listen, log)
+        serve_tcp(emulator, args.listen, log, args.lockstep)
     return 0
 
 
 def cmd_run(args):
-    from twabr_drake.hardware.run import run_on_robot
+    from twabr_drake.hardware.run import request_realtime, run_on_robot, timing_summary
     from twabr_drake.model.params import load_params
+    from twabr_drake.model.settings import LinkSettings
 
     params = load_params(args.params)
-    print(f"twabr run: {args.controller} on {args.port}, {args.duration} s; Ctrl-C disarms", flush=True)
+    link = LinkSettings(sensor_timeout=args.sensor_timeout, max_lag=args.max_lag, tilt_limit=args.tilt_limit,
+                        arm_tilt=args.arm_tilt)
+    say = sys.stderr if args.json else sys.stdout  # with --json, stdout holds only the JSON object
+    mode = "lockstep" if args.lockstep else "real time"
+    print(f"twabr run: {args.controller} on {args.port}, {args.duration} s ({mode}); Ctrl-C disarms", file=say,
+          flush=True)
+    if args.realtime:
+        print(f"twabr run: {request_realtime()}", file=say, flush=True)
     try:
         result = run_on_robot(args.port, params, args.controller, args.duration, (args.ref_x, args.ref_alpha),
-                              args.log, args.horizon, args.tilt_limit)
+                              args.log, args.horizon, link, lockstep=args.lockstep)
     except ConnectionError as err:
         sys.stderr.write(f"twabr run: {err}; robot not armed\n")
         return EXIT_FAULT
-    if args.log:
-        print(f"twabr run: logged {result.samples} samples to {args.log}")
-    if result.interrupted:
-        sys.stderr.write(f"twabr run: interrupted at t = {result.t_end:.2f} s; zero torque sent, robot disarmed\n")
-        return 130
-    if result.fault:
+    if args.json:
+        _print_json(result.report())
+    else:
+        print(f"twabr run: {timing_summary(result)}")
+        if args.log:
+            print(f"twabr run: logged {result.samples} samples to {args.log}")
+    if result.signal is not None:
+        import signal
+
+        sys.stderr.write(f"twabr run: stopped by {signal.Signals(result.signal).name} at t = {result.t_end:.2f} s; "
+                         "zero torque sent, robot disarmed\n")
+    elif result.fault:
         sys.stderr.write(f"twabr run: fault at t = {result.fault_time:.2f} s: {result.message}; "
                          "zero torque sent, robot disarmed\n")
-        return EXIT_FAULT
-    print(f"twabr run: done at t = {result.t_end:.2f} s, disarmed")
-    return 0
+    elif not args.json:
+        print(f"twabr run: done at t = {result.t_end:.2f} s, disarmed")
+    return result.exit_code
 
 
 # ---------------------------------------------------------------- main
@@ -320,8 +354,14 @@ def _add_later_commands(sub):
     p.add_argument("--theta0", type=_finite_float("--theta0", lo=-1.5, hi=1.5), default=0.02, metavar="RAD")
     p.add_argument("--truth", metavar="FILE.csv", help="log the true state every sample")
     p.add_argument("--seed", type=_int_in_range("--seed", 0, 2**31 - 1), default=0)
-    p.add_argument("--max-time", type=_finite_float("--max-time", lo=0, lo_strict=True), default=3600.0,
+    p.add_argument("--max-time", type=_finite_float("--max-time", lo=0, lo_strict=True, hi=1e6), default=3600.0,
                    metavar="S", help="stop by itself after this long")
+    p.add_argument("--lockstep", action="store_true",
+                   help="advance one control period per host frame, no wall clock (pair with twabr run --lockstep)")
+    p.add_argument("--raise-flag", type=_flag_at, action="append", default=[], metavar="NAME:T",
+                   help="fault injection: report FELL (fell) or WATCHDOG (watchdog) from robot time T s on")
+    p.add_argument("--encoder-jump", type=_finite_float("--encoder-jump", lo=0), metavar="T",
+                   help="fault injection: the right encoder reads 2^31 - 1 from robot time T s on")
     p.set_defaults(func=cmd_robot_emulator)
 
     p = sub.add_parser("run", help="the closed loop on the robot (or the emulator), in real time")
@@ -335,7 +375,18 @@ def _add_later_commands(sub):
     p.add_argument("--horizon", type=_int_in_range("--horizon", 1, 500), default=20, metavar="N")
     p.add_argument("--tilt-limit", type=_finite_float("--tilt-limit", lo=0, lo_strict=True, hi=1.5), default=0.8,
                    metavar="RAD")
-    p.add_argument("--log", metavar="FILE.csv", help="log every sample")
+    p.add_argument("--log", metavar="FILE.csv", help="stream one row per sample to this CSV file")
+    p.add_argument("--sensor-timeout", type=_finite_float("--sensor-timeout", lo=0, lo_strict=True, hi=10),
+                   default=0.1, metavar="S", help="fault when no valid sensor frame arrived for this long, or the "
+                   "newest is this old (default 0.1)")
+    p.add_argument("--max-lag", type=_finite_float("--max-lag", lo=0, lo_strict=True, hi=10), default=0.1,
+                   metavar="S", help="fault when the loop falls this far behind real time (default 0.1)")
+    p.add_argument("--arm-tilt", type=_finite_float("--arm-tilt", lo=0, lo_strict=True, hi=1.5), default=0.2,
+                   metavar="RAD", help="refuse to arm beyond this tilt (default 0.2)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="one control period per exchanged frame, no wall clock (with robot-emulator --lockstep)")
+    p.add_argument("--realtime", action="store_true", help="ask for SCHED_FIFO and locked memory")
+    p.add_argument("--json", action="store_true", help="print the run's report as one JSON object")
     p.set_defaults(func=cmd_run)
 
 

@@ -121,8 +121,9 @@ class HardwareDriver(LeafSystem):
         self._counts = None  # encoder counts of the previous frame
         self._stamp = None  # t_us of the newest frame
         self._robot_time = 0.0  # s, unwrapped robot clock of the newest frame
-        self._sensor_seq = None
-        self.dropped = 0  # sensor frames missing from the sequence numbers
+        self._robot_seq = None
+        self.dropped = 0  # robot frames missing from the sequence numbers (lost or corrupted)
+        self.sensor_frames = 0  # valid sensor frames received
         self._arrival = None  # host time the newest frame arrived
         self._offset = [math.inf, math.inf]  # min(arrival - robot time): this window, last window
         self._offset_window_end = None
@@ -181,6 +182,9 @@ class HardwareDriver(LeafSystem):
                     raise serial.SerialException(f"no SYNC from the robot in {LOCKSTEP_WAIT} s")
             total += len(data)
             for frame in self.decoder.feed(data):
+                if self._robot_seq is not None:  # one sequence for all the robot's frames
+                    self.dropped += (frame.seq - self._robot_seq - 1) % 65536
+                self._robot_seq = frame.seq
                 if frame.type == protocol.SYNC:
                     self._synced += 1
                 else:
@@ -270,9 +274,7 @@ class HardwareDriver(LeafSystem):
         dt = 0.0 if self._stamp is None else ((t_us - self._stamp) % 2**32) * 1e-6
         self._stamp = t_us
         self._robot_time += dt
-        if self._sensor_seq is not None:
-            self.dropped += (frame.seq - self._sensor_seq - 1) % 65536
-        self._sensor_seq = frame.seq
+        self.sensor_frames += 1
         now = self.clock()
         self._arrival = now
         if self._offset_window_end is None or now > self._offset_window_end:
@@ -426,7 +428,7 @@ class HardwareDriver(LeafSystem):
             "late_ticks": int(np.sum(lag > self.Ts / 2)), "overruns": int(np.sum(lag > self.Ts)),
             "max_lag_s": float(lag.max()) if lag.size else 0.0,
             "max_sensor_age_s": float(finite_age.max()) if finite_age.size else None,
-            "frames": stats.frames, "frames_per_tick_mean": float(frames.mean()) if frames.size else 0.0,
+            "frames": self.sensor_frames, "frames_per_tick_mean": float(frames.mean()) if frames.size else 0.0,
             "frames_per_tick_max": int(frames.max()) if frames.size else 0,
             "dropped_frames": self.dropped, "crc_errors": stats.crc_errors,
             "malformed": stats.malformed + stats.oversized, "replayed": stats.replayed,

@@ -2,10 +2,18 @@
 
 It behaves as the BalanceBug's firmware would: it streams sensor frames
 (quantized encoders, an IMU with noise and bias) at ``sensor_rate``, applies the
-last torque command (clipped to the torque limit) while armed, zeroes the
-torque if commands stop for ``watchdog`` seconds, and holds the robot upright,
-as a hand would, until it is first armed. Faults can be injected: dropped,
-corrupted or delayed frames, and a link cut. ``truth`` logs the true state.
+last torque command received while armed (clipped to the torque limit; a TORQUE
+received while disarmed is ignored, never applied later), zeroes the torque if
+commands stop for ``watchdog`` seconds, and holds the robot at ``theta0``, as a
+hand would, until it is first armed. ARM and DISARM start a new host session:
+replay tracking restarts, so a new host's frames are never taken for replays.
+Faults can be injected: dropped, corrupted or delayed frames, a link cut, the
+FELL or WATCHDOG flag, an encoder jump. ``truth`` streams the true state to a
+CSV file as it runs.
+
+``serve`` runs in real time; ``serve_lockstep`` advances one control period per
+HEARTBEAT or TORQUE received and answers with that period's sensor frames and a
+SYNC frame, with no sleeping and no wall clock (deterministic link tests).
 """
 
 from __future__ import annotations
@@ -44,6 +52,8 @@ class EmulatorSettings:
     theta0: float = 0.02  # rad, initial tilt
     seed: int = 0
     max_time: float = 3600.0  # s, the emulator stops by itself
+    raise_flags: tuple = ()  # (flag name "fell" | "watchdog", robot time s) pairs: the flag is set from then on
+    encoder_jump: float | None = None  # robot time s from which the right encoder reads 2^31 - 1
 
     def __post_init__(self):
         for name in ("drop", "corrupt"):
@@ -60,6 +70,13 @@ class EmulatorSettings:
             raise ValueError(f"theta0 must be within (-pi/2, pi/2) rad, got {self.theta0!r}")
         if not isinstance(self.counts_per_rev, int) or self.counts_per_rev < 1:
             raise ValueError(f"counts_per_rev must be an integer >= 1, got {self.counts_per_rev!r}")
+        for name, at in self.raise_flags:
+            if name not in RAISABLE_FLAGS or not at >= 0:
+                raise ValueError(f"--raise-flag must be NAME:T with NAME in {sorted(RAISABLE_FLAGS)} and T >= 0 s, "
+                                 f"got {name}:{at}")
+
+
+RAISABLE_FLAGS = {"fell": protocol.FLAG_FELL, "watchdog": protocol.FLAG_WATCHDOG}
 
 
 class _SocketLink:
@@ -79,6 +96,10 @@ class _SocketLink:
 
     def write(self, data):
         self.conn.sendall(data)
+
+    def wait(self, timeout):
+        """Block until there is something to read (True) or timeout s pass."""
+        return bool(select.select([self.conn], [], [], timeout)[0])
 
     def close(self):
         try:
@@ -105,12 +126,22 @@ class _FdLink:
         except BlockingIOError:
             pass  # nobody reads the pty: the frame is lost, as on a real UART
 
+    def wait(self, timeout):
+        return bool(select.select([self.fd], [], [], timeout)[0])
+
     def close(self):
         os.close(self.fd)
 
 
+TRUTH_COLUMNS = ["t", "x", "v", "alpha", "alpha_dot", "theta", "theta_dot", "armed", "fell"]
+
+
 class RobotEmulator:
-    """The robot side of the link, in real time."""
+    """The robot side of the link.
+
+    ``truth_path`` is opened here (so a bad path is an error before any host
+    connects) and written line by line, so it survives the emulator's end.
+    """
 
     def __init__(self, params: RobotParams, settings: EmulatorSettings = EmulatorSettings(), truth_path=None,
                  rotor: str = "lab"):
@@ -125,8 +156,7 @@ class RobotEmulator:
         x0[THETA] = settings.theta0
         set_initial_state(self.plant, self.context, x0)
         self.plant.get_input_port(0).FixValue(self.context, np.zeros(2))
-        self.decoder = protocol.FrameDecoder(accept=(protocol.TORQUE, protocol.ARM, protocol.DISARM,
-                                                     protocol.HEARTBEAT))
+        self.decoder = self._new_decoder()
         self.armed = False
         self.ever_armed = False
         self.fell = False
@@ -137,33 +167,57 @@ class RobotEmulator:
         self.t = 0.0  # robot time, s
         self._prev_v = 0.0
         self._outbox = collections.deque()  # (due time, frame) for the latency fault
-        self.truth_path = truth_path
+        self._first_frame = None  # robot time of the host's first frame
+        self._truth_file = None
+        self._truth = None
+        if truth_path:
+            try:
+                self._truth_file = open(truth_path, "w", newline="", buffering=1)  # line-buffered
+            except OSError as err:
+                raise ValueError(f"--truth: cannot write {str(truth_path)!r}: {err.strerror}") from None
+            self._truth = csv.writer(self._truth_file)
+            self._truth.writerow(TRUTH_COLUMNS)
+
+    @staticmethod
+    def _new_decoder():
+        return protocol.FrameDecoder(accept=(protocol.TORQUE, protocol.ARM, protocol.DISARM, protocol.HEARTBEAT),
+                                     session=(protocol.ARM, protocol.DISARM))
 
     # ------------------------------------------------------------ robot
     def state(self):
         return self.context.get_continuous_state_vector().CopyToVector()[:6]
 
     def handle(self, frame: protocol.Frame, now: float):
+        if self._first_frame is None:
+            self._first_frame = now
         if frame.type == protocol.ARM:
             self.armed = self.ever_armed = True
+            self.torque = np.zeros(2)  # only a TORQUE received from now on moves the wheels
             self.last_command_time = now
         elif frame.type == protocol.DISARM:
             self.armed = False
             self.torque = np.zeros(2)
         elif frame.type == protocol.TORQUE:
             self.last_command_time = now
-            u = np.array(frame.payload, dtype=float)
-            self.torque = np.clip(np.nan_to_num(u, nan=0.0, posinf=0.0, neginf=0.0),
-                                  -self.params.torque_limit, self.params.torque_limit)
+            if self.armed:
+                u = np.array(frame.payload, dtype=float)
+                self.torque = np.clip(np.nan_to_num(u, nan=0.0, posinf=0.0, neginf=0.0),
+                                      -self.params.torque_limit, self.params.torque_limit)
         elif frame.type == protocol.HEARTBEAT:
             self.last_command_time = now
 
+    def _raised(self, flag):
+        return any(RAISABLE_FLAGS[name] == flag and self.t >= at for name, at in self.settings.raise_flags)
+
     def step(self, now: float):
         """Advance the physics by one sensor period with the held torque."""
-        watchdog = self.last_command_time is None or now - self.last_command_time > self.settings.watchdog
+        watchdog = self.last_command_time is None or now - self.last_command_time > self.settings.watchdog \
+            or self._raised(protocol.FLAG_WATCHDOG)
         self.watchdog_tripped = self.armed and watchdog
         applied = self.torque if self.armed and not watchdog else np.zeros(2)
         self._prev_v = self.state()[V]
+        if self._raised(protocol.FLAG_FELL):
+            self.fell = True
         if self.ever_armed and not self.fell:
             self.plant.get_input_port(0).FixValue(self.context, applied)
             self.simulator.AdvanceTo(self.context.get_time() + self.dt)
@@ -176,6 +230,8 @@ class RobotEmulator:
         st = self.settings
         beta_r, beta_l = wheel_angles(s[X], s[ALPHA], self.params)
         counts = [int(round(b / (2 * math.pi) * st.counts_per_rev)) for b in (beta_r, beta_l)]
+        if st.encoder_jump is not None and self.t >= st.encoder_jump:
+            counts[0] = 2**31 - 1
         v_dot = 0.0 if not self.ever_armed else (s[V] - self._prev_v) / self.dt
         g, theta = self.params.g, s[THETA]
         noise = self.rng.normal(size=6)
@@ -187,10 +243,13 @@ class RobotEmulator:
         g_raw = np.clip(np.round(gyro * protocol.GYRO_LSB_PER_RADS), -32768, 32767).astype(int)
         flags = ((protocol.FLAG_ARMED if self.armed else 0) | (protocol.FLAG_FELL if self.fell else 0)
                  | (protocol.FLAG_WATCHDOG if self.watchdog_tripped else 0))
-        t_us = int(self.t * 1e6) % 2**32
-        frame = protocol.encode(protocol.SENSOR, self.seq, (t_us, counts[0], counts[1], *a_raw, *g_raw, flags))
+        frame = protocol.encode(protocol.SENSOR, self.seq, (self._t_us(), counts[0], counts[1], *a_raw, *g_raw,
+                                                            flags))
         self.seq = (self.seq + 1) & 0xFFFF
         return frame
+
+    def _t_us(self):
+        return int(round(self.t * 1e6)) % 2**32
 
     def _faulty(self, frame: bytes) -> bytes | None:
         st = self.settings
@@ -203,26 +262,44 @@ class RobotEmulator:
             frame = bytes(frame)
         return frame
 
-    # ------------------------------------------------------------ real time
+    def _tick(self, link, now):
+        """One sensor period: physics, truth, the sensor frame (faults injected), due frames out."""
+        self.step(now)
+        if self._truth:
+            self._truth.writerow([f"{self.t:.6f}", *(f"{v:.9g}" for v in self.state()), int(self.armed),
+                                  int(self.fell)])
+        frame = self._faulty(self.sensor_frame())
+        if frame is not None:
+            self._outbox.append((now + self.settings.latency, frame))
+        while self._outbox and self._outbox[0][0] <= now + 1e-9:
+            link.write(self._outbox.popleft()[1])
+
+    def _cut(self, now):
+        after = self.settings.disconnect_after
+        return after is not None and self._first_frame is not None and now >= self._first_frame + after - 1e-9
+
+    def _cut_reason(self):
+        return (f"link cut {self.settings.disconnect_after} s after the host's first frame (fault injection) "
+                f"at unix time {time.time():.3f}")
+
+    def close(self):
+        if self._truth_file:
+            self._truth_file.close()
+
+    # ------------------------------------------------------------ serving
     def serve(self, link, log=print):
-        """Run the robot on an open link until the host leaves, the link is cut
-        or ``max_time`` passes."""
+        """Run the robot in real time on an open link until the host leaves, the
+        link is cut or ``max_time`` passes."""
+        self.decoder = self._new_decoder()  # a new connection: a new session
         st = self.settings
         start = time.monotonic()
         next_tick = start + self.dt
-        truth_file = open(self.truth_path, "w", newline="") if self.truth_path else None
-        writer = csv.writer(truth_file) if truth_file else None
-        if writer:
-            writer.writerow(["t", "x", "v", "alpha", "alpha_dot", "theta", "theta_dot", "armed", "fell"])
         reason = "max time reached"
-        first_frame = None  # time of the host's first frame
         try:
             while True:
                 now = time.monotonic() - start
-                if st.disconnect_after is not None and first_frame is not None \
-                        and now >= first_frame + st.disconnect_after:
-                    reason = (f"link cut {st.disconnect_after} s after the host's first frame "
-                              f"(fault injection) at unix time {time.time():.3f}")
+                if self._cut(now):
+                    reason = self._cut_reason()
                     break
                 if now >= st.max_time:
                     break
@@ -232,18 +309,9 @@ class RobotEmulator:
                     reason = "host closed the link"
                     break
                 for frame in self.decoder.feed(data):
-                    first_frame = now if first_frame is None else first_frame
                     self.handle(frame, now)
-                self.step(now)
-                if writer:
-                    writer.writerow([f"{self.t:.6f}", *(f"{v:.9g}" for v in self.state()), int(self.armed),
-                                     int(self.fell)])
-                frame = self._faulty(self.sensor_frame())
-                if frame is not None:
-                    self._outbox.append((now + st.latency, frame))
                 try:
-                    while self._outbox and self._outbox[0][0] <= now:
-                        link.write(self._outbox.popleft()[1])
+                    self._tick(link, now)
                 except (BrokenPipeError, ConnectionError, OSError):
                     reason = "host closed the link"
                     break
@@ -255,10 +323,53 @@ class RobotEmulator:
                     next_tick = time.monotonic()  # fell behind: do not try to catch up
         finally:
             link.close()
-            if truth_file:
-                truth_file.close()
+            self.close()
         log(f"robot-emulator: stopped: {reason}; decoder {dataclasses.asdict(self.decoder.stats)}")
         return reason
+
+    def serve_lockstep(self, link, log=print):
+        """Advance one control period (sample_time) per HEARTBEAT or TORQUE received,
+        then send that period's sensor frames and a SYNC; robot time only."""
+        self.decoder = self._new_decoder()
+        per_period = self.params.sample_time / self.dt
+        if abs(per_period - round(per_period)) > 1e-9 or round(per_period) < 1:
+            raise ValueError(f"--lockstep needs sensor_rate * sample_time to be a whole number, got {per_period:g}")
+        per_period = round(per_period)
+        reason = "max time reached"
+        try:
+            while self.t < self.settings.max_time - 1e-9:
+                if self._cut(self.t):
+                    reason = self._cut_reason()
+                    break
+                if not link.wait(LOCKSTEP_IDLE):
+                    reason = f"no host frame for {LOCKSTEP_IDLE} s"
+                    break
+                try:
+                    data = link.read()
+                except ConnectionError:
+                    reason = "host closed the link"
+                    break
+                try:
+                    for frame in self.decoder.feed(data):
+                        self.handle(frame, self.t)
+                        if frame.type in (protocol.TORQUE, protocol.HEARTBEAT):
+                            for _ in range(per_period):
+                                self._tick(link, self.t)
+                            link.write(protocol.encode(protocol.SYNC, self.seq, (self._t_us(),)))
+                            self.seq = (self.seq + 1) & 0xFFFF
+                            if self._cut(self.t):
+                                break
+                except (BrokenPipeError, ConnectionError, OSError):
+                    reason = "host closed the link"
+                    break
+        finally:
+            link.close()
+            self.close()
+        log(f"robot-emulator: stopped: {reason}; decoder {dataclasses.asdict(self.decoder.stats)}")
+        return reason
+
+
+LOCKSTEP_IDLE = 30.0  # s of wall time without a host frame before a lockstep emulator gives up
 
 
 def parse_listen(text: str):
@@ -274,7 +385,7 @@ def parse_listen(text: str):
     return host, port_number
 
 
-def serve_tcp(emulator: RobotEmulator, listen: str, log=print):
+def serve_tcp(emulator: RobotEmulator, listen: str, log=print, lockstep: bool = False):
     """Listen on HOST:PORT, announce the address, serve one host."""
     host, port = parse_listen(listen)
     server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -292,12 +403,14 @@ def serve_tcp(emulator: RobotEmulator, listen: str, log=print):
             return "nobody connected"
         conn, peer = server.accept()
         log(f"robot-emulator: host connected from {peer[0]}:{peer[1]}")
-        return emulator.serve(_SocketLink(conn), log)
+        serve = emulator.serve_lockstep if lockstep else emulator.serve
+        return serve(_SocketLink(conn), log)
     finally:
         server.close()
+        emulator.close()
 
 
-def serve_pty(emulator: RobotEmulator, log=print):
+def serve_pty(emulator: RobotEmulator, log=print, lockstep: bool = False):
     """Create a pseudo-terminal, announce its path, serve whoever opens it."""
     import tty
 
@@ -305,6 +418,8 @@ def serve_pty(emulator: RobotEmulator, log=print):
     tty.setraw(slave)
     log(f"robot-emulator: pty {os.ttyname(slave)}")
     try:
-        return emulator.serve(_FdLink(master), log)
+        serve = emulator.serve_lockstep if lockstep else emulator.serve
+        return serve(_FdLink(master), log)
     finally:
         os.close(slave)
+        emulator.close()

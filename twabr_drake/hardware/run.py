@@ -1,23 +1,43 @@
-"""Run the verified closed-loop diagram on the robot, in real time."""
+"""Run the verified closed-loop diagram on the robot, in real time (or in lockstep).
+
+``run_on_robot`` builds the closed loop with a ``HardwareDriver`` in the plant's
+place, calibrates the gyro, arms, runs, and disarms whatever happens: at the
+end, on a fault, on an exception, and on SIGINT, SIGTERM, SIGHUP or SIGQUIT
+(a second signal during the shutdown is ignored, so it cannot skip the DISARM).
+The ``--log`` CSV streams to disk, one row per control sample, as it runs.
+"""
 
 from __future__ import annotations
 
 import csv
+import ctypes
 import dataclasses
+import os
+import signal
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import EventStatus
+from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 
 from twabr_drake.hardware.driver import NO_FAULT, STATUS_NAMES, HardwareDriver
 from twabr_drake.model.params import RobotParams
 from twabr_drake.model.plant import MEASUREMENT_NAMES, STATE_NAMES
+from twabr_drake.model.settings import LinkSettings
 from twabr_drake.simulation.closed_loop import LoopOptions, build_closed_loop
 
 RUN_CONTROLLERS = ("pole", "observer", "mpc")
 # Samples the loop goes on after a fault, so the log shows the zero commands.
 SAMPLES_AFTER_FAULT = 2
 CALIBRATION_TIME = 0.5  # s, gyro bias with the robot held still before arming
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT)
+
+
+class Stopped(BaseException):
+    """A stop signal arrived (BaseException, like KeyboardInterrupt: nothing may swallow it)."""
+
+    def __init__(self, signum):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
 
 
 @dataclasses.dataclass
@@ -28,33 +48,156 @@ class RunResult:
     message: str
     interrupted: bool
     samples: int
+    signal: int | None = None  # the stop signal, if one ended the run
+    fault_wall_time: float | None = None  # host clock (time.monotonic) when the fault was raised
+    timing: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def exit_code(self) -> int:
+        """0 done, 3 fault, 128 + signal number when a signal stopped it."""
+        if self.signal is not None:
+            return 128 + self.signal
+        return 3 if self.fault != NO_FAULT else 0
+
+    def report(self) -> dict:
+        """The JSON report of ``twabr run --json``."""
+        return {"t_end": self.t_end, "fault": self.fault, "fault_time": self.fault_time, "message": self.message,
+                "fault_wall_time": self.fault_wall_time, "interrupted": self.interrupted,
+                "signal": None if self.signal is None else signal.Signals(self.signal).name,
+                "exit_code": self.exit_code, "samples": self.samples, **self.timing}
 
 
-def loop_options(controller: str, params: RobotParams, horizon: int = 20) -> LoopOptions:
+def loop_options(controller: str, params: RobotParams, horizon: int = 20, lockstep: bool = False) -> LoopOptions:
     """pole: pole placement on the driver's state (rates from encoder differences
     and the gyro); observer: pole placement on the Luenberger estimate; mpc: MPC
-    on the Luenberger estimate, with a solve time limit of half a period."""
+    on the Luenberger estimate, with a solve time limit of half a period (none in
+    lockstep, where no wall clock may change the result)."""
     if controller not in RUN_CONTROLLERS:
         raise ValueError(f"controller must be one of {RUN_CONTROLLERS}, got {controller!r}")
     if controller == "mpc":
-        return LoopOptions("mpc", use_observer=True,
-                           mpc={"horizon": horizon, "time_limit": 0.5 * params.sample_time})
+        mpc = {"horizon": horizon}
+        if not lockstep:
+            mpc["time_limit"] = 0.5 * params.sample_time
+        return LoopOptions("mpc", use_observer=True, mpc=mpc)
     return LoopOptions(controller)
 
 
+class RunLog(LeafSystem):
+    """Streams one CSV row per control sample to ``path``, flushed as it goes.
+
+    Inputs are named after the closed loop's outputs; the row is taken half a
+    period after each sample t_k, so it holds the measurement read just before
+    t_k, the estimate and command of t_k, and the driver's status of that read.
+    The file is opened here, so a bad path is an error before the robot is armed.
+    """
+
+    def __init__(self, path, Ts: float, columns: dict):
+        super().__init__()
+        try:
+            self._file = open(path, "w", newline="", buffering=1)  # line-buffered: every row reaches the disk
+        except OSError as err:
+            raise ValueError(f"--log: cannot write {str(path)!r}: {err.strerror}") from None
+        self._writer = csv.writer(self._file)
+        self._writer.writerow(["t", *(label for labels in columns.values() for label in labels)])
+        self._ports = [self.DeclareVectorInputPort(name, len(labels)) for name, labels in columns.items()]
+        self.rows = 0
+        self.DeclarePeriodicPublishEvent(Ts, Ts / 2, self.WriteRow)
+
+    def WriteRow(self, context):
+        values = [context.get_time()]
+        for port in self._ports:
+            values += port.Eval(context).tolist()
+        self._writer.writerow(values)
+        self.rows += 1
+
+    def close(self):
+        self._file.close()
+
+
+class _StopSignals:
+    """While active, the first stop signal raises :class:`Stopped`, unless the
+    shutdown has begun (``shutting_down``); every signal is recorded, none is
+    acted on twice."""
+
+    def __init__(self):
+        self.received = []
+        self.shutting_down = False
+        self._previous = {}
+
+    def _handler(self, signum, frame):
+        first = not self.received
+        self.received.append(signum)
+        if first and not self.shutting_down:
+            raise Stopped(signum)
+
+    def __enter__(self):
+        try:
+            self._previous = {s: signal.signal(s, self._handler) for s in STOP_SIGNALS}
+        except ValueError:  # not the main thread: signals stay as they are
+            self._previous = {}
+        return self
+
+    def __exit__(self, *exc):
+        for s, old in self._previous.items():
+            signal.signal(s, old)
+        return False
+
+
+def request_realtime(priority: int = 50) -> str:
+    """Ask for SCHED_FIFO and locked memory; one line saying what was granted."""
+    parts = []
+    try:
+        priority = min(priority, os.sched_get_priority_max(os.SCHED_FIFO))
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        parts.append(f"SCHED_FIFO priority {priority} granted")
+    except (AttributeError, OSError) as err:
+        parts.append(f"SCHED_FIFO refused ({getattr(err, 'strerror', None) or err})")
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        MCL_CURRENT, MCL_FUTURE = 1, 2
+        if libc.mlockall(MCL_CURRENT | MCL_FUTURE) == 0:
+            parts.append("memory locked")
+        else:
+            parts.append(f"memory not locked ({os.strerror(ctypes.get_errno())})")
+    except (OSError, AttributeError) as err:
+        parts.append(f"memory not locked ({err})")
+    return "real-time: " + "; ".join(parts)
+
+
+def _log_columns(loop) -> dict:
+    columns = {"measurement": MEASUREMENT_NAMES}
+    # the state the controller acted on: the observer's estimate, or the driver's sensed state
+    columns["estimate" if loop.observer is not None else "state"] = tuple(f"est_{s}" for s in STATE_NAMES)
+    columns["command"] = ("command_T_r", "command_T_l")
+    columns["plant_status"] = STATUS_NAMES
+    return columns
+
+
 def run_on_robot(url: str, params: RobotParams, controller: str = "observer", duration: float = 10.0,
-                 reference=(0.0, 0.0), log_path=None, horizon: int = 20, tilt_limit: float = 0.8,
-                 driver: HardwareDriver | None = None) -> RunResult:
+                 reference=(0.0, 0.0), log_path=None, horizon: int = 20, link: LinkSettings = LinkSettings(),
+                 lockstep: bool = False, driver: HardwareDriver | None = None) -> RunResult:
     """Arm, run the diagram with the driver in place of the plant for ``duration``
-    seconds of wall-clock time (or until a fault or Ctrl-C), disarm, log."""
+    seconds (wall clock; robot periods in ``lockstep``), or until a fault or a stop
+    signal, disarm, and report. Raises ConnectionError (``ArmRefused`` among them)
+    if the robot could not be armed; it is then left disarmed."""
     if not np.isfinite(duration) or duration <= 0:
         raise ValueError(f"duration must be > 0 s, got {duration!r}")
-    options = loop_options(controller, params, horizon)
-    driver = driver or HardwareDriver(url, params, tilt_limit=tilt_limit)
+    options = loop_options(controller, params, horizon, lockstep)
+    driver = driver or HardwareDriver(url, params, link=link, lockstep=lockstep)
+    run_log = None
     try:
-        loop = build_closed_loop(params, options, reference, plant=driver)
-        simulator = Simulator(loop.diagram)
-        simulator.set_target_realtime_rate(1.0)
+        loop = build_closed_loop(params, options, reference, plant=driver, log=False)
+        builder = DiagramBuilder()
+        closed_loop = builder.AddNamedSystem("closed_loop", loop.diagram)
+        if log_path:
+            columns = _log_columns(loop)
+            run_log = builder.AddNamedSystem("run_log", RunLog(log_path, params.sample_time, columns))
+            for name in columns:
+                builder.Connect(closed_loop.GetOutputPort(name), run_log.GetInputPort(name))
+        diagram = builder.Build()
+        simulator = Simulator(diagram)
+        if not lockstep:
+            simulator.set_target_realtime_rate(1.0)
         Ts = params.sample_time
 
         def stop_after_fault(context):
@@ -63,42 +206,37 @@ def run_on_robot(url: str, params: RobotParams, controller: str = "observer", du
             return EventStatus.DidNothing()
 
         simulator.set_monitor(stop_after_fault)
-        driver.calibrate(CALIBRATION_TIME)
-        simulator.Initialize()
-        driver.arm()
-        interrupted = False
-        try:
-            simulator.AdvanceTo(duration)
-        except KeyboardInterrupt:
-            interrupted = True
+        with _StopSignals() as signals:
+            try:
+                driver.calibrate(CALIBRATION_TIME)
+                simulator.Initialize()
+                driver.arm()
+                simulator.AdvanceTo(duration)
+            except Stopped:
+                pass
+            finally:
+                signals.shutting_down = True
+                driver.close()  # zero torque and DISARM, whatever happened; no signal can interrupt it
+        stopped = signals.received[0] if signals.received else None
         t_end = simulator.get_context().get_time()
     finally:
-        driver.close()  # zero torque and DISARM, whatever happened
-    samples = _write_log(loop, simulator.get_context(), log_path) if log_path else 0
+        if run_log is not None:
+            run_log.close()
+        driver.close()
     message = "ok" if driver.fault == NO_FAULT else driver.fault_message()
-    return RunResult(t_end, driver.fault, driver.fault_time, message, interrupted, samples)
+    samples = run_log.rows if run_log is not None else len(driver.timing["wall"])
+    return RunResult(t_end, driver.fault, driver.fault_time, message, stopped is not None, samples, stopped,
+                     driver.fault_wall_time, driver.timing_report())
 
 
-def _write_log(loop, context, path) -> int:
-    """One row per sample: time, measurement, estimate, command, driver status.
+def timing_summary(result: RunResult) -> str:
+    """One line on the loop's timing, for people."""
+    t = result.timing
+    age = t.get("max_sensor_age_s")
+    return (f"timing: {t['ticks']} ticks, period jitter p50 {1e3 * t['jitter_p50_s']:.1f} ms, "
+            f"p99 {1e3 * t['jitter_p99_s']:.1f} ms, max {1e3 * t['jitter_max_s']:.1f} ms; "
+            f"{t['late_ticks']} late (> Ts/2), {t['overruns']} overruns (> Ts), max lag {1e3 * t['max_lag_s']:.1f} ms; "
+            f"max sensor age {'n/a' if age is None else f'{1e3 * age:.1f} ms'}; {t['frames']} frames "
+            f"({t['frames_per_tick_mean']:.2f} per tick, max {t['frames_per_tick_max']}), "
+            f"{t['dropped_frames']} dropped, {t['crc_errors']} CRC errors")
 
-    Logged at each control sample t_k before the updates at t_k: the command
-    is the one held over (t_(k-1), t_k], ``sent_T_*`` what the driver last sent.
-    """
-    columns, blocks = ["t"], []
-    t = loop.logs["measurement"].FindLog(context).sample_times()
-    n = len(t)
-    # the state the controller acted on: the observer's estimate, or the driver's sensed state
-    estimate = "estimate" if "estimate" in loop.logs else "state"
-    for name, labels in (("measurement", MEASUREMENT_NAMES), (estimate, tuple(f"est_{s}" for s in STATE_NAMES)),
-                         ("command", ("command_T_r", "command_T_l")), ("plant_status", STATUS_NAMES)):
-        if name in loop.logs:
-            data = loop.logs[name].FindLog(context).data()[:, :n]
-            columns += list(labels)
-            blocks.append(data)
-    rows = np.vstack([t[None, :n], *blocks]).T
-    with open(path, "w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(columns)
-        writer.writerows(rows.tolist())
-    return n

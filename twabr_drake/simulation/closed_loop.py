@@ -137,12 +137,13 @@ def _make_controller(params, options, d):
 
 
 def build_closed_loop(params: RobotParams | None = None, options: LoopOptions = LoopOptions(),
-                      reference=(0.0, 0.0), plant=None) -> ClosedLoop:
-    """Assemble plant, sensors, estimator, controller, limits and loggers.
+                      reference=(0.0, 0.0), plant=None, log: bool = True) -> ClosedLoop:
+    """Assemble plant, sensors, estimator, controller, limits and (``log``) loggers.
 
     ``plant`` is any system with the plant's ports (input ``torque``, outputs
     ``state`` and ``measurement``): by default the nonlinear ``TwabrPlant``;
-    a ``HardwareDriver`` runs the same diagram on the robot.
+    a ``HardwareDriver`` runs the same diagram on the robot. The diagram exports
+    the signals it logs as output ports of the same names.
     """
     params = params if params is not None else load_params()
     d = design(params, options)
@@ -183,22 +184,24 @@ def build_closed_loop(params: RobotParams | None = None, options: LoopOptions = 
 
     logs = {}
 
-    def log(name, port):
-        sink = builder.AddNamedSystem(f"log_{name}", VectorLogSink(port.size(), publish_period=d.Ts))
-        builder.Connect(port, sink.get_input_port())
-        logs[name] = sink
+    def export(name, port):
+        builder.ExportOutput(port, name)
+        if log:
+            sink = builder.AddNamedSystem(f"log_{name}", VectorLogSink(port.size(), publish_period=d.Ts))
+            builder.Connect(port, sink.get_input_port())
+            logs[name] = sink
 
-    log("state", plant.GetOutputPort("state"))
+    export("state", plant.GetOutputPort("state"))
     for name in ("pose", "status"):
         if plant.HasOutputPort(name):
-            log(f"plant_{name}" if name == "status" else name, plant.GetOutputPort(name))
-    log("torque", saturation.get_output_port())
-    log("command", controller.GetOutputPort("torque"))
-    log("measurement", measurement_port)
+            export(f"plant_{name}" if name == "status" else name, plant.GetOutputPort(name))
+    export("torque", saturation.get_output_port())
+    export("command", controller.GetOutputPort("torque"))
+    export("measurement", measurement_port)
     if observer is not None:
-        log("estimate", observer.GetOutputPort("estimate"))
+        export("estimate", observer.GetOutputPort("estimate"))
     if controller.HasOutputPort("status"):
-        log("status", controller.GetOutputPort("status"))
+        export("status", controller.GetOutputPort("status"))
     diagram = builder.Build()
     diagram.set_name("twabr_closed_loop")
     return ClosedLoop(diagram, plant, controller, observer, logs, d, options)
