@@ -1,0 +1,216 @@
+"""The robot link in lockstep: the host (``run_on_robot``) and the emulator advance one
+control period per exchanged frame, with no sleeping and no wall clock, so the protocol,
+the safety paths and the controllers over the link are tested alike on any machine."""
+
+import csv
+import json
+import queue
+import re
+import subprocess
+import sys
+import threading
+
+import numpy as np
+import pytest
+
+from conftest import REPO
+from twabr_drake.hardware.driver import (FAULT_IMPLAUSIBLE, FAULT_LINK_LOST, FAULT_ROBOT_FLAG, FAULT_STALE, NO_FAULT,
+                                         ArmRefused)
+from twabr_drake.hardware.emulator import EmulatorSettings, RobotEmulator, serve_tcp
+from twabr_drake.hardware.run import run_on_robot
+
+TWABR = [sys.executable, "-m", "twabr_drake.cli"]
+
+
+class Robot:
+    """The emulator in a thread of this process, serving one lockstep host on loopback."""
+
+    def __init__(self, params, tmp_path, **settings):
+        self.truth_path = tmp_path / "truth.csv"
+        self.emulator = RobotEmulator(params, EmulatorSettings(max_time=60.0, **settings), truth_path=self.truth_path)
+        lines = queue.Queue()
+        self.thread = threading.Thread(target=serve_tcp, args=(self.emulator, "127.0.0.1:0", lines.put, True),
+                                       daemon=True)
+        self.thread.start()
+        self.url = re.search(r"socket://\S+", lines.get(timeout=30)).group(0)
+        self.lines = lines
+
+    def truth(self):
+        self.thread.join(30)
+        assert not self.thread.is_alive(), "the emulator did not stop when the host left"
+        with open(self.truth_path) as f:
+            return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+@pytest.fixture
+def robot(params, tmp_path):
+    return lambda **settings: Robot(params, tmp_path, **settings)
+
+
+def read_log(path):
+    with open(path) as f:
+        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def armed(truth):
+    return np.array([[r["t"], r["x"], r["alpha"], r["theta"]] for r in truth if r["armed"] == 1])
+
+
+def test_balances_and_logs_every_sample(robot, params, tmp_path):
+    bot = robot(theta0=0.02)
+    result = run_on_robot(bot.url, params, "observer", duration=5.0, log_path=tmp_path / "run.csv", lockstep=True)
+    assert result.fault == NO_FAULT and result.exit_code == 0, result.message
+    truth = armed(bot.truth())
+    assert truth[-1, 0] - truth[0, 0] == pytest.approx(5.0, abs=0.02)  # five seconds of robot time
+    assert np.max(np.abs(truth[:, 3])) < 0.05 and abs(truth[-1, 1]) < 0.05
+    rows = read_log(tmp_path / "run.csv")
+    assert len(rows) == 500 and result.samples == 500
+    assert {"x", "theta", "est_theta", "command_T_r", "fault", "wall_time", "sensor_age"} <= set(rows[0])
+    # two sensor frames per period, each at most one robot period old when acted on
+    assert result.timing["frames_per_tick_max"] == 2 and result.timing["max_sensor_age_s"] <= 0.0101
+    assert result.timing["dropped_frames"] == 0 and result.timing["late_ticks"] == 0
+
+
+def test_dropped_and_corrupted_frames_balance(robot, params, tmp_path):
+    bot = robot(drop=0.1, corrupt=0.05, seed=3)
+    result = run_on_robot(bot.url, params, "observer", duration=5.0, lockstep=True)
+    assert result.fault == NO_FAULT, result.message
+    assert np.max(np.abs(armed(bot.truth())[:, 3])) < 0.05
+    t = result.timing
+    sent = 200 * 5.5  # sensor frames over 0.5 s of calibration and 5 s of run
+    lost = t["dropped_frames"] / sent
+    print(f"lost {lost:.3f} of the sensor frames")
+    assert 0.10 < lost < 0.20  # 10 % dropped, and 5 % of the other 90 % corrupted: 14.5 %
+    assert 0.03 * sent < t["crc_errors"] + t["malformed"] < 0.07 * sent
+
+
+def test_mpc_drives_the_robot_over_the_link(robot, params):
+    bot = robot()
+    result = run_on_robot(bot.url, params, "mpc", duration=4.0, reference=(0.2, 0.0), lockstep=True)
+    assert result.fault == NO_FAULT, result.message
+    truth = armed(bot.truth())
+    assert np.max(np.abs(truth[:, 3])) < 0.2
+    assert np.max(np.abs(truth[truth[:, 0] > truth[-1, 0] - 1, 3])) < 0.01
+    assert 0.15 < truth[-1, 1] < 0.25
+
+
+def test_link_cut_is_a_fault_with_zero_torque(robot, params, tmp_path):
+    bot = robot(disconnect_after=2.0)
+    result = run_on_robot(bot.url, params, "observer", duration=5.0, log_path=tmp_path / "run.csv", lockstep=True)
+    assert result.fault == FAULT_LINK_LOST and result.exit_code == 3
+    assert "link lost" in result.message
+    rows = read_log(tmp_path / "run.csv")
+    # the cut came 2 s of robot time after the host's first frame, 0.5 s of calibration before t = 0
+    assert 1.5 - 0.01 < rows[-1]["t"] < 1.5 + 0.05
+    fault = [r for r in rows if r["fault"] != 0]
+    assert fault and all(r["sent_T_r"] == r["sent_T_l"] == 0 for r in fault[1:])
+    assert rows[-1]["armed"] == 0
+
+
+@pytest.mark.parametrize("flag, name", [("fell", "FELL"), ("watchdog", "WATCHDOG")])
+def test_the_robots_flags_stop_the_run(robot, params, flag, name):
+    bot = robot(raise_flags=((flag, 1.5),))
+    result = run_on_robot(bot.url, params, "observer", duration=5.0, lockstep=True)
+    assert result.fault == FAULT_ROBOT_FLAG and name in result.message
+    truth = bot.truth()
+    assert truth[-1]["armed"] == 0  # the DISARM reached the robot
+    assert result.fault_time == pytest.approx(1.0 + 0.01, abs=0.03)  # robot time 1.5 s = 0.5 s of calibration + 1 s
+
+
+def test_stale_frames_are_a_fault(robot, params):
+    """150 ms of link latency: the round trip seen when the robot acknowledges ARM
+    shows the frames are older than the 0.1 s sensor timeout."""
+    bot = robot(latency=0.15)
+    result = run_on_robot(bot.url, params, "observer", duration=5.0, lockstep=True)
+    assert result.fault == FAULT_STALE and "old when it arrived" in result.message
+    assert result.fault_time < 0.5
+    bot.truth()
+
+
+def test_a_small_latency_is_reported_not_fatal(robot, params):
+    bot = robot(latency=0.04)
+    result = run_on_robot(bot.url, params, "observer", duration=2.0, lockstep=True)
+    assert result.fault == NO_FAULT, result.message
+    assert 0.04 <= result.timing["max_sensor_age_s"] <= 0.04 + 0.02
+    bot.truth()
+
+
+def test_an_encoder_jump_is_a_fault(robot, params):
+    bot = robot(encoder_jump=1.5)
+    result = run_on_robot(bot.url, params, "observer", duration=5.0, lockstep=True)
+    assert result.fault == FAULT_IMPLAUSIBLE and "right encoder step" in result.message
+    assert result.fault_time == pytest.approx(1.0, abs=0.03)
+    bot.truth()
+
+
+def test_a_tilted_robot_is_not_armed(robot, params):
+    bot = robot(theta0=0.5)
+    with pytest.raises(ArmRefused, match="tilt 0.50. rad is beyond the arming limit of 0.2 rad"):
+        run_on_robot(bot.url, params, "observer", duration=2.0, lockstep=True)
+    assert all(r["armed"] == 0 for r in bot.truth())
+
+
+def test_a_second_session_is_not_taken_for_a_replay(robot, params):
+    """The emulator serves one connection; a second host session on it (ARM after
+    DISARM) has lower sequence numbers than the first one's last, and is obeyed."""
+    from twabr_drake.hardware import protocol
+
+    emulator = RobotEmulator(params, EmulatorSettings())
+    seq = 0
+    for session in range(2):
+        for msg, payload in ((protocol.ARM, ()), (protocol.TORQUE, (0.1, 0.1)), (protocol.DISARM, ())):
+            for frame in emulator.decoder.feed(protocol.encode(msg, seq + session, payload)):
+                emulator.handle(frame, 0.0)
+            if msg == protocol.TORQUE:
+                assert emulator.armed and emulator.torque.tolist() == pytest.approx([0.1, 0.1])
+            seq += 100
+        seq = 0  # the new host starts counting again
+    assert emulator.decoder.stats.replayed == 0
+
+
+def test_torque_received_while_disarmed_is_never_applied(params):
+    from twabr_drake.hardware import protocol
+
+    emulator = RobotEmulator(params, EmulatorSettings())
+    for seq, (msg, payload) in enumerate([(protocol.TORQUE, (0.3, 0.3)), (protocol.ARM, ())]):
+        for frame in emulator.decoder.feed(protocol.encode(msg, seq, payload)):
+            emulator.handle(frame, 0.0)
+    assert emulator.armed and emulator.torque.tolist() == [0.0, 0.0]
+
+
+def lockstep_cli_pair(tmp_path, name, emulator_flags=(), run_flags=()):
+    folder = tmp_path / name
+    folder.mkdir()
+    emu = subprocess.Popen([*TWABR, "robot-emulator", "--listen", "127.0.0.1:0", "--lockstep", "--truth",
+                            str(folder / "truth.csv"), "--max-time", "60", *map(str, emulator_flags)],
+                           stdout=subprocess.PIPE, text=True, cwd=REPO)
+    try:
+        url = re.search(r"socket://\S+", emu.stdout.readline()).group(0)
+        run = subprocess.run([*TWABR, "run", "--port", url, "--lockstep", "--json", "--log", str(folder / "run.csv"),
+                              *map(str, run_flags)], capture_output=True, text=True, timeout=120, cwd=REPO)
+        emu.wait(30)
+    finally:
+        if emu.poll() is None:
+            emu.kill()
+    return run, folder
+
+
+def test_cli_lockstep_pair_reports_json_and_repeats_exactly(tmp_path):
+    flags = ("--drop", 0.1, "--corrupt", 0.05, "--seed", 7)
+    runs = [lockstep_cli_pair(tmp_path, f"run{i}", flags, ("--duration", 3)) for i in range(2)]
+    for run, _ in runs:
+        assert run.returncode == 0, run.stderr
+    report = json.loads(runs[0][0].stdout)
+    assert {"t_end", "fault", "message", "samples", "jitter_p50_s", "jitter_p99_s", "jitter_max_s", "late_ticks",
+            "max_sensor_age_s", "frames", "crc_errors"} <= set(report)
+    assert report["samples"] == 300 and report["fault"] == 0 and report["crc_errors"] > 0
+    logs = [(folder / "run.csv").read_bytes() for _, folder in runs]
+    truths = [(folder / "truth.csv").read_bytes() for _, folder in runs]
+    assert logs[0] == logs[1] and truths[0] == truths[1]  # the same seed, the same run, byte for byte
+
+
+def test_cli_lockstep_fault_exit_code(tmp_path):
+    run, _ = lockstep_cli_pair(tmp_path, "fell", ("--raise-flag", "fell:1.0"), ("--duration", 3))
+    assert run.returncode == 3
+    assert "the robot reports FELL" in run.stderr and "zero torque sent, robot disarmed" in run.stderr
+    assert json.loads(run.stdout)["fault"] != 0
