@@ -1,7 +1,14 @@
-"""The emulator and ``twabr run`` as real processes on a loopback socket, in real time."""
+"""The emulator and ``twabr run`` as real processes on a loopback socket, in real time.
+
+These run on busy machines too: they assert what must hold under scheduling jitter
+(the robot balances, every exit is safe and says why), not timings a loaded
+computer cannot give. The timing-free checks of the link are in test_link_lockstep.py.
+"""
 
 import csv
+import json
 import os
+import signal
 import re
 import subprocess
 import sys
@@ -69,7 +76,7 @@ def emulator(tmp_path):
 
 def run(url, tmp_path, *args, duration=5):
     log = tmp_path / "run.csv"
-    proc = subprocess.Popen([*TWABR, "run", "--port", url, "--duration", str(duration), "--log", str(log),
+    proc = subprocess.Popen([*TWABR, "run", "--port", url, "--duration", str(duration), "--log", str(log), "--json",
                              *map(str, args)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
     try:
         while proc.poll() is None:
@@ -81,24 +88,26 @@ def run(url, tmp_path, *args, duration=5):
             proc.kill()
     with open(log) as f:
         rows = list(csv.DictReader(f))
-    return proc.returncode, out, err, rows, exited
+    return proc.returncode, json.loads(out), err, rows, exited
 
 
 def test_balances_on_the_emulator(emulator, tmp_path):
     emu = emulator("--listen", "127.0.0.1:0")
-    code, out, err, rows, _ = run(emu.where, tmp_path)
+    code, report, err, rows, _ = run(emu.where, tmp_path)
     assert code == 0, err
+    print("timing:", {k: v for k, v in report.items() if "jitter" in k or "late" in k or "age" in k})
     truth = emu.armed_truth()
     assert truth[-1, 0] - truth[0, 0] > 4.5  # it ran ~5 s of real time
     assert np.max(np.abs(truth[:, 2])) < 0.05  # the true robot balanced
     assert abs(truth[-1, 1]) < 0.05
-    assert len(rows) >= 490 and {"x", "alpha", "theta", "est_theta", "command_T_r", "fault"} <= set(rows[0])
+    assert len(rows) >= 490 and {"x", "alpha", "theta", "est_theta", "command_T_r", "fault", "wall_time",
+                                 "sensor_age"} <= set(rows[0])
     assert all(float(r["fault"]) == 0 for r in rows)
 
 
 def test_balances_despite_dropped_and_corrupted_frames(emulator, tmp_path):
     emu = emulator("--listen", "127.0.0.1:0", "--drop", 0.1, "--corrupt", 0.05, "--seed", 3)
-    code, out, err, rows, _ = run(emu.where, tmp_path)
+    code, _, err, rows, _ = run(emu.where, tmp_path)
     assert code == 0, err
     truth = emu.armed_truth()
     assert np.max(np.abs(truth[:, 2])) < 0.05
@@ -108,13 +117,13 @@ def test_balances_despite_dropped_and_corrupted_frames(emulator, tmp_path):
 
 def test_link_cut_ends_in_zero_torque_and_a_clear_exit(emulator, tmp_path):
     emu = emulator("--listen", "127.0.0.1:0", "--disconnect-after", 2)
-    code, out, err, rows, exited = run(emu.where, tmp_path)
-    assert code == 3
+    code, report, err, rows, exited = run(emu.where, tmp_path)
+    assert code == 3 and "link lost" in report["message"]
     assert "fault" in err and "zero torque sent, robot disarmed" in err and len(err.strip().splitlines()) == 1
     cut = float(re.search(r"link cut .* at unix time ([0-9.]+)", emu.text()).group(1))
     assert 0 < exited - cut < 1.0
     t = np.array([float(r["t"]) for r in rows])
-    assert 1.8 < t[-1] < 2.5
+    assert 1.4 < t[-1] < 2.5  # 2 s after the host's first frame, which comes 0.5 s of calibration before t = 0
     fault_rows = [r for r in rows if float(r["fault"]) != 0]
     assert fault_rows and all(float(r["sent_T_r"]) == float(r["sent_T_l"]) == 0 for r in fault_rows[1:])
     assert float(rows[-1]["armed"]) == 0 and float(rows[-1]["sent_T_r"]) == 0
@@ -123,7 +132,7 @@ def test_link_cut_ends_in_zero_torque_and_a_clear_exit(emulator, tmp_path):
 def test_pty_link(emulator, tmp_path):
     emu = emulator("--pty")
     assert os.path.exists(emu.where)
-    code, out, err, rows, _ = run(emu.where, tmp_path, "--controller", "pole", duration=2)
+    code, _, err, rows, _ = run(emu.where, tmp_path, "--controller", "pole", duration=2)
     assert code == 0, err
     assert np.max(np.abs(emu.armed_truth()[:, 2])) < 0.05
 
@@ -134,28 +143,66 @@ def test_no_robot_is_a_clear_error(tmp_path):
     assert proc.returncode == 2 and "cannot open robot link" in proc.stderr
 
 
-def test_ctrl_c_disarms(emulator, tmp_path):
-    import signal
+def start_run(emu, tmp_path, *args):
+    proc = subprocess.Popen([*TWABR, "run", "--port", emu.where, "--duration", "30", "--log", str(tmp_path / "run.csv"),
+                             "--json", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
+    end = time.time() + 60
+    while "host connected" not in emu.text() or emu.truth.stat().st_size < 20000:  # armed and running
+        assert time.time() < end and proc.poll() is None, emu.text()
+        time.sleep(0.1)
+    return proc
 
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP])
+def test_a_stop_signal_disarms_and_keeps_the_log(emulator, tmp_path, signum):
     emu = emulator("--listen", "127.0.0.1:0")
-    proc = subprocess.Popen([*TWABR, "run", "--port", emu.where, "--duration", "30"], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, cwd=REPO)
+    proc = start_run(emu, tmp_path)
     try:
-        end = time.time() + 60
-        while "host connected" not in emu.text() or emu.truth.stat().st_size < 20000:
-            assert time.time() < end and proc.poll() is None
-            time.sleep(0.1)
         time.sleep(1.0)
-        proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=20)
+        proc.send_signal(signum)
+        time.sleep(0.01)
+        proc.send_signal(signum)  # a second one during the shutdown cannot skip the DISARM
+        out, err = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 130 and "interrupted" in err and "robot disarmed" in err
+    assert proc.returncode == 128 + signum, err
+    assert f"stopped by {signal.Signals(signum).name}" in err and "robot disarmed" in err
+    assert "Traceback" not in err
+    assert json.loads(out)["signal"] == signal.Signals(signum).name
     emu.proc.wait(10)
     with open(emu.truth) as f:
-        rows = list(csv.DictReader(f))
-    assert any(r["armed"] == "1" for r in rows) and rows[-1]["armed"] == "0"  # the robot got the DISARM
+        truth = list(csv.DictReader(f))
+    assert any(r["armed"] == "1" for r in truth) and truth[-1]["armed"] == "0"  # the robot got the DISARM
+    with open(tmp_path / "run.csv") as f:
+        log = list(csv.DictReader(f))
+    assert len(log) > 100 and float(log[-1]["t"]) > 1.0  # the log holds the run
+
+
+def test_a_silent_robot_is_caught_within_the_sensor_timeout(emulator, tmp_path):
+    """kill -STOP freezes the emulator: no frame arrives, the host faults within
+    sensor_timeout + 2 Ts, sends zero torque and DISARM, and exits 3."""
+    emu = emulator("--listen", "127.0.0.1:0")
+    proc = start_run(emu, tmp_path)
+    try:
+        time.sleep(1.0)
+        stopped = time.monotonic()
+        emu.proc.send_signal(signal.SIGSTOP)
+        out, err = proc.communicate(timeout=30)
+        emu.proc.send_signal(signal.SIGCONT)
+    finally:
+        emu.proc.send_signal(signal.SIGCONT)
+        if proc.poll() is None:
+            proc.kill()
+    report = json.loads(out)
+    assert proc.returncode == 3 and "no valid sensor frame" in report["message"], err
+    detected = report["fault_wall_time"] - stopped
+    print(f"silence detected {detected:.3f} s after the stop")
+    assert 0.1 <= detected + 0.01 and detected <= 0.1 + 2 * 0.01
+    emu.proc.wait(10)
+    with open(emu.truth) as f:
+        truth = list(csv.DictReader(f))
+    assert truth[-1]["armed"] == "0"  # the DISARM was waiting for the robot when it woke
 
 
 @pytest.mark.parametrize("args, message", [
@@ -176,7 +223,7 @@ def test_hardware_cli_bad_input(args, message):
 
 def test_mpc_drives_the_emulated_robot(emulator, tmp_path):
     emu = emulator("--listen", "127.0.0.1:0")
-    code, out, err, rows, _ = run(emu.where, tmp_path, "--controller", "mpc", "--ref-x", 0.2, duration=4)
+    code, _, err, rows, _ = run(emu.where, tmp_path, "--controller", "mpc", "--ref-x", 0.2, duration=4)
     assert code == 0, err
     truth = emu.armed_truth()
     assert np.max(np.abs(truth[:, 2])) < 0.2  # it leans to drive ...

@@ -257,15 +257,14 @@ def cmd_run(args):
     params = load_params(args.params)
     link = LinkSettings(sensor_timeout=args.sensor_timeout, max_lag=args.max_lag, tilt_limit=args.tilt_limit,
                         arm_tilt=args.arm_tilt)
-    say = sys.stderr if args.json else sys.stdout  # with --json, stdout holds only the JSON object
     mode = "lockstep" if args.lockstep else "real time"
-    print(f"twabr run: {args.controller} on {args.port}, {args.duration} s ({mode}); Ctrl-C disarms", file=say,
-          flush=True)
+    if not args.json:  # with --json, stdout holds only the JSON object
+        print(f"twabr run: {args.controller} on {args.port}, {args.duration} s ({mode}); Ctrl-C disarms", flush=True)
     if args.realtime:
-        print(f"twabr run: {request_realtime()}", file=say, flush=True)
+        print(f"twabr run: {request_realtime()}", file=sys.stderr if args.json else sys.stdout, flush=True)
     try:
         result = run_on_robot(args.port, params, args.controller, args.duration, (args.ref_x, args.ref_alpha),
-                              args.log, args.horizon, link, lockstep=args.lockstep)
+                              args.log, args.horizon, link, lockstep=args.lockstep, restore_signals=False)
     except ConnectionError as err:
         sys.stderr.write(f"twabr run: {err}; robot not armed\n")
         return EXIT_FAULT

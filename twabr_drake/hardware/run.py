@@ -119,9 +119,10 @@ class _StopSignals:
     shutdown has begun (``shutting_down``); every signal is recorded, none is
     acted on twice."""
 
-    def __init__(self):
+    def __init__(self, restore: bool = True):
         self.received = []
         self.shutting_down = False
+        self.restore = restore
         self._previous = {}
 
     def _handler(self, signum, frame):
@@ -138,8 +139,10 @@ class _StopSignals:
         return self
 
     def __exit__(self, *exc):
+        self.shutting_down = True
         for s, old in self._previous.items():
-            signal.signal(s, old)
+            # SIG_IGN, unlike a Python handler, outlives the interpreter's own shutdown
+            signal.signal(s, old if self.restore else signal.SIG_IGN)
         return False
 
 
@@ -175,11 +178,15 @@ def _log_columns(loop) -> dict:
 
 def run_on_robot(url: str, params: RobotParams, controller: str = "observer", duration: float = 10.0,
                  reference=(0.0, 0.0), log_path=None, horizon: int = 20, link: LinkSettings = LinkSettings(),
-                 lockstep: bool = False, driver: HardwareDriver | None = None) -> RunResult:
+                 lockstep: bool = False, driver: HardwareDriver | None = None,
+                 restore_signals: bool = True) -> RunResult:
     """Arm, run the diagram with the driver in place of the plant for ``duration``
     seconds (wall clock; robot periods in ``lockstep``), or until a fault or a stop
     signal, disarm, and report. Raises ConnectionError (``ArmRefused`` among them)
-    if the robot could not be armed; it is then left disarmed."""
+    if the robot could not be armed; it is then left disarmed.
+
+    ``restore_signals=False`` (the CLI) leaves stop signals ignored afterwards, so
+    one arriving while the report is printed cannot kill the process either."""
     if not np.isfinite(duration) or duration <= 0:
         raise ValueError(f"duration must be > 0 s, got {duration!r}")
     options = loop_options(controller, params, horizon, lockstep)
@@ -206,7 +213,7 @@ def run_on_robot(url: str, params: RobotParams, controller: str = "observer", du
             return EventStatus.DidNothing()
 
         simulator.set_monitor(stop_after_fault)
-        with _StopSignals() as signals:
+        with _StopSignals(restore_signals) as signals:
             try:
                 driver.calibrate(CALIBRATION_TIME)
                 simulator.Initialize()
