@@ -120,8 +120,10 @@ def test_link_cut_ends_in_zero_torque_and_a_clear_exit(emulator, tmp_path):
     code, report, err, rows, exited = run(emu.where, tmp_path)
     assert code == 3 and "link lost" in report["message"]
     assert "fault" in err and "zero torque sent, robot disarmed" in err and len(err.strip().splitlines()) == 1
-    cut = float(re.search(r"link cut .* at unix time ([0-9.]+)", emu.text()).group(1))
-    assert 0 < exited - cut < 1.0
+    cut = re.search(r"link cut .* at unix time ([0-9.]+), monotonic time ([0-9.]+)", emu.text())
+    # caught at once (the next read or write fails), and the process is gone soon after
+    assert 0 < report["fault_wall_time"] - float(cut.group(2)) < 0.5
+    assert 0 < exited - float(cut.group(1)) < 3.0
     t = np.array([float(r["t"]) for r in rows])
     assert 1.4 < t[-1] < 2.5  # 2 s after the host's first frame, which comes 0.5 s of calibration before t = 0
     fault_rows = [r for r in rows if float(r["fault"]) != 0]

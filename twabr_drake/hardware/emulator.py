@@ -280,7 +280,7 @@ class RobotEmulator:
 
     def _cut_reason(self):
         return (f"link cut {self.settings.disconnect_after} s after the host's first frame (fault injection) "
-                f"at unix time {time.time():.3f}")
+                f"at unix time {time.time():.3f}, monotonic time {time.monotonic():.3f}")
 
     def close(self):
         if self._truth_file:

@@ -1,0 +1,53 @@
+"""How fast a lockstep link runs: robot time over wall time for an emulator and a
+host in lockstep (the emulator in a thread of this process, the host through
+``run_on_robot``), beside the same closed loop simulated in the same process.
+
+    python benchmarks/lockstep.py [--duration S] [--json]
+"""
+
+import argparse
+import json
+import queue
+import re
+import threading
+import time
+
+from twabr_drake.hardware.emulator import EmulatorSettings, RobotEmulator, serve_tcp
+from twabr_drake.hardware.run import loop_options, run_on_robot
+from twabr_drake.model.params import load_params
+from twabr_drake.simulation.closed_loop import simulate_closed_loop
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--duration", type=float, default=10.0)
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args()
+    params = load_params()
+
+    start = time.perf_counter()
+    simulate_closed_loop(params, loop_options("observer", params), theta0=0.02, duration=args.duration)
+    simulated = time.perf_counter() - start
+
+    lines = queue.Queue()
+    emulator = RobotEmulator(params, EmulatorSettings())
+    thread = threading.Thread(target=serve_tcp, args=(emulator, "127.0.0.1:0", lines.put, True), daemon=True)
+    thread.start()
+    url = re.search(r"socket://\S+", lines.get(timeout=30)).group(0)
+    start = time.perf_counter()
+    result = run_on_robot(url, params, "observer", duration=args.duration, lockstep=True)
+    lockstep = time.perf_counter() - start
+    thread.join(30)
+    robot_time = args.duration + 0.5  # and the calibration
+    out = {"robot_time_s": robot_time, "lockstep_wall_s": lockstep, "lockstep_realtime_factor": robot_time / lockstep,
+           "simulation_wall_s": simulated, "lockstep_over_simulation": lockstep / simulated, "fault": result.fault}
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(f"lockstep pair: {robot_time:.1f} s of robot time in {lockstep:.2f} s "
+              f"({out['lockstep_realtime_factor']:.1f}x real time); the same loop simulated: {simulated:.2f} s "
+              f"(lockstep costs {out['lockstep_over_simulation']:.1f}x the simulation)")
+
+
+if __name__ == "__main__":
+    main()
