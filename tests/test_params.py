@@ -4,7 +4,7 @@ import pytest
 import yaml
 
 from conftest import run_cli
-from twabr_drake.model.params import PARAM_RANGES, load_params, packaged_params_path
+from twabr_drake.model.params import PARAM_RANGES, PARAM_SPECS, load_params, packaged_params_path
 
 
 def _write(tmp_path, data):
@@ -32,21 +32,21 @@ def test_default_is_balancebug():
     assert load_params() == load_params("balancebug")
 
 
-@pytest.mark.parametrize("key", ["M", "m", "r", "b", "l", "g", "sample_time"])
-@pytest.mark.parametrize("value", [0.0, -1.0])
-def test_positive_keys(tmp_path, good, key, value):
-    good[key] = value
-    with pytest.raises(ValueError, match=rf"'{key}' must be > 0"):
-        load_params(_write(tmp_path, good))
+@pytest.mark.parametrize("key", list(PARAM_SPECS))
+def test_each_key_has_a_closed_physical_range(tmp_path, good, key):
+    lo, hi = PARAM_SPECS[key][:2]
+    for value in (lo - max(abs(lo), 1e-3) * 0.5, hi * 1.5, -1.0, 1e300):
+        good[key] = value
+        with pytest.raises(ValueError, match=rf"parameter '{key}' must be in \["):
+            load_params(_write(tmp_path, good))
 
 
-@pytest.mark.parametrize("key", ["Jxx", "Jyy", "Jzz", "Jwa", "Jwd", "Jra", "Jrd", "c_r", "c_l", "torque_limit"])
-def test_non_negative_keys(tmp_path, good, key):
-    good[key] = 0.0
-    load_params(_write(tmp_path, good))  # zero is allowed
-    good[key] = -1e-6
-    with pytest.raises(ValueError, match=rf"'{key}' must be >= 0"):
-        load_params(_write(tmp_path, good))
+@pytest.mark.parametrize("key", ["Jzz", "Jwa", "Jwd", "Jra", "Jrd", "c_r", "c_l"])
+def test_zero_is_allowed_for_inertias_and_friction(tmp_path, key):
+    # the NXTway-GS file: Jxx = Jyy, so Jzz = 0 keeps the triangle inequality
+    data = yaml.safe_load(packaged_params_path("nxtway_gs").read_text())
+    data[key] = 0.0
+    assert getattr(load_params(_write(tmp_path, data)), key) == 0.0
 
 
 @pytest.mark.parametrize("value", ["heavy", True, None, [1.0], float("nan"), float("inf")])
@@ -81,8 +81,8 @@ def test_all_keys_documented():
 
 
 @pytest.mark.parametrize("args, message", [
-    (["linearize", "--params", "BAD"], "parameter 'g' must be > 0, got -9.81"),
-    (["discretize", "--params", "BAD"], "parameter 'g' must be > 0, got -9.81"),
+    (["linearize", "--params", "BAD"], "parameter 'g' must be in [1, 30] m/s^2 (gravity), got -9.81"),
+    (["discretize", "--params", "BAD"], "parameter 'g' must be in [1, 30] m/s^2 (gravity), got -9.81"),
     (["linearize", "--params", "/no/such/file.yaml"], "cannot read parameter file"),
     (["discretize", "--Ts", "-0.01"], "--Ts must be > 0"),
     (["discretize", "--Ts", "abc"], "--Ts must be a number"),

@@ -1,0 +1,158 @@
+"""Reading small YAML input files (robot files) safely, with one-line errors.
+
+:func:`read_yaml` reads a regular file of at most :data:`MAX_FILE_BYTES`
+(FIFOs, devices and directories are refused before anything is read, so
+``/dev/zero`` or a FIFO cannot hang or exhaust memory), decodes it as UTF-8
+(a decoding error names the file and the byte offset), and parses it with a
+safe loader that
+
+- reads numbers in any YAML spelling: ``1e-9``, ``1E5`` and ``+2e3`` are floats
+  (PyYAML's YAML 1.1 resolver needs a dot and reads ``1e-9`` as a string);
+- allows at most :data:`MAX_ALIASES` aliases and :data:`MAX_DEPTH` levels of
+  nesting (an alias "billion laughs" bomb or a deep nest is refused);
+- refuses duplicate keys (``M: 1`` then ``M: 2`` would otherwise keep the last).
+
+:func:`short_repr` cuts any value, however large or nested, to a readable
+length for error messages.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import reprlib
+import stat
+from pathlib import Path
+
+import yaml
+
+MAX_FILE_BYTES = 256 * 1024  # bytes; a robot file is a few hundred
+MAX_ALIASES = 16
+MAX_DEPTH = 16
+SHORT_REPR_CHARS = 60  # characters of a value shown in an error message
+
+# YAML 1.2 core-schema floats: an exponent without a dot counts too.
+_FLOAT_1_2 = re.compile(r"^[-+]?(\.[0-9]+|[0-9][0-9_]*(\.[0-9_]*)?)[eE][-+]?[0-9]+$")
+
+_repr = reprlib.Repr()
+_repr.maxlevel, _repr.maxdict, _repr.maxlist, _repr.maxtuple = 2, 4, 4, 4
+_repr.maxstring, _repr.maxother, _repr.maxlong = SHORT_REPR_CHARS, SHORT_REPR_CHARS, SHORT_REPR_CHARS
+
+
+def short_path(path, limit: int = 80) -> str:
+    """A path as text, cut in the middle to about ``limit`` characters (the file name stays)."""
+    text = str(path).replace("\n", "\\n")
+    if len(text) <= limit:
+        return text
+    keep = (limit - 3) // 2
+    return text[:keep] + "..." + text[-keep:]
+
+
+def short_repr(value, limit: int = SHORT_REPR_CHARS) -> str:
+    """``repr(value)`` cut to about ``limit`` characters, in bounded time and memory."""
+    text = _repr.repr(value)
+    text = text.replace("\n", "\\n")
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+class _BoundedLoader(yaml.SafeLoader):
+    """SafeLoader with YAML 1.2 floats, bounded aliases and depth, no duplicate keys."""
+
+    def __init__(self, stream):
+        super().__init__(stream)
+        self._aliases = 0
+        self._depth = 0
+
+    def compose_node(self, parent, index):
+        if self.check_event(yaml.AliasEvent):
+            self._aliases += 1
+            if self._aliases > MAX_ALIASES:
+                raise yaml.composer.ComposerError(None, None, f"more than {MAX_ALIASES} aliases (*name)",
+                                                  self.peek_event().start_mark)
+        self._depth += 1
+        if self._depth > MAX_DEPTH:
+            raise yaml.composer.ComposerError(None, None, f"nested deeper than {MAX_DEPTH} levels",
+                                              self.peek_event().start_mark)
+        try:
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+    def construct_mapping(self, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            if isinstance(key_node, yaml.ScalarNode):
+                if key_node.value in seen and key_node.value != "<<":
+                    raise yaml.constructor.ConstructorError(None, None, f"duplicate key {short_repr(key_node.value)}",
+                                                            key_node.start_mark)
+                seen.add(key_node.value)
+        return super().construct_mapping(node, deep=deep)
+
+
+_BoundedLoader.add_implicit_resolver("tag:yaml.org,2002:float", _FLOAT_1_2, list("-+0123456789."))
+
+
+def _read_bounded(path: Path, what: str) -> bytes:
+    try:
+        # O_NONBLOCK: opening a FIFO must not wait for a writer; fstat then refuses it.
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0))
+    except OSError as err:
+        raise ValueError(f"cannot read {what} {short_path(path)}: {err.strerror}") from None
+    try:
+        mode = os.fstat(fd).st_mode
+        if not stat.S_ISREG(mode):
+            kind = ("a directory" if stat.S_ISDIR(mode) else "a FIFO" if stat.S_ISFIFO(mode)
+                    else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode) else "not a regular file")
+            raise ValueError(f"cannot read {what} {short_path(path)}: it is {kind}, not a regular file")
+        chunks, size = [], 0
+        while size <= MAX_FILE_BYTES:
+            chunk = os.read(fd, MAX_FILE_BYTES + 1 - size)
+            if not chunk:
+                break
+            chunks.append(chunk)
+            size += len(chunk)
+    except OSError as err:
+        raise ValueError(f"cannot read {what} {short_path(path)}: {err.strerror}") from None
+    finally:
+        os.close(fd)
+    if size > MAX_FILE_BYTES:
+        raise ValueError(f"{short_path(path)}: {what} larger than {MAX_FILE_BYTES} bytes")
+    return b"".join(chunks)
+
+
+def read_yaml(path, what: str = "file"):
+    """Read and parse a small YAML file; every failure is a one-line ``ValueError``.
+
+    Parameters
+    ----------
+    path : str or Path
+    what : str
+        What the file is, for messages ("robot file").
+
+    Returns
+    -------
+    The parsed document (``None`` for an empty file).
+    """
+    path = Path(path)
+    name = short_path(path)
+    raw = _read_bounded(path, what)
+    if raw.startswith(b"\xef\xbb\xbf"):
+        raw = raw[3:]
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise ValueError(f"{name}: {what} is not UTF-8 text (byte 0x{raw[err.start]:02x} at offset {err.start})"
+                         ) from None
+    try:
+        return yaml.load(text, Loader=_BoundedLoader)
+    except yaml.MarkedYAMLError as err:
+        mark = err.problem_mark or err.context_mark
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        problem = " ".join(str(err.problem or err.context or "syntax error").split())
+        raise ValueError(f"{name}: not valid YAML{where}: {problem[:SHORT_REPR_CHARS]}") from None
+    except yaml.YAMLError as err:
+        problem = " ".join(str(err).split())
+        raise ValueError(f"{name}: not valid YAML: {problem[:SHORT_REPR_CHARS]}") from None
+    except (ValueError, RecursionError, MemoryError) as err:  # e.g. an integer of more than 4300 digits
+        problem = " ".join(str(err).split())
+        raise ValueError(f"{name}: cannot parse {what}: {problem[:SHORT_REPR_CHARS]}") from None
