@@ -71,9 +71,12 @@ def test_linearize_matches_symbolic_jacobian(params, rotor, equilibrium, theta0)
 def test_linearize_matches_closed_form_for_random_robots(seed):
     rng = np.random.default_rng(seed)
     base = load_params()
-    p = base.replace(**{k: getattr(base, k) * rng.uniform(0.3, 3.0)
-                        for k in ["M", "m", "r", "b", "l", "Jxx", "Jyy", "Jzz", "Jwa", "Jwd", "Jra", "Jrd"]},
-                     c_r=rng.uniform(0, 0.05), c_l=rng.uniform(0, 0.05), gamma=rng.uniform(1, 30))
+    scaled = {k: getattr(base, k) * rng.uniform(0.3, 3.0) for k in ["M", "m", "r", "b", "l", "Jwd", "Jra", "Jrd"]}
+    # physically consistent: body inertias scaled together (triangle inequality), Jwa <= m r^2
+    body = rng.uniform(0.3, 3.0)
+    scaled.update({k: getattr(base, k) * body for k in ["Jxx", "Jyy", "Jzz"]},
+                  Jwa=scaled["m"] * scaled["r"] ** 2 * rng.uniform(0.1, 1.0))
+    p = base.replace(**scaled, c_r=rng.uniform(0, 0.05), c_l=rng.uniform(0, 0.05), gamma=rng.uniform(1, 30))
     for equilibrium, theta0 in (("upright", 0.0), ("downward", np.pi)):
         A, B = linearize(p, equilibrium)
         A_ref, B_ref = closed_form_linear_model(p, theta0)

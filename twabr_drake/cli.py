@@ -10,15 +10,27 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import sys
 
 import numpy as np
 
 EXIT_BAD_INPUT = 2
 EXIT_FAULT = 3
+MAX_REF = 100.0  # m and rad, the largest |--ref-x| and |--ref-alpha|
+MAX_WALL_TIME = 86400.0  # s, the longest real-time run or emulator life
+
+
+# Arguments that are negative numbers, not options: -1, -.5, -1e-1, -2E+3, -inf, -nan.
+NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|infinity|nan)$", re.IGNORECASE)
 
 
 class _Parser(argparse.ArgumentParser):
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        # argparse's own pattern knows -1 and -0.5 only ("--theta0 -1e-1" was "expected one argument")
+        self._negative_number_matcher = NEGATIVE_NUMBER
+
     def error(self, message):
         sys.stderr.write(f"{self.prog}: error: {message}\n")
         raise SystemExit(EXIT_BAD_INPUT)
@@ -158,14 +170,17 @@ def cmd_simulate(args):
     from twabr_drake.model.params import load_params
     from twabr_drake.model.sensors import SensorNoise
     from twabr_drake.simulation.closed_loop import LoopOptions, simulate_closed_loop
+    from twabr_drake.simulation.reference_plan import plan_loop_reference, rates_of
 
     params = load_params(args.params)
     mpc = {"horizon": args.horizon, "backend": args.backend} if args.controller == "mpc" else {}
     options = LoopOptions(controller=args.controller, estimator=args.estimator,
                           use_observer=args.observer,
                           noise=SensorNoise() if args.noise else None, delay=args.delay, seed=args.seed, mpc=mpc)
+    plan = plan_loop_reference(params, options, (args.ref_x, args.ref_alpha), shape=args.shape_reference)
     start = time.perf_counter()
-    result = simulate_closed_loop(params, options, args.theta0, (args.ref_x, args.ref_alpha), args.duration)
+    result = simulate_closed_loop(params, options, args.theta0, (args.ref_x, args.ref_alpha), args.duration,
+                                  reference_rates=rates_of(plan))
     wall = time.perf_counter() - start
     d = result.design
     out = {"controller": args.controller, **result.metrics, "K": d.K, "N": d.N}
@@ -174,6 +189,8 @@ def cmd_simulate(args):
     out.update(result.extra)
     out.update(reference=[args.ref_x, args.ref_alpha], theta0=args.theta0, Ts=d.Ts, noise=args.noise,
                delay=args.delay, wall_time_s=wall)
+    out.update(reference_mode=plan.mode, reference_ramp_time_s=plan.ramp_time,
+               reference_rates=list(rates_of(plan) or [None, None]))
     if args.plot:
         from twabr_drake.simulation.plotting import plot_closed_loop
 
@@ -185,6 +202,7 @@ def cmd_simulate(args):
         m = result.metrics
         print(f"controller {args.controller}: simulated {m['t_final']:.2f} s of the nonlinear plant "
               f"in {out['sim_wall_time_s']:.2f} s ({out['realtime_factor']:.0f}x real time)")
+        print(f"  {plan.describe()}")
         if m["fell"]:
             print("  fell over")
         elif m["settling_time"] is None:
@@ -200,9 +218,16 @@ def cmd_simulate(args):
                 print(f"  {key}: {out[key]}")
         if args.plot:
             print(f"  figure: {args.plot}")
+    _warn_late_arrival("simulate", plan, args.duration)
     if result.metrics["fell"]:
         sys.stderr.write("twabr simulate: warning: the robot fell over\n")
     return 0
+
+
+def _warn_late_arrival(command, plan, duration):
+    if plan.mode == "shaped" and plan.ramp_time > duration:
+        sys.stderr.write(f"twabr {command}: warning: the shaped reference arrives at t = {plan.ramp_time:.3g} s, "
+                         f"after the end of the run (--duration {duration:g})\n")
 
 
 # ---------------------------------------------------------------- hardware
@@ -230,14 +255,19 @@ def cmd_robot_emulator(args):
 
 
 def cmd_run(args):
-    from twabr_drake.hardware.run import run_on_robot
+    from twabr_drake.hardware.run import loop_options, run_on_robot
     from twabr_drake.model.params import load_params
+    from twabr_drake.simulation.reference_plan import plan_loop_reference, rates_of
 
     params = load_params(args.params)
+    plan = plan_loop_reference(params, loop_options(args.controller, params, args.horizon),
+                               (args.ref_x, args.ref_alpha), args.tilt_limit, shape=args.shape_reference)
+    print(f"twabr run: {plan.describe()}", flush=True)
+    _warn_late_arrival("run", plan, args.duration)
     print(f"twabr run: {args.controller} on {args.port}, {args.duration} s; Ctrl-C disarms", flush=True)
     try:
         result = run_on_robot(args.port, params, args.controller, args.duration, (args.ref_x, args.ref_alpha),
-                              args.log, args.horizon, args.tilt_limit)
+                              args.log, args.horizon, args.tilt_limit, reference_rates=rates_of(plan))
     except ConnectionError as err:
         sys.stderr.write(f"twabr run: {err}; robot not armed\n")
         return EXIT_FAULT
@@ -269,7 +299,7 @@ def build_parser():
 
     p = sub.add_parser("discretize", help="zero-order-hold A_d, B_d (lab Q2)")
     _add_model_args(p)
-    p.add_argument("--Ts", type=_finite_float("--Ts", lo=0, lo_strict=True), metavar="SECONDS",
+    p.add_argument("--Ts", type=_finite_float("--Ts", lo=1e-5, hi=1.0), metavar="SECONDS",
                    help="sample time (default: sample_time of the parameter file)")
     p.set_defaults(func=cmd_discretize)
 
@@ -283,9 +313,12 @@ def _add_later_commands(sub):
     p.add_argument("--controller", choices=["pole", "observer", "lqr", "mpc"], default="pole")
     p.add_argument("--theta0", type=_finite_float("--theta0", lo=-1.5707, hi=1.5707), default=0.0, metavar="RAD",
                    help="initial tilt (default 0)")
-    p.add_argument("--ref-x", type=_finite_float("--ref-x"), default=0.0, metavar="M", help="distance reference")
-    p.add_argument("--ref-alpha", type=_finite_float("--ref-alpha"), default=0.0, metavar="RAD",
-                   help="heading reference")
+    p.add_argument("--ref-x", type=_finite_float("--ref-x", lo=-MAX_REF, hi=MAX_REF), default=0.0, metavar="M",
+                   help="distance reference")
+    p.add_argument("--ref-alpha", type=_finite_float("--ref-alpha", lo=-MAX_REF, hi=MAX_REF), default=0.0,
+                   metavar="RAD", help="heading reference")
+    p.add_argument("--shape-reference", action=argparse.BooleanOptionalAction, default=False,
+                   help="rate-limit a step that is not feasible instead of refusing it (default: off)")
     p.add_argument("--duration", type=_finite_float("--duration", lo=0, lo_strict=True, hi=3600), default=10.0,
                    metavar="S")
     p.add_argument("--noise", action="store_true", help="quantized encoders and a noisy IMU")
@@ -308,19 +341,21 @@ def _add_later_commands(sub):
     where.add_argument("--pty", action="store_true", help="create a pseudo-terminal and print its path")
     p.add_argument("--params", metavar="FILE", help="robot parameter YAML (default: packaged BalanceBug)")
     p.add_argument("--counts-per-rev", type=_int_in_range("--counts-per-rev", 1, 10**7), default=3200)
-    p.add_argument("--sensor-rate", type=_finite_float("--sensor-rate", lo=0, lo_strict=True, hi=10000),
+    p.add_argument("--sensor-rate", type=_finite_float("--sensor-rate", lo=1, hi=10000),
                    default=200.0, metavar="HZ")
-    p.add_argument("--accel-noise", type=_finite_float("--accel-noise", lo=0), default=0.04, metavar="M/S2")
-    p.add_argument("--gyro-noise", type=_finite_float("--gyro-noise", lo=0), default=0.002, metavar="RAD/S")
-    p.add_argument("--gyro-bias", type=_finite_float("--gyro-bias"), default=0.005, metavar="RAD/S")
+    p.add_argument("--accel-noise", type=_finite_float("--accel-noise", lo=0, hi=100), default=0.04, metavar="M/S2")
+    p.add_argument("--gyro-noise", type=_finite_float("--gyro-noise", lo=0, hi=10), default=0.002, metavar="RAD/S")
+    p.add_argument("--gyro-bias", type=_finite_float("--gyro-bias", lo=-10, hi=10), default=0.005, metavar="RAD/S")
     p.add_argument("--drop", type=_finite_float("--drop", lo=0, hi=1), default=0.0, metavar="P")
     p.add_argument("--corrupt", type=_finite_float("--corrupt", lo=0, hi=1), default=0.0, metavar="P")
     p.add_argument("--latency", type=_finite_float("--latency", lo=0, hi=10), default=0.0, metavar="S")
-    p.add_argument("--disconnect-after", type=_finite_float("--disconnect-after", lo=0), metavar="S")
+    p.add_argument("--disconnect-after", type=_finite_float("--disconnect-after", lo=0, hi=MAX_WALL_TIME),
+                   metavar="S")
     p.add_argument("--theta0", type=_finite_float("--theta0", lo=-1.5, hi=1.5), default=0.02, metavar="RAD")
     p.add_argument("--truth", metavar="FILE.csv", help="log the true state every sample")
     p.add_argument("--seed", type=_int_in_range("--seed", 0, 2**31 - 1), default=0)
-    p.add_argument("--max-time", type=_finite_float("--max-time", lo=0, lo_strict=True), default=3600.0,
+    p.add_argument("--max-time", type=_finite_float("--max-time", lo=0, lo_strict=True, hi=MAX_WALL_TIME),
+                   default=3600.0,
                    metavar="S", help="stop by itself after this long")
     p.set_defaults(func=cmd_robot_emulator)
 
@@ -328,10 +363,13 @@ def _add_later_commands(sub):
     p.add_argument("--port", required=True, metavar="URL", help="pyserial URL: /dev/ttyUSB0, socket://HOST:PORT")
     p.add_argument("--params", metavar="FILE", help="robot parameter YAML (default: packaged BalanceBug)")
     p.add_argument("--controller", choices=["pole", "observer", "mpc"], default="observer")
-    p.add_argument("--duration", type=_finite_float("--duration", lo=0, lo_strict=True, hi=86400), default=10.0,
-                   metavar="S")
-    p.add_argument("--ref-x", type=_finite_float("--ref-x"), default=0.0, metavar="M")
-    p.add_argument("--ref-alpha", type=_finite_float("--ref-alpha"), default=0.0, metavar="RAD")
+    p.add_argument("--duration", type=_finite_float("--duration", lo=0, lo_strict=True, hi=MAX_WALL_TIME),
+                   default=10.0, metavar="S")
+    p.add_argument("--ref-x", type=_finite_float("--ref-x", lo=-MAX_REF, hi=MAX_REF), default=0.0, metavar="M")
+    p.add_argument("--ref-alpha", type=_finite_float("--ref-alpha", lo=-MAX_REF, hi=MAX_REF), default=0.0,
+                   metavar="RAD")
+    p.add_argument("--shape-reference", action=argparse.BooleanOptionalAction, default=True,
+                   help="rate-limit a step that is not feasible instead of refusing it (default: on)")
     p.add_argument("--horizon", type=_int_in_range("--horizon", 1, 500), default=20, metavar="N")
     p.add_argument("--tilt-limit", type=_finite_float("--tilt-limit", lo=0, lo_strict=True, hi=1.5), default=0.8,
                    metavar="RAD")
@@ -340,9 +378,12 @@ def _add_later_commands(sub):
 
 
 def main(argv=None):
+    from twabr_drake.io_paths import check_output_paths
+
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        check_output_paths(args)  # before any work: a bad --plot/--log/--truth fails at once
         return args.func(args)
     except ValueError as err:
         sys.stderr.write(f"twabr {args.command}: error: {err}\n")

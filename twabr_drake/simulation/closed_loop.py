@@ -33,6 +33,7 @@ from twabr_drake.controllers.lqr import DEFAULT_Q, DEFAULT_R, design_lqr
 from twabr_drake.controllers.pole_placement import (DEFAULT_OBSERVER_POLES, DEFAULT_POLES, design_pole_placement,
                                                     reference_gain)
 from twabr_drake.controllers.pole_placement_controller import PolePlacementController
+from twabr_drake.controllers.reference_shaping import ReferenceShaper
 from twabr_drake.estimation.observer import (LuenbergerObserver, design_observer, kalman_gain,
                                              sensor_noise_covariances)
 from twabr_drake.model.params import RobotParams, load_params
@@ -137,12 +138,14 @@ def _make_controller(params, options, d):
 
 
 def build_closed_loop(params: RobotParams | None = None, options: LoopOptions = LoopOptions(),
-                      reference=(0.0, 0.0), plant=None) -> ClosedLoop:
+                      reference=(0.0, 0.0), plant=None, reference_rates=None) -> ClosedLoop:
     """Assemble plant, sensors, estimator, controller, limits and loggers.
 
     ``plant`` is any system with the plant's ports (input ``torque``, outputs
     ``state`` and ``measurement``): by default the nonlinear ``TwabrPlant``;
     a ``HardwareDriver`` runs the same diagram on the robot.
+    ``reference_rates`` (m/s, rad/s): pass the reference through a
+    ``ReferenceShaper`` with these rate limits (see ``plan_reference``).
     """
     params = params if params is not None else load_params()
     d = design(params, options)
@@ -150,7 +153,12 @@ def build_closed_loop(params: RobotParams | None = None, options: LoopOptions = 
     plant = builder.AddNamedSystem("plant", plant if plant is not None else TwabrPlant(params, options.rotor))
     controller = builder.AddNamedSystem("controller", _make_controller(params, options, d))
     ref = builder.AddNamedSystem("reference", ConstantVectorSource(np.asarray(reference, dtype=float)))
-    builder.Connect(ref.get_output_port(), controller.GetInputPort("reference"))
+    reference_port = ref.get_output_port()
+    if reference_rates is not None:
+        shaper = builder.AddNamedSystem("reference_shaper", ReferenceShaper(reference_rates, d.Ts))
+        builder.Connect(reference_port, shaper.GetInputPort("target"))
+        reference_port = shaper.GetOutputPort("reference")
+    builder.Connect(reference_port, controller.GetInputPort("reference"))
 
     # Actuation: optional one-sample delay, then the motors' torque limit.
     command = controller.GetOutputPort("torque")
@@ -220,12 +228,12 @@ class SimulationResult:
 
 def simulate_closed_loop(params: RobotParams | None = None, options: LoopOptions = LoopOptions(),
                          theta0: float = 0.0, reference=(0.0, 0.0), duration: float = 10.0,
-                         initial_state=None, accuracy: float = 1e-5) -> SimulationResult:
+                         initial_state=None, accuracy: float = 1e-5, reference_rates=None) -> SimulationResult:
     """Simulate the nonlinear closed loop from rest at tilt ``theta0`` (rad).
 
     Stops early if the robot falls (|theta| > pi/2). ``accuracy`` is the
     integrator's target (relative) accuracy; the controllers' 100 Hz events
-    bound the step to Ts anyway.
+    bound the step to Ts anyway. ``reference_rates``: see :func:`build_closed_loop`.
     """
     params = params if params is not None else load_params()
     if not np.isfinite(duration) or duration <= 0:
@@ -235,7 +243,7 @@ def simulate_closed_loop(params: RobotParams | None = None, options: LoopOptions
     reference = np.asarray(reference, dtype=float)
     if reference.shape != (2,) or not np.all(np.isfinite(reference)):
         raise ValueError(f"reference must be two finite numbers [x_r, alpha_r], got {reference!r}")
-    loop = build_closed_loop(params, options, reference)
+    loop = build_closed_loop(params, options, reference, reference_rates=reference_rates)
     simulator = Simulator(loop.diagram)
     context = simulator.get_mutable_context()
     loop.diagram.SetRandomContext(context, RandomGenerator(options.seed))

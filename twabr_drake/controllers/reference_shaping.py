@@ -1,0 +1,215 @@
+"""Feasible references: the nominal step check and a rate-limited reference.
+
+A step of the reference y_r = [x_r, alpha_r] drives the linear nominal closed
+loop x(k+1) = (A_d - B_d K) x(k) + B_d N y_r, u(k) = -K x(k) + N y_r (lab eqs
+22-26) from rest. :func:`step_peaks` gives its peak wheel torque and peak tilt;
+if either is beyond its limit the step is not feasible (the real robot
+saturates, and a large tilt leaves the linear model's range: it falls).
+
+:class:`ReferenceShaper` (a Drake system) instead moves the reference to the
+target at a limited rate. For a reference whose increments are at most
+rho Ts per sample, the linear response is bounded by rho times the l1 norm of
+the step response (superposition of steps):
+
+    |u(k)| <= rho * Ts * sum_j |s_u(j)|,   |theta(k)| <= rho * Ts * sum_j |s_theta(j)|,
+
+so :func:`plan_reference` picks the ramp time T (both components arrive
+together) that keeps these bounds within :data:`SHAPING_MARGIN` of the torque
+and tilt limits: the nominal robot gets there without saturating or tipping.
+A step is feasible when its own nominal peaks are within the same margin.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from twabr_drake.analysis.discretize import check_sample_time
+from twabr_drake.controllers.pole_placement import NUM_REFERENCES
+from twabr_drake.model.plant import THETA
+
+# The tilt the loop must stay within (rad) where no other limit is given; the
+# default of ``twabr run --tilt-limit``.
+DEFAULT_TILT_LIMIT = 0.8
+# A step's nominal peaks, and the shaped reference's bounds, stay within this
+# fraction of the limits, leaving the rest for disturbances, the initial tilt
+# and the nonlinearity (sin(theta), the saturation).
+SHAPING_MARGIN = 0.5
+# The step response is summed until the slowest closed-loop mode decays to this.
+RESPONSE_DECAY = 1e-9
+MAX_RESPONSE_SAMPLES = 200_000
+
+
+def step_response(A_d, B_d, K, N, reference, n_samples=None):
+    """Nominal closed-loop response to a step of ``reference`` from rest.
+
+    Returns
+    -------
+    u : (n, 2) ndarray, N m, the torques u(0), u(1), ...
+    theta : (n,) ndarray, rad
+    """
+    A_d, B_d, K, N = (np.asarray(a, dtype=float) for a in (A_d, B_d, K, N))
+    F = A_d - B_d @ K
+    if n_samples is None:
+        radius = float(np.max(np.abs(np.linalg.eigvals(F))))
+        if not radius < 1:
+            raise ValueError(f"the nominal closed loop is not stable (spectral radius {radius:.6g} >= 1)")
+        n_samples = int(min(MAX_RESPONSE_SAMPLES, max(10, math.ceil(math.log(RESPONSE_DECAY) / math.log(radius)))))
+    f = B_d @ N @ np.asarray(reference, dtype=float)
+    g = N @ np.asarray(reference, dtype=float)
+    x = np.zeros(A_d.shape[0])
+    u = np.empty((n_samples, B_d.shape[1]))
+    theta = np.empty(n_samples)
+    for k in range(n_samples):
+        u[k] = g - K @ x
+        theta[k] = x[THETA]
+        x = F @ x + f
+    return u, theta
+
+
+@dataclasses.dataclass(frozen=True)
+class StepPeaks:
+    """Peaks of the nominal response to one reference step, and its l1 norms."""
+
+    torque: float  # N m, max over samples and wheels of |u|
+    tilt: float  # rad, max |theta|
+    torque_l1: float  # N m s, max over wheels of Ts sum |u(k)|
+    tilt_l1: float  # rad s, Ts sum |theta(k)|
+
+
+def step_peaks(A_d, B_d, K, N, Ts, reference) -> StepPeaks:
+    """Peak torque and tilt of the nominal closed loop's response to a step to ``reference``."""
+    Ts = check_sample_time(Ts)
+    u, theta = step_response(A_d, B_d, K, N, reference)
+    return StepPeaks(float(np.max(np.abs(u))), float(np.max(np.abs(theta))),
+                     float(Ts * np.max(np.sum(np.abs(u), axis=0))), float(Ts * np.sum(np.abs(theta))))
+
+
+@dataclasses.dataclass(frozen=True)
+class ReferencePlan:
+    """How the reference reaches its target.
+
+    mode : "step" (feasible as a step: its nominal peaks within ``margin``
+        of the limits), or "shaped" (rate limited, arriving after ``ramp_time``, s).
+    rates : (2,) m/s and rad/s, the rate limits of the shaped reference
+        (``inf`` for a step).
+    peaks : the nominal step's peaks.
+    """
+
+    mode: str
+    target: tuple
+    rates: tuple
+    ramp_time: float
+    peaks: StepPeaks
+    torque_limit: float
+    tilt_limit: float
+    margin: float
+
+    def describe(self) -> str:
+        """One line for the command's output."""
+        x_r, alpha_r = self.target
+        if self.mode == "step":
+            return (f"reference: step to x = {x_r:g} m, alpha = {alpha_r:g} rad (nominal peaks "
+                    f"{self.peaks.torque:.3g} N m, {self.peaks.tilt:.3g} rad within {self.margin:g} of the limits "
+                    f"{self.torque_limit:g} N m, {self.tilt_limit:g} rad)")
+        return (f"reference: shaped, a ramp to x = {x_r:g} m, alpha = {alpha_r:g} rad in {self.ramp_time:.3g} s "
+                f"(at most {self.rates[0]:.3g} m/s, {self.rates[1]:.3g} rad/s; the step's nominal peaks "
+                f"{self.peaks.torque:.3g} N m, {self.peaks.tilt:.3g} rad exceed {self.margin:g} of the limits "
+                f"{self.torque_limit:g} N m, {self.tilt_limit:g} rad)")
+
+
+def plan_reference(A_d, B_d, K, N, Ts, reference, torque_limit: float, tilt_limit: float = DEFAULT_TILT_LIMIT,
+                   shape: bool = False, check_torque: bool = True, margin: float = SHAPING_MARGIN,
+                   max_rates=(math.inf, math.inf)) -> ReferencePlan:
+    """Check a step to ``reference`` against the limits; shape it or refuse it.
+
+    Parameters
+    ----------
+    A_d, B_d, K, N, Ts : the discrete design (s for Ts).
+    reference : (2,) m, rad; the robot starts at rest at [0, 0].
+    torque_limit : N m per wheel. tilt_limit : rad.
+    shape : if the step is not feasible, plan a rate-limited reference
+        (``True``) or raise ``ValueError`` (``False``).
+    check_torque : ``False`` for a controller that keeps the torque limit
+        itself (MPC): then a step is checked for its tilt only (the shaped
+        reference still keeps the unconstrained loop's torque bound).
+    max_rates : (2,) m/s, rad/s; upper bounds on the shaped reference's rates
+        (e.g. ``margin`` times the MPC's speed bound ``v_max``).
+    margin : fraction of the limits a step's nominal peaks, and the shaped
+        reference's bounds, may use. A step that uses more leaves the linear
+        model's range: a 2.2 m step of the BalanceBug under the observer, peak
+        tilt 0.77 rad nominally, saturates and falls on the nonlinear plant.
+    """
+    reference = tuple(float(v) for v in reference)
+    for name, value in (("torque_limit", torque_limit), ("tilt_limit", tilt_limit)):
+        if not (math.isfinite(value) and value > 0):
+            raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+    if not 0 < margin <= 1:
+        raise ValueError(f"margin must be in (0, 1], got {margin!r}")
+    peaks = step_peaks(A_d, B_d, K, N, Ts, reference)
+    torque_ok = not check_torque or peaks.torque <= margin * torque_limit
+    tilt_ok = peaks.tilt <= margin * tilt_limit
+    if torque_ok and tilt_ok:
+        return ReferencePlan("step", reference, (math.inf, math.inf), 0.0, peaks, torque_limit, tilt_limit, margin)
+    if not shape:
+        what = []
+        if not torque_ok:
+            what.append(f"peak torque {peaks.torque:.3g} N m > {margin * torque_limit:.3g} N m "
+                        f"({margin:g} of the torque limit {torque_limit:g} N m)")
+        if not tilt_ok:
+            what.append(f"peak tilt {peaks.tilt:.3g} rad > {margin * tilt_limit:.3g} rad "
+                        f"({margin:g} of the tilt limit {tilt_limit:g} rad)")
+        raise ValueError(f"reference [{reference[0]:g} m, {reference[1]:g} rad] is not feasible as a step: the "
+                         f"nominal closed loop reaches {' and '.join(what)}; use a smaller step or "
+                         f"--shape-reference")
+    # Ramp time T: bounds peaks.torque_l1 / T <= margin * torque_limit and the same for the tilt.
+    T = max(peaks.tilt_l1 / (margin * tilt_limit), peaks.torque_l1 / (margin * torque_limit), Ts,
+            *(abs(v) / cap for v, cap in zip(reference, max_rates)))
+    rates = tuple(abs(v) / T for v in reference)
+    return ReferencePlan("shaped", reference, rates, T, peaks, torque_limit, tilt_limit, margin)
+
+
+class ReferenceShaper(LeafSystem):
+    """A rate-limited reference, period Ts.
+
+    At every sample the output ``reference`` r(k) moves towards the input
+    ``target`` by at most ``rates * Ts`` per component:
+    r(k+1) = r(k) + clip(target - r(k), -rates Ts, rates Ts), r(0) =
+    ``initial``. Wire it between the reference source and the controller's
+    ``reference`` input.
+
+    .. code-block:: yaml
+
+        name: ReferenceShaper
+        input_ports:
+        - target
+        output_ports:
+        - reference
+
+    Parameters
+    ----------
+    rates : (2,) array_like, m/s and rad/s, >= 0 (``inf``: no limit, 0: hold).
+    Ts : float, s.
+    initial : (2,) array_like, m and rad; default zero.
+    """
+
+    def __init__(self, rates, Ts, initial=None):
+        super().__init__()
+        self.rates = np.asarray(rates, dtype=float).reshape(NUM_REFERENCES)
+        if not np.all(self.rates >= 0):  # also refuses NaN
+            raise ValueError(f"rates must be >= 0 (m/s, rad/s), got {self.rates.tolist()}")
+        self.Ts = check_sample_time(Ts)
+        initial = np.zeros(NUM_REFERENCES) if initial is None else np.asarray(initial, dtype=float)
+        self._step = self.rates * self.Ts
+        self._target = self.DeclareVectorInputPort("target", NUM_REFERENCES)
+        self._r = self.DeclareDiscreteState(BasicVector(initial.reshape(NUM_REFERENCES)))
+        self.DeclarePeriodicDiscreteUpdateEvent(self.Ts, 0.0, self._update)
+        self.DeclareStateOutputPort("reference", self._r)
+
+    def _update(self, context, discrete_state):
+        r = context.get_discrete_state(self._r).CopyToVector()
+        target = self._target.Eval(context)
+        discrete_state.set_value(self._r, r + np.clip(target - r, -self._step, self._step))

@@ -1,0 +1,42 @@
+"""The reference plan of one closed loop: a feasible step, a shaped reference, or a refusal.
+
+:func:`plan_loop_reference` applies
+:func:`twabr_drake.controllers.reference_shaping.plan_reference` to the
+design of a :class:`~twabr_drake.simulation.closed_loop.LoopOptions` loop;
+``twabr simulate`` and ``twabr run`` call it before any work starts. Pass the
+plan's ``rates`` (``None`` for a step) as ``reference_rates`` to
+``build_closed_loop`` / ``simulate_closed_loop`` / ``run_on_robot``.
+"""
+
+from __future__ import annotations
+
+import math
+
+from twabr_drake.controllers.reference_shaping import DEFAULT_TILT_LIMIT, SHAPING_MARGIN, ReferencePlan, plan_reference
+from twabr_drake.model.params import RobotParams
+from twabr_drake.simulation.closed_loop import LoopOptions, design
+
+
+def plan_loop_reference(params: RobotParams, options: LoopOptions, reference, tilt_limit: float = DEFAULT_TILT_LIMIT,
+                        shape: bool = False) -> ReferencePlan:
+    """Check the step to ``reference`` (m, rad) for this loop; shape or refuse it.
+
+    With MPC the torque limit is the controller's own constraint, so a step
+    is checked for its tilt only; a shaped reference also stays below
+    ``SHAPING_MARGIN`` times the MPC's speed bound ``v_max`` (the MPC
+    predicts a reference at rest; chasing a faster one it overshoots).
+    """
+    d = design(params, options)
+    check_torque, max_rates = True, (math.inf, math.inf)
+    if options.controller == "mpc":
+        from twabr_drake.controllers.mpc import settings_from_dict
+
+        check_torque = False
+        max_rates = (SHAPING_MARGIN * settings_from_dict(options.mpc).v_max, math.inf)
+    return plan_reference(d.A_d, d.B_d, d.K, d.N, d.Ts, reference, params.torque_limit, tilt_limit, shape=shape,
+                          check_torque=check_torque, max_rates=max_rates)
+
+
+def rates_of(plan: ReferencePlan):
+    """``reference_rates`` for the loop: ``None`` for a step."""
+    return None if plan.mode == "step" else plan.rates
