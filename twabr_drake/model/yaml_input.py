@@ -145,6 +145,9 @@ def read_yaml(path, what: str = "file"):
                          ) from None
     try:
         return yaml.load(text, Loader=_BoundedLoader)
+    except yaml.reader.ReaderError as err:
+        raise ValueError(f"{name}: not valid YAML: character {short_repr(err.character)} at offset {err.position} "
+                         "is not allowed") from None
     except yaml.MarkedYAMLError as err:
         mark = err.problem_mark or err.context_mark
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
