@@ -84,7 +84,7 @@ def test_all_keys_documented():
     (["linearize", "--params", "BAD"], "parameter 'g' must be in [1, 30] m/s^2 (gravity), got -9.81"),
     (["discretize", "--params", "BAD"], "parameter 'g' must be in [1, 30] m/s^2 (gravity), got -9.81"),
     (["linearize", "--params", "/no/such/file.yaml"], "cannot read parameter file"),
-    (["discretize", "--Ts", "-0.01"], "--Ts must be > 0"),
+    (["discretize", "--Ts", "-0.01"], "--Ts must be >= 1e-05"),
     (["discretize", "--Ts", "abc"], "--Ts must be a number"),
     (["linearize", "--equilibrium", "sideways"], "invalid choice: 'sideways'"),
     (["linearize", "--rotor", "geared"], "invalid choice: 'geared'"),

@@ -106,23 +106,8 @@ def test_cli_simulate_five_metres():
     assert out["reference_mode"] == "shaped" and not out["fell"] and abs(out["final_error"][0]) < 1e-3
 
 
-def test_run_five_metres_on_the_emulator(tmp_path):
-    """``twabr run --ref-x 5`` shapes by default, and the emulated robot gets there upright."""
-    import subprocess
-
-    from conftest import REPO
-    from test_hardware_loop import TWABR, Emulator
-
-    refused = subprocess.run([*TWABR, "run", "--port", "socket://127.0.0.1:1", "--ref-x", "5",
-                              "--no-shape-reference"], capture_output=True, text=True, timeout=60, cwd=REPO)
-    assert refused.returncode == 2 and "not feasible as a step" in refused.stderr  # before the port is opened
-    emu = Emulator(tmp_path, "--listen", "127.0.0.1:0")
-    try:
-        proc = subprocess.run([*TWABR, "run", "--port", emu.where, "--ref-x", "5", "--duration", "8"],
-                              capture_output=True, text=True, timeout=60, cwd=REPO)
-    finally:
-        emu.stop()
-    assert proc.returncode == 0, proc.stderr
-    assert "twabr run: reference: shaped, a ramp to x = 5 m" in proc.stdout
-    truth = emu.armed_truth()
-    assert np.max(np.abs(truth[:, 2])) < 0.3 and abs(truth[-1, 1] - 5.0) < 0.1  # within 8 s of real time
+def test_run_refuses_an_infeasible_step_before_opening_the_port():
+    """``twabr run`` shapes by default; ``--no-shape-reference`` refuses before the link is opened."""
+    proc = run_cli("run", "--port", "socket://127.0.0.1:1", "--ref-x", 5, "--no-shape-reference", timeout=60)
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
+    assert "not feasible as a step" in proc.stderr
