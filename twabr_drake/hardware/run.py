@@ -179,21 +179,23 @@ def _log_columns(loop) -> dict:
 def run_on_robot(url: str, params: RobotParams, controller: str = "observer", duration: float = 10.0,
                  reference=(0.0, 0.0), log_path=None, horizon: int = 20, link: LinkSettings = LinkSettings(),
                  lockstep: bool = False, driver: HardwareDriver | None = None,
-                 restore_signals: bool = True) -> RunResult:
+                 restore_signals: bool = True, reference_rates=None) -> RunResult:
     """Arm, run the diagram with the driver in place of the plant for ``duration``
     seconds (wall clock; robot periods in ``lockstep``), or until a fault or a stop
     signal, disarm, and report. Raises ConnectionError (``ArmRefused`` among them)
     if the robot could not be armed; it is then left disarmed.
 
     ``restore_signals=False`` (the CLI) leaves stop signals ignored afterwards, so
-    one arriving while the report is printed cannot kill the process either."""
+    one arriving while the report is printed cannot kill the process either.
+    ``reference_rates``: a rate-limited reference (see ``build_closed_loop``)."""
     if not np.isfinite(duration) or duration <= 0:
         raise ValueError(f"duration must be > 0 s, got {duration!r}")
     options = loop_options(controller, params, horizon, lockstep)
     driver = driver or HardwareDriver(url, params, link=link, lockstep=lockstep)
     run_log = None
     try:
-        loop = build_closed_loop(params, options, reference, plant=driver, log=False)
+        loop = build_closed_loop(params, options, reference, plant=driver, log=False,
+                                 reference_rates=reference_rates)
         builder = DiagramBuilder()
         closed_loop = builder.AddNamedSystem("closed_loop", loop.diagram)
         if log_path:
