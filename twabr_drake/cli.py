@@ -205,6 +205,14 @@ def cmd_simulate(args):
     return 0
 
 
+# ---------------------------------------------------------------- analyze
+
+def cmd_analyze(args):
+    from twabr_drake.cli_analyze import run_analyze
+
+    return run_analyze(args, _print_json)
+
+
 # ---------------------------------------------------------------- hardware
 
 def cmd_robot_emulator(args):
@@ -300,6 +308,25 @@ def _add_later_commands(sub):
     p.add_argument("--plot", metavar="FILE.png", help="write a figure of the run")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("analyze", help="poles, margins and step responses of a designed loop")
+    p.add_argument("--params", metavar="FILE", help="robot parameter YAML (default: packaged BalanceBug)")
+    p.add_argument("--controller", choices=["pole", "observer", "lqr", "mpc"], default="observer",
+                   help="the loop to analyze (mpc: its unconstrained LQR) (default: observer)")
+    p.add_argument("--poles", type=_finite_float("--poles"), nargs=6, metavar="S",
+                   help="continuous closed-loop poles, 1/s (pole, observer; default: DEFAULT_POLES)")
+    p.add_argument("--estimator", choices=["luenberger", "kalman"], default="luenberger",
+                   help="observer gain (default: luenberger)")
+    p.add_argument("--observer", action="store_true", help="act on the observer's estimate (pole, lqr, mpc)")
+    p.add_argument("--ref-x", type=_finite_float("--ref-x"), default=1.0, metavar="M",
+                   help="step of x for the step responses (default: 1)")
+    p.add_argument("--ref-alpha", type=_finite_float("--ref-alpha"), default=1.5708, metavar="RAD",
+                   help="step of alpha (default: 1.5708)")
+    p.add_argument("--duration", type=_finite_float("--duration", lo=0, lo_strict=True, hi=600), default=10.0,
+                   metavar="S", help="length of the step responses (default: 10)")
+    p.add_argument("--plot", metavar="FILE.png", help="write the one-page figure")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_analyze)
 
     p = sub.add_parser("robot-emulator", help="the nonlinear robot behind the wire protocol, in real time")
     where = p.add_mutually_exclusive_group(required=True)

@@ -1,0 +1,151 @@
+"""``twabr analyze``: poles, controllability, margins and step responses of a designed loop.
+
+:func:`analyze` returns an :class:`Analysis` whose ``report`` is the JSON of
+``twabr analyze --json`` (plain numbers and lists) and whose other fields hold
+the arrays the figure needs. Poles are given as [re, im] pairs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from twabr_drake.analysis.linearize import controllability, observability, output_matrix
+from twabr_drake.analysis.margins import (Loop, channel_margins, delay_margin_samples, disk_margin,
+                                          loop_at_plant_input, observer_feedback, state_feedback)
+from twabr_drake.analysis.poles import PoleTable, as_pairs, pole_table, sort_poles
+from twabr_drake.model.plant import ALPHA, INPUT_NAMES, X
+
+# The step of the lab's main job: 1 m and a quarter turn.
+DEFAULT_REFERENCE = (1.0, math.pi / 2)
+DEFAULT_DURATION = 10.0  # s
+STEP_OUTPUTS = {"x": X, "alpha": ALPHA}
+
+
+@dataclasses.dataclass
+class Analysis:
+    report: dict
+    loop: Loop
+    state_feedback: PoleTable
+    observer: PoleTable | None
+    full_loop: PoleTable
+    open_loop_z: np.ndarray
+    t: np.ndarray
+    linear_step: np.ndarray  # (2, k): x, alpha
+    nonlinear_step: np.ndarray | None  # (2, k'), on nonlinear_t
+    nonlinear_t: np.ndarray | None
+    channels: list
+    disk: object
+
+
+def _controller(d, C):
+    """(controller tuple for margins.loop_at_plant_input, B_cr, D_cr): the reference enters as
+    u = ... + D_cr r and, with an observer, xi(k+1) = ... + B_cr r."""
+    n = d.A_d.shape[0]
+    if d.L is None:
+        return state_feedback(d.K, n), np.zeros((0, d.N.shape[1])), d.N
+    return observer_feedback(d.A_d, d.B_d, d.K, d.L, C), d.B_d @ d.N, d.N
+
+
+def linear_reference_response(loop: Loop, B_ref, reference, samples: int) -> np.ndarray:
+    """Closed-loop states s(k), k = 0..samples, from rest for the constant reference: (n, samples + 1)."""
+    F = loop.closed_loop()
+    b = B_ref @ np.asarray(reference, dtype=float)
+    s = np.zeros((F.shape[0], samples + 1))
+    for k in range(samples):
+        s[:, k + 1] = F @ s[:, k] + b
+    return s
+
+
+def step_info(t, y, target):
+    """python-control's ``step_info`` of one response (None for a zero step)."""
+    import control
+
+    if abs(target) < 1e-12:
+        return None
+    return {k: float(v) for k, v in control.step_info(y, timepts=t, final_output=target).items()}
+
+
+def _table_json(table: PoleTable | None, prefix: str) -> dict:
+    if table is None:
+        return {f"{prefix}_z": [], f"{prefix}_s": [], f"{prefix}_damping": [], f"{prefix}_natural_frequency": []}
+    return {f"{prefix}_z": as_pairs(table.z), f"{prefix}_s": as_pairs(table.s),
+            f"{prefix}_damping": table.damping.tolist(), f"{prefix}_natural_frequency": table.natural_frequency.tolist()}
+
+
+def analyze(d, A, C=None, reference=DEFAULT_REFERENCE, duration: float = DEFAULT_DURATION,
+            nonlinear=None) -> Analysis:
+    """Analyze a designed loop.
+
+    Parameters
+    ----------
+    d : Design
+        A_d, B_d, Ts, K, N and L (None: state feedback), as
+        :func:`twabr_drake.simulation.closed_loop.design` returns. MPC is
+        analyzed through its unconstrained solution, the LQR with its weights.
+    A : (n, n) array
+        The continuous model, for the open-loop poles (1/s).
+    C : (p, n) array, optional
+        The observer's measured outputs (default [x, alpha, theta]).
+    reference : (x_r m, alpha_r rad)
+        The step of the linear responses.
+    duration : float
+        Length of the step responses, s.
+    nonlinear : (t, state, fell), optional
+        The nonlinear plant's response to the same step (times s, (6, k) states,
+        whether it fell), shown beside the linear one.
+    """
+    if not np.isfinite(duration) or duration <= 0:
+        raise ValueError(f"duration must be > 0 s, got {duration!r}")
+    C = output_matrix() if C is None else np.asarray(C, dtype=float)
+    controller, B_cr, D_cr = _controller(d, C)
+    loop = loop_at_plant_input(d.A_d, d.B_d, controller, d.Ts)
+
+    feedback = pole_table(np.linalg.eigvals(d.A_d - d.B_d @ d.K), d.Ts)
+    observer = None if d.L is None else pole_table(np.linalg.eigvals(d.A_d - d.L @ C), d.Ts)
+    full = pole_table(np.linalg.eigvals(loop.closed_loop()), d.Ts)
+    ctrb, obsv = controllability(d.A_d, d.B_d), observability(d.A_d, C)
+
+    disk = disk_margin(loop)
+    channels = [channel_margins(loop.channel(i)) for i in range(loop.num_inputs)]
+    delay = delay_margin_samples(loop)
+
+    samples = int(round(duration / d.Ts))
+    t = np.arange(samples + 1) * d.Ts
+    B_ref = np.vstack([d.B_d @ D_cr, B_cr])
+    linear = linear_reference_response(loop, B_ref, reference, samples)[[X, ALPHA]]
+    info = {"linear": {name: step_info(t, linear[j], reference[j]) for j, name in enumerate(STEP_OUTPUTS)}}
+    nl_t = nl = None
+    if nonlinear is not None:
+        nl_t, state, fell = nonlinear
+        nl = np.asarray(state)[[X, ALPHA]]
+        info["nonlinear"] = {name: step_info(nl_t, nl[j], reference[j]) for j, name in enumerate(STEP_OUTPUTS)}
+        info["nonlinear_fell"] = bool(fell)
+
+    report = {
+        "observed": d.L is not None, "Ts": d.Ts,
+        "input_names": list(INPUT_NAMES), "reference": [float(r) for r in reference],
+        "open_loop_poles": as_pairs(sort_poles(np.linalg.eigvals(A))),
+        "closed_loop_poles_z": as_pairs(feedback.z), "closed_loop_poles_s": as_pairs(feedback.s),
+        "damping": feedback.damping.tolist(), "natural_frequency": feedback.natural_frequency.tolist(),
+        **_table_json(observer, "observer_poles"),
+        **_table_json(full, "loop_poles"),
+        "controllable": ctrb.full_rank, "controllability_rank": ctrb.rank,
+        "controllability_condition": ctrb.condition_number,
+        "observable": obsv.full_rank, "observability_rank": obsv.rank,
+        "observability_condition": obsv.condition_number,
+        "disk_margin_alpha": disk.alpha, "disk_margin_gain_range": list(disk.gain_range),
+        "disk_margin_gain_db": list(disk.gain_db), "disk_margin_phase_deg": disk.phase_deg,
+        "disk_margin_frequency": disk.frequency,
+        "gain_margins_db": [list(c.gain_db) for c in channels],
+        "gain_margin_ranges": [list(c.gain_range) for c in channels],
+        "phase_margins_deg": [c.phase_deg for c in channels],
+        "crossover_frequencies": [list(c.crossover) for c in channels],
+        "delay_margin_samples": delay, "delay_margin_s": delay * d.Ts,
+        "step_info": info,
+        "K": d.K.tolist(), "N": d.N.tolist(), "L": None if d.L is None else d.L.tolist(),
+    }
+    return Analysis(report, loop, feedback, observer, full, np.linalg.eigvals(d.A_d), t, linear, nl, nl_t,
+                    channels, disk)

@@ -1,0 +1,118 @@
+"""The one-page figure of ``twabr analyze --plot``."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from twabr_drake.model.plant import INPUT_NAMES
+
+NUM_BODE_POINTS = 600
+
+
+def _db(x):
+    return 20 * np.log10(np.maximum(np.abs(x), 1e-300))
+
+
+def plot_analysis(analysis, path=None, title=None):
+    """z-plane and s-plane pole maps, linear vs nonlinear steps of x and alpha,
+    the loop's singular values and per-wheel Bode plots with the margins marked.
+    Saves to ``path`` (PNG/SVG/PDF) if given; returns the figure."""
+    import matplotlib
+
+    if path is not None:
+        matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    a, r = analysis, analysis.report
+    Ts = r["Ts"]
+    fig, ax = plt.subplots(2, 3, figsize=(16, 9.5), constrained_layout=True)
+
+    # z-plane
+    zp = ax[0, 0]
+    circle = np.exp(1j * np.linspace(0, 2 * np.pi, 400))
+    zp.plot(circle.real, circle.imag, "k-", lw=0.8)
+    zp.plot(a.open_loop_z.real, a.open_loop_z.imag, "k+", ms=10, label="open loop e^{A Ts}")
+    zp.plot(a.state_feedback.z.real, a.state_feedback.z.imag, "bx", ms=9, label="A_d - B_d K")
+    if a.observer is not None:
+        zp.plot(a.observer.z.real, a.observer.z.imag, "o", mfc="none", mec="g", ms=9, label="A_d - L C")
+    zp.set(xlabel="Re z", ylabel="Im z", title="z-plane poles (unit circle)", aspect="equal")
+    zp.legend(fontsize=8, loc="lower left")
+
+    # s-plane
+    sp = ax[0, 1]
+    s_open = np.array([complex(*p) for p in r["open_loop_poles"]])
+    sp.plot(s_open.real, s_open.imag, "k+", ms=10, label="open loop eig(A)")
+    sp.plot(a.state_feedback.s.real, a.state_feedback.s.imag, "bx", ms=9, label="state feedback")
+    if a.observer is not None:
+        sp.plot(a.observer.s.real, a.observer.s.imag, "o", mfc="none", mec="g", ms=9, label="observer")
+    sp.axvline(0, color="k", lw=0.8)
+    sp.set(xlabel="Re s [1/s]", ylabel="Im s [rad/s]", title="s-plane: s = ln(z) / Ts")
+    sp.legend(fontsize=8)
+
+    # loop singular values
+    w = np.geomspace(1e-2, np.pi / Ts, NUM_BODE_POINTS)
+    Lw = a.loop.frequency_response(w * Ts)
+    sv = np.linalg.svd(Lw, compute_uv=False)
+    mag = ax[0, 2]
+    mag.semilogx(w, _db(sv[:, 0]), "k-", lw=1.5, label="sigma_max(L)")
+    mag.semilogx(w, _db(sv[:, -1]), "k--", lw=1, label="sigma_min(L)")
+    channel_response = [a.loop.channel(i).frequency_response(w * Ts)[:, 0, 0] for i in range(len(a.channels))]
+    for i, (Li, c) in enumerate(zip(channel_response, a.channels)):
+        mag.semilogx(w, _db(Li), lw=1, label=f"|L_{INPUT_NAMES[i]}| (other wheel closed)")
+        for wc in c.crossover:
+            mag.axvline(wc, color=f"C{i}", ls=":", lw=1)
+    mag.axhline(0, color="r", lw=0.8)
+    mag.set(xlabel="w [rad/s]", ylabel="[dB]", title="loop at the plant input: singular values, |L_i|")
+    mag.legend(fontsize=8)
+
+    # phase per channel with the phase margins
+    ph = ax[1, 2]
+    for i, (Li, c) in enumerate(zip(channel_response, a.channels)):
+        ph.semilogx(w, np.degrees(np.unwrap(np.angle(Li))), color=f"C{i}", label=f"angle L_{INPUT_NAMES[i]}")
+        for wc in c.crossover:
+            ph.axvline(wc, color=f"C{i}", ls=":", lw=1)
+    for k in (-180, 180):
+        ph.axhline(k, color="r", lw=0.8)
+    ph.set_yticks(np.arange(-360, 361, 90))
+    ph.set(ylim=(-300, 300), xlabel="w [rad/s]", ylabel="phase [deg]", title="per-wheel phase (crossovers dotted)")
+    ph.legend(fontsize=8, loc="lower left")
+    text = [f"disk margin (both wheels): gain {r['disk_margin_gain_db'][0]:+.2f} / {r['disk_margin_gain_db'][1]:+.2f} dB,"
+            f" phase +-{r['disk_margin_phase_deg']:.1f} deg"]
+    for i, name in enumerate(INPUT_NAMES):
+        lo, hi = r["gain_margins_db"][i]
+        text.append(f"{name}: gain {_fmt_db(lo)} / {_fmt_db(hi)} dB, phase {r['phase_margins_deg'][i]:.1f} deg")
+    text.append(f"delay margin: {r['delay_margin_samples']} samples ({r['delay_margin_s'] * 1e3:.0f} ms)")
+    ph.text(0.98, 0.98, "\n".join(text), transform=ph.transAxes, ha="right", va="top", fontsize=8,
+            bbox=dict(boxstyle="round", fc="white", alpha=0.9))
+
+    # steps
+    for j, (name, unit) in enumerate((("x", "m"), ("alpha", "rad"))):
+        st = ax[1, j]
+        st.plot(a.t, a.linear_step[j], "b-", label="linear")
+        if a.nonlinear_step is not None:
+            st.plot(a.nonlinear_t, a.nonlinear_step[j], "m--", label="nonlinear (torque limit)")
+        st.axhline(r["reference"][j], color="k", ls=":", lw=1, label="reference")
+        info = r["step_info"]["linear"][name]
+        lines = []
+        for kind in ("linear", "nonlinear"):
+            i = r["step_info"].get(kind, {}).get(name)
+            if i is not None:
+                lines.append(f"{kind}: rise {i['RiseTime']:.2f} s, settle {i['SettlingTime']:.2f} s, "
+                             f"overshoot {i['Overshoot']:.1f} %")
+        if info is not None:
+            st.axvline(info["SettlingTime"], color="b", ls=":", lw=1)
+        st.text(0.98, 0.05, "\n".join(lines), transform=st.transAxes, ha="right", va="bottom", fontsize=8,
+                bbox=dict(boxstyle="round", fc="white", alpha=0.9))
+        st.set(xlabel="t [s]", ylabel=f"{name} [{unit}]", title=f"step of {name}")
+        st.legend(fontsize=8, loc="center right")
+    for axis in ax.flat:
+        axis.grid(True, which="both", alpha=0.4)
+    fig.suptitle(title or f"twabr analyze --controller {r.get('controller', '')}")
+    if path is not None:
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+    return fig
+
+
+def _fmt_db(value):
+    return "inf" if value is None or not np.isfinite(value) else f"{value:+.2f}"

@@ -1,0 +1,32 @@
+"""The designed loop analyzed, with the nonlinear plant's response to the same step.
+
+``analyze_closed_loop`` designs the loop of ``LoopOptions``, simulates the
+nonlinear plant (torque limit included) for the step, and hands both to
+:func:`twabr_drake.analysis.report.analyze`.
+"""
+
+from __future__ import annotations
+
+from twabr_drake.analysis.linearize import linearize
+from twabr_drake.analysis.report import DEFAULT_DURATION, DEFAULT_REFERENCE, Analysis, analyze
+from twabr_drake.model.params import RobotParams, load_params
+from twabr_drake.simulation.closed_loop import LoopOptions, design, simulate_closed_loop
+
+
+def analyze_closed_loop(params: RobotParams | None = None, options: LoopOptions = LoopOptions(),
+                        reference=DEFAULT_REFERENCE, duration: float = DEFAULT_DURATION,
+                        nonlinear: bool = True) -> Analysis:
+    """Poles, margins and steps of the loop ``options`` designs for ``params``.
+
+    With ``nonlinear``, the nonlinear closed loop (for ``mpc`` the constrained
+    MPC) is simulated from rest for ``reference`` over ``duration`` seconds.
+    """
+    params = params if params is not None else load_params()
+    A, _ = linearize(params, "upright", options.rotor)
+    response = None
+    if nonlinear:
+        run = simulate_closed_loop(params, options, 0.0, reference, duration)
+        response = (run.t, run.logs["state"], run.metrics["fell"])
+    analysis = analyze(design(params, options), A, reference=reference, duration=duration, nonlinear=response)
+    analysis.report = {"controller": options.controller, **analysis.report}
+    return analysis
