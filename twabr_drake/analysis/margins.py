@@ -44,7 +44,7 @@ import numpy as np
 
 # Frequency grid for the crossing searches: w Ts in (W_MIN, pi], log-spaced.
 W_MIN = 1e-5  # rad/sample
-NUM_FREQUENCIES = 4000
+NUM_FREQUENCIES = 20000
 # Stability: spectral radius below 1 by at least this much.
 STABILITY_TOL = 1e-9
 # The delay search stops at this many samples (the loop is then reported as
@@ -202,13 +202,24 @@ class ChannelMargins:
 
 
 def _crossings(w, f_of_w, values):
-    """Roots of a real function of w Ts, located on the grid ``w`` by sign changes of ``values``."""
+    """Roots of a real function f of w Ts located on the grid ``w``: at each sign change of
+    ``values`` (= f on the grid), and at each local extremum of |f| where a refined
+    search finds a pair of close roots the grid steps over."""
     import scipy.optimize
 
-    roots = []
-    for k in np.flatnonzero(np.sign(values[:-1]) * np.sign(values[1:]) < 0):
-        roots.append(scipy.optimize.brentq(f_of_w, w[k], w[k + 1], xtol=1e-14))
-    return roots
+    roots = [scipy.optimize.brentq(f_of_w, w[k], w[k + 1], xtol=1e-14)
+             for k in np.flatnonzero(np.sign(values[:-1]) * np.sign(values[1:]) < 0)]
+    a = np.abs(values)
+    for k in np.flatnonzero((a[1:-1] < a[:-2]) & (a[1:-1] < a[2:])) + 1:
+        if np.sign(values[k - 1]) != np.sign(values[k + 1]) or np.sign(values[k]) != np.sign(values[k - 1]):
+            continue  # a sign change already found
+        sign = np.sign(values[k])
+        best = scipy.optimize.minimize_scalar(lambda x: sign * f_of_w(x), bounds=(w[k - 1], w[k + 1]),
+                                              method="bounded", options={"xatol": 1e-14})
+        if sign * best.fun < 0:
+            roots += [scipy.optimize.brentq(f_of_w, w[k - 1], best.x, xtol=1e-14),
+                      scipy.optimize.brentq(f_of_w, best.x, w[k + 1], xtol=1e-14)]
+    return sorted(roots)
 
 
 def channel_margins(loop: Loop) -> ChannelMargins:
