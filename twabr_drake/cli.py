@@ -111,8 +111,9 @@ def _linear_report(args, discrete):
         "equilibrium": args.equilibrium, "rotor": args.rotor,
         "state_names": list(STATE_NAMES), "input_names": list(INPUT_NAMES),
         "output_names": list(MEASUREMENT_NAMES),
-        "A": A, "B": B, "C": C,
+        "A": A, "B": B, "C": C, "D": np.zeros((C.shape[0], B.shape[1])), "dt": 0.0,
         "eigenvalues": [[float(e.real), float(e.imag)] for e in eig],
+        "eigenvalues_re": eig.real, "eigenvalues_im": eig.imag,
         "controllable": ctrb.full_rank, "observable": obsv.full_rank,
         "controllability_rank": ctrb.rank, "controllability_condition": ctrb.condition_number,
         "observability_rank": obsv.rank, "observability_condition": obsv.condition_number,
@@ -120,8 +121,11 @@ def _linear_report(args, discrete):
     if discrete:
         Ts = params.sample_time if args.Ts is None else args.Ts
         Ad, Bd = discretize(A, B, Ts)
-        result.update(Ts=Ts, Ad=Ad, Bd=Bd,
-                      eigenvalues_discrete=[[float(z.real), float(z.imag)] for z in np.linalg.eigvals(Ad)])
+        eig_d = np.linalg.eigvals(Ad)
+        eig_d = eig_d[np.lexsort((eig_d.imag, eig_d.real))]
+        result.update(Ts=Ts, dt=Ts, Ad=Ad, Bd=Bd,
+                      eigenvalues_discrete=[[float(z.real), float(z.imag)] for z in eig_d],
+                      eigenvalues_discrete_re=eig_d.real, eigenvalues_discrete_im=eig_d.imag)
     if args.json:
         _print_json(result)
         return 0
