@@ -16,6 +16,8 @@ import numpy as np
 
 EXIT_BAD_INPUT = 2
 EXIT_FAULT = 3
+# ``twabr simulate``: the robot fell over (|theta| > pi/2); the report is printed first.
+EXIT_FELL = 4
 
 
 class _Parser(argparse.ArgumentParser):
@@ -178,11 +180,18 @@ def cmd_simulate(args):
     out.update(result.extra)
     out.update(reference=[args.ref_x, args.ref_alpha], theta0=args.theta0, Ts=d.Ts, noise=args.noise,
                delay=args.delay, wall_time_s=wall)
+    if args.log:
+        from twabr_drake.simulation.run_log import write_run_log
+
+        out["log_rows"] = write_run_log(result, args.log)
     if args.plot:
         from twabr_drake.simulation.plotting import plot_closed_loop
 
-        plot_closed_loop(result, args.plot, title=f"twabr simulate --controller {args.controller}",
-                         torque_limit=params.torque_limit)
+        robot = args.params or "balancebug.yaml (packaged)"
+        title = (f"twabr simulate --controller {args.controller}: {robot}, theta0 = {args.theta0} rad, "
+                 f"reference x_r = {args.ref_x} m, alpha_r = {args.ref_alpha} rad"
+                 + (", sensor noise" if args.noise else "") + (", 1-sample delay" if args.delay else ""))
+        plot_closed_loop(result, args.plot, title=title, torque_limit=params.torque_limit)
     if args.json:
         _print_json(out)
     else:
@@ -202,10 +211,14 @@ def cmd_simulate(args):
         for key in ("mpc_solve_time_median_s", "mpc_solve_time_max_s", "mpc_iterations_median", "mpc_fallbacks"):
             if key in out:
                 print(f"  {key}: {out[key]}")
+        if args.log:
+            print(f"  log: {args.log} ({out['log_rows']} samples)")
         if args.plot:
             print(f"  figure: {args.plot}")
     if result.metrics["fell"]:
-        sys.stderr.write("twabr simulate: warning: the robot fell over\n")
+        sys.stderr.write(f"twabr simulate: the robot fell over at t = {result.metrics['t_final']:.2f} s "
+                         f"(exit code {EXIT_FELL})\n")
+        return EXIT_FELL
     return 0
 
 
@@ -310,6 +323,8 @@ def _add_later_commands(sub):
     p.add_argument("--backend", choices=["osqp", "drake"], default="osqp", help="MPC QP backend")
     p.add_argument("--seed", type=_int_in_range("--seed", 0, 2**31 - 1), default=0, help="sensor noise seed")
     p.add_argument("--plot", metavar="FILE.png", help="write a figure of the run")
+    p.add_argument("--log", metavar="FILE.csv", help="write every control sample (states, measurements, "
+                   "estimates, commands, torques, MPC solves) as CSV")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_simulate)
 

@@ -4,12 +4,33 @@ from __future__ import annotations
 
 import numpy as np
 
-from twabr_drake.model.plant import ALPHA, THETA, X
+from twabr_drake.model.plant import ALPHA, ALPHA_DOT, THETA, THETA_DOT, V, X
+
+# measurement rows: [x, alpha, theta]
+_MEASURED_ROW = {X: 0, ALPHA: 1, THETA: 2}
+
+
+def _metrics_text(metrics, torque_limit):
+    def fmt(value, unit="", scale=1.0, digits=3):
+        return "-" if value is None else f"{value * scale:.{digits}g}{unit}"
+
+    lines = ["fell over" if metrics["fell"] else f"settling time: {fmt(metrics['settling_time'], ' s')}",
+             f"overshoot x: {fmt(metrics['overshoot_x'], ' %', 100)}",
+             "final error:",
+             f"  x - x_r {metrics['final_error'][0]:+.2e} m",
+             f"  alpha - alpha_r {metrics['final_error'][1]:+.2e} rad",
+             f"  theta {metrics['final_error'][2]:+.2e} rad",
+             f"max |theta|: {metrics['max_abs_theta']:.4f} rad",
+             f"max |torque|: {metrics['max_abs_torque']:.4f} N m" + (f" (limit {torque_limit})" if torque_limit else ""),
+             f"saturated: {100 * metrics['saturated_fraction']:.1f} % of samples"]
+    return "\n".join(lines)
 
 
 def plot_closed_loop(result, path=None, title=None, torque_limit=None):
-    """x and alpha against their references, theta, both torques with the limit,
-    and the path on the floor. Saves to ``path`` (PNG/SVG/PDF) if given."""
+    """x and alpha against their references, theta, the rates (v, alpha_dot,
+    theta_dot), both torques with the limit, the path on the floor, the
+    estimates and (with sensor noise) the measurements, the settling time, and
+    a box with the run's figures. Saves to ``path`` (PNG/SVG/PDF) if given."""
     import matplotlib
 
     if path is not None:
@@ -19,18 +40,28 @@ def plot_closed_loop(result, path=None, title=None, torque_limit=None):
     t, logs = result.t, result.logs
     state, pose, torque = logs["state"], logs["pose"], logs["torque"]
     reference = result.reference
-    fig, ax = plt.subplots(2, 3, figsize=(14, 7), constrained_layout=True)
-    ax[0, 0].plot(t, state[X], label="x")
-    ax[0, 0].axhline(reference[0], color="k", ls="--", lw=1, label="x_r")
-    ax[0, 0].set(ylabel="x [m]", title="distance")
-    ax[0, 1].plot(t, state[ALPHA], label="alpha")
-    ax[0, 1].axhline(reference[1], color="k", ls="--", lw=1, label="alpha_r")
-    ax[0, 1].set(ylabel="alpha [rad]", title="heading")
-    ax[0, 2].plot(t, state[THETA], label="theta")
-    if "estimate" in logs:
-        for a, i in ((ax[0, 0], X), (ax[0, 1], ALPHA), (ax[0, 2], THETA)):
+    noisy = getattr(getattr(result, "options", None) or getattr(result.loop, "options", None), "noise", None)
+    settling = result.metrics.get("settling_time")
+    fig, ax = plt.subplots(2, 4, figsize=(18, 7.5), constrained_layout=True)
+    panels = ((ax[0, 0], X, "x [m]", "distance", reference[0]), (ax[0, 1], ALPHA, "alpha [rad]", "heading",
+                                                                 reference[1]),
+              (ax[0, 2], THETA, "theta [rad]", "tilt", None))
+    for a, i, label, name, ref in panels:
+        if noisy is not None and "measurement" in logs:
+            a.plot(t, logs["measurement"][_MEASURED_ROW[i]], ".", ms=2, color="0.6", label="measured")
+        a.plot(t, state[i], label=label.split()[0])
+        if ref is not None:
+            a.axhline(ref, color="k", ls="--", lw=1, label="reference")
+        if "estimate" in logs:
             a.plot(t, logs["estimate"][i], ":", label="estimate")
-    ax[0, 2].set(ylabel="theta [rad]", title="tilt")
+        if settling is not None:
+            a.axvline(settling, color="g", ls="-.", lw=1, label=f"settled {settling:.2f} s")
+        a.set(ylabel=label, title=name)
+    rates = ax[0, 3]
+    rates.plot(t, state[V], label="v [m/s]")
+    rates.plot(t, state[ALPHA_DOT], label="alpha_dot [rad/s]")
+    rates.plot(t, state[THETA_DOT], label="theta_dot [rad/s]")
+    rates.set(title="rates")
     # torque logged at t_k is the one applied over (t_(k-1), t_k]
     ax[1, 0].step(t, torque[0], where="pre", label="T_r")
     ax[1, 0].step(t, torque[1], where="pre", label="T_l")
@@ -46,11 +77,21 @@ def plot_closed_loop(result, path=None, title=None, torque_limit=None):
     if "status" in logs:
         ax[1, 2].semilogy(t, np.maximum(logs["status"][2], 1e-6) * 1e3)
         ax[1, 2].set(ylabel="solve time [ms]", title="MPC solve time")
+    elif "estimate" in logs:
+        for i, name in ((X, "x [m]"), (ALPHA, "alpha [rad]"), (THETA, "theta [rad]")):
+            ax[1, 2].plot(t, state[i] - logs["estimate"][i], label=name)
+        ax[1, 2].set(title="estimation error (true - estimate)")
     else:
-        ax[1, 2].plot(t, state[1], label="v [m/s]")
-        ax[1, 2].plot(t, state[5], label="theta_dot [rad/s]")
-        ax[1, 2].set(title="rates")
+        ax[1, 2].step(t, logs["command"][0] - torque[0], where="pre", label="T_r")
+        ax[1, 2].step(t, logs["command"][1] - torque[1], where="pre", label="T_l")
+        ax[1, 2].set(ylabel="[N m]", title="command clipped by the limit")
+    box = ax[1, 3]
+    box.axis("off")
+    box.text(0.02, 0.98, _metrics_text(result.metrics, torque_limit), transform=box.transAxes, va="top",
+             family="monospace", fontsize=9, bbox=dict(boxstyle="round", fc="white", ec="0.5"))
     for a in ax.flat:
+        if a is box:
+            continue
         a.grid(True)
         if a is not ax[1, 1]:
             a.set_xlabel("t [s]")
@@ -58,6 +99,6 @@ def plot_closed_loop(result, path=None, title=None, torque_limit=None):
             a.legend(loc="best", fontsize=8)
     fig.suptitle(title or "TWABR closed loop")
     if path is not None:
-        fig.savefig(path, dpi=110)
+        fig.savefig(path, dpi=100)
         plt.close(fig)
     return fig

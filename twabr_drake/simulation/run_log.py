@@ -1,0 +1,47 @@
+"""``twabr simulate --log FILE.csv``: every control sample of a simulated run.
+
+One row per sample t_k = k Ts (the last logged sample, which has no command
+yet, is left out). At t_k: the true state, the measurement the controller's
+side sees (quantized and noisy with ``--noise``), the estimate (with an
+observer), the command the controller computed at t_k before the torque limit
+and the torque after it, both held until t_(k+1), and for MPC the solve of t_k.
+"""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+
+from twabr_drake.model.plant import INPUT_NAMES, MEASUREMENT_NAMES, STATE_NAMES
+
+MPC_COLUMNS = ("mpc_status", "mpc_iterations", "mpc_solve_time_s", "mpc_fallback", "mpc_max_slack")
+
+
+def log_columns(logs) -> list:
+    """The CSV header for a run's logs."""
+    columns = ["t", *STATE_NAMES, *(f"meas_{n}" for n in MEASUREMENT_NAMES)]
+    if "estimate" in logs:
+        columns += [f"est_{n}" for n in STATE_NAMES]
+    columns += [f"command_{n}" for n in INPUT_NAMES] + [f"torque_{n}" for n in INPUT_NAMES]
+    if "status" in logs:
+        columns += list(MPC_COLUMNS)
+    return columns
+
+
+def write_run_log(result, path) -> int:
+    """Write ``result`` (a SimulationResult) to ``path`` as CSV; returns the number of rows."""
+    logs, n = result.logs, len(result.t) - 1
+    blocks = [result.t[None, :n], logs["state"][:, :n], logs["measurement"][:, :n]]
+    if "estimate" in logs:
+        blocks.append(logs["estimate"][:, :n])
+    # logged at t_(k+1): the command computed at t_k and held over (t_k, t_(k+1)]
+    blocks += [logs["command"][:, 1:n + 1], logs["torque"][:, 1:n + 1]]
+    if "status" in logs:
+        blocks.append(logs["status"][:, 1:n + 1])
+    rows = np.vstack(blocks).T
+    with open(path, "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(log_columns(logs))
+        writer.writerows(rows.tolist())
+    return n
