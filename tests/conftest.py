@@ -1,12 +1,15 @@
 import os
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 os.environ.setdefault("MPLBACKEND", "Agg")
+# One fresh cache (derivation code, placed gains) per test session, shared by the CLI subprocesses.
+os.environ.setdefault("TWABR_CACHE_DIR", tempfile.mkdtemp(prefix="twabr-cache-"))
 
 
 @pytest.fixture(scope="session")

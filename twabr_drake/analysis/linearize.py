@@ -85,18 +85,24 @@ def _rank_report(matrix, n) -> RankReport:
     return RankReport(rank, rank == n, cond)
 
 
+def controllability_matrix(A, B) -> np.ndarray:
+    """[B, AB, ..., A^(n-1) B] (python-control's ``ctrb``, without importing it)."""
+    A, B = np.asarray(A, dtype=float), np.atleast_2d(np.asarray(B, dtype=float))
+    blocks = [B]
+    for _ in range(A.shape[0] - 1):
+        blocks.append(A @ blocks[-1])
+    return np.hstack(blocks)
+
+
 def controllability(A, B) -> RankReport:
     """Rank of [B, AB, ..., A^(n-1) B] by SVD, with its condition number."""
-    import control
-
-    return _rank_report(control.ctrb(A, B), A.shape[0])
+    return _rank_report(controllability_matrix(A, B), np.asarray(A).shape[0])
 
 
 def observability(A, C) -> RankReport:
-    """Rank of [C; CA; ...; C A^(n-1)]."""
-    import control
-
-    return _rank_report(control.obsv(A, C), A.shape[0])
+    """Rank of [C; CA; ...; C A^(n-1)] (the controllability matrix of (A', C'), transposed)."""
+    A, C = np.asarray(A, dtype=float), np.atleast_2d(np.asarray(C, dtype=float))
+    return _rank_report(controllability_matrix(A.T, C.T).T, A.shape[0])
 
 
 def require_controllable(A, B, what="design"):

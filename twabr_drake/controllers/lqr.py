@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-from pydrake.systems.controllers import DiscreteTimeLinearQuadraticRegulator
 
 from twabr_drake.analysis.linearize import require_controllable
 
@@ -31,6 +30,8 @@ def design_lqr(A_d, B_d, Q=DEFAULT_Q, R=DEFAULT_R):
     S is the solution of the discrete algebraic Riccati equation (the cost-to-go
     x' S x), used as the MPC's terminal cost.
     """
+    from pydrake.systems.controllers import DiscreteTimeLinearQuadraticRegulator
+
     A_d = np.asarray(A_d, dtype=float)
     B_d = np.asarray(B_d, dtype=float)
     Q, R = check_weights(Q, R, A_d.shape[0], B_d.shape[1])

@@ -6,13 +6,15 @@ N = [C_d (I - (A_d - B_d K))^-1 B_d]^-1.
 
 from __future__ import annotations
 
+import importlib.metadata
+import io
 import warnings
+from pathlib import Path
 
 import numpy as np
-import scipy.optimize
-import scipy.signal
 
 from twabr_drake.analysis.linearize import require_controllable
+from twabr_drake.cache import cache_dir, key_of, write_atomic
 from twabr_drake.model.plant import ALPHA, NUM_STATES, X
 
 # Tracked outputs y = [x, alpha] (eq. 24).
@@ -84,6 +86,19 @@ def place_discrete(A_d, B_d, poles, Ts: float) -> np.ndarray:
     require_controllable(A_d, B_d, "pole placement")
     z = discrete_poles(s, Ts)
     z = np.where(np.abs(z.imag) < 1e-14, z.real, z)  # exact conjugates and reals
+    path = _cache_path(A_d, B_d, z)
+    K = _cached_gain(path, A_d, B_d, z)
+    if K is None:
+        K = _place(A_d, B_d, z)
+        buffer = io.BytesIO()
+        np.save(buffer, K, allow_pickle=False)
+        write_atomic(path, buffer.getvalue())
+    return K
+
+
+def _place(A_d, B_d, z) -> np.ndarray:
+    import scipy.signal
+
     # scipy's robust Tits-Yang placement first; it can miss repeated poles, and
     # then Varga's Schur method (SLICOT, through python-control) takes over.
     with warnings.catch_warnings():
@@ -103,6 +118,34 @@ def place_discrete(A_d, B_d, poles, Ts: float) -> np.ndarray:
     return K
 
 
+# Placed gains are cached (twabr_drake.cache), keyed by A_d, B_d, the discrete
+# poles, this module's source and the versions of scipy and python-control:
+# the placement is deterministic, and scipy.signal alone takes 0.7 s to import.
+_SOURCE = Path(__file__)
+
+
+def _cache_path(A_d, B_d, z) -> Path:
+    key = key_of(np.ascontiguousarray(A_d, dtype=float).tobytes(), np.ascontiguousarray(B_d, dtype=float).tobytes(),
+                 A_d.shape, B_d.shape, np.ascontiguousarray(z, dtype=complex).tobytes(), _SOURCE.read_bytes(),
+                 importlib.metadata.version("scipy"), importlib.metadata.version("control"))
+    return cache_dir() / f"place_{key[:32]}.npy"
+
+
+def _cached_gain(path, A_d, B_d, z):
+    """The cached K, if there is one of the right shape that places z; else None."""
+    try:
+        K = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError):
+        return None
+    if K.shape != (B_d.shape[1], A_d.shape[0]) or not np.all(np.isfinite(K)):
+        return None
+    got = np.linalg.eigvals(A_d - B_d @ K)
+    distance = np.abs(got[:, None] - np.asarray(z)[None, :])
+    if max(distance.min(axis=0).max(), distance.min(axis=1).max()) > PLACEMENT_TOL:
+        return None
+    return K
+
+
 # Accepted distance of the placed from the requested discrete poles; a pole
 # repeated twice is only determined to about sqrt(machine epsilon).
 PLACEMENT_TOL = 1e-6
@@ -110,6 +153,8 @@ PLACEMENT_TOL = 1e-6
 
 def placement_error(F, z) -> float:
     """Largest distance between eig(F) and z, matched one to one."""
+    import scipy.optimize
+
     got = np.linalg.eigvals(F)
     cost = np.abs(got[:, None] - np.asarray(z)[None, :])
     rows, cols = scipy.optimize.linear_sum_assignment(cost)

@@ -10,7 +10,6 @@ placement on the dual pair (A_d', C_d'), or from the steady-state Kalman filter.
 from __future__ import annotations
 
 import numpy as np
-from pydrake.systems.estimators import DiscreteTimeSteadyStateKalmanFilter
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from twabr_drake.analysis.discretize import check_sample_time
@@ -50,6 +49,8 @@ def kalman_gain(A_d, C_d, W, V) -> np.ndarray:
     W : (n, n) process noise covariance per sample; V : (p, p) measurement
     noise covariance (m^2, rad^2).
     """
+    from pydrake.systems.estimators import DiscreteTimeSteadyStateKalmanFilter
+
     require_observable(np.asarray(A_d, dtype=float), np.asarray(C_d, dtype=float), "Kalman filter design")
     W = np.atleast_2d(np.asarray(W, dtype=float))
     V = np.atleast_2d(np.asarray(V, dtype=float))

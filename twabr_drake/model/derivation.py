@@ -41,13 +41,15 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import re
 
 import sympy as sp
 
-ROTOR_CONVENTIONS = ("lab", "relative")
+from twabr_drake.model.conventions import DYNAMIC_PARAMS, ROTOR_CONVENTIONS, check_rotor
 
-# Parameters that enter the dynamics, in the order the generated functions take them.
-DYNAMIC_PARAMS = ("M", "m", "r", "b", "l", "g", "Jxx", "Jyy", "Jzz", "Jwa", "Jwd", "Jra", "Jrd", "gamma", "c_r", "c_l")
+__all__ = ["DYNAMIC_PARAMS", "ROTOR_CONVENTIONS", "derive", "energies", "lab_equations", "numeric_dynamics",
+           "dynamics_source", "reduced_state_derivative"]
+
 
 t = sp.Symbol("t")
 SYMBOLS = {name: sp.Symbol(name, positive=True) for name in DYNAMIC_PARAMS}
@@ -61,17 +63,12 @@ qdd = sp.Matrix(sp.symbols(" ".join(n + "_ddot" for n in Q_NAMES), real=True))
 nu = sp.Matrix(sp.symbols("v alpha_dot theta_dot", real=True))
 
 
-def _check_rotor(rotor):
-    if rotor not in ROTOR_CONVENTIONS:
-        raise ValueError(f"rotor must be one of {ROTOR_CONVENTIONS}, got {rotor!r}")
-
-
 def energies(rotor: str = "lab"):
     """Kinetic energy, potential energy and damping function (eqs 1-7, corrected).
 
     Returns sympy expressions in q and q_dot: (KE_s, PE_s, D).
     """
-    _check_rotor(rotor)
+    check_rotor(rotor)
     M, m, r, l, g = (SYMBOLS[k] for k in ("M", "m", "r", "l", "g"))
     Jxx, Jyy, Jzz, Jwa, Jwd, Jra, Jrd, gamma, c_r, c_l = (
         SYMBOLS[k] for k in ("Jxx", "Jyy", "Jzz", "Jwa", "Jwd", "Jra", "Jrd", "gamma", "c_r", "c_l"))
@@ -194,6 +191,18 @@ def numeric_dynamics(rotor: str = "lab", module: str = "numpy"):
     params = [SYMBOLS[k] for k in DYNAMIC_PARAMS]
     args = [q[2], q[3], *nu, T_r, T_l, *params]
     return sp.lambdify(args, list(reduced_state_derivative(rotor)), modules=module, cse=True)
+
+
+def dynamics_source(rotor: str = "lab", module: str = "numpy") -> str:
+    """The Python source of :func:`numeric_dynamics` (a function ``_lambdifygenerated``
+    that uses only ``sin`` and ``cos``), as :mod:`twabr_drake.model.dynamics` caches it."""
+    import inspect
+
+    source = inspect.getsource(numeric_dynamics(rotor, module))
+    names = set(re.findall(r"\b([A-Za-z_][A-Za-z_0-9.]*)\(", source)) - {"_lambdifygenerated"}
+    if not names <= {"sin", "cos"}:
+        raise RuntimeError(f"generated dynamics call {sorted(names)}; the cache provides only sin and cos")
+    return source
 
 
 def lab_equations() -> sp.Matrix:

@@ -13,7 +13,8 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from twabr_drake.model.derivation import DYNAMIC_PARAMS, ROTOR_CONVENTIONS, numeric_dynamics
+from twabr_drake.model.conventions import DYNAMIC_PARAMS, ROTOR_CONVENTIONS
+from twabr_drake.model.dynamics import numeric_dynamics
 from twabr_drake.model.params import RobotParams, load_params
 
 # Indices of the lab's state x = [x, v, alpha, alpha_dot, theta, theta_dot].
