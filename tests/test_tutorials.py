@@ -20,10 +20,18 @@ def test_tutorials_exist():
 def test_tutorial_runs(path, tmp_path):
     text = path.read_text()
     assert "# %%" in text and "jupytext" in text  # a percent-format notebook
-    env = dict(os.environ, MPLBACKEND="Agg")
+    figures = tmp_path / "figures"
+    env = dict(os.environ, MPLBACKEND="Agg", TWABR_FIGURES_DIR=str(figures))
     proc = subprocess.run([sys.executable, str(path)], cwd=tmp_path, env=env, capture_output=True, text=True,
                           timeout=600)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-4000:]
+    # headless, every figure is saved as <tutorial>_<name>.png instead of being discarded
+    saved = sorted(p.name for p in figures.glob("*.png")) if figures.exists() else []
+    assert len(saved) == text.count("show(") - text.count("def show("), saved
+    assert all(name.startswith(path.stem + "_") for name in saved)
+    # and each tutorial ends with a "try it" cell
+    last_markdown = text[text.rindex("# %% [markdown]"):]
+    assert "## Try it" in last_markdown and "# %%\n" in last_markdown
 
 
 @pytest.mark.parametrize("path", TUTORIALS[:1], ids=lambda p: p.name)

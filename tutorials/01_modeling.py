@@ -72,3 +72,13 @@ sp.pprint(d.E_hat)
 
 # %%
 sp.pprint(dv.derive("relative").M_hat - d.M_hat)
+
+# %% [markdown]
+# ## Try it
+# Which terms does the rotor convention change? Pick a convention and compare
+# the reduced mass matrix with the lab's ("lab" against "relative").
+
+# %%
+rotor = "relative"  # try "lab"
+print(f"M_hat({rotor}) - M_hat(lab) =")
+sp.pprint(dv.derive(rotor).M_hat - d.M_hat)

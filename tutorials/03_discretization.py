@@ -26,8 +26,10 @@ from twabr_drake.analysis.discretize import discretize, discretize_system
 from twabr_drake.analysis.linearize import linearize
 from twabr_drake.model.params import load_params
 from twabr_drake.model.plant import THETA
+from twabr_drake.simulation.figures import show
 
 np.set_printoptions(precision=5, suppress=True, linewidth=120)
+HERE = globals().get("__file__")  # this file when run as a script; figures are saved beside it headless
 params = load_params()
 Ts = params.sample_time
 A, B = linearize(params)
@@ -75,6 +77,17 @@ plt.xlabel("t [s]")
 plt.ylabel("theta [rad]")
 plt.legend()
 plt.grid(True)
-plt.show()
+show(plt.gcf(), "zoh", HERE)
 assert np.allclose(x[:, THETA], x_cont[::20, THETA], atol=1e-6 * np.abs(x[:, THETA]).max())
 print("time period of the Drake system:", system.time_period())
+
+# %% [markdown]
+# ## Try it
+# A slower sample time moves every pole: z = e^{s Ts}. The unstable pole goes
+# further outside the unit circle, and the loop has less time to catch it.
+
+# %%
+Ts_try = 0.05  # s; try 0.002
+A_d_try, _ = discretize(A, B, Ts_try)
+print(f"Ts = {Ts_try} s: largest |z| = {np.max(np.abs(np.linalg.eigvals(A_d_try))):.4f} "
+      f"(Ts = {Ts} s: {np.max(np.abs(z)):.4f})")

@@ -31,9 +31,13 @@ from twabr_drake.model.params import load_params
 from twabr_drake.model.plant import STATE_NAMES
 from twabr_drake.model.sensors import SensorNoise
 from twabr_drake.simulation.closed_loop import LoopOptions, simulate_closed_loop
+from twabr_drake.simulation.analysis_plots import plot_analysis
+from twabr_drake.simulation.analyze import analyze_closed_loop
+from twabr_drake.simulation.figures import show
 from twabr_drake.simulation.plotting import plot_closed_loop
 
 np.set_printoptions(precision=4, suppress=True, linewidth=120)
+HERE = globals().get("__file__")  # this file when run as a script; figures are saved beside it headless
 params = load_params()
 Ts = params.sample_time
 A_d, B_d = discretize(*linearize(params), Ts)
@@ -48,6 +52,25 @@ print("|eig(A_d + L C_d)| (the lab's sign) =", np.sort(np.abs(np.linalg.eigvals(
 assert np.max(np.abs(np.linalg.eigvals(A_d - L @ C_d))) < 1 < np.max(np.abs(np.linalg.eigvals(A_d + L @ C_d)))
 
 # %% [markdown]
+# ## The observer-based loop: `twabr analyze --controller observer`
+# By the separation principle the loop's 12 poles are the controller's
+# eig(A_d - B_d K) and the observer's eig(A_d - L C_d). The observer costs
+# margin: compare the disk and delay margins with tutorial 04's full-state loop.
+
+# %%
+analysis = analyze_closed_loop(params, LoopOptions("observer"))
+report = analysis.report
+show(plot_analysis(analysis), "analyze", HERE)
+loop_z = np.array(report["loop_poles_z"])[:, 0]
+both = np.concatenate([np.array(report["closed_loop_poles_z"])[:, 0], np.array(report["observer_poles_z"])[:, 0]])
+assert np.allclose(np.sort(loop_z), np.sort(both), atol=1e-7)
+full_state = analyze_closed_loop(params, LoopOptions("pole"), nonlinear=False).report
+for name, r in (("full state", full_state), ("observer", report)):
+    print(f"{name:>10}: disk margin +-{r['disk_margin_gain_db'][1]:.2f} dB / +-{r['disk_margin_phase_deg']:.1f} deg, "
+          f"delay margin {r['delay_margin_samples']} samples")
+assert report["delay_margin_samples"] <= full_state["delay_margin_samples"]
+
+# %% [markdown]
 # ## Control on the estimate, nonlinear plant
 # The observer starts at zero while the robot starts at 0.15 rad.
 
@@ -60,7 +83,7 @@ for i, name in enumerate(STATE_NAMES):
 ax.set(xlabel="t [s]", ylabel="x - xi", title="estimation error on the nonlinear plant")
 ax.legend(ncol=3)
 ax.grid(True)
-plt.show()
+show(fig, "estimation_error", HERE)
 assert np.max(np.abs(e[:, r.t > 0.6])) < 2e-3
 
 # %% [markdown]
@@ -68,8 +91,8 @@ assert np.max(np.abs(e[:, r.t > 0.6])) < 2e-3
 
 # %%
 noisy = simulate_closed_loop(params, LoopOptions("observer", noise=SensorNoise()), 0.0, (1.0, np.pi / 2), 10.0)
-plot_closed_loop(noisy, title="observer-based control, sensor noise", torque_limit=params.torque_limit)
-plt.show()
+show(plot_closed_loop(noisy, title="observer-based control, sensor noise", torque_limit=params.torque_limit),
+     "noisy_step", HERE)
 print("final error:", np.array(noisy.metrics["final_error"]))
 assert abs(noisy.metrics["final_error"][0]) < 5e-3 and abs(noisy.metrics["final_error"][1]) < 5e-3
 
@@ -82,3 +105,18 @@ kalman = simulate_closed_loop(params, LoopOptions("observer", estimator="kalman"
 for name, run in (("Luenberger", noisy), ("Kalman", kalman)):
     err = run.logs["state"][4] - run.logs["estimate"][4]
     print(f"{name:>10}: RMS tilt estimation error after 3 s = {np.sqrt(np.mean(err[run.t > 3] ** 2)):.2e} rad")
+
+# %% [markdown]
+# ## Try it
+# Faster observer poles track the true state sooner but pass more sensor noise
+# on to the torque; slower ones lose margin. Change them and compare.
+
+# %%
+my_observer_poles = (-40, -42, -44, -46, -48, -50)  # 1/s; try (-10, -11, -12, -13, -14, -15)
+try_run = simulate_closed_loop(params, LoopOptions("observer", observer_poles=my_observer_poles, noise=SensorNoise()),
+                               0.0, (1.0, np.pi / 2), 5.0)
+try_margins = analyze_closed_loop(params, LoopOptions("observer", observer_poles=my_observer_poles),
+                                  nonlinear=False).report
+torque_rms = np.sqrt(np.mean(np.diff(try_run.logs["torque"], axis=1) ** 2))
+print(f"torque jitter (RMS sample-to-sample) {torque_rms:.2e} N m, delay margin "
+      f"{try_margins['delay_margin_samples']} samples, fell: {try_run.metrics['fell']}")

@@ -23,8 +23,10 @@ from twabr_drake.controllers.downward import design_downward_damping, pendulum_m
 from twabr_drake.model.params import load_params
 from twabr_drake.model.plant import THETA
 from twabr_drake.simulation.downward import log_decrement_damping, simulate_downward
+from twabr_drake.simulation.figures import show
 
 np.set_printoptions(precision=4, suppress=True, linewidth=120)
+HERE = globals().get("__file__")  # this file when run as a script; figures are saved beside it headless
 params = load_params()
 A, B = linearize(params, "downward")
 wn, zeta = pendulum_mode(A)
@@ -48,6 +50,15 @@ plt.xlabel("t [s]")
 plt.ylabel("theta - pi [rad]")
 plt.legend()
 plt.grid(True)
-plt.show()
+show(plt.gcf(), "released", HERE)
 print("damping ratio measured by log decrement, motors off:", round(log_decrement_damping(s0[THETA] - np.pi), 4))
 assert np.max(np.abs(s1[THETA, t1 > 1] - np.pi)) < 0.01 < np.max(np.abs(s0[THETA, t0 > 1] - np.pi))
+
+# %% [markdown]
+# ## Try it
+# Ask for another damping ratio and measure what the nonlinear plant gives.
+
+# %%
+zeta_try = 0.3  # try 0.1 or 0.9
+t_try, s_try = simulate_downward(params, design_downward_damping(params, zeta=zeta_try), 0.3, 3.0)
+print(f"asked zeta = {zeta_try}; |theta - pi| after 1 s: {np.max(np.abs(s_try[THETA, t_try > 1] - np.pi)):.4f} rad")

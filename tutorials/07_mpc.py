@@ -32,8 +32,10 @@ from twabr_drake.controllers.mpc import MpcProblem, MpcSettings, reference_state
 from twabr_drake.model.params import load_params
 from twabr_drake.model.plant import THETA, X
 from twabr_drake.simulation.closed_loop import LoopOptions, simulate_closed_loop
+from twabr_drake.simulation.figures import show
 
 np.set_printoptions(precision=4, suppress=True, linewidth=120)
+HERE = globals().get("__file__")  # this file when run as a script; figures are saved beside it headless
 params = load_params()
 A_d, B_d = discretize(*linearize(params), params.sample_time)
 settings = MpcSettings(horizon=20)
@@ -81,7 +83,7 @@ ax[2].set(title="T_r [N m] (limit dashed)", xlabel="t [s]", xlim=(0, 3))
 for a in ax:
     a.grid(True)
     a.legend()
-plt.show()
+show(fig, "mpc_vs_pole", HERE)
 
 print("pole placement: fell", pole.metrics["fell"], " saturated", round(pole.metrics["saturated_fraction"], 2))
 print("MPC: max |theta| = %.3f rad, final error" % fast_mpc.metrics["max_abs_theta"],
@@ -104,7 +106,7 @@ ax[0].set(xlim=(0, 3), xlabel="t [s]", title="active constraints")
 ax[0].legend()
 ax[1].semilogy(fast_mpc.t[1:], status[2, 1:] * 1e3)
 ax[1].set(xlabel="t [s]", ylabel="ms", title="OSQP solve time per sample")
-plt.show()
+show(fig, "constraints", HERE)
 print({k: fast_mpc.extra[k] for k in ("mpc_solve_time_median_s", "mpc_iterations_median", "mpc_fallbacks")})
 
 # %% [markdown]
@@ -117,3 +119,16 @@ print("final error:", np.array(observed.metrics["final_error"]))
 assert abs(observed.metrics["final_error"][0]) < 1e-3
 x_bar = reference_state(step)
 print("x_bar (the reference state) =", x_bar)
+
+# %% [markdown]
+# ## Try it
+# Tighten the tilt bound: MPC trades speed for it, where pole placement cannot.
+# Too tight a bound and the torque limit cannot both be met: the slack gives
+# way and the robot nearly falls (try 0.2).
+
+# %%
+theta_max_try = 0.3  # rad; try 0.25 or 0.2
+tight = simulate_closed_loop(params, LoopOptions("mpc", mpc={"Q": FAST_Q, "theta_max": theta_max_try}), 0.0,
+                             step, 5.0)
+print(f"theta_max = {theta_max_try}: max |theta| {tight.metrics['max_abs_theta']:.3f} rad, "
+      f"settling {tight.metrics['settling_time']} s, largest slack {tight.extra['mpc_max_slack']:.3f}")

@@ -87,3 +87,18 @@ assert np.max(np.abs(theta)) < 0.05
 #
 #     twabr robot-emulator --listen 127.0.0.1:5555 --drop 0.1 --corrupt 0.05
 #     twabr robot-emulator --listen 127.0.0.1:5555 --disconnect-after 2
+
+# %% [markdown]
+# ## Try it
+# The loop on the robot is the simulated one: check a design in simulation
+# first, here with the sensors' noise and one sample of actuation delay.
+
+# %%
+from twabr_drake.model.sensors import SensorNoise  # noqa: E402
+from twabr_drake.simulation.closed_loop import LoopOptions  # noqa: E402
+
+controller_try = "observer"  # try "pole" or "mpc"
+check = simulate_closed_loop(params, LoopOptions(controller_try, noise=SensorNoise(), delay=True), theta0=0.02,
+                             duration=3.0)
+print(f"{controller_try} with noise and a 1-sample delay: max |theta| {check.metrics['max_abs_theta']:.4f} rad, "
+      f"fell: {check.metrics['fell']}")
