@@ -1,6 +1,7 @@
 """``twabr analyze``: poles, margins and steps against independent computations."""
 
 import json
+import re
 
 import control
 import numpy as np
@@ -195,3 +196,20 @@ def test_bad_poles_are_exit_2():
     proc = run_cli("analyze", "--controller", "pole", "--poles", "1", "-2", "-3", "-4", "-5", "-6")
     assert proc.returncode == 2
     assert "negative real parts" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_the_readme_margin_table(params):
+    """The README's table is what analyze prints (to the README's precision)."""
+    from conftest import REPO
+
+    rows = re.findall(r"^\| (pole|observer|lqr, mpc) \| \+-([\d.]+) dB, \+-([\d.]+) deg \| ([-+\d.]+) / ([-+\d.]+) dB "
+                      r"\| ([\d.]+) deg \| (\d+) samples", (REPO / "README.md").read_text(), flags=re.M)
+    assert [r[0] for r in rows] == ["pole", "observer", "lqr, mpc"]
+    for name, disk_db, disk_deg, low, high, phase, delay in rows:
+        for controller in name.split(", "):
+            r = analyze_closed_loop(params, LoopOptions(controller), nonlinear=False).report
+            assert r["disk_margin_gain_db"][1] == pytest.approx(float(disk_db), abs=0.006)
+            assert r["disk_margin_phase_deg"] == pytest.approx(float(disk_deg), abs=0.06)
+            assert r["gain_margins_db"][0] == pytest.approx([float(low), float(high)], abs=0.06)
+            assert r["phase_margins_deg"][0] == pytest.approx(float(phase), abs=0.06)
+            assert r["delay_margin_samples"] == int(delay)
