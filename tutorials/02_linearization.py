@@ -42,9 +42,9 @@ print("B =\n", B)
 # LaTeX; as a script, as text.
 
 # %%
-import sympy as sp
+import sympy as sp  # noqa: E402
 
-from twabr_drake.model import derivation as dv
+from twabr_drake.model import derivation as dv  # noqa: E402
 
 nu_dot = dv.reduced_state_derivative("lab")
 x_s, alpha_s, theta_s = dv.q[0], dv.q[2], dv.q[3]

@@ -18,7 +18,6 @@
 #    torque limit, and check it.
 
 # %%
-import matplotlib.pyplot as plt
 import numpy as np
 
 from twabr_drake.analysis.discretize import discretize

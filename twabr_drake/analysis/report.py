@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from twabr_drake.analysis.linearize import controllability, observability, output_matrix
-from twabr_drake.analysis.margins import (Loop, channel_margins, delay_margin_samples, disk_margin,
+from twabr_drake.analysis.margins import (DiskMargin, Loop, channel_margins, delay_margin_samples, disk_margin,
                                           loop_at_plant_input, observer_feedback, state_feedback)
 from twabr_drake.analysis.poles import PoleTable, as_pairs, pole_table, sort_poles
 from twabr_drake.model.plant import ALPHA, INPUT_NAMES, X
@@ -26,6 +26,17 @@ STEP_OUTPUTS = {"x": X, "alpha": ALPHA}
 
 @dataclasses.dataclass
 class Analysis:
+    """What :func:`analyze` found.
+
+    report : the JSON of ``twabr analyze --json``.
+    loop : the loop broken at the plant input (margins.Loop).
+    state_feedback, observer, full_loop : pole tables (observer None without one).
+    open_loop_z : eig(A_d). t : sample times of the steps, s.
+    linear_step : (2, k) x (m) and alpha (rad) of the linear closed loop.
+    nonlinear_step, nonlinear_t : the same of the nonlinear plant, or None.
+    channels : margins.ChannelMargins per wheel. disk : margins.DiskMargin.
+    """
+
     report: dict
     loop: Loop
     state_feedback: PoleTable
@@ -37,7 +48,7 @@ class Analysis:
     nonlinear_step: np.ndarray | None  # (2, k'), on nonlinear_t
     nonlinear_t: np.ndarray | None
     channels: list
-    disk: object
+    disk: DiskMargin
 
 
 def _controller(d, C):
@@ -72,7 +83,8 @@ def _table_json(table: PoleTable | None, prefix: str) -> dict:
     if table is None:
         return {f"{prefix}_z": [], f"{prefix}_s": [], f"{prefix}_damping": [], f"{prefix}_natural_frequency": []}
     return {f"{prefix}_z": as_pairs(table.z), f"{prefix}_s": as_pairs(table.s),
-            f"{prefix}_damping": table.damping.tolist(), f"{prefix}_natural_frequency": table.natural_frequency.tolist()}
+            f"{prefix}_damping": table.damping.tolist(),
+            f"{prefix}_natural_frequency": table.natural_frequency.tolist()}
 
 
 def analyze(d, A, C=None, reference=DEFAULT_REFERENCE, duration: float = DEFAULT_DURATION,

@@ -76,8 +76,9 @@ def plot_analysis(analysis, path=None, title=None):
     ph.set_yticks(np.arange(-360, 361, 90))
     ph.set(ylim=(-300, 300), xlabel="w [rad/s]", ylabel="phase [deg]", title="per-wheel phase (crossovers dotted)")
     ph.legend(fontsize=8, loc="lower left")
-    text = [f"disk margin (both wheels): gain {r['disk_margin_gain_db'][0]:+.2f} / {r['disk_margin_gain_db'][1]:+.2f} dB,"
-            f" phase +-{r['disk_margin_phase_deg']:.1f} deg"]
+    low, high = r["disk_margin_gain_db"]
+    text = [f"disk margin (both wheels): gain {low:+.2f} / {high:+.2f} dB, "
+            f"phase +-{r['disk_margin_phase_deg']:.1f} deg"]
     for i, name in enumerate(INPUT_NAMES):
         lo, hi = r["gain_margins_db"][i]
         text.append(f"{name}: gain {_fmt_db(lo)} / {_fmt_db(hi)} dB, phase {r['phase_margins_deg'][i]:.1f} deg")

@@ -21,7 +21,8 @@ def _metrics_text(metrics, torque_limit):
              f"  alpha - alpha_r {metrics['final_error'][1]:+.2e} rad",
              f"  theta {metrics['final_error'][2]:+.2e} rad",
              f"max |theta|: {metrics['max_abs_theta']:.4f} rad",
-             f"max |torque|: {metrics['max_abs_torque']:.4f} N m" + (f" (limit {torque_limit})" if torque_limit else ""),
+             f"max |torque|: {metrics['max_abs_torque']:.4f} N m"
+             + (f" (limit {torque_limit})" if torque_limit else ""),
              f"saturated: {100 * metrics['saturated_fraction']:.1f} % of samples"]
     return "\n".join(lines)
 
