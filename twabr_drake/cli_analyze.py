@@ -22,6 +22,9 @@ def run_analyze(args, print_json) -> int:
     from twabr_drake.simulation.closed_loop import LoopOptions
 
     params = load_params(args.params)
+    if args.poles and args.controller not in ("pole", "observer"):
+        raise ValueError(f"--poles applies to the pole and observer controllers, not {args.controller!r} "
+                         "(its gain comes from the LQR weights)")
     options = LoopOptions(controller=args.controller, poles=tuple(args.poles) if args.poles else DEFAULT_POLES,
                           estimator=args.estimator, use_observer=args.observer)
     analysis = analyze_closed_loop(params, options, (args.ref_x, args.ref_alpha), args.duration)
@@ -57,7 +60,8 @@ def run_analyze(args, print_json) -> int:
         lo, hi = r["gain_margins_db"][i]
         print(f"  {name} alone, other wheel closed: gain {_db(lo)} / {_db(hi)} dB, "
               f"phase {r['phase_margins_deg'][i]:.1f} deg")
-    print(f"  delay margin: {r['delay_margin_samples']} extra samples ({r['delay_margin_s']:.3f} s) "
+    at_least = "at least " if r["delay_margin_capped"] else ""
+    print(f"  delay margin: {at_least}{r['delay_margin_samples']} extra samples ({r['delay_margin_s']:.3f} s) "
           "on both wheels; one more destabilizes")
     print("step responses (python-control step_info):")
     for kind in ("linear", "nonlinear"):

@@ -47,9 +47,9 @@ W_MIN = 1e-5  # rad/sample
 NUM_FREQUENCIES = 20000
 # Stability: spectral radius below 1 by at least this much.
 STABILITY_TOL = 1e-9
-# The delay search stops at this many samples (the loop is then reported as
-# tolerating at least that much).
-MAX_DELAY_SAMPLES = 1000
+# The delay search stops at this many samples (2 s at 100 Hz; the loop then
+# tolerates at least that much).
+MAX_DELAY_SAMPLES = 200
 
 
 @dataclasses.dataclass(frozen=True)

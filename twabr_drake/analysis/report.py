@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from twabr_drake.analysis.linearize import controllability, observability, output_matrix
-from twabr_drake.analysis.margins import (DiskMargin, Loop, channel_margins, delay_margin_samples, disk_margin,
+from twabr_drake.analysis.margins import (MAX_DELAY_SAMPLES, DiskMargin, Loop, channel_margins, delay_margin_samples, disk_margin,
                                           loop_at_plant_input, observer_feedback, state_feedback)
 from twabr_drake.analysis.poles import PoleTable, as_pairs, pole_table, sort_poles
 from twabr_drake.model.plant import ALPHA, INPUT_NAMES, X
@@ -156,6 +156,7 @@ def analyze(d, A, C=None, reference=DEFAULT_REFERENCE, duration: float = DEFAULT
         "phase_margins_deg": [c.phase_deg for c in channels],
         "crossover_frequencies": [list(c.crossover) for c in channels],
         "delay_margin_samples": delay, "delay_margin_s": delay * d.Ts,
+        "delay_margin_capped": delay >= MAX_DELAY_SAMPLES,
         "step_info": info,
         "K": d.K.tolist(), "N": d.N.tolist(), "L": None if d.L is None else d.L.tolist(),
     }
