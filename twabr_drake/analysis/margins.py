@@ -85,9 +85,8 @@ class Loop:
         """L(e^{j w Ts}) for each normalized frequency w Ts (rad/sample): (k, m, m) complex."""
         z = np.exp(1j * np.asarray(w_Ts, dtype=float))
         n = self.A_L.shape[0]
-        resolvent = np.linalg.solve(z[:, None, None] * np.eye(n) - self.A_L, np.broadcast_to(self.B_L, (z.size,
-                                                                                                       *self.B_L.shape)))
-        return self.C_L @ resolvent
+        B = np.broadcast_to(self.B_L, (z.size, *self.B_L.shape))
+        return self.C_L @ np.linalg.solve(z[:, None, None] * np.eye(n) - self.A_L, B)
 
 
 def loop_at_plant_input(A_d, B_d, controller, Ts: float) -> Loop:
