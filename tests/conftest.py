@@ -1,4 +1,6 @@
+import atexit
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -9,7 +11,9 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 os.environ.setdefault("MPLBACKEND", "Agg")
 # One fresh cache (derivation code, placed gains) per test session, shared by the CLI subprocesses.
-os.environ.setdefault("TWABR_CACHE_DIR", tempfile.mkdtemp(prefix="twabr-cache-"))
+if "TWABR_CACHE_DIR" not in os.environ:
+    os.environ["TWABR_CACHE_DIR"] = tempfile.mkdtemp(prefix="twabr-cache-")
+    atexit.register(shutil.rmtree, os.environ["TWABR_CACHE_DIR"], ignore_errors=True)
 
 
 @pytest.fixture(scope="session")

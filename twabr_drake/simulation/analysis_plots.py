@@ -37,6 +37,20 @@ def plot_analysis(analysis, path=None, title=None):
         zp.plot(a.observer.z.real, a.observer.z.imag, "o", mfc="none", mec="g", ms=9, label="A_d - L C")
     zp.set(xlabel="Re z", ylabel="Im z", title="z-plane poles (unit circle)", aspect="equal")
     zp.legend(fontsize=8, loc="lower left")
+    # the poles crowd near z = 1: a zoom of that corner
+    groups = [a.open_loop_z, a.state_feedback.z] + ([a.observer.z] if a.observer is not None else [])
+    every = np.concatenate(groups)
+    lo, hi = min(every.real.min(), 1) - 0.03, max(every.real.max(), 1) + 0.03
+    half = max((hi - lo) / 2, np.abs(every.imag).max() + 0.03)
+    zoom = zp.inset_axes([0.55, 0.55, 0.42, 0.42])
+    zoom.plot(circle.real, circle.imag, "k-", lw=0.8)
+    for group, style in zip(groups, (dict(marker="+", color="k", ms=9), dict(marker="x", color="b", ms=8),
+                                     dict(marker="o", mfc="none", mec="g", ms=8))):
+        zoom.plot(group.real, group.imag, ls="none", **style)
+    mid = (lo + hi) / 2
+    zoom.set(xlim=(mid - half, mid + half), ylim=(-half, half), aspect="equal")
+    zoom.tick_params(labelsize=7)
+    zoom.grid(True, alpha=0.4)
 
     # s-plane
     sp = ax[0, 1]
@@ -61,6 +75,13 @@ def plot_analysis(analysis, path=None, title=None):
         mag.semilogx(w, _db(Li), lw=1, label=f"|L_{INPUT_NAMES[i]}| (other wheel closed)")
         for wc in c.crossover:
             mag.axvline(wc, color=f"C{i}", ls=":", lw=1)
+    # the disk margin: the peak of sigma_max(S - I/2), S = (I + L)^-1, is 1 / alpha
+    eye = np.eye(Lw.shape[1])
+    S_half = np.linalg.inv(eye + Lw) - eye / 2
+    mag.semilogx(w, _db(np.linalg.svd(S_half, compute_uv=False)[:, 0]), color="m", lw=1,
+                 label="sigma_max(S - I/2)")
+    mag.axhline(_db(1 / a.disk.alpha), color="m", ls="--", lw=0.8,
+                label=f"1 / alpha, alpha = {a.disk.alpha:.3f} at {a.disk.frequency:.3g} rad/s")
     mag.axhline(0, color="r", lw=0.8)
     mag.set(xlabel="w [rad/s]", ylabel="[dB]", title="loop at the plant input: singular values, |L_i|")
     mag.legend(fontsize=8)
