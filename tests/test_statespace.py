@@ -7,7 +7,7 @@ import numpy as np
 import scipy.linalg
 from conftest import run_cli
 
-from twabr_drake.analysis.linear_model import discrete_statespace, linear_statespace
+from twabr_drake.analysis.statespace import discrete_statespace, linear_statespace
 
 
 def test_statespace_models(params):
