@@ -9,7 +9,7 @@ import pytest
 import scipy.linalg
 import scipy.optimize
 import scipy.signal
-from conftest import run_cli
+from conftest import REPO, run_cli
 
 from twabr_drake.analysis.margins import Loop, disk_margin
 from twabr_drake.controllers.lqr import DEFAULT_Q, DEFAULT_R
@@ -21,6 +21,7 @@ JSON_KEYS = ("open_loop_poles, closed_loop_poles_z, closed_loop_poles_s, observe
              "disk_margin_gain_db, disk_margin_phase_deg, gain_margins_db, phase_margins_deg, delay_margin_samples, "
              "delay_margin_s, step_info").split(", ")
 MEASURED = [0, 2, 4]
+REPO_MODELS = REPO / "models"
 
 
 @pytest.fixture(scope="module")
@@ -200,8 +201,6 @@ def test_bad_poles_are_exit_2():
 
 def test_the_readme_margin_table(params):
     """The README's table is what analyze prints (to the README's precision)."""
-    from conftest import REPO
-
     rows = re.findall(r"^\| (pole|observer|lqr, mpc) \| \+-([\d.]+) dB, \+-([\d.]+) deg \| ([-+\d.]+) / ([-+\d.]+) dB "
                       r"\| ([\d.]+) deg \| (\d+) samples", (REPO / "README.md").read_text(), flags=re.M)
     assert [r[0] for r in rows] == ["pole", "observer", "lqr, mpc"]
@@ -213,3 +212,14 @@ def test_the_readme_margin_table(params):
             assert r["gain_margins_db"][0] == pytest.approx([float(low), float(high)], abs=0.06)
             assert r["phase_margins_deg"][0] == pytest.approx(float(phase), abs=0.06)
             assert r["delay_margin_samples"] == int(delay)
+
+
+def test_a_fall_on_the_step_is_reported_not_a_crash():
+    """NXTway-GS with the BalanceBug's default gains falls on the 1 m step (README)."""
+    from twabr_drake.model.params import load_params
+
+    nxt = load_params(REPO_MODELS / "nxtway_gs.yaml")
+    report = analyze_closed_loop(nxt, LoopOptions("pole")).report
+    assert report["step_info"]["nonlinear_fell"] is True
+    assert report["step_info"]["nonlinear"] == {"x": None, "alpha": None}
+    assert report["step_info"]["linear"]["x"]["SettlingTime"] > 0

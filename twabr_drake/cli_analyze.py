@@ -64,6 +64,8 @@ def run_analyze(args, print_json) -> int:
     print(f"  delay margin: {at_least}{r['delay_margin_samples']} extra samples ({r['delay_margin_s']:.3f} s) "
           "on both wheels; one more destabilizes")
     print("step responses (python-control step_info):")
+    if r["step_info"].get("nonlinear_fell"):
+        print("  the nonlinear plant fell over on this step")
     for kind in ("linear", "nonlinear"):
         for name, info in r["step_info"].get(kind, {}).items() if kind in r["step_info"] else ():
             if info is None:

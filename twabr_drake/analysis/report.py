@@ -71,10 +71,11 @@ def linear_reference_response(loop: Loop, B_ref, reference, samples: int) -> np.
 
 
 def step_info(t, y, target):
-    """python-control's ``step_info`` of one response (None for a zero step)."""
+    """python-control's ``step_info`` of one response from rest; None for a zero step or a
+    response that never reaches 90 % of it (no rise time: too short a run, or a fall)."""
     import control
 
-    if abs(target) < 1e-12:
+    if abs(target) < 1e-12 or not np.all(np.isfinite(y)) or not np.any(np.asarray(y) / target >= 0.9):
         return None
     return {k: float(v) for k, v in control.step_info(y, timepts=t, final_output=target).items()}
 
@@ -133,7 +134,8 @@ def analyze(d, A, C=None, reference=DEFAULT_REFERENCE, duration: float = DEFAULT
     if nonlinear is not None:
         nl_t, state, fell = nonlinear
         nl = np.asarray(state)[[X, ALPHA]]
-        info["nonlinear"] = {name: step_info(nl_t, nl[j], reference[j]) for j, name in enumerate(STEP_OUTPUTS)}
+        info["nonlinear"] = {name: None if fell else step_info(nl_t, nl[j], reference[j])
+                             for j, name in enumerate(STEP_OUTPUTS)}
         info["nonlinear_fell"] = bool(fell)
 
     report = {
