@@ -21,6 +21,9 @@ MAX_REF = 100.0  # m and rad, the largest |--ref-x| and |--ref-alpha|
 MAX_WALL_TIME = 86400.0  # s, the longest real-time run or emulator life
 
 
+# ``twabr simulate``: the robot fell over (|theta| > pi/2); the report is printed first.
+EXIT_FELL = 4
+
 # Arguments that are negative numbers, not options: -1, -.5, -1e-1, -2E+3, -inf, -nan.
 NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|infinity|nan)$", re.IGNORECASE)
 
@@ -135,8 +138,9 @@ def _linear_report(args, discrete):
         "equilibrium": args.equilibrium, "rotor": args.rotor,
         "state_names": list(STATE_NAMES), "input_names": list(INPUT_NAMES),
         "output_names": list(MEASUREMENT_NAMES),
-        "A": A, "B": B, "C": C,
+        "A": A, "B": B, "C": C, "D": np.zeros((C.shape[0], B.shape[1])), "dt": 0.0,
         "eigenvalues": [[float(e.real), float(e.imag)] for e in eig],
+        "eigenvalues_re": eig.real, "eigenvalues_im": eig.imag,
         "controllable": ctrb.full_rank, "observable": obsv.full_rank,
         "controllability_rank": ctrb.rank, "controllability_condition": ctrb.condition_number,
         "observability_rank": obsv.rank, "observability_condition": obsv.condition_number,
@@ -144,8 +148,11 @@ def _linear_report(args, discrete):
     if discrete:
         Ts = params.sample_time if args.Ts is None else args.Ts
         Ad, Bd = discretize(A, B, Ts)
-        result.update(Ts=Ts, Ad=Ad, Bd=Bd,
-                      eigenvalues_discrete=[[float(z.real), float(z.imag)] for z in np.linalg.eigvals(Ad)])
+        eig_d = np.linalg.eigvals(Ad)
+        eig_d = eig_d[np.lexsort((eig_d.imag, eig_d.real))]
+        result.update(Ts=Ts, dt=Ts, Ad=Ad, Bd=Bd,
+                      eigenvalues_discrete=[[float(z.real), float(z.imag)] for z in eig_d],
+                      eigenvalues_discrete_re=eig_d.real, eigenvalues_discrete_im=eig_d.imag)
     if args.json:
         _print_json(result)
         return 0
@@ -203,11 +210,18 @@ def cmd_simulate(args):
                delay=args.delay, wall_time_s=wall)
     out.update(reference_mode=plan.mode, reference_ramp_time_s=plan.ramp_time,
                reference_rates=list(rates_of(plan) or [None, None]))
+    if args.log:
+        from twabr_drake.simulation.run_log import write_run_log
+
+        out["log_rows"] = write_run_log(result, args.log)
     if args.plot:
         from twabr_drake.simulation.plotting import plot_closed_loop
 
-        plot_closed_loop(result, args.plot, title=f"twabr simulate --controller {args.controller}",
-                         torque_limit=params.torque_limit)
+        robot = args.params or "balancebug.yaml (packaged)"
+        title = (f"twabr simulate --controller {args.controller}: {robot}, theta0 = {args.theta0} rad, "
+                 f"reference x_r = {args.ref_x} m, alpha_r = {args.ref_alpha} rad"
+                 + (", sensor noise" if args.noise else "") + (", 1-sample delay" if args.delay else ""))
+        plot_closed_loop(result, args.plot, title=title, torque_limit=params.torque_limit)
     if args.json:
         _print_json(out)
     else:
@@ -228,11 +242,15 @@ def cmd_simulate(args):
         for key in ("mpc_solve_time_median_s", "mpc_solve_time_max_s", "mpc_iterations_median", "mpc_fallbacks"):
             if key in out:
                 print(f"  {key}: {out[key]}")
+        if args.log:
+            print(f"  log: {args.log} ({out['log_rows']} samples)")
         if args.plot:
             print(f"  figure: {args.plot}")
     _warn_late_arrival("simulate", plan, args.duration)
     if result.metrics["fell"]:
-        sys.stderr.write("twabr simulate: warning: the robot fell over\n")
+        sys.stderr.write(f"twabr simulate: the robot fell over at t = {result.metrics['t_final']:.2f} s "
+                         f"(exit code {EXIT_FELL})\n")
+        return EXIT_FELL
     return 0
 
 
@@ -240,6 +258,14 @@ def _warn_late_arrival(command, plan, duration):
     if plan.mode == "shaped" and plan.ramp_time > duration:
         sys.stderr.write(f"twabr {command}: warning: the shaped reference arrives at t = {plan.ramp_time:.3g} s, "
                          f"after the end of the run (--duration {duration:g})\n")
+
+
+# ---------------------------------------------------------------- analyze
+
+def cmd_analyze(args):
+    from twabr_drake.cli_analyze import run_analyze
+
+    return run_analyze(args, _print_json)
 
 
 # ---------------------------------------------------------------- hardware
@@ -366,8 +392,29 @@ def _add_later_commands(sub):
     p.add_argument("--backend", choices=["osqp", "drake"], default="osqp", help="MPC QP backend")
     p.add_argument("--seed", type=_int_in_range("--seed", 0, 2**31 - 1), default=0, help="sensor noise seed")
     p.add_argument("--plot", metavar="FILE.png", help="write a figure of the run")
+    p.add_argument("--log", metavar="FILE.csv", help="write every control sample (states, measurements, "
+                   "estimates, commands, torques, MPC solves) as CSV")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("analyze", help="poles, margins and step responses of a designed loop")
+    p.add_argument("--params", metavar="FILE", help="robot parameter YAML (default: packaged BalanceBug)")
+    p.add_argument("--controller", choices=["pole", "observer", "lqr", "mpc"], default="observer",
+                   help="the loop to analyze (mpc: its unconstrained LQR) (default: observer)")
+    p.add_argument("--poles", type=_finite_float("--poles"), nargs=6, metavar="S",
+                   help="continuous closed-loop poles, 1/s (pole, observer; default: DEFAULT_POLES)")
+    p.add_argument("--estimator", choices=["luenberger", "kalman"], default="luenberger",
+                   help="observer gain (default: luenberger)")
+    p.add_argument("--observer", action="store_true", help="act on the observer's estimate (pole, lqr, mpc)")
+    p.add_argument("--ref-x", type=_finite_float("--ref-x"), default=1.0, metavar="M",
+                   help="step of x for the step responses (default: 1)")
+    p.add_argument("--ref-alpha", type=_finite_float("--ref-alpha"), default=1.5708, metavar="RAD",
+                   help="step of alpha (default: 1.5708)")
+    p.add_argument("--duration", type=_finite_float("--duration", lo=0, lo_strict=True, hi=600), default=10.0,
+                   metavar="S", help="length of the step responses (default: 10)")
+    p.add_argument("--plot", metavar="FILE.png", help="write the one-page figure")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_analyze)
 
     p = sub.add_parser("robot-emulator", help="the nonlinear robot behind the wire protocol, in real time")
     where = p.add_mutually_exclusive_group(required=True)

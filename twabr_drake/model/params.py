@@ -143,7 +143,8 @@ def fastest_unstable_pole(p: "RobotParams") -> float:
     differences about upright: quick, and free of Drake, so that validating a
     file costs no diagram. ``analysis.linearize`` is the exact linear model.
     """
-    from twabr_drake.model.derivation import DYNAMIC_PARAMS, numeric_dynamics
+    from twabr_drake.model.conventions import DYNAMIC_PARAMS
+    from twabr_drake.model.dynamics import numeric_dynamics
 
     f = numeric_dynamics("lab", "math")
     values = [getattr(p, k) for k in DYNAMIC_PARAMS]
