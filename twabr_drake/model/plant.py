@@ -107,7 +107,13 @@ def wheel_angles(x, alpha, params: RobotParams):
 
 
 def set_initial_state(plant, context, state):
-    """Set the lab's six states of ``plant`` in ``context`` (X = Y = 0)."""
+    """Set the lab's six states of ``plant`` in ``context`` (X = Y = 0).
+
+    A plant with a ``set_initial_state(context, state)`` method of its own (the
+    contact model ``TwabrMultibody``) sets itself."""
+    if hasattr(plant, "set_initial_state"):
+        plant.set_initial_state(context, state)
+        return
     full = np.zeros(NUM_CONTINUOUS_STATES)
     full[:NUM_STATES] = state
     plant.GetMyContextFromRoot(context).get_mutable_continuous_state_vector().SetFromVector(full)

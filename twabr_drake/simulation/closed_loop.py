@@ -137,12 +137,15 @@ def _make_controller(params, options, d):
 
 
 def build_closed_loop(params: RobotParams | None = None, options: LoopOptions = LoopOptions(),
-                      reference=(0.0, 0.0), plant=None) -> ClosedLoop:
+                      reference=(0.0, 0.0), plant=None, visualize=None) -> ClosedLoop:
     """Assemble plant, sensors, estimator, controller, limits and loggers.
 
     ``plant`` is any system with the plant's ports (input ``torque``, outputs
     ``state`` and ``measurement``): by default the nonlinear ``TwabrPlant``;
-    a ``HardwareDriver`` runs the same diagram on the robot.
+    a ``HardwareDriver`` runs the same diagram on the robot, ``TwabrMultibody``
+    on a contact simulator. ``visualize(builder, pose_port, state_port)``, if
+    given, adds a view (see :mod:`twabr_drake.simulation.animation`): the
+    plant's ``pose`` (None if it has none) and the state the controller acts on.
     """
     params = params if params is not None else load_params()
     d = design(params, options)
@@ -180,6 +183,10 @@ def build_closed_loop(params: RobotParams | None = None, options: LoopOptions = 
         builder.Connect(observer.GetOutputPort("estimate"), controller.GetInputPort("state"))
     else:
         builder.Connect(state_port, controller.GetInputPort("state"))
+
+    if visualize is not None:
+        acted_on = observer.GetOutputPort("estimate") if observer is not None else state_port
+        visualize(builder, plant.GetOutputPort("pose") if plant.HasOutputPort("pose") else None, acted_on)
 
     logs = {}
 
@@ -220,8 +227,12 @@ class SimulationResult:
 
 def simulate_closed_loop(params: RobotParams | None = None, options: LoopOptions = LoopOptions(),
                          theta0: float = 0.0, reference=(0.0, 0.0), duration: float = 10.0,
-                         initial_state=None, accuracy: float = 1e-5) -> SimulationResult:
+                         initial_state=None, accuracy: float = 1e-5, plant=None, visualize=None,
+                         realtime_rate: float = 0.0) -> SimulationResult:
     """Simulate the nonlinear closed loop from rest at tilt ``theta0`` (rad).
+
+    ``plant`` and ``visualize`` as in :func:`build_closed_loop` (default plant:
+    ``TwabrPlant``); ``realtime_rate`` > 0 paces the run to the wall clock.
 
     Stops early if the robot falls (|theta| > pi/2). ``accuracy`` is the
     integrator's target (relative) accuracy; the controllers' 100 Hz events
@@ -235,8 +246,9 @@ def simulate_closed_loop(params: RobotParams | None = None, options: LoopOptions
     reference = np.asarray(reference, dtype=float)
     if reference.shape != (2,) or not np.all(np.isfinite(reference)):
         raise ValueError(f"reference must be two finite numbers [x_r, alpha_r], got {reference!r}")
-    loop = build_closed_loop(params, options, reference)
+    loop = build_closed_loop(params, options, reference, plant=plant, visualize=visualize)
     simulator = Simulator(loop.diagram)
+    simulator.set_target_realtime_rate(realtime_rate)
     context = simulator.get_mutable_context()
     loop.diagram.SetRandomContext(context, RandomGenerator(options.seed))
     x0 = equilibrium_state("upright") if initial_state is None else np.asarray(initial_state, dtype=float)
@@ -247,11 +259,12 @@ def simulate_closed_loop(params: RobotParams | None = None, options: LoopOptions
     integrator.set_maximum_step_size(loop.design.Ts)
     integrator.set_target_accuracy(accuracy)
     plant_context = loop.plant.GetMyContextFromRoot(context)
+    state_port = loop.plant.GetOutputPort("state")
 
     fell = []
 
     def stop_if_fallen(root_context):
-        theta = plant_context.get_continuous_state_vector().GetAtIndex(THETA)
+        theta = state_port.Eval(plant_context)[THETA]
         if abs(theta) > FELL_ANGLE:
             fell.append(root_context.get_time())
             return EventStatus.ReachedTermination(loop.plant, "the robot fell")
