@@ -164,16 +164,27 @@ def cmd_simulate(args):
     options = LoopOptions(controller=args.controller, estimator=args.estimator,
                           use_observer=args.observer,
                           noise=SensorNoise() if args.noise else None, delay=args.delay, seed=args.seed, mpc=mpc)
+    plant = None
+    if args.plant == "multibody":
+        from twabr_drake.model.multibody import TwabrMultibody
+
+        plant = TwabrMultibody(params)
+    meshcat, visualize = _meshcat_view(args, params)
     start = time.perf_counter()
-    result = simulate_closed_loop(params, options, args.theta0, (args.ref_x, args.ref_alpha), args.duration)
+    result = simulate_closed_loop(params, options, args.theta0, (args.ref_x, args.ref_alpha), args.duration,
+                                  plant=plant, visualize=visualize, realtime_rate=1.0 if args.meshcat else 0.0)
     wall = time.perf_counter() - start
     d = result.design
-    out = {"controller": args.controller, **result.metrics, "K": d.K, "N": d.N}
+    out = {"controller": args.controller, "plant": args.plant, **result.metrics, "K": d.K, "N": d.N}
     if d.L is not None:
         out["L"] = d.L
     out.update(result.extra)
     out.update(reference=[args.ref_x, args.ref_alpha], theta0=args.theta0, Ts=d.Ts, noise=args.noise,
                delay=args.delay, wall_time_s=wall)
+    if args.animate:
+        from twabr_drake.simulation.animation import write_animation
+
+        write_animation(args.animate, result, params, meshcat)
     if args.plot:
         from twabr_drake.simulation.plotting import plot_closed_loop
 
@@ -200,9 +211,32 @@ def cmd_simulate(args):
                 print(f"  {key}: {out[key]}")
         if args.plot:
             print(f"  figure: {args.plot}")
+        if args.animate:
+            print(f"  animation: {args.animate}")
     if result.metrics["fell"]:
         sys.stderr.write("twabr simulate: warning: the robot fell over\n")
+    _keep_meshcat_open(args, meshcat)
     return 0
+
+
+def _meshcat_view(args, params):
+    """(meshcat, visualize) for --meshcat / --animate: a Meshcat server if either
+    is asked for, and a live view in the diagram with --meshcat."""
+    if not (args.meshcat or getattr(args, "animate", None)):
+        return None, None
+    from twabr_drake.simulation.animation import live_visualizer, start_meshcat
+
+    meshcat = start_meshcat(args.meshcat_port)
+    if not args.meshcat:
+        return meshcat, None
+    sys.stderr.write(f"twabr {args.command}: Meshcat at {meshcat.web_url()}\n")
+    return meshcat, live_visualizer(meshcat, params, params.sample_time)
+
+
+def _keep_meshcat_open(args, meshcat):
+    """With --meshcat from a terminal, keep the server up until Enter."""
+    if args.meshcat and sys.stdin.isatty():
+        input(f"Meshcat at {meshcat.web_url()}; press Enter to quit ")
 
 
 # ---------------------------------------------------------------- hardware
@@ -235,9 +269,10 @@ def cmd_run(args):
 
     params = load_params(args.params)
     print(f"twabr run: {args.controller} on {args.port}, {args.duration} s; Ctrl-C disarms", flush=True)
+    meshcat, visualize = _meshcat_view(args, params)
     try:
         result = run_on_robot(args.port, params, args.controller, args.duration, (args.ref_x, args.ref_alpha),
-                              args.log, args.horizon, args.tilt_limit)
+                              args.log, args.horizon, args.tilt_limit, visualize=visualize)
     except ConnectionError as err:
         sys.stderr.write(f"twabr run: {err}; robot not armed\n")
         return EXIT_FAULT
@@ -251,6 +286,7 @@ def cmd_run(args):
                          "zero torque sent, robot disarmed\n")
         return EXIT_FAULT
     print(f"twabr run: done at t = {result.t_end:.2f} s, disarmed")
+    _keep_meshcat_open(args, meshcat)
     return 0
 
 
@@ -297,7 +333,11 @@ def _add_later_commands(sub):
                    help="MPC horizon (samples)")
     p.add_argument("--backend", choices=["osqp", "drake"], default="osqp", help="MPC QP backend")
     p.add_argument("--seed", type=_int_in_range("--seed", 0, 2**31 - 1), default=0, help="sensor noise seed")
+    p.add_argument("--plant", choices=["lagrange", "multibody"], default="lagrange",
+                   help="Euler-Lagrange model (rolling without slip) or MultibodyPlant with wheel-floor contact")
     p.add_argument("--plot", metavar="FILE.png", help="write a figure of the run")
+    p.add_argument("--animate", metavar="FILE.html", help="write the run as a standalone 3-D animation")
+    _add_meshcat_args(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_simulate)
 
@@ -336,7 +376,14 @@ def _add_later_commands(sub):
     p.add_argument("--tilt-limit", type=_finite_float("--tilt-limit", lo=0, lo_strict=True, hi=1.5), default=0.8,
                    metavar="RAD")
     p.add_argument("--log", metavar="FILE.csv", help="log every sample")
+    _add_meshcat_args(p, what="the estimated pose")
     p.set_defaults(func=cmd_run)
+
+
+def _add_meshcat_args(p, what="the robot"):
+    p.add_argument("--meshcat", action="store_true", help=f"show {what} live in Meshcat (in real time)")
+    p.add_argument("--meshcat-port", type=_int_in_range("--meshcat-port", 1024, 65535), metavar="PORT",
+                   help="Meshcat's port (default: the first free one from 7000)")
 
 
 def main(argv=None):

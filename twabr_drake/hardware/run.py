@@ -44,15 +44,16 @@ def loop_options(controller: str, params: RobotParams, horizon: int = 20) -> Loo
 
 def run_on_robot(url: str, params: RobotParams, controller: str = "observer", duration: float = 10.0,
                  reference=(0.0, 0.0), log_path=None, horizon: int = 20, tilt_limit: float = 0.8,
-                 driver: HardwareDriver | None = None) -> RunResult:
+                 driver: HardwareDriver | None = None, visualize=None) -> RunResult:
     """Arm, run the diagram with the driver in place of the plant for ``duration``
-    seconds of wall-clock time (or until a fault or Ctrl-C), disarm, log."""
+    seconds of wall-clock time (or until a fault or Ctrl-C), disarm, log.
+    ``visualize`` as in :func:`build_closed_loop` (a live view of the estimate)."""
     if not np.isfinite(duration) or duration <= 0:
         raise ValueError(f"duration must be > 0 s, got {duration!r}")
     options = loop_options(controller, params, horizon)
     driver = driver or HardwareDriver(url, params, tilt_limit=tilt_limit)
     try:
-        loop = build_closed_loop(params, options, reference, plant=driver)
+        loop = build_closed_loop(params, options, reference, plant=driver, visualize=visualize)
         simulator = Simulator(loop.diagram)
         simulator.set_target_realtime_rate(1.0)
         Ts = params.sample_time

@@ -64,7 +64,8 @@ class StatePose(LeafSystem):
 
     Input ``state`` [x, v, alpha, alpha_dot, theta, theta_dot]; output ``pose``.
     Every ``period`` seconds, X and Y advance by the change of x along the
-    heading at the middle of the step (exact for arcs of constant curvature);
+    heading at the middle of the step (the chord of an arc points that way:
+    the error is the chord's shortening, 1 - sinc(d_alpha / 2) ~ d_alpha^2 / 24);
     the wheel angles follow from x and alpha without slip.
     """
 
