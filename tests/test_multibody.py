@@ -145,12 +145,19 @@ def relative_bound(p):
     return 2 * eps + TIME_STEP * fastest / 2, eps
 
 
-@pytest.mark.parametrize("robot, controller", [("balancebug", "pole"), ("nxtway_gs", "pole"), ("nxtway_gs", "mpc")])
-def test_closed_loop_maneuver_agrees(robot, controller):
+def maneuver(robot, controller):
     p = same_robot(robot)
     ref = MANEUVER[robot]
     runs = [simulate_closed_loop(p, LoopOptions(controller), 0.0, ref, 10.0, plant=plant)
             for plant in (None, TwabrMultibody(p))]
+    return p, ref, runs
+
+
+@pytest.mark.parametrize("robot", ROBOTS)
+def test_closed_loop_maneuver_agrees(robot):
+    """Pole placement, 1 m (NXTway-GS: 0.3 m) and pi/2: no wheel slips."""
+    controller = "pole"
+    p, ref, runs = maneuver(robot, controller)
     el, mb = (r.logs["state"] for r in runs)
     assert not any(r.metrics["fell"] for r in runs)
     assert abs(runs[1].metrics["final_error"][0]) < 1e-3 and abs(runs[1].metrics["final_error"][1]) < 1e-3
@@ -167,6 +174,24 @@ def test_closed_loop_maneuver_agrees(robot, controller):
     print(f"{robot} {controller}: largest differences {largest}, heading {heading:.3g} rad (bound factor {e:.4f})")
 
 
+def test_mpc_saturated_turn_slips_the_nxtways_wheels():
+    """MPC turns at the 0.379 N m limit: T / r = 9.5 N against a tyre's
+    mu (M + 2 m) g / 2 = 3.2 N. The wheels slip, so the true heading ends short of
+    the odometric one by far more than the deflection's eps; the loop, closed on
+    odometry, still tracks and the lab signals stay within the bounds."""
+    p, ref, runs = maneuver("nxtway_gs", "mpc")
+    assert p.torque_limit / p.r > FRICTION * (p.M + 2 * p.m) * p.g / 2
+    assert not any(r.metrics["fell"] for r in runs)
+    e, eps = relative_bound(p)
+    el, mb = (r.logs["state"] for r in runs)
+    for i in (X, ALPHA, THETA):
+        assert np.max(np.abs(mb[i] - el[i])) < e * np.max(np.abs(el[i]))
+    odometric, true = mb[ALPHA, -1], runs[1].logs["pose"][2, -1]
+    assert abs(odometric - ref[1]) < 1e-3
+    assert odometric - true > 10 * eps * ref[1]
+    print(f"nxtway_gs mpc: odometric heading {odometric:.4f} rad, true {true:.4f} rad")
+
+
 def test_mpc_bang_bang_turn_slips_the_balancebugs_wheels():
     """MPC starts the 1 m / pi/2 step with a wheel at the 0.4 N m limit, which
     asks for T / r = 11.9 N of traction where a tyre carries (M + 2 m) g / 2 =
@@ -174,7 +199,7 @@ def test_mpc_bang_bang_turn_slips_the_balancebugs_wheels():
     MPC designed for rolling loses it. The Euler-Lagrange plant cannot slip."""
     p = same_robot("balancebug")
     assert p.torque_limit / p.r > FRICTION * (p.M + 2 * p.m) * p.g / 2
-    run = simulate_closed_loop(p, LoopOptions("mpc"), 0.0, MANEUVER["balancebug"], 1.0, plant=TwabrMultibody(p))
+    run = simulate_closed_loop(p, LoopOptions("mpc"), 0.0, MANEUVER["balancebug"], 3.0, plant=TwabrMultibody(p))
     slip = np.abs(run.logs["state"][ALPHA] - run.logs["pose"][2])
     assert np.max(slip[run.t < 0.1]) > 0.02  # odometric and true heading part in the first 0.1 s
     assert run.metrics["fell"]

@@ -83,3 +83,18 @@ fast = simulate_closed_loop(params, LoopOptions("pole", poles=(-6, -7, -8, -9, -
 print("saturated fraction of samples:", fast.metrics["saturated_fraction"])
 print("max |theta|: default %.3f rad, fast %.3f rad" % (step.metrics["max_abs_theta"], fast.metrics["max_abs_theta"]))
 assert fast.metrics["saturated_fraction"] > 0
+
+# %% [markdown]
+# ## See it move
+# `write_animation` replays the run in Drake's Meshcat (the 3-D model of
+# `twabr_drake.model.urdf.robot_urdf`) and saves it as one self-contained HTML
+# file, written next to this notebook: open `04_pole_placement.html` in a
+# browser (no server, no network). The same from the shell:
+# `twabr simulate --ref-x 1 --ref-alpha 1.5708 --animate run.html`.
+
+# %%
+from twabr_drake.simulation.animation import start_meshcat, write_animation
+
+html = write_animation("04_pole_placement.html", step, params, start_meshcat(7304))  # any free port
+print("animation:", html.resolve())
+assert html.stat().st_size > 100_000

@@ -117,3 +117,16 @@ print("final error:", np.array(observed.metrics["final_error"]))
 assert abs(observed.metrics["final_error"][0]) < 1e-3
 x_bar = reference_state(step)
 print("x_bar (the reference state) =", x_bar)
+
+# %% [markdown]
+# ## See it move
+# The fast MPC run as a 3-D animation in one self-contained HTML file, next to
+# this notebook: open `07_mpc.html` in a browser (no server needed). The robot
+# leans to its theta bound, drives and turns at the torque limit.
+
+# %%
+from twabr_drake.simulation.animation import start_meshcat, write_animation
+
+html = write_animation("07_mpc.html", fast_mpc, params, start_meshcat(7307))  # any free port
+print("animation:", html.resolve())
+assert html.stat().st_size > 100_000
