@@ -13,7 +13,9 @@ differences have three physical sources, from which the bounds below follow:
 * time stepping: the contact plant takes first-order implicit steps of h = 1 ms,
   whose error on the plant's fastest mode lambda is h |lambda| / 2 of the signal;
 * slip: wheels that ask the floor for more than mu N slide; the bounds hold
-  only while no wheel does (checked against mu N for the pole-placement runs).
+  only while no wheel does. The pole-placement runs do not slip (their true
+  heading ends within a time step's error of (1 - eps) times the odometric
+  one); MPC's saturated turns do (the last two tests).
 """
 
 import numpy as np

@@ -56,3 +56,33 @@ def test_pitch_plane_matches_the_derivation(robot):
 
 def test_packaged_urdf_is_the_generated_one():
     assert (REPO / "models" / "balancebug_planar.urdf").read_text() == planar_urdf(load_params())
+
+
+def test_robot_urdf_is_the_robot_file():
+    """The 3-D model: masses, centre of mass, motor friction and actuators as in
+    the parameter file; the body's box is the one balancebug.yaml's inertias
+    come from (0.06 m deep, 0.17 m wide, 0.25 m tall)."""
+    from twabr_drake.model.urdf import ACTUATORS, WHEEL_JOINTS, body_box, robot_urdf
+
+    p = load_params()
+    np.testing.assert_allclose(body_box(p), (0.06, 0.17, 0.25), atol=0.004)
+    plant = MultibodyPlant(0.0)
+    Parser(plant).AddModelsFromString(robot_urdf(p), "urdf")
+    plant.Finalize()
+    context = plant.CreateDefaultContext()
+    assert plant.CalcTotalMass(context) == pytest.approx(p.M + 2 * p.m)
+    # all joints at zero: axle on the floor's plane, the body's centre of mass l above it
+    np.testing.assert_allclose(plant.CalcCenterOfMassPositionInWorld(context), [0, 0, p.M * p.l / (p.M + 2 * p.m)],
+                               atol=1e-12)
+    assert [plant.get_joint_actuator(i).name() for i in plant.GetJointActuatorIndices()] == list(ACTUATORS)
+    for joint, c in zip(WHEEL_JOINTS, (p.c_r, p.c_l)):
+        assert plant.GetJointByName(joint).default_damping() == c
+
+
+def test_robot_urdf_rejects_bad_contact_values():
+    from twabr_drake.model.urdf import robot_urdf
+
+    with pytest.raises(ValueError, match="friction must be > 0"):
+        robot_urdf(load_params(), friction=0.0)
+    with pytest.raises(ValueError, match="static_deflection must be in"):
+        robot_urdf(load_params(), static_deflection=0.05)

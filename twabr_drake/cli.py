@@ -194,7 +194,8 @@ def cmd_simulate(args):
         _print_json(out)
     else:
         m = result.metrics
-        print(f"controller {args.controller}: simulated {m['t_final']:.2f} s of the nonlinear plant "
+        what = "contact (multibody)" if args.plant == "multibody" else "nonlinear"
+        print(f"controller {args.controller}: simulated {m['t_final']:.2f} s of the {what} plant "
               f"in {out['sim_wall_time_s']:.2f} s ({out['realtime_factor']:.0f}x real time)")
         if m["fell"]:
             print("  fell over")
