@@ -110,6 +110,21 @@ print("max |theta|: default %.3f rad, fast %.3f rad" % (step.metrics["max_abs_th
 assert fast.metrics["saturated_fraction"] > 0
 
 # %% [markdown]
+# ## See it move
+# `write_animation` replays the run in Drake's Meshcat (the 3-D model of
+# `twabr_drake.model.urdf.robot_urdf`) and saves it as one self-contained HTML
+# file, written next to this notebook: open `04_pole_placement.html` in a
+# browser (no server, no network). The same from the shell:
+# `twabr simulate --ref-x 1 --ref-alpha 1.5708 --animate run.html`.
+
+# %%
+from twabr_drake.simulation.animation import start_meshcat, write_animation
+
+html = write_animation("04_pole_placement.html", step, params, start_meshcat(7304))  # any free port
+print("animation:", html.resolve())
+assert html.stat().st_size > 100_000
+
+# %% [markdown]
 # ## Try it
 # Choose your own poles: faster ones settle sooner in the linear model, until
 # the torque limit bites on the nonlinear plant (the saturated fraction grows

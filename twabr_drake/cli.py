@@ -197,12 +197,19 @@ def cmd_simulate(args):
                           use_observer=args.observer,
                           noise=SensorNoise() if args.noise else None, delay=args.delay, seed=args.seed, mpc=mpc)
     plan = plan_loop_reference(params, options, (args.ref_x, args.ref_alpha), shape=args.shape_reference)
+    plant = None
+    if args.plant == "multibody":
+        from twabr_drake.model.multibody import TwabrMultibody
+
+        plant = TwabrMultibody(params)
+    meshcat, visualize = _meshcat_view(args, params)
     start = time.perf_counter()
     result = simulate_closed_loop(params, options, args.theta0, (args.ref_x, args.ref_alpha), args.duration,
-                                  reference_rates=rates_of(plan))
+                                  reference_rates=rates_of(plan), plant=plant, visualize=visualize,
+                                  realtime_rate=1.0 if args.meshcat else 0.0)
     wall = time.perf_counter() - start
     d = result.design
-    out = {"controller": args.controller, **result.metrics, "K": d.K, "N": d.N}
+    out = {"controller": args.controller, "plant": args.plant, **result.metrics, "K": d.K, "N": d.N}
     if d.L is not None:
         out["L"] = d.L
     out.update(result.extra)
@@ -214,6 +221,10 @@ def cmd_simulate(args):
         from twabr_drake.simulation.run_log import write_run_log
 
         out["log_rows"] = write_run_log(result, args.log)
+    if args.animate:
+        from twabr_drake.simulation.animation import write_animation
+
+        write_animation(args.animate, result, params, meshcat)
     if args.plot:
         from twabr_drake.simulation.plotting import plot_closed_loop
 
@@ -226,7 +237,8 @@ def cmd_simulate(args):
         _print_json(out)
     else:
         m = result.metrics
-        print(f"controller {args.controller}: simulated {m['t_final']:.2f} s of the nonlinear plant "
+        what = "contact (multibody)" if args.plant == "multibody" else "nonlinear"
+        print(f"controller {args.controller}: simulated {m['t_final']:.2f} s of the {what} plant "
               f"in {out['sim_wall_time_s']:.2f} s ({out['realtime_factor']:.0f}x real time)")
         print(f"  {plan.describe()}")
         if m["fell"]:
@@ -246,7 +258,10 @@ def cmd_simulate(args):
             print(f"  log: {args.log} ({out['log_rows']} samples)")
         if args.plot:
             print(f"  figure: {args.plot}")
+        if args.animate:
+            print(f"  animation: {args.animate}")
     _warn_late_arrival("simulate", plan, args.duration)
+    _keep_meshcat_open(args, meshcat)
     if result.metrics["fell"]:
         sys.stderr.write(f"twabr simulate: the robot fell over at t = {result.metrics['t_final']:.2f} s "
                          f"(exit code {EXIT_FELL})\n")
@@ -258,6 +273,26 @@ def _warn_late_arrival(command, plan, duration):
     if plan.mode == "shaped" and plan.ramp_time > duration:
         sys.stderr.write(f"twabr {command}: warning: the shaped reference arrives at t = {plan.ramp_time:.3g} s, "
                          f"after the end of the run (--duration {duration:g})\n")
+
+
+def _meshcat_view(args, params):
+    """(meshcat, visualize) for --meshcat / --animate: a Meshcat server if either
+    is asked for, and a live view in the diagram with --meshcat."""
+    if not (args.meshcat or getattr(args, "animate", None)):
+        return None, None
+    from twabr_drake.simulation.animation import live_visualizer, start_meshcat
+
+    meshcat = start_meshcat(args.meshcat_port)
+    if not args.meshcat:
+        return meshcat, None
+    sys.stderr.write(f"twabr {args.command}: Meshcat at {meshcat.web_url()}\n")
+    return meshcat, live_visualizer(meshcat, params, params.sample_time)
+
+
+def _keep_meshcat_open(args, meshcat):
+    """With --meshcat from a terminal, keep the server up until Enter."""
+    if args.meshcat and sys.stdin.isatty():
+        input(f"Meshcat at {meshcat.web_url()}; press Enter to quit ")
 
 
 # ---------------------------------------------------------------- analyze
@@ -319,10 +354,11 @@ def cmd_run(args):
         print(f"twabr run: {args.controller} on {args.port}, {args.duration} s ({mode}); Ctrl-C disarms", flush=True)
     if args.realtime:
         print(f"twabr run: {request_realtime()}", file=say, flush=True)
+    meshcat, visualize = _meshcat_view(args, params)
     try:
         result = run_on_robot(args.port, params, args.controller, args.duration, (args.ref_x, args.ref_alpha),
                               args.log, args.horizon, link, lockstep=args.lockstep, restore_signals=False,
-                              reference_rates=rates_of(plan))
+                              reference_rates=rates_of(plan), visualize=visualize)
     except ConnectionError as err:
         sys.stderr.write(f"twabr run: {err}; robot not armed\n")
         return EXIT_FAULT
@@ -342,6 +378,7 @@ def cmd_run(args):
                          "zero torque sent, robot disarmed\n")
     elif not args.json:
         print(f"twabr run: done at t = {result.t_end:.2f} s, disarmed")
+    _keep_meshcat_open(args, meshcat)
     return result.exit_code
 
 
@@ -391,9 +428,13 @@ def _add_later_commands(sub):
                    help="MPC horizon (samples)")
     p.add_argument("--backend", choices=["osqp", "drake"], default="osqp", help="MPC QP backend")
     p.add_argument("--seed", type=_int_in_range("--seed", 0, 2**31 - 1), default=0, help="sensor noise seed")
+    p.add_argument("--plant", choices=["lagrange", "multibody"], default="lagrange",
+                   help="Euler-Lagrange model (rolling without slip) or MultibodyPlant with wheel-floor contact")
     p.add_argument("--plot", metavar="FILE.png", help="write a figure of the run")
     p.add_argument("--log", metavar="FILE.csv", help="write every control sample (states, measurements, "
                    "estimates, commands, torques, MPC solves) as CSV")
+    p.add_argument("--animate", metavar="FILE.html", help="write the run as a standalone 3-D animation")
+    _add_meshcat_args(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_simulate)
 
@@ -473,7 +514,14 @@ def _add_later_commands(sub):
                    help="one control period per exchanged frame, no wall clock (with robot-emulator --lockstep)")
     p.add_argument("--realtime", action="store_true", help="ask for SCHED_FIFO and locked memory")
     p.add_argument("--json", action="store_true", help="print the run's report as one JSON object")
+    _add_meshcat_args(p, what="the estimated pose")
     p.set_defaults(func=cmd_run)
+
+
+def _add_meshcat_args(p, what="the robot"):
+    p.add_argument("--meshcat", action="store_true", help=f"show {what} live in Meshcat (in real time)")
+    p.add_argument("--meshcat-port", type=_int_in_range("--meshcat-port", 1024, 65535), metavar="PORT",
+                   help="Meshcat's port (default: the first free one from 7000)")
 
 
 def main(argv=None):
