@@ -274,6 +274,7 @@ def build_parser():
     p.set_defaults(func=cmd_discretize)
 
     _add_later_commands(sub)
+    _add_robustness_command(sub)
     return parser
 
 
@@ -337,6 +338,69 @@ def _add_later_commands(sub):
                    metavar="RAD")
     p.add_argument("--log", metavar="FILE.csv", help="log every sample")
     p.set_defaults(func=cmd_run)
+
+
+# ---------------------------------------------------------------- robustness
+
+def _tilt_pair(text):
+    try:
+        lo, hi = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--theta0 must be two numbers A,B (rad), got {text!r}") from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and -1.5707 <= lo <= hi <= 1.5707):
+        raise argparse.ArgumentTypeError(f"--theta0 needs -1.5707 <= A <= B <= 1.5707 rad, got {text!r}")
+    return lo, hi
+
+
+def _controller_list(text):
+    names = [n for n in text.split(",") if n]
+    bad = [n for n in names if n not in ("pole", "observer", "lqr", "mpc")]
+    if bad or not names:
+        raise argparse.ArgumentTypeError(f"--roa-controllers takes names from pole,observer,lqr,mpc, got {text!r}")
+    return names
+
+
+def _add_robustness_command(sub):
+    p = sub.add_parser("robustness", help="Monte Carlo over model error, noise and delay; region of attraction")
+    p.add_argument("--params", metavar="FILE", help="nominal robot YAML (default: packaged BalanceBug)")
+    p.add_argument("--controller", choices=["pole", "observer", "lqr", "mpc"], default="observer")
+    p.add_argument("--samples", type=_int_in_range("--samples", 1, 10**6), default=100, metavar="N")
+    what = p.add_mutually_exclusive_group()
+    what.add_argument("--uncertainty", type=_finite_float("--uncertainty", lo=0, hi=0.99), default=0.2,
+                      metavar="FRAC", help="scale masses, lengths, inertias, frictions by U(1-FRAC, 1+FRAC)")
+    what.add_argument("--spec", metavar="FILE.yaml", help="factor distributions per parameter")
+    p.add_argument("--noise", action="store_true", help="quantized encoders and a noisy IMU")
+    p.add_argument("--delay", action="store_true", help="one sample of actuation delay")
+    p.add_argument("--estimator", choices=["luenberger", "kalman"], default="luenberger")
+    p.add_argument("--observer", action="store_true", help="act on the observer's estimate (pole, lqr, mpc)")
+    p.add_argument("--horizon", type=_int_in_range("--horizon", 1, 500), default=20, metavar="N",
+                   help="MPC horizon (samples)")
+    p.add_argument("--theta0", type=_tilt_pair, metavar="A,B", help="initial tilt range, rad (default -0.1,0.1)")
+    p.add_argument("--ref-x", type=_finite_float("--ref-x"), default=0.0, metavar="M")
+    p.add_argument("--ref-alpha", type=_finite_float("--ref-alpha"), default=0.0, metavar="RAD")
+    p.add_argument("--duration", type=_finite_float("--duration", lo=0, lo_strict=True, hi=3600), default=10.0,
+                   metavar="S")
+    p.add_argument("--seed", type=_int_in_range("--seed", 0, 2**31 - 1), default=0)
+    p.add_argument("--workers", type=_int_in_range("--workers", 1, 512), default=1, metavar="K",
+                   help="processes on this machine")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="run on a Dask cluster (tcp://HOST:PORT)")
+    p.add_argument("--roa", action="store_true", help="region of attraction in the initial tilt, by bisection")
+    p.add_argument("--roa-controllers", type=_controller_list, default=["pole", "observer", "lqr", "mpc"],
+                   metavar="LIST", help="controllers of the nominal ROA (default pole,observer,lqr,mpc)")
+    p.add_argument("--roa-tolerance", type=_finite_float("--roa-tolerance", lo=1e-6, hi=0.5), default=1e-3,
+                   metavar="RAD")
+    p.add_argument("--theta-dot0", type=_finite_float("--theta-dot0", lo=-20, hi=20), default=0.0,
+                   metavar="RAD/S", help="initial tilt rate of the ROA runs")
+    p.add_argument("--output", metavar="DIR", help="samples.csv and one robot file per failure")
+    p.add_argument("--plot", metavar="FILE.png", help="figure of the study")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_robustness)
+
+
+def cmd_robustness(args):
+    from twabr_drake.studies.command import cmd_robustness as run
+
+    return run(args, _print_json)
 
 
 def main(argv=None):

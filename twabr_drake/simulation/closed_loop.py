@@ -137,15 +137,17 @@ def _make_controller(params, options, d):
 
 
 def build_closed_loop(params: RobotParams | None = None, options: LoopOptions = LoopOptions(),
-                      reference=(0.0, 0.0), plant=None) -> ClosedLoop:
+                      reference=(0.0, 0.0), plant=None, gains: Design | None = None) -> ClosedLoop:
     """Assemble plant, sensors, estimator, controller, limits and loggers.
 
     ``plant`` is any system with the plant's ports (input ``torque``, outputs
     ``state`` and ``measurement``): by default the nonlinear ``TwabrPlant``;
-    a ``HardwareDriver`` runs the same diagram on the robot.
+    a ``HardwareDriver`` runs the same diagram on the robot. ``gains``: a design
+    made elsewhere (e.g. on the nominal robot, for a robustness study);
+    default: designed on ``params``.
     """
     params = params if params is not None else load_params()
-    d = design(params, options)
+    d = gains if gains is not None else design(params, options)
     builder = DiagramBuilder()
     plant = builder.AddNamedSystem("plant", plant if plant is not None else TwabrPlant(params, options.rotor))
     controller = builder.AddNamedSystem("controller", _make_controller(params, options, d))
@@ -220,7 +222,7 @@ class SimulationResult:
 
 def simulate_closed_loop(params: RobotParams | None = None, options: LoopOptions = LoopOptions(),
                          theta0: float = 0.0, reference=(0.0, 0.0), duration: float = 10.0,
-                         initial_state=None, accuracy: float = 1e-5) -> SimulationResult:
+                         initial_state=None, accuracy: float = 1e-5, gains: Design | None = None) -> SimulationResult:
     """Simulate the nonlinear closed loop from rest at tilt ``theta0`` (rad).
 
     Stops early if the robot falls (|theta| > pi/2). ``accuracy`` is the
@@ -235,7 +237,7 @@ def simulate_closed_loop(params: RobotParams | None = None, options: LoopOptions
     reference = np.asarray(reference, dtype=float)
     if reference.shape != (2,) or not np.all(np.isfinite(reference)):
         raise ValueError(f"reference must be two finite numbers [x_r, alpha_r], got {reference!r}")
-    loop = build_closed_loop(params, options, reference)
+    loop = build_closed_loop(params, options, reference, gains=gains)
     simulator = Simulator(loop.diagram)
     context = simulator.get_mutable_context()
     loop.diagram.SetRandomContext(context, RandomGenerator(options.seed))

@@ -1,0 +1,342 @@
+"""Monte Carlo robustness of a design: how many of the robots one might really have does it balance?
+
+The controller is designed once, on the nominal robot (as on the bench); each
+sample is another robot (every uncertain parameter multiplied by a factor
+drawn from its distribution), an initial tilt and a sensor-noise seed. A
+sample succeeds when the robot does not fall and settles by the end of the
+run (the ``settling_time`` of :func:`twabr_drake.simulation.metrics.step_metrics`
+exists: |theta| < 0.01 rad and x, alpha inside their bands until the end).
+
+Reported: the success rate with a 95 % Wilson score interval, the
+distribution of each figure, the worst samples, and the failure drivers:
+Spearman's rank correlation of each parameter factor (and theta0) with the
+failure indicator (with the peak tilt ``max_abs_theta`` when all samples
+succeed or all fail).
+
+Sample i is drawn from ``numpy.random.default_rng([seed, i])``: it does not
+depend on the number of samples, the workers, or where it runs.
+
+The linear controllers (pole, observer, lqr) run on the C++ loop of
+:mod:`twabr_drake.simulation.fast_loop`; MPC on the Python diagram of
+:func:`~twabr_drake.simulation.closed_loop.simulate_closed_loop` with the
+nominal gains.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from twabr_drake.model.derivation import DYNAMIC_PARAMS
+from twabr_drake.model.params import PARAM_RANGES, RobotParams
+from twabr_drake.model.plant import NUM_STATES, THETA, THETA_DOT
+from twabr_drake.model.sensors import SensorNoise
+from twabr_drake.simulation.closed_loop import LoopOptions, design
+from twabr_drake.simulation.fast_loop import FAST_CONTROLLERS, simulate_fast_loop
+from twabr_drake.simulation.metrics import FELL_ANGLE
+
+# Scaled by --uncertainty: the masses, lengths, inertias and frictions (the
+# estimates); g and the gear ratio are known.
+UNCERTAIN_PARAMS = tuple(k for k in DYNAMIC_PARAMS if k not in ("g", "gamma"))
+SPEC_PARAMS = DYNAMIC_PARAMS
+DISTRIBUTIONS = ("uniform", "normal")
+NORMAL_CLIP_SIGMAS = 3.0  # normal factors are clipped to mean +- 3 std
+DEFAULT_THETA0 = (-0.1, 0.1)  # rad
+Z95 = 1.959963984540054  # standard normal 97.5 % quantile
+NUM_WORST = 5
+SEED_LIMIT = 2**31 - 1
+METRIC_COLUMNS = ("success", "fell", "settled", "settling_time", "final_error_x", "final_error_alpha",
+                  "final_error_theta", "max_abs_theta", "max_abs_torque", "saturated_fraction")
+DISTRIBUTION_METRICS = ("settling_time", "final_error_x", "final_error_alpha", "final_error_theta",
+                        "max_abs_theta", "max_abs_torque", "saturated_fraction")
+
+
+@dataclasses.dataclass(frozen=True)
+class Factor:
+    """Distribution of one parameter's factor (multiplies the nominal value).
+
+    ``uniform``: U(a, b), 0 < a <= b. ``normal``: N(a, b^2) (mean a, std b),
+    clipped to a +- 3 b, which must stay > 0.
+    """
+
+    kind: str
+    a: float
+    b: float
+
+    def __post_init__(self):
+        if self.kind not in DISTRIBUTIONS:
+            raise ValueError(f"distribution must be one of {DISTRIBUTIONS}, got {self.kind!r}")
+        if not (math.isfinite(self.a) and math.isfinite(self.b)):
+            raise ValueError(f"{self.kind} factor bounds must be finite, got [{self.a}, {self.b}]")
+        if self.kind == "uniform" and not 0 < self.a <= self.b:
+            raise ValueError(f"uniform factor needs 0 < low <= high, got [{self.a}, {self.b}]")
+        if self.kind == "normal" and not (self.b >= 0 and self.a - NORMAL_CLIP_SIGMAS * self.b > 0):
+            raise ValueError(f"normal factor needs std >= 0 and mean - 3 std > 0, got mean {self.a}, std {self.b}")
+
+    def draw(self, rng: np.random.Generator) -> float:
+        if self.kind == "uniform":
+            return float(rng.uniform(self.a, self.b))
+        lo, hi = self.a - NORMAL_CLIP_SIGMAS * self.b, self.a + NORMAL_CLIP_SIGMAS * self.b
+        return float(np.clip(rng.normal(self.a, self.b), lo, hi))
+
+
+@dataclasses.dataclass(frozen=True)
+class StudySpec:
+    """What varies: parameter factors (name -> Factor) and the initial tilt range (rad)."""
+
+    factors: dict
+    theta0: tuple = DEFAULT_THETA0
+
+    def __post_init__(self):
+        unknown = [k for k in self.factors if k not in SPEC_PARAMS]
+        if unknown:
+            raise ValueError(f"cannot vary {unknown}; allowed parameters are {list(SPEC_PARAMS)}")
+        lo, hi = self.theta0
+        if not (-FELL_ANGLE < lo <= hi < FELL_ANGLE):
+            raise ValueError(f"theta0 range must satisfy -pi/2 < A <= B < pi/2 rad, got {lo},{hi}")
+
+
+def uniform_spec(fraction: float, theta0=DEFAULT_THETA0) -> StudySpec:
+    """Every parameter of ``UNCERTAIN_PARAMS`` scaled by U(1 - fraction, 1 + fraction)."""
+    if not (math.isfinite(fraction) and 0 <= fraction < 1):
+        raise ValueError(f"uncertainty must be in [0, 1), got {fraction!r}")
+    return StudySpec({k: Factor("uniform", 1 - fraction, 1 + fraction) for k in UNCERTAIN_PARAMS}, tuple(theta0))
+
+
+def load_spec(path, theta0=None) -> StudySpec:
+    """A study spec from YAML::
+
+        parameters:            # factor distributions, multiplying the nominal value
+          M: {uniform: [0.8, 1.2]}
+          l: {normal: [1.0, 0.05]}    # mean, std
+        theta0: [-0.1, 0.1]     # rad, optional (``--theta0`` overrides it)
+    """
+    try:
+        data = yaml.safe_load(Path(path).read_text())
+    except OSError as err:
+        raise ValueError(f"cannot read spec file {str(path)!r}: {err.strerror}") from None
+    except yaml.YAMLError as err:
+        raise ValueError(f"{path}: not valid YAML ({err.__class__.__name__})") from None
+    if not isinstance(data, dict) or not isinstance(data.get("parameters"), dict):
+        raise ValueError(f"{path}: expected a mapping with a 'parameters' mapping")
+    unknown = [k for k in data if k not in ("parameters", "theta0")]
+    if unknown:
+        raise ValueError(f"{path}: unknown key(s) {unknown}; allowed keys are ['parameters', 'theta0']")
+    factors = {}
+    for name, entry in data["parameters"].items():
+        if not (isinstance(entry, dict) and len(entry) == 1):
+            raise ValueError(f"{path}: parameter {name!r} needs one of {{uniform: [low, high]}}, "
+                             "{normal: [mean, std]}")
+        (kind, bounds), = entry.items()
+        if not (isinstance(bounds, list) and len(bounds) == 2 and all(_is_number(v) for v in bounds)):
+            raise ValueError(f"{path}: parameter {name!r}: {kind} needs two numbers, got {bounds!r}")
+        try:
+            factors[name] = Factor(kind, float(bounds[0]), float(bounds[1]))
+        except ValueError as err:
+            raise ValueError(f"{path}: parameter {name!r}: {err}") from None
+    if theta0 is None:
+        theta0 = data.get("theta0", DEFAULT_THETA0)
+        if not (isinstance(theta0, list | tuple) and len(theta0) == 2 and all(_is_number(v) for v in theta0)):
+            raise ValueError(f"{path}: theta0 must be two numbers [A, B] (rad), got {theta0!r}")
+    try:
+        return StudySpec(factors, (float(theta0[0]), float(theta0[1])))
+    except ValueError as err:
+        raise ValueError(f"{path}: {err}") from None
+
+
+def _is_number(value):
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def make_tasks(spec: StudySpec, samples: int, seed: int) -> list[dict]:
+    """The samples' draws: factors, theta0 (rad), noise seed; sample i from rng([seed, i])."""
+    if samples < 1:
+        raise ValueError(f"samples must be >= 1, got {samples!r}")
+    tasks = []
+    for i in range(samples):
+        rng = np.random.default_rng([seed, i])
+        factors = {k: f.draw(rng) for k, f in spec.factors.items()}
+        theta0 = float(rng.uniform(*spec.theta0)) if spec.theta0[0] < spec.theta0[1] else float(spec.theta0[0])
+        tasks.append({"index": i, "factors": factors, "theta0": theta0, "seed": int(rng.integers(0, SEED_LIMIT))})
+    return tasks
+
+
+@dataclasses.dataclass(frozen=True)
+class StudyConfig:
+    """Everything a worker needs to run a sample (picklable)."""
+
+    nominal: RobotParams
+    gains: object  # closed_loop.Design, designed on ``nominal``
+    options: LoopOptions  # controller, noise, delay (the seed comes from each task)
+    reference: tuple = (0.0, 0.0)
+    duration: float = 10.0
+    roa: bool = False
+    roa_tolerance: float = 1e-3
+    roa_theta_dot0: float = 0.0
+
+
+def make_config(nominal: RobotParams, options: LoopOptions, reference=(0.0, 0.0), duration: float = 10.0,
+                roa: bool = False, roa_tolerance: float = 1e-3, roa_theta_dot0: float = 0.0) -> StudyConfig:
+    """Design the controller on the nominal robot, once."""
+    if not (math.isfinite(duration) and duration > 0):
+        raise ValueError(f"duration must be > 0 s, got {duration!r}")
+    return StudyConfig(nominal, design(nominal, options), options, tuple(float(v) for v in reference),
+                       float(duration), roa, roa_tolerance, roa_theta_dot0)
+
+
+def sampled_params(nominal: RobotParams, factors: dict) -> RobotParams:
+    return nominal.replace(**{k: getattr(nominal, k) * f for k, f in factors.items()})
+
+
+def run_loop(config: StudyConfig, params: RobotParams, seed: int, initial_state, reference, duration) -> dict:
+    """One closed-loop run of the nominal design on robot ``params``: the figures of ``step_metrics``."""
+    options = config.options
+    if options.controller in FAST_CONTROLLERS:
+        run = simulate_fast_loop(params, config.gains, options.controller, reference=reference, duration=duration,
+                                 noise=options.noise, delay=options.delay, seed=seed,
+                                 use_observer=options.use_observer, initial_state=initial_state,
+                                 rotor=options.rotor)
+        return run.metrics
+    from twabr_drake.simulation.closed_loop import simulate_closed_loop
+
+    result = simulate_closed_loop(params, dataclasses.replace(options, seed=seed), reference=reference,
+                                  duration=duration, initial_state=initial_state, gains=config.gains)
+    return result.metrics
+
+
+def initial_state(theta0, theta_dot0=0.0):
+    x0 = np.zeros(NUM_STATES)
+    x0[THETA], x0[THETA_DOT] = theta0, theta_dot0
+    return x0
+
+
+def run_sample(config: StudyConfig, task: dict) -> dict:
+    """One row: index, seed, theta0, the sampled parameter values, the metrics (and the sample's ROA)."""
+    params = sampled_params(config.nominal, task["factors"])
+    m = run_loop(config, params, task["seed"], initial_state(task["theta0"]), config.reference, config.duration)
+    settled = m["settling_time"] is not None
+    row = {"index": task["index"], "seed": task["seed"], "theta0": task["theta0"]}
+    row.update({k: getattr(params, k) for k in task["factors"]})
+    row.update(success=bool(settled and not m["fell"]), fell=m["fell"], settled=settled,
+               settling_time=m["settling_time"], final_error_x=m["final_error"][0],
+               final_error_alpha=m["final_error"][1], final_error_theta=m["final_error"][2],
+               max_abs_theta=m["max_abs_theta"], max_abs_torque=m["max_abs_torque"],
+               saturated_fraction=m["saturated_fraction"])
+    if config.roa:
+        from twabr_drake.studies.roa import tilt_range
+
+        lo, hi = tilt_range(lambda th: recovers(config, params, task["seed"], th, config.roa_theta_dot0),
+                            config.roa_tolerance)
+        row.update(roa_theta0_min=lo, roa_theta0_max=hi)
+    return row
+
+
+def recovers(config: StudyConfig, params: RobotParams, seed: int, theta0: float, theta_dot0: float = 0.0) -> bool:
+    """Recovery from tilt ``theta0`` (rad) and rate ``theta_dot0`` (rad/s) with zero reference:
+    never past the fall angle and |theta| < 0.01 rad at the end of ``RECOVERY_TIME``."""
+    from twabr_drake.studies.roa import RECOVERED_THETA, RECOVERY_TIME
+
+    m = run_loop(config, params, seed, initial_state(theta0, theta_dot0), (0.0, 0.0), RECOVERY_TIME)
+    return (not m["fell"]) and m["t_final"] >= RECOVERY_TIME - 1e-9 and abs(m["final_error"][2]) < RECOVERED_THETA
+
+
+# ---------------------------------------------------------------- summary
+
+def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion (95 % for z = 1.96)."""
+    if n < 1:
+        raise ValueError(f"need at least one sample, got {n}")
+    p = successes / n
+    denom = 1 + z**2 / n
+    centre = (p + z**2 / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z**2 / (4 * n**2)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def _distribution(values):
+    values = np.array([v for v in values if v is not None], dtype=float)
+    if values.size == 0:
+        return {"count": 0}
+    q = np.percentile(values, [0, 5, 50, 95, 100])
+    return {"count": int(values.size), "min": q[0], "p05": q[1], "median": q[2], "p95": q[3], "max": q[4],
+            "mean": float(np.mean(values))}
+
+
+def drivers(rows: list[dict], names) -> tuple[str, list[dict]]:
+    """Spearman rank correlation of each varied parameter (and theta0) with the failure
+    indicator, or with ``max_abs_theta`` if all samples succeed or all fail;
+    sorted by |rho|. Returns (target, [{parameter, spearman_rho, p_value}])."""
+    from scipy.stats import spearmanr
+
+    failed = np.array([not r["success"] for r in rows], dtype=float)
+    if 0 < failed.sum() < len(rows):
+        target, y = "failure", failed
+    else:
+        target, y = "max_abs_theta", np.array([r["max_abs_theta"] for r in rows], dtype=float)
+    out = []
+    if len(rows) >= 3 and np.ptp(y) > 0:
+        for name in (*names, "theta0"):
+            x = np.array([r[name] for r in rows], dtype=float)
+            if np.ptp(x) == 0:
+                continue
+            rho, p = spearmanr(x, y)
+            out.append({"parameter": name, "spearman_rho": float(rho), "p_value": float(p)})
+    out.sort(key=lambda d: -abs(d["spearman_rho"]))
+    return target, out
+
+
+def summarize(rows: list[dict], spec: StudySpec, wall_time_s: float) -> dict:
+    """The study's report (the JSON of ``twabr robustness``)."""
+    n = len(rows)
+    successes = sum(r["success"] for r in rows)
+    lo, hi = wilson_interval(successes, n)
+    failed = [r for r in rows if not r["success"]]
+    worst = sorted(rows, key=lambda r: (r["success"], -r["max_abs_theta"]))[:NUM_WORST]
+    target, ranked = drivers(rows, list(spec.factors))
+    return {
+        "samples": n, "successes": successes, "success_rate": successes / n,
+        "success_rate_ci95": [lo, hi], "ci_method": "wilson",
+        "failures": len(failed), "failed_indices": [r["index"] for r in failed],
+        "worst": worst, "drivers": ranked, "drivers_target": target, "drivers_method": "spearman",
+        "metrics": {k: _distribution(r[k] for r in rows) for k in DISTRIBUTION_METRICS},
+        "varied": {k: dataclasses.asdict(f) for k, f in spec.factors.items()}, "theta0_range": list(spec.theta0),
+        "wall_time_s": wall_time_s,
+    }
+
+
+# ---------------------------------------------------------------- files
+
+def write_outputs(directory, rows: list[dict], config: StudyConfig, replay_args: list[str]) -> list[Path]:
+    """``DIR/samples.csv`` (one row per sample) and ``DIR/fail_NNNN.yaml`` per failure.
+
+    Each failure file is the sampled robot with every lab key; its header is
+    the command that replays the run. Returns the failure files.
+    """
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    columns = list(rows[0])
+    with open(directory / "samples.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, columns)
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: "" if row[k] is None else (repr(row[k]) if isinstance(row[k], float) else row[k])
+                             for k in columns})
+    files = []
+    for row in rows:
+        if row["success"]:
+            continue
+        path = directory / f"fail_{row['index']:04d}.yaml"
+        robot = dataclasses.asdict(config.nominal)
+        robot.update({k: row[k] for k in robot if k in row})
+        command = ["twabr simulate", "--params", str(path), *replay_args, "--theta0", repr(row["theta0"]),
+                   "--seed", str(row["seed"])]
+        header = (f"# twabr robustness: sample {row['index']}, failed (fell: {row['fell']}, "
+                  f"max |theta| {row['max_abs_theta']:.4g} rad)\n# replay: {' '.join(command)}\n")
+        path.write_text(header + yaml.safe_dump({k: robot[k] for k in PARAM_RANGES}, sort_keys=False))
+        files.append(path)
+    return files
