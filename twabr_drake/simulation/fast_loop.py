@@ -64,8 +64,9 @@ def symbolic_plant(params: RobotParams, rotor: str = "lab") -> SymbolicVectorSys
     """
     s = MakeVectorVariable(NUM_STATES, "x")
     u = MakeVectorVariable(NUM_INPUTS, "u")
-    nu_dot = numeric_dynamics(rotor, "numpy")(s[ALPHA], s[THETA], s[V], s[ALPHA_DOT], s[THETA_DOT], u[0], u[1],
-                                              *(getattr(params, k) for k in DYNAMIC_PARAMS))
+    with np.errstate(invalid="ignore"):  # numpy's cos/sin of a Variable warn, then call its cos/sin
+        nu_dot = numeric_dynamics(rotor, "numpy")(s[ALPHA], s[THETA], s[V], s[ALPHA_DOT], s[THETA_DOT], u[0], u[1],
+                                                  *(getattr(params, k) for k in DYNAMIC_PARAMS))
     dynamics = np.array([s[V], nu_dot[0], s[ALPHA_DOT], nu_dot[1], s[THETA_DOT], nu_dot[2]], dtype=object)
     return SymbolicVectorSystem(state=s, input=u, dynamics=dynamics, output=s)
 

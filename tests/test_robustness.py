@@ -1,0 +1,180 @@
+"""twabr robustness: statistics against independent references, identical rows on every executor,
+failure files that replay, the region of attraction against direct simulations."""
+
+import csv
+import json
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import REPO, run_cli
+
+from twabr_drake.simulation.closed_loop import LoopOptions, simulate_closed_loop
+from twabr_drake.studies import robustness as rb
+from twabr_drake.studies.roa import RECOVERED_THETA, RECOVERY_TIME, tilt_range
+
+DASK_PORTS = range(7400, 7500)  # the ports this project's tests may use
+# A study with failures: 50 % model error, noise and delay.
+STUDY = ("--controller", "observer", "--samples", "10", "--uncertainty", "0.5", "--noise", "--delay",
+         "--seed", "1", "--duration", "6")
+
+
+@pytest.mark.parametrize("k,n", [(0, 10), (7, 10), (10, 10), (181, 200), (1, 3)])
+def test_wilson_interval_matches_scipy(k, n):
+    from scipy.stats import binomtest
+
+    ci = binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
+    assert rb.wilson_interval(k, n) == pytest.approx((ci.low, ci.high), abs=1e-12)
+
+
+def test_drivers_closed_form():
+    # Failure iff x > 5 for x = 1..10: Spearman rho = 5 / sqrt(33) (ranks 1..10 against tied ranks 3 and 8);
+    # y is unrelated (a fixed permutation), theta0 is constant and left out.
+    y = [3, 9, 1, 7, 5, 10, 2, 8, 4, 6]
+    rows = [{"x": float(i), "y": float(y[i - 1]), "theta0": 0.1, "success": i <= 5, "max_abs_theta": 0.1}
+            for i in range(1, 11)]
+    target, ranked = rb.drivers(rows, ["y", "x"])
+    assert target == "failure" and [d["parameter"] for d in ranked] == ["x", "y"]
+    assert ranked[0]["spearman_rho"] == pytest.approx(5 / np.sqrt(33), abs=1e-12)
+
+
+def test_samples_do_not_depend_on_how_many():
+    spec = rb.uniform_spec(0.2)
+    few, many = rb.make_tasks(spec, 3, 5), rb.make_tasks(spec, 50, 5)
+    assert few == many[:3]
+    factors = np.array([[t["factors"][k] for k in rb.UNCERTAIN_PARAMS] for t in many])
+    assert factors.min() >= 0.8 and factors.max() <= 1.2 and "g" not in spec.factors
+
+
+def test_spec_file_errors_name_the_value(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("parameters:\n  M: {uniform: [1.2, 0.8]}\n")
+    with pytest.raises(ValueError, match=r"parameter 'M': uniform factor needs 0 < low <= high, got \[1.2, 0.8\]"):
+        rb.load_spec(bad)
+    bad.write_text("parameters:\n  Q: {normal: [1.0, 0.1]}\n")
+    with pytest.raises(ValueError, match=r"cannot vary \['Q'\]"):
+        rb.load_spec(bad)
+    proc = run_cli("robustness", "--theta0", "0.2,0.1")
+    assert proc.returncode == 2 and "--theta0 needs" in proc.stderr and "'0.2,0.1'" in proc.stderr
+
+
+def test_no_model_error_no_noise_all_succeed():
+    proc = run_cli("robustness", "--controller", "lqr", "--samples", "6", "--uncertainty", "0", "--json",
+                   "--duration", "6", check=True)
+    out = json.loads(proc.stdout)
+    for key in ("samples", "successes", "success_rate", "success_rate_ci95", "failures", "worst", "drivers",
+                "wall_time_s"):
+        assert key in out
+    assert out["samples"] == 6 and out["success_rate"] == 1.0 and out["failures"] == 0
+    assert out["success_rate_ci95"][1] == 1.0 and 0.5 < out["success_rate_ci95"][0] < 1.0
+    assert "samples" in proc.stderr and "6/6" in proc.stderr  # the progress bar
+
+
+def _free_port():
+    for port in DASK_PORTS:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) != 0:
+                return port
+    raise RuntimeError("no free port in 7400-7499")
+
+
+@pytest.fixture(scope="module")
+def dask_cluster():
+    """A local Dask cluster: a `dask scheduler` and a `dask worker` process (2 processes, 1 thread each)."""
+    dask = str(Path(sys.executable).parent / "dask")
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    try:
+        procs.append(subprocess.Popen([dask, "worker", address, "--nworkers", "2", "--nthreads", "1",
+                                       "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                      cwd=REPO))
+        from distributed import Client
+
+        with Client(address, timeout=60) as client:
+            client.wait_for_workers(2, timeout=60)
+        yield address
+    finally:
+        for proc in reversed(procs):
+            proc.terminate()
+        for proc in reversed(procs):
+            try:
+                proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+
+
+@pytest.fixture(scope="module")
+def study_runs(tmp_path_factory, dask_cluster):
+    """The same study with 1 worker, 2 workers and the Dask cluster."""
+    out = {}
+    for name, extra in (("one", ["--workers", "1"]), ("two", ["--workers", "2"]),
+                        ("dask", ["--scheduler", dask_cluster])):
+        directory = tmp_path_factory.mktemp(name)
+        proc = run_cli("robustness", *STUDY, *extra, "--output", directory, "--json", check=True)
+        out[name] = (directory, json.loads(proc.stdout))
+    return out
+
+
+def test_same_rows_on_one_worker_two_workers_and_dask(study_runs):
+    tables = {name: (d / "samples.csv").read_text() for name, (d, _) in study_runs.items()}
+    assert tables["one"] == tables["two"] == tables["dask"]
+    rows = list(csv.DictReader(tables["one"].splitlines()))
+    assert [int(r["index"]) for r in rows] == list(range(10))
+    summary = study_runs["one"][1]
+    assert 0 < summary["failures"] < 10  # the study has both outcomes
+    assert {r["index"] for r in rows if r["success"] == "False"} == {str(i) for i in summary["failed_indices"]}
+
+
+def test_failure_files_replay_the_failure(study_runs):
+    from twabr_drake.model.params import load_params
+    from twabr_drake.model.sensors import SensorNoise
+    from twabr_drake.simulation.closed_loop import design
+
+    directory, summary = study_runs["one"]
+    rows = {int(r["index"]): r for r in csv.DictReader((directory / "samples.csv").open())}
+    index = summary["failed_indices"][0]
+    path = directory / f"fail_{index:04d}.yaml"
+    assert f"--seed {rows[index]['seed']}" in path.read_text()
+    # The Python diagram, the robot file, the nominal gains: the same run as the study's C++ loop.
+    nominal = load_params()
+    options = LoopOptions(controller="observer", noise=SensorNoise(), delay=True, seed=int(rows[index]["seed"]))
+    result = simulate_closed_loop(load_params(path), options, float(rows[index]["theta0"]), duration=6.0,
+                                  gains=design(nominal, options))
+    assert (result.metrics["fell"] or result.metrics["settling_time"] is None)
+    assert str(result.metrics["fell"]) == rows[index]["fell"]
+    if not result.metrics["fell"]:
+        assert result.metrics["max_abs_theta"] == pytest.approx(float(rows[index]["max_abs_theta"]), abs=1e-6)
+
+
+def test_roa_bound_against_direct_simulations(params):
+    # Bisection on the C++ loop; the bound checked on the Python diagram just inside and just outside.
+    tolerance = 2e-3
+    config = rb.make_config(params, LoopOptions(controller="pole"))
+    lo, hi = tilt_range(lambda th: rb.recovers(config, params, 0, th), tolerance)
+    assert 0.2 < hi < 1.5 and lo == pytest.approx(-hi, abs=tolerance)  # the model is symmetric in theta
+
+    def python_recovers(theta0):
+        m = simulate_closed_loop(params, LoopOptions(controller="pole"), theta0, duration=RECOVERY_TIME).metrics
+        return not m["fell"] and abs(m["final_error"][2]) < RECOVERED_THETA
+
+    assert python_recovers(hi - 1e-4)
+    assert not python_recovers(hi + tolerance + 1e-4)
+
+
+def test_roa_cli_reports_each_controller():
+    start = time.perf_counter()
+    proc = run_cli("robustness", "--controller", "pole", "--samples", "2", "--uncertainty", "0.1", "--roa",
+                   "--roa-controllers", "pole,lqr", "--roa-tolerance", "0.01", "--json", check=True)
+    out = json.loads(proc.stdout)["roa"]
+    assert set(out) == {"pole", "lqr"}
+    for r in out.values():
+        assert r["theta0_min_rad"] < 0 < r["theta0_max_rad"] and r["tolerance_rad"] == 0.01
+    sampled = out["pole"]["sampled"]
+    assert sampled["samples"] == 2 and sampled["theta0_max_rad_worst"] <= sampled["theta0_max_rad_median"]
+    assert time.perf_counter() - start < 300
