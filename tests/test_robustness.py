@@ -178,3 +178,13 @@ def test_roa_cli_reports_each_controller():
     sampled = out["pole"]["sampled"]
     assert sampled["samples"] == 2 and sampled["theta0_max_rad_worst"] <= sampled["theta0_max_rad_median"]
     assert time.perf_counter() - start < 300
+
+
+def test_benchmark_reports_its_keys():
+    proc = subprocess.run([sys.executable, str(REPO / "benchmarks" / "robustness.py"), "--samples", "2", "--json"],
+                          capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out["ratio"] == pytest.approx(out["per_sample_s_old"] / out["per_sample_s_new"])
+    assert out["per_sample_s_new"] == min(out["per_sample_s_new_1w"], out["per_sample_s_new_2w"])
+    assert out["per_sample_s_monte_carlo_simulation"] > 0
