@@ -83,7 +83,7 @@ def _free_port():
 
 
 @pytest.fixture(scope="module")
-def dask_cluster():
+def dask_cluster(tmp_path_factory):
     """A local Dask cluster: a `dask scheduler` and a `dask worker` process (2 processes, 1 thread each)."""
     dask = str(Path(sys.executable).parent / "dask")
     port = _free_port()
@@ -92,7 +92,7 @@ def dask_cluster():
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
     try:
         procs.append(subprocess.Popen([dask, "worker", address, "--nworkers", "2", "--nthreads", "1",
-                                       "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                       "--no-dashboard", "--local-directory", str(tmp_path_factory.mktemp("dask"))], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                       cwd=REPO))
         from distributed import Client
 
@@ -140,7 +140,7 @@ def test_failure_files_replay_the_failure(study_runs):
     rows = {int(r["index"]): r for r in csv.DictReader((directory / "samples.csv").open())}
     index = summary["failed_indices"][0]
     path = directory / f"fail_{index:04d}.yaml"
-    assert f"--seed {rows[index]['seed']}" in path.read_text()
+    assert f"noise seed {rows[index]['seed']}" in path.read_text()
     # The Python diagram, the robot file, the nominal gains: the same run as the study's C++ loop.
     nominal = load_params()
     options = LoopOptions(controller="observer", noise=SensorNoise(), delay=True, seed=int(rows[index]["seed"]))

@@ -12,11 +12,13 @@ from twabr_drake.model.sensors import SensorNoise
 from twabr_drake.simulation.closed_loop import CONTROLLERS, LoopOptions
 from twabr_drake.studies import robustness as rb
 from twabr_drake.studies.executors import run_tasks
-from twabr_drake.studies.roa import tilt_range
+from twabr_drake.studies.roa import SOS_NOT_CERTIFIED, sos_tilt_range, tilt_range
 
 
-def roa_by_controller(nominal, base: LoopOptions, controllers, tolerance, theta_dot0=0.0, seed=0) -> dict:
-    """Nominal recovered tilt range of each controller (designed and simulated on ``nominal``)."""
+def roa_by_controller(nominal, base: LoopOptions, controllers, tolerance, theta_dot0=0.0, seed=0,
+                      sos=False) -> dict:
+    """Nominal recovered tilt range of each controller (designed and simulated on ``nominal``);
+    with ``sos``, Drake's sums-of-squares inner estimate beside it where it applies."""
     out = {}
     for name in controllers:
         config = rb.make_config(nominal, LoopOptions(controller=name, noise=base.noise, delay=base.delay,
@@ -25,16 +27,10 @@ def roa_by_controller(nominal, base: LoopOptions, controllers, tolerance, theta_
         lo, hi = tilt_range(lambda th: rb.recovers(config, nominal, seed, th, theta_dot0), tolerance)
         out[name] = {"theta0_min_rad": lo, "theta0_max_rad": hi, "tolerance_rad": tolerance,
                      "theta_dot0_rad_s": theta_dot0}
-    return out
-
-
-def _replay_args(args):
-    out = ["--controller", args.controller, "--duration", repr(args.duration), "--ref-x", repr(args.ref_x),
-           "--ref-alpha", repr(args.ref_alpha)]
-    out += ["--noise"] if args.noise else []
-    out += ["--delay"] if args.delay else []
-    if args.estimator != "luenberger":
-        out += ["--estimator", args.estimator]
+        if sos:
+            reason = SOS_NOT_CERTIFIED.get(name)
+            out[name]["sos"] = ({"certified": False, "reason": reason} if reason else
+                                {"certified": True, **sos_tilt_range(nominal, config.gains)})
     return out
 
 
@@ -84,7 +80,8 @@ def cmd_robustness(args, print_json) -> int:
     summary.update(controller=args.controller, seed=args.seed, workers=args.workers, scheduler=args.scheduler,
                    K=config.gains.K, N=config.gains.N)
     if args.roa:
-        roa = roa_by_controller(nominal, options, args.roa_controllers, args.roa_tolerance, args.theta_dot0)
+        roa = roa_by_controller(nominal, options, args.roa_controllers, args.roa_tolerance, args.theta_dot0,
+                                sos=args.roa_sos)
         lows = [r["roa_theta0_min"] for r in rows]
         highs = [r["roa_theta0_max"] for r in rows]
         roa.setdefault(args.controller, {}).update(
@@ -94,7 +91,7 @@ def cmd_robustness(args, print_json) -> int:
         summary["roa"] = roa
     summary["wall_time_s"] = time.perf_counter() - start
     if args.output:
-        files = rb.write_outputs(args.output, rows, config, _replay_args(args))
+        files = rb.write_outputs(args.output, rows, config, args.params or "(packaged BalanceBug)")
         summary["output"] = {"samples_csv": str(Path(args.output) / "samples.csv"),
                              "failure_files": [str(f) for f in files]}
     if args.plot:
@@ -125,6 +122,12 @@ def _print_report(s, args):
         if "theta0_min_rad" in r:
             print(f"  ROA {name}: theta0 in [{r['theta0_min_rad']:.4f}, {r['theta0_max_rad']:.4f}] rad "
                   f"(+- {r['tolerance_rad']:g})")
+        sos = r.get("sos")
+        if sos and sos["certified"]:
+            print(f"    sums of squares ({sos['model']}): certified [{sos['sos_theta0_min_rad']:.4f}, "
+                  f"{sos['sos_theta0_max_rad']:.4f}] rad in {sos['solve_time_s']:.0f} s")
+        elif sos:
+            print(f"    sums of squares: not certified: {sos['reason']}")
         if "sampled" in r:
             q = r["sampled"]
             print(f"  ROA {name} over the samples (worst): [{q['theta0_min_rad_worst']:.4f}, "

@@ -42,3 +42,71 @@ def tilt_range(recovers, tolerance: float = DEFAULT_TOLERANCE) -> tuple[float, f
     lo = largest_recovered(recovers, -1.0, tolerance)
     return (lo if lo != 0 else 0.0), largest_recovered(recovers, 1.0, tolerance)
 
+
+
+# ---------------------------------------------------------------- sums of squares
+
+SOS_TAYLOR_DEGREE = 3
+# Why Drake's RegionOfAttraction certifies only LQR here (see sos_tilt_range).
+SOS_NOT_CERTIFIED = {
+    "pole": "pole placement's K acts unequally on the two wheels, so a tilt excites the yaw: the pitch-plane "
+            "(4-state) model is not exact, and the 6-state SDP did not finish in 10 min on the 2-core machine",
+    "observer": "the loop with the observer has 12 states (plant and estimate); the 6-state SDP alone did not "
+                "finish in 10 min on the 2-core machine",
+    "mpc": "the MPC law is the solution of a constrained QP (piecewise affine), not a polynomial",
+}
+
+
+def sos_tilt_range(params, gains) -> dict:
+    """Inner estimate of the tilt range from Drake's ``RegionOfAttraction`` (sums of squares).
+
+    The model certified: the pitch plane [x, v, theta, theta_dot] (alpha =
+    alpha_dot = 0 is invariant when K acts equally on both wheels, as LQR's
+    does), continuous time u = -K x (no zero-order hold, no torque limit),
+    dynamics replaced by their Taylor polynomial of degree 3 about upright.
+    The Lyapunov candidate is Drake's default (from the linearization); the
+    SDP is solved by Clarabel, which Drake ships. ``sos_theta0_max_rad``: the
+    sublevel set {V <= 1} along the theta axis. ``peak_torque_n_m``: |K|
+    times that tilt, to compare with the torque limit (above it, the
+    certificate does not hold for the robot).
+    """
+    import time
+
+    import numpy as np
+    from pydrake.solvers import ClarabelSolver
+    from pydrake.symbolic import Expression, MakeVectorVariable, Polynomial, TaylorExpand
+    from pydrake.systems.analysis import RegionOfAttraction, RegionOfAttractionOptions
+    from pydrake.systems.primitives import SymbolicVectorSystem
+
+    from twabr_drake.model.derivation import DYNAMIC_PARAMS, numeric_dynamics
+    from twabr_drake.model.plant import ALPHA, ALPHA_DOT, THETA, THETA_DOT, V, X
+
+    K = np.asarray(gains.K)
+    pitch = [X, V, THETA, THETA_DOT]
+    if not np.allclose(K[0, pitch], K[1, pitch], rtol=1e-9, atol=1e-12 * np.abs(K).max()):
+        raise ValueError("K acts unequally on the wheels: the pitch-plane model is not exact")
+    z = MakeVectorVariable(4, "z")  # x, v, theta, theta_dot
+    zero = Expression(0.0)
+    s = np.array([z[0], z[1], zero, zero, z[2], z[3]], dtype=object)
+    u = -K @ s
+    with np.errstate(invalid="ignore"):
+        nu_dot = numeric_dynamics("lab", "numpy")(s[ALPHA], s[THETA], s[V], s[ALPHA_DOT], s[THETA_DOT], u[0], u[1],
+                                                  *(getattr(params, k) for k in DYNAMIC_PARAMS))
+    exact = [z[1], nu_dot[0], z[3], nu_dot[2]]
+    at_zero = {v: 0.0 for v in z}
+    poly = np.array([Polynomial(TaylorExpand(e if isinstance(e, Expression) else Expression(e), at_zero,
+                                             SOS_TAYLOR_DEGREE)).ToExpression() for e in exact], dtype=object)
+    system = SymbolicVectorSystem(state=z, dynamics=poly)
+    options = RegionOfAttractionOptions()
+    options.state_variables = z
+    options.solver_id = ClarabelSolver.id()
+    start = time.perf_counter()
+    lyapunov = RegionOfAttraction(system, system.CreateDefaultContext(), options)
+    solve_time = time.perf_counter() - start
+    # V is quadratic: V(theta e_theta) = c theta^2 <= 1.
+    c = lyapunov.Evaluate({z[0]: 0.0, z[1]: 0.0, z[2]: 1.0, z[3]: 0.0})
+    theta_max = float(1 / np.sqrt(c))
+    return {"sos_theta0_min_rad": -theta_max, "sos_theta0_max_rad": theta_max, "solver": "Clarabel",
+            "solve_time_s": solve_time, "lyapunov_degree": Polynomial(lyapunov).TotalDegree(),
+            "peak_torque_n_m": float(np.max(np.abs(K[:, THETA])) * theta_max),
+            "model": "pitch plane, continuous time u = -K x, no torque limit, Taylor degree 3"}

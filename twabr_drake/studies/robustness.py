@@ -311,11 +311,13 @@ def summarize(rows: list[dict], spec: StudySpec, wall_time_s: float) -> dict:
 
 # ---------------------------------------------------------------- files
 
-def write_outputs(directory, rows: list[dict], config: StudyConfig, replay_args: list[str]) -> list[Path]:
+def write_outputs(directory, rows: list[dict], config: StudyConfig, nominal_source: str) -> list[Path]:
     """``DIR/samples.csv`` (one row per sample) and ``DIR/fail_NNNN.yaml`` per failure.
 
-    Each failure file is the sampled robot with every lab key; its header is
-    the command that replays the run. Returns the failure files.
+    Each failure file is the sampled robot with every lab key (so ``--params``
+    loads it); its header holds what else the replay needs: the nominal robot
+    the gains were designed on, theta0, the noise seed, the loop options.
+    Returns the failure files.
     """
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
@@ -326,6 +328,7 @@ def write_outputs(directory, rows: list[dict], config: StudyConfig, replay_args:
         for row in rows:
             writer.writerow({k: "" if row[k] is None else (repr(row[k]) if isinstance(row[k], float) else row[k])
                              for k in columns})
+    o = config.options
     files = []
     for row in rows:
         if row["success"]:
@@ -333,10 +336,16 @@ def write_outputs(directory, rows: list[dict], config: StudyConfig, replay_args:
         path = directory / f"fail_{row['index']:04d}.yaml"
         robot = dataclasses.asdict(config.nominal)
         robot.update({k: row[k] for k in robot if k in row})
-        command = ["twabr simulate", "--params", str(path), *replay_args, "--theta0", repr(row["theta0"]),
-                   "--seed", str(row["seed"])]
-        header = (f"# twabr robustness: sample {row['index']}, failed (fell: {row['fell']}, "
-                  f"max |theta| {row['max_abs_theta']:.4g} rad)\n# replay: {' '.join(command)}\n")
-        path.write_text(header + yaml.safe_dump({k: robot[k] for k in PARAM_RANGES}, sort_keys=False))
+        header = "\n".join([
+            f"# twabr robustness, sample {row['index']}: failed (fell: {row['fell']}, "
+            f"max |theta| {row['max_abs_theta']:.6g} rad)",
+            f"# gains designed on the nominal robot {nominal_source}; controller {o.controller}, "
+            f"estimator {o.estimator}, noise {o.noise is not None}, delay {o.delay}",
+            f"# theta0 {row['theta0']!r} rad, noise seed {row['seed']}, reference {list(config.reference)}, "
+            f"duration {config.duration} s",
+            "# replay: simulate_closed_loop(load_params(this file), LoopOptions(..., seed), theta0, reference,",
+            "#         duration, gains=design(load_params(nominal), LoopOptions(...)))",
+        ])
+        path.write_text(header + "\n" + yaml.safe_dump({k: robot[k] for k in PARAM_RANGES}, sort_keys=False))
         files.append(path)
     return files
