@@ -3,6 +3,8 @@ failure files that replay, the region of attraction against direct simulations."
 
 import csv
 import json
+import os
+import signal
 import socket
 import subprocess
 import sys
@@ -88,12 +90,14 @@ def dask_cluster(tmp_path_factory):
     dask = str(Path(sys.executable).parent / "dask")
     port = _free_port()
     address = f"tcp://127.0.0.1:{port}"
+    # Each in its own process group, so the teardown ends the worker processes the nanny forked too.
     procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)]
     try:
-        procs.append(subprocess.Popen([dask, "worker", address, "--nworkers", "2", "--nthreads", "1",
-                                       "--no-dashboard", "--local-directory", str(tmp_path_factory.mktemp("dask"))], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                                      cwd=REPO))
+        scratch = str(tmp_path_factory.mktemp("dask"))
+        procs.append(subprocess.Popen([dask, "worker", address, "--nworkers", "2", "--nthreads", "1", "--no-dashboard",
+                                       "--local-directory", scratch], stdout=subprocess.DEVNULL,
+                                      stderr=subprocess.DEVNULL, cwd=REPO, start_new_session=True))
         from distributed import Client
 
         with Client(address, timeout=60) as client:
@@ -101,12 +105,9 @@ def dask_cluster(tmp_path_factory):
         yield address
     finally:
         for proc in reversed(procs):
-            proc.terminate()
-        for proc in reversed(procs):
-            try:
-                proc.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)  # the group of a process this fixture started
+            proc.wait(timeout=20)
 
 
 @pytest.fixture(scope="module")

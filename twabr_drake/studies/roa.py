@@ -57,15 +57,17 @@ SOS_NOT_CERTIFIED = {
 }
 
 
-def sos_tilt_range(params, gains) -> dict:
+def sos_tilt_range(params, gains, Q=None) -> dict:
     """Inner estimate of the tilt range from Drake's ``RegionOfAttraction`` (sums of squares).
 
     The model certified: the pitch plane [x, v, theta, theta_dot] (alpha =
     alpha_dot = 0 is invariant when K acts equally on both wheels, as LQR's
     does), continuous time u = -K x (no zero-order hold, no torque limit),
     dynamics replaced by their Taylor polynomial of degree 3 about upright.
-    The Lyapunov candidate is Drake's default (from the linearization); the
-    SDP is solved by Clarabel, which Drake ships. ``sos_theta0_max_rad``: the
+    The Lyapunov candidate is z' P z with A_cl' P + P A_cl = -Q (A_cl the
+    linearized loop, Q the LQR's state weight on the pitch states; Drake's
+    default, Q = I, certified only 0.0385 rad); Drake searches the largest
+    level set; the SDP is solved by Clarabel, which Drake ships. ``sos_theta0_max_rad``: the
     sublevel set {V <= 1} along the theta axis. ``peak_torque_n_m``: |K|
     times that tilt, to compare with the torque limit (above it, the
     certificate does not hold for the robot).
@@ -73,11 +75,14 @@ def sos_tilt_range(params, gains) -> dict:
     import time
 
     import numpy as np
+    import scipy.linalg
     from pydrake.solvers import ClarabelSolver
     from pydrake.symbolic import Expression, MakeVectorVariable, Polynomial, TaylorExpand
     from pydrake.systems.analysis import RegionOfAttraction, RegionOfAttractionOptions
     from pydrake.systems.primitives import SymbolicVectorSystem
 
+    from twabr_drake.analysis.linearize import linearize
+    from twabr_drake.controllers.lqr import DEFAULT_Q
     from twabr_drake.model.derivation import DYNAMIC_PARAMS, numeric_dynamics
     from twabr_drake.model.plant import ALPHA, ALPHA_DOT, THETA, THETA_DOT, V, X
 
@@ -100,6 +105,11 @@ def sos_tilt_range(params, gains) -> dict:
     options = RegionOfAttractionOptions()
     options.state_variables = z
     options.solver_id = ClarabelSolver.id()
+    A, B = linearize(params)
+    A_cl = (A - B @ K)[np.ix_(pitch, pitch)]
+    Q_pitch = np.asarray(DEFAULT_Q if Q is None else Q, dtype=float)[np.ix_(pitch, pitch)]
+    P = scipy.linalg.solve_continuous_lyapunov(A_cl.T, -Q_pitch)
+    options.lyapunov_candidate = z.dot(P @ z)
     start = time.perf_counter()
     lyapunov = RegionOfAttraction(system, system.CreateDefaultContext(), options)
     solve_time = time.perf_counter() - start
