@@ -64,9 +64,9 @@ def test_spec_file_errors_name_the_value(tmp_path):
     assert proc.returncode == 2 and "--theta0 needs" in proc.stderr and "'0.2,0.1'" in proc.stderr
 
 
-def test_no_model_error_no_noise_all_succeed():
+def test_no_model_error_no_noise_all_succeed(tmp_path):
     proc = run_cli("robustness", "--controller", "lqr", "--samples", "6", "--uncertainty", "0", "--json",
-                   "--duration", "6", check=True)
+                   "--duration", "6", "--plot", tmp_path / "study.png", check=True)
     out = json.loads(proc.stdout)
     for key in ("samples", "successes", "success_rate", "success_rate_ci95", "failures", "worst", "drivers",
                 "wall_time_s"):
@@ -74,6 +74,7 @@ def test_no_model_error_no_noise_all_succeed():
     assert out["samples"] == 6 and out["success_rate"] == 1.0 and out["failures"] == 0
     assert out["success_rate_ci95"][1] == 1.0 and 0.5 < out["success_rate_ci95"][0] < 1.0
     assert "samples" in proc.stderr and "6/6" in proc.stderr  # the progress bar
+    assert (tmp_path / "study.png").stat().st_size > 20000
 
 
 def _free_port():
