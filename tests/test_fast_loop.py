@@ -3,7 +3,6 @@
 import numpy as np
 import pytest
 
-from twabr_drake.model.params import load_params
 from twabr_drake.model.sensors import SensorNoise
 from twabr_drake.simulation.closed_loop import LoopOptions, design, simulate_closed_loop
 from twabr_drake.simulation.fast_loop import build_fast_loop, simulate_fast_loop, symbolic_plant

@@ -388,7 +388,7 @@ def _add_robustness_command(sub):
     p.add_argument("--roa-controllers", type=_controller_list, default=["pole", "observer", "lqr", "mpc"],
                    metavar="LIST", help="controllers of the nominal ROA (default pole,observer,lqr,mpc)")
     p.add_argument("--roa-sos", action="store_true",
-                   help="also Drake's RegionOfAttraction (sums of squares) where it applies (LQR; about 1 min)")
+                   help="also Drake's RegionOfAttraction (sums of squares) where it applies (LQR; about 30 s); implies --roa")
     p.add_argument("--roa-tolerance", type=_finite_float("--roa-tolerance", lo=1e-6, hi=0.5), default=1e-3,
                    metavar="RAD")
     p.add_argument("--theta-dot0", type=_finite_float("--theta-dot0", lo=-20, hi=20), default=0.0,

@@ -9,7 +9,7 @@ import numpy as np
 
 from twabr_drake.model.params import load_params
 from twabr_drake.model.sensors import SensorNoise
-from twabr_drake.simulation.closed_loop import CONTROLLERS, LoopOptions
+from twabr_drake.simulation.closed_loop import LoopOptions
 from twabr_drake.studies import robustness as rb
 from twabr_drake.studies.executors import run_tasks
 from twabr_drake.studies.roa import SOS_NOT_CERTIFIED, sos_tilt_range, tilt_range
@@ -28,7 +28,8 @@ def roa_by_controller(nominal, base: LoopOptions, controllers, tolerance, theta_
         out[name] = {"theta0_min_rad": lo, "theta0_max_rad": hi, "tolerance_rad": tolerance,
                      "theta_dot0_rad_s": theta_dot0}
         if sos:
-            reason = SOS_NOT_CERTIFIED.get(name)
+            reason = SOS_NOT_CERTIFIED["observer" if config.options.observed else name] if (
+                config.options.observed or name in SOS_NOT_CERTIFIED) else None
             out[name]["sos"] = ({"certified": False, "reason": reason} if reason else
                                 {"certified": True, **sos_tilt_range(nominal, config.gains)})
     return out
@@ -71,6 +72,7 @@ def cmd_robustness(args, print_json) -> int:
                           noise=noise, delay=args.delay, mpc=mpc)
     spec = (rb.load_spec(args.spec, args.theta0) if args.spec
             else rb.uniform_spec(args.uncertainty, args.theta0 or rb.DEFAULT_THETA0))
+    args.roa = args.roa or args.roa_sos
     start = time.perf_counter()
     config = rb.make_config(nominal, options, (args.ref_x, args.ref_alpha), args.duration, roa=args.roa,
                             roa_tolerance=args.roa_tolerance, roa_theta_dot0=args.theta_dot0)

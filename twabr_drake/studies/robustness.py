@@ -35,7 +35,6 @@ import yaml
 from twabr_drake.model.derivation import DYNAMIC_PARAMS
 from twabr_drake.model.params import PARAM_RANGES, RobotParams
 from twabr_drake.model.plant import NUM_STATES, THETA, THETA_DOT
-from twabr_drake.model.sensors import SensorNoise
 from twabr_drake.simulation.closed_loop import LoopOptions, design
 from twabr_drake.simulation.fast_loop import FAST_CONTROLLERS, simulate_fast_loop
 from twabr_drake.simulation.metrics import FELL_ANGLE
