@@ -28,8 +28,7 @@ def roa_by_controller(nominal, base: LoopOptions, controllers, tolerance, theta_
         out[name] = {"theta0_min_rad": lo, "theta0_max_rad": hi, "tolerance_rad": tolerance,
                      "theta_dot0_rad_s": theta_dot0}
         if sos:
-            reason = SOS_NOT_CERTIFIED["observer" if config.options.observed else name] if (
-                config.options.observed or name in SOS_NOT_CERTIFIED) else None
+            reason = SOS_NOT_CERTIFIED.get("observer" if config.options.observed else name)
             out[name]["sos"] = ({"certified": False, "reason": reason} if reason else
                                 {"certified": True, **sos_tilt_range(nominal, config.gains)})
     return out
