@@ -9,7 +9,8 @@ workers (a process pool; 1 worker is this process):
 * new: ``twabr_drake.studies.robustness.run_sample`` (the C++ loop of
   ``simulation/fast_loop.py``, gains designed once);
 * Drake's ``MonteCarloSimulation`` over the same C++ diagrams (its Python
-  binding has no parallelism argument, so it is serial).
+  binding has no parallelism argument, so it is serial; it only simulates,
+  without the chunked fall check and the metrics of ``run_sample``).
 
 ``per_sample_s_old`` and ``per_sample_s_new`` are each path's best over the
 worker counts (wall time / samples, pool start-up included); ``ratio`` is

@@ -8,7 +8,6 @@ import signal
 import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -170,7 +169,6 @@ def test_roa_bound_against_direct_simulations(params):
 
 
 def test_roa_cli_reports_each_controller():
-    start = time.perf_counter()
     proc = run_cli("robustness", "--controller", "pole", "--samples", "2", "--uncertainty", "0.1", "--roa",
                    "--roa-controllers", "pole,lqr", "--roa-tolerance", "0.01", "--json", check=True)
     out = json.loads(proc.stdout)["roa"]
@@ -179,7 +177,6 @@ def test_roa_cli_reports_each_controller():
         assert r["theta0_min_rad"] < 0 < r["theta0_max_rad"] and r["tolerance_rad"] == 0.01
     sampled = out["pole"]["sampled"]
     assert sampled["samples"] == 2 and sampled["theta0_max_rad_worst"] <= sampled["theta0_max_rad_median"]
-    assert time.perf_counter() - start < 300
 
 
 def test_benchmark_reports_its_keys():

@@ -49,8 +49,6 @@ DEFAULT_THETA0 = (-0.1, 0.1)  # rad
 Z95 = 1.959963984540054  # standard normal 97.5 % quantile
 NUM_WORST = 5
 SEED_LIMIT = 2**31 - 1
-METRIC_COLUMNS = ("success", "fell", "settled", "settling_time", "final_error_x", "final_error_alpha",
-                  "final_error_theta", "max_abs_theta", "max_abs_torque", "saturated_fraction")
 DISTRIBUTION_METRICS = ("settling_time", "final_error_x", "final_error_alpha", "final_error_theta",
                         "max_abs_theta", "max_abs_torque", "saturated_fraction")
 
