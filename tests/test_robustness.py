@@ -51,6 +51,18 @@ def test_samples_do_not_depend_on_how_many():
     assert factors.min() >= 0.8 and factors.max() <= 1.2 and "g" not in spec.factors
 
 
+def test_spec_file_draws_what_it_names(tmp_path):
+    path = tmp_path / "spec.yaml"
+    path.write_text("parameters:\n  M: {uniform: [0.9, 1.1]}\n  l: {normal: [1.0, 0.1]}\ntheta0: [0.05, 0.05]\n")
+    spec = rb.load_spec(path)
+    tasks = rb.make_tasks(spec, 400, 2)
+    assert all(set(t["factors"]) == {"M", "l"} and t["theta0"] == 0.05 for t in tasks)
+    l_factor = np.array([t["factors"]["l"] for t in tasks])
+    assert l_factor.min() >= 0.7 and l_factor.max() <= 1.3  # clipped to mean +- 3 std
+    assert abs(np.mean(l_factor) - 1.0) < 4 * 0.1 / np.sqrt(400) and abs(np.std(l_factor) - 0.1) < 0.015
+    assert rb.load_spec(path, theta0=(-0.2, 0.1)).theta0 == (-0.2, 0.1)  # --theta0 overrides the file
+
+
 def test_spec_file_errors_name_the_value(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("parameters:\n  M: {uniform: [1.2, 0.8]}\n")
