@@ -199,3 +199,19 @@ def test_benchmark_reports_its_keys():
     assert out["ratio"] == pytest.approx(out["per_sample_s_old"] / out["per_sample_s_new"])
     assert out["per_sample_s_new"] == min(out["per_sample_s_new_1w"], out["per_sample_s_new_2w"])
     assert out["per_sample_s_monte_carlo_simulation"] > 0
+
+
+def test_sums_of_squares_only_where_the_pitch_plane_model_is_exact(params):
+    from twabr_drake.simulation.closed_loop import design
+    from twabr_drake.studies.command import roa_by_controller
+    from twabr_drake.studies.roa import sos_tilt_range
+
+    # Pole placement's K differs between the wheels (tilt excites yaw): no certificate is claimed.
+    gains = design(params, LoopOptions(controller="pole"))
+    assert abs(gains.K[0, 4] - gains.K[1, 4]) > 1e-3
+    with pytest.raises(ValueError, match="unequally on the wheels"):
+        sos_tilt_range(params, gains)
+    out = roa_by_controller(params, LoopOptions(), ["pole"], tolerance=0.05, sos=True)
+    assert out["pole"]["sos"]["certified"] is False and "yaw" in out["pole"]["sos"]["reason"]
+    out = roa_by_controller(params, LoopOptions(use_observer=True), ["lqr"], tolerance=0.05, sos=True)
+    assert out["lqr"]["sos"]["certified"] is False and "12 states" in out["lqr"]["sos"]["reason"]
