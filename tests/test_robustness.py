@@ -102,14 +102,15 @@ def dask_cluster(tmp_path_factory):
     dask = str(Path(sys.executable).parent / "dask")
     port = _free_port()
     address = f"tcp://127.0.0.1:{port}"
-    # Each in its own process group, so the teardown ends the worker processes the nanny forked too.
+    # Scratch files in pytest's directory; each process in its own process group, so the
+    # teardown ends the worker processes the nanny forked too.
+    env = dict(os.environ, DASK_TEMPORARY_DIRECTORY=str(tmp_path_factory.mktemp("dask")))
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL, "env": env, "start_new_session": True}
     procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)]
+                              **quiet)]
     try:
-        scratch = str(tmp_path_factory.mktemp("dask"))
-        procs.append(subprocess.Popen([dask, "worker", address, "--nworkers", "2", "--nthreads", "1", "--no-dashboard",
-                                       "--local-directory", scratch], stdout=subprocess.DEVNULL,
-                                      stderr=subprocess.DEVNULL, cwd=REPO, start_new_session=True))
+        procs.append(subprocess.Popen([dask, "worker", address, "--nworkers", "2", "--nthreads", "1", "--no-dashboard"],
+                                      cwd=REPO, **quiet))
         from distributed import Client
 
         with Client(address, timeout=60) as client:
