@@ -21,8 +21,9 @@ OUTPUT_PATH_FLAGS = {
     "log": "--log",
     "truth": "--truth",
     "animate": "--animate",
-    "output": "--output",
 }
+# Flags that name a folder to write files into (made if missing, its parent must exist).
+OUTPUT_DIR_FLAGS = {"output": "--output"}
 
 
 def figure_suffixes() -> tuple:
@@ -74,9 +75,30 @@ def check_output_path(path, flag: str, suffixes=None) -> Path:
     return p
 
 
+def check_output_dir(path, flag: str) -> Path:
+    """An existing writable folder, or a new one whose parent exists and is writable."""
+    text = str(path)
+    name = short_path(text)
+    if text == "" or "\x00" in text:
+        raise ValueError(f"{flag}: not a folder name: {name!r}")
+    p = Path(text)
+    if p.exists() and not p.is_dir():
+        raise ValueError(f"{flag} {name}: exists and is not a folder")
+    target = p if p.is_dir() else (p.parent if str(p.parent) else Path("."))
+    if not target.is_dir():
+        raise ValueError(f"{flag} {name}: folder {short_path(target)} does not exist")
+    if not os.access(target, os.W_OK | os.X_OK):
+        raise ValueError(f"{flag} {name}: cannot write in {short_path(target)}")
+    return p
+
+
 def check_output_paths(args) -> None:
     """Check every output-path flag present in an argparse namespace."""
     for dest, flag in OUTPUT_PATH_FLAGS.items():
         value = getattr(args, dest, None)
         if value is not None:
             check_output_path(value, flag, figure_suffixes() if dest == "plot" else None)
+    for dest, flag in OUTPUT_DIR_FLAGS.items():
+        value = getattr(args, dest, None)
+        if value is not None:
+            check_output_dir(value, flag)

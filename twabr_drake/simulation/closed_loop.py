@@ -139,7 +139,7 @@ def _make_controller(params, options, d):
 
 def build_closed_loop(params: RobotParams | None = None, options: LoopOptions = LoopOptions(),
                       reference=(0.0, 0.0), plant=None, log: bool = True, reference_rates=None,
-                      visualize=None) -> ClosedLoop:
+                      visualize=None, gains: Design | None = None) -> ClosedLoop:
     """Assemble plant, sensors, estimator, controller, limits and (``log``) loggers.
 
     ``plant`` is any system with the plant's ports (input ``torque``, outputs
@@ -151,9 +151,11 @@ def build_closed_loop(params: RobotParams | None = None, options: LoopOptions = 
     ``visualize(builder, pose_port, state_port)``, if given, adds a view (see
     :mod:`twabr_drake.simulation.animation`): the plant's ``pose`` (None if it
     has none) and the state the controller acts on.
+    ``gains``: a design made elsewhere (e.g. on the nominal robot, for a
+    robustness study); default: designed on ``params``.
     """
     params = params if params is not None else load_params()
-    d = design(params, options)
+    d = gains if gains is not None else design(params, options)
     builder = DiagramBuilder()
     plant = builder.AddNamedSystem("plant", plant if plant is not None else TwabrPlant(params, options.rotor))
     controller = builder.AddNamedSystem("controller", _make_controller(params, options, d))
@@ -240,7 +242,7 @@ class SimulationResult:
 def simulate_closed_loop(params: RobotParams | None = None, options: LoopOptions = LoopOptions(),
                          theta0: float = 0.0, reference=(0.0, 0.0), duration: float = 10.0,
                          initial_state=None, accuracy: float = 1e-5, reference_rates=None, plant=None,
-                         visualize=None, realtime_rate: float = 0.0) -> SimulationResult:
+                         visualize=None, realtime_rate: float = 0.0, gains: Design | None = None) -> SimulationResult:
     """Simulate the nonlinear closed loop from rest at tilt ``theta0`` (rad).
 
     ``plant`` and ``visualize`` as in :func:`build_closed_loop` (default plant:
@@ -259,7 +261,7 @@ def simulate_closed_loop(params: RobotParams | None = None, options: LoopOptions
     if reference.shape != (2,) or not np.all(np.isfinite(reference)):
         raise ValueError(f"reference must be two finite numbers [x_r, alpha_r], got {reference!r}")
     loop = build_closed_loop(params, options, reference, plant=plant, visualize=visualize,
-                             reference_rates=reference_rates)
+                             reference_rates=reference_rates, gains=gains)
     simulator = Simulator(loop.diagram)
     simulator.set_target_realtime_rate(realtime_rate)
     context = simulator.get_mutable_context()

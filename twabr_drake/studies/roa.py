@@ -1,0 +1,122 @@
+"""Region of attraction in the initial tilt: the largest |theta0| each controller recovers from.
+
+"Recovers" (zero reference, from rest or from an initial rate): the robot
+never tilts past the fall angle (pi/2) and |theta| < 0.01 rad at t = 6 s, on
+the nonlinear plant with the controller's saturation (and the study's noise
+and delay). The bound of each sign is found by bisection on [0, pi/2) to
+``tolerance`` rad, assuming that recovery is monotone in |theta0| (a tilt
+beyond a failing one fails too); the reported bound recovers, the bound plus
+the tolerance does not.
+"""
+
+from __future__ import annotations
+
+RECOVERY_TIME = 6.0  # s
+RECOVERED_THETA = 0.01  # rad
+DEFAULT_TOLERANCE = 1e-3  # rad
+# The largest tilt tried: just inside the fall angle.
+MAX_TILT = 1.5  # rad, < FELL_ANGLE
+
+
+def largest_recovered(recovers, sign: float, tolerance: float = DEFAULT_TOLERANCE) -> float:
+    """Largest t in [0, MAX_TILT] (to ``tolerance``) with ``recovers(sign * t)``, by bisection.
+
+    Returns ``sign * t`` (0.0 if even a tilt of ``tolerance`` is not recovered).
+    """
+    if not tolerance > 0:
+        raise ValueError(f"tolerance must be > 0 rad, got {tolerance!r}")
+    if recovers(sign * MAX_TILT):
+        return sign * MAX_TILT
+    good, bad = 0.0, MAX_TILT
+    while bad - good > tolerance:
+        mid = (good + bad) / 2
+        if recovers(sign * mid):
+            good = mid
+        else:
+            bad = mid
+    return sign * good if good > 0 else 0.0
+
+
+def tilt_range(recovers, tolerance: float = DEFAULT_TOLERANCE) -> tuple[float, float]:
+    """(theta0_min, theta0_max), rad: the recovered tilt range of each sign."""
+    lo = largest_recovered(recovers, -1.0, tolerance)
+    return (lo if lo != 0 else 0.0), largest_recovered(recovers, 1.0, tolerance)
+
+
+
+# ---------------------------------------------------------------- sums of squares
+
+SOS_TAYLOR_DEGREE = 3
+# Why Drake's RegionOfAttraction certifies only LQR here (see sos_tilt_range).
+SOS_NOT_CERTIFIED = {
+    "pole": "pole placement's K acts unequally on the two wheels, so a tilt excites the yaw: the pitch-plane "
+            "(4-state) model is not exact, and the 6-state SDP did not finish in 10 min on the 2-core machine",
+    "observer": "the loop with the observer has 12 states (plant and estimate); the 6-state SDP alone did not "
+                "finish in 10 min on the 2-core machine",
+    "mpc": "the MPC law is the solution of a constrained QP (piecewise affine), not a polynomial",
+}
+
+
+def sos_tilt_range(params, gains, Q=None) -> dict:
+    """Inner estimate of the tilt range from Drake's ``RegionOfAttraction`` (sums of squares).
+
+    The model certified: the pitch plane [x, v, theta, theta_dot] (alpha =
+    alpha_dot = 0 is invariant when K acts equally on both wheels, as LQR's
+    does), continuous time u = -K x (no zero-order hold, no torque limit),
+    dynamics replaced by their Taylor polynomial of degree 3 about upright.
+    The Lyapunov candidate is z' P z with A_cl' P + P A_cl = -Q (A_cl the
+    linearized loop, Q the LQR's state weight on the pitch states; Drake's
+    default, Q = I, certified only 0.0385 rad); Drake searches the largest
+    level set; the SDP is solved by Clarabel, which Drake ships. ``sos_theta0_max_rad``: the
+    sublevel set {V <= 1} along the theta axis. ``peak_torque_n_m``: |K|
+    times that tilt, to compare with the torque limit (above it, the
+    certificate does not hold for the robot).
+    """
+    import time
+
+    import numpy as np
+    import scipy.linalg
+    from pydrake.solvers import ClarabelSolver
+    from pydrake.symbolic import Expression, MakeVectorVariable, Polynomial, TaylorExpand
+    from pydrake.systems.analysis import RegionOfAttraction, RegionOfAttractionOptions
+    from pydrake.systems.primitives import SymbolicVectorSystem
+
+    from twabr_drake.analysis.linearize import linearize
+    from twabr_drake.controllers.lqr import DEFAULT_Q
+    from twabr_drake.model.derivation import DYNAMIC_PARAMS, numeric_dynamics
+    from twabr_drake.model.plant import ALPHA, ALPHA_DOT, THETA, THETA_DOT, V, X
+
+    K = np.asarray(gains.K)
+    pitch = [X, V, THETA, THETA_DOT]
+    if not np.allclose(K[0, pitch], K[1, pitch], rtol=1e-9, atol=1e-12 * np.abs(K).max()):
+        raise ValueError("K acts unequally on the wheels: the pitch-plane model is not exact")
+    z = MakeVectorVariable(4, "z")  # x, v, theta, theta_dot
+    zero = Expression(0.0)
+    s = np.array([z[0], z[1], zero, zero, z[2], z[3]], dtype=object)
+    u = -K @ s
+    with np.errstate(invalid="ignore"):
+        nu_dot = numeric_dynamics("lab", "numpy")(s[ALPHA], s[THETA], s[V], s[ALPHA_DOT], s[THETA_DOT], u[0], u[1],
+                                                  *(getattr(params, k) for k in DYNAMIC_PARAMS))
+    exact = [z[1], nu_dot[0], z[3], nu_dot[2]]
+    at_zero = {v: 0.0 for v in z}
+    poly = np.array([Polynomial(TaylorExpand(e if isinstance(e, Expression) else Expression(e), at_zero,
+                                             SOS_TAYLOR_DEGREE)).ToExpression() for e in exact], dtype=object)
+    system = SymbolicVectorSystem(state=z, dynamics=poly)
+    options = RegionOfAttractionOptions()
+    options.state_variables = z
+    options.solver_id = ClarabelSolver.id()
+    A, B = linearize(params)
+    A_cl = (A - B @ K)[np.ix_(pitch, pitch)]
+    Q_pitch = np.asarray(DEFAULT_Q if Q is None else Q, dtype=float)[np.ix_(pitch, pitch)]
+    P = scipy.linalg.solve_continuous_lyapunov(A_cl.T, -Q_pitch)
+    options.lyapunov_candidate = z.dot(P @ z)
+    start = time.perf_counter()
+    lyapunov = RegionOfAttraction(system, system.CreateDefaultContext(), options)
+    solve_time = time.perf_counter() - start
+    # V is quadratic: V(theta e_theta) = c theta^2 <= 1.
+    c = lyapunov.Evaluate({z[0]: 0.0, z[1]: 0.0, z[2]: 1.0, z[3]: 0.0})
+    theta_max = float(1 / np.sqrt(c))
+    return {"sos_theta0_min_rad": -theta_max, "sos_theta0_max_rad": theta_max, "solver": "Clarabel",
+            "solve_time_s": solve_time, "lyapunov_degree": Polynomial(lyapunov).TotalDegree(),
+            "peak_torque_n_m": float(np.max(np.abs(K[:, THETA])) * theta_max),
+            "model": "pitch plane, continuous time u = -K x, no torque limit, Taylor degree 3"}
