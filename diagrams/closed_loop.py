@@ -15,13 +15,13 @@ from pydrake.systems.analysis import Simulator
 from twabr_drake.model.params import load_params
 from twabr_drake.model.plant import set_initial_state
 from twabr_drake.model.sensors import SensorNoise
-from twabr_drake.simulation.closed_loop import CONTROLLERS, LoopOptions, build_closed_loop
+from twabr_drake.simulation.closed_loop import LoopOptions, build_closed_loop, controller_names
 from twabr_drake.simulation.render import render_diagram
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--controller", choices=CONTROLLERS, default="observer")
+    parser.add_argument("--controller", choices=controller_names(), default="observer")
     parser.add_argument("--params", help="robot parameter YAML")
     parser.add_argument("--noise", action="store_true")
     parser.add_argument("--delay", action="store_true")

@@ -89,7 +89,7 @@ def test_live_meshcat_from_an_estimate(params):
     visualize = live_visualizer(meshcat, params, params.sample_time)
     result = simulate_closed_loop(params, LoopOptions("observer"), 0.1, duration=0.2,
                                   visualize=lambda builder, pose, state: visualize(builder, None, state))
-    assert "estimated_pose" in [s.get_name() for s in result.loop.diagram.GetSystems()]
+    assert "estimated_pose" in [s.get_name() for s in result.loop.system.GetSystems()]
     assert meshcat.HasPath("/drake/twabr/twabr/body")
 
 

@@ -11,7 +11,7 @@ from twabr_drake.analysis.discretize import discretize
 from twabr_drake.analysis.linearize import linearize, output_matrix
 from twabr_drake.controllers.pole_placement import DEFAULT_OBSERVER_POLES, design_pole_placement
 from twabr_drake.controllers.pole_placement_controller import PolePlacementController
-from twabr_drake.estimation.observer import LuenbergerObserver, design_observer, kalman_gain
+from twabr_drake.estimation.observer import PredictionObserver, design_observer, kalman_gain
 
 
 @pytest.fixture(scope="module")
@@ -47,7 +47,7 @@ def test_observer_system_error_follows_A_d_minus_L_C_d(model):
     builder = DiagramBuilder()
     plant = builder.AddSystem(LinearSystem(A, B, np.eye(6), np.zeros((6, 2))))
     sensors = builder.AddSystem(MatrixGain(C_d))
-    observer = builder.AddSystem(LuenbergerObserver(A_d, B_d, L, Ts))
+    observer = builder.AddSystem(PredictionObserver(A_d, B_d, L, Ts))
     controller = builder.AddSystem(PolePlacementController(K, N, Ts))
     ref = builder.AddSystem(ConstantVectorSource([0.3, 0.2]))
     builder.Connect(plant.get_output_port(), sensors.get_input_port())

@@ -26,10 +26,12 @@ import numpy as np
 from twabr_drake.model.params import load_params
 from twabr_drake.model.sensors import SensorNoise
 from twabr_drake.simulation.closed_loop import LoopOptions
+from twabr_drake.simulation.figures import show
 from twabr_drake.studies import robustness as rb
 from twabr_drake.studies.executors import run_tasks
 from twabr_drake.studies.roa import tilt_range
 
+HERE = globals().get("__file__")  # this file when run as a script; figures are saved beside it headless
 nominal = load_params()
 options = LoopOptions(controller="observer", noise=SensorNoise())
 config = rb.make_config(nominal, options, duration=8.0)  # designed here, once
@@ -63,7 +65,7 @@ ax[1].scatter(x[~ok], tilt[~ok], s=16, marker="x", color="C3", label="failure")
 ax[1].set(xlabel=top, ylabel="max |theta| [rad]", title="top driver")
 ax[1].legend()
 plt.tight_layout()
-plt.show()
+show(fig, "study", HERE)
 
 # %% [markdown]
 # ## From how far does it recover?
@@ -77,3 +79,14 @@ pole = rb.make_config(nominal, LoopOptions(controller="pole"))
 theta_min, theta_max = tilt_range(lambda th: rb.recovers(pole, nominal, 0, th), tolerance=5e-3)
 print(f"pole placement recovers from theta0 in [{theta_min:.3f}, {theta_max:.3f}] rad")
 assert rb.recovers(pole, nominal, 0, theta_max) and not rb.recovers(pole, nominal, 0, theta_max + 5e-3)
+
+# %% [markdown]
+# ## Try it
+# Widen the spread to 40 % and see the success rate fall, and which parameter
+# drives the failures; or give the study sensor noise and a delay:
+# `twabr robustness --controller observer --samples 200 --uncertainty 0.4 --noise --delay`.
+
+# %%
+wide = rb.make_tasks(rb.uniform_spec(0.4, theta0=(-0.15, 0.15)), 10, seed=3, nominal=nominal)
+wide_rows = run_tasks(rb.run_sample, config, wide, workers=1)
+print(f"40 % spread: {sum(r['success'] for r in wide_rows)} of {len(wide_rows)} succeed")

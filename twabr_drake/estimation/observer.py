@@ -75,7 +75,7 @@ def sensor_noise_covariances(params, noise, B_d, torque_disturbance: float = 0.0
     return W, V
 
 
-class LuenbergerObserver(LeafSystem):
+class PredictionObserver(LeafSystem):  # not Drake's LuenbergerObserver: other ports, the lab's prediction form
     """The lab's prediction observer as a discrete Drake system, period Ts.
 
     Inputs ``measurement`` [x, alpha, theta] and ``torque`` [T_r, T_l] (the

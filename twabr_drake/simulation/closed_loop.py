@@ -25,147 +25,53 @@ from pydrake.common import RandomDistribution, RandomGenerator
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, EventStatus
 from pydrake.systems.primitives import (ConstantVectorSource, DiscreteTimeDelay, RandomSource, Saturation,
-                                        VectorLogSink)
+                                        TrajectorySource, VectorLogSink)
 
-from twabr_drake.analysis.discretize import discretize
-from twabr_drake.analysis.linearize import equilibrium_state, linearize, output_matrix
-from twabr_drake.controllers.lqr import DEFAULT_Q, DEFAULT_R, design_lqr
-from twabr_drake.controllers.pole_placement import (DEFAULT_OBSERVER_POLES, DEFAULT_POLES, design_pole_placement,
-                                                    reference_gain)
-from twabr_drake.controllers.pole_placement_controller import PolePlacementController
+from twabr_drake.analysis.linearize import equilibrium_state
+from twabr_drake.controllers.design import Design, design
+from twabr_drake.controllers.options import ESTIMATORS, LoopOptions  # noqa: F401  (re-exported)
+from twabr_drake.controllers.pole_placement import NUM_REFERENCES
 from twabr_drake.controllers.reference_shaping import ReferenceShaper
-from twabr_drake.estimation.observer import (LuenbergerObserver, design_observer, kalman_gain,
-                                             sensor_noise_covariances)
+from twabr_drake.controllers.registry import controller_names, get_controller
+from twabr_drake.estimation.observer import PredictionObserver
 from twabr_drake.model.params import RobotParams, load_params
 from twabr_drake.model.plant import NUM_INPUTS, NUM_STATES, THETA, TwabrPlant, set_initial_state
-from twabr_drake.model.sensors import SensorModel, SensorNoise
+from twabr_drake.model.sensors import SensorModel
 from twabr_drake.simulation.metrics import FELL_ANGLE, step_metrics
 
-CONTROLLERS = ("pole", "observer", "lqr", "mpc")
-ESTIMATORS = ("luenberger", "kalman")
-
-
-@dataclasses.dataclass(frozen=True)
-class LoopOptions:
-    """How to close the loop.
-
-    controller : "pole" (full state), "observer" (pole placement on the
-        Luenberger/Kalman estimate), "lqr" (full state), "mpc".
-    poles, observer_poles : continuous poles, 1/s.
-    estimator : "luenberger" (L by pole placement) or "kalman" (steady state).
-        With controller "mpc", an estimator is used only if ``use_observer``.
-    noise : sensor quantization and noise, or None for perfect sensors.
-    delay : one sample of actuation delay between controller and motors.
-    seed : seed of the sensor noise.
-    rotor : rotor convention of the plant and of the design model.
-    mpc : MpcSettings fields as a dict (its Q and R are also the LQR's weights).
-    """
-
-    controller: str = "pole"
-    poles: tuple = DEFAULT_POLES
-    observer_poles: tuple = DEFAULT_OBSERVER_POLES
-    estimator: str = "luenberger"
-    use_observer: bool = False
-    noise: SensorNoise | None = None
-    delay: bool = False
-    seed: int = 0
-    rotor: str = "lab"
-    mpc: dict = dataclasses.field(default_factory=dict)
-
-    def __post_init__(self):
-        if self.controller not in CONTROLLERS:
-            raise ValueError(f"controller must be one of {CONTROLLERS}, got {self.controller!r}")
-        if self.estimator not in ESTIMATORS:
-            raise ValueError(f"estimator must be one of {ESTIMATORS}, got {self.estimator!r}")
-
-    @property
-    def observed(self) -> bool:
-        return self.controller == "observer" or self.use_observer
-
-
-@dataclasses.dataclass
-class Design:
-    """The linear model and the gains of one closed loop."""
-
-    A_d: np.ndarray
-    B_d: np.ndarray
-    Ts: float
-    K: np.ndarray
-    N: np.ndarray
-    L: np.ndarray | None = None
-
-
-def design(params: RobotParams, options: LoopOptions) -> Design:
-    """Discretize the upright model and compute K, N (and L)."""
-    A, B = linearize(params, "upright", options.rotor)
-    Ts = params.sample_time
-    A_d, B_d = discretize(A, B, Ts)
-    if options.controller in ("lqr", "mpc"):
-        # MPC's unconstrained solution is this LQR (same weights, Riccati terminal cost).
-        Q, R = options.mpc.get("Q", DEFAULT_Q), options.mpc.get("R", DEFAULT_R)
-        K, _ = design_lqr(A_d, B_d, Q, R)
-        N = reference_gain(A_d, B_d, K)
-    else:
-        K, N = design_pole_placement(A_d, B_d, Ts, options.poles)
-    L = None
-    if options.observed:
-        C_d = output_matrix()
-        if options.estimator == "kalman":
-            W, V = sensor_noise_covariances(params, options.noise or SensorNoise(), B_d)
-            L = kalman_gain(A_d, C_d, W, V)
-        else:
-            L = design_observer(A_d, C_d, options.observer_poles, Ts)
-    return Design(A_d, B_d, Ts, K, N, L)
+__all__ = ["ClosedLoop", "Design", "LoopOptions", "SimulationResult", "build_closed_loop", "controller_names",
+           "design", "simulate_closed_loop"]
 
 
 @dataclasses.dataclass
 class ClosedLoop:
+    """The built loop and handles to its parts.
+
+    diagram : runnable Diagram (its ``reference`` input connected, unless
+        ``build_closed_loop(reference=None)``, then it is ``system``).
+    system : the loop itself, with input port ``reference`` [x_r, alpha_r] and
+        the output ports named in ``logs`` (``state``, ``torque``, ``command``,
+        ``measurement``, and ``estimate``, ``pose``, ``status``, ``plant_status``
+        where the parts have them).
+    """
+
     diagram: object
-    plant: object  # TwabrPlant, or a HardwareDriver in its place
+    plant: object  # TwabrPlant, or a HardwareDriver / TwabrMultibody in its place
     controller: object
     observer: object | None
     logs: dict
     design: Design
     options: LoopOptions
+    system: object = None
 
 
-def _make_controller(params, options, d):
-    if options.controller == "mpc":
-        from twabr_drake.controllers.mpc_controller import make_mpc_controller
-
-        return make_mpc_controller(params, d, options.mpc)
-    return PolePlacementController(d.K, d.N, d.Ts)
-
-
-def build_closed_loop(params: RobotParams | None = None, options: LoopOptions = LoopOptions(),
-                      reference=(0.0, 0.0), plant=None, log: bool = True, reference_rates=None,
-                      visualize=None, gains: Design | None = None) -> ClosedLoop:
-    """Assemble plant, sensors, estimator, controller, limits and (``log``) loggers.
-
-    ``plant`` is any system with the plant's ports (input ``torque``, outputs
-    ``state`` and ``measurement``): by default the nonlinear ``TwabrPlant``;
-    a ``HardwareDriver`` runs the same diagram on the robot, ``TwabrMultibody``
-    on a contact simulator. The diagram exports the signals it logs as output
-    ports of the same names. ``reference_rates`` (m/s, rad/s): pass the reference
-    through a ``ReferenceShaper`` with these rate limits (see ``plan_reference``).
-    ``visualize(builder, pose_port, state_port)``, if given, adds a view (see
-    :mod:`twabr_drake.simulation.animation`): the plant's ``pose`` (None if it
-    has none) and the state the controller acts on.
-    ``gains``: a design made elsewhere (e.g. on the nominal robot, for a
-    robustness study); default: designed on ``params``.
-    """
-    params = params if params is not None else load_params()
-    d = gains if gains is not None else design(params, options)
+def _closed_loop_system(params, options, d, plant, log, visualize):
+    """The loop with an exported ``reference`` input: plant, sensors, estimator, controller, limits, loggers."""
+    spec = get_controller(options.controller)
     builder = DiagramBuilder()
     plant = builder.AddNamedSystem("plant", plant if plant is not None else TwabrPlant(params, options.rotor))
-    controller = builder.AddNamedSystem("controller", _make_controller(params, options, d))
-    ref = builder.AddNamedSystem("reference", ConstantVectorSource(np.asarray(reference, dtype=float)))
-    reference_port = ref.get_output_port()
-    if reference_rates is not None:
-        shaper = builder.AddNamedSystem("reference_shaper", ReferenceShaper(reference_rates, d.Ts))
-        builder.Connect(reference_port, shaper.GetInputPort("target"))
-        reference_port = shaper.GetOutputPort("reference")
-    builder.Connect(reference_port, controller.GetInputPort("reference"))
+    controller = builder.AddNamedSystem("controller", spec.make_system(params, d, options))
+    builder.ExportInput(controller.GetInputPort("reference"), "reference")
 
     # Actuation: optional one-sample delay, then the motors' torque limit.
     command = controller.GetOutputPort("torque")
@@ -189,7 +95,7 @@ def build_closed_loop(params: RobotParams | None = None, options: LoopOptions = 
 
     observer = None
     if options.observed:
-        observer = builder.AddNamedSystem("observer", LuenbergerObserver(d.A_d, d.B_d, d.L, d.Ts))
+        observer = builder.AddNamedSystem("observer", PredictionObserver(d.A_d, d.B_d, d.L, d.Ts))
         builder.Connect(measurement_port, observer.GetInputPort("measurement"))
         builder.Connect(saturation.get_output_port(), observer.GetInputPort("torque"))
         builder.Connect(observer.GetOutputPort("estimate"), controller.GetInputPort("state"))
@@ -205,9 +111,7 @@ def build_closed_loop(params: RobotParams | None = None, options: LoopOptions = 
     def export(name, port):
         builder.ExportOutput(port, name)
         if log:
-            sink = builder.AddNamedSystem(f"log_{name}", VectorLogSink(port.size(), publish_period=d.Ts))
-            builder.Connect(port, sink.get_input_port())
-            logs[name] = sink
+            logs[name] = LogVectorOutput(builder, port, d.Ts, f"log_{name}")
 
     export("state", plant.GetOutputPort("state"))
     for name in ("pose", "status"):
@@ -222,7 +126,91 @@ def build_closed_loop(params: RobotParams | None = None, options: LoopOptions = 
         export("status", controller.GetOutputPort("status"))
     diagram = builder.Build()
     diagram.set_name("twabr_closed_loop")
-    return ClosedLoop(diagram, plant, controller, observer, logs, d, options)
+    return ClosedLoop(diagram, plant, controller, observer, logs, d, options, diagram)
+
+
+def LogVectorOutput(builder, port, period, name):
+    """A named ``VectorLogSink`` on ``port`` sampled every ``period`` (Drake's
+    ``LogVectorOutput``, with a name for the diagram)."""
+    sink = builder.AddNamedSystem(name, VectorLogSink(port.size(), publish_period=period))
+    builder.Connect(port, sink.get_input_port())
+    return sink
+
+
+def build_closed_loop(params: RobotParams | None = None, options: LoopOptions = LoopOptions(),
+                      reference=(0.0, 0.0), plant=None, log: bool = True, reference_rates=None,
+                      visualize=None, gains: Design | None = None) -> ClosedLoop:
+    """Assemble plant, sensors, estimator, controller, limits and (``log``) loggers.
+
+    ``loop.system`` has an input port ``reference`` [x_r, alpha_r] (m, rad) and
+    exports the signals it logs as output ports of the same names, so it can sit
+    in a larger diagram. ``reference`` says what drives it here: a pair (a
+    constant source), a pydrake ``Trajectory`` (a ``TrajectorySource``), or None
+    (nothing: ``loop.diagram`` is ``loop.system``, for the caller to connect).
+    ``reference_rates`` (m/s, rad/s): pass the reference through a
+    ``ReferenceShaper`` with these rate limits (see ``plan_reference``).
+
+    ``plant`` is any system with the plant's ports (input ``torque``, outputs
+    ``state`` and ``measurement``): by default the nonlinear ``TwabrPlant``;
+    a ``HardwareDriver`` runs the same diagram on the robot, ``TwabrMultibody``
+    on a contact simulator. ``visualize(builder, pose_port, state_port)``, if
+    given, adds a view (see :mod:`twabr_drake.simulation.animation`): the
+    plant's ``pose`` (None if it has none) and the state the controller acts on.
+    ``gains``: a design made elsewhere (e.g. on the nominal robot, for a
+    robustness study); default: designed on ``params``.
+    """
+    params = params if params is not None else load_params()
+    d = gains if gains is not None else design(params, options)
+    loop = _closed_loop_system(params, options, d, plant, log, visualize)
+    if reference is None:
+        return loop
+    builder = DiagramBuilder()
+    system = builder.AddNamedSystem("closed_loop", loop.system)
+    if hasattr(reference, "value") and hasattr(reference, "end_time"):
+        source = builder.AddNamedSystem("reference", TrajectorySource(reference))
+    else:
+        source = builder.AddNamedSystem("reference", ConstantVectorSource(np.asarray(reference, dtype=float)))
+    reference_port = source.get_output_port()
+    if reference_rates is not None:
+        shaper = builder.AddNamedSystem("reference_shaper", ReferenceShaper(reference_rates, d.Ts))
+        builder.Connect(reference_port, shaper.GetInputPort("target"))
+        reference_port = shaper.GetOutputPort("reference")
+    builder.Connect(reference_port, system.GetInputPort("reference"))
+    for i in range(loop.system.num_output_ports()):
+        port = loop.system.get_output_port(i)
+        builder.ExportOutput(system.GetOutputPort(port.get_name()), port.get_name())
+    loop.diagram = builder.Build()
+    loop.diagram.set_name("twabr_simulation")
+    return loop
+
+
+def reference_trajectory(path):
+    """A first-order-hold trajectory [x_r, alpha_r](t) from a CSV file with columns
+    ``t, x_r, alpha_r`` (s, m, rad; t strictly increasing); held at its ends."""
+    import csv
+
+    from pydrake.trajectories import PiecewisePolynomial
+
+    try:
+        with open(path, newline="") as f:
+            rows = list(csv.DictReader(f))
+    except OSError as err:
+        raise ValueError(f"--trajectory: cannot read {str(path)!r}: {err.strerror}") from None
+    except (UnicodeDecodeError, csv.Error) as err:
+        raise ValueError(f"--trajectory {path}: not a CSV file ({err})") from None
+    if not rows or set(rows[0]) != {"t", "x_r", "alpha_r"}:
+        raise ValueError(f"--trajectory {path}: needs a header t,x_r,alpha_r and at least one row")
+    try:
+        data = np.array([[float(r["t"]), float(r["x_r"]), float(r["alpha_r"])] for r in rows])
+    except (TypeError, ValueError):
+        raise ValueError(f"--trajectory {path}: every t, x_r, alpha_r must be a number") from None
+    if not np.all(np.isfinite(data)) or np.any(np.abs(data[:, 1:]) > 100):
+        raise ValueError(f"--trajectory {path}: values must be finite, |x_r|, |alpha_r| <= 100")
+    if len(data) == 1:
+        data = np.vstack([data, data + [1.0, 0.0, 0.0]])
+    if np.any(np.diff(data[:, 0]) <= 0):
+        raise ValueError(f"--trajectory {path}: t must be strictly increasing")
+    return PiecewisePolynomial.FirstOrderHold(data[:, 0], data[:, 1:].T)
 
 
 @dataclasses.dataclass
@@ -245,6 +233,9 @@ def simulate_closed_loop(params: RobotParams | None = None, options: LoopOptions
                          visualize=None, realtime_rate: float = 0.0, gains: Design | None = None) -> SimulationResult:
     """Simulate the nonlinear closed loop from rest at tilt ``theta0`` (rad).
 
+    ``reference``: [x_r, alpha_r] (m, rad), or a pydrake ``Trajectory`` of them
+    (the metrics then judge the run against its final value).
+
     ``plant`` and ``visualize`` as in :func:`build_closed_loop` (default plant:
     ``TwabrPlant``); ``realtime_rate`` > 0 paces the run to the wall clock.
 
@@ -257,11 +248,14 @@ def simulate_closed_loop(params: RobotParams | None = None, options: LoopOptions
         raise ValueError(f"duration must be > 0 s, got {duration!r}")
     if not np.isfinite(theta0) or abs(theta0) >= FELL_ANGLE:
         raise ValueError(f"theta0 must be within (-pi/2, pi/2) rad, got {theta0!r}")
+    trajectory = None
+    if hasattr(reference, "value") and hasattr(reference, "end_time"):
+        trajectory, reference = reference, np.asarray(reference.value(reference.end_time())).ravel()
     reference = np.asarray(reference, dtype=float)
-    if reference.shape != (2,) or not np.all(np.isfinite(reference)):
+    if reference.shape != (NUM_REFERENCES,) or not np.all(np.isfinite(reference)):
         raise ValueError(f"reference must be two finite numbers [x_r, alpha_r], got {reference!r}")
-    loop = build_closed_loop(params, options, reference, plant=plant, visualize=visualize,
-                             reference_rates=reference_rates, gains=gains)
+    loop = build_closed_loop(params, options, reference if trajectory is None else trajectory, plant=plant,
+                             visualize=visualize, reference_rates=reference_rates, gains=gains)
     simulator = Simulator(loop.diagram)
     simulator.set_target_realtime_rate(realtime_rate)
     context = simulator.get_mutable_context()

@@ -12,7 +12,7 @@ closed_loop.py         here
                        evaluated on ``symbolic.Variable``), the six lab states
 ``SensorModel``        stateless ``SymbolicVectorSystem`` (wheel angles rounded to
                        encoder counts with ``floor(. + 1/2)``) + ``RandomSource``
-``LuenbergerObserver`` discrete ``LinearSystem`` with state [xi(k-1), y(k-1)]
+``PredictionObserver`` discrete ``LinearSystem`` with state [xi(k-1), y(k-1)]
 ``PolePlacement...``   discrete ``AffineSystem`` holding u(k) = -K x(k) + N y_r
 delay, torque limit    ``DiscreteTimeDelay``, ``Saturation`` (the same primitives)
 loggers                one ``VectorLogSink`` of [state, torque, command]
@@ -95,7 +95,7 @@ def symbolic_sensors(params: RobotParams, noise: SensorNoise) -> SymbolicVectorS
 
 
 def observer_system(A_d, B_d, L, C_d, Ts) -> LinearSystem:
-    """``LuenbergerObserver`` as a discrete ``LinearSystem``.
+    """``PredictionObserver`` as a discrete ``LinearSystem``.
 
     State s(k) = [xi(k-1), y(k-1)], input [y(k), u(k-1)], output
     xi(k) = (A_d - L C_d) xi(k-1) + L y(k-1) + B_d u(k-1) (feedthrough of the

@@ -9,7 +9,7 @@ from pathlib import Path
 FORMATS = {".svg": "svg", ".png": "png", ".pdf": "pdf", ".dot": None}
 
 
-def render_diagram(diagram, path, max_depth: int = 1) -> Path:
+def render_diagram(diagram, path, max_depth: int = 2) -> Path:
     """Write ``diagram.GetGraphvizString()`` to ``path`` (.svg, .png, .pdf or .dot)."""
     path = Path(path)
     if path.suffix not in FORMATS:

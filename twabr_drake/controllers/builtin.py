@@ -1,0 +1,42 @@
+"""The project's controllers in the registry: pole, observer, lqr, lqi, mpc."""
+
+from __future__ import annotations
+
+from twabr_drake.controllers.registry import ControllerSpec, register
+
+
+def _pole_placement(model, options):
+    from twabr_drake.controllers.pole_placement import design_pole_placement
+
+    K, N = design_pole_placement(model.A_d, model.B_d, model.Ts, options.poles)
+    return {"K": K, "N": N}
+
+
+def _lqr(model, options):
+    from twabr_drake.controllers.lqr import DEFAULT_Q, DEFAULT_R, design_lqr
+    from twabr_drake.controllers.pole_placement import reference_gain
+
+    # MPC's unconstrained solution is this LQR (same weights, Riccati terminal cost).
+    K, _ = design_lqr(model.A_d, model.B_d, options.mpc.get("Q", DEFAULT_Q), options.mpc.get("R", DEFAULT_R))
+    return {"K": K, "N": reference_gain(model.A_d, model.B_d, K)}
+
+
+def _state_feedback(params, design, options):
+    from twabr_drake.controllers.pole_placement_controller import PolePlacementController
+
+    return PolePlacementController(design.K, design.N, design.Ts)
+
+
+def _mpc(params, design, options):
+    from twabr_drake.controllers.mpc_controller import make_mpc_controller
+
+    return make_mpc_controller(params, design, options.mpc)
+
+
+register(ControllerSpec("pole", _pole_placement, _state_feedback, "pole placement on the full state (lab Q3)",
+                        tuning="poles"))
+register(ControllerSpec("observer", _pole_placement, _state_feedback,
+                        "pole placement on the Luenberger observer's estimate (lab Q4)", observed=True, tuning="poles"))
+register(ControllerSpec("lqr", _lqr, _state_feedback, "discrete LQR on the full state"))
+register(ControllerSpec("mpc", _lqr, _mpc, "constrained linear MPC solved by OSQP every sample",
+                        saturation_allowed=True))

@@ -1,0 +1,56 @@
+"""``LoopOptions``: how to close the loop (the controller, its design choices, the loop's wiring)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from twabr_drake.controllers.pole_placement import DEFAULT_OBSERVER_POLES, DEFAULT_POLES
+from twabr_drake.model.sensors import SensorNoise
+
+ESTIMATORS = ("luenberger", "kalman")
+
+
+@dataclasses.dataclass(frozen=True)
+class LoopOptions:
+    """How to close the loop.
+
+    controller : a name of the controller registry
+        (``twabr_drake.controllers.registry.controller_names()``): "pole" (full
+        state), "observer" (pole placement on the Luenberger/Kalman estimate),
+        "lqr" (full state), "lqi" (LQR with integral action on [x, alpha]), "mpc".
+    poles, observer_poles : continuous poles, 1/s.
+    estimator : "luenberger" (L by pole placement) or "kalman" (steady state).
+    use_observer : act on the observer's estimate with a full-state controller.
+    noise : sensor quantization and noise, or None for perfect sensors.
+    delay : one sample of actuation delay between controller and motors.
+    seed : seed of the sensor noise.
+    rotor : rotor convention of the plant and of the design model.
+    mpc : MpcSettings fields as a dict (its Q and R are also the LQR's and LQI's weights).
+    Q_i : LQI weights of the integrals of the x and alpha errors, 1/(m s)^2, 1/(rad s)^2
+        (None: ``twabr_drake.controllers.lqi.DEFAULT_Q_I``).
+    """
+
+    controller: str = "pole"
+    poles: tuple = DEFAULT_POLES
+    observer_poles: tuple = DEFAULT_OBSERVER_POLES
+    estimator: str = "luenberger"
+    use_observer: bool = False
+    noise: SensorNoise | None = None
+    delay: bool = False
+    seed: int = 0
+    rotor: str = "lab"
+    mpc: dict = dataclasses.field(default_factory=dict)
+    Q_i: tuple | None = None
+
+    def __post_init__(self):
+        from twabr_drake.controllers.registry import get_controller
+
+        get_controller(self.controller)
+        if self.estimator not in ESTIMATORS:
+            raise ValueError(f"estimator must be one of {ESTIMATORS}, got {self.estimator!r}")
+
+    @property
+    def observed(self) -> bool:
+        from twabr_drake.controllers.registry import get_controller
+
+        return get_controller(self.controller).observed or self.use_observer
