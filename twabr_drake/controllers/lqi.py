@@ -1,0 +1,181 @@
+"""LQR servo with integral action on the tracked outputs y = [x, alpha] (LQI).
+
+The NXTway-GS's published controller is of this kind. With the tracked output
+matrix C_t (2x6, y = C_t x) the integrator state is
+
+    xi(k+1) = xi(k) + Ts (y_r(k) - C_t x(k)),    xi in [m s, rad s],
+
+and the augmented model z = [x; xi],
+
+    z(k+1) = [[A_d, 0], [-Ts C_t, I]] z(k) + [[B_d], [0]] u(k) + [[0], [Ts I]] y_r(k),
+
+gets a discrete LQR gain [K_x, K_i] for the weights diag(Q, Q_i) and R:
+
+    u(k) = -K_x x(k) - K_i xi(k) + N y_r(k).
+
+Sign convention: xi integrates y_r - y (not y - y_r), so xi ~ -int y dt, while
+the proportional part acts on +y (-K_x x); for the integral of the error to act
+in the same direction as the proportional feedback of the error, K_i comes out
+with the opposite sign of K_x C_t' entry by entry (for this robot K_x[0, 0] < 0
+and K_i[0, 0] > 0: the balancer's position gain has the "wrong" sign).
+The feedforward N is optional (default 0): integral action alone gives zero
+steady error, also under a constant input disturbance, but y_r then enters only
+through the integrator and the response is slow and gentle (a [0.3 m, 0.5 rad]
+step: 90 % of x_r at 3.05 s, peak 0.011 N m, default weights);
+N = ``reference_gain(A_d, B_d, K_x, C_t)`` of controllers/pole_placement.py (lab
+eq. 26 with K_x) adds the steady-state feedforward: 0.89 s, but a 0.92 N m kick,
+beyond the 0.4 N m limit, so shape such references. These figures are printed by
+``pytest -s tests/test_lqi.py -k feedforward``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from twabr_drake.analysis.discretize import check_sample_time
+from twabr_drake.analysis.linearize import require_controllable
+from twabr_drake.controllers.lqr import DEFAULT_Q, DEFAULT_R, check_weights
+from twabr_drake.controllers.pole_placement import NUM_REFERENCES, tracking_output_matrix
+from twabr_drake.model.plant import NUM_INPUTS, NUM_STATES
+
+# Integral weights by Bryson's rule, 1 / (acceptable accumulated error)^2: the
+# DEFAULT_Q excursions (x 0.1 m, alpha 0.1 rad) held for 1 s, i.e. 0.1 m s and
+# 0.1 rad s. The slowest closed-loop mode is then about -1 1/s.
+DEFAULT_Q_I = np.diag(1 / np.array([0.1, 0.1]) ** 2)
+
+
+def augmented_model(A_d, B_d, C_t, Ts):
+    """(A_aug, B_aug) of z = [x; xi] with xi(k+1) = xi(k) - Ts C_t x(k) (y_r = 0)."""
+    n, p = A_d.shape[0], C_t.shape[0]
+    A_aug = np.block([[A_d, np.zeros((n, p))], [-Ts * C_t, np.eye(p)]])
+    B_aug = np.vstack([B_d, np.zeros((p, B_d.shape[1]))])
+    return A_aug, B_aug
+
+
+def _matrix(value, name, shape):
+    M = np.atleast_2d(np.asarray(value, dtype=float))
+    if M.shape != shape:
+        raise ValueError(f"LQI: {name} must be {shape[0]}x{shape[1]}, got shape {M.shape}")
+    if not np.all(np.isfinite(M)):
+        raise ValueError(f"LQI: {name} must be finite, got {M.tolist()}")
+    return M
+
+
+def design_lqi(A_d, B_d, C_t, Ts, Q=DEFAULT_Q, R=DEFAULT_R, Q_i=DEFAULT_Q_I):
+    """LQR gains (K_x, K_i) of the model augmented with integrators of y_r - C_t x.
+
+    Minimizes sum_k x'Qx + xi'Q_i xi + u'Ru by Drake's
+    ``DiscreteTimeLinearQuadraticRegulator`` on ``augmented_model``.
+
+    Parameters
+    ----------
+    A_d : (n, n) array_like, B_d : (n, m) array_like
+        Discrete model x(k+1) = A_d x(k) + B_d u(k), u in N m.
+    C_t : (p, n) array_like or None
+        Tracked outputs; None for [x, alpha] (``tracking_output_matrix``).
+    Ts : float
+        Sample time, s.
+    Q : (n, n), R : (m, m), Q_i : (p, p) array_like
+        Weights: Q and Q_i symmetric positive semidefinite (Q_i in 1/(m s)^2,
+        1/(rad s)^2), R positive definite (1/(N m)^2).
+
+    Returns
+    -------
+    K_x : (m, n) ndarray
+        State gain, N m per state unit.
+    K_i : (m, p) ndarray
+        Integrator gain, N m / (m s) and N m / (rad s); u = -K_x x - K_i xi.
+    """
+    from pydrake.systems.controllers import DiscreteTimeLinearQuadraticRegulator
+
+    Ts = check_sample_time(Ts)
+    A_d = np.atleast_2d(np.asarray(A_d, dtype=float))
+    n = A_d.shape[0]
+    A_d = _matrix(A_d, "A_d", (n, n))
+    B_d = np.atleast_2d(np.asarray(B_d, dtype=float))
+    B_d = _matrix(B_d, "B_d", (n, B_d.shape[-1]))
+    m = B_d.shape[1]
+    C_t = np.atleast_2d(np.asarray(tracking_output_matrix() if C_t is None else C_t, dtype=float))
+    p = C_t.shape[0]
+    C_t = _matrix(C_t, "C_t", (p, n))
+    Q, R = check_weights(Q, R, n, m)
+    Q_i = _matrix(Q_i, "Q_i", (p, p))
+    if not np.allclose(Q_i, Q_i.T) or np.min(np.linalg.eigvalsh(Q_i)) < -1e-12:
+        raise ValueError(f"LQI weights: Q_i must be symmetric positive semidefinite, got {Q_i.tolist()}")
+    A_aug, B_aug = augmented_model(A_d, B_d, C_t, Ts)
+    require_controllable(A_aug, B_aug, "LQI (augmented with integrators)")
+    Q_aug = np.block([[Q, np.zeros((n, p))], [np.zeros((p, n)), Q_i]])
+    K, _ = DiscreteTimeLinearQuadraticRegulator(A_aug, B_aug, Q_aug, R)
+    K = np.asarray(K)
+    return K[:, :n], K[:, n:]
+
+
+class LqiController(LeafSystem):
+    """Discrete LQI servo u(k) = -K_x x(k) - K_i xi(k) + N y_r(k), period Ts.
+
+    At every sample t_k (offset 0) it reads ``state`` ([x, v, alpha, alpha_dot,
+    theta, theta_dot]) and ``reference`` ([x_r m, alpha_r rad]), computes u(k)
+    from the current integrator xi(k) and holds it on ``torque`` (N m) until the
+    next sample (zero-order hold, a discrete state, zero before the first
+    sample); in the same event it updates xi(k+1) = xi(k) + Ts (y_r - C_t x(k))
+    (a second discrete state, m s and rad s, starting at zero).
+
+    Anti-windup (only with ``torque_limit``): the held command is clipped to
+    +-torque_limit per wheel, and the integrator is frozen for the sample
+    (conditional integration) when some wheel's unclipped command is beyond the
+    limit and the integrator step would push it further out, i.e. when
+    (-K_i Ts e)_j has the sign of u_j for a saturated wheel j.
+
+    Parameters
+    ----------
+    K_x : (2, 6) array_like
+    K_i : (2, 2) array_like
+    Ts : float
+        Sample time, s.
+    N : (2, 2) array_like, optional
+        Reference feedforward; default zero (integral action alone).
+    torque_limit : float, optional
+        N m per wheel, > 0; default None (no clipping, no anti-windup).
+    """
+
+    def __init__(self, K_x, K_i, Ts, N=None, torque_limit=None):
+        super().__init__()
+        self.K_x = _matrix(K_x, "K_x", (NUM_INPUTS, NUM_STATES))
+        self.K_i = _matrix(K_i, "K_i", (NUM_INPUTS, NUM_REFERENCES))
+        self.N = np.zeros((NUM_INPUTS, NUM_REFERENCES)) if N is None else \
+            _matrix(N, "N", (NUM_INPUTS, NUM_REFERENCES))
+        self.Ts = check_sample_time(Ts)
+        if torque_limit is not None and (isinstance(torque_limit, bool) or
+                                         not isinstance(torque_limit, (int, float, np.floating)) or
+                                         not math.isfinite(torque_limit) or not torque_limit > 0):
+            raise ValueError(f"LQI: torque_limit must be a finite number > 0 N m, got {torque_limit!r}")
+        self.torque_limit = None if torque_limit is None else float(torque_limit)
+        self.C_t = tracking_output_matrix()
+        self.DeclareVectorInputPort("state", NUM_STATES)
+        self.DeclareVectorInputPort("reference", NUM_REFERENCES)
+        # The held command and the integrator of y_r - y; both zero before the first sample.
+        self._u = self.DeclareDiscreteState(BasicVector(np.zeros(NUM_INPUTS)))
+        self._xi = self.DeclareDiscreteState(BasicVector(np.zeros(NUM_REFERENCES)))
+        self.DeclarePeriodicDiscreteUpdateEvent(self.Ts, 0.0, self.UpdateTorque)
+        self.DeclareStateOutputPort("torque", self._u)
+
+    def integrator_index(self):
+        """Index of the integrator xi among the discrete state groups."""
+        return self._xi
+
+    def UpdateTorque(self, context, discrete_state):
+        x = self.GetInputPort("state").Eval(context)
+        y_r = self.GetInputPort("reference").Eval(context)
+        xi = context.get_discrete_state(self._xi).get_value()
+        u = -self.K_x @ x - self.K_i @ xi + self.N @ y_r
+        step = self.Ts * (y_r - self.C_t @ x)
+        if self.torque_limit is not None:
+            saturated = np.abs(u) > self.torque_limit
+            if np.any(saturated & (np.sign(-self.K_i @ step) == np.sign(u))):
+                step = np.zeros_like(step)
+            u = np.clip(u, -self.torque_limit, self.torque_limit)
+        discrete_state.set_value(self._u, u)
+        discrete_state.set_value(self._xi, xi + step)
