@@ -186,17 +186,27 @@ def cmd_discretize(args):
 def cmd_simulate(args):
     import time
 
-    from twabr_drake.model.params import load_params
-    from twabr_drake.model.sensors import SensorNoise
-    from twabr_drake.simulation.closed_loop import LoopOptions, simulate_closed_loop
+    from twabr_drake.cli_options import loop_options, robot_control
+    from twabr_drake.simulation.closed_loop import simulate_closed_loop
     from twabr_drake.simulation.reference_plan import plan_loop_reference, rates_of
 
-    params = load_params(args.params)
-    mpc = {"horizon": args.horizon, "backend": args.backend} if args.controller == "mpc" else {}
-    options = LoopOptions(controller=args.controller, estimator=args.estimator,
-                          use_observer=args.observer,
-                          noise=SensorNoise() if args.noise else None, delay=args.delay, seed=args.seed, mpc=mpc)
-    plan = plan_loop_reference(params, options, (args.ref_x, args.ref_alpha), shape=args.shape_reference)
+    robot, control = robot_control(args)
+    params = robot.params
+    mpc = {"backend": args.backend}
+    if args.horizon is not None:
+        mpc["horizon"] = args.horizon
+    options = loop_options(control, args.controller, estimator=args.estimator, use_observer=args.observer,
+                           noise=robot.sensors if args.noise else None, delay=args.delay, seed=args.seed,
+                           mpc=mpc, rotor=args.rotor)
+    reference = (args.ref_x, args.ref_alpha)
+    if args.trajectory:  # followed as given: the step check and shaping are for steps
+        from twabr_drake.simulation.closed_loop import reference_trajectory
+        from twabr_drake.simulation.reference_plan import TrajectoryPlan
+
+        reference = reference_trajectory(args.trajectory)
+        plan = TrajectoryPlan(args.trajectory)
+    else:
+        plan = plan_loop_reference(params, options, reference, shape=args.shape_reference)
     plant = None
     if args.plant == "multibody":
         from twabr_drake.model.multibody import TwabrMultibody
@@ -204,7 +214,7 @@ def cmd_simulate(args):
         plant = TwabrMultibody(params)
     meshcat, visualize = _meshcat_view(args, params)
     start = time.perf_counter()
-    result = simulate_closed_loop(params, options, args.theta0, (args.ref_x, args.ref_alpha), args.duration,
+    result = simulate_closed_loop(params, options, args.theta0, reference, args.duration,
                                   reference_rates=rates_of(plan), plant=plant, visualize=visualize,
                                   realtime_rate=1.0 if args.meshcat else 0.0)
     wall = time.perf_counter() - start
@@ -212,8 +222,10 @@ def cmd_simulate(args):
     out = {"controller": args.controller, "plant": args.plant, **result.metrics, "K": d.K, "N": d.N}
     if d.L is not None:
         out["L"] = d.L
+    if d.K_i is not None:
+        out["K_i"] = d.K_i
     out.update(result.extra)
-    out.update(reference=[args.ref_x, args.ref_alpha], theta0=args.theta0, Ts=d.Ts, noise=args.noise,
+    out.update(reference=[float(v) for v in result.reference], theta0=args.theta0, Ts=d.Ts, noise=args.noise,
                delay=args.delay, wall_time_s=wall)
     out.update(reference_mode=plan.mode, reference_ramp_time_s=plan.ramp_time,
                reference_rates=list(rates_of(plan) or [None, None]))
@@ -228,8 +240,8 @@ def cmd_simulate(args):
     if args.plot:
         from twabr_drake.simulation.plotting import plot_closed_loop
 
-        robot = args.params or "balancebug.yaml (packaged)"
-        title = (f"twabr simulate --controller {args.controller}: {robot}, theta0 = {args.theta0} rad, "
+        robot_name = args.params or "balancebug.yaml (packaged)"
+        title = (f"twabr simulate --controller {args.controller}: {robot_name}, theta0 = {args.theta0} rad, "
                  f"reference x_r = {args.ref_x} m, alpha_r = {args.ref_alpha} rad"
                  + (", sensor noise" if args.noise else "") + (", 1-sample delay" if args.delay else ""))
         plot_closed_loop(result, args.plot, title=title, torque_limit=params.torque_limit)
@@ -295,6 +307,26 @@ def _keep_meshcat_open(args, meshcat):
         input(f"Meshcat at {meshcat.web_url()}; press Enter to quit ")
 
 
+# ---------------------------------------------------------------- design
+
+def cmd_design(args):
+    from twabr_drake.cli_design import run_design
+
+    return run_design(args, _print_json)
+
+
+def _pair(name):
+    def parse(text):
+        try:
+            a, b = (float(v) for v in text.split(","))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be two numbers X_R,ALPHA_R (m, rad), got {text!r}") from None
+        if not all(math.isfinite(v) and abs(v) <= MAX_REF for v in (a, b)):
+            raise argparse.ArgumentTypeError(f"{name} values must be finite and within +-{MAX_REF:g}, got {text!r}")
+        return a, b
+    return parse
+
+
 # ---------------------------------------------------------------- analyze
 
 def cmd_analyze(args):
@@ -336,17 +368,22 @@ def cmd_robot_emulator(args):
 
 
 def cmd_run(args):
-    from twabr_drake.hardware.run import loop_options, request_realtime, run_on_robot, timing_summary
-    from twabr_drake.model.params import load_params
-    from twabr_drake.model.settings import LinkSettings
+    import dataclasses
+
+    from twabr_drake.cli_options import loop_options, robot_control
+    from twabr_drake.hardware.run import request_realtime, run_on_robot, run_options, timing_summary
     from twabr_drake.simulation.reference_plan import plan_loop_reference, rates_of
 
-    params = load_params(args.params)
-    link = LinkSettings(sensor_timeout=args.sensor_timeout, max_lag=args.max_lag, tilt_limit=args.tilt_limit,
-                        arm_tilt=args.arm_tilt)
+    robot, control = robot_control(args)
+    params = robot.params
+    given = {k: getattr(args, k) for k in ("sensor_timeout", "max_lag", "tilt_limit", "arm_tilt")
+             if getattr(args, k) is not None}
+    link = dataclasses.replace(robot.link, **given)
+    options = run_options(args.controller, params, loop_options(control, args.controller, rotor=args.rotor),
+                          args.horizon, args.lockstep)
     say = sys.stderr if args.json else sys.stdout  # with --json, stdout holds only the JSON object
-    plan = plan_loop_reference(params, loop_options(args.controller, params, args.horizon),
-                               (args.ref_x, args.ref_alpha), args.tilt_limit, shape=args.shape_reference)
+    plan = plan_loop_reference(params, options, (args.ref_x, args.ref_alpha), link.tilt_limit,
+                               shape=args.shape_reference)
     _warn_late_arrival("run", plan, args.duration)
     mode = "lockstep" if args.lockstep else "real time"
     if not args.json:
@@ -357,8 +394,8 @@ def cmd_run(args):
     meshcat, visualize = _meshcat_view(args, params)
     try:
         result = run_on_robot(args.port, params, args.controller, args.duration, (args.ref_x, args.ref_alpha),
-                              args.log, args.horizon, link, lockstep=args.lockstep, restore_signals=False,
-                              reference_rates=rates_of(plan), visualize=visualize)
+                              args.log, link=link, lockstep=args.lockstep, restore_signals=False,
+                              reference_rates=rates_of(plan), visualize=visualize, options=options)
     except ConnectionError as err:
         sys.stderr.write(f"twabr run: {err}; robot not armed\n")
         return EXIT_FAULT
@@ -406,10 +443,22 @@ def build_parser():
     return parser
 
 
+def _controller_help(hardware=False):
+    from twabr_drake.controllers.registry import controller_names, get_controller
+
+    return "; ".join(f"{n}: {get_controller(n).help}" for n in controller_names(hardware))
+
+
 def _add_later_commands(sub):
+    from twabr_drake.cli_options import add_design_args
+    from twabr_drake.controllers.registry import controller_names
+
     p = sub.add_parser("simulate", help="closed loop on the nonlinear plant (the main job)")
     p.add_argument("--params", metavar="FILE", help="robot parameter YAML (default: packaged BalanceBug)")
-    p.add_argument("--controller", choices=["pole", "observer", "lqr", "mpc"], default="pole")
+    p.add_argument("--controller", choices=controller_names(), default="pole", help=_controller_help())
+    add_design_args(p)
+    p.add_argument("--trajectory", metavar="FILE.csv", help="reference trajectory, columns t, x_r, alpha_r "
+                   "(s, m, rad), linearly interpolated and held at its ends (instead of --ref-x/--ref-alpha)")
     p.add_argument("--theta0", type=_finite_float("--theta0", lo=-1.5707, hi=1.5707), default=0.0, metavar="RAD",
                    help="initial tilt (default 0)")
     p.add_argument("--ref-x", type=_finite_float("--ref-x", lo=-MAX_REF, hi=MAX_REF), default=0.0, metavar="M",
@@ -425,8 +474,8 @@ def _add_later_commands(sub):
     p.add_argument("--estimator", choices=["luenberger", "kalman"], default="luenberger",
                    help="observer gain for --controller observer (or mpc with --observer)")
     p.add_argument("--observer", action="store_true", help="act on the observer's estimate (pole, lqr, mpc)")
-    p.add_argument("--horizon", type=_int_in_range("--horizon", 1, 500), default=20, metavar="N",
-                   help="MPC horizon (samples)")
+    p.add_argument("--horizon", type=_int_in_range("--horizon", 1, 500), metavar="N",
+                   help="MPC horizon, samples (default: the robot file's, else 20)")
     p.add_argument("--backend", choices=["osqp", "drake"], default="osqp", help="MPC QP backend")
     p.add_argument("--seed", type=_int_in_range("--seed", 0, 2**31 - 1), default=0, help="sensor noise seed")
     p.add_argument("--plant", choices=["lagrange", "multibody"], default="lagrange",
@@ -439,12 +488,27 @@ def _add_later_commands(sub):
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_simulate)
 
+    p = sub.add_parser("design", help="K, N, L and the closed-loop poles; a control: section; --auto tuning")
+    p.add_argument("--params", metavar="FILE", help="robot parameter YAML (default: packaged BalanceBug)")
+    p.add_argument("--controller", choices=controller_names(), default="observer", help=_controller_help())
+    add_design_args(p)
+    p.add_argument("--observer", action="store_true", help="also design the observer for a full-state controller")
+    p.add_argument("--auto", action="store_true", help="tune the pole speed (pole, observer) or the weight scale "
+                   "(lqr, lqi, mpc) for the fastest settling of --maneuver on the nonlinear plant")
+    p.add_argument("--maneuver", type=_pair("--maneuver"), metavar="X_R,ALPHA_R", help="step for --auto (m, rad)")
+    p.add_argument("--theta0", type=_finite_float("--theta0", lo=-1.5707, hi=1.5707), default=0.0, metavar="RAD",
+                   help="initial tilt of the --auto runs (default 0)")
+    p.add_argument("--duration", type=_finite_float("--duration", lo=0, lo_strict=True, hi=600), default=10.0,
+                   metavar="S", help="length of the --auto runs (default 10)")
+    p.add_argument("--output", metavar="FILE.yaml", help="write the control: section (for --gains)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_design)
+
     p = sub.add_parser("analyze", help="poles, margins and step responses of a designed loop")
     p.add_argument("--params", metavar="FILE", help="robot parameter YAML (default: packaged BalanceBug)")
-    p.add_argument("--controller", choices=["pole", "observer", "lqr", "mpc"], default="observer",
+    p.add_argument("--controller", choices=controller_names(), default="observer",
                    help="the loop to analyze (mpc: its unconstrained LQR) (default: observer)")
-    p.add_argument("--poles", type=_finite_float("--poles"), nargs=6, metavar="S",
-                   help="continuous closed-loop poles, 1/s (pole, observer; default: DEFAULT_POLES)")
+    add_design_args(p)
     p.add_argument("--estimator", choices=["luenberger", "kalman"], default="luenberger",
                    help="observer gain (default: luenberger)")
     p.add_argument("--observer", action="store_true", help="act on the observer's estimate (pole, lqr, mpc)")
@@ -492,7 +556,9 @@ def _add_later_commands(sub):
     p = sub.add_parser("run", help="the closed loop on the robot (or the emulator), in real time")
     p.add_argument("--port", required=True, metavar="URL", help="pyserial URL: /dev/ttyUSB0, socket://HOST:PORT")
     p.add_argument("--params", metavar="FILE", help="robot parameter YAML (default: packaged BalanceBug)")
-    p.add_argument("--controller", choices=["pole", "observer", "mpc"], default="observer")
+    p.add_argument("--controller", choices=controller_names(hardware=True), default="observer",
+                   help=_controller_help(hardware=True) + " (all but pole act on the observer's estimate)")
+    add_design_args(p)
     p.add_argument("--duration", type=_finite_float("--duration", lo=0, lo_strict=True, hi=MAX_WALL_TIME),
                    default=10.0, metavar="S")
     p.add_argument("--ref-x", type=_finite_float("--ref-x", lo=-MAX_REF, hi=MAX_REF), default=0.0, metavar="M")
@@ -500,17 +566,20 @@ def _add_later_commands(sub):
                    metavar="RAD")
     p.add_argument("--shape-reference", action=argparse.BooleanOptionalAction, default=True,
                    help="rate-limit a step that is not feasible instead of refusing it (default: on)")
-    p.add_argument("--horizon", type=_int_in_range("--horizon", 1, 500), default=20, metavar="N")
-    p.add_argument("--tilt-limit", type=_finite_float("--tilt-limit", lo=0, lo_strict=True, hi=1.5), default=0.8,
-                   metavar="RAD")
+    p.add_argument("--horizon", type=_int_in_range("--horizon", 1, 500), metavar="N",
+                   help="MPC horizon, samples (default: the robot file's, else 20)")
+    p.add_argument("--tilt-limit", type=_finite_float("--tilt-limit", lo=0, lo_strict=True, hi=1.5),
+                   metavar="RAD", help="fault beyond this tilt (default: the robot file's link: section, else 0.8)")
     p.add_argument("--log", metavar="FILE.csv", help="stream one row per sample to this CSV file")
     p.add_argument("--sensor-timeout", type=_finite_float("--sensor-timeout", lo=0, lo_strict=True, hi=10),
-                   default=0.1, metavar="S", help="fault when no valid sensor frame arrived for this long, or the "
-                   "newest is this old (default 0.1)")
-    p.add_argument("--max-lag", type=_finite_float("--max-lag", lo=0, lo_strict=True, hi=10), default=0.1,
-                   metavar="S", help="fault when the loop falls this far behind real time (default 0.1)")
-    p.add_argument("--arm-tilt", type=_finite_float("--arm-tilt", lo=0, lo_strict=True, hi=1.5), default=0.2,
-                   metavar="RAD", help="refuse to arm beyond this tilt (default 0.2)")
+                   metavar="S", help="fault when no valid sensor frame arrived for this long, or the "
+                   "newest was this old on arrival (default: the robot file's link: section, else 0.1)")
+    p.add_argument("--max-lag", type=_finite_float("--max-lag", lo=0, lo_strict=True, hi=10),
+                   metavar="S", help="fault when the loop falls this far behind real time (default: the robot "
+                   "file's link: section, else 0.1)")
+    p.add_argument("--arm-tilt", type=_finite_float("--arm-tilt", lo=0, lo_strict=True, hi=1.5),
+                   metavar="RAD", help="refuse to arm beyond this tilt (default: the robot file's link: section, "
+                   "else 0.2)")
     p.add_argument("--lockstep", action="store_true",
                    help="one control period per exchanged frame, no wall clock (with robot-emulator --lockstep)")
     p.add_argument("--realtime", action="store_true", help="ask for SCHED_FIFO and locked memory")
@@ -548,7 +617,11 @@ def _controller_list(text):
 def _add_robustness_command(sub):
     p = sub.add_parser("robustness", help="Monte Carlo over model error, noise and delay; region of attraction")
     p.add_argument("--params", metavar="FILE", help="nominal robot YAML (default: packaged BalanceBug)")
-    p.add_argument("--controller", choices=["pole", "observer", "lqr", "mpc"], default="observer")
+    from twabr_drake.cli_options import add_design_args
+    from twabr_drake.controllers.registry import controller_names
+
+    p.add_argument("--controller", choices=controller_names(), default="observer")
+    add_design_args(p)
     p.add_argument("--samples", type=_int_in_range("--samples", 1, 10**6), default=100, metavar="N")
     what = p.add_mutually_exclusive_group()
     what.add_argument("--uncertainty", type=_finite_float("--uncertainty", lo=0, hi=0.99), default=0.2,
@@ -558,8 +631,8 @@ def _add_robustness_command(sub):
     p.add_argument("--delay", action="store_true", help="one sample of actuation delay")
     p.add_argument("--estimator", choices=["luenberger", "kalman"], default="luenberger")
     p.add_argument("--observer", action="store_true", help="act on the observer's estimate (pole, lqr, mpc)")
-    p.add_argument("--horizon", type=_int_in_range("--horizon", 1, 500), default=20, metavar="N",
-                   help="MPC horizon (samples)")
+    p.add_argument("--horizon", type=_int_in_range("--horizon", 1, 500), metavar="N",
+                   help="MPC horizon, samples (default: the robot file's, else 20)")
     p.add_argument("--theta0", type=_tilt_pair, metavar="A,B", help="initial tilt range, rad (default -0.1,0.1)")
     p.add_argument("--ref-x", type=_finite_float("--ref-x"), default=0.0, metavar="M")
     p.add_argument("--ref-alpha", type=_finite_float("--ref-alpha"), default=0.0, metavar="RAD")

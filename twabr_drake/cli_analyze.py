@@ -15,18 +15,21 @@ def _db(value):
 
 
 def run_analyze(args, print_json) -> int:
-    from twabr_drake.controllers.pole_placement import DEFAULT_POLES
-    from twabr_drake.model.params import load_params
+    from twabr_drake.cli_options import loop_options, robot_control
+    from twabr_drake.controllers.registry import get_controller
     from twabr_drake.model.plant import INPUT_NAMES
     from twabr_drake.simulation.analyze import analyze_closed_loop
-    from twabr_drake.simulation.closed_loop import LoopOptions
 
-    params = load_params(args.params)
-    if args.poles and args.controller not in ("pole", "observer"):
+    robot, control = robot_control(args)
+    params = robot.params
+    if args.poles and get_controller(args.controller).tuning != "poles":
         raise ValueError(f"--poles applies to the pole and observer controllers, not {args.controller!r} "
                          "(its gain comes from the LQR weights)")
-    options = LoopOptions(controller=args.controller, poles=tuple(args.poles) if args.poles else DEFAULT_POLES,
-                          estimator=args.estimator, use_observer=args.observer)
+    if args.controller == "lqi":
+        raise ValueError("twabr analyze does not cover lqi yet: its integrator states are not in the analyzed "
+                         "loop model; simulate it with twabr simulate --controller lqi")
+    options = loop_options(control, args.controller, estimator=args.estimator, use_observer=args.observer,
+                           rotor=args.rotor)
     analysis = analyze_closed_loop(params, options, (args.ref_x, args.ref_alpha), args.duration)
     r = analysis.report
     if args.plot:

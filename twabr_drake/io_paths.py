@@ -21,9 +21,10 @@ OUTPUT_PATH_FLAGS = {
     "log": "--log",
     "truth": "--truth",
     "animate": "--animate",
+    "output": "--output",
 }
-# Flags that name a folder to write files into (made if missing, its parent must exist).
-OUTPUT_DIR_FLAGS = {"output": "--output"}
+# Commands whose flag names a folder to write files into (made if missing, its parent must exist).
+OUTPUT_DIR_FLAGS = {("robustness", "output")}
 
 
 def figure_suffixes() -> tuple:
@@ -96,9 +97,9 @@ def check_output_paths(args) -> None:
     """Check every output-path flag present in an argparse namespace."""
     for dest, flag in OUTPUT_PATH_FLAGS.items():
         value = getattr(args, dest, None)
-        if value is not None:
-            check_output_path(value, flag, figure_suffixes() if dest == "plot" else None)
-    for dest, flag in OUTPUT_DIR_FLAGS.items():
-        value = getattr(args, dest, None)
-        if value is not None:
+        if value is None:
+            continue
+        if (getattr(args, "command", None), dest) in OUTPUT_DIR_FLAGS:
             check_output_dir(value, flag)
+        else:
+            check_output_path(value, flag, figure_suffixes() if dest == "plot" else None)

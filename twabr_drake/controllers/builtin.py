@@ -38,5 +38,29 @@ register(ControllerSpec("pole", _pole_placement, _state_feedback, "pole placemen
 register(ControllerSpec("observer", _pole_placement, _state_feedback,
                         "pole placement on the Luenberger observer's estimate (lab Q4)", observed=True, tuning="poles"))
 register(ControllerSpec("lqr", _lqr, _state_feedback, "discrete LQR on the full state"))
+
+
+def _lqi(model, options):
+    from twabr_drake.controllers.lqi import DEFAULT_Q_I, design_lqi
+    from twabr_drake.controllers.lqr import DEFAULT_Q, DEFAULT_R
+    from twabr_drake.controllers.pole_placement import reference_gain
+
+    Q_i = DEFAULT_Q_I if options.Q_i is None else options.Q_i
+    K_x, K_i = design_lqi(model.A_d, model.B_d, model.C_track, model.Ts, options.mpc.get("Q", DEFAULT_Q),
+                          options.mpc.get("R", DEFAULT_R), Q_i)
+    # the lab's feedforward N on top of the integral action: fast steps, and zero steady error anyway
+    return {"K": K_x, "N": reference_gain(model.A_d, model.B_d, K_x), "K_i": K_i}
+
+
+def _lqi_system(params, design, options):
+    from twabr_drake.controllers.lqi import LqiController
+
+    return LqiController(design.K, design.K_i, design.Ts, N=design.N, torque_limit=params.torque_limit)
+
+
+register(ControllerSpec("lqi", _lqi, _lqi_system,
+                        "LQR servo with integral action on [x, alpha]: no steady error under a constant disturbance"))
+
+
 register(ControllerSpec("mpc", _lqr, _mpc, "constrained linear MPC solved by OSQP every sample",
                         saturation_allowed=True))

@@ -121,6 +121,11 @@ class ReferencePlan:
                 f"{self.torque_limit:g} N m, {self.tilt_limit:g} rad)")
 
 
+# A step is feasible with its nominal peak torque up to the limit itself (no saturation: the
+# linear model holds), and its nominal tilt within ``margin`` of the tilt limit.
+STEP_TORQUE_MARGIN = 1.0
+
+
 def plan_reference(A_d, B_d, K, N, Ts, reference, torque_limit: float, tilt_limit: float = DEFAULT_TILT_LIMIT,
                    shape: bool = False, check_torque: bool = True, margin: float = SHAPING_MARGIN,
                    max_rates=(math.inf, math.inf)) -> ReferencePlan:
@@ -150,15 +155,15 @@ def plan_reference(A_d, B_d, K, N, Ts, reference, torque_limit: float, tilt_limi
     if not 0 < margin <= 1:
         raise ValueError(f"margin must be in (0, 1], got {margin!r}")
     peaks = step_peaks(A_d, B_d, K, N, Ts, reference)
-    torque_ok = not check_torque or peaks.torque <= margin * torque_limit
+    # The torque is linear up to the limit; the tilt is where the model's nonlinearity bites.
+    torque_ok = not check_torque or peaks.torque <= STEP_TORQUE_MARGIN * torque_limit
     tilt_ok = peaks.tilt <= margin * tilt_limit
     if torque_ok and tilt_ok:
         return ReferencePlan("step", reference, (math.inf, math.inf), 0.0, peaks, torque_limit, tilt_limit, margin)
     if not shape:
         what = []
         if not torque_ok:
-            what.append(f"peak torque {peaks.torque:.3g} N m > {margin * torque_limit:.3g} N m "
-                        f"({margin:g} of the torque limit {torque_limit:g} N m)")
+            what.append(f"peak torque {peaks.torque:.3g} N m > the torque limit {torque_limit:g} N m")
         if not tilt_ok:
             what.append(f"peak tilt {peaks.tilt:.3g} rad > {margin * tilt_limit:.3g} rad "
                         f"({margin:g} of the tilt limit {tilt_limit:g} rad)")

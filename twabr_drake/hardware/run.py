@@ -23,9 +23,9 @@ from twabr_drake.hardware.driver import NO_FAULT, STATUS_NAMES, HardwareDriver
 from twabr_drake.model.params import RobotParams
 from twabr_drake.model.plant import MEASUREMENT_NAMES, STATE_NAMES
 from twabr_drake.model.settings import LinkSettings
+from twabr_drake.controllers.registry import controller_names
 from twabr_drake.simulation.closed_loop import LoopOptions, build_closed_loop
 
-RUN_CONTROLLERS = ("pole", "observer", "mpc")
 # Samples the loop goes on after a fault, so the log shows the zero commands.
 SAMPLES_AFTER_FAULT = 2
 CALIBRATION_TIME = 0.5  # s, gyro bias with the robot held still before arming
@@ -67,19 +67,29 @@ class RunResult:
                 "exit_code": self.exit_code, "samples": self.samples, **self.timing}
 
 
-def loop_options(controller: str, params: RobotParams, horizon: int = 20, lockstep: bool = False) -> LoopOptions:
-    """pole: pole placement on the driver's state (rates from encoder differences
-    and the gyro); observer: pole placement on the Luenberger estimate; mpc: MPC
-    on the Luenberger estimate, with a solve time limit of half a period (none in
-    lockstep, where no wall clock may change the result)."""
-    if controller not in RUN_CONTROLLERS:
-        raise ValueError(f"controller must be one of {RUN_CONTROLLERS}, got {controller!r}")
+def run_options(controller: str, params: RobotParams, options: LoopOptions | None = None, horizon: int | None = None,
+                lockstep: bool = False) -> LoopOptions:
+    """The loop on the robot: ``pole`` acts on the driver's state (rates from
+    encoder differences and the gyro), every other controller on the Luenberger
+    estimate; MPC solves within half a period (no limit in lockstep, where no wall
+    clock may change the result). ``options``: the design choices (default: the
+    controller's defaults)."""
+    if controller not in controller_names(hardware=True):
+        raise ValueError(f"controller must be one of {controller_names(hardware=True)}, got {controller!r}")
+    options = options or LoopOptions(controller)
+    mpc = dict(options.mpc)
     if controller == "mpc":
-        mpc = {"horizon": horizon}
+        mpc.setdefault("horizon", 20)
+        if horizon is not None:
+            mpc["horizon"] = horizon
         if not lockstep:
             mpc["time_limit"] = 0.5 * params.sample_time
-        return LoopOptions("mpc", use_observer=True, mpc=mpc)
-    return LoopOptions(controller)
+    return dataclasses.replace(options, controller=controller, use_observer=controller != "pole", mpc=mpc)
+
+
+def loop_options(controller: str, params: RobotParams, horizon: int = 20, lockstep: bool = False) -> LoopOptions:
+    """``run_options`` with the controller's default design."""
+    return run_options(controller, params, None, horizon, lockstep)
 
 
 class RunLog(LeafSystem):
@@ -179,7 +189,8 @@ def _log_columns(loop) -> dict:
 def run_on_robot(url: str, params: RobotParams, controller: str = "observer", duration: float = 10.0,
                  reference=(0.0, 0.0), log_path=None, horizon: int = 20, link: LinkSettings = LinkSettings(),
                  lockstep: bool = False, driver: HardwareDriver | None = None,
-                 restore_signals: bool = True, reference_rates=None, visualize=None) -> RunResult:
+                 restore_signals: bool = True, reference_rates=None, visualize=None,
+                 options: LoopOptions | None = None) -> RunResult:
     """Arm, run the diagram with the driver in place of the plant for ``duration``
     seconds (wall clock; robot periods in ``lockstep``), or until a fault or a stop
     signal, disarm, and report. Raises ConnectionError (``ArmRefused`` among them)
@@ -188,10 +199,11 @@ def run_on_robot(url: str, params: RobotParams, controller: str = "observer", du
     ``restore_signals=False`` (the CLI) leaves stop signals ignored afterwards, so
     one arriving while the report is printed cannot kill the process either.
     ``reference_rates``: a rate-limited reference (see ``build_closed_loop``);
-    ``visualize`` as in :func:`build_closed_loop` (a live view of the estimate)."""
+    ``visualize`` as in :func:`build_closed_loop` (a live view of the estimate);
+    ``options``: the loop (default ``loop_options(controller, params, horizon)``)."""
     if not np.isfinite(duration) or duration <= 0:
         raise ValueError(f"duration must be > 0 s, got {duration!r}")
-    options = loop_options(controller, params, horizon, lockstep)
+    options = options or loop_options(controller, params, horizon, lockstep)
     driver = driver or HardwareDriver(url, params, link=link, lockstep=lockstep)
     run_log = None
     try:

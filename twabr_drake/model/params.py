@@ -186,6 +186,10 @@ def check_physical(data, source: str = "parameters") -> dict:
         raise ValueError(f"{source}: {err}") from None
 
 
+# Optional sections of a robot file beside the physical keys (see model/robot_file.py).
+SECTIONS = ("control", "sensors", "link")
+
+
 def params_from_dict(data: dict, source: str = "parameters") -> RobotParams:
     """Validate a mapping of the lab's keys and build :class:`RobotParams`."""
     values = check_physical(data, source)
@@ -223,4 +227,6 @@ def load_params(path: str | Path | None = None) -> RobotParams:
     elif str(path) in PACKAGED_ROBOTS:
         path = packaged_params_path(str(path))
     data = read_yaml(path, "parameter file")
+    if isinstance(data, dict):  # the control:, sensors: and link: sections are model/robot_file.py's
+        data = {k: v for k, v in data.items() if k not in SECTIONS}
     return params_from_dict(data, source=short_path(path))

@@ -10,6 +10,8 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import numpy as np
+
 
 def _check_range(section, name, value, lo, hi, lo_open=False, integer=False):
     kind = "an integer" if integer else "a number"
@@ -66,3 +68,146 @@ class LinkSettings:
         check("filter_tau", 0, 100, lo_open=True)
         check("read_lead", 0, 1)
         check("send_lag", 0, 1)
+
+
+def _numbers(section, name, value, n, complex_ok=False):
+    """A tuple of n finite numbers (complex ones as "a+bj" strings when complex_ok)."""
+    if not isinstance(value, (list, tuple)) or len(value) != n:
+        raise ValueError(f"{section}.{name} must be a list of {n} numbers, got {_short(value)}")
+    out = []
+    for v in value:
+        if complex_ok and isinstance(v, str):
+            try:
+                v = complex(v.replace(" ", ""))
+            except ValueError:
+                raise ValueError(f"{section}.{name}: {v!r} is not a number (complex poles as \"-3+2j\")") from None
+            v = v.real if v.imag == 0 else v
+        elif isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ValueError(f"{section}.{name} must be a list of {n} numbers, got {_short(value)}")
+        if not np.isfinite(v):
+            raise ValueError(f"{section}.{name} must be finite, got {_short(value)}")
+        out.append(v if isinstance(v, complex) else float(v))
+    return tuple(out)
+
+
+def _short(value, limit=60):
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+def _poles(section, name, value):
+    poles = _numbers(section, name, value, 6, complex_ok=True)
+    if any(np.real(p) >= 0 for p in poles):
+        raise ValueError(f"{section}.{name}: every pole needs a negative real part (1/s, stable), got {_short(value)}")
+    if any(isinstance(p, complex) and np.conj(p) not in poles for p in poles):
+        raise ValueError(f"{section}.{name}: complex poles come in conjugate pairs, got {_short(value)}")
+    return poles
+
+
+MPC_KEYS = {"horizon": (1, 500, True), "theta_max": (1e-3, 1.5, False), "v_max": (1e-3, 100, False),
+            "slack_weight": (1e-3, 1e9, False)}
+
+
+@dataclasses.dataclass(frozen=True)
+class ControlSettings:
+    """The ``control:`` section of a robot file (or a gains file from ``twabr design``).
+
+    None means the controller's own default (``DEFAULT_POLES``, ...).
+
+    poles, observer_poles : 6 continuous poles each, 1/s (complex as "a+bj").
+    Q : 6 diagonal state weights of LQR, LQI and MPC, in SI units^-2.
+    R : 2 diagonal input weights, 1/(N m)^2.
+    Q_i : 2 LQI integral weights, 1/(m s)^2 and 1/(rad s)^2.
+    mpc : MPC settings: horizon (samples), theta_max (rad), v_max (m/s), slack_weight.
+    controller : the controller a gains file was designed for (informative).
+    designed_for : {robot, fingerprint, sample_time}: the robot (file name, and
+        a hash of its physical values) and Ts a gains file was designed for; a
+        gains file is refused for another robot or sample time.
+    """
+
+    poles: tuple | None = None
+    observer_poles: tuple | None = None
+    Q: tuple | None = None
+    R: tuple | None = None
+    Q_i: tuple | None = None
+    mpc: dict = dataclasses.field(default_factory=dict)
+    controller: str | None = None
+    designed_for: dict | None = None
+
+    @classmethod
+    def from_dict(cls, data, section="control"):
+        if data is None:
+            return cls()
+        if not isinstance(data, dict):
+            raise ValueError(f"{section}: expected a mapping of keys, got {_short(data)}")
+        names = [f.name for f in dataclasses.fields(cls)]
+        unknown = [k for k in data if k not in names]
+        if unknown:
+            raise ValueError(f"{section}: unknown key(s) {unknown}; allowed keys are {names}")
+        values = {}
+        for name in ("poles", "observer_poles"):
+            if data.get(name) is not None:
+                values[name] = _poles(section, name, data[name])
+        for name, n in (("Q", 6), ("R", 2), ("Q_i", 2)):
+            if data.get(name) is not None:
+                w = _numbers(section, name, data[name], n)
+                if any(v < 0 for v in w) or (name == "R" and any(v <= 0 for v in w)):
+                    raise ValueError(f"{section}.{name}: weights must be {'> 0' if name == 'R' else '>= 0'}, "
+                                     f"got {_short(data[name])}")
+                values[name] = w
+        mpc = data.get("mpc") or {}
+        if not isinstance(mpc, dict) or any(k not in MPC_KEYS for k in mpc):
+            raise ValueError(f"{section}.mpc: a mapping with keys from {list(MPC_KEYS)}, got {_short(mpc)}")
+        for key, (lo, hi, integer) in MPC_KEYS.items():
+            if key in mpc:
+                _check_range(f"{section}.mpc", key, mpc[key], lo, hi, integer=integer)
+        values["mpc"] = dict(mpc)
+        if data.get("controller") is not None:
+            values["controller"] = str(data["controller"])
+        if data.get("designed_for") is not None:
+            d = data["designed_for"]
+            if not isinstance(d, dict) or set(d) != {"robot", "fingerprint", "sample_time"}:
+                raise ValueError(f"{section}.designed_for: needs exactly robot, fingerprint and sample_time, "
+                                 f"got {_short(d)}")
+            values["designed_for"] = dict(d)
+        return cls(**values)
+
+    def merged(self, other: "ControlSettings") -> "ControlSettings":
+        """These settings with every value ``other`` sets put over them."""
+        changes = {f.name: getattr(other, f.name) for f in dataclasses.fields(self)
+                   if getattr(other, f.name) not in (None, {})}
+        if self.mpc and other.mpc:
+            changes["mpc"] = {**self.mpc, **other.mpc}
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        """The YAML form (complex poles as strings)."""
+        def pole(p):
+            return f"{p.real:.12g}{p.imag:+.12g}j" if isinstance(p, complex) else float(p)
+
+        out = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if v in (None, {}):
+                continue
+            if f.name in ("poles", "observer_poles"):
+                v = [pole(p) for p in v]
+            elif isinstance(v, tuple):
+                v = [float(x) for x in v]
+            out[f.name] = v
+        return out
+
+
+def link_from_dict(data, counts_per_rev=None, section="link") -> LinkSettings:
+    """The ``link:`` section (keys of ``LinkSettings``); the encoder resolution
+    comes from the ``sensors:`` section unless the link section sets it."""
+    data = {} if data is None else data
+    if not isinstance(data, dict):
+        raise ValueError(f"{section}: expected a mapping of keys, got {_short(data)}")
+    names = [f.name for f in dataclasses.fields(LinkSettings)]
+    unknown = [k for k in data if k not in names]
+    if unknown:
+        raise ValueError(f"{section}: unknown key(s) {unknown}; allowed keys are {names}")
+    if counts_per_rev is not None:
+        data = {"counts_per_rev": counts_per_rev, **data}
+    return LinkSettings(**data)

@@ -39,4 +39,19 @@ def plan_loop_reference(params: RobotParams, options: LoopOptions, reference, ti
 
 def rates_of(plan: ReferencePlan):
     """``reference_rates`` for the loop: ``None`` for a step."""
-    return None if plan.mode == "step" else plan.rates
+    return None if plan.mode in ("step", "trajectory") else plan.rates
+
+
+class TrajectoryPlan:
+    """A reference trajectory from a file, followed as given (the step check and
+    the shaping are for steps)."""
+
+    mode = "trajectory"
+    ramp_time = 0.0
+    rates = None
+
+    def __init__(self, path):
+        self.path = path
+
+    def describe(self) -> str:
+        return f"reference: trajectory {self.path} (t, x_r, alpha_r), followed as given"

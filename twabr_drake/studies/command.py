@@ -7,8 +7,6 @@ from pathlib import Path
 
 import numpy as np
 
-from twabr_drake.model.params import load_params
-from twabr_drake.model.sensors import SensorNoise
 from twabr_drake.simulation.closed_loop import LoopOptions
 from twabr_drake.studies import robustness as rb
 from twabr_drake.studies.executors import run_tasks
@@ -64,11 +62,14 @@ def plot_study(rows, summary, path, title):
 
 
 def cmd_robustness(args, print_json) -> int:
-    nominal = load_params(args.params)
-    noise = SensorNoise() if args.noise else None
-    mpc = {"horizon": args.horizon} if args.controller == "mpc" else {}
-    options = LoopOptions(controller=args.controller, estimator=args.estimator, use_observer=args.observer,
-                          noise=noise, delay=args.delay, mpc=mpc)
+    from twabr_drake.cli_options import loop_options, robot_control
+
+    robot, control = robot_control(args)
+    nominal = robot.params
+    noise = robot.sensors if args.noise else None
+    mpc = {"horizon": args.horizon} if args.horizon is not None else {}
+    options = loop_options(control, args.controller, estimator=args.estimator, use_observer=args.observer,
+                           noise=noise, delay=args.delay, mpc=mpc, rotor=args.rotor)
     spec = (rb.load_spec(args.spec, args.theta0) if args.spec
             else rb.uniform_spec(args.uncertainty, args.theta0 or rb.DEFAULT_THETA0))
     args.roa = args.roa or args.roa_sos

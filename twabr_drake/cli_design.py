@@ -1,0 +1,114 @@
+"""``twabr design``: K, N (K_i, L) and the closed-loop poles of one controller, a
+``control:`` section to write, and ``--auto`` tuning on the nonlinear plant."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def _pairs(values):
+    return [[float(np.real(v)), float(np.imag(v))] for v in values]
+
+
+def _sorted(values):
+    values = np.asarray(values)
+    return values[np.lexsort((values.imag, values.real))]
+
+
+def closed_loop_poles(d):
+    """eig of the sampled state feedback (with the integrator for LQI), z."""
+    if d.K_i is None:
+        return _sorted(np.linalg.eigvals(d.A_d - d.B_d @ d.K))
+    from twabr_drake.controllers.lqi import augmented_model
+
+    A_a, B_a = augmented_model(d.A_d, d.B_d, d.model.C_track, d.Ts)
+    return _sorted(np.linalg.eigvals(A_a - B_a @ np.hstack([d.K, d.K_i])))
+
+
+def control_section(options, robot, spec) -> dict:
+    """The ``control:`` section that reproduces this design (ControlSettings' YAML form)."""
+    from twabr_drake.model.settings import ControlSettings
+
+    data = {"controller": options.controller,
+            "designed_for": {"robot": robot.name, "fingerprint": robot.fingerprint(),
+                             "sample_time": robot.params.sample_time}}
+    if spec.tuning == "poles" or options.observed:
+        data["poles"] = list(options.poles)
+        data["observer_poles"] = list(options.observer_poles)
+    if spec.tuning == "weights":
+        if "Q" in options.mpc:
+            data["Q"] = np.diag(options.mpc["Q"]).tolist()
+        if "R" in options.mpc:
+            data["R"] = np.diag(options.mpc["R"]).tolist()
+        if options.Q_i is not None:
+            data["Q_i"] = np.diag(np.atleast_2d(options.Q_i)).tolist() if np.ndim(options.Q_i) == 2 \
+                else list(options.Q_i)
+        mpc = {k: options.mpc[k] for k in ("horizon", "theta_max", "v_max", "slack_weight") if k in options.mpc}
+        if mpc:
+            data["mpc"] = mpc
+    return ControlSettings.from_dict(data).to_dict()
+
+
+def run_design(args, print_json) -> int:
+    import yaml
+
+    from twabr_drake.cli_options import loop_options, robot_control
+    from twabr_drake.controllers.design import design
+    from twabr_drake.controllers.registry import get_controller
+
+    robot, control = robot_control(args)
+    params = robot.params
+    spec = get_controller(args.controller)
+    options = loop_options(control, args.controller, rotor=args.rotor, use_observer=args.observer)
+    auto = None
+    if args.auto:
+        from twabr_drake.studies.autotune import autotune
+
+        if args.maneuver is None:
+            raise ValueError("--auto needs --maneuver X_R,ALPHA_R (m, rad)")
+        auto = autotune(params, options, args.maneuver, args.theta0, args.duration, tilt_limit=robot.link.tilt_limit)
+        options = auto.best.options
+    d = design(params, options)
+    z = closed_loop_poles(d)
+    s = np.log(z.astype(complex)) / d.Ts
+    section = control_section(options, robot, spec)
+    out = {"controller": args.controller, "params": robot.source, "Ts": d.Ts, "K": d.K, "N": d.N,
+           "L": d.L, "K_i": d.K_i, "poles_z": _pairs(z), "poles_s": _pairs(s),
+           "observer_poles_s": _pairs(options.observer_poles) if d.L is not None else None,
+           "observer_poles_z": _pairs(_sorted(np.linalg.eigvals(d.A_d - d.L @ d.model.C_meas)))
+           if d.L is not None else None, "control": section}
+    if auto is not None:
+        b = auto.best
+        out["auto"] = {"scale": b.scale, "settling_time": b.metrics["settling_time"],
+                       "max_abs_torque": b.metrics["max_abs_torque"], "max_abs_theta": b.metrics["max_abs_theta"],
+                       "final_error": b.metrics["final_error"], "limited_by": auto.limited_by,
+                       "maneuver": list(args.maneuver), "theta0": args.theta0,
+                       "tried": [{"scale": t.scale, "ok": t.ok, "reason": t.reason,
+                                  "settling_time": t.metrics["settling_time"] if t.metrics else None}
+                                 for t in auto.tried]}
+    if args.output:
+        with open(args.output, "w") as f:
+            f.write(f"# twabr design --controller {args.controller} for {robot.source}; "
+                    "use with --gains FILE or paste into the robot file\n")
+            yaml.safe_dump({"control": section}, f, sort_keys=False)
+    if args.json:
+        print_json(out)
+        return 0
+    print(f"twabr design --controller {args.controller} for {robot.source} (Ts = {d.Ts} s)")
+    np.set_printoptions(precision=5, suppress=True, linewidth=110)
+    for name in ("K", "N", "K_i", "L"):
+        if out[name] is not None:
+            print(f"{name} =\n{np.asarray(out[name])}")
+    print("closed-loop poles (z | s 1/s):")
+    for zi, si in zip(z, s):
+        print(f"  {zi.real:+.5f}{zi.imag:+.5f}j  |  {si.real:+.4f}{si.imag:+.4f}j")
+    if d.L is not None:
+        print("observer poles (s, 1/s): " + ", ".join(f"{complex(p):.4g}" for p in options.observer_poles))
+    if auto is not None:
+        b = auto.best
+        print(f"--auto: scale {b.scale:.3g} settles the maneuver {list(args.maneuver)} in "
+              f"{b.metrics['settling_time']:.2f} s (max |torque| {b.metrics['max_abs_torque']:.3f} N m, "
+              f"max |theta| {b.metrics['max_abs_theta']:.3f} rad); faster is limited by {auto.limited_by}")
+    if args.output:
+        print(f"wrote the control: section to {args.output}")
+    return 0

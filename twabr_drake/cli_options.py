@@ -1,0 +1,88 @@
+"""The flags every command that closes a loop shares: the robot file, its gains, and
+the design choices (``--gains``, ``--poles``, ``--observer-poles``, ``--Q``, ``--R``,
+``--rotor``), turned into ``LoopOptions``. Later flags win: robot file's
+``control:`` < ``--gains FILE`` < ``--poles`` etc.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def _list(name, n):
+    def parse(text):
+        items = [t.strip() for t in text.split(",") if t.strip()]
+        if len(items) != n:
+            raise argparse.ArgumentTypeError(f"{name} takes {n} comma-separated numbers, got {text!r}")
+        return items
+    return parse
+
+
+def add_design_args(p, rotor=True):
+    p.add_argument("--gains", metavar="FILE.yaml", help="a control: section from twabr design --output "
+                   "(refused if designed for another robot or sample time)")
+    p.add_argument("--poles", type=_list("--poles", 6), metavar="P1,..,P6",
+                   help="continuous state-feedback poles, 1/s (complex as -3+2j; default: the robot file's, "
+                   "else DEFAULT_POLES)")
+    p.add_argument("--observer-poles", type=_list("--observer-poles", 6), metavar="P1,..,P6",
+                   help="continuous observer poles, 1/s (default: the robot file's, else DEFAULT_OBSERVER_POLES)")
+    p.add_argument("--Q", type=_list("--Q", 6), metavar="q1,..,q6", help="diagonal state weights of lqr, lqi, mpc")
+    p.add_argument("--R", type=_list("--R", 2), metavar="r1,r2", help="diagonal input weights of lqr, lqi, mpc")
+    if rotor:
+        p.add_argument("--rotor", choices=["lab", "relative"], default="lab",
+                       help="rotor convention of the plant and the design model (default: lab)")
+
+
+def flag_control(args):
+    """A ControlSettings of what the design flags set."""
+    from twabr_drake.model.settings import ControlSettings
+
+    data = {}
+    for flag, key in (("poles", "poles"), ("observer_poles", "observer_poles"), ("Q", "Q"), ("R", "R")):
+        value = getattr(args, flag, None)
+        if value is not None:
+            data[key] = [_number(v) for v in value]
+    try:
+        return ControlSettings.from_dict(data, section="flags")
+    except ValueError as err:
+        raise ValueError(str(err).replace("flags.", "--").replace("observer_poles", "observer-poles")) from None
+
+
+def _number(text):
+    try:
+        return float(text)
+    except ValueError:
+        return text  # complex, validated by ControlSettings
+
+
+def robot_control(args):
+    """(RobotConfig, ControlSettings): the robot file, with --gains and the flags over its control: section."""
+    from twabr_drake.model.robot_file import load_gains, load_robot
+
+    robot = load_robot(getattr(args, "params", None))
+    control = robot.control
+    if getattr(args, "gains", None):
+        control = control.merged(load_gains(args.gains, robot))
+    return robot, control.merged(flag_control(args))
+
+
+def loop_options(control, controller, **wiring):
+    """LoopOptions of ``controller`` with the design choices of ``control``
+    (a ControlSettings) and the loop's wiring (noise, delay, seed, ...)."""
+    import numpy as np
+
+    from twabr_drake.controllers.options import LoopOptions
+
+    kw = {}
+    if control.poles is not None:
+        kw["poles"] = control.poles
+    if control.observer_poles is not None:
+        kw["observer_poles"] = control.observer_poles
+    if control.Q_i is not None:
+        kw["Q_i"] = np.diag(control.Q_i)
+    mpc = {**control.mpc, **wiring.pop("mpc", {})}
+    if control.Q is not None:
+        mpc["Q"] = np.diag(control.Q)
+    if control.R is not None:
+        mpc["R"] = np.diag(control.R)
+    return LoopOptions(controller=controller, mpc=mpc, **kw, **wiring)

@@ -1,0 +1,98 @@
+"""A whole robot file: the physical keys and the optional ``control:``,
+``sensors:`` and ``link:`` sections, validated like the physical keys (one line,
+naming the file and the key); and gains files written by ``twabr design``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+from pathlib import Path
+
+from twabr_drake.model.params import (PACKAGED_ROBOTS, SECTIONS, RobotParams, packaged_params_path, params_from_dict)
+from twabr_drake.model.sensors import SensorNoise
+from twabr_drake.model.settings import ControlSettings, LinkSettings, link_from_dict
+from twabr_drake.model.yaml_input import read_yaml, short_path
+
+
+@dataclasses.dataclass(frozen=True)
+class RobotConfig:
+    """Everything a robot file says. ``name``: the file's stem."""
+
+    params: RobotParams
+    control: ControlSettings
+    sensors: SensorNoise
+    link: LinkSettings
+    name: str
+    source: str
+
+    def fingerprint(self) -> str:
+        return fingerprint(self.params)
+
+
+def fingerprint(params: RobotParams) -> str:
+    """12 hex digits of a sha256 of the physical values (what a design depends on)."""
+    text = repr([(f.name, float(getattr(params, f.name))) for f in dataclasses.fields(params)])
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
+def _sensors(data, source) -> SensorNoise:
+    data = {} if data is None else data
+    names = [f.name for f in dataclasses.fields(SensorNoise)]
+    if not isinstance(data, dict) or any(k not in names for k in data):
+        raise ValueError(f"{source}: sensors: unknown key(s) {[k for k in data if k not in names] if isinstance(data, dict) else data!r}; "
+                         f"allowed keys are {names}")
+    try:
+        return SensorNoise(**data)
+    except ValueError as err:
+        raise ValueError(f"{source}: sensors.{err}") from None
+
+
+def _resolve(path) -> Path:
+    if path is None:
+        return packaged_params_path()
+    if str(path) in PACKAGED_ROBOTS:
+        return packaged_params_path(str(path))
+    return Path(path)
+
+
+def load_robot(path=None) -> RobotConfig:
+    """Load and validate a robot file (default: the packaged BalanceBug; or a
+    packaged robot's name)."""
+    path = _resolve(path)
+    source = short_path(path)
+    data = read_yaml(path, "parameter file")
+    if not isinstance(data, dict):
+        raise ValueError(f"{source}: expected a mapping of parameter keys, got {type(data).__name__}")
+    params = params_from_dict({k: v for k, v in data.items() if k not in SECTIONS}, source)
+    try:
+        control = ControlSettings.from_dict(data.get("control"))
+        sensors = _sensors(data.get("sensors"), source)
+        link = link_from_dict(data.get("link"), sensors.counts_per_rev)
+    except ValueError as err:
+        text = str(err)
+        raise ValueError(text if text.startswith(source) else f"{source}: {text}") from None
+    return RobotConfig(params, control, sensors, link, path.stem, source)
+
+
+def load_gains(path, robot: RobotConfig) -> ControlSettings:
+    """A gains file (a ``control:`` section from ``twabr design --output``), refused
+    if it was designed for another robot or sample time."""
+    source = short_path(path)
+    data = read_yaml(path, "gains file")
+    if not isinstance(data, dict) or set(data) - {"control"} or "control" not in data:
+        raise ValueError(f"{source}: a gains file holds one 'control:' section (from twabr design --output)")
+    try:
+        control = ControlSettings.from_dict(data["control"])
+    except ValueError as err:
+        raise ValueError(f"{source}: {err}") from None
+    made = control.designed_for
+    if made is not None:
+        if made.get("fingerprint") != robot.fingerprint():
+            raise ValueError(f"{source}: designed for robot {made.get('robot')!r} (fingerprint "
+                             f"{made.get('fingerprint')}), not for {robot.name!r} ({robot.fingerprint()}): "
+                             "design the gains for this robot")
+        if float(made.get("sample_time")) != robot.params.sample_time:
+            raise ValueError(f"{source}: designed for sample time {made.get('sample_time')} s, not "
+                             f"{robot.params.sample_time} s")
+    return control

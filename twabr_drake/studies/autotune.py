@@ -1,0 +1,151 @@
+"""``design --auto``: the fastest design that performs a maneuver on the nonlinear plant.
+
+One knob per controller (its registry entry's ``tuning``): pole placement
+scales its four slowest poles (the drive and turn modes) by c. Its two fastest
+poles (the balance) are the two fastest of the requested ones and the open
+loop's stable poles (a fast stable mode, like the NXTway-GS's motors at -95 and
+-255 1/s, is left where it is: moving it costs gain); with an observer, its
+poles are tried at 1, 2 and 4 times their requested speed. LQR, LQI and MPC scale their state weights Q (and Q_i) by c with
+R fixed, so larger c asks for more aggressive control. Each candidate is
+checked by simulating the maneuver from rest at ``theta0`` on the nonlinear
+plant: it must pass the reference check of ``twabr simulate`` (nominal peaks
+within half the limits; MPC: tilt only), not fall, settle, end within 1 mm and
+1 mrad, and never command beyond the torque limit (MPC may: it keeps the limit
+itself). The scales are tried on a grid, then refined by bisection between the
+fastest that passed and the next; among those that pass, the one that settles
+first wins; the report says why the next faster candidate failed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from twabr_drake.controllers.lqr import DEFAULT_Q
+from twabr_drake.controllers.options import LoopOptions
+from twabr_drake.controllers.registry import get_controller
+from twabr_drake.model.params import RobotParams
+
+SCALES = tuple(np.geomspace(0.1, 10.0, 21))  # candidates of c, a factor 1.26 apart
+POLE_SCALES = tuple(np.geomspace(0.1, 2.5, 15))  # the slow poles stay slower than the balance poles
+TUNED_POLES = 4  # the slowest poles, scaled
+OBSERVER_SPEEDS = (1.0, 2.0, 4.0)  # observer poles tried at these multiples of the requested ones
+REFINEMENTS = 4  # bisection steps between the fastest passing scale and the next
+FINAL_ERROR = (1e-3, 1e-3)  # m, rad
+
+
+@dataclasses.dataclass
+class Candidate:
+    scale: float
+    options: LoopOptions
+    ok: bool
+    reason: str  # why it failed ("" if it passed)
+    metrics: dict | None
+
+
+@dataclasses.dataclass
+class AutoResult:
+    best: Candidate
+    limited_by: str  # why the next faster candidate was not taken
+    tried: list
+
+
+def scaled_options(options: LoopOptions, scale: float) -> LoopOptions:
+    """The design knob of ``options.controller`` turned to ``scale``."""
+    if get_controller(options.controller).tuning == "poles":
+        poles = sorted(options.poles, key=lambda p: abs(np.real(p)))
+        return dataclasses.replace(options, poles=tuple(scale * p for p in poles[:TUNED_POLES]) + tuple(poles[TUNED_POLES:]))
+    from twabr_drake.controllers.lqi import DEFAULT_Q_I
+
+    mpc = dict(options.mpc)
+    mpc["Q"] = scale * np.asarray(mpc.get("Q", DEFAULT_Q))
+    Q_i = scale * np.asarray(DEFAULT_Q_I if options.Q_i is None else options.Q_i)
+    return dataclasses.replace(options, mpc=mpc, Q_i=Q_i)
+
+
+def evaluate(params: RobotParams, options: LoopOptions, maneuver, theta0: float, duration: float, tilt_limit=0.8):
+    """(ok, reason, metrics) of one candidate."""
+    from twabr_drake.simulation.closed_loop import simulate_closed_loop
+    from twabr_drake.simulation.reference_plan import plan_loop_reference
+
+    spec = get_controller(options.controller)
+    try:
+        plan_loop_reference(params, options, maneuver, tilt_limit)
+    except ValueError as err:
+        text = str(err)
+        return False, "the reference check: " + text[text.find("the nominal"):].split(";")[0], None
+    try:
+        run = simulate_closed_loop(params, options, theta0, maneuver, duration)
+    except (ValueError, RuntimeError) as err:  # a pole placement the gains cannot reach
+        return False, f"no design ({err})", None
+    m = run.metrics
+    if m["fell"]:
+        return False, f"the robot falls at t = {m['t_final']:.2f} s", m
+    if not spec.saturation_allowed and m["saturated_fraction"] > 0:
+        return False, f"the torque limit: {100 * m['saturated_fraction']:.1f} % of samples saturate", m
+    if m["settling_time"] is None:
+        return False, f"no settling within {duration:g} s", m
+    error = np.abs(m["final_error"][:2])
+    if np.any(error > FINAL_ERROR):
+        return False, f"final error {error[0] * 1e3:.2f} mm, {error[1] * 1e3:.2f} mrad", m
+    return True, "", m
+
+
+def pole_base(params: RobotParams, options: LoopOptions) -> LoopOptions:
+    """The poles ``--auto`` starts from (see the module docstring)."""
+    from twabr_drake.analysis.linearize import linearize
+
+    A, _ = linearize(params, "upright", options.rotor)
+    stable = [float(np.real(p)) for p in np.linalg.eigvals(A) if np.real(p) < -1e-9 and abs(np.imag(p)) < 1e-9]
+    poles = sorted(options.poles, key=lambda p: abs(np.real(p)))
+    fast = sorted(list(poles[TUNED_POLES:]) + stable, key=lambda p: -abs(np.real(p)))[:len(poles) - TUNED_POLES]
+    return dataclasses.replace(options, poles=tuple(poles[:TUNED_POLES]) + tuple(sorted(fast, key=abs)))
+
+
+def _search(params, options, maneuver, theta0, duration, tilt_limit, scales):
+    tried = []
+
+    def run(c):
+        candidate_options = scaled_options(options, c)
+        ok, reason, metrics = evaluate(params, candidate_options, maneuver, theta0, duration, tilt_limit)
+        tried.append(Candidate(float(c), candidate_options, ok, reason, metrics))
+        return tried[-1]
+
+    grid = [run(c) for c in sorted(scales)]
+    passed = [i for i, t in enumerate(grid) if t.ok]
+    if passed and passed[-1] + 1 < len(grid):
+        lo, hi = grid[passed[-1]].scale, grid[passed[-1] + 1].scale
+        for _ in range(REFINEMENTS):
+            mid = float(np.sqrt(lo * hi))
+            if run(mid).ok:
+                lo = mid
+            else:
+                hi = mid
+    return tried
+
+
+def autotune(params: RobotParams, options: LoopOptions, maneuver, theta0: float = 0.0, duration: float = 10.0,
+             scales=None, tilt_limit: float = 0.8) -> AutoResult:
+    """Search the scales (and, for observer-based pole placement, the observer's
+    speed); the passing candidate that settles first wins."""
+    bases = [options]
+    if get_controller(options.controller).tuning == "poles":
+        options = pole_base(params, options)
+        bases = [options]
+        if options.observed:
+            bases = [dataclasses.replace(options, observer_poles=tuple(k * np.asarray(options.observer_poles)))
+                     for k in OBSERVER_SPEEDS]
+        scales = POLE_SCALES if scales is None else scales
+    scales = SCALES if scales is None else scales
+    tried = [t for base in bases for t in _search(params, base, maneuver, theta0, duration, tilt_limit, scales)]
+    passed = [t for t in tried if t.ok]
+    if not passed:
+        reasons = "; ".join(sorted({t.reason for t in tried}))
+        raise ValueError(f"design --auto: no {options.controller} design of the scales {min(scales):.3g}-"
+                         f"{max(scales):.3g} performs the maneuver: {reasons}")
+    best = min(passed, key=lambda t: (t.metrics["settling_time"], -t.scale))
+    same_base = [t for t in tried if t.options.observer_poles == best.options.observer_poles]
+    faster = sorted((t for t in same_base if t.scale > best.scale and not t.ok), key=lambda t: t.scale)
+    limited_by = faster[0].reason if faster else "slower settling of the faster designs"
+    return AutoResult(best, limited_by, tried)
