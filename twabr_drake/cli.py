@@ -24,8 +24,11 @@ MAX_WALL_TIME = 86400.0  # s, the longest real-time run or emulator life
 # ``twabr simulate``: the robot fell over (|theta| > pi/2); the report is printed first.
 EXIT_FELL = 4
 
-# Arguments that are negative numbers, not options: -1, -.5, -1e-1, -2E+3, -inf, -nan.
-NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|infinity|nan)$", re.IGNORECASE)
+# Arguments that are negative numbers, not options: -1, -.5, -1e-1, -2E+3, -inf, -nan, and
+# comma-separated lists of (complex) numbers that start with one: -2,-3+1j,-3-1j (--poles).
+_NUM = r"(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?"
+_ELEMENT = rf"({_NUM}([-+]{_NUM}j)?|inf|infinity|nan)"
+NEGATIVE_NUMBER = re.compile(rf"^-{_ELEMENT}(,[-+]?{_ELEMENT})*$", re.IGNORECASE)
 
 
 class _Parser(argparse.ArgumentParser):

@@ -5,8 +5,9 @@ scales its four slowest poles (the drive and turn modes) by c. Its two fastest
 poles (the balance) are the two fastest of the requested ones and the open
 loop's stable poles (a fast stable mode, like the NXTway-GS's motors at -95 and
 -255 1/s, is left where it is: moving it costs gain); with an observer, its
-poles are tried at 1, 2 and 4 times their requested speed. LQR, LQI and MPC scale their state weights Q (and Q_i) by c with
-R fixed, so larger c asks for more aggressive control. Each candidate is
+poles are tried at 1, 2 and 4 times their requested speed. LQR, LQI and MPC
+scale the weights of the drive and turn states (x, v, alpha, alpha_dot) and the
+LQI integral weights Q_i by c, with the balance weights and R fixed. Each candidate is
 checked by simulating the maneuver from rest at ``theta0`` on the nonlinear
 plant: it must pass the reference check of ``twabr simulate`` (nominal peaks
 within half the limits; MPC: tilt only), not fall, settle, end within 1 mm and
@@ -27,10 +28,11 @@ from twabr_drake.controllers.options import LoopOptions
 from twabr_drake.controllers.registry import get_controller
 from twabr_drake.model.params import RobotParams
 
-SCALES = tuple(np.geomspace(0.1, 10.0, 21))  # candidates of c, a factor 1.26 apart
+SCALES = tuple(np.geomspace(1e-4, 10.0, 26))  # candidates of c, a factor 1.58 apart
 POLE_SCALES = tuple(np.geomspace(0.1, 2.5, 15))  # the slow poles stay slower than the balance poles
 TUNED_POLES = 4  # the slowest poles, scaled
 OBSERVER_SPEEDS = (1.0, 2.0, 4.0)  # observer poles tried at these multiples of the requested ones
+TRACKING_STATES = [0, 1, 2, 3]  # x, v, alpha, alpha_dot: their weights are the knob of lqr, lqi, mpc
 REFINEMENTS = 4  # bisection steps between the fastest passing scale and the next
 FINAL_ERROR = (1e-3, 1e-3)  # m, rad
 
@@ -59,7 +61,9 @@ def scaled_options(options: LoopOptions, scale: float) -> LoopOptions:
     from twabr_drake.controllers.lqi import DEFAULT_Q_I
 
     mpc = dict(options.mpc)
-    mpc["Q"] = scale * np.asarray(mpc.get("Q", DEFAULT_Q))
+    Q = np.array(mpc.get("Q", DEFAULT_Q), dtype=float)
+    Q[TRACKING_STATES, TRACKING_STATES] *= scale  # the balance weights (theta, theta_dot) stay
+    mpc["Q"] = Q
     Q_i = scale * np.asarray(DEFAULT_Q_I if options.Q_i is None else options.Q_i)
     return dataclasses.replace(options, mpc=mpc, Q_i=Q_i)
 

@@ -1,0 +1,216 @@
+"""Issue 9: per-robot gains, ``twabr design``, the controller registry, lqi, and the
+closed loop as a block of a larger diagram."""
+
+import json
+
+import numpy as np
+import pytest
+import scipy.linalg
+import scipy.signal
+import yaml
+
+from conftest import run_cli
+from twabr_drake.analysis.linear_model import linear_model
+from twabr_drake.controllers.options import LoopOptions
+from twabr_drake.controllers.registry import ControllerSpec, controller_names, register, unregister
+
+
+def test_design_poles_give_scipys_gain_and_the_labs_N(params):
+    poles = (-2, -3, -4, -5, -9, -12)
+    out = json.loads(run_cli("design", "--controller", "pole", "--poles", ",".join(map(str, poles)), "--json",
+                             check=True).stdout)
+    Ts = params.sample_time
+    model = linear_model(params)
+    K = scipy.signal.place_poles(model.A_d, model.B_d, np.exp(np.array(poles) * Ts)).gain_matrix
+    np.testing.assert_allclose(out["K"], K, rtol=1e-6, atol=1e-9)
+    # lab eq. 26: N = [C_t (I - (A_d - B_d K))^-1 B_d]^-1 with C_t picking x and alpha
+    C_t = np.eye(6)[[0, 2]]
+    N = np.linalg.inv(C_t @ np.linalg.solve(np.eye(6) - (model.A_d - model.B_d @ K), model.B_d))
+    np.testing.assert_allclose(out["N"], N, rtol=1e-6, atol=1e-9)
+    z = np.array([complex(*p) for p in out["poles_z"]])
+    np.testing.assert_allclose(np.sort(z.real), np.sort(np.exp(np.array(poles) * Ts)), atol=1e-9)
+    np.testing.assert_allclose(sorted(p[0] for p in out["poles_s"]), sorted(poles), atol=1e-6)
+    assert {"controller", "K", "N", "L", "poles_s", "poles_z", "observer_poles_s", "Ts", "params"} <= set(out)
+
+
+def test_linear_model_is_scipys_zero_order_hold(params):
+    from twabr_drake.analysis.linearize import linearize
+
+    A, B = linearize(params)
+    model = linear_model(params)
+    A_d, B_d, *_ = scipy.signal.cont2discrete((A, B, np.eye(6), np.zeros((6, 2))), params.sample_time, "zoh")
+    np.testing.assert_allclose(model.A_d, A_d, atol=1e-12)
+    sys = model.to_statespace("tracked")
+    assert sys.dt == params.sample_time and sys.noutputs == 2
+    np.testing.assert_allclose(sys.B, B_d, atol=1e-12)
+
+
+def test_gains_file_round_trip_and_refusal_for_another_robot(tmp_path):
+    gains = tmp_path / "g.yaml"
+    run_cli("design", "--controller", "observer", "--poles", "-2,-3,-4,-5,-10,-14", "--output", gains, check=True)
+    section = yaml.safe_load(gains.read_text())["control"]
+    assert section["poles"] == [-2, -3, -4, -5, -10, -14] and section["designed_for"]["robot"] == "balancebug"
+    designed = json.loads(run_cli("design", "--controller", "observer", "--gains", gains, "--json", check=True).stdout)
+    simulated = json.loads(run_cli("simulate", "--controller", "observer", "--gains", gains, "--duration", 1,
+                                   "--json", check=True).stdout)
+    np.testing.assert_allclose(simulated["K"], designed["K"], rtol=1e-12)
+    other = run_cli("simulate", "--params", "nxtway_gs", "--gains", gains, "--duration", 1)
+    assert other.returncode == 2 and "designed for robot 'balancebug'" in other.stderr
+    assert len(other.stderr.strip().splitlines()) == 1
+    from twabr_drake.model.params import packaged_params_path
+
+    faster = tmp_path / "balancebug.yaml"  # the same name, another sample time
+    faster.write_text(packaged_params_path().read_text().replace("sample_time: 0.01 ", "sample_time: 0.005 "))
+    refused = run_cli("simulate", "--params", faster, "--gains", gains, "--duration", 1)
+    assert refused.returncode == 2 and "designed for" in refused.stderr
+
+
+@pytest.mark.parametrize("section, message", [
+    ("control:\n  gains: 1\n", "control: unknown key(s) ['gains']"),
+    ("control:\n  poles: [-1, -2, -3]\n", "control.poles must be a list of 6 numbers"),
+    ("control:\n  poles: [-1, -2, -3, -4, -5, 6]\n", "control.poles: every pole needs a negative real part"),
+    ("control:\n  R: [1, 0]\n", "control.R: weights must be > 0"),
+    ("link:\n  sensor_timeout: -1\n", "link.sensor_timeout must be in (0, 10]"),
+    ("sensors:\n  counts: 5\n", "sensors: unknown key(s) ['counts']"),
+])
+def test_robot_file_sections_are_validated(tmp_path, section, message):
+    from twabr_drake.model.params import packaged_params_path
+
+    robot = tmp_path / "robot.yaml"
+    robot.write_text(packaged_params_path().read_text() + section)
+    proc = run_cli("simulate", "--params", robot, "--duration", 0.1)
+    assert proc.returncode == 2 and message in proc.stderr and "robot.yaml" in proc.stderr, proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_the_robot_files_control_section_is_used(tmp_path):
+    from twabr_drake.model.params import packaged_params_path
+
+    robot = tmp_path / "robot.yaml"
+    robot.write_text(packaged_params_path().read_text() + "control:\n  poles: [-2, -3, -4, -5, -9, -12]\n")
+    from_file = json.loads(run_cli("design", "--params", robot, "--controller", "pole", "--json", check=True).stdout)
+    from_flag = json.loads(run_cli("design", "--controller", "pole", "--poles", "-2,-3,-4,-5,-9,-12", "--json",
+                                   check=True).stdout)
+    np.testing.assert_allclose(from_file["K"], from_flag["K"], rtol=1e-12)
+
+
+def disturbed_plant(params, disturbance):
+    """TwabrPlant with a constant torque added to its input: the same ports."""
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import Adder, ConstantVectorSource
+
+    from twabr_drake.model.plant import TwabrPlant
+
+    builder = DiagramBuilder()
+    plant = builder.AddNamedSystem("twabr", TwabrPlant(params))
+    adder = builder.AddSystem(Adder(2, 2))
+    d = builder.AddSystem(ConstantVectorSource(np.asarray(disturbance, dtype=float)))
+    builder.Connect(d.get_output_port(), adder.get_input_port(1))
+    builder.Connect(adder.get_output_port(), plant.GetInputPort("torque"))
+    builder.ExportInput(adder.get_input_port(0), "torque")
+    for name in ("state", "measurement", "pose"):
+        builder.ExportOutput(plant.GetOutputPort(name), name)
+    diagram = builder.Build()
+    diagram.set_initial_state = lambda context, x0: _set_state(plant, diagram, context, x0)
+    return diagram
+
+
+def _set_state(plant, diagram, context, x0):
+    from twabr_drake.model.plant import set_initial_state
+
+    set_initial_state(plant, context, x0)  # the root context: the plant finds its own
+
+
+def test_lqi_removes_the_steady_error_of_a_torque_disturbance_and_pole_does_not(params):
+    from twabr_drake.simulation.closed_loop import simulate_closed_loop
+
+    final = {}
+    for controller in ("lqi", "pole"):
+        run = simulate_closed_loop(params, LoopOptions(controller), reference=(0.3, 0.0), duration=20.0,
+                                   plant=disturbed_plant(params, [0.02, 0.02]))
+        final[controller] = np.abs(run.metrics["final_error"][:2])
+        assert not run.metrics["fell"]
+    print("final |x - x_r|, |alpha - alpha_r| under 0.02 N m:", final)
+    assert final["lqi"][0] < 1e-3 and final["lqi"][1] < 1e-3
+    assert final["pole"][0] > 10e-3  # its steady error, about 0.23 m in the linear model
+
+
+def test_the_loop_is_a_block_of_a_larger_diagram(params):
+    """A trajectory source of the user's drives the loop's ``reference`` input."""
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import TrajectorySource, VectorLogSink
+    from pydrake.trajectories import PiecewisePolynomial
+
+    from twabr_drake.simulation.closed_loop import build_closed_loop
+
+    loop = build_closed_loop(params, LoopOptions("observer"), reference=None)
+    assert loop.diagram.GetInputPort("reference").size() == 2
+    builder = DiagramBuilder()
+    block = builder.AddSystem(loop.diagram)
+    ramp = PiecewisePolynomial.FirstOrderHold([0.0, 4.0, 10.0], np.array([[0.0, 0.8, 0.8], [0.0, 0.0, 1.0]]))
+    source = builder.AddSystem(TrajectorySource(ramp))
+    builder.Connect(source.get_output_port(), block.GetInputPort("reference"))
+    sink = builder.AddSystem(VectorLogSink(6, publish_period=params.sample_time))
+    builder.Connect(block.GetOutputPort("state"), sink.get_input_port())
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    simulator.AdvanceTo(12.0)
+    x = sink.FindLog(simulator.get_context()).data()
+    assert abs(x[0, -1] - 0.8) < 1e-3 and abs(x[2, -1] - 1.0) < 1e-3  # followed the ramp to its end
+    t = sink.FindLog(simulator.get_context()).sample_times()
+    at2 = np.argmin(abs(t - 2.0))
+    assert 0.2 < x[0, at2] < 0.6  # and was on the way at t = 2 s (the ramp: 0.4 m)
+
+
+def test_simulate_follows_a_trajectory_file(tmp_path):
+    path = tmp_path / "traj.csv"
+    path.write_text("t,x_r,alpha_r\n0,0,0\n3,0.5,0\n6,0.5,1\n")
+    out = json.loads(run_cli("simulate", "--controller", "observer", "--trajectory", path, "--json",
+                             check=True).stdout)
+    assert out["reference_mode"] == "trajectory" and out["reference"] == [0.5, 1.0]
+    assert not out["fell"] and max(abs(e) for e in out["final_error"][:2]) < 1e-3
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,x\n0,1\n")
+    proc = run_cli("simulate", "--trajectory", bad)
+    assert proc.returncode == 2 and "needs a header t,x_r,alpha_r" in proc.stderr
+
+
+def test_a_new_controller_is_one_registry_entry(params):
+    """A toy controller (zero-gain feedback through the pole-placement system) registered
+    at run time: LoopOptions, the closed loop, and the CLI's choices take it."""
+    from twabr_drake.cli import build_parser
+    from twabr_drake.controllers.pole_placement_controller import PolePlacementController
+    from twabr_drake.simulation.closed_loop import simulate_closed_loop
+
+    def toy_design(model, options):
+        return {"K": np.zeros((2, 6)), "N": np.zeros((2, 2))}
+
+    def toy_system(params, design, options):
+        return PolePlacementController(design.K, design.N, design.Ts)
+
+    register(ControllerSpec("toy", toy_design, toy_system, "does nothing"))
+    try:
+        assert "toy" in controller_names()
+        run = simulate_closed_loop(params, LoopOptions("toy"), theta0=0.01, duration=2.0)
+        assert run.metrics["fell"]  # no feedback: the robot falls
+        args = build_parser().parse_args(["simulate", "--controller", "toy"])
+        assert args.controller == "toy"
+    finally:
+        unregister("toy")
+    with pytest.raises(ValueError, match="controller must be one of"):
+        LoopOptions("toy")
+
+
+def test_auto_design_for_the_nxtway(tmp_path):
+    """The issue's own check: designed by --auto, simulated with the gains file."""
+    gains = tmp_path / "g.yaml"
+    design = run_cli("design", "--params", "nxtway_gs", "--controller", "observer", "--auto", "--maneuver",
+                     "1,1.5708", "--theta0", 0.05, "--output", gains, "--json", check=True)
+    auto = json.loads(design.stdout)["auto"]
+    assert auto["limited_by"]
+    out = json.loads(run_cli("simulate", "--params", "nxtway_gs", "--gains", gains, "--controller", "observer",
+                             "--theta0", 0.05, "--ref-x", 1, "--ref-alpha", 1.5708, "--json", check=True).stdout)
+    assert not out["fell"]
+    assert abs(out["final_error"][0]) < 1e-3 and abs(out["final_error"][1]) < 1e-3
+    assert out["max_abs_torque"] <= 0.379 + 1e-9 and out["saturated_fraction"] == 0
