@@ -22,3 +22,13 @@ c_r: 0.024375784753363228   # N m s/rad, n Kt Kb / Rm + fm
 c_l: 0.024375784753363228   # N m s/rad
 torque_limit: 0.379  # N m, stall torque Kt * 8 V / Rm at a full 8 V battery
 sample_time: 0.004   # s, the published balance loop period
+
+# Gains designed for this robot (the BalanceBug's defaults saturate and fall on a
+# 1 m / pi/2 step here), by
+#   twabr design --params nxtway_gs --controller observer --auto --maneuver 1,1.5708 --theta0 0.05
+# The two fast poles are the open loop's motor modes, left where they are.
+control:
+  poles: [-1.5067, -2.1094, -2.4108, -3.0135, -95.568, -254.86]
+  observer_poles: [-40, -44, -48, -52, -56, -60]
+  mpc:
+    horizon: 100   # samples: 0.4 s at Ts = 4 ms (20 samples see only 80 ms ahead)

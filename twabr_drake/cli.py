@@ -31,8 +31,73 @@ _ELEMENT = rf"({_NUM}([-+]{_NUM}j)?|inf|infinity|nan)"
 NEGATIVE_NUMBER = re.compile(rf"^-{_ELEMENT}(,[-+]?{_ELEMENT})*$", re.IGNORECASE)
 
 
+class _HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Every flag's default in its help, unless the help already states it."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if "default" in text or action.default is None or action.default is False \
+                or action.default == argparse.SUPPRESS or not action.option_strings:
+            return text
+        default = ",".join(map(str, action.default)) if isinstance(action.default, (list, tuple)) else action.default
+        return f"{text} (default: {default})".strip()
+
+
+# Help of the flags that had none (by flag, the same meaning in every command).
+FLAG_HELP = {
+    "--equilibrium": "operating point: upright (theta = 0) or downward (theta = pi)",
+    "--rotor": "rotor convention: lab (the lab's equations) or relative (rotor inertia on the body frame)",
+    "--duration": "length of the run, s",
+    "--ref-x": "distance reference x_r, m",
+    "--ref-alpha": "heading reference alpha_r, rad",
+    "--counts-per-rev": "encoder counts per wheel turn",
+    "--sensor-rate": "sensor frames per second, Hz",
+    "--accel-noise": "accelerometer noise, standard deviation per sample, m/s^2",
+    "--gyro-noise": "gyro noise, standard deviation per sample, rad/s",
+    "--gyro-bias": "gyro bias on the pitch axis, rad/s",
+    "--drop": "fault injection: probability that a sensor frame is not sent",
+    "--corrupt": "fault injection: probability that one byte of a sensor frame is changed",
+    "--latency": "fault injection: delay added to every sensor frame, s",
+    "--disconnect-after": "fault injection: cut the link this long after the host's first frame, s",
+    "--theta0": "initial tilt, rad",
+    "--seed": "random seed",
+    "--controller": "the controller",
+    "--samples": "number of sampled robots",
+    "--estimator": "observer gain: luenberger (pole placement) or kalman (steady state)",
+    "--roa-tolerance": "bisection tolerance of the region of attraction, rad",
+}
+
+EXAMPLES = {
+    "linearize": ["twabr linearize --json", "twabr linearize --params nxtway_gs --equilibrium downward"],
+    "discretize": ["twabr discretize --Ts 0.005 --json"],
+    "simulate": ["twabr simulate --controller observer --theta0 0.15 --ref-x 1 --ref-alpha 1.5708 --plot run.png",
+                 "twabr simulate --params nxtway_gs --gains g.yaml --controller observer --ref-x 1 --json",
+                 "twabr simulate --controller lqi --trajectory path.csv --log run.csv"],
+    "design": ["twabr design --controller pole --poles -2,-3,-4,-5,-10,-14",
+               "twabr design --params nxtway_gs --controller observer --auto --maneuver 1,1.5708 --output g.yaml"],
+    "analyze": ["twabr analyze --controller observer --plot page.png", "twabr analyze --controller lqr --json"],
+    "robot-emulator": ["twabr robot-emulator --listen 127.0.0.1:5555 --truth truth.csv",
+                       "twabr robot-emulator --listen 127.0.0.1:5555 --lockstep --drop 0.1 --seed 1"],
+    "run": ["twabr run --port socket://127.0.0.1:5555 --controller observer --duration 10 --log run.csv",
+            "twabr run --port /dev/ttyUSB0 --gains g.yaml --realtime --json"],
+    "robustness": ["twabr robustness --controller observer --samples 200 --uncertainty 0.2 --seed 1 --json",
+                   "twabr robustness --samples 1 --controller lqr --roa"],
+}
+
+
+def _finish_help(parser):
+    """Help on every flag, and an examples section, for each sub-command."""
+    for name, sub in parser._subparsers._group_actions[0].choices.items():
+        for action in sub._actions:
+            if action.option_strings and not action.help:
+                action.help = FLAG_HELP.get(action.option_strings[0], "")
+        if name in EXAMPLES:
+            sub.epilog = "examples:\n" + "\n".join(f"  {line}" for line in EXAMPLES[name])
+
+
 class _Parser(argparse.ArgumentParser):
     def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", _HelpFormatter)
         super().__init__(*args, **kwargs)
         # argparse's own pattern knows -1 and -0.5 only ("--theta0 -1e-1" was "expected one argument")
         self._negative_number_matcher = NEGATIVE_NUMBER
@@ -443,6 +508,7 @@ def build_parser():
 
     _add_later_commands(sub)
     _add_robustness_command(sub)
+    _finish_help(parser)
     return parser
 
 

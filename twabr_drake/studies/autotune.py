@@ -6,8 +6,8 @@ poles (the balance) are the two fastest of the requested ones and the open
 loop's stable poles (a fast stable mode, like the NXTway-GS's motors at -95 and
 -255 1/s, is left where it is: moving it costs gain); with an observer, its
 poles are tried at 1, 2 and 4 times their requested speed. LQR, LQI and MPC
-scale the weights of the drive and turn states (x, v, alpha, alpha_dot) and the
-LQI integral weights Q_i by c, with the balance weights and R fixed. Each candidate is
+scale the weights of the position and heading (x, alpha) and the LQI integral
+weights Q_i by c, with the rate and balance weights and R fixed. Each candidate is
 checked by simulating the maneuver from rest at ``theta0`` on the nonlinear
 plant: it must pass the reference check of ``twabr simulate`` (nominal peaks
 within half the limits; MPC: tilt only), not fall, settle, end within 1 mm and
@@ -32,7 +32,7 @@ SCALES = tuple(np.geomspace(1e-4, 10.0, 26))  # candidates of c, a factor 1.58 a
 POLE_SCALES = tuple(np.geomspace(0.1, 2.5, 15))  # the slow poles stay slower than the balance poles
 TUNED_POLES = 4  # the slowest poles, scaled
 OBSERVER_SPEEDS = (1.0, 2.0, 4.0)  # observer poles tried at these multiples of the requested ones
-TRACKING_STATES = [0, 1, 2, 3]  # x, v, alpha, alpha_dot: their weights are the knob of lqr, lqi, mpc
+TRACKING_STATES = [0, 2]  # x, alpha: their weights are the knob of lqr, lqi, mpc
 REFINEMENTS = 4  # bisection steps between the fastest passing scale and the next
 FINAL_ERROR = (1e-3, 1e-3)  # m, rad
 
