@@ -194,9 +194,9 @@ def test_linear_step_info_is_python_controls(params, model):
 
 
 def test_bad_poles_are_exit_2():
-    proc = run_cli("analyze", "--controller", "pole", "--poles", "1", "-2", "-3", "-4", "-5", "-6")
+    proc = run_cli("analyze", "--controller", "pole", "--poles", "1,-2,-3,-4,-5,-6")
     assert proc.returncode == 2
-    assert "negative real parts" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert "negative real part" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
 
 
 def test_the_readme_margin_table(params):

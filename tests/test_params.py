@@ -77,7 +77,10 @@ def test_not_a_mapping(tmp_path):
 
 
 def test_all_keys_documented():
-    assert set(PARAM_RANGES) == set(yaml.safe_load(packaged_params_path("nxtway_gs").read_text()))
+    from twabr_drake.model.params import SECTIONS
+
+    keys = set(yaml.safe_load(packaged_params_path("nxtway_gs").read_text()))
+    assert set(PARAM_RANGES) == keys - set(SECTIONS)
 
 
 @pytest.mark.parametrize("args, message", [
