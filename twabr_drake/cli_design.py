@@ -40,7 +40,7 @@ def control_section(options, robot, spec) -> dict:
             data["Q"] = np.diag(options.mpc["Q"]).tolist()
         if "R" in options.mpc:
             data["R"] = np.diag(options.mpc["R"]).tolist()
-        if options.Q_i is not None:
+        if options.Q_i is not None and options.controller == "lqi":
             data["Q_i"] = np.diag(np.atleast_2d(options.Q_i)).tolist() if np.ndim(options.Q_i) == 2 \
                 else list(options.Q_i)
         mpc = {k: options.mpc[k] for k in ("horizon", "theta_max", "v_max", "slack_weight") if k in options.mpc}
