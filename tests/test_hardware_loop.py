@@ -215,7 +215,7 @@ def test_a_silent_robot_is_caught_within_the_sensor_timeout(emulator, tmp_path):
     (["robot-emulator", "--listen", "127.0.0.1:0", "--latency", "-1"], "--latency must be >= 0"),
     (["run"], "the following arguments are required: --port"),
     (["run", "--port", "loop://", "--duration", "0"], "--duration must be > 0"),
-    (["run", "--port", "loop://", "--controller", "lqr"], "invalid choice: 'lqr'"),
+    (["run", "--port", "loop://", "--controller", "pid"], "invalid choice: 'pid'"),
 ])
 def test_hardware_cli_bad_input(args, message):
     proc = subprocess.run([*TWABR, *args], capture_output=True, text=True, timeout=60, cwd=REPO)
