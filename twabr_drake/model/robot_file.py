@@ -11,7 +11,7 @@ from pathlib import Path
 
 from twabr_drake.model.params import (PACKAGED_ROBOTS, SECTIONS, RobotParams, packaged_params_path, params_from_dict)
 from twabr_drake.model.sensors import SensorNoise
-from twabr_drake.model.settings import ControlSettings, LinkSettings, link_from_dict
+from twabr_drake.model.settings import ControlSettings, LinkSettings, link_from_dict, section_dict
 from twabr_drake.model.yaml_input import read_yaml, short_path
 
 
@@ -37,11 +37,7 @@ def fingerprint(params: RobotParams) -> str:
 
 
 def _sensors(data, source) -> SensorNoise:
-    data = {} if data is None else data
-    names = [f.name for f in dataclasses.fields(SensorNoise)]
-    if not isinstance(data, dict) or any(k not in names for k in data):
-        raise ValueError(f"{source}: sensors: unknown key(s) {[k for k in data if k not in names] if isinstance(data, dict) else data!r}; "
-                         f"allowed keys are {names}")
+    data = section_dict(data, SensorNoise, "sensors")
     try:
         return SensorNoise(**data)
     except ValueError as err:

@@ -90,6 +90,18 @@ def _numbers(section, name, value, n, complex_ok=False):
     return tuple(out)
 
 
+def section_dict(data, cls, section) -> dict:
+    """A section's mapping (empty if absent), its keys all fields of ``cls``."""
+    data = {} if data is None else data
+    if not isinstance(data, dict):
+        raise ValueError(f"{section}: expected a mapping of keys, got {_short(data)}")
+    names = [f.name for f in dataclasses.fields(cls)]
+    unknown = [k for k in data if k not in names]
+    if unknown:
+        raise ValueError(f"{section}: unknown key(s) {unknown}; allowed keys are {names}")
+    return data
+
+
 def _short(value, limit=60):
     text = repr(value)
     return text if len(text) <= limit else text[:limit - 3] + "..."
@@ -136,14 +148,7 @@ class ControlSettings:
 
     @classmethod
     def from_dict(cls, data, section="control"):
-        if data is None:
-            return cls()
-        if not isinstance(data, dict):
-            raise ValueError(f"{section}: expected a mapping of keys, got {_short(data)}")
-        names = [f.name for f in dataclasses.fields(cls)]
-        unknown = [k for k in data if k not in names]
-        if unknown:
-            raise ValueError(f"{section}: unknown key(s) {unknown}; allowed keys are {names}")
+        data = section_dict(data, cls, section)
         values = {}
         for name in ("poles", "observer_poles"):
             if data.get(name) is not None:
@@ -201,13 +206,7 @@ class ControlSettings:
 def link_from_dict(data, counts_per_rev=None, section="link") -> LinkSettings:
     """The ``link:`` section (keys of ``LinkSettings``); the encoder resolution
     comes from the ``sensors:`` section unless the link section sets it."""
-    data = {} if data is None else data
-    if not isinstance(data, dict):
-        raise ValueError(f"{section}: expected a mapping of keys, got {_short(data)}")
-    names = [f.name for f in dataclasses.fields(LinkSettings)]
-    unknown = [k for k in data if k not in names]
-    if unknown:
-        raise ValueError(f"{section}: unknown key(s) {unknown}; allowed keys are {names}")
+    data = section_dict(data, LinkSettings, section)
     if counts_per_rev is not None:
         data = {"counts_per_rev": counts_per_rev, **data}
     return LinkSettings(**data)
