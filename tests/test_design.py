@@ -221,3 +221,21 @@ def test_the_packaged_nxtway_carries_gains_designed_for_it():
                              "--ref-x", 1, "--ref-alpha", 1.5708, "--json", check=True).stdout)
     assert not out["fell"] and out["saturated_fraction"] == 0
     assert abs(out["final_error"][0]) < 1e-3 and abs(out["final_error"][1]) < 1e-3
+
+
+def test_input_errors_are_exit_2_and_other_errors_are_bugs(monkeypatch, capsys):
+    import twabr_drake.cli as cli
+    from twabr_drake.errors import InputError
+
+    def bad_input(args):
+        raise InputError("parameter 'M' must be in [0.001, 500] kg, got -1")
+
+    def bug(args):
+        raise ValueError("a bug deep inside")
+
+    monkeypatch.setattr(cli, "cmd_linearize", bad_input)
+    assert cli.main(["linearize"]) == 2
+    assert "parameter 'M' must be" in capsys.readouterr().err
+    monkeypatch.setattr(cli, "cmd_linearize", bug)
+    with pytest.raises(ValueError, match="a bug deep inside"):
+        cli.main(["linearize"])

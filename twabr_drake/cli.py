@@ -15,6 +15,8 @@ import sys
 
 import numpy as np
 
+from twabr_drake.errors import InputError
+
 EXIT_BAD_INPUT = 2
 EXIT_FAULT = 3
 MAX_REF = 100.0  # m and rad, the largest |--ref-x| and |--ref-alpha|
@@ -740,7 +742,7 @@ def main(argv=None):
     try:
         check_output_paths(args)  # before any work: a bad --plot/--log/--truth fails at once
         return args.func(args)
-    except ValueError as err:
+    except InputError as err:  # any other exception is a bug: its traceback shows
         sys.stderr.write(f"twabr {args.command}: error: {err}\n")
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:

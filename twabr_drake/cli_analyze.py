@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 import numpy as np
 
 
@@ -23,10 +25,10 @@ def run_analyze(args, print_json) -> int:
     robot, control = robot_control(args)
     params = robot.params
     if args.poles and get_controller(args.controller).tuning != "poles":
-        raise ValueError(f"--poles applies to the pole and observer controllers, not {args.controller!r} "
+        raise InputError(f"--poles applies to the pole and observer controllers, not {args.controller!r} "
                          "(its gain comes from the LQR weights)")
     if args.controller == "lqi":
-        raise ValueError("twabr analyze does not cover lqi yet: its integrator states are not in the analyzed "
+        raise InputError("twabr analyze does not cover lqi yet: its integrator states are not in the analyzed "
                          "loop model; simulate it with twabr simulate --controller lqi")
     options = loop_options(control, args.controller, estimator=args.estimator, use_observer=args.observer,
                            rotor=args.rotor)

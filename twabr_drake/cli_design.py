@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 import numpy as np
 
 
@@ -65,7 +67,7 @@ def run_design(args, print_json) -> int:
         from twabr_drake.studies.autotune import autotune
 
         if args.maneuver is None:
-            raise ValueError("--auto needs --maneuver X_R,ALPHA_R (m, rad)")
+            raise InputError("--auto needs --maneuver X_R,ALPHA_R (m, rad)")
         auto = autotune(params, options, args.maneuver, args.theta0, args.duration, tilt_limit=robot.link.tilt_limit)
         options = auto.best.options
     d = design(params, options)

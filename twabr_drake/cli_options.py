@@ -6,6 +6,8 @@ the design choices (``--gains``, ``--poles``, ``--observer-poles``, ``--Q``, ``-
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 import argparse
 
 
@@ -45,7 +47,7 @@ def flag_control(args):
     try:
         return ControlSettings.from_dict(data, section="flags")
     except ValueError as err:
-        raise ValueError(str(err).replace("flags.", "--").replace("observer_poles", "observer-poles")) from None
+        raise InputError(str(err).replace("flags.", "--").replace("observer_poles", "observer-poles")) from None
 
 
 def _number(text):

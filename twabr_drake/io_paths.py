@@ -8,6 +8,8 @@ silently written elsewhere) at the end.
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 import os
 import stat
 from pathlib import Path
@@ -49,28 +51,28 @@ def check_output_path(path, flag: str, suffixes=None) -> Path:
     text = str(path)
     name = short_path(text)
     if text == "" or "\x00" in text:
-        raise ValueError(f"{flag}: not a file name: {name!r}")
+        raise InputError(f"{flag}: not a file name: {name!r}")
     p = Path(text)
     if p.is_dir():
-        raise ValueError(f"{flag} {name}: is a directory; give a file name")
+        raise InputError(f"{flag} {name}: is a directory; give a file name")
     if suffixes is not None and p.suffix.lower() not in suffixes:
-        raise ValueError(f"{flag} {name}: the file name must end in one of {', '.join(suffixes)}")
+        raise InputError(f"{flag} {name}: the file name must end in one of {', '.join(suffixes)}")
     parent = p.parent if str(p.parent) else Path(".")
     try:
         if not parent.is_dir():
-            raise ValueError(f"{flag} {name}: folder {short_path(parent)} does not exist")
+            raise InputError(f"{flag} {name}: folder {short_path(parent)} does not exist")
         if p.exists() or p.is_symlink():
             mode = os.stat(p).st_mode
             if stat.S_ISDIR(mode):
-                raise ValueError(f"{flag} {name}: is a directory; give a file name")
+                raise InputError(f"{flag} {name}: is a directory; give a file name")
             if not stat.S_ISREG(mode):
-                raise ValueError(f"{flag} {name}: exists and is not a regular file")
+                raise InputError(f"{flag} {name}: exists and is not a regular file")
             if not os.access(p, os.W_OK):
-                raise ValueError(f"{flag} {name}: the file is not writable")
+                raise InputError(f"{flag} {name}: the file is not writable")
             return p
         fd = os.open(p, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
     except OSError as err:
-        raise ValueError(f"{flag} {name}: cannot write there: {err.strerror}") from None
+        raise InputError(f"{flag} {name}: cannot write there: {err.strerror}") from None
     os.close(fd)
     os.unlink(p)
     return p
@@ -81,15 +83,15 @@ def check_output_dir(path, flag: str) -> Path:
     text = str(path)
     name = short_path(text)
     if text == "" or "\x00" in text:
-        raise ValueError(f"{flag}: not a folder name: {name!r}")
+        raise InputError(f"{flag}: not a folder name: {name!r}")
     p = Path(text)
     if p.exists() and not p.is_dir():
-        raise ValueError(f"{flag} {name}: exists and is not a folder")
+        raise InputError(f"{flag} {name}: exists and is not a folder")
     target = p if p.is_dir() else (p.parent if str(p.parent) else Path("."))
     if not target.is_dir():
-        raise ValueError(f"{flag} {name}: folder {short_path(target)} does not exist")
+        raise InputError(f"{flag} {name}: folder {short_path(target)} does not exist")
     if not os.access(target, os.W_OK | os.X_OK):
-        raise ValueError(f"{flag} {name}: cannot write in {short_path(target)}")
+        raise InputError(f"{flag} {name}: cannot write in {short_path(target)}")
     return p
 
 

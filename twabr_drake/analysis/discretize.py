@@ -6,6 +6,8 @@ A_d = e^{A T},  B_d = (int_0^T e^{A s} ds) B, computed by Drake's
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 import math
 
 import numpy as np
@@ -15,7 +17,7 @@ from pydrake.systems.primitives import LinearSystem
 
 def check_sample_time(Ts) -> float:
     if isinstance(Ts, bool) or not isinstance(Ts, (int, float, np.floating)) or not math.isfinite(Ts) or not Ts > 0:
-        raise ValueError(f"sample time Ts must be a finite number > 0 s, got {Ts!r}")
+        raise InputError(f"sample time Ts must be a finite number > 0 s, got {Ts!r}")
     return float(Ts)
 
 

@@ -6,6 +6,8 @@ u = [T_r, T_l], about upright (theta = 0) or downward (theta = pi).
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 import dataclasses
 
 import numpy as np
@@ -21,7 +23,7 @@ RANK_TOL = 1e-9
 
 def check_equilibrium(equilibrium: str) -> float:
     if equilibrium not in EQUILIBRIA:
-        raise ValueError(f"equilibrium must be one of {list(EQUILIBRIA)}, got {equilibrium!r}")
+        raise InputError(f"equilibrium must be one of {list(EQUILIBRIA)}, got {equilibrium!r}")
     return EQUILIBRIA[equilibrium]
 
 
@@ -108,12 +110,12 @@ def observability(A, C) -> RankReport:
 def require_controllable(A, B, what="design"):
     report = controllability(A, B)
     if not report.full_rank:
-        raise ValueError(f"{what}: the model (A, B) is not controllable "
+        raise InputError(f"{what}: the model (A, B) is not controllable "
                          f"(controllability rank {report.rank} < {A.shape[0]})")
 
 
 def require_observable(A, C, what="design"):
     report = observability(A, C)
     if not report.full_rank:
-        raise ValueError(f"{what}: the model (A, C) is not observable "
+        raise InputError(f"{what}: the model (A, C) is not observable "
                          f"(observability rank {report.rank} < {A.shape[0]})")

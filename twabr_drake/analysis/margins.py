@@ -37,6 +37,8 @@ the plant input, and the loop is closed by e = -r (return difference I + L).
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 import dataclasses
 import math
 
@@ -164,7 +166,7 @@ def disk_margin(loop: Loop) -> DiskMargin:
 
     F = loop.closed_loop()
     if not is_stable(F):
-        raise ValueError(f"disk margin: the nominal closed loop is unstable (spectral radius {spectral_radius(F):.6g})")
+        raise InputError(f"disk margin: the nominal closed loop is unstable (spectral radius {spectral_radius(F):.6g})")
     m = loop.num_inputs
     # S maps a disturbance d at the plant input to the plant's input e = d - C_L s.
     S_minus_half = control.ss(F, loop.B_L, -loop.C_L, np.eye(m) / 2, loop.Ts)
@@ -224,9 +226,9 @@ def _crossings(w, f_of_w, values):
 def channel_margins(loop: Loop) -> ChannelMargins:
     """Gain interval and phase margin of a SISO loop (see the module docstring)."""
     if loop.num_inputs != 1:
-        raise ValueError("channel_margins needs a single-input loop (use Loop.channel(i))")
+        raise InputError("channel_margins needs a single-input loop (use Loop.channel(i))")
     if not is_stable(loop.closed_loop()):
-        raise ValueError("channel margins: the nominal closed loop is unstable")
+        raise InputError("channel margins: the nominal closed loop is unstable")
 
     def L_of(w):
         return loop.frequency_response(np.atleast_1d(w))[:, 0, 0]

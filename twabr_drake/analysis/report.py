@@ -7,6 +7,8 @@ the arrays the figure needs. Poles are given as [re, im] pairs.
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 import dataclasses
 import math
 
@@ -111,7 +113,7 @@ def analyze(d, A, C=None, reference=DEFAULT_REFERENCE, duration: float = DEFAULT
         whether it fell), shown beside the linear one.
     """
     if not np.isfinite(duration) or duration <= 0:
-        raise ValueError(f"duration must be > 0 s, got {duration!r}")
+        raise InputError(f"duration must be > 0 s, got {duration!r}")
     C = output_matrix() if C is None else np.asarray(C, dtype=float)
     controller, B_cr, D_cr = _controller(d, C)
     loop = loop_at_plant_input(d.A_d, d.B_d, controller, d.Ts)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 import dataclasses
 
 import numpy as np
@@ -23,7 +25,7 @@ def pendulum_mode(A):
     s = np.linalg.eigvals(np.asarray(A, dtype=float))
     oscillatory = s[s.imag > 1e-9]
     if oscillatory.size == 0:
-        raise ValueError("no oscillatory mode: the model has no pendulum swing to damp")
+        raise InputError("no oscillatory mode: the model has no pendulum swing to damp")
     p = oscillatory[np.argmax(oscillatory.imag)]
     wn = abs(p)
     return float(wn), float(-p.real / wn)
@@ -45,7 +47,7 @@ def design_downward_damping(params: RobotParams | None = None, zeta: float = 0.7
     """Move the pendulum pair to damping ratio ``zeta`` at its natural frequency,
     keep the other stable poles and hold distance and heading."""
     if not 0 < zeta < 1:
-        raise ValueError(f"zeta must be in (0, 1), got {zeta!r}")
+        raise InputError(f"zeta must be in (0, 1), got {zeta!r}")
     params = params if params is not None else load_params()
     A, B = linearize(params, "downward")
     Ts = params.sample_time

@@ -30,6 +30,8 @@ beyond the 0.4 N m limit, so shape such references. These figures are printed by
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 import math
 
 import numpy as np
@@ -58,9 +60,9 @@ def augmented_model(A_d, B_d, C_t, Ts):
 def _matrix(value, name, shape):
     M = np.atleast_2d(np.asarray(value, dtype=float))
     if M.shape != shape:
-        raise ValueError(f"LQI: {name} must be {shape[0]}x{shape[1]}, got shape {M.shape}")
+        raise InputError(f"LQI: {name} must be {shape[0]}x{shape[1]}, got shape {M.shape}")
     if not np.all(np.isfinite(M)):
-        raise ValueError(f"LQI: {name} must be finite, got {M.tolist()}")
+        raise InputError(f"LQI: {name} must be finite, got {M.tolist()}")
     return M
 
 
@@ -104,7 +106,7 @@ def design_lqi(A_d, B_d, C_t, Ts, Q=DEFAULT_Q, R=DEFAULT_R, Q_i=DEFAULT_Q_I):
     Q, R = check_weights(Q, R, n, m)
     Q_i = _matrix(Q_i, "Q_i", (p, p))
     if not np.allclose(Q_i, Q_i.T) or np.min(np.linalg.eigvalsh(Q_i)) < -1e-12:
-        raise ValueError(f"LQI weights: Q_i must be symmetric positive semidefinite, got {Q_i.tolist()}")
+        raise InputError(f"LQI weights: Q_i must be symmetric positive semidefinite, got {Q_i.tolist()}")
     A_aug, B_aug = augmented_model(A_d, B_d, C_t, Ts)
     require_controllable(A_aug, B_aug, "LQI (augmented with integrators)")
     Q_aug = np.block([[Q, np.zeros((n, p))], [np.zeros((p, n)), Q_i]])
@@ -151,7 +153,7 @@ class LqiController(LeafSystem):
         if torque_limit is not None and (isinstance(torque_limit, bool) or
                                          not isinstance(torque_limit, (int, float, np.floating)) or
                                          not math.isfinite(torque_limit) or not torque_limit > 0):
-            raise ValueError(f"LQI: torque_limit must be a finite number > 0 N m, got {torque_limit!r}")
+            raise InputError(f"LQI: torque_limit must be a finite number > 0 N m, got {torque_limit!r}")
         self.torque_limit = None if torque_limit is None else float(torque_limit)
         self.C_t = tracking_output_matrix()
         self.DeclareVectorInputPort("state", NUM_STATES)

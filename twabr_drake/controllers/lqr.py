@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 import numpy as np
 
 from twabr_drake.analysis.linearize import require_controllable
@@ -16,11 +18,11 @@ def check_weights(Q, R, n, m):
     Q = np.atleast_2d(np.asarray(Q, dtype=float))
     R = np.atleast_2d(np.asarray(R, dtype=float))
     if Q.shape != (n, n) or R.shape != (m, m):
-        raise ValueError(f"LQR weights: Q must be {n}x{n} and R {m}x{m}, got {Q.shape} and {R.shape}")
+        raise InputError(f"LQR weights: Q must be {n}x{n} and R {m}x{m}, got {Q.shape} and {R.shape}")
     if not np.allclose(Q, Q.T) or np.min(np.linalg.eigvalsh(Q)) < -1e-12:
-        raise ValueError("LQR weights: Q must be symmetric positive semidefinite")
+        raise InputError("LQR weights: Q must be symmetric positive semidefinite")
     if not np.allclose(R, R.T) or np.min(np.linalg.eigvalsh(R)) <= 0:
-        raise ValueError("LQR weights: R must be symmetric positive definite")
+        raise InputError("LQR weights: R must be symmetric positive definite")
     return Q, R
 
 

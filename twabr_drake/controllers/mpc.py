@@ -23,6 +23,8 @@ warm-started with the previous primal and dual solution).
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 import dataclasses
 import time
 
@@ -79,15 +81,15 @@ class MpcSettings:
     def __post_init__(self):
         if isinstance(self.horizon, bool) or not isinstance(self.horizon, (int, np.integer)) \
                 or not 1 <= self.horizon <= MAX_HORIZON:
-            raise ValueError(f"horizon must be an integer in [1, {MAX_HORIZON}], got {self.horizon!r}")
+            raise InputError(f"horizon must be an integer in [1, {MAX_HORIZON}], got {self.horizon!r}")
         if self.backend not in BACKENDS:
-            raise ValueError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
+            raise InputError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
         for name in ("theta_max", "v_max", "slack_weight", "eps"):
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:
-                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+                raise InputError(f"{name} must be a finite number > 0, got {value!r}")
         if not np.isfinite(self.time_limit) or self.time_limit < 0:
-            raise ValueError(f"time_limit must be >= 0 s, got {self.time_limit!r}")
+            raise InputError(f"time_limit must be >= 0 s, got {self.time_limit!r}")
         check_weights(self.Q, self.R, NUM_STATES, NUM_INPUTS)
 
 
@@ -97,7 +99,7 @@ def settings_from_dict(options: dict | None) -> MpcSettings:
     known = {f.name for f in dataclasses.fields(MpcSettings)}
     unknown = sorted(set(options) - known)
     if unknown:
-        raise ValueError(f"unknown MPC setting(s) {unknown}; allowed: {sorted(known)}")
+        raise InputError(f"unknown MPC setting(s) {unknown}; allowed: {sorted(known)}")
     return MpcSettings(**options)
 
 

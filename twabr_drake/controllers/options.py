@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 import dataclasses
 
 from twabr_drake.controllers.pole_placement import DEFAULT_OBSERVER_POLES, DEFAULT_POLES
@@ -47,7 +49,7 @@ class LoopOptions:
 
         get_controller(self.controller)
         if self.estimator not in ESTIMATORS:
-            raise ValueError(f"estimator must be one of {ESTIMATORS}, got {self.estimator!r}")
+            raise InputError(f"estimator must be one of {ESTIMATORS}, got {self.estimator!r}")
 
     @property
     def observed(self) -> bool:

@@ -6,6 +6,8 @@ N = [C_d (I - (A_d - B_d K))^-1 B_d]^-1.
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 import importlib.metadata
 import io
 import warnings
@@ -39,22 +41,22 @@ def check_continuous_poles(poles, n: int, max_multiplicity: int, what: str = "po
     try:
         s = np.asarray(poles, dtype=complex).reshape(-1)
     except (TypeError, ValueError):
-        raise ValueError(f"{what} must be numbers, got {poles!r}") from None
+        raise InputError(f"{what} must be numbers, got {poles!r}") from None
     if s.size != n:
-        raise ValueError(f"{what}: need exactly {n} poles, got {s.size}")
+        raise InputError(f"{what}: need exactly {n} poles, got {s.size}")
     if not np.all(np.isfinite(s)):
-        raise ValueError(f"{what} must be finite, got {list(s)}")
+        raise InputError(f"{what} must be finite, got {list(s)}")
     bad = [p for p in s if p.real >= 0]
     if bad:
-        raise ValueError(f"{what} must have negative real parts (stable, left half-plane), got {bad}")
+        raise InputError(f"{what} must have negative real parts (stable, left half-plane), got {bad}")
     for p in s[s.imag != 0]:
         if np.sum(np.isclose(s, p.conjugate(), rtol=0, atol=1e-12 * max(1, abs(p)))) != \
                 np.sum(np.isclose(s, p, rtol=0, atol=1e-12 * max(1, abs(p)))):
-            raise ValueError(f"{what}: complex pole {p} needs its conjugate {p.conjugate()} (same multiplicity)")
+            raise InputError(f"{what}: complex pole {p} needs its conjugate {p.conjugate()} (same multiplicity)")
     for p in s:
         count = np.sum(np.isclose(s, p, rtol=0, atol=1e-12 * max(1, abs(p))))
         if count > max_multiplicity:
-            raise ValueError(f"{what}: pole {p} is repeated {count} times, more than rank(B) = {max_multiplicity}")
+            raise InputError(f"{what}: pole {p} is repeated {count} times, more than rank(B) = {max_multiplicity}")
     return s
 
 
@@ -113,7 +115,7 @@ def _place(A_d, B_d, z) -> np.ndarray:
         K = np.asarray(control.place_varga(A_d, B_d, z, dtime=True))
     error = placement_error(A_d - B_d @ K, z)
     if error > PLACEMENT_TOL:
-        raise ValueError(f"pole placement: the poles could not be placed to {PLACEMENT_TOL:g} "
+        raise InputError(f"pole placement: the poles could not be placed to {PLACEMENT_TOL:g} "
                          f"(off by {error:.3g}); choose poles further apart")
     return K
 
@@ -167,7 +169,7 @@ def reference_gain(A_d, B_d, K, C_d=None) -> np.ndarray:
     n = A_d.shape[0]
     dc_gain = C_d @ np.linalg.solve(np.eye(n) - (A_d - B_d @ K), B_d)
     if np.linalg.cond(dc_gain) > 1e12:
-        raise ValueError("reference gain: C_d (I - (A_d - B_d K))^-1 B_d is singular; "
+        raise InputError("reference gain: C_d (I - (A_d - B_d K))^-1 B_d is singular; "
                          "the closed loop cannot track these outputs")
     return np.linalg.inv(dc_gain)
 

@@ -21,6 +21,8 @@ A step is feasible when its own nominal peaks are within the same margin.
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 import dataclasses
 import math
 
@@ -56,7 +58,7 @@ def step_response(A_d, B_d, K, N, reference, n_samples=None):
     if n_samples is None:
         radius = float(np.max(np.abs(np.linalg.eigvals(F))))
         if not radius < 1:
-            raise ValueError(f"the nominal closed loop is not stable (spectral radius {radius:.6g} >= 1)")
+            raise InputError(f"the nominal closed loop is not stable (spectral radius {radius:.6g} >= 1)")
         n_samples = int(min(MAX_RESPONSE_SAMPLES, max(10, math.ceil(math.log(RESPONSE_DECAY) / math.log(radius)))))
     f = B_d @ N @ np.asarray(reference, dtype=float)
     g = N @ np.asarray(reference, dtype=float)
@@ -151,9 +153,9 @@ def plan_reference(A_d, B_d, K, N, Ts, reference, torque_limit: float, tilt_limi
     reference = tuple(float(v) for v in reference)
     for name, value in (("torque_limit", torque_limit), ("tilt_limit", tilt_limit)):
         if not (math.isfinite(value) and value > 0):
-            raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+            raise InputError(f"{name} must be a finite number > 0, got {value!r}")
     if not 0 < margin <= 1:
-        raise ValueError(f"margin must be in (0, 1], got {margin!r}")
+        raise InputError(f"margin must be in (0, 1], got {margin!r}")
     peaks = step_peaks(A_d, B_d, K, N, Ts, reference)
     # The torque is linear up to the limit; the tilt is where the model's nonlinearity bites.
     torque_ok = not check_torque or peaks.torque <= STEP_TORQUE_MARGIN * torque_limit
@@ -167,7 +169,7 @@ def plan_reference(A_d, B_d, K, N, Ts, reference, torque_limit: float, tilt_limi
         if not tilt_ok:
             what.append(f"peak tilt {peaks.tilt:.3g} rad > {margin * tilt_limit:.3g} rad "
                         f"({margin:g} of the tilt limit {tilt_limit:g} rad)")
-        raise ValueError(f"reference [{reference[0]:g} m, {reference[1]:g} rad] is not feasible as a step: the "
+        raise InputError(f"reference [{reference[0]:g} m, {reference[1]:g} rad] is not feasible as a step: the "
                          f"nominal closed loop reaches {' and '.join(what)}; use a smaller step or "
                          f"--shape-reference")
     # Ramp time T: bounds peaks.torque_l1 / T <= margin * torque_limit and the same for the tilt.
@@ -205,7 +207,7 @@ class ReferenceShaper(LeafSystem):
         super().__init__()
         self.rates = np.asarray(rates, dtype=float).reshape(NUM_REFERENCES)
         if not np.all(self.rates >= 0):  # also refuses NaN
-            raise ValueError(f"rates must be >= 0 (m/s, rad/s), got {self.rates.tolist()}")
+            raise InputError(f"rates must be >= 0 (m/s, rad/s), got {self.rates.tolist()}")
         self.Ts = check_sample_time(Ts)
         initial = np.zeros(NUM_REFERENCES) if initial is None else np.asarray(initial, dtype=float)
         self._step = self.rates * self.Ts

@@ -9,6 +9,8 @@ and ``reference`` and output port ``torque``.
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 import dataclasses
 from typing import Callable
 
@@ -51,7 +53,7 @@ def controller_names(hardware: bool = False) -> tuple:
 def get_controller(name: str) -> ControllerSpec:
     _load_builtins()
     if name not in _REGISTRY:
-        raise ValueError(f"controller must be one of {tuple(_REGISTRY)}, got {name!r}")
+        raise InputError(f"controller must be one of {tuple(_REGISTRY)}, got {name!r}")
     return _REGISTRY[name]
 
 

@@ -9,6 +9,8 @@ placement on the dual pair (A_d', C_d'), or from the steady-state Kalman filter.
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
@@ -55,9 +57,9 @@ def kalman_gain(A_d, C_d, W, V) -> np.ndarray:
     W = np.atleast_2d(np.asarray(W, dtype=float))
     V = np.atleast_2d(np.asarray(V, dtype=float))
     if np.min(np.linalg.eigvalsh((W + W.T) / 2)) < 0:
-        raise ValueError("Kalman filter: process noise covariance W must be positive semidefinite")
+        raise InputError("Kalman filter: process noise covariance W must be positive semidefinite")
     if np.min(np.linalg.eigvalsh((V + V.T) / 2)) <= 0:
-        raise ValueError("Kalman filter: measurement noise covariance V must be positive definite")
+        raise InputError("Kalman filter: measurement noise covariance V must be positive definite")
     return DiscreteTimeSteadyStateKalmanFilter(A_d, C_d, W, V)
 
 

@@ -32,6 +32,8 @@ waits for the robot's SYNC before each read, and the host clock counts periods.
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 import array
 import collections
 import math
@@ -95,12 +97,12 @@ class HardwareDriver(LeafSystem):
         self.link = link
         self.Ts = check_sample_time(params.sample_time if Ts is None else Ts)
         if not link.read_lead < self.Ts or not link.send_lag < self.Ts - link.read_lead:
-            raise ValueError(f"link.read_lead and link.send_lag must fit in the period Ts = {self.Ts} s")
+            raise InputError(f"link.read_lead and link.send_lag must fit in the period Ts = {self.Ts} s")
         try:
             # No write timeout: pyserial raises it after the bytes went out.
             self.port = serial.serial_for_url(url, baudrate=baudrate, timeout=0, write_timeout=None)
         except (serial.SerialException, OSError, ValueError) as err:
-            raise ValueError(f"cannot open robot link {url!r}: {err}") from None
+            raise InputError(f"cannot open robot link {url!r}: {err}") from None
         self.url = url
         self.lockstep = lockstep
         self._steps = 0  # lockstep: periods the robot was asked to advance

@@ -18,6 +18,8 @@ SYNC frame, with no sleeping and no wall clock (deterministic link tests).
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 import collections
 import csv
 import dataclasses
@@ -59,20 +61,20 @@ class EmulatorSettings:
         for name in ("drop", "corrupt"):
             p = getattr(self, name)
             if not 0 <= p <= 1:
-                raise ValueError(f"--{name} must be a probability in [0, 1], got {p!r}")
+                raise InputError(f"--{name} must be a probability in [0, 1], got {p!r}")
         if not self.sensor_rate > 0:
-            raise ValueError(f"sensor_rate must be > 0 Hz, got {self.sensor_rate!r}")
+            raise InputError(f"sensor_rate must be > 0 Hz, got {self.sensor_rate!r}")
         if self.latency < 0:
-            raise ValueError(f"--latency must be >= 0 s, got {self.latency!r}")
+            raise InputError(f"--latency must be >= 0 s, got {self.latency!r}")
         if self.disconnect_after is not None and self.disconnect_after < 0:
-            raise ValueError(f"--disconnect-after must be >= 0 s, got {self.disconnect_after!r}")
+            raise InputError(f"--disconnect-after must be >= 0 s, got {self.disconnect_after!r}")
         if not abs(self.theta0) < FELL_ANGLE:
-            raise ValueError(f"theta0 must be within (-pi/2, pi/2) rad, got {self.theta0!r}")
+            raise InputError(f"theta0 must be within (-pi/2, pi/2) rad, got {self.theta0!r}")
         if not isinstance(self.counts_per_rev, int) or self.counts_per_rev < 1:
-            raise ValueError(f"counts_per_rev must be an integer >= 1, got {self.counts_per_rev!r}")
+            raise InputError(f"counts_per_rev must be an integer >= 1, got {self.counts_per_rev!r}")
         for name, at in self.raise_flags:
             if name not in RAISABLE_FLAGS or not at >= 0:
-                raise ValueError(f"--raise-flag must be NAME:T with NAME in {sorted(RAISABLE_FLAGS)} and T >= 0 s, "
+                raise InputError(f"--raise-flag must be NAME:T with NAME in {sorted(RAISABLE_FLAGS)} and T >= 0 s, "
                                  f"got {name}:{at}")
 
 
@@ -174,7 +176,7 @@ class RobotEmulator:
             try:
                 self._truth_file = open(truth_path, "w", newline="", buffering=1)  # line-buffered
             except OSError as err:
-                raise ValueError(f"--truth: cannot write {str(truth_path)!r}: {err.strerror}") from None
+                raise InputError(f"--truth: cannot write {str(truth_path)!r}: {err.strerror}") from None
             self._truth = csv.writer(self._truth_file)
             self._truth.writerow(TRUTH_COLUMNS)
 
@@ -333,7 +335,7 @@ class RobotEmulator:
         self.decoder = self._new_decoder()
         per_period = self.params.sample_time / self.dt
         if abs(per_period - round(per_period)) > 1e-9 or round(per_period) < 1:
-            raise ValueError(f"--lockstep needs sensor_rate * sample_time to be a whole number, got {per_period:g}")
+            raise InputError(f"--lockstep needs sensor_rate * sample_time to be a whole number, got {per_period:g}")
         per_period = round(per_period)
         reason = "max time reached"
         try:
@@ -375,13 +377,13 @@ LOCKSTEP_IDLE = 30.0  # s of wall time without a host frame before a lockstep em
 def parse_listen(text: str):
     host, sep, port = text.rpartition(":")
     if not sep or not host:
-        raise ValueError(f"--listen must be HOST:PORT, got {text!r}")
+        raise InputError(f"--listen must be HOST:PORT, got {text!r}")
     try:
         port_number = int(port)
     except ValueError:
-        raise ValueError(f"--listen port must be an integer in [0, 65535], got {port!r}") from None
+        raise InputError(f"--listen port must be an integer in [0, 65535], got {port!r}") from None
     if not 0 <= port_number <= 65535:
-        raise ValueError(f"--listen port must be an integer in [0, 65535], got {port!r}")
+        raise InputError(f"--listen port must be an integer in [0, 65535], got {port!r}")
     return host, port_number
 
 
@@ -393,7 +395,7 @@ def serve_tcp(emulator: RobotEmulator, listen: str, log=print, lockstep: bool = 
     try:
         server.bind((host, port))
     except OSError as err:
-        raise ValueError(f"cannot listen on {listen}: {err.strerror}") from None
+        raise InputError(f"cannot listen on {listen}: {err.strerror}") from None
     server.listen(1)
     bound_host, bound_port = server.getsockname()[:2]
     log(f"robot-emulator: listening on socket://{bound_host}:{bound_port}")

@@ -9,6 +9,8 @@ The ``--log`` CSV streams to disk, one row per control sample, as it runs.
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 import csv
 import ctypes
 import dataclasses
@@ -75,7 +77,7 @@ def run_options(controller: str, params: RobotParams, options: LoopOptions | Non
     clock may change the result). ``options``: the design choices (default: the
     controller's defaults)."""
     if controller not in controller_names(hardware=True):
-        raise ValueError(f"controller must be one of {controller_names(hardware=True)}, got {controller!r}")
+        raise InputError(f"controller must be one of {controller_names(hardware=True)}, got {controller!r}")
     options = options or LoopOptions(controller)
     mpc = dict(options.mpc)
     if controller == "mpc":
@@ -106,7 +108,7 @@ class RunLog(LeafSystem):
         try:
             self._file = open(path, "w", newline="", buffering=1)  # line-buffered: every row reaches the disk
         except OSError as err:
-            raise ValueError(f"--log: cannot write {str(path)!r}: {err.strerror}") from None
+            raise InputError(f"--log: cannot write {str(path)!r}: {err.strerror}") from None
         self._writer = csv.writer(self._file)
         self._writer.writerow(["t", *(label for labels in columns.values() for label in labels)])
         self._ports = [self.DeclareVectorInputPort(name, len(labels)) for name, labels in columns.items()]
@@ -202,7 +204,7 @@ def run_on_robot(url: str, params: RobotParams, controller: str = "observer", du
     ``visualize`` as in :func:`build_closed_loop` (a live view of the estimate);
     ``options``: the loop (default ``loop_options(controller, params, horizon)``)."""
     if not np.isfinite(duration) or duration <= 0:
-        raise ValueError(f"duration must be > 0 s, got {duration!r}")
+        raise InputError(f"duration must be > 0 s, got {duration!r}")
     options = options or loop_options(controller, params, horizon, lockstep)
     driver = driver or HardwareDriver(url, params, link=link, lockstep=lockstep)
     run_log = None

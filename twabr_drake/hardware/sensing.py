@@ -8,6 +8,8 @@ theta_dot.
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 import math
 
 import numpy as np
@@ -38,7 +40,7 @@ class ComplementaryFilter:
 
     def __init__(self, tau: float = 0.5):
         if not tau > 0:
-            raise ValueError(f"filter time constant tau must be > 0 s, got {tau!r}")
+            raise InputError(f"filter time constant tau must be > 0 s, got {tau!r}")
         self.tau = tau
         self.theta = None
 

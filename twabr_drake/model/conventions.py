@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 ROTOR_CONVENTIONS = ("lab", "relative")
 
 # Parameters that enter the dynamics, in the order the generated functions take them.
@@ -10,4 +12,4 @@ DYNAMIC_PARAMS = ("M", "m", "r", "b", "l", "g", "Jxx", "Jyy", "Jzz", "Jwa", "Jwd
 
 def check_rotor(rotor):
     if rotor not in ROTOR_CONVENTIONS:
-        raise ValueError(f"rotor must be one of {ROTOR_CONVENTIONS}, got {rotor!r}")
+        raise InputError(f"rotor must be one of {ROTOR_CONVENTIONS}, got {rotor!r}")

@@ -39,6 +39,8 @@ Rotor conventions (``rotor``):
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 import dataclasses
 import functools
 import re
@@ -187,7 +189,7 @@ def numeric_dynamics(rotor: str = "lab", module: str = "numpy"):
     same code for Python floats only, about twice as fast.
     """
     if module not in ("numpy", "math"):
-        raise ValueError(f"module must be 'numpy' or 'math', got {module!r}")
+        raise InputError(f"module must be 'numpy' or 'math', got {module!r}")
     params = [SYMBOLS[k] for k in DYNAMIC_PARAMS]
     args = [q[2], q[3], *nu, T_r, T_l, *params]
     return sp.lambdify(args, list(reduced_state_derivative(rotor)), modules=module, cse=True)

@@ -14,6 +14,8 @@ The directory is :func:`twabr_drake.cache.cache_dir`.
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 import functools
 import importlib.metadata
 import math
@@ -52,7 +54,7 @@ def _namespace(module):
 def _load(source: str, module: str, key: str, filename: str):
     header, _, body = source.partition("\n")
     if header != f"# twabr-drake derivation {key}":
-        raise ValueError("cache key mismatch")
+        raise InputError("cache key mismatch")
     namespace = _namespace(module)
     exec(compile(body, filename, "exec"), namespace)  # noqa: S102 - code this package wrote
     return namespace[FUNCTION_NAME]
@@ -64,7 +66,7 @@ def numeric_dynamics(rotor: str = "lab", module: str = "numpy"):
     :func:`twabr_drake.model.derivation.numeric_dynamics`, from the cache when it is there."""
     check_rotor(rotor)
     if module not in MODULES:
-        raise ValueError(f"module must be one of {MODULES}, got {module!r}")
+        raise InputError(f"module must be one of {MODULES}, got {module!r}")
     key = derivation_key()
     path = cache_path(rotor, module, key)
     try:

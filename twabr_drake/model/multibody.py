@@ -31,6 +31,8 @@ the tyres' deflection (the wheel rolls on radius r minus its deflection).
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 import numpy as np
 from pydrake.geometry import Box, ProximityProperties
 from pydrake.math import RigidTransform
@@ -141,7 +143,7 @@ class TwabrMultibody(Diagram):
                  static_deflection: float = STATIC_DEFLECTION):
         super().__init__()
         if not np.isfinite(time_step) or time_step <= 0:
-            raise ValueError(f"time_step must be > 0 s, got {time_step!r}")
+            raise InputError(f"time_step must be > 0 s, got {time_step!r}")
         self.params = params if params is not None else load_params()
         builder = DiagramBuilder()
         plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step)

@@ -10,6 +10,8 @@ only, bounded aliases).
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 import dataclasses
 import math
 from importlib import resources
@@ -94,11 +96,11 @@ def check_value(key: str, value) -> float:
     lo, hi, unit, meaning = PARAM_SPECS[key]
     allowed = f"a number in {PARAM_RANGES[key]} ({meaning})"
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ValueError(f"parameter '{key}' must be {allowed}, got {short_repr(value)}")
+        raise InputError(f"parameter '{key}' must be {allowed}, got {short_repr(value)}")
     if isinstance(value, float) and not math.isfinite(value):
-        raise ValueError(f"parameter '{key}' must be a finite number in {PARAM_RANGES[key]}, got {value!r}")
+        raise InputError(f"parameter '{key}' must be a finite number in {PARAM_RANGES[key]}, got {value!r}")
     if not lo <= value <= hi:  # exact for integers of any size
-        raise ValueError(f"parameter '{key}' must be in {PARAM_RANGES[key]} ({meaning}), got {short_repr(value)}")
+        raise InputError(f"parameter '{key}' must be in {PARAM_RANGES[key]} ({meaning}), got {short_repr(value)}")
     return float(value)
 
 
@@ -122,15 +124,15 @@ def check_combination(p: "RobotParams") -> None:
     J = {"Jxx": p.Jxx, "Jyy": p.Jyy, "Jzz": p.Jzz}
     for key, others in (("Jxx", ("Jyy", "Jzz")), ("Jyy", ("Jxx", "Jzz")), ("Jzz", ("Jxx", "Jyy"))):
         if J[key] > (J[others[0]] + J[others[1]]) * (1 + 1e-9):
-            raise ValueError(f"parameter '{key}' = {J[key]:.6g} kg m^2 exceeds {others[0]} + {others[1]} = "
+            raise InputError(f"parameter '{key}' = {J[key]:.6g} kg m^2 exceeds {others[0]} + {others[1]} = "
                              f"{J[others[0]] + J[others[1]]:.6g} kg m^2: a rigid body's principal inertias satisfy "
                              f"the triangle inequality (Jxx, Jyy, Jzz = {_fmt(J.values())})")
     if p.Jwa > p.m * p.r**2 * (1 + 1e-9):
-        raise ValueError(f"parameter 'Jwa' = {p.Jwa:.6g} kg m^2 exceeds m r^2 = {p.m * p.r**2:.6g} kg m^2, "
+        raise InputError(f"parameter 'Jwa' = {p.Jwa:.6g} kg m^2 exceeds m r^2 = {p.m * p.r**2:.6g} kg m^2, "
                          f"the inertia of all of the wheel's mass at its rim (m = {p.m:g} kg, r = {p.r:g} m)")
     pole = fastest_unstable_pole(p)
     if pole * p.sample_time > MAX_UNSTABLE_POLE_SAMPLE_PRODUCT:
-        raise ValueError(f"parameter 'sample_time' = {p.sample_time:g} s is too long for the fastest unstable "
+        raise InputError(f"parameter 'sample_time' = {p.sample_time:g} s is too long for the fastest unstable "
                          f"open-loop pole {pole:.4g} 1/s: need sample_time <= "
                          f"{MAX_UNSTABLE_POLE_SAMPLE_PRODUCT:g} / {pole:.4g} = "
                          f"{MAX_UNSTABLE_POLE_SAMPLE_PRODUCT / pole:.3g} s")
@@ -172,18 +174,18 @@ def check_physical(data, source: str = "parameters") -> dict:
     ``source`` and naming the key.
     """
     if not isinstance(data, dict):
-        raise ValueError(f"{source}: expected a mapping of parameter keys, got {short_repr(data)}")
+        raise InputError(f"{source}: expected a mapping of parameter keys, got {short_repr(data)}")
     missing = [k for k in PARAM_SPECS if k not in data]
     unknown = [k for k in data if k not in PARAM_SPECS]
     if missing:
-        raise ValueError(f"{source}: missing parameter key(s) {missing}; required keys are {list(PARAM_SPECS)}")
+        raise InputError(f"{source}: missing parameter key(s) {missing}; required keys are {list(PARAM_SPECS)}")
     if unknown:
-        raise ValueError(f"{source}: unknown parameter key(s) {short_repr(unknown, 120)}; "
+        raise InputError(f"{source}: unknown parameter key(s) {short_repr(unknown, 120)}; "
                          f"allowed keys are {list(PARAM_SPECS)}")
     try:
         return {k: check_value(k, data[k]) for k in PARAM_SPECS}
     except ValueError as err:
-        raise ValueError(f"{source}: {err}") from None
+        raise InputError(f"{source}: {err}") from None
 
 
 # Optional sections of a robot file beside the physical keys (see model/robot_file.py).
@@ -196,7 +198,7 @@ def params_from_dict(data: dict, source: str = "parameters") -> RobotParams:
     try:
         return RobotParams(**values)
     except ValueError as err:
-        raise ValueError(f"{source}: {err}") from None
+        raise InputError(f"{source}: {err}") from None
 
 
 def _models_dir() -> Path:
@@ -212,7 +214,7 @@ def packaged_params_path(name: str = DEFAULT_ROBOT) -> Path:
     """Path of a parameter file shipped with the package (``models/NAME.yaml``)."""
     path = _models_dir() / f"{name}.yaml"
     if not path.is_file():
-        raise ValueError(f"no packaged robot named {name!r}")
+        raise InputError(f"no packaged robot named {name!r}")
     return path
 
 

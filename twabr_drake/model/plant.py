@@ -7,6 +7,8 @@ wheel angles need no state: with no slip they follow from x and alpha.
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 import math
 
 import numpy as np
@@ -53,7 +55,7 @@ def TwabrPlant_(T):
         def _construct(self, params: RobotParams | None = None, rotor: str = "lab", converter=None):
             LeafSystem_[T].__init__(self, converter)
             if rotor not in ROTOR_CONVENTIONS:
-                raise ValueError(f"rotor must be one of {ROTOR_CONVENTIONS}, got {rotor!r}")
+                raise InputError(f"rotor must be one of {ROTOR_CONVENTIONS}, got {rotor!r}")
             self.params = params if params is not None else load_params()
             self.rotor = rotor
             self._float = T is float

@@ -5,6 +5,8 @@ naming the file and the key); and gains files written by ``twabr design``.
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 import dataclasses
 import hashlib
 from pathlib import Path
@@ -41,7 +43,7 @@ def _sensors(data, source) -> SensorNoise:
     try:
         return SensorNoise(**data)
     except ValueError as err:
-        raise ValueError(f"{source}: sensors.{err}") from None
+        raise InputError(f"{source}: sensors.{err}") from None
 
 
 def _resolve(path) -> Path:
@@ -59,7 +61,7 @@ def load_robot(path=None) -> RobotConfig:
     source = short_path(path)
     data = read_yaml(path, "parameter file")
     if not isinstance(data, dict):
-        raise ValueError(f"{source}: expected a mapping of parameter keys, got {type(data).__name__}")
+        raise InputError(f"{source}: expected a mapping of parameter keys, got {type(data).__name__}")
     params = params_from_dict({k: v for k, v in data.items() if k not in SECTIONS}, source)
     try:
         control = ControlSettings.from_dict(data.get("control"))
@@ -67,7 +69,7 @@ def load_robot(path=None) -> RobotConfig:
         link = link_from_dict(data.get("link"), sensors.counts_per_rev)
     except ValueError as err:
         text = str(err)
-        raise ValueError(text if text.startswith(source) else f"{source}: {text}") from None
+        raise InputError(text if text.startswith(source) else f"{source}: {text}") from None
     return RobotConfig(params, control, sensors, link, path.stem, source)
 
 
@@ -77,18 +79,18 @@ def load_gains(path, robot: RobotConfig) -> ControlSettings:
     source = short_path(path)
     data = read_yaml(path, "gains file")
     if not isinstance(data, dict) or set(data) - {"control"} or "control" not in data:
-        raise ValueError(f"{source}: a gains file holds one 'control:' section (from twabr design --output)")
+        raise InputError(f"{source}: a gains file holds one 'control:' section (from twabr design --output)")
     try:
         control = ControlSettings.from_dict(data["control"])
     except ValueError as err:
-        raise ValueError(f"{source}: {err}") from None
+        raise InputError(f"{source}: {err}") from None
     made = control.designed_for
     if made is not None:
         if made.get("fingerprint") != robot.fingerprint():
-            raise ValueError(f"{source}: designed for robot {made.get('robot')!r} (fingerprint "
+            raise InputError(f"{source}: designed for robot {made.get('robot')!r} (fingerprint "
                              f"{made.get('fingerprint')}), not for {robot.name!r} ({robot.fingerprint()}): "
                              "design the gains for this robot")
         if float(made.get("sample_time")) != robot.params.sample_time:
-            raise ValueError(f"{source}: designed for sample time {made.get('sample_time')} s, not "
+            raise InputError(f"{source}: designed for sample time {made.get('sample_time')} s, not "
                              f"{robot.params.sample_time} s")
     return control

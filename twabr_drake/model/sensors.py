@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 import dataclasses
 
 import numpy as np
@@ -29,11 +31,11 @@ class SensorNoise:
 
     def __post_init__(self):
         if not isinstance(self.counts_per_rev, int) or self.counts_per_rev < 1:
-            raise ValueError(f"counts_per_rev must be an integer >= 1, got {self.counts_per_rev!r}")
+            raise InputError(f"counts_per_rev must be an integer >= 1, got {self.counts_per_rev!r}")
         for name in ("theta_std", "v_std", "alpha_dot_std", "theta_dot_std"):
             value = getattr(self, name)
             if not np.isfinite(value) or value < 0:
-                raise ValueError(f"{name} must be >= 0, got {value!r}")
+                raise InputError(f"{name} must be >= 0, got {value!r}")
 
     def state_std(self) -> np.ndarray:
         """Noise added to [x, v, alpha, alpha_dot, theta, theta_dot] (x, alpha: quantized instead)."""

@@ -7,6 +7,8 @@ only place the defaults are written.
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 import dataclasses
 import math
 
@@ -17,9 +19,9 @@ def _check_range(section, name, value, lo, hi, lo_open=False, integer=False):
     kind = "an integer" if integer else "a number"
     bounds = f"{'(' if lo_open else '['}{lo}, {hi}]"
     if isinstance(value, bool) or not isinstance(value, int if integer else (int, float)):
-        raise ValueError(f"{section}.{name} must be {kind} in {bounds}, got {value!r}")
+        raise InputError(f"{section}.{name} must be {kind} in {bounds}, got {value!r}")
     if not math.isfinite(value) or value < lo or (lo_open and value == lo) or value > hi:
-        raise ValueError(f"{section}.{name} must be in {bounds}, got {value!r}")
+        raise InputError(f"{section}.{name} must be in {bounds}, got {value!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,19 +75,19 @@ class LinkSettings:
 def _numbers(section, name, value, n, complex_ok=False):
     """A tuple of n finite numbers (complex ones as "a+bj" strings when complex_ok)."""
     if not isinstance(value, (list, tuple)) or len(value) != n:
-        raise ValueError(f"{section}.{name} must be a list of {n} numbers, got {_short(value)}")
+        raise InputError(f"{section}.{name} must be a list of {n} numbers, got {_short(value)}")
     out = []
     for v in value:
         if complex_ok and isinstance(v, str):
             try:
                 v = complex(v.replace(" ", ""))
             except ValueError:
-                raise ValueError(f"{section}.{name}: {v!r} is not a number (complex poles as \"-3+2j\")") from None
+                raise InputError(f"{section}.{name}: {v!r} is not a number (complex poles as \"-3+2j\")") from None
             v = v.real if v.imag == 0 else v
         elif isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise ValueError(f"{section}.{name} must be a list of {n} numbers, got {_short(value)}")
+            raise InputError(f"{section}.{name} must be a list of {n} numbers, got {_short(value)}")
         if not np.isfinite(v):
-            raise ValueError(f"{section}.{name} must be finite, got {_short(value)}")
+            raise InputError(f"{section}.{name} must be finite, got {_short(value)}")
         out.append(v if isinstance(v, complex) else float(v))
     return tuple(out)
 
@@ -94,11 +96,11 @@ def section_dict(data, cls, section) -> dict:
     """A section's mapping (empty if absent), its keys all fields of ``cls``."""
     data = {} if data is None else data
     if not isinstance(data, dict):
-        raise ValueError(f"{section}: expected a mapping of keys, got {_short(data)}")
+        raise InputError(f"{section}: expected a mapping of keys, got {_short(data)}")
     names = [f.name for f in dataclasses.fields(cls)]
     unknown = [k for k in data if k not in names]
     if unknown:
-        raise ValueError(f"{section}: unknown key(s) {unknown}; allowed keys are {names}")
+        raise InputError(f"{section}: unknown key(s) {unknown}; allowed keys are {names}")
     return data
 
 
@@ -110,9 +112,9 @@ def _short(value, limit=60):
 def _poles(section, name, value):
     poles = _numbers(section, name, value, 6, complex_ok=True)
     if any(np.real(p) >= 0 for p in poles):
-        raise ValueError(f"{section}.{name}: every pole needs a negative real part (1/s, stable), got {_short(value)}")
+        raise InputError(f"{section}.{name}: every pole needs a negative real part (1/s, stable), got {_short(value)}")
     if any(isinstance(p, complex) and np.conj(p) not in poles for p in poles):
-        raise ValueError(f"{section}.{name}: complex poles come in conjugate pairs, got {_short(value)}")
+        raise InputError(f"{section}.{name}: complex poles come in conjugate pairs, got {_short(value)}")
     return poles
 
 
@@ -157,12 +159,12 @@ class ControlSettings:
             if data.get(name) is not None:
                 w = _numbers(section, name, data[name], n)
                 if any(v < 0 for v in w) or (name == "R" and any(v <= 0 for v in w)):
-                    raise ValueError(f"{section}.{name}: weights must be {'> 0' if name == 'R' else '>= 0'}, "
+                    raise InputError(f"{section}.{name}: weights must be {'> 0' if name == 'R' else '>= 0'}, "
                                      f"got {_short(data[name])}")
                 values[name] = w
         mpc = data.get("mpc") or {}
         if not isinstance(mpc, dict) or any(k not in MPC_KEYS for k in mpc):
-            raise ValueError(f"{section}.mpc: a mapping with keys from {list(MPC_KEYS)}, got {_short(mpc)}")
+            raise InputError(f"{section}.mpc: a mapping with keys from {list(MPC_KEYS)}, got {_short(mpc)}")
         for key, (lo, hi, integer) in MPC_KEYS.items():
             if key in mpc:
                 _check_range(f"{section}.mpc", key, mpc[key], lo, hi, integer=integer)
@@ -172,7 +174,7 @@ class ControlSettings:
         if data.get("designed_for") is not None:
             d = data["designed_for"]
             if not isinstance(d, dict) or set(d) != {"robot", "fingerprint", "sample_time"}:
-                raise ValueError(f"{section}.designed_for: needs exactly robot, fingerprint and sample_time, "
+                raise InputError(f"{section}.designed_for: needs exactly robot, fingerprint and sample_time, "
                                  f"got {_short(d)}")
             values["designed_for"] = dict(d)
         return cls(**values)

@@ -13,6 +13,8 @@ half its axial one where needed for a physically valid inertia).
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 import numpy as np
 
 from twabr_drake.model.params import RobotParams
@@ -242,15 +244,15 @@ def robot_urdf(params: RobotParams, friction: float = FRICTION, static_deflectio
     """
     p = params
     if not np.isfinite(friction) or friction <= 0:
-        raise ValueError(f"friction must be > 0, got {friction!r}")
+        raise InputError(f"friction must be > 0, got {friction!r}")
     if not np.isfinite(static_deflection) or not 0 < static_deflection < p.r:
-        raise ValueError(f"static_deflection must be in (0, r = {p.r!r}) m, got {static_deflection!r}")
+        raise InputError(f"static_deflection must be in (0, r = {p.r!r}) m, got {static_deflection!r}")
     Ja, Jd = wheel_inertia(p)
     w = wheel_width(p)
     depth, width, height = body_box(p)
     width = min(width, 2 * (p.b - w / 2 - WHEEL_CLEARANCE))
     if width <= 0:
-        raise ValueError(f"parameter 'b' ({p.b!r} m) leaves no room for the body between wheels {w!r} m wide")
+        raise InputError(f"parameter 'b' ({p.b!r} m) leaves no room for the body between wheels {w!r} m wide")
     k = tyre_stiffness(p, static_deflection)
     wheels = "\n".join(
         ROBOT_WHEEL.format(side=side, y=y, m=p.m, Ja=Ja, Jd=Jd, r=p.r, w=w, spoke_y=outward * (w / 2 + 0.001),

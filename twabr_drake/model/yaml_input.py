@@ -18,6 +18,8 @@ length for error messages.
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 import os
 import re
 import reprlib
@@ -97,13 +99,13 @@ def _read_bounded(path: Path, what: str) -> bytes:
         # O_NONBLOCK: opening a FIFO must not wait for a writer; fstat then refuses it.
         fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0))
     except OSError as err:
-        raise ValueError(f"cannot read {what} {short_path(path)}: {err.strerror}") from None
+        raise InputError(f"cannot read {what} {short_path(path)}: {err.strerror}") from None
     try:
         mode = os.fstat(fd).st_mode
         if not stat.S_ISREG(mode):
             kind = ("a directory" if stat.S_ISDIR(mode) else "a FIFO" if stat.S_ISFIFO(mode)
                     else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode) else "not a regular file")
-            raise ValueError(f"cannot read {what} {short_path(path)}: it is {kind}, not a regular file")
+            raise InputError(f"cannot read {what} {short_path(path)}: it is {kind}, not a regular file")
         chunks, size = [], 0
         while size <= MAX_FILE_BYTES:
             chunk = os.read(fd, MAX_FILE_BYTES + 1 - size)
@@ -112,11 +114,11 @@ def _read_bounded(path: Path, what: str) -> bytes:
             chunks.append(chunk)
             size += len(chunk)
     except OSError as err:
-        raise ValueError(f"cannot read {what} {short_path(path)}: {err.strerror}") from None
+        raise InputError(f"cannot read {what} {short_path(path)}: {err.strerror}") from None
     finally:
         os.close(fd)
     if size > MAX_FILE_BYTES:
-        raise ValueError(f"{short_path(path)}: {what} larger than {MAX_FILE_BYTES} bytes")
+        raise InputError(f"{short_path(path)}: {what} larger than {MAX_FILE_BYTES} bytes")
     return b"".join(chunks)
 
 
@@ -141,21 +143,21 @@ def read_yaml(path, what: str = "file"):
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as err:
-        raise ValueError(f"{name}: {what} is not UTF-8 text (byte 0x{raw[err.start]:02x} at offset {err.start})"
+        raise InputError(f"{name}: {what} is not UTF-8 text (byte 0x{raw[err.start]:02x} at offset {err.start})"
                          ) from None
     try:
         return yaml.load(text, Loader=_BoundedLoader)
     except yaml.reader.ReaderError as err:
-        raise ValueError(f"{name}: not valid YAML: character {short_repr(err.character)} at offset {err.position} "
+        raise InputError(f"{name}: not valid YAML: character {short_repr(err.character)} at offset {err.position} "
                          "is not allowed") from None
     except yaml.MarkedYAMLError as err:
         mark = err.problem_mark or err.context_mark
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
         problem = " ".join(str(err.problem or err.context or "syntax error").split())
-        raise ValueError(f"{name}: not valid YAML{where}: {problem[:SHORT_REPR_CHARS]}") from None
+        raise InputError(f"{name}: not valid YAML{where}: {problem[:SHORT_REPR_CHARS]}") from None
     except yaml.YAMLError as err:
         problem = " ".join(str(err).split())
-        raise ValueError(f"{name}: not valid YAML: {problem[:SHORT_REPR_CHARS]}") from None
+        raise InputError(f"{name}: not valid YAML: {problem[:SHORT_REPR_CHARS]}") from None
     except (ValueError, RecursionError, MemoryError) as err:  # e.g. an integer of more than 4300 digits
         problem = " ".join(str(err).split())
-        raise ValueError(f"{name}: cannot parse {what}: {problem[:SHORT_REPR_CHARS]}") from None
+        raise InputError(f"{name}: cannot parse {what}: {problem[:SHORT_REPR_CHARS]}") from None

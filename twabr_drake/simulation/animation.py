@@ -12,6 +12,8 @@ closed-loop diagram for a live view.
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 import math
 from pathlib import Path
 
@@ -128,7 +130,7 @@ def start_meshcat(port: int | None = None) -> Meshcat:
     try:
         meshcat = Meshcat(params)
     except RuntimeError as err:
-        raise ValueError(f"cannot start Meshcat on port {port!r}: {err}") from None
+        raise InputError(f"cannot start Meshcat on port {port!r}: {err}") from None
     meshcat.SetProperty("/Grid", "visible", False)
     meshcat.SetProperty("/Axes", "visible", False)
     return meshcat
@@ -152,7 +154,7 @@ def animation_html(t, pose, params: RobotParams, meshcat: Meshcat | None = None)
     """Self-contained HTML that replays ``pose`` (6 x k, sampled at ``t`` in s) in real time."""
     t, pose = np.asarray(t, dtype=float), np.asarray(pose, dtype=float)
     if pose.ndim != 2 or pose.shape[0] != len(POSE_NAMES) or pose.shape[1] != t.size or t.size == 0:
-        raise ValueError(f"pose must be {len(POSE_NAMES)} x k with k = len(t) > 0, got {pose.shape} and {t.size}")
+        raise InputError(f"pose must be {len(POSE_NAMES)} x k with k = len(t) > 0, got {pose.shape} and {t.size}")
     meshcat = meshcat or start_meshcat()
     meshcat.Delete()
     meshcat.DeleteRecording()
@@ -181,7 +183,7 @@ def write_animation(path, result, params: RobotParams, meshcat: Meshcat | None =
     """Write the run's motion (a ``SimulationResult`` with a ``pose`` log) as an HTML file."""
     path = Path(path)
     if path.suffix.lower() not in (".html", ".htm"):
-        raise ValueError(f"animation file must end in .html, got {path.name!r}")
+        raise InputError(f"animation file must end in .html, got {path.name!r}")
     html = animation_html(result.t, result.logs["pose"], params, meshcat)
     path.write_text(html)
     return path

@@ -17,6 +17,8 @@ Drake's ``Simulator`` and returns the logs and the figures of
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 import dataclasses
 import time
 
@@ -24,8 +26,8 @@ import numpy as np
 from pydrake.common import RandomDistribution, RandomGenerator
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, EventStatus
-from pydrake.systems.primitives import (ConstantVectorSource, DiscreteTimeDelay, RandomSource, Saturation,
-                                        TrajectorySource, VectorLogSink)
+from pydrake.systems.primitives import (ConstantVectorSource, DiscreteTimeDelay, LogVectorOutput, RandomSource,
+                                        Saturation, TrajectorySource)
 
 from twabr_drake.analysis.linearize import equilibrium_state
 from twabr_drake.controllers.design import Design, design
@@ -111,7 +113,8 @@ def _closed_loop_system(params, options, d, plant, log, visualize):
     def export(name, port):
         builder.ExportOutput(port, name)
         if log:
-            logs[name] = LogVectorOutput(builder, port, d.Ts, f"log_{name}")
+            logs[name] = LogVectorOutput(port, builder, publish_period=d.Ts)
+            logs[name].set_name(f"log_{name}")
 
     export("state", plant.GetOutputPort("state"))
     for name in ("pose", "status"):
@@ -127,14 +130,6 @@ def _closed_loop_system(params, options, d, plant, log, visualize):
     diagram = builder.Build()
     diagram.set_name("twabr_closed_loop")
     return ClosedLoop(diagram, plant, controller, observer, logs, d, options, diagram)
-
-
-def LogVectorOutput(builder, port, period, name):
-    """A named ``VectorLogSink`` on ``port`` sampled every ``period`` (Drake's
-    ``LogVectorOutput``, with a name for the diagram)."""
-    sink = builder.AddNamedSystem(name, VectorLogSink(port.size(), publish_period=period))
-    builder.Connect(port, sink.get_input_port())
-    return sink
 
 
 def build_closed_loop(params: RobotParams | None = None, options: LoopOptions = LoopOptions(),
@@ -195,21 +190,21 @@ def reference_trajectory(path):
         with open(path, newline="") as f:
             rows = list(csv.DictReader(f))
     except OSError as err:
-        raise ValueError(f"--trajectory: cannot read {str(path)!r}: {err.strerror}") from None
+        raise InputError(f"--trajectory: cannot read {str(path)!r}: {err.strerror}") from None
     except (UnicodeDecodeError, csv.Error) as err:
-        raise ValueError(f"--trajectory {path}: not a CSV file ({err})") from None
+        raise InputError(f"--trajectory {path}: not a CSV file ({err})") from None
     if not rows or set(rows[0]) != {"t", "x_r", "alpha_r"}:
-        raise ValueError(f"--trajectory {path}: needs a header t,x_r,alpha_r and at least one row")
+        raise InputError(f"--trajectory {path}: needs a header t,x_r,alpha_r and at least one row")
     try:
         data = np.array([[float(r["t"]), float(r["x_r"]), float(r["alpha_r"])] for r in rows])
     except (TypeError, ValueError):
-        raise ValueError(f"--trajectory {path}: every t, x_r, alpha_r must be a number") from None
+        raise InputError(f"--trajectory {path}: every t, x_r, alpha_r must be a number") from None
     if not np.all(np.isfinite(data)) or np.any(np.abs(data[:, 1:]) > 100):
-        raise ValueError(f"--trajectory {path}: values must be finite, |x_r|, |alpha_r| <= 100")
+        raise InputError(f"--trajectory {path}: values must be finite, |x_r|, |alpha_r| <= 100")
     if len(data) == 1:
         data = np.vstack([data, data + [1.0, 0.0, 0.0]])
     if np.any(np.diff(data[:, 0]) <= 0):
-        raise ValueError(f"--trajectory {path}: t must be strictly increasing")
+        raise InputError(f"--trajectory {path}: t must be strictly increasing")
     return PiecewisePolynomial.FirstOrderHold(data[:, 0], data[:, 1:].T)
 
 
@@ -245,15 +240,15 @@ def simulate_closed_loop(params: RobotParams | None = None, options: LoopOptions
     """
     params = params if params is not None else load_params()
     if not np.isfinite(duration) or duration <= 0:
-        raise ValueError(f"duration must be > 0 s, got {duration!r}")
+        raise InputError(f"duration must be > 0 s, got {duration!r}")
     if not np.isfinite(theta0) or abs(theta0) >= FELL_ANGLE:
-        raise ValueError(f"theta0 must be within (-pi/2, pi/2) rad, got {theta0!r}")
+        raise InputError(f"theta0 must be within (-pi/2, pi/2) rad, got {theta0!r}")
     trajectory = None
     if hasattr(reference, "value") and hasattr(reference, "end_time"):
         trajectory, reference = reference, np.asarray(reference.value(reference.end_time())).ravel()
     reference = np.asarray(reference, dtype=float)
     if reference.shape != (NUM_REFERENCES,) or not np.all(np.isfinite(reference)):
-        raise ValueError(f"reference must be two finite numbers [x_r, alpha_r], got {reference!r}")
+        raise InputError(f"reference must be two finite numbers [x_r, alpha_r], got {reference!r}")
     loop = build_closed_loop(params, options, reference if trajectory is None else trajectory, plant=plant,
                              visualize=visualize, reference_rates=reference_rates, gains=gains)
     simulator = Simulator(loop.diagram)

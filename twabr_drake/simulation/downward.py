@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
@@ -18,7 +20,7 @@ def log_decrement_damping(signal):
     s = np.asarray(signal)
     peaks = [i for i in range(1, len(s) - 1) if s[i] > s[i - 1] and s[i] >= s[i + 1] and s[i] > 0]
     if len(peaks) < 2:
-        raise ValueError("fewer than two positive peaks: not an oscillation")
+        raise InputError("fewer than two positive peaks: not an oscillation")
     delta = np.mean(np.log(s[peaks[:-1]] / s[peaks[1:]]))
     return float(delta / np.sqrt(4 * np.pi**2 + delta**2))
 

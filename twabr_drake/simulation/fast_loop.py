@@ -27,6 +27,8 @@ checks a run against ``simulate_closed_loop`` to 1e-6.
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 import dataclasses
 
 import numpy as np
@@ -138,10 +140,10 @@ def build_fast_loop(plant_params: RobotParams, design, controller: str = "pole",
     design_params : robot whose r, b the sensors convert with (default plant_params).
     """
     if controller not in FAST_CONTROLLERS:
-        raise ValueError(f"the fast loop runs controllers {FAST_CONTROLLERS}, got {controller!r}")
+        raise InputError(f"the fast loop runs controllers {FAST_CONTROLLERS}, got {controller!r}")
     observed = controller == "observer" or use_observer
     if observed and design.L is None:
-        raise ValueError("the design has no observer gain L")
+        raise InputError("the design has no observer gain L")
     Ts = design.Ts
     reference = np.asarray(reference, dtype=float)
     builder = DiagramBuilder()
@@ -208,7 +210,7 @@ def simulate_fast_loop(plant_params: RobotParams, design, controller: str = "pol
     |theta| > pi/2; the logs end at the first sample past pi/2.
     """
     if not np.isfinite(duration) or duration <= 0:
-        raise ValueError(f"duration must be > 0 s, got {duration!r}")
+        raise InputError(f"duration must be > 0 s, got {duration!r}")
     diagram, plant, log = build_fast_loop(plant_params, design, controller, reference, noise, delay, use_observer,
                                           design_params, rotor)
     simulator = Simulator(diagram)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 import shutil
 import subprocess
 from pathlib import Path
@@ -13,7 +15,7 @@ def render_diagram(diagram, path, max_depth: int = 2) -> Path:
     """Write ``diagram.GetGraphvizString()`` to ``path`` (.svg, .png, .pdf or .dot)."""
     path = Path(path)
     if path.suffix not in FORMATS:
-        raise ValueError(f"diagram file must end in one of {list(FORMATS)}, got {path.name!r}")
+        raise InputError(f"diagram file must end in one of {list(FORMATS)}, got {path.name!r}")
     dot_source = diagram.GetGraphvizString(max_depth=max_depth)
     if FORMATS[path.suffix] is None:
         path.write_text(dot_source)

@@ -19,6 +19,8 @@ first wins; the report says why the next faster candidate failed.
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 import dataclasses
 
 import numpy as np
@@ -146,7 +148,7 @@ def autotune(params: RobotParams, options: LoopOptions, maneuver, theta0: float 
     passed = [t for t in tried if t.ok]
     if not passed:
         reasons = "; ".join(sorted({t.reason for t in tried}))
-        raise ValueError(f"design --auto: no {options.controller} design of the scales {min(scales):.3g}-"
+        raise InputError(f"design --auto: no {options.controller} design of the scales {min(scales):.3g}-"
                          f"{max(scales):.3g} performs the maneuver: {reasons}")
     best = min(passed, key=lambda t: (t.metrics["settling_time"], -t.scale))
     same_base = [t for t in tried if t.options.observer_poles == best.options.observer_poles]

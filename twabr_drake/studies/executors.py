@@ -13,6 +13,8 @@ beside the process pool.
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 import concurrent.futures
 import multiprocessing
 import sys
@@ -54,7 +56,7 @@ def run_tasks(function, config, tasks, workers: int = 1, scheduler: str | None =
     progress : show a progress bar on stderr.
     """
     if workers < 1:
-        raise ValueError(f"workers must be >= 1, got {workers!r}")
+        raise InputError(f"workers must be >= 1, got {workers!r}")
     if scheduler is not None:
         return _run_dask(function, config, tasks, scheduler, progress, desc)
     if workers == 1:
@@ -83,11 +85,11 @@ def _run_dask(function, config, tasks, scheduler, progress, desc):
     try:
         from distributed import Client, as_completed
     except ImportError:
-        raise ValueError("--scheduler needs Dask: pip install 'twabr-drake[cluster]'") from None
+        raise InputError("--scheduler needs Dask: pip install 'twabr-drake[cluster]'") from None
     try:
         client = Client(scheduler, timeout=DASK_CONNECT_TIMEOUT)
     except (OSError, TimeoutError) as err:
-        raise ValueError(f"cannot connect to the Dask scheduler at {scheduler!r}: {err}") from None
+        raise InputError(f"cannot connect to the Dask scheduler at {scheduler!r}: {err}") from None
     with client:
         workers = max(1, len(client.scheduler_info()["workers"]))
         chunks = _chunks(tasks, workers)

@@ -11,6 +11,8 @@ the tolerance does not.
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 RECOVERY_TIME = 6.0  # s
 RECOVERED_THETA = 0.01  # rad
 DEFAULT_TOLERANCE = 1e-3  # rad
@@ -24,7 +26,7 @@ def largest_recovered(recovers, sign: float, tolerance: float = DEFAULT_TOLERANC
     Returns ``sign * t`` (0.0 if even a tilt of ``tolerance`` is not recovered).
     """
     if not tolerance > 0:
-        raise ValueError(f"tolerance must be > 0 rad, got {tolerance!r}")
+        raise InputError(f"tolerance must be > 0 rad, got {tolerance!r}")
     if recovers(sign * MAX_TILT):
         return sign * MAX_TILT
     good, bad = 0.0, MAX_TILT
@@ -89,7 +91,7 @@ def sos_tilt_range(params, gains, Q=None) -> dict:
     K = np.asarray(gains.K)
     pitch = [X, V, THETA, THETA_DOT]
     if not np.allclose(K[0, pitch], K[1, pitch], rtol=1e-9, atol=1e-12 * np.abs(K).max()):
-        raise ValueError("K acts unequally on the wheels: the pitch-plane model is not exact")
+        raise InputError("K acts unequally on the wheels: the pitch-plane model is not exact")
     z = MakeVectorVariable(4, "z")  # x, v, theta, theta_dot
     zero = Expression(0.0)
     s = np.array([z[0], z[1], zero, zero, z[2], z[3]], dtype=object)

@@ -24,6 +24,8 @@ nominal gains.
 
 from __future__ import annotations
 
+from twabr_drake.errors import InputError
+
 import csv
 import dataclasses
 import math
@@ -67,13 +69,13 @@ class Factor:
 
     def __post_init__(self):
         if self.kind not in DISTRIBUTIONS:
-            raise ValueError(f"distribution must be one of {DISTRIBUTIONS}, got {self.kind!r}")
+            raise InputError(f"distribution must be one of {DISTRIBUTIONS}, got {self.kind!r}")
         if not (math.isfinite(self.a) and math.isfinite(self.b)):
-            raise ValueError(f"{self.kind} factor bounds must be finite, got [{self.a}, {self.b}]")
+            raise InputError(f"{self.kind} factor bounds must be finite, got [{self.a}, {self.b}]")
         if self.kind == "uniform" and not 0 < self.a <= self.b:
-            raise ValueError(f"uniform factor needs 0 < low <= high, got [{self.a}, {self.b}]")
+            raise InputError(f"uniform factor needs 0 < low <= high, got [{self.a}, {self.b}]")
         if self.kind == "normal" and not (self.b >= 0 and self.a - NORMAL_CLIP_SIGMAS * self.b > 0):
-            raise ValueError(f"normal factor needs std >= 0 and mean - 3 std > 0, got mean {self.a}, std {self.b}")
+            raise InputError(f"normal factor needs std >= 0 and mean - 3 std > 0, got mean {self.a}, std {self.b}")
 
     def draw(self, rng: np.random.Generator) -> float:
         if self.kind == "uniform":
@@ -92,16 +94,16 @@ class StudySpec:
     def __post_init__(self):
         unknown = [k for k in self.factors if k not in SPEC_PARAMS]
         if unknown:
-            raise ValueError(f"cannot vary {unknown}; allowed parameters are {list(SPEC_PARAMS)}")
+            raise InputError(f"cannot vary {unknown}; allowed parameters are {list(SPEC_PARAMS)}")
         lo, hi = self.theta0
         if not (-FELL_ANGLE < lo <= hi < FELL_ANGLE):
-            raise ValueError(f"theta0 range must satisfy -pi/2 < A <= B < pi/2 rad, got {lo},{hi}")
+            raise InputError(f"theta0 range must satisfy -pi/2 < A <= B < pi/2 rad, got {lo},{hi}")
 
 
 def uniform_spec(fraction: float, theta0=DEFAULT_THETA0) -> StudySpec:
     """Every parameter of ``UNCERTAIN_PARAMS`` scaled by U(1 - fraction, 1 + fraction)."""
     if not (math.isfinite(fraction) and 0 <= fraction < 1):
-        raise ValueError(f"uncertainty must be in [0, 1), got {fraction!r}")
+        raise InputError(f"uncertainty must be in [0, 1), got {fraction!r}")
     return StudySpec({k: Factor("uniform", 1 - fraction, 1 + fraction) for k in UNCERTAIN_PARAMS}, tuple(theta0))
 
 
@@ -116,34 +118,34 @@ def load_spec(path, theta0=None) -> StudySpec:
     try:
         data = yaml.safe_load(Path(path).read_text())
     except OSError as err:
-        raise ValueError(f"cannot read spec file {str(path)!r}: {err.strerror}") from None
+        raise InputError(f"cannot read spec file {str(path)!r}: {err.strerror}") from None
     except yaml.YAMLError as err:
-        raise ValueError(f"{path}: not valid YAML ({err.__class__.__name__})") from None
+        raise InputError(f"{path}: not valid YAML ({err.__class__.__name__})") from None
     if not isinstance(data, dict) or not isinstance(data.get("parameters"), dict):
-        raise ValueError(f"{path}: expected a mapping with a 'parameters' mapping")
+        raise InputError(f"{path}: expected a mapping with a 'parameters' mapping")
     unknown = [k for k in data if k not in ("parameters", "theta0")]
     if unknown:
-        raise ValueError(f"{path}: unknown key(s) {unknown}; allowed keys are ['parameters', 'theta0']")
+        raise InputError(f"{path}: unknown key(s) {unknown}; allowed keys are ['parameters', 'theta0']")
     factors = {}
     for name, entry in data["parameters"].items():
         if not (isinstance(entry, dict) and len(entry) == 1):
-            raise ValueError(f"{path}: parameter {name!r} needs one of {{uniform: [low, high]}}, "
+            raise InputError(f"{path}: parameter {name!r} needs one of {{uniform: [low, high]}}, "
                              "{normal: [mean, std]}")
         (kind, bounds), = entry.items()
         if not (isinstance(bounds, list) and len(bounds) == 2 and all(_is_number(v) for v in bounds)):
-            raise ValueError(f"{path}: parameter {name!r}: {kind} needs two numbers, got {bounds!r}")
+            raise InputError(f"{path}: parameter {name!r}: {kind} needs two numbers, got {bounds!r}")
         try:
             factors[name] = Factor(kind, float(bounds[0]), float(bounds[1]))
         except ValueError as err:
-            raise ValueError(f"{path}: parameter {name!r}: {err}") from None
+            raise InputError(f"{path}: parameter {name!r}: {err}") from None
     if theta0 is None:
         theta0 = data.get("theta0", DEFAULT_THETA0)
         if not (isinstance(theta0, list | tuple) and len(theta0) == 2 and all(_is_number(v) for v in theta0)):
-            raise ValueError(f"{path}: theta0 must be two numbers [A, B] (rad), got {theta0!r}")
+            raise InputError(f"{path}: theta0 must be two numbers [A, B] (rad), got {theta0!r}")
     try:
         return StudySpec(factors, (float(theta0[0]), float(theta0[1])))
     except ValueError as err:
-        raise ValueError(f"{path}: {err}") from None
+        raise InputError(f"{path}: {err}") from None
 
 
 def _is_number(value):
@@ -160,7 +162,7 @@ def make_tasks(spec: StudySpec, samples: int, seed: int, nominal: RobotParams | 
     sampled robot is a physical one (``check_combination``: e.g. inertias that
     satisfy the triangle inequality): independent scalings can break it."""
     if samples < 1:
-        raise ValueError(f"samples must be >= 1, got {samples!r}")
+        raise InputError(f"samples must be >= 1, got {samples!r}")
     tasks = []
     for i in range(samples):
         rng = np.random.default_rng([seed, i])
@@ -173,7 +175,7 @@ def make_tasks(spec: StudySpec, samples: int, seed: int, nominal: RobotParams | 
             except ValueError:
                 continue
         else:
-            raise ValueError(f"no physical robot in {MAX_REDRAWS} draws of sample {i}: the spread is too wide")
+            raise InputError(f"no physical robot in {MAX_REDRAWS} draws of sample {i}: the spread is too wide")
         theta0 = float(rng.uniform(*spec.theta0)) if spec.theta0[0] < spec.theta0[1] else float(spec.theta0[0])
         tasks.append({"index": i, "factors": factors, "theta0": theta0, "seed": int(rng.integers(0, SEED_LIMIT))})
     return tasks
@@ -197,7 +199,7 @@ def make_config(nominal: RobotParams, options: LoopOptions, reference=(0.0, 0.0)
                 roa: bool = False, roa_tolerance: float = 1e-3, roa_theta_dot0: float = 0.0) -> StudyConfig:
     """Design the controller on the nominal robot, once."""
     if not (math.isfinite(duration) and duration > 0):
-        raise ValueError(f"duration must be > 0 s, got {duration!r}")
+        raise InputError(f"duration must be > 0 s, got {duration!r}")
     return StudyConfig(nominal, design(nominal, options), options, tuple(float(v) for v in reference),
                        float(duration), roa, roa_tolerance, roa_theta_dot0)
 
@@ -263,7 +265,7 @@ def recovers(config: StudyConfig, params: RobotParams, seed: int, theta0: float,
 def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
     """Wilson score interval of a binomial proportion (95 % for z = 1.96)."""
     if n < 1:
-        raise ValueError(f"need at least one sample, got {n}")
+        raise InputError(f"need at least one sample, got {n}")
     p = successes / n
     denom = 1 + z**2 / n
     centre = (p + z**2 / (2 * n)) / denom
