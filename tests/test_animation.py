@@ -1,7 +1,7 @@
 """The 3-D view: a standalone HTML animation rendered by headless Chromium, and live Meshcat.
 
-Chromium is Debian's ``chromium`` package (``.ci/run`` installs it). Ports for
-Meshcat in these tests: 7300-7399.
+Chromium is Debian's ``chromium`` package (``.ci/run`` installs it). Meshcat
+picks a free port in these tests (fixed ones collide when two test runs share a machine).
 """
 
 import math
@@ -47,7 +47,7 @@ def body_mask(image):
 def test_animation_is_standalone_and_the_robot_moves(tmp_path):
     html = tmp_path / "run.html"
     proc = run_cli("simulate", "--controller", "observer", "--ref-x", "1", "--ref-alpha", "1.5708", "--animate",
-                   html, "--meshcat-port", "7310", check=True)
+                   html, check=True)
     assert f"animation: {html}" in proc.stdout
     text = html.read_text()
     assert len(text) > 100_000 and "<script" in text
@@ -75,7 +75,7 @@ def test_animation_is_standalone_and_the_robot_moves(tmp_path):
 
 
 def test_live_meshcat_shows_the_model(params):
-    meshcat = start_meshcat(7311)
+    meshcat = start_meshcat()
     simulate_closed_loop(params, LoopOptions("pole"), 0.1, duration=0.2,
                          visualize=live_visualizer(meshcat, params, params.sample_time))
     assert meshcat.HasPath("/drake/twabr/twabr/body") and meshcat.HasPath("/drake/twabr/twabr/wheel_r")
@@ -85,7 +85,7 @@ def test_live_meshcat_shows_the_model(params):
 
 def test_live_meshcat_from_an_estimate(params):
     """As for the robot: no pose output, the view follows the observer's estimate."""
-    meshcat = start_meshcat(7312)
+    meshcat = start_meshcat()
     visualize = live_visualizer(meshcat, params, params.sample_time)
     result = simulate_closed_loop(params, LoopOptions("observer"), 0.1, duration=0.2,
                                   visualize=lambda builder, pose, state: visualize(builder, None, state))

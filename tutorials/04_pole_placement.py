@@ -120,7 +120,7 @@ assert fast.metrics["saturated_fraction"] > 0
 # %%
 from twabr_drake.simulation.animation import start_meshcat, write_animation
 
-html = write_animation("04_pole_placement.html", step, params, start_meshcat(7304))  # any free port
+html = write_animation("04_pole_placement.html", step, params, start_meshcat())  # Drake picks a free port
 print("animation:", html.resolve())
 assert html.stat().st_size > 100_000
 

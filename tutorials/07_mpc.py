@@ -129,7 +129,7 @@ print("x_bar (the reference state) =", x_bar)
 # %%
 from twabr_drake.simulation.animation import start_meshcat, write_animation
 
-html = write_animation("07_mpc.html", fast_mpc, params, start_meshcat(7307))  # any free port
+html = write_animation("07_mpc.html", fast_mpc, params, start_meshcat())  # Drake picks a free port
 print("animation:", html.resolve())
 assert html.stat().st_size > 100_000
 
