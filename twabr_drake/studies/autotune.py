@@ -7,7 +7,8 @@ loop's stable poles (a fast stable mode, like the NXTway-GS's motors at -95 and
 -255 1/s, is left where it is: moving it costs gain); with an observer, its
 poles are tried at 1, 2 and 4 times their requested speed. LQR, LQI and MPC
 scale the weights of the position and heading (x, alpha) and the LQI integral
-weights Q_i by c, with the rate and balance weights and R fixed. Each candidate is
+weights Q_i by c and those of their rates (v, alpha_dot) by sqrt(c), so the drive
+and turn modes keep their damping, with the balance weights and R fixed. Each candidate is
 checked by simulating the maneuver from rest at ``theta0`` on the nonlinear
 plant: it must pass the reference check of ``twabr simulate`` (nominal peaks
 within half the limits; MPC: tilt only), not fall, settle, end within 1 mm and
@@ -34,7 +35,8 @@ SCALES = tuple(np.geomspace(1e-4, 10.0, 26))  # candidates of c, a factor 1.58 a
 POLE_SCALES = tuple(np.geomspace(0.1, 2.5, 15))  # the slow poles stay slower than the balance poles
 TUNED_POLES = 4  # the slowest poles, scaled
 OBSERVER_SPEEDS = (1.0, 2.0, 4.0)  # observer poles tried at these multiples of the requested ones
-TRACKING_STATES = [0, 2]  # x, alpha: their weights are the knob of lqr, lqi, mpc
+POSITION_STATES = [0, 2]  # x, alpha
+RATE_STATES = [1, 3]  # v, alpha_dot
 REFINEMENTS = 4  # bisection steps between the fastest passing scale and the next
 FINAL_ERROR = (1e-3, 1e-3)  # m, rad
 
@@ -64,7 +66,10 @@ def scaled_options(options: LoopOptions, scale: float) -> LoopOptions:
 
     mpc = dict(options.mpc)
     Q = np.array(mpc.get("Q", DEFAULT_Q), dtype=float)
-    Q[TRACKING_STATES, TRACKING_STATES] *= scale  # the balance weights (theta, theta_dot) stay
+    # position and heading weights by c, their rates' by sqrt(c): the drive and turn modes keep
+    # their damping (as for a double integrator); the balance weights (theta, theta_dot) stay
+    Q[POSITION_STATES, POSITION_STATES] *= scale
+    Q[RATE_STATES, RATE_STATES] *= np.sqrt(scale)
     mpc["Q"] = Q
     Q_i = scale * np.asarray(DEFAULT_Q_I if options.Q_i is None else options.Q_i)
     return dataclasses.replace(options, mpc=mpc, Q_i=Q_i)
