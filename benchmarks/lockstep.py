@@ -1,6 +1,8 @@
 """How fast a lockstep link runs: robot time over wall time for an emulator and a
 host in lockstep (the emulator in a thread of this process, the host through
-``run_on_robot``), beside the same closed loop simulated in the same process.
+``run_on_robot``), beside the same closed loop simulated in the same process;
+and the wall time of the CLI pair (two processes, start-up included) against
+``python -c "import pydrake.systems.framework"``.
 
     python benchmarks/lockstep.py [--duration S] [--json]
 """
@@ -39,14 +41,32 @@ def main():
     lockstep = time.perf_counter() - start
     thread.join(30)
     robot_time = args.duration + 0.5  # and the calibration
+    import subprocess
+    import sys
+
+    start = time.perf_counter()
+    subprocess.run([sys.executable, "-c", "import pydrake.systems.framework"], check=True)
+    baseline = time.perf_counter() - start
+    twabr = [sys.executable, "-m", "twabr_drake.cli"]
+    start = time.perf_counter()
+    emu = subprocess.Popen([*twabr, "robot-emulator", "--listen", "127.0.0.1:0", "--lockstep", "--max-time", "600"],
+                           stdout=subprocess.PIPE, text=True)
+    url = re.search(r"socket://\S+", emu.stdout.readline()).group(0)
+    subprocess.run([*twabr, "run", "--port", url, "--lockstep", "--duration", str(args.duration), "--json"],
+                   check=True, capture_output=True)
+    emu.wait(60)
+    pair = time.perf_counter() - start
     out = {"robot_time_s": robot_time, "lockstep_wall_s": lockstep, "lockstep_realtime_factor": robot_time / lockstep,
-           "simulation_wall_s": simulated, "lockstep_over_simulation": lockstep / simulated, "fault": result.fault}
+           "simulation_wall_s": simulated, "lockstep_over_simulation": lockstep / simulated, "fault": result.fault,
+           "cli_pair_wall_s": pair, "import_pydrake_s": baseline, "cli_pair_over_import": pair / baseline}
     if args.json:
         print(json.dumps(out))
     else:
         print(f"lockstep pair: {robot_time:.1f} s of robot time in {lockstep:.2f} s "
               f"({out['lockstep_realtime_factor']:.1f}x real time); the same loop simulated: {simulated:.2f} s "
-              f"(lockstep costs {out['lockstep_over_simulation']:.1f}x the simulation)")
+              f"(lockstep costs {out['lockstep_over_simulation']:.1f}x the simulation); the CLI pair "
+              f"(twabr robot-emulator --lockstep, twabr run --lockstep, start-up included): {pair:.2f} s "
+              f"({pair / baseline:.1f}x importing pydrake)")
 
 
 if __name__ == "__main__":

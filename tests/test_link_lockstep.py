@@ -214,3 +214,11 @@ def test_cli_lockstep_fault_exit_code(tmp_path):
     assert run.returncode == 3
     assert "the robot reports FELL" in run.stderr and "zero torque sent, robot disarmed" in run.stderr
     assert json.loads(run.stdout)["fault"] != 0
+
+
+def test_cli_refuses_to_arm_a_tilted_robot(tmp_path):
+    run, folder = lockstep_cli_pair(tmp_path, "tilted", ("--theta0", 0.5), ("--duration", 3))
+    assert run.returncode == 3 and "beyond the arming limit of 0.2 rad" in run.stderr and "robot not armed" in run.stderr
+    assert len(run.stderr.strip().splitlines()) == 1
+    with open(folder / "truth.csv") as f:
+        assert all(r["armed"] == "0" for r in csv.DictReader(f))
