@@ -239,3 +239,18 @@ def test_input_errors_are_exit_2_and_other_errors_are_bugs(monkeypatch, capsys):
     monkeypatch.setattr(cli, "cmd_linearize", bug)
     with pytest.raises(ValueError, match="a bug deep inside"):
         cli.main(["linearize"])
+
+
+def test_analyze_covers_lqi_with_its_integrator(params):
+    """The loop's poles are those of the augmented plant [x; xi] under [K_x K_i],
+    built here from the design's gains, and the linear step ends on the reference."""
+    out = json.loads(run_cli("analyze", "--controller", "lqi", "--json", check=True).stdout)
+    K_x, K_i = np.array(out["K"]), np.array(out["K_i"])
+    model = linear_model(params)
+    Ts = params.sample_time
+    A_a = np.block([[model.A_d, np.zeros((6, 2))], [-Ts * np.eye(6)[[0, 2]], np.eye(2)]])
+    B_a = np.vstack([model.B_d, np.zeros((2, 2))])
+    expected = np.linalg.eigvals(A_a - B_a @ np.hstack([K_x, K_i]))
+    got = np.array([complex(*p) for p in out["closed_loop_poles_z"]])
+    np.testing.assert_allclose(np.sort_complex(got), np.sort_complex(expected), atol=1e-9)
+    assert out["step_info"]["linear"]["x"]["SteadyStateValue"] == pytest.approx(1.0, abs=1e-6)

@@ -27,9 +27,6 @@ def run_analyze(args, print_json) -> int:
     if args.poles and get_controller(args.controller).tuning != "poles":
         raise InputError(f"--poles applies to the pole and observer controllers, not {args.controller!r} "
                          "(its gain comes from the LQR weights)")
-    if args.controller == "lqi":
-        raise InputError("twabr analyze does not cover lqi yet: its integrator states are not in the analyzed "
-                         "loop model; simulate it with twabr simulate --controller lqi")
     options = loop_options(control, args.controller, estimator=args.estimator, use_observer=args.observer,
                            rotor=args.rotor)
     analysis = analyze_closed_loop(params, options, (args.ref_x, args.ref_alpha), args.duration)
