@@ -222,3 +222,17 @@ def test_cli_refuses_to_arm_a_tilted_robot(tmp_path):
     assert len(run.stderr.strip().splitlines()) == 1
     with open(folder / "truth.csv") as f:
         assert all(r["armed"] == "0" for r in csv.DictReader(f))
+
+
+def test_run_shapes_a_step_too_far_for_the_robot_and_gets_there(tmp_path):
+    """`twabr run --ref-x 5` (issue 13): a 5 m step would tip the robot over, so run
+    (shaping on by default) ramps the reference and the robot gets there upright."""
+    run, folder = lockstep_cli_pair(tmp_path, "far", (), ("--ref-x", 5, "--duration", 10))
+    assert run.returncode == 0, run.stderr
+    with open(folder / "truth.csv") as f:
+        truth = [r for r in csv.DictReader(f) if r["armed"] == "1"]
+    theta = np.array([float(r["theta"]) for r in truth])
+    assert abs(float(truth[-1]["x"]) - 5.0) < 0.05 and np.max(np.abs(theta)) < 0.3
+    refused = subprocess.run([*TWABR, "run", "--port", "loop://", "--ref-x", "5", "--no-shape-reference"],
+                             capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert refused.returncode == 2 and "not feasible as a step" in refused.stderr
