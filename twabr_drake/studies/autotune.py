@@ -8,7 +8,8 @@ loop's stable poles (a fast stable mode, like the NXTway-GS's motors at -95 and
 poles are tried at 1, 2 and 4 times their requested speed. LQR, LQI and MPC
 scale the weights of the position and heading (x, alpha) and the LQI integral
 weights Q_i by c and those of their rates (v, alpha_dot) by sqrt(c), so the drive
-and turn modes keep their damping, with the balance weights and R fixed. Each candidate is
+and turn modes keep their damping, with the balance weights and R fixed; LQR and
+LQI also try the heading's weights at 1, 0.3 and 0.1 times the position's. Each candidate is
 checked by simulating the maneuver from rest at ``theta0`` on the nonlinear
 plant: it must pass the reference check of ``twabr simulate`` (nominal peaks
 within half the limits; MPC: tilt only), not fall, settle, end within 1 mm and
@@ -37,6 +38,7 @@ TUNED_POLES = 4  # the slowest poles, scaled
 OBSERVER_SPEEDS = (1.0, 2.0, 4.0)  # observer poles tried at these multiples of the requested ones
 POSITION_STATES = [0, 2]  # x, alpha
 RATE_STATES = [1, 3]  # v, alpha_dot
+HEADING_RATIOS = (1.0, 0.3, 0.1)  # heading-to-position weight ratios tried for lqr and lqi
 REFINEMENTS = 4  # bisection steps between the fastest passing scale and the next
 FINAL_ERROR = (1e-3, 1e-3)  # m, rad
 
@@ -114,6 +116,19 @@ def pole_base(params: RobotParams, options: LoopOptions) -> LoopOptions:
     return dataclasses.replace(options, poles=tuple(poles[:TUNED_POLES]) + tuple(sorted(fast, key=abs)))
 
 
+def heading_weighted(options: LoopOptions, ratio: float) -> LoopOptions:
+    """The heading's weights (alpha, alpha_dot by sqrt, and its Q_i) times ``ratio``
+    against the position's: a turn then asks less torque of an LQR for its speed."""
+    from twabr_drake.controllers.lqi import DEFAULT_Q_I
+
+    Q = np.array(options.mpc.get("Q", DEFAULT_Q), dtype=float)
+    Q[2, 2] *= ratio
+    Q[3, 3] *= np.sqrt(ratio)
+    Q_i = np.array(DEFAULT_Q_I if options.Q_i is None else options.Q_i, dtype=float)
+    Q_i[1, 1] *= ratio
+    return dataclasses.replace(options, mpc={**options.mpc, "Q": Q}, Q_i=Q_i)
+
+
 def _search(params, options, maneuver, theta0, duration, tilt_limit, scales):
     tried = []
 
@@ -136,10 +151,17 @@ def _search(params, options, maneuver, theta0, duration, tilt_limit, scales):
     return tried
 
 
+def _same_family(a: Candidate, b: Candidate) -> bool:
+    """Candidates of the same base (the scale being the only difference)."""
+    qa, qb = (np.asarray(c.options.mpc.get("Q", DEFAULT_Q), dtype=float) for c in (a, b))
+    return bool(np.isclose(qa[2, 2] / qa[0, 0], qb[2, 2] / qb[0, 0]))
+
+
 def autotune(params: RobotParams, options: LoopOptions, maneuver, theta0: float = 0.0, duration: float = 10.0,
              scales=None, tilt_limit: float = 0.8) -> AutoResult:
     """Search the scales (and, for observer-based pole placement, the observer's
-    speed); the passing candidate that settles first wins."""
+    speed; for LQR and LQI, the heading's weight); the passing candidate that
+    settles first wins."""
     bases = [options]
     if get_controller(options.controller).tuning == "poles":
         options = pole_base(params, options)
@@ -148,6 +170,8 @@ def autotune(params: RobotParams, options: LoopOptions, maneuver, theta0: float 
             bases = [dataclasses.replace(options, observer_poles=tuple(k * np.asarray(options.observer_poles)))
                      for k in OBSERVER_SPEEDS]
         scales = POLE_SCALES if scales is None else scales
+    elif not get_controller(options.controller).saturation_allowed:
+        bases = [heading_weighted(options, ratio) for ratio in HEADING_RATIOS]
     scales = SCALES if scales is None else scales
     tried = [t for base in bases for t in _search(params, base, maneuver, theta0, duration, tilt_limit, scales)]
     passed = [t for t in tried if t.ok]
@@ -156,7 +180,7 @@ def autotune(params: RobotParams, options: LoopOptions, maneuver, theta0: float 
         raise InputError(f"design --auto: no {options.controller} design of the scales {min(scales):.3g}-"
                          f"{max(scales):.3g} performs the maneuver: {reasons}")
     best = min(passed, key=lambda t: (t.metrics["settling_time"], -t.scale))
-    same_base = [t for t in tried if t.options.observer_poles == best.options.observer_poles]
+    same_base = [t for t in tried if t.options.observer_poles == best.options.observer_poles and _same_family(t, best)]
     faster = sorted((t for t in same_base if t.scale > best.scale and not t.ok), key=lambda t: t.scale)
     limited_by = faster[0].reason if faster else "slower settling of the faster designs"
     return AutoResult(best, limited_by, tried)
