@@ -202,18 +202,19 @@ def test_a_new_controller_is_one_registry_entry(params):
         LoopOptions("toy")
 
 
-def test_auto_design_for_the_nxtway(tmp_path):
+@pytest.mark.parametrize("robot, controller, limit", [("nxtway_gs", "observer", 0.379), ("balancebug", "lqr", 0.4)])
+def test_auto_design_performs_the_maneuver(tmp_path, robot, controller, limit):
     """The issue's own check: designed by --auto, simulated with the gains file."""
     gains = tmp_path / "g.yaml"
-    design = run_cli("design", "--params", "nxtway_gs", "--controller", "observer", "--auto", "--maneuver",
+    design = run_cli("design", "--params", robot, "--controller", controller, "--auto", "--maneuver",
                      "1,1.5708", "--theta0", 0.05, "--output", gains, "--json", check=True)
     auto = json.loads(design.stdout)["auto"]
     assert auto["limited_by"]
-    out = json.loads(run_cli("simulate", "--params", "nxtway_gs", "--gains", gains, "--controller", "observer",
+    out = json.loads(run_cli("simulate", "--params", robot, "--gains", gains, "--controller", controller,
                              "--theta0", 0.05, "--ref-x", 1, "--ref-alpha", 1.5708, "--json", check=True).stdout)
     assert not out["fell"]
     assert abs(out["final_error"][0]) < 1e-3 and abs(out["final_error"][1]) < 1e-3
-    assert out["max_abs_torque"] <= 0.379 + 1e-9 and out["saturated_fraction"] == 0
+    assert out["max_abs_torque"] <= limit + 1e-9 and out["saturated_fraction"] == 0
 
 
 def test_the_packaged_nxtway_carries_gains_designed_for_it():
