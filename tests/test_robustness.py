@@ -166,6 +166,25 @@ def test_failure_files_replay_the_failure(study_runs):
         assert result.metrics["max_abs_theta"] == pytest.approx(float(rows[index]["max_abs_theta"]), abs=1e-6)
 
 
+def test_a_failure_file_replays_from_the_command_line(study_runs):
+    """The command in a failure file's header: the same run, the study's figures."""
+    import json
+    import shlex
+
+    from conftest import run_cli
+
+    directory, summary = study_runs["one"]
+    rows = {int(r["index"]): r for r in csv.DictReader((directory / "samples.csv").open())}
+    index = summary["failed_indices"][0]
+    path = directory / f"fail_{index:04d}.yaml"
+    command = next(line for line in path.read_text().splitlines() if line.startswith("# replay: "))
+    args = shlex.split(command.removeprefix("# replay: "))[2:]  # after "twabr simulate"
+    out = json.loads(run_cli("simulate", *args, "--json", check=True).stdout)
+    assert out["designed_on"] == "nominal"
+    assert str(out["fell"]) == rows[index]["fell"]
+    assert out["max_abs_theta"] == pytest.approx(float(rows[index]["max_abs_theta"]), abs=1e-6)
+
+
 def test_roa_bound_against_direct_simulations(params):
     # Bisection on the C++ loop; the bound checked on the Python diagram just inside and just outside.
     tolerance = 2e-3

@@ -276,7 +276,12 @@ def cmd_simulate(args):
         reference = reference_trajectory(args.trajectory)
         plan = TrajectoryPlan(args.trajectory)
     else:
-        plan = plan_loop_reference(params, options, reference, shape=args.shape_reference)
+        plan = plan_loop_reference(robot.design_params, options, reference, shape=args.shape_reference)
+    gains = None
+    if robot.nominal is not None:  # a robustness failure file: the gains come from the nominal robot
+        from twabr_drake.controllers.design import design
+
+        gains = design(robot.nominal, options)
     plant = None
     if args.plant == "multibody":
         from twabr_drake.model.multibody import TwabrMultibody
@@ -286,10 +291,11 @@ def cmd_simulate(args):
     start = time.perf_counter()
     result = simulate_closed_loop(params, options, args.theta0, reference, args.duration,
                                   reference_rates=rates_of(plan), plant=plant, visualize=visualize,
-                                  realtime_rate=1.0 if args.meshcat else 0.0)
+                                  realtime_rate=1.0 if args.meshcat else 0.0, gains=gains)
     wall = time.perf_counter() - start
     d = result.design
-    out = {"controller": args.controller, "plant": args.plant, **result.metrics, "K": d.K, "N": d.N}
+    out = {"controller": args.controller, "plant": args.plant, **result.metrics, "K": d.K, "N": d.N,
+           "designed_on": "nominal" if robot.nominal is not None else "this robot"}
     if d.L is not None:
         out["L"] = d.L
     if d.K_i is not None:

@@ -189,7 +189,7 @@ def check_physical(data, source: str = "parameters") -> dict:
 
 
 # Optional sections of a robot file beside the physical keys (see model/robot_file.py).
-SECTIONS = ("control", "sensors", "link")
+SECTIONS = ("control", "sensors", "link", "nominal")
 
 
 def params_from_dict(data: dict, source: str = "parameters") -> RobotParams:

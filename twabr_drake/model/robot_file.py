@@ -19,7 +19,10 @@ from twabr_drake.model.yaml_input import read_yaml, short_path
 
 @dataclasses.dataclass(frozen=True)
 class RobotConfig:
-    """Everything a robot file says. ``name``: the file's stem."""
+    """Everything a robot file says. ``name``: the file's stem. ``nominal``: the
+    robot the controller is designed on, if not this one (the ``nominal:``
+    section, written by ``twabr robustness`` into its failure files: the gains
+    come from the nominal model, the physics from this file)."""
 
     params: RobotParams
     control: ControlSettings
@@ -27,6 +30,11 @@ class RobotConfig:
     link: LinkSettings
     name: str
     source: str
+    nominal: RobotParams | None = None
+
+    @property
+    def design_params(self) -> RobotParams:
+        return self.nominal if self.nominal is not None else self.params
 
     def fingerprint(self) -> str:
         return fingerprint(self.params)
@@ -70,7 +78,10 @@ def load_robot(path=None) -> RobotConfig:
     except ValueError as err:
         text = str(err)
         raise InputError(text if text.startswith(source) else f"{source}: {text}") from None
-    return RobotConfig(params, control, sensors, link, path.stem, source)
+    nominal = None
+    if data.get("nominal") is not None:
+        nominal = params_from_dict(data["nominal"], f"{source}: nominal")
+    return RobotConfig(params, control, sensors, link, path.stem, source, nominal)
 
 
 def load_gains(path, robot: RobotConfig) -> ControlSettings:

@@ -326,6 +326,33 @@ def summarize(rows: list[dict], spec: StudySpec, wall_time_s: float) -> dict:
 
 # ---------------------------------------------------------------- files
 
+def _control_section(options: LoopOptions) -> dict:
+    """The design choices of the study's loop, as a robot file's ``control:`` section."""
+    import numpy as np
+
+    section = {"poles": [float(p) for p in options.poles],
+               "observer_poles": [float(p) for p in options.observer_poles]}
+    for key in ("Q", "R"):
+        if key in options.mpc:
+            section[key] = np.diag(options.mpc[key]).astype(float).tolist()
+    if options.Q_i is not None:
+        section["Q_i"] = np.diag(np.atleast_2d(options.Q_i)).astype(float).tolist()
+    if "horizon" in options.mpc:
+        section["mpc"] = {"horizon": int(options.mpc["horizon"])}
+    return section
+
+
+def replay_command(path, config: StudyConfig, row: dict) -> str:
+    """The ``twabr simulate`` command that runs sample ``row`` again."""
+    o = config.options
+    flags = [f"--controller {o.controller}", f"--estimator {o.estimator}", f"--rotor {o.rotor}"]
+    flags += ["--observer"] if o.use_observer else []
+    flags += ["--noise"] if o.noise is not None else []
+    flags += ["--delay"] if o.delay else []
+    return (f"twabr simulate --params {path} {' '.join(flags)} --seed {row['seed']} --theta0 {row['theta0']!r} "
+            f"--ref-x {config.reference[0]!r} --ref-alpha {config.reference[1]!r} --duration {config.duration!r}")
+
+
 def write_outputs(directory, rows: list[dict], config: StudyConfig, nominal_source: str) -> list[Path]:
     """``DIR/samples.csv`` (one row per sample) and ``DIR/fail_NNNN.yaml`` per failure.
 
@@ -358,9 +385,13 @@ def write_outputs(directory, rows: list[dict], config: StudyConfig, nominal_sour
             f"estimator {o.estimator}, noise {o.noise is not None}, delay {o.delay}",
             f"# theta0 {row['theta0']!r} rad, noise seed {row['seed']}, reference {list(config.reference)}, "
             f"duration {config.duration} s",
-            "# replay: simulate_closed_loop(load_params(this file), LoopOptions(..., seed), theta0, reference,",
-            "#         duration, gains=design(load_params(nominal), LoopOptions(...)))",
+            f"# replay: {replay_command(path, config, row)}",
         ])
-        path.write_text(header + "\n" + yaml.safe_dump({k: robot[k] for k in PARAM_RANGES}, sort_keys=False))
+        body = {k: robot[k] for k in PARAM_RANGES}
+        body["nominal"] = dataclasses.asdict(config.nominal)  # the gains are designed on it, as in the study
+        body["control"] = _control_section(o)
+        if o.noise is not None:
+            body["sensors"] = dataclasses.asdict(o.noise)
+        path.write_text(header + "\n" + yaml.safe_dump(body, sort_keys=False))
         files.append(path)
     return files
