@@ -156,8 +156,8 @@ class LqiController(LeafSystem):
             raise InputError(f"LQI: torque_limit must be a finite number > 0 N m, got {torque_limit!r}")
         self.torque_limit = None if torque_limit is None else float(torque_limit)
         self.C_t = tracking_output_matrix()
-        self.DeclareVectorInputPort("state", NUM_STATES)
-        self.DeclareVectorInputPort("reference", NUM_REFERENCES)
+        self._state_port = self.DeclareVectorInputPort("state", NUM_STATES)
+        self._reference_port = self.DeclareVectorInputPort("reference", NUM_REFERENCES)
         # The held command and the integrator of y_r - y; both zero before the first sample.
         self._u = self.DeclareDiscreteState(BasicVector(np.zeros(NUM_INPUTS)))
         self._xi = self.DeclareDiscreteState(BasicVector(np.zeros(NUM_REFERENCES)))
@@ -169,8 +169,8 @@ class LqiController(LeafSystem):
         return self._xi
 
     def UpdateTorque(self, context, discrete_state):
-        x = self.GetInputPort("state").Eval(context)
-        y_r = self.GetInputPort("reference").Eval(context)
+        x = self._state_port.Eval(context)
+        y_r = self._reference_port.Eval(context)
         xi = context.get_discrete_state(self._xi).get_value()
         u = -self.K_x @ x - self.K_i @ xi + self.N @ y_r
         step = self.Ts * (y_r - self.C_t @ x)

@@ -35,8 +35,8 @@ class MpcController(LeafSystem):
         super().__init__()
         self.problem = problem
         self.Ts = check_sample_time(Ts)
-        self.DeclareVectorInputPort("state", NUM_STATES)
-        self.DeclareVectorInputPort("reference", NUM_REFERENCES)
+        self._state_port = self.DeclareVectorInputPort("state", NUM_STATES)
+        self._reference_port = self.DeclareVectorInputPort("reference", NUM_REFERENCES)
         self._u = self.DeclareDiscreteState(BasicVector(np.zeros(NUM_INPUTS)))
         self._status = self.DeclareDiscreteState(BasicVector(np.zeros(len(STATUS_NAMES))))
         self.DeclarePeriodicDiscreteUpdateEvent(self.Ts, 0.0, self.UpdateTorque)
@@ -46,8 +46,8 @@ class MpcController(LeafSystem):
         self.history = collections.deque(maxlen=HISTORY_SAMPLES)
 
     def UpdateTorque(self, context, discrete_state):
-        x = self.GetInputPort("state").Eval(context)
-        y_r = self.GetInputPort("reference").Eval(context)
+        x = self._state_port.Eval(context)
+        y_r = self._reference_port.Eval(context)
         sol = self.problem.solve(x, y_r)
         self.history.append(sol)
         discrete_state.set_value(self._u, sol.u)

@@ -36,14 +36,14 @@ class PolePlacementController(LeafSystem):
         self.N = np.array(N, dtype=float).reshape(NUM_INPUTS, NUM_REFERENCES)
         self.Ts = check_sample_time(Ts)
         self.x_eq = np.zeros(NUM_STATES) if operating_point is None else np.asarray(operating_point, dtype=float)
-        self.DeclareVectorInputPort("state", NUM_STATES)
-        self.DeclareVectorInputPort("reference", NUM_REFERENCES)
+        self._state_port = self.DeclareVectorInputPort("state", NUM_STATES)
+        self._reference_port = self.DeclareVectorInputPort("reference", NUM_REFERENCES)
         # The held command; zero before the first sample.
         self._u = self.DeclareDiscreteState(BasicVector(np.zeros(NUM_INPUTS)))
         self.DeclarePeriodicDiscreteUpdateEvent(self.Ts, 0.0, self.UpdateTorque)
         self.DeclareStateOutputPort("torque", self._u)
 
     def UpdateTorque(self, context, discrete_state):
-        x = self.GetInputPort("state").Eval(context)
-        y_r = self.GetInputPort("reference").Eval(context)
+        x = self._state_port.Eval(context)
+        y_r = self._reference_port.Eval(context)
         discrete_state.set_value(self._u, -self.K @ (x - self.x_eq) + self.N @ y_r)

@@ -109,21 +109,21 @@ class PredictionObserver(LeafSystem):  # not Drake's LuenbergerObserver: other p
         # State [xi_prev, y_prev] chosen so that the first estimate (u = 0) is xi0.
         xi_prev = np.linalg.solve(self.A_d, xi0)
         self._state = self.DeclareDiscreteState(BasicVector(np.concatenate([xi_prev, self.C_d @ xi_prev])))
-        self.DeclareVectorInputPort("measurement", NUM_MEASUREMENTS)
-        self.DeclareVectorInputPort("torque", NUM_INPUTS)
+        self._measurement_port = self.DeclareVectorInputPort("measurement", NUM_MEASUREMENTS)
+        self._torque_port = self.DeclareVectorInputPort("torque", NUM_INPUTS)
         self.DeclarePeriodicDiscreteUpdateEvent(self.Ts, 0.0, self.Update)
         self.DeclareVectorOutputPort("estimate", NUM_STATES, self.CalcEstimate,
                                      prerequisites_of_calc={self.xd_ticket(),
-                                                            self.input_port_ticket(self.GetInputPort("torque")
+                                                            self.input_port_ticket(self._torque_port
                                                                                    .get_index())})
 
     def CalcEstimate(self, context, output):
         s = context.get_discrete_state(self._state).value()
         xi_prev, y_prev = s[:NUM_STATES], s[NUM_STATES:]
-        u_prev = self.GetInputPort("torque").Eval(context)
+        u_prev = self._torque_port.Eval(context)
         output.SetFromVector(self.A_d @ xi_prev + self.B_d @ u_prev + self.L @ (y_prev - self.C_d @ xi_prev))
 
     def Update(self, context, discrete_state):
-        y = self.GetInputPort("measurement").Eval(context)
+        y = self._measurement_port.Eval(context)
         xi = self.GetOutputPort("estimate").Eval(context)  # cached: computed once per sample
         discrete_state.set_value(self._state, np.concatenate([xi, y]))

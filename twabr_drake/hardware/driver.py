@@ -137,7 +137,7 @@ class HardwareDriver(LeafSystem):
         self.timing = {name: array.array("d") for name in ("wall", "lag", "age", "frames")}
         self.gyro_bias = 0.0  # rad/s, from calibrate()
 
-        self.DeclareVectorInputPort("torque", NUM_INPUTS)
+        self._torque_port = self.DeclareVectorInputPort("torque", NUM_INPUTS)
         self._state = self.DeclareDiscreteState(BasicVector(np.zeros(NUM_STATES)))
         self._status = self.DeclareDiscreteState(BasicVector(np.zeros(len(STATUS_NAMES))))
         self.DeclarePeriodicUnrestrictedUpdateEvent(self.Ts, self.Ts - link.read_lead, self.ReadSensors)
@@ -391,7 +391,7 @@ class HardwareDriver(LeafSystem):
             self._set_fault(FAULT_TILT, t, f"tilt {theta:.3f} rad beyond the limit of {link.tilt_limit} rad")
 
     def SendCommand(self, context):
-        u = np.asarray(self.get_input_port(0).Eval(context), dtype=float)
+        u = np.asarray(self._torque_port.Eval(context), dtype=float)
         now = context.get_time()
         if self.armed and not np.all(np.isfinite(u)):
             self._set_fault(FAULT_BAD_COMMAND, now, "non-finite torque command")

@@ -58,14 +58,14 @@ class SensorModel(LeafSystem):
         self.noise = noise
         self._std = noise.state_std()
         self._count = 2 * np.pi / noise.counts_per_rev
-        self.DeclareVectorInputPort("state", NUM_STATES)
-        self.DeclareVectorInputPort("noise", NUM_STATES)
+        self._state_port = self.DeclareVectorInputPort("state", NUM_STATES)
+        self._noise_port = self.DeclareVectorInputPort("noise", NUM_STATES)
         self.DeclareVectorOutputPort("measurement", len(MEASURED), self.CalcMeasurement)
         self.DeclareVectorOutputPort("state", NUM_STATES, self.CalcState)
 
     def _sensed_state(self, context):
-        s = self.GetInputPort("state").Eval(context)
-        w = self.GetInputPort("noise").Eval(context)
+        s = self._state_port.Eval(context)
+        w = self._noise_port.Eval(context)
         beta_r, beta_l = wheel_angles(s[X], s[ALPHA], self.params)
         beta_r, beta_l = (np.round(beta / self._count) * self._count for beta in (beta_r, beta_l))
         sensed = s + self._std * w
