@@ -684,10 +684,12 @@ def _tilt_pair(text):
 
 
 def _controller_list(text):
+    from twabr_drake.controllers.registry import controller_names
+
     names = [n for n in text.split(",") if n]
-    bad = [n for n in names if n not in ("pole", "observer", "lqr", "mpc")]
-    if bad or not names:
-        raise argparse.ArgumentTypeError(f"--roa-controllers takes names from pole,observer,lqr,mpc, got {text!r}")
+    if not names or any(n not in controller_names() for n in names):
+        raise argparse.ArgumentTypeError(f"--roa-controllers takes names from {','.join(controller_names())}, "
+                                         f"got {text!r}")
     return names
 
 

@@ -8,23 +8,16 @@ from twabr_drake.errors import InputError
 import numpy as np
 
 
-def _pairs(values):
-    return [[float(np.real(v)), float(np.imag(v))] for v in values]
-
-
-def _sorted(values):
-    values = np.asarray(values)
-    return values[np.lexsort((values.imag, values.real))]
-
-
 def closed_loop_poles(d):
     """eig of the sampled state feedback (with the integrator for LQI), z."""
+    from twabr_drake.analysis.poles import sort_poles
+
     if d.K_i is None:
-        return _sorted(np.linalg.eigvals(d.A_d - d.B_d @ d.K))
+        return sort_poles(np.linalg.eigvals(d.A_d - d.B_d @ d.K))
     from twabr_drake.controllers.lqi import augmented_model
 
     A_a, B_a = augmented_model(d.A_d, d.B_d, d.model.C_track, d.Ts)
-    return _sorted(np.linalg.eigvals(A_a - B_a @ np.hstack([d.K, d.K_i])))
+    return sort_poles(np.linalg.eigvals(A_a - B_a @ np.hstack([d.K, d.K_i])))
 
 
 def control_section(options, robot, spec) -> dict:
@@ -54,6 +47,7 @@ def control_section(options, robot, spec) -> dict:
 def run_design(args, print_json) -> int:
     import yaml
 
+    from twabr_drake.analysis.poles import as_pairs, sort_poles
     from twabr_drake.cli_options import loop_options, robot_control
     from twabr_drake.controllers.design import design
     from twabr_drake.controllers.registry import get_controller
@@ -75,9 +69,9 @@ def run_design(args, print_json) -> int:
     s = np.log(z.astype(complex)) / d.Ts
     section = control_section(options, robot, spec)
     out = {"controller": args.controller, "params": robot.source, "Ts": d.Ts, "K": d.K, "N": d.N,
-           "L": d.L, "K_i": d.K_i, "poles_z": _pairs(z), "poles_s": _pairs(s),
-           "observer_poles_s": _pairs(options.observer_poles) if d.L is not None else None,
-           "observer_poles_z": _pairs(_sorted(np.linalg.eigvals(d.A_d - d.L @ d.model.C_meas)))
+           "L": d.L, "K_i": d.K_i, "poles_z": as_pairs(z), "poles_s": as_pairs(s),
+           "observer_poles_s": as_pairs(options.observer_poles) if d.L is not None else None,
+           "observer_poles_z": as_pairs(sort_poles(np.linalg.eigvals(d.A_d - d.L @ d.model.C_meas)))
            if d.L is not None else None, "control": section}
     if auto is not None:
         b = auto.best

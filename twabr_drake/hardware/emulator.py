@@ -284,6 +284,13 @@ class RobotEmulator:
         return (f"link cut {self.settings.disconnect_after} s after the host's first frame (fault injection) "
                 f"at unix time {time.time():.3f}, monotonic time {time.monotonic():.3f}")
 
+    def _receive(self, link):
+        """The host's valid frames now on the link, or None if the host closed it."""
+        try:
+            return self.decoder.feed(link.read())
+        except ConnectionError:
+            return None
+
     def close(self):
         if self._truth_file:
             self._truth_file.close()
@@ -305,12 +312,11 @@ class RobotEmulator:
                     break
                 if now >= st.max_time:
                     break
-                try:
-                    data = link.read()
-                except ConnectionError:
+                frames = self._receive(link)
+                if frames is None:
                     reason = "host closed the link"
                     break
-                for frame in self.decoder.feed(data):
+                for frame in frames:
                     self.handle(frame, now)
                 try:
                     self._tick(link, now)
@@ -346,13 +352,12 @@ class RobotEmulator:
                 if not link.wait(LOCKSTEP_IDLE):
                     reason = f"no host frame for {LOCKSTEP_IDLE} s"
                     break
-                try:
-                    data = link.read()
-                except ConnectionError:
+                frames = self._receive(link)
+                if frames is None:
                     reason = "host closed the link"
                     break
                 try:
-                    for frame in self.decoder.feed(data):
+                    for frame in frames:
                         self.handle(frame, self.t)
                         if frame.type in (protocol.TORQUE, protocol.HEARTBEAT):
                             for _ in range(per_period):

@@ -14,6 +14,8 @@ import math
 
 import numpy as np
 
+from twabr_drake.model.yaml_input import short_repr
+
 
 def _check_range(section, name, value, lo, hi, lo_open=False, integer=False):
     kind = "an integer" if integer else "a number"
@@ -75,7 +77,7 @@ class LinkSettings:
 def _numbers(section, name, value, n, complex_ok=False):
     """A tuple of n finite numbers (complex ones as "a+bj" strings when complex_ok)."""
     if not isinstance(value, (list, tuple)) or len(value) != n:
-        raise InputError(f"{section}.{name} must be a list of {n} numbers, got {_short(value)}")
+        raise InputError(f"{section}.{name} must be a list of {n} numbers, got {short_repr(value)}")
     out = []
     for v in value:
         if complex_ok and isinstance(v, str):
@@ -85,9 +87,9 @@ def _numbers(section, name, value, n, complex_ok=False):
                 raise InputError(f"{section}.{name}: {v!r} is not a number (complex poles as \"-3+2j\")") from None
             v = v.real if v.imag == 0 else v
         elif isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise InputError(f"{section}.{name} must be a list of {n} numbers, got {_short(value)}")
+            raise InputError(f"{section}.{name} must be a list of {n} numbers, got {short_repr(value)}")
         if not np.isfinite(v):
-            raise InputError(f"{section}.{name} must be finite, got {_short(value)}")
+            raise InputError(f"{section}.{name} must be finite, got {short_repr(value)}")
         out.append(v if isinstance(v, complex) else float(v))
     return tuple(out)
 
@@ -96,7 +98,7 @@ def section_dict(data, cls, section) -> dict:
     """A section's mapping (empty if absent), its keys all fields of ``cls``."""
     data = {} if data is None else data
     if not isinstance(data, dict):
-        raise InputError(f"{section}: expected a mapping of keys, got {_short(data)}")
+        raise InputError(f"{section}: expected a mapping of keys, got {short_repr(data)}")
     names = [f.name for f in dataclasses.fields(cls)]
     unknown = [k for k in data if k not in names]
     if unknown:
@@ -104,17 +106,12 @@ def section_dict(data, cls, section) -> dict:
     return data
 
 
-def _short(value, limit=60):
-    text = repr(value)
-    return text if len(text) <= limit else text[:limit - 3] + "..."
-
-
 def _poles(section, name, value):
     poles = _numbers(section, name, value, 6, complex_ok=True)
     if any(np.real(p) >= 0 for p in poles):
-        raise InputError(f"{section}.{name}: every pole needs a negative real part (1/s, stable), got {_short(value)}")
+        raise InputError(f"{section}.{name}: every pole needs a negative real part (1/s, stable), got {short_repr(value)}")
     if any(isinstance(p, complex) and np.conj(p) not in poles for p in poles):
-        raise InputError(f"{section}.{name}: complex poles come in conjugate pairs, got {_short(value)}")
+        raise InputError(f"{section}.{name}: complex poles come in conjugate pairs, got {short_repr(value)}")
     return poles
 
 
@@ -160,11 +157,11 @@ class ControlSettings:
                 w = _numbers(section, name, data[name], n)
                 if any(v < 0 for v in w) or (name == "R" and any(v <= 0 for v in w)):
                     raise InputError(f"{section}.{name}: weights must be {'> 0' if name == 'R' else '>= 0'}, "
-                                     f"got {_short(data[name])}")
+                                     f"got {short_repr(data[name])}")
                 values[name] = w
         mpc = data.get("mpc") or {}
         if not isinstance(mpc, dict) or any(k not in MPC_KEYS for k in mpc):
-            raise InputError(f"{section}.mpc: a mapping with keys from {list(MPC_KEYS)}, got {_short(mpc)}")
+            raise InputError(f"{section}.mpc: a mapping with keys from {list(MPC_KEYS)}, got {short_repr(mpc)}")
         for key, (lo, hi, integer) in MPC_KEYS.items():
             if key in mpc:
                 _check_range(f"{section}.mpc", key, mpc[key], lo, hi, integer=integer)
@@ -175,7 +172,7 @@ class ControlSettings:
             d = data["designed_for"]
             if not isinstance(d, dict) or set(d) != {"robot", "fingerprint", "sample_time"}:
                 raise InputError(f"{section}.designed_for: needs exactly robot, fingerprint and sample_time, "
-                                 f"got {_short(d)}")
+                                 f"got {short_repr(d)}")
             values["designed_for"] = dict(d)
         return cls(**values)
 
