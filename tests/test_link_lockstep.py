@@ -236,3 +236,14 @@ def test_run_shapes_a_step_too_far_for_the_robot_and_gets_there(tmp_path):
     refused = subprocess.run([*TWABR, "run", "--port", "loop://", "--ref-x", "5", "--no-shape-reference"],
                              capture_output=True, text=True, timeout=60, cwd=REPO)
     assert refused.returncode == 2 and "not feasible as a step" in refused.stderr
+
+
+def test_the_emulators_clock_keeps_wall_time_after_a_stall(params):
+    """A stall of the emulator's own loop must not leave its robot clock behind for
+    good: the host would (rightly) judge every later frame stale."""
+    emulator = RobotEmulator(params, EmulatorSettings())
+    emulator.ever_armed = True  # let go by the hand: the physics runs
+    emulator.step(0.0, until=0.005)
+    emulator.step(0.005, until=0.130)  # its loop slept 120 ms too long
+    assert emulator.t == pytest.approx(0.130, abs=1e-12)
+    assert emulator.context.get_time() == pytest.approx(0.130, abs=1e-12)

@@ -168,6 +168,7 @@ class RobotEmulator:
         self.seq = 0
         self.t = 0.0  # robot time, s
         self._prev_v = 0.0
+        self._span = self.dt  # s, the last physics step
         self._outbox = collections.deque()  # (due time, frame) for the latency fault
         self._first_frame = None  # robot time of the host's first frame
         self._truth_file = None
@@ -211,8 +212,13 @@ class RobotEmulator:
     def _raised(self, flag):
         return any(RAISABLE_FLAGS[name] == flag and self.t >= at for name, at in self.settings.raise_flags)
 
-    def step(self, now: float):
-        """Advance the physics by one sensor period with the held torque."""
+    def step(self, now: float, until: float | None = None):
+        """Advance the physics with the held torque by one sensor period, or (real
+        time) to robot time ``until``: after a stall of the emulator's own loop the
+        robot clock keeps wall time, as a robot's hardware clock does, instead of
+        falling behind it for good."""
+        until = self.t + self.dt if until is None else max(until, self.t + self.dt)
+        self._span = until - self.t
         watchdog = self.last_command_time is None or now - self.last_command_time > self.settings.watchdog \
             or self._raised(protocol.FLAG_WATCHDOG)
         self.watchdog_tripped = self.armed and watchdog
@@ -222,10 +228,10 @@ class RobotEmulator:
             self.fell = True
         if self.ever_armed and not self.fell:
             self.plant.get_input_port(0).FixValue(self.context, applied)
-            self.simulator.AdvanceTo(self.context.get_time() + self.dt)
+            self.simulator.AdvanceTo(self.context.get_time() + self._span)
             if abs(self.state()[THETA]) > FELL_ANGLE:
                 self.fell = True  # lying on the floor: the emulation of this robot ends here
-        self.t += self.dt
+        self.t = until
 
     def sensor_frame(self) -> bytes:
         s = self.state()
@@ -234,7 +240,7 @@ class RobotEmulator:
         counts = [int(round(b / (2 * math.pi) * st.counts_per_rev)) for b in (beta_r, beta_l)]
         if st.encoder_jump is not None and self.t >= st.encoder_jump:
             counts[0] = 2**31 - 1
-        v_dot = 0.0 if not self.ever_armed else (s[V] - self._prev_v) / self.dt
+        v_dot = 0.0 if not self.ever_armed else (s[V] - self._prev_v) / self._span
         g, theta = self.params.g, s[THETA]
         noise = self.rng.normal(size=6)
         accel = np.array([v_dot * math.cos(theta) - g * math.sin(theta), 0.0,
@@ -264,9 +270,9 @@ class RobotEmulator:
             frame = bytes(frame)
         return frame
 
-    def _tick(self, link, now):
+    def _tick(self, link, now, until=None):
         """One sensor period: physics, truth, the sensor frame (faults injected), due frames out."""
-        self.step(now)
+        self.step(now, until)
         if self._truth:
             self._truth.writerow([f"{self.t:.6f}", *(f"{v:.9g}" for v in self.state()), int(self.armed),
                                   int(self.fell)])
@@ -319,7 +325,7 @@ class RobotEmulator:
                 for frame in frames:
                     self.handle(frame, now)
                 try:
-                    self._tick(link, now)
+                    self._tick(link, now, now + self.dt)
                 except (BrokenPipeError, ConnectionError, OSError):
                     reason = "host closed the link"
                     break
