@@ -70,6 +70,7 @@ def test_gains_file_round_trip_and_refusal_for_another_robot(tmp_path):
     ("control:\n  poles: [-1, -2, -3]\n", "control.poles must be a list of 6 numbers"),
     ("control:\n  poles: [-1, -2, -3, -4, -5, 6]\n", "control.poles: every pole needs a negative real part"),
     ("control:\n  R: [1, 0]\n", "control.R: weights must be > 0"),
+    ("control:\n  feedforward: half\n", "control.feedforward: one of ['none', 'lab'], got 'half'"),
     ("link:\n  sensor_timeout: -1\n", "link.sensor_timeout must be in (0, 10]"),
     ("sensors:\n  counts: 5\n", "sensors: unknown key(s) ['counts']"),
 ])
@@ -202,7 +203,8 @@ def test_a_new_controller_is_one_registry_entry(params):
         LoopOptions("toy")
 
 
-@pytest.mark.parametrize("robot, controller, limit", [("nxtway_gs", "observer", 0.379), ("balancebug", "lqr", 0.4)])
+@pytest.mark.parametrize("robot, controller, limit", [("nxtway_gs", "observer", 0.379), ("balancebug", "lqr", 0.4),
+                                                      ("nxtway_gs", "lqi", 0.379)])
 def test_auto_design_performs_the_maneuver(tmp_path, robot, controller, limit):
     """The issue's own check: designed by --auto, simulated with the gains file."""
     gains = tmp_path / "g.yaml"
@@ -255,3 +257,19 @@ def test_analyze_covers_lqi_with_its_integrator(params):
     got = np.array([complex(*p) for p in out["closed_loop_poles_z"]])
     np.testing.assert_allclose(np.sort_complex(got), np.sort_complex(expected), atol=1e-9)
     assert out["step_info"]["linear"]["x"]["SteadyStateValue"] == pytest.approx(1.0, abs=1e-6)
+
+
+def test_auto_keeps_a_files_motor_modes_as_they_are():
+    """The packaged NXTway-GS file's fast poles are its open-loop motor modes (rounded):
+    ``--auto`` starts from those modes, not from a near-double pole beside each."""
+    from twabr_drake.analysis.linearize import linearize
+    from twabr_drake.cli_options import loop_options
+    from twabr_drake.model.robot_file import load_robot
+    from twabr_drake.studies.autotune import pole_base
+
+    robot = load_robot("nxtway_gs")
+    A, _ = linearize(robot.design_params, "upright", "lab")
+    motor = sorted(e.real for e in np.linalg.eigvals(A) if e.real < -50)  # -254.9, -95.6 1/s
+    base = pole_base(robot.design_params, loop_options(robot.control, "observer"))
+    np.testing.assert_allclose(sorted(np.real(base.poles))[:2], motor, rtol=1e-12)
+    np.testing.assert_allclose(sorted(np.real(base.poles))[2:], sorted(robot.control.poles)[2:], rtol=1e-12)

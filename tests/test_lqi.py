@@ -84,6 +84,16 @@ def test_zero_steady_error_under_a_constant_disturbance_where_pole_placement_has
     assert np.abs(error_pp[0]) > 1e-3
 
 
+def _linear_step(A_d, B_d, K_x, K_i, N, n=1000):
+    """u (n, 2) and theta (n,) of the linear LQI loop after a step to STEP, written sample by sample."""
+    z, u, theta = np.zeros(8), np.empty((n, 2)), np.empty(n)
+    for k in range(n):
+        u[k] = -K_x @ z[:6] - K_i @ z[6:] + N @ STEP
+        theta[k] = z[4]
+        z = np.concatenate([A_d @ z[:6] + B_d @ u[k], z[6:] + TS * (STEP - C_T @ z[:6])])
+    return u, theta
+
+
 def test_feedforward_speeds_up_the_step(model, gains):
     """Step [0.3 m, 0.5 rad] of the linear loop: time to 90 % of x_r and peak torque."""
     A_d, B_d = model
@@ -101,6 +111,38 @@ def test_feedforward_speeds_up_the_step(model, gains):
         print(f"LQI step {STEP}, {name}: 90 % of x_r at {t90:.2f} s, peak torque {peak:.3f} N m")
     assert 2.0 < figures["integral only"][0] < 4.0 and figures["integral only"][1] < 0.05
     assert figures["with N"][0] < 1.2 and figures["with N"][1] > 0.4
+
+
+@pytest.mark.parametrize("feedforward", ["none", "lab"])
+def test_the_step_check_includes_the_integrator(model, gains, feedforward):
+    """plan_reference's nominal peaks for LQI are those of the loop with its integrator:
+    with no feedforward the step's torque is not zero (the integrator drives it)."""
+    from twabr_drake.controllers.reference_shaping import step_peaks
+
+    A_d, B_d = model
+    K_x, K_i = gains
+    N = reference_gain(A_d, B_d, K_x, C_T) if feedforward == "lab" else np.zeros((2, 2))
+    u, theta = _linear_step(A_d, B_d, K_x, K_i, N, n=6000)
+    peaks = step_peaks(A_d, B_d, K_x, N, TS, STEP, K_i=K_i)
+    assert peaks.torque == pytest.approx(np.max(np.abs(u)), rel=1e-9)
+    assert peaks.tilt == pytest.approx(np.max(np.abs(theta)), rel=1e-9)
+    assert peaks.tilt_l1 == pytest.approx(TS * np.sum(np.abs(theta)), rel=1e-6)
+    if feedforward == "none":
+        assert np.all(u[0] == 0) and peaks.torque > 1e-3
+        # without the integrator (the state-feedback check) the step would look free of torque
+        assert step_peaks(A_d, B_d, K_x, N, TS, STEP).torque == 0
+
+
+def test_feedforward_none_is_a_design_choice(params):
+    from twabr_drake.controllers.design import design
+    from twabr_drake.controllers.options import LoopOptions
+
+    lab = design(params, LoopOptions("lqi", feedforward="lab"))
+    none = design(params, LoopOptions("lqi"))  # the default: no kick at a step
+    np.testing.assert_allclose(lab.N, reference_gain(lab.A_d, lab.B_d, lab.K), rtol=1e-12)
+    assert np.all(none.N == 0) and np.array_equal(none.K, lab.K) and np.array_equal(none.K_i, lab.K_i)
+    with pytest.raises(ValueError, match="feedforward must be one of"):
+        LoopOptions("lqi", feedforward="half")
 
 
 def _simulate(controller, x, y_r, t):

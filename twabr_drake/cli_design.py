@@ -11,13 +11,10 @@ import numpy as np
 def closed_loop_poles(d):
     """eig of the sampled state feedback (with the integrator for LQI), z."""
     from twabr_drake.analysis.poles import sort_poles
+    from twabr_drake.controllers.reference_shaping import loop_matrices
 
-    if d.K_i is None:
-        return sort_poles(np.linalg.eigvals(d.A_d - d.B_d @ d.K))
-    from twabr_drake.controllers.lqi import augmented_model
-
-    A_a, B_a = augmented_model(d.A_d, d.B_d, d.model.C_track, d.Ts)
-    return sort_poles(np.linalg.eigvals(A_a - B_a @ np.hstack([d.K, d.K_i])))
+    F, _, _ = loop_matrices(d.A_d, d.B_d, d.K, d.N, d.K_i, d.Ts, d.model.C_track)
+    return sort_poles(np.linalg.eigvals(F))
 
 
 def control_section(options, robot, spec) -> dict:
@@ -38,6 +35,8 @@ def control_section(options, robot, spec) -> dict:
         if options.Q_i is not None and options.controller == "lqi":
             data["Q_i"] = np.diag(np.atleast_2d(options.Q_i)).tolist() if np.ndim(options.Q_i) == 2 \
                 else list(options.Q_i)
+        if options.controller == "lqi":
+            data["feedforward"] = options.feedforward
         mpc = {k: options.mpc[k] for k in ("horizon", "theta_max", "v_max", "slack_weight") if k in options.mpc}
         if mpc:
             data["mpc"] = mpc
@@ -62,7 +61,12 @@ def run_design(args, print_json) -> int:
 
         if args.maneuver is None:
             raise InputError("--auto needs --maneuver X_R,ALPHA_R (m, rad)")
-        auto = autotune(params, options, args.maneuver, args.theta0, args.duration, tilt_limit=robot.link.tilt_limit)
+        from twabr_drake.controllers.options import FEEDFORWARDS
+
+        # a feedforward the user chose (file or flag) is kept; else --auto tries both
+        feedforwards = FEEDFORWARDS if control.feedforward is None else (control.feedforward,)
+        auto = autotune(params, options, args.maneuver, args.theta0, args.duration, tilt_limit=robot.link.tilt_limit,
+                        feedforwards=feedforwards)
         options = auto.best.options
     d = design(params, options)
     z = closed_loop_poles(d)

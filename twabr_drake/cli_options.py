@@ -30,6 +30,10 @@ def add_design_args(p, rotor=True):
                    help="continuous observer poles, 1/s (default: the robot file's, else DEFAULT_OBSERVER_POLES)")
     p.add_argument("--Q", type=_list("--Q", 6), metavar="q1,..,q6", help="diagonal state weights of lqr, lqi, mpc")
     p.add_argument("--R", type=_list("--R", 2), metavar="r1,r2", help="diagonal input weights of lqr, lqi, mpc")
+    p.add_argument("--feedforward", choices=["none", "lab"], default=None,
+                   help="lqi's reference feedforward: none (the reference acts through the integrator only: no "
+                   "torque kick) or lab (N of the lab's eq. 26: faster, the step's torque at once; default: the "
+                   "robot file's, else none)")
     if rotor:
         p.add_argument("--rotor", choices=["lab", "relative"], default="lab",
                        help="rotor convention of the plant and the design model (default: lab)")
@@ -44,6 +48,8 @@ def flag_control(args):
         value = getattr(args, flag, None)
         if value is not None:
             data[key] = [_number(v) for v in value]
+    if getattr(args, "feedforward", None) is not None:
+        data["feedforward"] = args.feedforward
     try:
         return ControlSettings.from_dict(data, section="flags")
     except ValueError as err:
@@ -82,6 +88,8 @@ def loop_options(control, controller, **wiring):
         kw["observer_poles"] = control.observer_poles
     if control.Q_i is not None:
         kw["Q_i"] = np.diag(control.Q_i)
+    if control.feedforward is not None:
+        kw["feedforward"] = control.feedforward
     mpc = {**control.mpc, **wiring.pop("mpc", {})}
     if control.Q is not None:
         mpc["Q"] = np.diag(control.Q)

@@ -61,8 +61,9 @@ def linearize(params: RobotParams | None = None, equilibrium: str = "upright", r
     state = np.zeros(NUM_CONTINUOUS_STATES)
     state[THETA] = theta0
     context.SetContinuousState(state)
-    plant.get_input_port(0).FixValue(context, np.zeros(NUM_INPUTS))
-    linear = Linearize(plant, context, input_port_index=plant.get_input_port(0).get_index(),
+    torque = plant.GetInputPort("torque")
+    torque.FixValue(context, np.zeros(NUM_INPUTS))
+    linear = Linearize(plant, context, input_port_index=torque.get_index(),
                        output_port_index=plant.GetOutputPort("state").get_index())
     # The floor position (X, Y) only integrates the lab's states: the lab's
     # 6x6 block is exact and the coupling block is zero.

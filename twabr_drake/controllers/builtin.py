@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 from twabr_drake.controllers.registry import ControllerSpec, register
 
 
@@ -48,8 +50,10 @@ def _lqi(model, options):
     Q_i = DEFAULT_Q_I if options.Q_i is None else options.Q_i
     K_x, K_i = design_lqi(model.A_d, model.B_d, model.C_track, model.Ts, options.mpc.get("Q", DEFAULT_Q),
                           options.mpc.get("R", DEFAULT_R), Q_i)
-    # the lab's feedforward N on top of the integral action: fast steps, and zero steady error anyway
-    return {"K": K_x, "N": reference_gain(model.A_d, model.B_d, K_x), "K_i": K_i}
+    # "none": the reference acts through the integrator only (no torque kick at a step);
+    # "lab": the lab's N on top of the integral action (faster steps; zero steady error anyway)
+    N = reference_gain(model.A_d, model.B_d, K_x) if options.feedforward == "lab" else np.zeros((K_x.shape[0], 2))
+    return {"K": K_x, "N": N, "K_i": K_i}
 
 
 def _lqi_system(params, design, options):

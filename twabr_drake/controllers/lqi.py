@@ -25,7 +25,9 @@ step: 90 % of x_r at 3.05 s, peak 0.011 N m, default weights);
 N = ``reference_gain(A_d, B_d, K_x, C_t)`` of controllers/pole_placement.py (lab
 eq. 26 with K_x) adds the steady-state feedforward: 0.89 s, but a 0.92 N m kick,
 beyond the 0.4 N m limit, so shape such references. These figures are printed by
-``pytest -s tests/test_lqi.py -k feedforward``.
+``pytest -s tests/test_lqi.py -k feedforward``. The loop's design choice
+``LoopOptions.feedforward`` ("none", the default, or "lab"; a robot file's
+``control: feedforward``, ``--feedforward``) picks one; ``design --auto`` tries both.
 """
 
 from __future__ import annotations

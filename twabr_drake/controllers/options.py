@@ -10,6 +10,10 @@ from twabr_drake.controllers.pole_placement import DEFAULT_OBSERVER_POLES, DEFAU
 from twabr_drake.model.sensors import SensorNoise
 
 ESTIMATORS = ("luenberger", "kalman")
+# LQI's reference feedforward: none (the reference enters through the integrator
+# only: no torque kick at a step; the default), or N of the lab's eq. 26 (faster,
+# but the step's torque comes at once: shape large steps).
+FEEDFORWARDS = ("none", "lab")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -30,6 +34,7 @@ class LoopOptions:
     mpc : MpcSettings fields as a dict (its Q and R are also the LQR's and LQI's weights).
     Q_i : LQI weights of the integrals of the x and alpha errors, 1/(m s)^2, 1/(rad s)^2
         (None: ``twabr_drake.controllers.lqi.DEFAULT_Q_I``).
+    feedforward : LQI's reference feedforward N, one of ``FEEDFORWARDS``.
     """
 
     controller: str = "pole"
@@ -43,6 +48,7 @@ class LoopOptions:
     rotor: str = "lab"
     mpc: dict = dataclasses.field(default_factory=dict)
     Q_i: tuple | None = None
+    feedforward: str = "none"
 
     def __post_init__(self):
         from twabr_drake.controllers.registry import get_controller
@@ -50,6 +56,8 @@ class LoopOptions:
         get_controller(self.controller)
         if self.estimator not in ESTIMATORS:
             raise InputError(f"estimator must be one of {ESTIMATORS}, got {self.estimator!r}")
+        if self.feedforward not in FEEDFORWARDS:
+            raise InputError(f"feedforward must be one of {FEEDFORWARDS}, got {self.feedforward!r}")
 
     @property
     def observed(self) -> bool:

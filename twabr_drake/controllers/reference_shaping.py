@@ -45,30 +45,52 @@ RESPONSE_DECAY = 1e-9
 MAX_RESPONSE_SAMPLES = 200_000
 
 
-def step_response(A_d, B_d, K, N, reference, n_samples=None):
-    """Nominal closed-loop response to a step of ``reference`` from rest.
+def loop_matrices(A_d, B_d, K, N, K_i=None, Ts=None, C_t=None):
+    """(F, G, K_z): the nominal closed loop z(k+1) = F z(k) + G y_r, u(k) = -K_z z(k) + N y_r.
+
+    z = x for state feedback; with integral action (``K_i``, LQI) z = [x; xi],
+    xi(k+1) = xi(k) + Ts (y_r - C_t x(k)) (``C_t`` default: [x, alpha]).
+    """
+    A_d, B_d, K, N = (np.atleast_2d(np.asarray(a, dtype=float)) for a in (A_d, B_d, K, N))
+    if K_i is None:
+        return A_d - B_d @ K, B_d @ N, K
+    from twabr_drake.controllers.lqi import augmented_model
+    from twabr_drake.controllers.pole_placement import tracking_output_matrix
+
+    Ts = check_sample_time(Ts)
+    C_t = tracking_output_matrix() if C_t is None else np.asarray(C_t, dtype=float)
+    A_z, B_z = augmented_model(A_d, B_d, C_t, Ts)
+    K_z = np.hstack([K, np.asarray(K_i, dtype=float)])
+    p = C_t.shape[0]
+    G = B_z @ N + np.vstack([np.zeros((A_d.shape[0], p)), Ts * np.eye(p)])
+    return A_z - B_z @ K_z, G, K_z
+
+
+def step_response(A_d, B_d, K, N, reference, n_samples=None, K_i=None, Ts=None):
+    """Nominal closed-loop response to a step of ``reference`` from rest
+    (with the integrator when ``K_i`` is given; see :func:`loop_matrices`).
 
     Returns
     -------
     u : (n, 2) ndarray, N m, the torques u(0), u(1), ...
     theta : (n,) ndarray, rad
     """
-    A_d, B_d, K, N = (np.asarray(a, dtype=float) for a in (A_d, B_d, K, N))
-    F = A_d - B_d @ K
+    F, G, K_z = loop_matrices(A_d, B_d, K, N, K_i, Ts)
+    N = np.atleast_2d(np.asarray(N, dtype=float))
     if n_samples is None:
         radius = float(np.max(np.abs(np.linalg.eigvals(F))))
         if not radius < 1:
             raise InputError(f"the nominal closed loop is not stable (spectral radius {radius:.6g} >= 1)")
         n_samples = int(min(MAX_RESPONSE_SAMPLES, max(10, math.ceil(math.log(RESPONSE_DECAY) / math.log(radius)))))
-    f = B_d @ N @ np.asarray(reference, dtype=float)
-    g = N @ np.asarray(reference, dtype=float)
-    x = np.zeros(A_d.shape[0])
-    u = np.empty((n_samples, B_d.shape[1]))
+    r = np.asarray(reference, dtype=float)
+    f, g = G @ r, N @ r
+    z = np.zeros(F.shape[0])
+    u = np.empty((n_samples, K_z.shape[0]))
     theta = np.empty(n_samples)
     for k in range(n_samples):
-        u[k] = g - K @ x
-        theta[k] = x[THETA]
-        x = F @ x + f
+        u[k] = g - K_z @ z
+        theta[k] = z[THETA]
+        z = F @ z + f
     return u, theta
 
 
@@ -82,10 +104,11 @@ class StepPeaks:
     tilt_l1: float  # rad s, Ts sum |theta(k)|
 
 
-def step_peaks(A_d, B_d, K, N, Ts, reference) -> StepPeaks:
-    """Peak torque and tilt of the nominal closed loop's response to a step to ``reference``."""
+def step_peaks(A_d, B_d, K, N, Ts, reference, K_i=None) -> StepPeaks:
+    """Peak torque and tilt of the nominal closed loop's response to a step to ``reference``
+    (``K_i``: with LQI's integrator)."""
     Ts = check_sample_time(Ts)
-    u, theta = step_response(A_d, B_d, K, N, reference)
+    u, theta = step_response(A_d, B_d, K, N, reference, K_i=K_i, Ts=Ts)
     return StepPeaks(float(np.max(np.abs(u))), float(np.max(np.abs(theta))),
                      float(Ts * np.max(np.sum(np.abs(u), axis=0))), float(Ts * np.sum(np.abs(theta))))
 
@@ -130,7 +153,7 @@ STEP_TORQUE_MARGIN = 1.0
 
 def plan_reference(A_d, B_d, K, N, Ts, reference, torque_limit: float, tilt_limit: float = DEFAULT_TILT_LIMIT,
                    shape: bool = False, check_torque: bool = True, margin: float = SHAPING_MARGIN,
-                   max_rates=(math.inf, math.inf)) -> ReferencePlan:
+                   max_rates=(math.inf, math.inf), K_i=None) -> ReferencePlan:
     """Check a step to ``reference`` against the limits; shape it or refuse it.
 
     Parameters
@@ -143,6 +166,8 @@ def plan_reference(A_d, B_d, K, N, Ts, reference, torque_limit: float, tilt_limi
     check_torque : ``False`` for a controller that keeps the torque limit
         itself (MPC): then a step is checked for its tilt only (the shaped
         reference still keeps the unconstrained loop's torque bound).
+    K_i : LQI's integrator gain (None: state feedback); the nominal loop then
+        includes the integrator (:func:`loop_matrices`).
     max_rates : (2,) m/s, rad/s; upper bounds on the shaped reference's rates
         (e.g. ``margin`` times the MPC's speed bound ``v_max``).
     margin : fraction of the limits a step's nominal peaks, and the shaped
@@ -156,7 +181,7 @@ def plan_reference(A_d, B_d, K, N, Ts, reference, torque_limit: float, tilt_limi
             raise InputError(f"{name} must be a finite number > 0, got {value!r}")
     if not 0 < margin <= 1:
         raise InputError(f"margin must be in (0, 1], got {margin!r}")
-    peaks = step_peaks(A_d, B_d, K, N, Ts, reference)
+    peaks = step_peaks(A_d, B_d, K, N, Ts, reference, K_i)
     # The torque is linear up to the limit; the tilt is where the model's nonlinearity bites.
     torque_ok = not check_torque or peaks.torque <= STEP_TORQUE_MARGIN * torque_limit
     tilt_ok = peaks.tilt <= margin * tilt_limit

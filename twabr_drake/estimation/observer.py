@@ -112,10 +112,10 @@ class PredictionObserver(LeafSystem):  # not Drake's LuenbergerObserver: other p
         self._measurement_port = self.DeclareVectorInputPort("measurement", NUM_MEASUREMENTS)
         self._torque_port = self.DeclareVectorInputPort("torque", NUM_INPUTS)
         self.DeclarePeriodicDiscreteUpdateEvent(self.Ts, 0.0, self.Update)
-        self.DeclareVectorOutputPort("estimate", NUM_STATES, self.CalcEstimate,
-                                     prerequisites_of_calc={self.xd_ticket(),
-                                                            self.input_port_ticket(self._torque_port
-                                                                                   .get_index())})
+        self._estimate_port = self.DeclareVectorOutputPort("estimate", NUM_STATES, self.CalcEstimate,
+                                                           prerequisites_of_calc={
+                                                               self.xd_ticket(),
+                                                               self.input_port_ticket(self._torque_port.get_index())})
 
     def CalcEstimate(self, context, output):
         s = context.get_discrete_state(self._state).value()
@@ -125,5 +125,5 @@ class PredictionObserver(LeafSystem):  # not Drake's LuenbergerObserver: other p
 
     def Update(self, context, discrete_state):
         y = self._measurement_port.Eval(context)
-        xi = self.GetOutputPort("estimate").Eval(context)  # cached: computed once per sample
+        xi = self._estimate_port.Eval(context)  # cached: computed once per sample
         discrete_state.set_value(self._state, np.concatenate([xi, y]))

@@ -34,8 +34,8 @@ from pydrake.systems.analysis import Simulator
 
 from twabr_drake.hardware import protocol
 from twabr_drake.model.params import RobotParams
-from twabr_drake.model.plant import (ALPHA, ALPHA_DOT, THETA, THETA_DOT, V, X, TwabrPlant, set_initial_state,
-                                     wheel_angles)
+from twabr_drake.model.plant import (ALPHA, ALPHA_DOT, NUM_INPUTS, NUM_STATES, STATE_NAMES, THETA, THETA_DOT, V,
+                                     X, TwabrPlant, set_initial_state, wheel_angles)
 from twabr_drake.simulation.metrics import FELL_ANGLE
 
 
@@ -135,7 +135,7 @@ class _FdLink:
         os.close(self.fd)
 
 
-TRUTH_COLUMNS = ["t", "x", "v", "alpha", "alpha_dot", "theta", "theta_dot", "armed", "fell"]
+TRUTH_COLUMNS = ["t", *STATE_NAMES, "armed", "fell"]
 
 
 class RobotEmulator:
@@ -152,18 +152,19 @@ class RobotEmulator:
         self.dt = 1.0 / settings.sensor_rate
         self.rng = np.random.default_rng(settings.seed)
         self.plant = TwabrPlant(params, rotor)
+        self._torque_in = self.plant.GetInputPort("torque")
         self.simulator = Simulator(self.plant)
         self.context = self.simulator.get_mutable_context()
-        x0 = np.zeros(6)
+        x0 = np.zeros(NUM_STATES)
         x0[THETA] = settings.theta0
         set_initial_state(self.plant, self.context, x0)
-        self.plant.get_input_port(0).FixValue(self.context, np.zeros(2))
+        self._torque_in.FixValue(self.context, np.zeros(NUM_INPUTS))
         self.decoder = self._new_decoder()
         self.armed = False
         self.ever_armed = False
         self.fell = False
         self.watchdog_tripped = False
-        self.torque = np.zeros(2)
+        self.torque = np.zeros(NUM_INPUTS)
         self.last_command_time = None
         self.seq = 0
         self.t = 0.0  # robot time, s
@@ -195,11 +196,11 @@ class RobotEmulator:
             self._first_frame = now
         if frame.type == protocol.ARM:
             self.armed = self.ever_armed = True
-            self.torque = np.zeros(2)  # only a TORQUE received from now on moves the wheels
+            self.torque = np.zeros(NUM_INPUTS)  # only a TORQUE received from now on moves the wheels
             self.last_command_time = now
         elif frame.type == protocol.DISARM:
             self.armed = False
-            self.torque = np.zeros(2)
+            self.torque = np.zeros(NUM_INPUTS)
         elif frame.type == protocol.TORQUE:
             self.last_command_time = now
             if self.armed:
@@ -222,12 +223,12 @@ class RobotEmulator:
         watchdog = self.last_command_time is None or now - self.last_command_time > self.settings.watchdog \
             or self._raised(protocol.FLAG_WATCHDOG)
         self.watchdog_tripped = self.armed and watchdog
-        applied = self.torque if self.armed and not watchdog else np.zeros(2)
+        applied = self.torque if self.armed and not watchdog else np.zeros(NUM_INPUTS)
         self._prev_v = self.state()[V]
         if self._raised(protocol.FLAG_FELL):
             self.fell = True
         if self.ever_armed and not self.fell:
-            self.plant.get_input_port(0).FixValue(self.context, applied)
+            self._torque_in.FixValue(self.context, applied)
             self.simulator.AdvanceTo(self.context.get_time() + self._span)
             if abs(self.state()[THETA]) > FELL_ANGLE:
                 self.fell = True  # lying on the floor: the emulation of this robot ends here

@@ -12,6 +12,7 @@ from twabr_drake.errors import InputError
 import math
 
 import numpy as np
+from pydrake.common.containers import namedview
 from pydrake.systems.framework import LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
@@ -19,13 +20,17 @@ from twabr_drake.model.conventions import DYNAMIC_PARAMS, ROTOR_CONVENTIONS
 from twabr_drake.model.dynamics import numeric_dynamics
 from twabr_drake.model.params import RobotParams, load_params
 
-# Indices of the lab's state x = [x, v, alpha, alpha_dot, theta, theta_dot].
-X, V, ALPHA, ALPHA_DOT, THETA, THETA_DOT = range(6)
+# The lab's state x = [x, v, alpha, alpha_dot, theta, theta_dot], named once here:
+# the index constants, the namedview and every label, log column and JSON key come from it.
 STATE_NAMES = ("x", "v", "alpha", "alpha_dot", "theta", "theta_dot")
-NUM_STATES = 6
-# The plant's extra continuous states: world position on the floor.
-POS_X, POS_Y = 6, 7
-NUM_CONTINUOUS_STATES = 8
+X, V, ALPHA, ALPHA_DOT, THETA, THETA_DOT = range(len(STATE_NAMES))
+NUM_STATES = len(STATE_NAMES)
+STATE_UNITS = ("m", "m/s", "rad", "rad/s", "rad", "rad/s")
+LabState = namedview("LabState", STATE_NAMES)
+# The plant's continuous state: the lab's six, then the world position on the floor.
+PlantState = namedview("PlantState", STATE_NAMES + ("X", "Y"))
+POS_X, POS_Y = NUM_STATES, NUM_STATES + 1
+NUM_CONTINUOUS_STATES = len(PlantState.get_fields())
 INPUT_NAMES = ("T_r", "T_l")
 NUM_INPUTS = 2
 # measurement = [x, alpha, theta], what the encoders and the IMU give.
@@ -78,13 +83,13 @@ def TwabrPlant_(T):
             tau = self._torque.Eval(context)
             if self._float:  # Python floats for the math-module dynamics
                 s, tau = s.tolist(), tau.tolist()
-            alpha, theta = s[ALPHA], s[THETA]
-            nu = (s[V], s[ALPHA_DOT], s[THETA_DOT])
+            s = PlantState(s)
             # M_hat nu_dot + V_hat nu + H_hat = E_hat tau (lab eq. 19), solved for nu_dot
-            nu_dot = self._nu_dot(alpha, theta, *nu, tau[0], tau[1], *self._p)
+            v_dot, alpha_ddot, theta_ddot = self._nu_dot(s.alpha, s.theta, s.v, s.alpha_dot, s.theta_dot,
+                                                         tau[0], tau[1], *self._p)
             derivatives.get_mutable_vector().SetFromVector(np.array([
-                s[V], nu_dot[0], s[ALPHA_DOT], nu_dot[1], s[THETA_DOT], nu_dot[2],
-                s[V] * self._cos(alpha), s[V] * self._sin(alpha)]))
+                s.v, v_dot, s.alpha_dot, alpha_ddot, s.theta_dot, theta_ddot,
+                s.v * self._cos(s.alpha), s.v * self._sin(s.alpha)]))
 
         def CalcState(self, context, output):
             output.SetFromVector(context.get_continuous_state_vector().CopyToVector()[:NUM_STATES])
@@ -94,14 +99,19 @@ def TwabrPlant_(T):
             output.SetFromVector(s[list(MEASURED)])
 
         def CalcPose(self, context, output):
-            s = context.get_continuous_state_vector().CopyToVector()
-            beta_r, beta_l = wheel_angles(s[X], s[ALPHA], self.params)
-            output.SetFromVector(np.array([s[POS_X], s[POS_Y], s[ALPHA], s[THETA], beta_r, beta_l]))
+            s = PlantState(context.get_continuous_state_vector().CopyToVector())
+            beta_r, beta_l = wheel_angles(s.x, s.alpha, self.params)
+            output.SetFromVector(np.array([s.X, s.Y, s.alpha, s.theta, beta_r, beta_l]))
 
     return Impl
 
 
 TwabrPlant = TwabrPlant_[None]
+
+
+def state_label(i: int) -> str:
+    """``"x [m]"``: the name and unit of state ``i``, for plots and tables."""
+    return f"{STATE_NAMES[i]} [{STATE_UNITS[i]}]"
 
 
 def wheel_angles(x, alpha, params: RobotParams):

@@ -129,6 +129,8 @@ class ControlSettings:
     Q : 6 diagonal state weights of LQR, LQI and MPC, in SI units^-2.
     R : 2 diagonal input weights, 1/(N m)^2.
     Q_i : 2 LQI integral weights, 1/(m s)^2 and 1/(rad s)^2.
+    feedforward : LQI's reference feedforward, "none" (the reference enters
+        through the integrator only) or "lab" (N of eq. 26).
     mpc : MPC settings: horizon (samples), theta_max (rad), v_max (m/s), slack_weight.
     controller : the controller a gains file was designed for (informative).
     designed_for : {robot, fingerprint, sample_time}: the robot (file name, and
@@ -141,6 +143,7 @@ class ControlSettings:
     Q: tuple | None = None
     R: tuple | None = None
     Q_i: tuple | None = None
+    feedforward: str | None = None
     mpc: dict = dataclasses.field(default_factory=dict)
     controller: str | None = None
     designed_for: dict | None = None
@@ -159,6 +162,13 @@ class ControlSettings:
                     raise InputError(f"{section}.{name}: weights must be {'> 0' if name == 'R' else '>= 0'}, "
                                      f"got {short_repr(data[name])}")
                 values[name] = w
+        if data.get("feedforward") is not None:
+            from twabr_drake.controllers.options import FEEDFORWARDS
+
+            if data["feedforward"] not in FEEDFORWARDS:
+                raise InputError(f"{section}.feedforward: one of {list(FEEDFORWARDS)}, "
+                                 f"got {short_repr(data['feedforward'])}")
+            values["feedforward"] = data["feedforward"]
         mpc = data.get("mpc") or {}
         if not isinstance(mpc, dict) or any(k not in MPC_KEYS for k in mpc):
             raise InputError(f"{section}.mpc: a mapping with keys from {list(MPC_KEYS)}, got {short_repr(mpc)}")

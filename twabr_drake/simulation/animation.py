@@ -27,7 +27,7 @@ from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
 
 from twabr_drake.model.multibody import lab_positions
 from twabr_drake.model.params import RobotParams
-from twabr_drake.model.plant import ALPHA, POSE_NAMES, THETA, X, wheel_angles
+from twabr_drake.model.plant import ALPHA, NUM_STATES, POSE_NAMES, THETA, X, wheel_angles
 from twabr_drake.model.urdf import robot_urdf
 
 # The floor's checkerboard: at most this many tiles along its longer side, each
@@ -54,11 +54,11 @@ class PoseToPositions(LeafSystem):
     def __init__(self, plant, params: RobotParams):
         super().__init__()
         self._plant, self._height = plant, params.r
-        self.DeclareVectorInputPort("pose", len(POSE_NAMES))
+        self._pose = self.DeclareVectorInputPort("pose", len(POSE_NAMES))
         self.DeclareVectorOutputPort("positions", plant.num_positions(), self.CalcPositions)
 
     def CalcPositions(self, context, output):
-        output.SetFromVector(lab_positions(self._plant, self.get_input_port().Eval(context), self._height))
+        output.SetFromVector(lab_positions(self._plant, self._pose.Eval(context), self._height))
 
 
 class StatePose(LeafSystem):
@@ -74,7 +74,7 @@ class StatePose(LeafSystem):
     def __init__(self, params: RobotParams, period: float):
         super().__init__()
         self._params = params
-        self._state = self.DeclareVectorInputPort("state", 6)
+        self._state = self.DeclareVectorInputPort("state", NUM_STATES)
         # [X, Y, x, alpha] at the last update
         self._track = self.DeclareDiscreteState(4)
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self.Track)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from twabr_drake.model.plant import ALPHA, ALPHA_DOT, THETA, THETA_DOT, V, X
+from twabr_drake.model.plant import ALPHA, ALPHA_DOT, THETA, THETA_DOT, V, X, state_label
 
 # measurement rows: [x, alpha, theta]
 _MEASURED_ROW = {X: 0, ALPHA: 1, THETA: 2}
@@ -44,10 +44,10 @@ def plot_closed_loop(result, path=None, title=None, torque_limit=None):
     noisy = getattr(getattr(result, "options", None) or getattr(result.loop, "options", None), "noise", None)
     settling = result.metrics.get("settling_time")
     fig, ax = plt.subplots(2, 4, figsize=(18, 7.5), constrained_layout=True)
-    panels = ((ax[0, 0], X, "x [m]", "distance", reference[0]), (ax[0, 1], ALPHA, "alpha [rad]", "heading",
-                                                                 reference[1]),
-              (ax[0, 2], THETA, "theta [rad]", "tilt", None))
-    for a, i, label, name, ref in panels:
+    panels = ((ax[0, 0], X, "distance", reference[0]), (ax[0, 1], ALPHA, "heading", reference[1]),
+              (ax[0, 2], THETA, "tilt", None))
+    for a, i, name, ref in panels:
+        label = state_label(i)
         if noisy is not None and "measurement" in logs:
             a.plot(t, logs["measurement"][_MEASURED_ROW[i]], ".", ms=2, color="0.6", label="measured")
         a.plot(t, state[i], label=label.split()[0])
@@ -59,9 +59,8 @@ def plot_closed_loop(result, path=None, title=None, torque_limit=None):
             a.axvline(settling, color="g", ls="-.", lw=1, label=f"settled {settling:.2f} s")
         a.set(ylabel=label, title=name)
     rates = ax[0, 3]
-    rates.plot(t, state[V], label="v [m/s]")
-    rates.plot(t, state[ALPHA_DOT], label="alpha_dot [rad/s]")
-    rates.plot(t, state[THETA_DOT], label="theta_dot [rad/s]")
+    for i in (V, ALPHA_DOT, THETA_DOT):
+        rates.plot(t, state[i], label=state_label(i))
     rates.set(title="rates")
     # torque logged at t_k is the one applied over (t_(k-1), t_k]
     ax[1, 0].step(t, torque[0], where="pre", label="T_r")
@@ -79,8 +78,8 @@ def plot_closed_loop(result, path=None, title=None, torque_limit=None):
         ax[1, 2].semilogy(t, np.maximum(logs["status"][2], 1e-6) * 1e3)
         ax[1, 2].set(ylabel="solve time [ms]", title="MPC solve time")
     elif "estimate" in logs:
-        for i, name in ((X, "x [m]"), (ALPHA, "alpha [rad]"), (THETA, "theta [rad]")):
-            ax[1, 2].plot(t, state[i] - logs["estimate"][i], label=name)
+        for i in (X, ALPHA, THETA):
+            ax[1, 2].plot(t, state[i] - logs["estimate"][i], label=state_label(i))
         ax[1, 2].set(title="estimation error (true - estimate)")
     else:
         ax[1, 2].step(t, logs["command"][0] - torque[0], where="pre", label="T_r")

@@ -34,7 +34,7 @@ def plan_loop_reference(params: RobotParams, options: LoopOptions, reference, ti
         check_torque = False
         max_rates = (SHAPING_MARGIN * settings_from_dict(options.mpc).v_max, math.inf)
     return plan_reference(d.A_d, d.B_d, d.K, d.N, d.Ts, reference, params.torque_limit, tilt_limit, shape=shape,
-                          check_torque=check_torque, max_rates=max_rates)
+                          check_torque=check_torque, max_rates=max_rates, K_i=d.K_i)
 
 
 def rates_of(plan: ReferencePlan):

@@ -9,7 +9,9 @@ poles are tried at 1, 2 and 4 times their requested speed. LQR, LQI and MPC
 scale the weights of the position and heading (x, alpha) and the LQI integral
 weights Q_i by c and those of their rates (v, alpha_dot) by sqrt(c), so the drive
 and turn modes keep their damping, with the balance weights and R fixed; LQR and
-LQI also try the heading's weights at 1, 0.3 and 0.1 times the position's. Each candidate is
+LQI also try the heading's weights at 1, 0.3 and 0.1 times the position's, and LQI
+both its reference feedforwards (the lab's N, and none: the reference through the
+integrator only, which puts no torque kick at the step). Each candidate is
 checked by simulating the maneuver from rest at ``theta0`` on the nonlinear
 plant: it must pass the reference check of ``twabr simulate`` (nominal peaks
 within half the limits; MPC: tilt only), not fall, settle, end within 1 mm and
@@ -28,12 +30,13 @@ import dataclasses
 import numpy as np
 
 from twabr_drake.controllers.lqr import DEFAULT_Q
-from twabr_drake.controllers.options import LoopOptions
+from twabr_drake.controllers.options import FEEDFORWARDS, LoopOptions
 from twabr_drake.controllers.registry import get_controller
 from twabr_drake.model.params import RobotParams
 
 SCALES = tuple(np.geomspace(1e-4, 10.0, 26))  # candidates of c, a factor 1.58 apart
-POLE_SCALES = tuple(np.geomspace(0.1, 2.5, 15))  # the slow poles stay slower than the balance poles
+# the slow poles stay slower than the balance poles; 1: the requested poles themselves are a candidate
+POLE_SCALES = tuple(sorted({*np.geomspace(0.1, 2.5, 15).tolist(), 1.0}))
 TUNED_POLES = 4  # the slowest poles, scaled
 OBSERVER_SPEEDS = (1.0, 2.0, 4.0)  # observer poles tried at these multiples of the requested ones
 POSITION_STATES = [0, 2]  # x, alpha
@@ -41,6 +44,7 @@ RATE_STATES = [1, 3]  # v, alpha_dot
 HEADING_RATIOS = (1.0, 0.3, 0.1)  # heading-to-position weight ratios tried for lqr and lqi
 REFINEMENTS = 4  # bisection steps between the fastest passing scale and the next
 FINAL_ERROR = (1e-3, 1e-3)  # m, rad
+SAME_POLE = 1e-3  # relative distance within which a requested pole is an open-loop pole
 
 
 @dataclasses.dataclass
@@ -112,7 +116,9 @@ def pole_base(params: RobotParams, options: LoopOptions) -> LoopOptions:
     A, _ = linearize(params, "upright", options.rotor)
     stable = [float(np.real(p)) for p in np.linalg.eigvals(A) if np.real(p) < -1e-9 and abs(np.imag(p)) < 1e-9]
     poles = sorted(options.poles, key=lambda p: abs(np.real(p)))
-    fast = sorted(list(poles[TUNED_POLES:]) + stable, key=lambda p: -abs(np.real(p)))[:len(poles) - TUNED_POLES]
+    # a requested pole at an open-loop pole (a file's rounded motor mode) is that mode, not another one
+    requested = [p for p in poles[TUNED_POLES:] if not any(abs(p - q) <= SAME_POLE * abs(q) for q in stable)]
+    fast = sorted(requested + stable, key=lambda p: -abs(np.real(p)))[:len(poles) - TUNED_POLES]
     return dataclasses.replace(options, poles=tuple(poles[:TUNED_POLES]) + tuple(sorted(fast, key=abs)))
 
 
@@ -154,14 +160,15 @@ def _search(params, options, maneuver, theta0, duration, tilt_limit, scales):
 def _same_family(a: Candidate, b: Candidate) -> bool:
     """Candidates of the same base (the scale being the only difference)."""
     qa, qb = (np.asarray(c.options.mpc.get("Q", DEFAULT_Q), dtype=float) for c in (a, b))
-    return bool(np.isclose(qa[2, 2] / qa[0, 0], qb[2, 2] / qb[0, 0]))
+    return bool(np.isclose(qa[2, 2] / qa[0, 0], qb[2, 2] / qb[0, 0])) and \
+        a.options.feedforward == b.options.feedforward and a.options.observer_poles == b.options.observer_poles
 
 
 def autotune(params: RobotParams, options: LoopOptions, maneuver, theta0: float = 0.0, duration: float = 10.0,
-             scales=None, tilt_limit: float = 0.8) -> AutoResult:
+             scales=None, tilt_limit: float = 0.8, feedforwards=FEEDFORWARDS) -> AutoResult:
     """Search the scales (and, for observer-based pole placement, the observer's
-    speed; for LQR and LQI, the heading's weight); the passing candidate that
-    settles first wins."""
+    speed; for LQR and LQI, the heading's weight; for LQI, ``feedforwards``);
+    the passing candidate that settles first wins."""
     bases = [options]
     if get_controller(options.controller).tuning == "poles":
         options = pole_base(params, options)
@@ -172,6 +179,8 @@ def autotune(params: RobotParams, options: LoopOptions, maneuver, theta0: float 
         scales = POLE_SCALES if scales is None else scales
     elif not get_controller(options.controller).saturation_allowed:
         bases = [heading_weighted(options, ratio) for ratio in HEADING_RATIOS]
+        if options.controller == "lqi":
+            bases = [dataclasses.replace(b, feedforward=f) for f in feedforwards for b in bases]
     scales = SCALES if scales is None else scales
     tried = [t for base in bases for t in _search(params, base, maneuver, theta0, duration, tilt_limit, scales)]
     passed = [t for t in tried if t.ok]
@@ -180,7 +189,7 @@ def autotune(params: RobotParams, options: LoopOptions, maneuver, theta0: float 
         raise InputError(f"design --auto: no {options.controller} design of the scales {min(scales):.3g}-"
                          f"{max(scales):.3g} performs the maneuver: {reasons}")
     best = min(passed, key=lambda t: (t.metrics["settling_time"], -t.scale))
-    same_base = [t for t in tried if t.options.observer_poles == best.options.observer_poles and _same_family(t, best)]
+    same_base = [t for t in tried if _same_family(t, best)]
     faster = sorted((t for t in same_base if t.scale > best.scale and not t.ok), key=lambda t: t.scale)
     limited_by = faster[0].reason if faster else "slower settling of the faster designs"
     return AutoResult(best, limited_by, tried)
