@@ -28,7 +28,7 @@ sample_time: 0.004   # s, the published balance loop period
 #   twabr design --params nxtway_gs --controller observer --auto --maneuver 1,1.5708 --theta0 0.05
 # The two fast poles are the open loop's motor modes, left where they are.
 control:
-  poles: [-1.5067, -2.1094, -2.4108, -3.0135, -95.568, -254.86]
+  poles: [-1.5067, -2.1094, -2.4108, -3.0135, -95.568367, -254.863376]
   observer_poles: [-40, -44, -48, -52, -56, -60]
   mpc:
     horizon: 100   # samples: 0.4 s at Ts = 4 ms (20 samples see only 80 ms ahead)
