@@ -136,6 +136,27 @@ def test_lqi_removes_the_steady_error_of_a_torque_disturbance_and_pole_does_not(
     assert final["pole"][0] > 10e-3  # its steady error, about 0.23 m in the linear model
 
 
+def test_a_10_percent_mass_error_leaves_no_steady_error_for_either(params):
+    """Designed on the nominal robot, run on a body 10 % heavier. Every upright state
+    at rest is an equilibrium that needs no torque, and the lab's N equals K C_t' here,
+    so pole placement ends there too: model mismatch alone gives no steady error; a
+    constant torque (the disturbance above, a slope) does."""
+    import dataclasses
+
+    from twabr_drake.controllers.design import design
+    from twabr_drake.controllers.pole_placement import tracking_output_matrix
+    from twabr_drake.simulation.closed_loop import simulate_closed_loop
+
+    heavy = dataclasses.replace(params, M=1.1 * params.M)
+    for controller, bound in (("pole", 1e-6), ("lqi", 1e-3)):
+        gains = design(params, LoopOptions(controller))
+        if controller == "pole":
+            np.testing.assert_allclose(gains.N, gains.K @ tracking_output_matrix().T, rtol=1e-9, atol=1e-12)
+        run = simulate_closed_loop(heavy, LoopOptions(controller), reference=(0.3, 0.5), duration=15.0, gains=gains)
+        assert not run.metrics["fell"]
+        assert np.all(np.abs(run.metrics["final_error"][:2]) < bound), (controller, run.metrics["final_error"])
+
+
 def test_the_loop_is_a_block_of_a_larger_diagram(params):
     """A trajectory source of the user's drives the loop's ``reference`` input."""
     from pydrake.systems.analysis import Simulator
