@@ -247,3 +247,27 @@ def test_the_emulators_clock_keeps_wall_time_after_a_stall(params):
     emulator.step(0.005, until=0.130)  # its loop slept 120 ms too long
     assert emulator.t == pytest.approx(0.130, abs=1e-12)
     assert emulator.context.get_time() == pytest.approx(0.130, abs=1e-12)
+
+
+def test_the_nxtway_over_the_link_with_its_own_sensor_rate_and_lqi(tmp_path):
+    """The emulator's defaults follow the robot file: 2 sensor frames per control period
+    (500 Hz at the NXTway-GS's 4 ms), so lockstep needs no --sensor-rate; lqi there
+    drives a 1 m, pi/2 step (no kick: feedforward none) upright."""
+    robot = ("--params", "nxtway_gs")
+    run, folder = lockstep_cli_pair(tmp_path, "nxt", robot,
+                                    (*robot, "--controller", "lqi", "--ref-x", 1, "--ref-alpha", 1.5708,
+                                     "--duration", 8))
+    assert run.returncode == 0, run.stderr
+    report = json.loads(run.stdout)
+    assert report["samples"] == 2000 and report["frames_per_tick_max"] == 2  # 8 s at Ts = 4 ms
+    with open(folder / "truth.csv") as f:
+        truth = [r for r in csv.DictReader(f) if r["armed"] == "1"]
+    assert abs(float(truth[-1]["x"]) - 1.0) < 0.01 and abs(float(truth[-1]["alpha"]) - 1.5708) < 0.01
+    assert max(abs(float(r["theta"])) for r in truth) < 0.2
+
+
+def test_a_lockstep_rate_that_does_not_divide_the_period_is_refused_at_start():
+    emu = subprocess.run([*TWABR, "robot-emulator", "--listen", "127.0.0.1:0", "--lockstep", "--params", "nxtway_gs",
+                          "--sensor-rate", "300"], capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert emu.returncode == 2 and "listening" not in emu.stdout
+    assert "300 Hz * 0.004 s = 1.2" in emu.stderr and len(emu.stderr.strip().splitlines()) == 1

@@ -21,6 +21,7 @@ EXIT_BAD_INPUT = 2
 EXIT_FAULT = 3
 MAX_REF = 100.0  # m and rad, the largest |--ref-x| and |--ref-alpha|
 MAX_WALL_TIME = 86400.0  # s, the longest real-time run or emulator life
+SENSOR_FRAMES_PER_PERIOD = 2  # the emulator's default sensor rate, per control period
 
 
 # ``twabr simulate``: the robot fell over (|theta| > pi/2); the report is printed first.
@@ -52,8 +53,6 @@ FLAG_HELP = {
     "--duration": "length of the run, s",
     "--ref-x": "distance reference x_r, m",
     "--ref-alpha": "heading reference alpha_r, rad",
-    "--counts-per-rev": "encoder counts per wheel turn",
-    "--sensor-rate": "sensor frames per second, Hz",
     "--accel-noise": "accelerometer noise, standard deviation per sample, m/s^2",
     "--gyro-noise": "gyro noise, standard deviation per sample, rad/s",
     "--gyro-bias": "gyro bias on the pitch axis, rad/s",
@@ -419,14 +418,22 @@ def cmd_robot_emulator(args):
     from twabr_drake.hardware.emulator import EmulatorSettings, RobotEmulator, serve_pty, serve_tcp
     from twabr_drake.model.params import load_params
 
-    params = load_params(args.params)
-    settings = EmulatorSettings(counts_per_rev=args.counts_per_rev, sensor_rate=args.sensor_rate,
+    from twabr_drake.model.robot_file import load_robot
+
+    robot = load_robot(args.params)
+    params = robot.params
+    # by default the robot file's encoders, and SENSOR_FRAMES_PER_PERIOD frames per control period
+    counts = robot.sensors.counts_per_rev if args.counts_per_rev is None else args.counts_per_rev
+    rate = SENSOR_FRAMES_PER_PERIOD / params.sample_time if args.sensor_rate is None else args.sensor_rate
+    settings = EmulatorSettings(counts_per_rev=counts, sensor_rate=rate,
                                 accel_noise=args.accel_noise, gyro_noise=args.gyro_noise, gyro_bias=args.gyro_bias,
                                 drop=args.drop, corrupt=args.corrupt, latency=args.latency,
                                 disconnect_after=args.disconnect_after, theta0=args.theta0, seed=args.seed,
                                 max_time=args.max_time, raise_flags=tuple(args.raise_flag),
                                 encoder_jump=args.encoder_jump)
     emulator = RobotEmulator(params, settings, truth_path=args.truth)
+    if args.lockstep:
+        emulator.frames_per_period()  # refused here, not when a host connects
 
     def log(line):
         print(line, flush=True)
@@ -605,9 +612,11 @@ def _add_later_commands(sub):
                        "port 0 picks a free one, printed on stdout")
     where.add_argument("--pty", action="store_true", help="create a pseudo-terminal and print its path")
     p.add_argument("--params", metavar="FILE", help="robot parameter YAML (default: packaged BalanceBug)")
-    p.add_argument("--counts-per-rev", type=_int_in_range("--counts-per-rev", 1, 10**7), default=3200)
-    p.add_argument("--sensor-rate", type=_finite_float("--sensor-rate", lo=1, hi=10000),
-                   default=200.0, metavar="HZ")
+    p.add_argument("--counts-per-rev", type=_int_in_range("--counts-per-rev", 1, 10**7), default=None,
+                   help="encoder counts per wheel revolution (default: the robot file's sensors:, else 3200)")
+    p.add_argument("--sensor-rate", type=_finite_float("--sensor-rate", lo=1, hi=10000), default=None,
+                   metavar="HZ", help=f"sensor frames per second (default: {SENSOR_FRAMES_PER_PERIOD} per control "
+                   "period, 200 Hz for the BalanceBug)")
     p.add_argument("--accel-noise", type=_finite_float("--accel-noise", lo=0, hi=100), default=0.04, metavar="M/S2")
     p.add_argument("--gyro-noise", type=_finite_float("--gyro-noise", lo=0, hi=10), default=0.002, metavar="RAD/S")
     p.add_argument("--gyro-bias", type=_finite_float("--gyro-bias", lo=-10, hi=10), default=0.005, metavar="RAD/S")

@@ -342,14 +342,19 @@ class RobotEmulator:
         log(f"robot-emulator: stopped: {reason}; decoder {dataclasses.asdict(self.decoder.stats)}")
         return reason
 
+    def frames_per_period(self) -> int:
+        """Sensor frames per control period in lockstep; InputError unless a whole number."""
+        per_period = self.params.sample_time / self.dt
+        if abs(per_period - round(per_period)) > 1e-9 or round(per_period) < 1:
+            raise InputError(f"--lockstep needs --sensor-rate * sample_time to be a whole number >= 1, got "
+                             f"{self.settings.sensor_rate:g} Hz * {self.params.sample_time:g} s = {per_period:g}")
+        return round(per_period)
+
     def serve_lockstep(self, link, log=print):
         """Advance one control period (sample_time) per HEARTBEAT or TORQUE received,
         then send that period's sensor frames and a SYNC; robot time only."""
         self.decoder = self._new_decoder()
-        per_period = self.params.sample_time / self.dt
-        if abs(per_period - round(per_period)) > 1e-9 or round(per_period) < 1:
-            raise InputError(f"--lockstep needs sensor_rate * sample_time to be a whole number, got {per_period:g}")
-        per_period = round(per_period)
+        per_period = self.frames_per_period()
         reason = "max time reached"
         try:
             while self.t < self.settings.max_time - 1e-9:
