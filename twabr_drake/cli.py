@@ -16,6 +16,7 @@ import sys
 import numpy as np
 
 from twabr_drake.errors import InputError
+from twabr_drake.model.settings import DEFAULT_COUNTS_PER_REV, DEFAULT_TILT_LIMIT
 
 EXIT_BAD_INPUT = 2
 EXIT_FAULT = 3
@@ -613,7 +614,8 @@ def _add_later_commands(sub):
     where.add_argument("--pty", action="store_true", help="create a pseudo-terminal and print its path")
     p.add_argument("--params", metavar="FILE", help="robot parameter YAML (default: packaged BalanceBug)")
     p.add_argument("--counts-per-rev", type=_int_in_range("--counts-per-rev", 1, 10**7), default=None,
-                   help="encoder counts per wheel revolution (default: the robot file's sensors:, else 3200)")
+                   help="encoder counts per wheel revolution (default: the robot file's sensors:, else "
+                   f"{DEFAULT_COUNTS_PER_REV})")
     p.add_argument("--sensor-rate", type=_finite_float("--sensor-rate", lo=1, hi=10000), default=None,
                    metavar="HZ", help=f"sensor frames per second (default: {SENSOR_FRAMES_PER_PERIOD} per control "
                    "period, 200 Hz for the BalanceBug)")
@@ -655,7 +657,8 @@ def _add_later_commands(sub):
     p.add_argument("--horizon", type=_int_in_range("--horizon", 1, 500), metavar="N",
                    help="MPC horizon, samples (default: the robot file's, else 20)")
     p.add_argument("--tilt-limit", type=_finite_float("--tilt-limit", lo=0, lo_strict=True, hi=1.5),
-                   metavar="RAD", help="fault beyond this tilt (default: the robot file's link: section, else 0.8)")
+                   metavar="RAD", help="fault beyond this tilt (default: the robot file's link: section, else "
+                   f"{DEFAULT_TILT_LIMIT})")
     p.add_argument("--log", metavar="FILE.csv", help="stream one row per sample to this CSV file")
     p.add_argument("--sensor-timeout", type=_finite_float("--sensor-timeout", lo=0, lo_strict=True, hi=10),
                    metavar="S", help="fault when no valid sensor frame arrived for this long, or the "

@@ -32,10 +32,8 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 from twabr_drake.analysis.discretize import check_sample_time
 from twabr_drake.controllers.pole_placement import NUM_REFERENCES
 from twabr_drake.model.plant import THETA
+from twabr_drake.model.settings import DEFAULT_TILT_LIMIT
 
-# The tilt the loop must stay within (rad) where no other limit is given; the
-# default of ``twabr run --tilt-limit``.
-DEFAULT_TILT_LIMIT = 0.8
 # A step's nominal peaks, and the shaped reference's bounds, stay within this
 # fraction of the limits, leaving the rest for disturbances, the initial tilt
 # and the nonlinearity (sin(theta), the saturation).

@@ -36,12 +36,13 @@ from twabr_drake.hardware import protocol
 from twabr_drake.model.params import RobotParams
 from twabr_drake.model.plant import (ALPHA, ALPHA_DOT, NUM_INPUTS, NUM_STATES, STATE_NAMES, THETA, THETA_DOT, V,
                                      X, TwabrPlant, set_initial_state, wheel_angles)
+from twabr_drake.model.settings import DEFAULT_COUNTS_PER_REV
 from twabr_drake.simulation.metrics import FELL_ANGLE
 
 
 @dataclasses.dataclass(frozen=True)
 class EmulatorSettings:
-    counts_per_rev: int = 3200
+    counts_per_rev: int = DEFAULT_COUNTS_PER_REV
     sensor_rate: float = 200.0  # Hz
     accel_noise: float = 0.04  # m/s^2, standard deviation per sample
     gyro_noise: float = 0.002  # rad/s

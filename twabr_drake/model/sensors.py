@@ -11,6 +11,7 @@ from pydrake.systems.framework import LeafSystem
 
 from twabr_drake.model.params import RobotParams
 from twabr_drake.model.plant import ALPHA, MEASURED, NUM_STATES, X, wheel_angles
+from twabr_drake.model.settings import DEFAULT_COUNTS_PER_REV
 
 
 @dataclasses.dataclass(frozen=True)
@@ -23,7 +24,7 @@ class SensorNoise:
     full-state feedback, rates differentiated from the same sensors.
     """
 
-    counts_per_rev: int = 3200
+    counts_per_rev: int = DEFAULT_COUNTS_PER_REV
     theta_std: float = 0.002  # rad
     v_std: float = 0.005  # m/s
     alpha_dot_std: float = 0.01  # rad/s

@@ -7,14 +7,17 @@ only place the defaults are written.
 
 from __future__ import annotations
 
-from twabr_drake.errors import InputError
+from twabr_drake.errors import InputError, short_repr
 
 import dataclasses
 import math
 
 import numpy as np
 
-from twabr_drake.model.yaml_input import short_repr
+
+# Defaults that more than one section or system shares.
+DEFAULT_COUNTS_PER_REV = 3200  # the BalanceBug's encoders: 200 steps at 1/16 microstepping
+DEFAULT_TILT_LIMIT = 0.8  # rad: a fault on the robot, and the tilt a reference step is checked against
 
 
 def _check_range(section, name, value, lo, hi, lo_open=False, integer=False):
@@ -49,9 +52,9 @@ class LinkSettings:
 
     sensor_timeout: float = 0.1
     max_lag: float = 0.1
-    tilt_limit: float = 0.8
+    tilt_limit: float = DEFAULT_TILT_LIMIT
     arm_tilt: float = 0.2
-    counts_per_rev: int = 3200
+    counts_per_rev: int = DEFAULT_COUNTS_PER_REV
     max_wheel_speed: float = 100.0
     crc_burst: int = 6
     crc_window: int = 10

@@ -18,11 +18,10 @@ length for error messages.
 
 from __future__ import annotations
 
-from twabr_drake.errors import InputError
+from twabr_drake.errors import SHORT_REPR_CHARS, InputError, short_repr  # noqa: F401  (re-exported)
 
 import os
 import re
-import reprlib
 import stat
 from pathlib import Path
 
@@ -31,14 +30,9 @@ import yaml
 MAX_FILE_BYTES = 256 * 1024  # bytes; a robot file is a few hundred
 MAX_ALIASES = 16
 MAX_DEPTH = 16
-SHORT_REPR_CHARS = 60  # characters of a value shown in an error message
 
 # YAML 1.2 core-schema floats: an exponent without a dot counts too.
 _FLOAT_1_2 = re.compile(r"^[-+]?(\.[0-9]+|[0-9][0-9_]*(\.[0-9_]*)?)[eE][-+]?[0-9]+$")
-
-_repr = reprlib.Repr()
-_repr.maxlevel, _repr.maxdict, _repr.maxlist, _repr.maxtuple = 2, 4, 4, 4
-_repr.maxstring, _repr.maxother, _repr.maxlong = SHORT_REPR_CHARS, SHORT_REPR_CHARS, SHORT_REPR_CHARS
 
 
 def short_path(path, limit: int = 80) -> str:
@@ -48,13 +42,6 @@ def short_path(path, limit: int = 80) -> str:
         return text
     keep = (limit - 3) // 2
     return text[:keep] + "..." + text[-keep:]
-
-
-def short_repr(value, limit: int = SHORT_REPR_CHARS) -> str:
-    """``repr(value)`` cut to about ``limit`` characters, in bounded time and memory."""
-    text = _repr.repr(value)
-    text = text.replace("\n", "\\n")
-    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 class _BoundedLoader(yaml.SafeLoader):

@@ -33,6 +33,7 @@ from twabr_drake.controllers.lqr import DEFAULT_Q
 from twabr_drake.controllers.options import FEEDFORWARDS, LoopOptions
 from twabr_drake.controllers.registry import get_controller
 from twabr_drake.model.params import RobotParams
+from twabr_drake.model.settings import DEFAULT_TILT_LIMIT
 
 SCALES = tuple(np.geomspace(1e-4, 10.0, 26))  # candidates of c, a factor 1.58 apart
 # the slow poles stay slower than the balance poles; 1: the requested poles themselves are a candidate
@@ -81,7 +82,8 @@ def scaled_options(options: LoopOptions, scale: float) -> LoopOptions:
     return dataclasses.replace(options, mpc=mpc, Q_i=Q_i)
 
 
-def evaluate(params: RobotParams, options: LoopOptions, maneuver, theta0: float, duration: float, tilt_limit=0.8):
+def evaluate(params: RobotParams, options: LoopOptions, maneuver, theta0: float, duration: float,
+             tilt_limit=DEFAULT_TILT_LIMIT):
     """(ok, reason, metrics) of one candidate."""
     from twabr_drake.simulation.closed_loop import simulate_closed_loop
     from twabr_drake.simulation.reference_plan import plan_loop_reference
@@ -165,7 +167,7 @@ def _same_family(a: Candidate, b: Candidate) -> bool:
 
 
 def autotune(params: RobotParams, options: LoopOptions, maneuver, theta0: float = 0.0, duration: float = 10.0,
-             scales=None, tilt_limit: float = 0.8, feedforwards=FEEDFORWARDS) -> AutoResult:
+             scales=None, tilt_limit: float = DEFAULT_TILT_LIMIT, feedforwards=FEEDFORWARDS) -> AutoResult:
     """Search the scales (and, for observer-based pole placement, the observer's
     speed; for LQR and LQI, the heading's weight; for LQI, ``feedforwards``);
     the passing candidate that settles first wins."""
