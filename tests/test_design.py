@@ -224,10 +224,15 @@ def test_a_new_controller_is_one_registry_entry(params):
         LoopOptions("toy")
 
 
-@pytest.mark.parametrize("robot, controller, limit", [("nxtway_gs", "observer", 0.379), ("balancebug", "lqr", 0.4),
-                                                      ("nxtway_gs", "lqi", 0.379)])
-def test_auto_design_performs_the_maneuver(tmp_path, robot, controller, limit):
-    """The issue's own check: designed by --auto, simulated with the gains file."""
+LIMITS = {"nxtway_gs": 0.379, "balancebug": 0.4}  # N m, the files' torque_limit
+
+
+@pytest.mark.parametrize("robot", LIMITS)
+@pytest.mark.parametrize("controller", ["pole", "observer", "lqr", "lqi", "mpc"])
+def test_auto_design_performs_the_maneuver(tmp_path, robot, controller):
+    """The issue's own check, for every controller on both robots: designed by --auto,
+    simulated with the gains file (MPC keeps the torque limit itself, by saturating)."""
+    limit = LIMITS[robot]
     gains = tmp_path / "g.yaml"
     design = run_cli("design", "--params", robot, "--controller", controller, "--auto", "--maneuver",
                      "1,1.5708", "--theta0", 0.05, "--output", gains, "--json", check=True)
@@ -237,7 +242,8 @@ def test_auto_design_performs_the_maneuver(tmp_path, robot, controller, limit):
                              "--theta0", 0.05, "--ref-x", 1, "--ref-alpha", 1.5708, "--json", check=True).stdout)
     assert not out["fell"]
     assert abs(out["final_error"][0]) < 1e-3 and abs(out["final_error"][1]) < 1e-3
-    assert out["max_abs_torque"] <= limit + 1e-9 and out["saturated_fraction"] == 0
+    assert out["max_abs_torque"] <= limit + 1e-9
+    assert controller == "mpc" or out["saturated_fraction"] == 0
 
 
 def test_the_packaged_nxtway_carries_gains_designed_for_it():
