@@ -68,8 +68,13 @@ def test_gains_file_round_trip_and_refusal_for_another_robot(tmp_path):
 @pytest.mark.parametrize("section, message", [
     ("control:\n  gains: 1\n", "control: unknown key(s) ['gains']"),
     ("control:\n  poles: [-1, -2, -3]\n", "control.poles must be a list of 6 numbers"),
-    ("control:\n  poles: [-1, -2, -3, -4, -5, 6]\n", "control.poles: every pole needs a negative real part"),
-    ("control:\n  R: [1, 0]\n", "control.R: weights must be > 0"),
+    ("control:\n  poles: [-1, -2, -3, -4, -5, 6]\n", "control.poles[5] = 6: every pole needs a negative real part"),
+    ("control:\n  poles: [-1, -2, -3, -4, \"-5+1j\", \"-5+2j\"]\n",
+     "control.poles[4] = -5+1j: complex poles come in conjugate pairs, and -5-1j is not among them"),
+    ("control:\n  R: [1, 0]\n", "control.R[1] = 0: weights must be in [1e-09, 1e+09]"),
+    ("control:\n  Q: [1, 1, 1, 1, 1, x]\n", "control.Q[5] = 'x' is not a number"),
+    ("sensors:\n  theta_std: abc\n", "sensors.theta_std must be a number in [0, 10.0], got 'abc'"),
+    ("sensors:\n  v_std: true\n", "sensors.v_std must be a number in [0, 10.0], got True"),
     ("control:\n  feedforward: half\n", "control.feedforward: one of ['none', 'lab'], got 'half'"),
     ("link:\n  sensor_timeout: -1\n", "link.sensor_timeout must be in (0, 10]"),
     ("sensors:\n  counts: 5\n", "sensors: unknown key(s) ['counts']"),
@@ -300,3 +305,26 @@ def test_auto_keeps_a_files_motor_modes_as_they_are():
     base = pole_base(robot.design_params, loop_options(robot.control, "observer"))
     np.testing.assert_allclose(sorted(np.real(base.poles))[:2], motor, rtol=1e-12)
     np.testing.assert_allclose(sorted(np.real(base.poles))[2:], sorted(robot.control.poles)[2:], rtol=1e-12)
+
+
+def test_design_takes_complex_poles_from_flags_and_files(tmp_path):
+    requested = np.array([-2, -3, -4 + 2j, -4 - 2j, -10, -14])
+    out = json.loads(run_cli("design", "--controller", "pole", "--poles=-2,-3,-4+2j,-4-2j,-10,-14", "--json",
+                             "--output", tmp_path / "g.yaml", check=True).stdout)
+    got = np.array([complex(*p) for p in out["poles_s"]])
+    np.testing.assert_allclose(np.sort_complex(got), np.sort_complex(requested), rtol=1e-6)
+    again = json.loads(run_cli("design", "--controller", "pole", "--gains", tmp_path / "g.yaml", "--json",
+                               check=True).stdout)
+    np.testing.assert_allclose(again["K"], out["K"], rtol=1e-10)
+
+
+@pytest.mark.parametrize("flags, message", [
+    (("--controller", "lqr", "--Q=0,0,0,0,0,0"), "LQR weights: the mode at z = 1+0j (of x) does not decay"),
+    (("--controller", "mpc", "--Q=1,1,0,1,1,1"), "the mode at z = 1+0j (of alpha) does not decay"),
+    (("--controller", "lqi", "--Q=1e9,1e9,1e9,1e9,1e9,1e9", "--R=1e-9,1e-9"), "LQI weights: the Riccati solution"),
+    (("--controller", "lqr", "--R=1e-20,1"), "--R[0] = 1e-20: weights must be in [1e-09, 1e+09]"),
+])
+def test_weights_the_riccati_equation_cannot_take_are_input_errors(flags, message):
+    proc = run_cli("design", *flags)
+    assert proc.returncode == 2 and message in proc.stderr, proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1

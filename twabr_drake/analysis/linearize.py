@@ -115,6 +115,34 @@ def require_controllable(A, B, what="design"):
                          f"(controllability rank {report.rank} < {A.shape[0]})")
 
 
+def require_detectable(A_d, Q, what="LQR", names=None):
+    """The discrete LQR's condition on its weights: every mode of A_d on or outside
+    the unit circle shows in the cost (PBH: rank [z I - A_d; Q] = n), else the
+    Riccati equation has no stabilizing solution. The error names the mode's states."""
+    A_d, Q = np.asarray(A_d, dtype=float), np.asarray(Q, dtype=float)
+    n = A_d.shape[0]
+    for z in np.linalg.eigvals(A_d):
+        if abs(z) < 1 - 1e-9:
+            continue
+        M = np.vstack([z * np.eye(n) - A_d, Q])
+        _, sigma, Vh = np.linalg.svd(M)
+        if sigma[-1] <= 1e-9 * max(1.0, sigma[0]):
+            mode = np.abs(Vh[-1])
+            states = [(names or [f"state {i}" for i in range(n)])[i] for i in np.flatnonzero(mode > 0.1 * mode.max())]
+            raise InputError(f"{what} weights: the mode at z = {z.real:.6g}{z.imag:+.3g}j (of {', '.join(states)}) "
+                             "does not decay by itself (|z| >= 1) and has no weight in Q: give it a weight > 0")
+
+
+def require_stabilizing(A_d, B_d, K, what="LQR"):
+    """K from a Riccati solver must be finite and stabilize A_d - B_d K; weights
+    that span too many decades in double precision fail this."""
+    K = np.asarray(K, dtype=float)
+    radius = np.max(np.abs(np.linalg.eigvals(A_d - B_d @ K))) if np.all(np.isfinite(K)) else np.inf
+    if not radius < 1:
+        raise InputError(f"{what} weights: the Riccati solution is not accurate (closed-loop spectral radius "
+                         f"{radius:.6g} >= 1); Q and R span too many decades, bring them closer")
+
+
 def require_observable(A, C, what="design"):
     report = observability(A, C)
     if not report.full_rank:

@@ -40,10 +40,10 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from twabr_drake.analysis.discretize import check_sample_time
-from twabr_drake.analysis.linearize import require_controllable
+from twabr_drake.analysis.linearize import require_controllable, require_detectable, require_stabilizing
 from twabr_drake.controllers.lqr import DEFAULT_Q, DEFAULT_R, check_weights
 from twabr_drake.controllers.pole_placement import NUM_REFERENCES, tracking_output_matrix
-from twabr_drake.model.plant import NUM_INPUTS, NUM_STATES
+from twabr_drake.model.plant import NUM_INPUTS, NUM_STATES, STATE_NAMES
 
 # Integral weights by Bryson's rule, 1 / (acceptable accumulated error)^2: the
 # DEFAULT_Q excursions (x 0.1 m, alpha 0.1 rad) held for 1 s, i.e. 0.1 m s and
@@ -112,8 +112,11 @@ def design_lqi(A_d, B_d, C_t, Ts, Q=DEFAULT_Q, R=DEFAULT_R, Q_i=DEFAULT_Q_I):
     A_aug, B_aug = augmented_model(A_d, B_d, C_t, Ts)
     require_controllable(A_aug, B_aug, "LQI (augmented with integrators)")
     Q_aug = np.block([[Q, np.zeros((n, p))], [np.zeros((p, n)), Q_i]])
+    names = [*STATE_NAMES, "integral of x", "integral of alpha"] if (n, p) == (NUM_STATES, 2) else None
+    require_detectable(A_aug, Q_aug, "LQI", names)
     K, _ = DiscreteTimeLinearQuadraticRegulator(A_aug, B_aug, Q_aug, R)
     K = np.asarray(K)
+    require_stabilizing(A_aug, B_aug, K, "LQI")
     return K[:, :n], K[:, n:]
 
 

@@ -6,7 +6,8 @@ from twabr_drake.errors import InputError
 
 import numpy as np
 
-from twabr_drake.analysis.linearize import require_controllable
+from twabr_drake.analysis.linearize import require_controllable, require_detectable, require_stabilizing
+from twabr_drake.model.plant import STATE_NAMES
 
 # Default weights by Bryson's rule, 1 / (acceptable excursion)^2: x 0.1 m, v 0.5 m/s,
 # alpha 0.1 rad, alpha_dot 1 rad/s, theta 0.05 rad, theta_dot 1 rad/s; u 0.4 N m.
@@ -38,5 +39,7 @@ def design_lqr(A_d, B_d, Q=DEFAULT_Q, R=DEFAULT_R):
     B_d = np.asarray(B_d, dtype=float)
     Q, R = check_weights(Q, R, A_d.shape[0], B_d.shape[1])
     require_controllable(A_d, B_d, "LQR")
+    require_detectable(A_d, Q, "LQR", STATE_NAMES if A_d.shape[0] == len(STATE_NAMES) else None)
     K, S = DiscreteTimeLinearQuadraticRegulator(A_d, B_d, Q, R)
+    require_stabilizing(A_d, B_d, K, "LQR")
     return np.asarray(K), np.asarray(S)

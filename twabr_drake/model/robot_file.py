@@ -51,7 +51,7 @@ def _sensors(data, source) -> SensorNoise:
     try:
         return SensorNoise(**data)
     except ValueError as err:
-        raise InputError(f"{source}: sensors.{err}") from None
+        raise InputError(f"{source}: {err}") from None
 
 
 def _resolve(path) -> Path:

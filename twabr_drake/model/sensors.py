@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from twabr_drake.errors import InputError
-
 import dataclasses
 
 import numpy as np
@@ -11,7 +9,9 @@ from pydrake.systems.framework import LeafSystem
 
 from twabr_drake.model.params import RobotParams
 from twabr_drake.model.plant import ALPHA, MEASURED, NUM_STATES, X, wheel_angles
-from twabr_drake.model.settings import DEFAULT_COUNTS_PER_REV
+from twabr_drake.model.settings import DEFAULT_COUNTS_PER_REV, check_range
+
+MAX_STD = 10.0  # the largest noise standard deviation accepted, in its unit (rad, m/s, rad/s)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -31,12 +31,9 @@ class SensorNoise:
     theta_dot_std: float = 0.01  # rad/s, gyro
 
     def __post_init__(self):
-        if not isinstance(self.counts_per_rev, int) or self.counts_per_rev < 1:
-            raise InputError(f"counts_per_rev must be an integer >= 1, got {self.counts_per_rev!r}")
+        check_range("sensors", "counts_per_rev", self.counts_per_rev, 1, 10**7, integer=True)
         for name in ("theta_std", "v_std", "alpha_dot_std", "theta_dot_std"):
-            value = getattr(self, name)
-            if not np.isfinite(value) or value < 0:
-                raise InputError(f"{name} must be >= 0, got {value!r}")
+            check_range("sensors", name, getattr(self, name), 0, MAX_STD)
 
     def state_std(self) -> np.ndarray:
         """Noise added to [x, v, alpha, alpha_dot, theta, theta_dot] (x, alpha: quantized instead)."""

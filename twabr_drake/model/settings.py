@@ -20,7 +20,7 @@ DEFAULT_COUNTS_PER_REV = 3200  # the BalanceBug's encoders: 200 steps at 1/16 mi
 DEFAULT_TILT_LIMIT = 0.8  # rad: a fault on the robot, and the tilt a reference step is checked against
 
 
-def _check_range(section, name, value, lo, hi, lo_open=False, integer=False):
+def check_range(section, name, value, lo, hi, lo_open=False, integer=False):
     kind = "an integer" if integer else "a number"
     bounds = f"{'(' if lo_open else '['}{lo}, {hi}]"
     if isinstance(value, bool) or not isinstance(value, int if integer else (int, float)):
@@ -63,7 +63,7 @@ class LinkSettings:
     send_lag: float = 0.001
 
     def __post_init__(self):
-        check = lambda name, lo, hi, **kw: _check_range("link", name, getattr(self, name), lo, hi, **kw)  # noqa: E731
+        check = lambda name, lo, hi, **kw: check_range("link", name, getattr(self, name), lo, hi, **kw)  # noqa: E731
         check("sensor_timeout", 0, 10, lo_open=True)
         check("max_lag", 0, 10, lo_open=True)
         check("tilt_limit", 0, math.pi / 2, lo_open=True)
@@ -78,22 +78,26 @@ class LinkSettings:
 
 
 def _numbers(section, name, value, n, complex_ok=False):
-    """A tuple of n finite numbers (complex ones as "a+bj" strings when complex_ok)."""
+    """A tuple of n finite numbers (complex ones, when complex_ok, as Python complex
+    or "a+bj" strings); an error names the first bad element by its index."""
     if not isinstance(value, (list, tuple)) or len(value) != n:
         raise InputError(f"{section}.{name} must be a list of {n} numbers, got {short_repr(value)}")
     out = []
-    for v in value:
+    for i, v in enumerate(value):
+        where = f"{section}.{name}[{i}]"
         if complex_ok and isinstance(v, str):
             try:
                 v = complex(v.replace(" ", ""))
             except ValueError:
-                raise InputError(f"{section}.{name}: {v!r} is not a number (complex poles as \"-3+2j\")") from None
-            v = v.real if v.imag == 0 else v
-        elif isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise InputError(f"{section}.{name} must be a list of {n} numbers, got {short_repr(value)}")
+                raise InputError(f"{where} = {short_repr(v)} is not a number (complex poles as \"-3+2j\")") from None
+        elif isinstance(v, bool) or not isinstance(v, (int, float, complex) if complex_ok else (int, float)):
+            raise InputError(f"{where} = {short_repr(v)} is not a number")
         if not np.isfinite(v):
-            raise InputError(f"{section}.{name} must be finite, got {short_repr(value)}")
-        out.append(v if isinstance(v, complex) else float(v))
+            raise InputError(f"{where} = {short_repr(v)} must be finite")
+        if isinstance(v, complex):
+            out.append(v.real if v.imag == 0 else v)
+        else:
+            out.append(float(v))
     return tuple(out)
 
 
@@ -111,13 +115,22 @@ def section_dict(data, cls, section) -> dict:
 
 def _poles(section, name, value):
     poles = _numbers(section, name, value, 6, complex_ok=True)
-    if any(np.real(p) >= 0 for p in poles):
-        raise InputError(f"{section}.{name}: every pole needs a negative real part (1/s, stable), got {short_repr(value)}")
-    if any(isinstance(p, complex) and np.conj(p) not in poles for p in poles):
-        raise InputError(f"{section}.{name}: complex poles come in conjugate pairs, got {short_repr(value)}")
+    for i, p in enumerate(poles):
+        if np.real(p) >= 0:
+            raise InputError(f"{section}.{name}[{i}] = {_pole_text(p)}: every pole needs a negative real part "
+                             "(1/s, stable)")
+        if isinstance(p, complex) and not any(np.isclose(q, np.conj(p), rtol=1e-12, atol=0) for q in poles):
+            raise InputError(f"{section}.{name}[{i}] = {_pole_text(p)}: complex poles come in conjugate pairs, "
+                             f"and {_pole_text(np.conj(p))} is not among them")
     return poles
 
 
+def _pole_text(p):
+    return f"{p.real:g}{p.imag:+g}j" if isinstance(p, complex) else f"{p:g}"
+
+
+# Diagonal weights: beyond these the Riccati equation is ill-conditioned in double precision.
+WEIGHT_RANGES = {"Q": (0.0, 1e9), "R": (1e-9, 1e9), "Q_i": (0.0, 1e9)}
 MPC_KEYS = {"horizon": (1, 500, True), "theta_max": (1e-3, 1.5, False), "v_max": (1e-3, 100, False),
             "slack_weight": (1e-3, 1e9, False)}
 
@@ -161,9 +174,10 @@ class ControlSettings:
         for name, n in (("Q", 6), ("R", 2), ("Q_i", 2)):
             if data.get(name) is not None:
                 w = _numbers(section, name, data[name], n)
-                if any(v < 0 for v in w) or (name == "R" and any(v <= 0 for v in w)):
-                    raise InputError(f"{section}.{name}: weights must be {'> 0' if name == 'R' else '>= 0'}, "
-                                     f"got {short_repr(data[name])}")
+                lo, hi = WEIGHT_RANGES[name]
+                for i, v in enumerate(w):
+                    if not lo <= v <= hi:
+                        raise InputError(f"{section}.{name}[{i}] = {v:g}: weights must be in [{lo:g}, {hi:g}]")
                 values[name] = w
         if data.get("feedforward") is not None:
             from twabr_drake.controllers.options import FEEDFORWARDS
@@ -177,7 +191,7 @@ class ControlSettings:
             raise InputError(f"{section}.mpc: a mapping with keys from {list(MPC_KEYS)}, got {short_repr(mpc)}")
         for key, (lo, hi, integer) in MPC_KEYS.items():
             if key in mpc:
-                _check_range(f"{section}.mpc", key, mpc[key], lo, hi, integer=integer)
+                check_range(f"{section}.mpc", key, mpc[key], lo, hi, integer=integer)
         values["mpc"] = dict(mpc)
         if data.get("controller") is not None:
             values["controller"] = str(data["controller"])
