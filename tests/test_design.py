@@ -328,3 +328,27 @@ def test_weights_the_riccati_equation_cannot_take_are_input_errors(flags, messag
     proc = run_cli("design", *flags)
     assert proc.returncode == 2 and message in proc.stderr, proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_gains_name_what_they_were_designed_for(tmp_path):
+    """A gains file runs its own controller by default, and is refused for another
+    rotor convention or sample time with that named; so is a pasted control: section."""
+    from twabr_drake.model.params import packaged_params_path
+
+    gains = tmp_path / "g.yaml"
+    run_cli("design", "--controller", "lqi", "--rotor", "relative", "--output", gains, check=True)
+    out = json.loads(run_cli("simulate", "--gains", gains, "--rotor", "relative", "--duration", 1, "--json",
+                             check=True).stdout)
+    assert out["controller"] == "lqi"  # not simulate's default, pole
+    other = run_cli("simulate", "--gains", gains, "--controller", "pole", "--rotor", "relative", "--duration", 1)
+    assert other.returncode == 0 and "designed for --controller lqi; running pole" in other.stderr
+    lab = run_cli("simulate", "--gains", gains, "--duration", 1)
+    assert lab.returncode == 2 and "designed with --rotor relative, not lab" in lab.stderr
+    faster = tmp_path / "balancebug.yaml"
+    faster.write_text(packaged_params_path().read_text().replace("sample_time: 0.01 ", "sample_time: 0.005 "))
+    refused = run_cli("simulate", "--params", faster, "--gains", gains, "--rotor", "relative", "--duration", 1)
+    assert refused.returncode == 2 and "designed for sample time 0.01 s, not 0.005 s" in refused.stderr
+    pasted = tmp_path / "pasted.yaml"
+    pasted.write_text(faster.read_text() + "\n".join(gains.read_text().splitlines()[1:]) + "\n")
+    refused = run_cli("simulate", "--params", pasted, "--rotor", "relative", "--duration", 1)
+    assert refused.returncode == 2 and "designed for sample time 0.01 s" in refused.stderr, refused.stderr

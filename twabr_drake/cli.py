@@ -528,19 +528,12 @@ def build_parser():
     return parser
 
 
-def _controller_help(hardware=False):
-    from twabr_drake.controllers.registry import controller_names, get_controller
-
-    return "; ".join(f"{n}: {get_controller(n).help}" for n in controller_names(hardware))
-
-
 def _add_later_commands(sub):
-    from twabr_drake.cli_options import add_design_args
-    from twabr_drake.controllers.registry import controller_names
+    from twabr_drake.cli_options import add_controller_arg, add_design_args
 
     p = sub.add_parser("simulate", help="closed loop on the nonlinear plant (the main job)")
     p.add_argument("--params", metavar="FILE", help="robot parameter YAML (default: packaged BalanceBug)")
-    p.add_argument("--controller", choices=controller_names(), default="pole", help=_controller_help())
+    add_controller_arg(p, "pole")
     add_design_args(p)
     p.add_argument("--trajectory", metavar="FILE.csv", help="reference trajectory, columns t, x_r, alpha_r "
                    "(s, m, rad), linearly interpolated and held at its ends (instead of --ref-x/--ref-alpha)")
@@ -575,7 +568,7 @@ def _add_later_commands(sub):
 
     p = sub.add_parser("design", help="K, N, L and the closed-loop poles; a control: section; --auto tuning")
     p.add_argument("--params", metavar="FILE", help="robot parameter YAML (default: packaged BalanceBug)")
-    p.add_argument("--controller", choices=controller_names(), default="observer", help=_controller_help())
+    add_controller_arg(p, "observer")
     add_design_args(p)
     p.add_argument("--observer", action="store_true", help="also design the observer for a full-state controller")
     p.add_argument("--auto", action="store_true", help="tune the pole speed (pole, observer) or the weight scale "
@@ -591,8 +584,7 @@ def _add_later_commands(sub):
 
     p = sub.add_parser("analyze", help="poles, margins and step responses of a designed loop")
     p.add_argument("--params", metavar="FILE", help="robot parameter YAML (default: packaged BalanceBug)")
-    p.add_argument("--controller", choices=controller_names(), default="observer",
-                   help="the loop to analyze (mpc: its unconstrained LQR) (default: observer)")
+    add_controller_arg(p, "observer", help="the loop to analyze (mpc: its unconstrained LQR)")
     add_design_args(p)
     p.add_argument("--estimator", choices=["luenberger", "kalman"], default="luenberger",
                    help="observer gain (default: luenberger)")
@@ -644,8 +636,7 @@ def _add_later_commands(sub):
     p = sub.add_parser("run", help="the closed loop on the robot (or the emulator), in real time")
     p.add_argument("--port", required=True, metavar="URL", help="pyserial URL: /dev/ttyUSB0, socket://HOST:PORT")
     p.add_argument("--params", metavar="FILE", help="robot parameter YAML (default: packaged BalanceBug)")
-    p.add_argument("--controller", choices=controller_names(hardware=True), default="observer",
-                   help=_controller_help(hardware=True) + " (all but pole act on the observer's estimate)")
+    add_controller_arg(p, "observer", hardware=True, note="all but pole act on the observer's estimate")
     add_design_args(p)
     p.add_argument("--duration", type=_finite_float("--duration", lo=0, lo_strict=True, hi=MAX_WALL_TIME),
                    default=10.0, metavar="S")
@@ -708,10 +699,9 @@ def _controller_list(text):
 def _add_robustness_command(sub):
     p = sub.add_parser("robustness", help="Monte Carlo over model error, noise and delay; region of attraction")
     p.add_argument("--params", metavar="FILE", help="nominal robot YAML (default: packaged BalanceBug)")
-    from twabr_drake.cli_options import add_design_args
-    from twabr_drake.controllers.registry import controller_names
+    from twabr_drake.cli_options import add_controller_arg, add_design_args
 
-    p.add_argument("--controller", choices=controller_names(), default="observer")
+    add_controller_arg(p, "observer")
     add_design_args(p)
     p.add_argument("--samples", type=_int_in_range("--samples", 1, 10**6), default=100, metavar="N")
     what = p.add_mutually_exclusive_group()

@@ -23,7 +23,7 @@ def control_section(options, robot, spec) -> dict:
 
     data = {"controller": options.controller,
             "designed_for": {"robot": robot.name, "fingerprint": robot.fingerprint(),
-                             "sample_time": robot.params.sample_time}}
+                             "sample_time": robot.params.sample_time, "rotor": options.rotor}}
     if spec.tuning == "poles" or options.observed:
         data["poles"] = list(options.poles)
         data["observer_poles"] = list(options.observer_poles)

@@ -20,6 +20,18 @@ def _list(name, n):
     return parse
 
 
+def add_controller_arg(p, default, hardware=False, help=None, note=None):
+    """``--controller``: the registry's names; by default the one a ``--gains`` file
+    was designed for, else ``default`` (resolved by :func:`robot_control`)."""
+    from twabr_drake.controllers.registry import controller_names, get_controller
+
+    text = help or "; ".join(f"{n}: {get_controller(n).help}" for n in controller_names(hardware))
+    p.add_argument("--controller", choices=controller_names(hardware), default=None,
+                   help=f"{text}{f' ({note})' if note else ''} (default: the --gains file's controller, "
+                   f"else {default})")
+    p.set_defaults(controller_default=default, controller_hardware=hardware)
+
+
 def add_design_args(p, rotor=True):
     p.add_argument("--gains", metavar="FILE.yaml", help="a control: section from twabr design --output "
                    "(refused if designed for another robot or sample time)")
@@ -69,9 +81,38 @@ def robot_control(args):
 
     robot = load_robot(getattr(args, "params", None))
     control = robot.control
-    if getattr(args, "gains", None):
-        control = control.merged(load_gains(args.gains, robot))
+    gains = load_gains(args.gains, robot) if getattr(args, "gains", None) else None
+    if gains is not None:
+        control = control.merged(gains)
+    _resolve_controller(args, gains)
+    rotor = (control.designed_for or {}).get("rotor")
+    if rotor is not None and getattr(args, "rotor", rotor) != rotor:
+        where = f"--gains {args.gains}" if gains is not None else f"{robot.source} (control:)"
+        raise InputError(f"{where}: designed with --rotor {rotor}, not {args.rotor}: give --rotor {rotor} or "
+                         "design again")
     return robot, control.merged(flag_control(args))
+
+
+def _resolve_controller(args, gains):
+    """``args.controller``: the flag, else the gains file's controller, else the command's default.
+    Gains designed for one controller and run with another get a note (pole and
+    observer share theirs, so that can be meant)."""
+    import sys
+
+    if not hasattr(args, "controller_default"):
+        return
+    designed = gains.controller if gains is not None else None
+    if args.controller is None:
+        args.controller = designed or args.controller_default
+        from twabr_drake.controllers.registry import controller_names
+
+        choices = controller_names(args.controller_hardware)
+        if args.controller not in choices:
+            raise InputError(f"--gains {args.gains}: designed for --controller {args.controller}, which this command "
+                             f"does not run (choices {list(choices)}); give --controller")
+    elif designed is not None and designed != args.controller:
+        sys.stderr.write(f"twabr: note: {args.gains} was designed for --controller {designed}; running "
+                         f"{args.controller}\n")
 
 
 def loop_options(control, controller, **wiring):

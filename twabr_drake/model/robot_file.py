@@ -81,7 +81,9 @@ def load_robot(path=None) -> RobotConfig:
     nominal = None
     if data.get("nominal") is not None:
         nominal = params_from_dict(data["nominal"], f"{source}: nominal")
-    return RobotConfig(params, control, sensors, link, path.stem, source, nominal)
+    robot = RobotConfig(params, control, sensors, link, path.stem, source, nominal)
+    check_designed_for(control, robot, source)  # a control: section pasted from another robot's design
+    return robot
 
 
 def load_gains(path, robot: RobotConfig) -> ControlSettings:
@@ -95,13 +97,21 @@ def load_gains(path, robot: RobotConfig) -> ControlSettings:
         control = ControlSettings.from_dict(data["control"])
     except ValueError as err:
         raise InputError(f"{source}: {err}") from None
-    made = control.designed_for
-    if made is not None:
-        if made.get("fingerprint") != robot.fingerprint():
-            raise InputError(f"{source}: designed for robot {made.get('robot')!r} (fingerprint "
-                             f"{made.get('fingerprint')}), not for {robot.name!r} ({robot.fingerprint()}): "
-                             "design the gains for this robot")
-        if float(made.get("sample_time")) != robot.params.sample_time:
-            raise InputError(f"{source}: designed for sample time {made.get('sample_time')} s, not "
-                             f"{robot.params.sample_time} s")
+    check_designed_for(control, robot, source)
     return control
+
+
+def check_designed_for(control: ControlSettings, robot: RobotConfig, source: str) -> None:
+    """Refuse gains whose ``designed_for`` names another sample time or robot."""
+    made = control.designed_for
+    if made is None:
+        return
+    Ts = float(made.get("sample_time"))
+    same_robot = fingerprint(dataclasses.replace(robot.params, sample_time=Ts)) == made.get("fingerprint")
+    if Ts != robot.params.sample_time and same_robot:  # Ts is in the fingerprint too: say what differs
+        raise InputError(f"{source}: designed for sample time {Ts:g} s, not {robot.params.sample_time:g} s: "
+                         "design the gains for this sample time")
+    if not same_robot:
+        raise InputError(f"{source}: designed for robot {made.get('robot')!r} (fingerprint "
+                         f"{made.get('fingerprint')}), not for {robot.name!r} ({robot.fingerprint()}): "
+                         "design the gains for this robot")

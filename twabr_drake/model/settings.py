@@ -149,9 +149,10 @@ class ControlSettings:
         through the integrator only) or "lab" (N of eq. 26).
     mpc : MPC settings: horizon (samples), theta_max (rad), v_max (m/s), slack_weight.
     controller : the controller a gains file was designed for (informative).
-    designed_for : {robot, fingerprint, sample_time}: the robot (file name, and
-        a hash of its physical values) and Ts a gains file was designed for; a
-        gains file is refused for another robot or sample time.
+    designed_for : {robot, fingerprint, sample_time, rotor}: the robot (file
+        name, and a hash of its physical values), Ts and rotor convention a gains
+        file was designed for; a gains file is refused for another robot, sample
+        time or rotor convention.
     """
 
     poles: tuple | None = None
@@ -197,9 +198,10 @@ class ControlSettings:
             values["controller"] = str(data["controller"])
         if data.get("designed_for") is not None:
             d = data["designed_for"]
-            if not isinstance(d, dict) or set(d) != {"robot", "fingerprint", "sample_time"}:
-                raise InputError(f"{section}.designed_for: needs exactly robot, fingerprint and sample_time, "
-                                 f"got {short_repr(d)}")
+            needed = {"robot", "fingerprint", "sample_time"}
+            if not isinstance(d, dict) or not needed <= set(d) <= needed | {"rotor"}:
+                raise InputError(f"{section}.designed_for: needs robot, fingerprint and sample_time (and may give "
+                                 f"rotor), got {short_repr(d)}")
             values["designed_for"] = dict(d)
         return cls(**values)
 
