@@ -352,3 +352,18 @@ def test_gains_name_what_they_were_designed_for(tmp_path):
     pasted.write_text(faster.read_text() + "\n".join(gains.read_text().splitlines()[1:]) + "\n")
     refused = run_cli("simulate", "--params", pasted, "--rotor", "relative", "--duration", 1)
     assert refused.returncode == 2 and "designed for sample time 0.01 s" in refused.stderr, refused.stderr
+
+
+def test_design_output_never_replaces_a_robot_file(tmp_path):
+    from twabr_drake.model.params import packaged_params_path
+
+    robot = tmp_path / "mine.yaml"
+    robot.write_text(packaged_params_path().read_text())
+    before = robot.read_bytes()
+    proc = run_cli("design", "--params", robot, "--output", robot)
+    assert proc.returncode == 2 and "is the robot file of --params" in proc.stderr and robot.read_bytes() == before
+    other = run_cli("design", "--output", robot)
+    assert other.returncode == 2 and "is not a gains file" in other.stderr and robot.read_bytes() == before
+    gains = tmp_path / "g.yaml"
+    for _ in range(2):  # a gains file may be replaced
+        run_cli("design", "--output", gains, check=True)

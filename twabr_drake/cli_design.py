@@ -43,6 +43,26 @@ def control_section(options, robot, spec) -> dict:
     return ControlSettings.from_dict(data).to_dict()
 
 
+def check_gains_output(path, robot) -> None:
+    """``--output`` may replace a gains file, never a robot file (the --params one or another)."""
+    import os
+
+    from twabr_drake.model.yaml_input import read_yaml, short_path
+
+    if not os.path.isfile(path):
+        return
+    if robot.source and os.path.isfile(robot.source) and os.path.samefile(path, robot.source):
+        raise InputError(f"--output {short_path(path)}: is the robot file of --params; write the gains to another "
+                         "file (use it with --gains, or paste its control: section)")
+    try:
+        data = read_yaml(path, "--output")
+    except ValueError:
+        data = None
+    if not isinstance(data, dict) or set(data) - {"control"}:
+        raise InputError(f"--output {short_path(path)}: exists and is not a gains file (a control: section alone); "
+                         "give a new file name")
+
+
 def run_design(args, print_json) -> int:
     import yaml
 
@@ -54,6 +74,8 @@ def run_design(args, print_json) -> int:
     robot, control = robot_control(args)
     params = robot.params
     spec = get_controller(args.controller)
+    if args.output:
+        check_gains_output(args.output, robot)
     options = loop_options(control, args.controller, rotor=args.rotor, use_observer=args.observer)
     auto = None
     if args.auto:
