@@ -25,10 +25,13 @@ sample_time: 0.004   # s, the published balance loop period
 
 # Gains designed for this robot (the BalanceBug's defaults saturate and fall on a
 # 1 m / pi/2 step here), by
-#   twabr design --params nxtway_gs --controller observer --auto --maneuver 1,1.5708 --theta0 0.05
-# The two fast poles are the open loop's motor modes, left where they are.
+#   twabr design --params nxtway_gs --controller pole --auto --maneuver 1,1.5708 --theta0 0.05
+# (rounded towards slower); pole and observer both perform that step within the
+# torque limit. The two fast poles are the open loop's motor modes, left where they are.
+# lqi needs no weights of its own here (its default feedforward none puts no kick
+# at a step); lqr: design --auto its weights, or --shape-reference.
 control:
-  poles: [-1.5067, -2.1094, -2.4108, -3.0135, -95.568367, -254.863376]
+  poles: [-1.50606, -2.10850, -2.40977, -3.01222, -95.568367, -254.863376]
   observer_poles: [-40, -44, -48, -52, -56, -60]
   mpc:
     horizon: 100   # samples: 0.4 s at Ts = 4 ms (20 samples see only 80 ms ahead)

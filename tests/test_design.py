@@ -251,10 +251,12 @@ def test_auto_design_performs_the_maneuver(tmp_path, robot, controller):
     assert controller == "mpc" or out["saturated_fraction"] == 0
 
 
-def test_the_packaged_nxtway_carries_gains_designed_for_it():
-    out = json.loads(run_cli("simulate", "--params", "nxtway_gs", "--controller", "observer", "--theta0", 0.05,
+@pytest.mark.parametrize("controller", ["pole", "observer", "lqi", "mpc"])
+def test_the_packaged_nxtway_carries_gains_designed_for_it(controller):
+    out = json.loads(run_cli("simulate", "--params", "nxtway_gs", "--controller", controller, "--theta0", 0.05,
                              "--ref-x", 1, "--ref-alpha", 1.5708, "--json", check=True).stdout)
-    assert not out["fell"] and out["saturated_fraction"] == 0
+    assert not out["fell"] and out["max_abs_torque"] <= 0.379 + 1e-9
+    assert controller == "mpc" or out["saturated_fraction"] == 0
     assert abs(out["final_error"][0]) < 1e-3 and abs(out["final_error"][1]) < 1e-3
 
 
