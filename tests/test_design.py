@@ -369,3 +369,18 @@ def test_design_output_never_replaces_a_robot_file(tmp_path):
     gains = tmp_path / "g.yaml"
     for _ in range(2):  # a gains file may be replaced
         run_cli("design", "--output", gains, check=True)
+
+
+@pytest.mark.parametrize("args, message", [
+    (("design", "--maneuver", "1,0"), "--maneuver is the step --auto tunes for"),
+    (("simulate", "--trajectory", "t.csv", "--ref-x", 1), "--trajectory gives the reference"),
+])
+def test_flags_that_would_be_ignored_are_refused(args, message):
+    proc = run_cli(*args)
+    assert proc.returncode == 2 and message in proc.stderr, proc.stderr
+
+
+def test_a_failed_auto_says_why_in_one_short_line():
+    proc = run_cli("design", "--controller", "lqr", "--auto", "--maneuver", "50,0")
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
+    assert "peak torque" in proc.stderr and "of 78 candidates" in proc.stderr and len(proc.stderr) < 600

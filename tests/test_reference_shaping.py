@@ -55,7 +55,7 @@ def test_shaped_reference_keeps_the_nominal_loop_within_the_margin(params, obser
 
 def test_infeasible_step_is_refused_without_shaping(params, observer_design):
     d = observer_design
-    with pytest.raises(ValueError, match=r"reference \[5 m, 0 rad\] is not feasible as a step: .*peak tilt 1.74 rad"):
+    with pytest.raises(ValueError, match=r"reference \[5 m, 0 rad\] is not feasible as a step: .*peak tilt 1.74[0-9]* rad"):
         plan_reference(d.A_d, d.B_d, d.K, d.N, d.Ts, (5.0, 0.0), params.torque_limit)
     step = plan_reference(d.A_d, d.B_d, d.K, d.N, d.Ts, (1.0, np.pi / 2), params.torque_limit)
     assert step.mode == "step" and step.describe().startswith("reference: step")
@@ -92,7 +92,7 @@ def test_five_metres_on_the_nonlinear_plant(params):
 def test_a_step_at_the_tilt_limit_falls(params):
     """Why the check keeps half the limits: 2.2 m, nominal tilt 0.77 rad < 0.8 rad, falls."""
     options = LoopOptions("observer")
-    with pytest.raises(ValueError, match="peak tilt 0.766 rad"):
+    with pytest.raises(ValueError, match="peak tilt 0.766[0-9]* rad"):
         plan_loop_reference(params, options, (2.2, 0.0))
     assert simulate_closed_loop(params, options, 0.0, (2.2, 0.0), 3.0).metrics["fell"]
 

@@ -269,6 +269,8 @@ def cmd_simulate(args):
                            noise=robot.sensors if args.noise else None, delay=args.delay, seed=args.seed,
                            mpc=mpc, rotor=args.rotor)
     reference = (args.ref_x, args.ref_alpha)
+    if args.trajectory and (args.ref_x, args.ref_alpha) != (0.0, 0.0):
+        raise InputError("--trajectory gives the reference; drop --ref-x and --ref-alpha")
     if args.trajectory:  # followed as given: the step check and shaping are for steps
         from twabr_drake.simulation.closed_loop import reference_trajectory
         from twabr_drake.simulation.reference_plan import TrajectoryPlan
@@ -758,6 +760,11 @@ def main(argv=None):
     except KeyboardInterrupt:
         sys.stderr.write(f"twabr {args.command}: interrupted\n")
         return 130
+    except BrokenPipeError:  # the reader left (| head): no traceback, and none at exit either
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
 
 
 if __name__ == "__main__":

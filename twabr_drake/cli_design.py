@@ -76,6 +76,8 @@ def run_design(args, print_json) -> int:
     spec = get_controller(args.controller)
     if args.output:
         check_gains_output(args.output, robot)
+    if args.maneuver is not None and not args.auto:
+        raise InputError("--maneuver is the step --auto tunes for; add --auto (or drop --maneuver)")
     options = loop_options(control, args.controller, rotor=args.rotor, use_observer=args.observer)
     auto = None
     if args.auto:

@@ -134,14 +134,15 @@ class ReferencePlan:
     def describe(self) -> str:
         """One line for the command's output."""
         x_r, alpha_r = self.target
+        limits = (f"the torque limit {self.torque_limit:g} N m, {self.margin:g} of the tilt limit "
+                  f"{self.tilt_limit:g} rad")
+        peaks = f"{self.peaks.torque:.4g} N m, {self.peaks.tilt:.4g} rad"
         if self.mode == "step":
-            return (f"reference: step to x = {x_r:g} m, alpha = {alpha_r:g} rad (nominal peaks "
-                    f"{self.peaks.torque:.3g} N m, {self.peaks.tilt:.3g} rad within {self.margin:g} of the limits "
-                    f"{self.torque_limit:g} N m, {self.tilt_limit:g} rad)")
+            return (f"reference: step to x = {x_r:g} m, alpha = {alpha_r:g} rad (nominal peaks {peaks}, within "
+                    f"{limits})")
         return (f"reference: shaped, a ramp to x = {x_r:g} m, alpha = {alpha_r:g} rad in {self.ramp_time:.3g} s "
-                f"(at most {self.rates[0]:.3g} m/s, {self.rates[1]:.3g} rad/s; the step's nominal peaks "
-                f"{self.peaks.torque:.3g} N m, {self.peaks.tilt:.3g} rad exceed {self.margin:g} of the limits "
-                f"{self.torque_limit:g} N m, {self.tilt_limit:g} rad)")
+                f"(at most {self.rates[0]:.3g} m/s, {self.rates[1]:.3g} rad/s; the step's nominal peaks {peaks} "
+                f"are not within {limits})")
 
 
 # A step is feasible with its nominal peak torque up to the limit itself (no saturation: the
@@ -188,9 +189,9 @@ def plan_reference(A_d, B_d, K, N, Ts, reference, torque_limit: float, tilt_limi
     if not shape:
         what = []
         if not torque_ok:
-            what.append(f"peak torque {peaks.torque:.3g} N m > the torque limit {torque_limit:g} N m")
+            what.append(f"peak torque {peaks.torque:.4g} N m > the torque limit {torque_limit:g} N m")
         if not tilt_ok:
-            what.append(f"peak tilt {peaks.tilt:.3g} rad > {margin * tilt_limit:.3g} rad "
+            what.append(f"peak tilt {peaks.tilt:.4g} rad > {margin * tilt_limit:.4g} rad "
                         f"({margin:g} of the tilt limit {tilt_limit:g} rad)")
         raise InputError(f"reference [{reference[0]:g} m, {reference[1]:g} rad] is not feasible as a step: the "
                          f"nominal closed loop reaches {' and '.join(what)}; use a smaller step or "

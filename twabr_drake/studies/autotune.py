@@ -166,6 +166,18 @@ def _same_family(a: Candidate, b: Candidate) -> bool:
         a.options.feedforward == b.options.feedforward and a.options.observer_poles == b.options.observer_poles
 
 
+def failure_summary(tried) -> str:
+    """The candidates' reasons, one per kind (numbers aside), each as the gentlest
+    candidate (smallest scale) gave it, with how many failed so."""
+    import re
+
+    kinds = {}
+    for t in sorted(tried, key=lambda t: t.scale):
+        kinds.setdefault(re.sub(r"[-+]?\d[\d.e+-]*", "#", t.reason), []).append(t)
+    return "; ".join(f"{group[0].reason} (scale {group[0].scale:.3g}; {len(group)} of {len(tried)} candidates)"
+                     for group in sorted(kinds.values(), key=len, reverse=True))
+
+
 def autotune(params: RobotParams, options: LoopOptions, maneuver, theta0: float = 0.0, duration: float = 10.0,
              scales=None, tilt_limit: float = DEFAULT_TILT_LIMIT, feedforwards=FEEDFORWARDS) -> AutoResult:
     """Search the scales (and, for observer-based pole placement, the observer's
@@ -187,9 +199,8 @@ def autotune(params: RobotParams, options: LoopOptions, maneuver, theta0: float 
     tried = [t for base in bases for t in _search(params, base, maneuver, theta0, duration, tilt_limit, scales)]
     passed = [t for t in tried if t.ok]
     if not passed:
-        reasons = "; ".join(sorted({t.reason for t in tried}))
         raise InputError(f"design --auto: no {options.controller} design of the scales {min(scales):.3g}-"
-                         f"{max(scales):.3g} performs the maneuver: {reasons}")
+                         f"{max(scales):.3g} performs the maneuver: {failure_summary(tried)}")
     best = min(passed, key=lambda t: (t.metrics["settling_time"], -t.scale))
     same_base = [t for t in tried if _same_family(t, best)]
     faster = sorted((t for t in same_base if t.scale > best.scale and not t.ok), key=lambda t: t.scale)
