@@ -75,6 +75,8 @@ def test_gains_file_round_trip_and_refusal_for_another_robot(tmp_path):
     ("control:\n  Q: [1, 1, 1, 1, 1, x]\n", "control.Q[5] = 'x' is not a number"),
     ("sensors:\n  theta_std: abc\n", "sensors.theta_std must be a number in [0, 10.0], got 'abc'"),
     ("sensors:\n  v_std: true\n", "sensors.v_std must be a number in [0, 10.0], got True"),
+    ("sensors:\n  counts_per_rev: 1000\nlink:\n  counts_per_rev: 2000\n",
+     "counts_per_rev is 1000 in sensors: and 2000 in link:; give it once"),
     ("control:\n  feedforward: half\n", "control.feedforward: one of ['none', 'lab'], got 'half'"),
     ("link:\n  sensor_timeout: -1\n", "link.sensor_timeout must be in (0, 10]"),
     ("sensors:\n  counts: 5\n", "sensors: unknown key(s) ['counts']"),

@@ -16,7 +16,7 @@ import sys
 import numpy as np
 
 from twabr_drake.errors import InputError
-from twabr_drake.model.settings import DEFAULT_COUNTS_PER_REV, DEFAULT_TILT_LIMIT
+from twabr_drake.model.settings import DEFAULT_COUNTS_PER_REV, DEFAULT_TILT_LIMIT, MAX_TILT_LIMIT
 
 EXIT_BAD_INPUT = 2
 EXIT_FAULT = 3
@@ -649,7 +649,7 @@ def _add_later_commands(sub):
                    help="rate-limit a step that is not feasible instead of refusing it (default: on)")
     p.add_argument("--horizon", type=_int_in_range("--horizon", 1, 500), metavar="N",
                    help="MPC horizon, samples (default: the robot file's, else 20)")
-    p.add_argument("--tilt-limit", type=_finite_float("--tilt-limit", lo=0, lo_strict=True, hi=1.5),
+    p.add_argument("--tilt-limit", type=_finite_float("--tilt-limit", lo=0, lo_strict=True, hi=MAX_TILT_LIMIT),
                    metavar="RAD", help="fault beyond this tilt (default: the robot file's link: section, else "
                    f"{DEFAULT_TILT_LIMIT})")
     p.add_argument("--log", metavar="FILE.csv", help="stream one row per sample to this CSV file")

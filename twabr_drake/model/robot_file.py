@@ -75,6 +75,11 @@ def load_robot(path=None) -> RobotConfig:
         control = ControlSettings.from_dict(data.get("control"))
         sensors = _sensors(data.get("sensors"), source)
         link = link_from_dict(data.get("link"), sensors.counts_per_rev)
+        set_in = {k: data[k]["counts_per_rev"] for k in ("sensors", "link")
+                  if isinstance(data.get(k), dict) and "counts_per_rev" in data[k]}
+        if len(set(set_in.values())) > 1:
+            raise InputError(f"counts_per_rev is {set_in['sensors']} in sensors: and {set_in['link']} in link:; "
+                             "give it once (sensors:)")
     except ValueError as err:
         text = str(err)
         raise InputError(text if text.startswith(source) else f"{source}: {text}") from None

@@ -18,6 +18,7 @@ import numpy as np
 # Defaults that more than one section or system shares.
 DEFAULT_COUNTS_PER_REV = 3200  # the BalanceBug's encoders: 200 steps at 1/16 microstepping
 DEFAULT_TILT_LIMIT = 0.8  # rad: a fault on the robot, and the tilt a reference step is checked against
+MAX_TILT_LIMIT = 1.5  # rad, the largest tilt limit: short of lying flat (pi/2)
 
 
 def check_range(section, name, value, lo, hi, lo_open=False, integer=False):
@@ -66,7 +67,7 @@ class LinkSettings:
         check = lambda name, lo, hi, **kw: check_range("link", name, getattr(self, name), lo, hi, **kw)  # noqa: E731
         check("sensor_timeout", 0, 10, lo_open=True)
         check("max_lag", 0, 10, lo_open=True)
-        check("tilt_limit", 0, math.pi / 2, lo_open=True)
+        check("tilt_limit", 0, MAX_TILT_LIMIT, lo_open=True)
         check("arm_tilt", 0, self.tilt_limit, lo_open=True)
         check("counts_per_rev", 1, 10**7, integer=True)
         check("max_wheel_speed", 0, 1e4, lo_open=True)
