@@ -32,10 +32,10 @@ def control_section(options, robot, spec) -> dict:
             data["Q"] = np.diag(options.mpc["Q"]).tolist()
         if "R" in options.mpc:
             data["R"] = np.diag(options.mpc["R"]).tolist()
-        if options.Q_i is not None and options.controller == "lqi":
-            data["Q_i"] = np.diag(np.atleast_2d(options.Q_i)).tolist() if np.ndim(options.Q_i) == 2 \
-                else list(options.Q_i)
-        if options.controller == "lqi":
+        if spec.feedforward_choice:  # LQI: its integral weights and feedforward too
+            if options.Q_i is not None:
+                data["Q_i"] = np.diag(np.atleast_2d(options.Q_i)).tolist() if np.ndim(options.Q_i) == 2 \
+                    else list(options.Q_i)
             data["feedforward"] = options.feedforward
         mpc = {k: options.mpc[k] for k in ("horizon", "theta_max", "v_max", "slack_weight") if k in options.mpc}
         if mpc:

@@ -63,7 +63,8 @@ def _lqi_system(params, design, options):
 
 
 register(ControllerSpec("lqi", _lqi, _lqi_system,
-                        "LQR servo with integral action on [x, alpha]: no steady error under a constant disturbance"))
+                        "LQR servo with integral action on [x, alpha]: no steady error under a constant disturbance",
+                        feedforward_choice=True))
 
 
 register(ControllerSpec("mpc", _lqr, _mpc, "constrained linear MPC solved by OSQP every sample",

@@ -21,6 +21,7 @@ class ControllerSpec:
     observed : acts on the observer's estimate by default (else on the state).
     hardware : offered by ``twabr run``. tuning : what ``design --auto`` scales
     ("poles" or "weights"). saturation_allowed : may hit the torque limit by design.
+    feedforward_choice : its design takes ``LoopOptions.feedforward`` (tried both ways by ``--auto``).
     help : one line for ``--help``."""
 
     name: str
@@ -31,6 +32,7 @@ class ControllerSpec:
     hardware: bool = True
     tuning: str = "weights"
     saturation_allowed: bool = False
+    feedforward_choice: bool = False
 
 
 _REGISTRY: dict[str, ControllerSpec] = {}

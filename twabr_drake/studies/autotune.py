@@ -13,8 +13,8 @@ LQI also try the heading's weights at 1, 0.3 and 0.1 times the position's, and L
 both its reference feedforwards (the lab's N, and none: the reference through the
 integrator only, which puts no torque kick at the step). Each candidate is
 checked by simulating the maneuver from rest at ``theta0`` on the nonlinear
-plant: it must pass the reference check of ``twabr simulate`` (nominal peaks
-within half the limits; MPC: tilt only), not fall, settle, end within 1 mm and
+plant: it must pass the reference check of ``twabr simulate`` (nominal peak
+torque within the limit, tilt within half the tilt limit; MPC: tilt only), not fall, settle, end within 1 mm and
 1 mrad, and never command beyond the torque limit (MPC may: it keeps the limit
 itself). The scales are tried on a grid, then refined by bisection between the
 fastest that passed and the next; among those that pass, the one that settles
@@ -193,7 +193,7 @@ def autotune(params: RobotParams, options: LoopOptions, maneuver, theta0: float 
         scales = POLE_SCALES if scales is None else scales
     elif not get_controller(options.controller).saturation_allowed:
         bases = [heading_weighted(options, ratio) for ratio in HEADING_RATIOS]
-        if options.controller == "lqi":
+        if get_controller(options.controller).feedforward_choice:
             bases = [dataclasses.replace(b, feedforward=f) for f in feedforwards for b in bases]
     scales = SCALES if scales is None else scales
     tried = [t for base in bases for t in _search(params, base, maneuver, theta0, duration, tilt_limit, scales)]
