@@ -150,22 +150,27 @@ def test_a_tilted_robot_is_not_armed(robot, params):
     assert all(r["armed"] == 0 for r in bot.truth())
 
 
-def test_a_second_session_is_not_taken_for_a_replay(robot, params):
-    """The emulator serves one connection; a second host session on it (ARM after
-    DISARM) has lower sequence numbers than the first one's last, and is obeyed."""
+def test_an_old_arm_replayed_after_disarm_is_dropped(params):
+    """Replay tracking holds for the whole connection: after DISARM, the session's
+    old ARM and TORQUE frames sent again do not re-arm the robot or move it."""
     from twabr_drake.hardware import protocol
 
     emulator = RobotEmulator(params, EmulatorSettings())
-    seq = 0
-    for session in range(2):
-        for msg, payload in ((protocol.ARM, ()), (protocol.TORQUE, (0.1, 0.1)), (protocol.DISARM, ())):
-            for frame in emulator.decoder.feed(protocol.encode(msg, seq + session, payload)):
-                emulator.handle(frame, 0.0)
-            if msg == protocol.TORQUE:
-                assert emulator.armed and emulator.torque.tolist() == pytest.approx([0.1, 0.1])
-            seq += 100
-        seq = 0  # the new host starts counting again
-    assert emulator.decoder.stats.replayed == 0
+
+    def send(msg, seq, payload=()):
+        for frame in emulator.decoder.feed(protocol.encode(msg, seq, payload)):
+            emulator.handle(frame, 0.0)
+
+    send(protocol.ARM, 5)
+    send(protocol.TORQUE, 6, (0.1, 0.1))
+    assert emulator.armed and emulator.torque.tolist() == pytest.approx([0.1, 0.1])
+    send(protocol.DISARM, 7)
+    send(protocol.ARM, 5)  # replayed
+    send(protocol.TORQUE, 6, (0.1, 0.1))  # replayed
+    assert not emulator.armed and emulator.torque.tolist() == [0.0, 0.0]
+    assert emulator.decoder.stats.replayed == 2
+    send(protocol.ARM, 8)  # the host's next frame is obeyed
+    assert emulator.armed
 
 
 def test_torque_received_while_disarmed_is_never_applied(params):

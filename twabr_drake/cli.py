@@ -49,6 +49,7 @@ class _HelpFormatter(argparse.RawDescriptionHelpFormatter):
 
 # Help of the flags that had none (by flag, the same meaning in every command).
 FLAG_HELP = {
+    "--params": "robot file (YAML), or a packaged robot's name such as nxtway_gs (default: the packaged BalanceBug)",
     "--equilibrium": "operating point: upright (theta = 0) or downward (theta = pi)",
     "--rotor": "rotor convention: lab (the lab's equations) or relative (rotor inertia on the body frame)",
     "--duration": "length of the run, s",
@@ -63,7 +64,6 @@ FLAG_HELP = {
     "--disconnect-after": "fault injection: cut the link this long after the host's first frame, s",
     "--theta0": "initial tilt, rad",
     "--seed": "random seed",
-    "--controller": "the controller",
     "--samples": "number of sampled robots",
     "--estimator": "observer gain: luenberger (pole placement) or kalman (steady state)",
     "--roa-tolerance": "bisection tolerance of the region of attraction, rad",
@@ -186,7 +186,7 @@ def _format_matrix(name, M, row_names=None, col_names=None):
 # ---------------------------------------------------------------- linearize
 
 def _add_model_args(p):
-    p.add_argument("--params", metavar="FILE", help="robot parameter YAML (default: packaged BalanceBug)")
+    p.add_argument("--params", metavar="FILE")
     p.add_argument("--equilibrium", choices=["upright", "downward"], default="upright")
     p.add_argument("--rotor", choices=["lab", "relative"], default="lab")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -257,6 +257,7 @@ def cmd_simulate(args):
     import time
 
     from twabr_drake.cli_options import loop_options, robot_control
+    from twabr_drake.controllers.design import design
     from twabr_drake.simulation.closed_loop import simulate_closed_loop
     from twabr_drake.simulation.reference_plan import plan_loop_reference, rates_of
 
@@ -271,6 +272,8 @@ def cmd_simulate(args):
     reference = (args.ref_x, args.ref_alpha)
     if args.trajectory and (args.ref_x, args.ref_alpha) != (0.0, 0.0):
         raise InputError("--trajectory gives the reference; drop --ref-x and --ref-alpha")
+    # designed once, on the nominal robot of a robustness failure file (design_params), else on this one
+    gains = design(robot.design_params, options)
     if args.trajectory:  # followed as given: the step check and shaping are for steps
         from twabr_drake.simulation.closed_loop import reference_trajectory
         from twabr_drake.simulation.reference_plan import TrajectoryPlan
@@ -278,12 +281,7 @@ def cmd_simulate(args):
         reference = reference_trajectory(args.trajectory)
         plan = TrajectoryPlan(args.trajectory)
     else:
-        plan = plan_loop_reference(robot.design_params, options, reference, shape=args.shape_reference)
-    gains = None
-    if robot.nominal is not None:  # a robustness failure file: the gains come from the nominal robot
-        from twabr_drake.controllers.design import design
-
-        gains = design(robot.nominal, options)
+        plan = plan_loop_reference(robot.design_params, options, reference, shape=args.shape_reference, gains=gains)
     plant = None
     if args.plant == "multibody":
         from twabr_drake.model.multibody import TwabrMultibody
@@ -534,7 +532,7 @@ def _add_later_commands(sub):
     from twabr_drake.cli_options import add_controller_arg, add_design_args
 
     p = sub.add_parser("simulate", help="closed loop on the nonlinear plant (the main job)")
-    p.add_argument("--params", metavar="FILE", help="robot parameter YAML (default: packaged BalanceBug)")
+    p.add_argument("--params", metavar="FILE")
     add_controller_arg(p, "pole")
     add_design_args(p)
     p.add_argument("--trajectory", metavar="FILE.csv", help="reference trajectory, columns t, x_r, alpha_r "
@@ -569,7 +567,7 @@ def _add_later_commands(sub):
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("design", help="K, N, L and the closed-loop poles; a control: section; --auto tuning")
-    p.add_argument("--params", metavar="FILE", help="robot parameter YAML (default: packaged BalanceBug)")
+    p.add_argument("--params", metavar="FILE")
     add_controller_arg(p, "observer")
     add_design_args(p)
     p.add_argument("--observer", action="store_true", help="also design the observer for a full-state controller")
@@ -585,7 +583,7 @@ def _add_later_commands(sub):
     p.set_defaults(func=cmd_design)
 
     p = sub.add_parser("analyze", help="poles, margins and step responses of a designed loop")
-    p.add_argument("--params", metavar="FILE", help="robot parameter YAML (default: packaged BalanceBug)")
+    p.add_argument("--params", metavar="FILE")
     add_controller_arg(p, "observer", help="the loop to analyze (mpc: its unconstrained LQR)")
     add_design_args(p)
     p.add_argument("--estimator", choices=["luenberger", "kalman"], default="luenberger",
@@ -606,7 +604,7 @@ def _add_later_commands(sub):
     where.add_argument("--listen", metavar="HOST:PORT", help="TCP server (connect with socket://HOST:PORT); "
                        "port 0 picks a free one, printed on stdout")
     where.add_argument("--pty", action="store_true", help="create a pseudo-terminal and print its path")
-    p.add_argument("--params", metavar="FILE", help="robot parameter YAML (default: packaged BalanceBug)")
+    p.add_argument("--params", metavar="FILE")
     p.add_argument("--counts-per-rev", type=_int_in_range("--counts-per-rev", 1, 10**7), default=None,
                    help="encoder counts per wheel revolution (default: the robot file's sensors:, else "
                    f"{DEFAULT_COUNTS_PER_REV})")
@@ -637,7 +635,7 @@ def _add_later_commands(sub):
 
     p = sub.add_parser("run", help="the closed loop on the robot (or the emulator), in real time")
     p.add_argument("--port", required=True, metavar="URL", help="pyserial URL: /dev/ttyUSB0, socket://HOST:PORT")
-    p.add_argument("--params", metavar="FILE", help="robot parameter YAML (default: packaged BalanceBug)")
+    p.add_argument("--params", metavar="FILE")
     add_controller_arg(p, "observer", hardware=True, note="all but pole act on the observer's estimate")
     add_design_args(p)
     p.add_argument("--duration", type=_finite_float("--duration", lo=0, lo_strict=True, hi=MAX_WALL_TIME),

@@ -5,8 +5,8 @@ It behaves as the BalanceBug's firmware would: it streams sensor frames
 last torque command received while armed (clipped to the torque limit; a TORQUE
 received while disarmed is ignored, never applied later), zeroes the torque if
 commands stop for ``watchdog`` seconds, and holds the robot at ``theta0``, as a
-hand would, until it is first armed. ARM and DISARM start a new host session:
-replay tracking restarts, so a new host's frames are never taken for replays.
+hand would, until it is first armed. Each connection gets its own replay
+tracking: a new host starts afresh, a frame replayed on the same one is dropped.
 Faults can be injected: dropped, corrupted or delayed frames, a link cut, the
 FELL or WATCHDOG flag, an encoder jump. ``truth`` streams the true state to a
 CSV file as it runs.
@@ -185,8 +185,7 @@ class RobotEmulator:
 
     @staticmethod
     def _new_decoder():
-        return protocol.FrameDecoder(accept=(protocol.TORQUE, protocol.ARM, protocol.DISARM, protocol.HEARTBEAT),
-                                     session=(protocol.ARM, protocol.DISARM))
+        return protocol.FrameDecoder(accept=(protocol.TORQUE, protocol.ARM, protocol.DISARM, protocol.HEARTBEAT))
 
     # ------------------------------------------------------------ robot
     def state(self):

@@ -117,24 +117,20 @@ class FrameDecoder:
     Parameters
     ----------
     accept : message types to return (others are dropped as malformed).
-    session : message types that start a new host session (the robot's ARM and
-        DISARM): they are accepted whatever their sequence number, and replay
-        tracking restarts from them, so a new host is never taken for a replay.
+
+    Replay tracking lasts as long as the decoder: one per connection, so a new
+    host (its seq from 0 again) starts with a new one, and an old frame replayed
+    on the same connection (an ARM after DISARM, say) is dropped.
     """
 
     REPLAY_WINDOW = 1 << 15  # a newer seq is at most this far ahead (mod 2^16)
 
-    def __init__(self, accept=(SENSOR,), session=()):
+    def __init__(self, accept=(SENSOR,)):
         self.accept = frozenset(accept)
-        self.session = frozenset(session)
         self.stats = DecoderStats()
         self._pending = b""  # bytes after the last delimiter
         self._discarding = False  # inside an oversized run, until the next delimiter
         self._last_seq = {}
-
-    def reset_replay(self):
-        """Forget the sequence numbers seen (a new session starts)."""
-        self._last_seq.clear()
 
     def feed(self, data: bytes) -> list[Frame]:
         data = bytes(data)
@@ -175,8 +171,6 @@ class FrameDecoder:
                 or len(body) != HEADER.size + layout.size:
             self.stats.malformed += 1
             return None
-        if msg_type in self.session:
-            self.reset_replay()
         last = self._last_seq.get(msg_type)
         if last is not None and not 0 < (seq - last) % 65536 < self.REPLAY_WINDOW:
             self.stats.replayed += 1

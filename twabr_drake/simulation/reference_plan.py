@@ -18,15 +18,16 @@ from twabr_drake.simulation.closed_loop import LoopOptions, design
 
 
 def plan_loop_reference(params: RobotParams, options: LoopOptions, reference, tilt_limit: float = DEFAULT_TILT_LIMIT,
-                        shape: bool = False) -> ReferencePlan:
+                        shape: bool = False, gains=None) -> ReferencePlan:
     """Check the step to ``reference`` (m, rad) for this loop; shape or refuse it.
 
     With MPC the torque limit is the controller's own constraint, so a step
     is checked for its tilt only; a shaped reference also stays below
     ``SHAPING_MARGIN`` times the MPC's speed bound ``v_max`` (the MPC
     predicts a reference at rest; chasing a faster one it overshoots).
+    ``gains``: the loop's ``Design`` if the caller has it (else designed here).
     """
-    d = design(params, options)
+    d = design(params, options) if gains is None else gains
     check_torque, max_rates = True, (math.inf, math.inf)
     if options.controller == "mpc":
         from twabr_drake.controllers.mpc import settings_from_dict

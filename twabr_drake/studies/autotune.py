@@ -85,19 +85,21 @@ def scaled_options(options: LoopOptions, scale: float) -> LoopOptions:
 def evaluate(params: RobotParams, options: LoopOptions, maneuver, theta0: float, duration: float,
              tilt_limit=DEFAULT_TILT_LIMIT):
     """(ok, reason, metrics) of one candidate."""
+    from twabr_drake.controllers.design import design
     from twabr_drake.simulation.closed_loop import simulate_closed_loop
     from twabr_drake.simulation.reference_plan import plan_loop_reference
 
     spec = get_controller(options.controller)
     try:
-        plan_loop_reference(params, options, maneuver, tilt_limit)
+        gains = design(params, options)
+    except (ValueError, RuntimeError) as err:  # a pole placement the gains cannot reach
+        return False, f"no design ({err})", None
+    try:
+        plan_loop_reference(params, options, maneuver, tilt_limit, gains=gains)
     except ValueError as err:
         text = str(err)
         return False, "the reference check: " + text[text.find("the nominal"):].split(";")[0], None
-    try:
-        run = simulate_closed_loop(params, options, theta0, maneuver, duration)
-    except (ValueError, RuntimeError) as err:  # a pole placement the gains cannot reach
-        return False, f"no design ({err})", None
+    run = simulate_closed_loop(params, options, theta0, maneuver, duration, gains=gains)
     m = run.metrics
     if m["fell"]:
         return False, f"the robot falls at t = {m['t_final']:.2f} s", m
