@@ -386,3 +386,28 @@ def test_a_failed_auto_says_why_in_one_short_line():
     proc = run_cli("design", "--controller", "lqr", "--auto", "--maneuver", "50,0")
     assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
     assert "peak torque" in proc.stderr and "of 78 candidates" in proc.stderr and len(proc.stderr) < 600
+
+
+@pytest.mark.parametrize("options", [
+    dict(controller="lqi", feedforward="lab", Q_i=np.diag([30.0, 20.0])),
+    dict(controller="mpc", mpc={"horizon": 40, "v_max": 0.8, "Q": np.diag([1.0, 2, 3, 4, 5, 6])}),
+    dict(controller="lqr", use_observer=True, observer_poles=(-30, -32, -34, -36, -38, -40)),
+])
+def test_the_control_section_reproduces_the_design(params, options):
+    """What design --output and robustness failure files write: read back, the same
+    loop (an LQI with feedforward lab, an MPC's own settings, an observed LQR)."""
+    from twabr_drake.cli_options import loop_options
+    from twabr_drake.controllers.design import design
+    from twabr_drake.controllers.options import control_section
+    from twabr_drake.model.settings import ControlSettings
+
+    original = LoopOptions(**options)
+    back = loop_options(ControlSettings.from_dict(control_section(original)), original.controller,
+                        use_observer=original.use_observer)
+    a, b = design(params, original), design(params, back)
+    np.testing.assert_array_equal(a.K, b.K)
+    np.testing.assert_array_equal(a.N, b.N)
+    assert (a.L is None) == (b.L is None) and (a.L is None or np.array_equal(a.L, b.L))
+    assert back.feedforward == original.feedforward
+    assert {k: back.mpc[k] for k in ("horizon", "v_max") if k in original.mpc} == \
+        {k: original.mpc[k] for k in ("horizon", "v_max") if k in original.mpc}

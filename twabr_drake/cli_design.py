@@ -17,32 +17,6 @@ def closed_loop_poles(d):
     return sort_poles(np.linalg.eigvals(F))
 
 
-def control_section(options, robot, spec) -> dict:
-    """The ``control:`` section that reproduces this design (ControlSettings' YAML form)."""
-    from twabr_drake.model.settings import ControlSettings
-
-    data = {"controller": options.controller,
-            "designed_for": {"robot": robot.name, "fingerprint": robot.fingerprint(),
-                             "sample_time": robot.params.sample_time, "rotor": options.rotor}}
-    if spec.tuning == "poles" or options.observed:
-        data["poles"] = list(options.poles)
-        data["observer_poles"] = list(options.observer_poles)
-    if spec.tuning == "weights":
-        if "Q" in options.mpc:
-            data["Q"] = np.diag(options.mpc["Q"]).tolist()
-        if "R" in options.mpc:
-            data["R"] = np.diag(options.mpc["R"]).tolist()
-        if spec.feedforward_choice:  # LQI: its integral weights and feedforward too
-            if options.Q_i is not None:
-                data["Q_i"] = np.diag(np.atleast_2d(options.Q_i)).tolist() if np.ndim(options.Q_i) == 2 \
-                    else list(options.Q_i)
-            data["feedforward"] = options.feedforward
-        mpc = {k: options.mpc[k] for k in ("horizon", "theta_max", "v_max", "slack_weight") if k in options.mpc}
-        if mpc:
-            data["mpc"] = mpc
-    return ControlSettings.from_dict(data).to_dict()
-
-
 def check_gains_output(path, robot) -> None:
     """``--output`` may replace a gains file, never a robot file (the --params one or another)."""
     import os
@@ -69,11 +43,10 @@ def run_design(args, print_json) -> int:
     from twabr_drake.analysis.poles import as_pairs, sort_poles
     from twabr_drake.cli_options import loop_options, robot_control
     from twabr_drake.controllers.design import design
-    from twabr_drake.controllers.registry import get_controller
+    from twabr_drake.controllers.options import control_section
 
     robot, control = robot_control(args)
     params = robot.params
-    spec = get_controller(args.controller)
     if args.output:
         check_gains_output(args.output, robot)
     if args.maneuver is not None and not args.auto:
@@ -95,7 +68,8 @@ def run_design(args, print_json) -> int:
     d = design(params, options)
     z = closed_loop_poles(d)
     s = np.log(z.astype(complex)) / d.Ts
-    section = control_section(options, robot, spec)
+    section = control_section(options, {"robot": robot.name, "fingerprint": robot.fingerprint(),
+                                        "sample_time": robot.params.sample_time, "rotor": options.rotor})
     out = {"controller": args.controller, "params": robot.source, "Ts": d.Ts, "K": d.K, "N": d.N,
            "L": d.L, "K_i": d.K_i, "poles_z": as_pairs(z), "poles_s": as_pairs(s),
            "observer_poles_s": as_pairs(options.observer_poles) if d.L is not None else None,

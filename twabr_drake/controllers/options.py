@@ -64,3 +64,35 @@ class LoopOptions:
         from twabr_drake.controllers.registry import get_controller
 
         return get_controller(self.controller).observed or self.use_observer
+
+
+def control_section(options: LoopOptions, designed_for: dict | None = None) -> dict:
+    """The ``control:`` section (``ControlSettings``' YAML form) that reproduces the
+    design of ``options``: its poles (pole placement, or an observed loop), its
+    weights and MPC settings, LQI's integral weights and feedforward;
+    ``designed_for``: {robot, fingerprint, sample_time, rotor} (a gains file's)."""
+    import numpy as np
+
+    from twabr_drake.controllers.registry import get_controller
+    from twabr_drake.model.settings import MPC_KEYS, ControlSettings
+
+    spec = get_controller(options.controller)
+    data = {"controller": options.controller}
+    if designed_for is not None:
+        data["designed_for"] = designed_for
+    if spec.tuning == "poles" or options.observed:
+        data["poles"] = list(options.poles)
+        data["observer_poles"] = list(options.observer_poles)
+    if spec.tuning == "weights":
+        for key in ("Q", "R"):
+            if key in options.mpc:
+                data[key] = np.diag(options.mpc[key]).tolist()
+        if spec.feedforward_choice:  # LQI: its integral weights and feedforward too
+            if options.Q_i is not None:
+                data["Q_i"] = np.diag(np.atleast_2d(options.Q_i)).tolist() if np.ndim(options.Q_i) == 2 \
+                    else list(options.Q_i)
+            data["feedforward"] = options.feedforward
+        mpc = {k: options.mpc[k] for k in MPC_KEYS if k in options.mpc}
+        if mpc:
+            data["mpc"] = mpc
+    return ControlSettings.from_dict(data).to_dict()

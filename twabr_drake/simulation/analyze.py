@@ -23,10 +23,11 @@ def analyze_closed_loop(params: RobotParams | None = None, options: LoopOptions 
     """
     params = params if params is not None else load_params()
     A, _ = linearize(params, "upright", options.rotor)
+    gains = design(params, options)
     response = None
     if nonlinear:
-        run = simulate_closed_loop(params, options, 0.0, reference, duration)
+        run = simulate_closed_loop(params, options, 0.0, reference, duration, gains=gains)
         response = (run.t, run.logs["state"], run.metrics["fell"])
-    analysis = analyze(design(params, options), A, reference=reference, duration=duration, nonlinear=response)
+    analysis = analyze(gains, A, reference=reference, duration=duration, nonlinear=response)
     analysis.report = {"controller": options.controller, **analysis.report}
     return analysis

@@ -39,7 +39,8 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import (AffineSystem, DiscreteTimeDelay, LinearSystem, MatrixGain, Multiplexer,
                                         RandomSource, Saturation, SymbolicVectorSystem, VectorLogSink)
 
-from twabr_drake.model.derivation import DYNAMIC_PARAMS, numeric_dynamics
+from twabr_drake.model.conventions import DYNAMIC_PARAMS
+from twabr_drake.model.dynamics import numeric_dynamics
 from twabr_drake.model.params import RobotParams
 from twabr_drake.model.plant import (ALPHA, ALPHA_DOT, MEASURED, NUM_INPUTS, NUM_STATES, THETA, THETA_DOT, V, X)
 from twabr_drake.model.sensors import SensorNoise

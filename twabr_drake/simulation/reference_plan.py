@@ -27,12 +27,14 @@ def plan_loop_reference(params: RobotParams, options: LoopOptions, reference, ti
     predicts a reference at rest; chasing a faster one it overshoots).
     ``gains``: the loop's ``Design`` if the caller has it (else designed here).
     """
+    from twabr_drake.controllers.registry import get_controller
+
     d = design(params, options) if gains is None else gains
-    check_torque, max_rates = True, (math.inf, math.inf)
-    if options.controller == "mpc":
+    # a controller that keeps the torque limit itself is checked for the tilt only
+    check_torque, max_rates = not get_controller(options.controller).saturation_allowed, (math.inf, math.inf)
+    if options.controller == "mpc":  # its speed bound, one of its own settings
         from twabr_drake.controllers.mpc import settings_from_dict
 
-        check_torque = False
         max_rates = (SHAPING_MARGIN * settings_from_dict(options.mpc).v_max, math.inf)
     return plan_reference(d.A_d, d.B_d, d.K, d.N, d.Ts, reference, params.torque_limit, tilt_limit, shape=shape,
                           check_torque=check_torque, max_rates=max_rates, K_i=d.K_i)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 
@@ -15,20 +16,20 @@ from twabr_drake.studies.roa import SOS_NOT_CERTIFIED, sos_tilt_range, tilt_rang
 
 def roa_by_controller(nominal, base: LoopOptions, controllers, tolerance, theta_dot0=0.0, seed=0,
                       sos=False) -> dict:
-    """Nominal recovered tilt range of each controller (designed and simulated on ``nominal``);
-    with ``sos``, Drake's sums-of-squares inner estimate beside it where it applies."""
+    """Nominal recovered tilt range of each controller (designed and simulated on ``nominal``,
+    with the study's design choices: poles, weights, rotor); with ``sos``, Drake's
+    sums-of-squares inner estimate beside it where it applies."""
     out = {}
     for name in controllers:
-        config = rb.make_config(nominal, LoopOptions(controller=name, noise=base.noise, delay=base.delay,
-                                                     estimator=base.estimator, use_observer=base.use_observer,
-                                                     mpc=base.mpc if name == "mpc" else {}))
+        config = rb.make_config(nominal, dataclasses.replace(base, controller=name))
         lo, hi = tilt_range(lambda th: rb.recovers(config, nominal, seed, th, theta_dot0), tolerance)
         out[name] = {"theta0_min_rad": lo, "theta0_max_rad": hi, "tolerance_rad": tolerance,
                      "theta_dot0_rad_s": theta_dot0}
         if sos:
             reason = SOS_NOT_CERTIFIED.get("observer" if config.options.observed else name)
             out[name]["sos"] = ({"certified": False, "reason": reason} if reason else
-                                {"certified": True, **sos_tilt_range(nominal, config.gains)})
+                                {"certified": True, **sos_tilt_range(nominal, config.gains, config.options.mpc.get("Q"),
+                                                                      config.options.rotor)})
     return out
 
 

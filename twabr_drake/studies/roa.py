@@ -59,7 +59,7 @@ SOS_NOT_CERTIFIED = {
 }
 
 
-def sos_tilt_range(params, gains, Q=None) -> dict:
+def sos_tilt_range(params, gains, Q=None, rotor: str = "lab") -> dict:
     """Inner estimate of the tilt range from Drake's ``RegionOfAttraction`` (sums of squares).
 
     The model certified: the pitch plane [x, v, theta, theta_dot] (alpha =
@@ -85,7 +85,8 @@ def sos_tilt_range(params, gains, Q=None) -> dict:
 
     from twabr_drake.analysis.linearize import linearize
     from twabr_drake.controllers.lqr import DEFAULT_Q
-    from twabr_drake.model.derivation import DYNAMIC_PARAMS, numeric_dynamics
+    from twabr_drake.model.conventions import DYNAMIC_PARAMS
+    from twabr_drake.model.dynamics import numeric_dynamics
     from twabr_drake.model.plant import ALPHA, ALPHA_DOT, THETA, THETA_DOT, V, X
 
     K = np.asarray(gains.K)
@@ -97,7 +98,7 @@ def sos_tilt_range(params, gains, Q=None) -> dict:
     s = np.array([z[0], z[1], zero, zero, z[2], z[3]], dtype=object)
     u = -K @ s
     with np.errstate(invalid="ignore"):
-        nu_dot = numeric_dynamics("lab", "numpy")(s[ALPHA], s[THETA], s[V], s[ALPHA_DOT], s[THETA_DOT], u[0], u[1],
+        nu_dot = numeric_dynamics(rotor, "numpy")(s[ALPHA], s[THETA], s[V], s[ALPHA_DOT], s[THETA_DOT], u[0], u[1],
                                                   *(getattr(params, k) for k in DYNAMIC_PARAMS))
     exact = [z[1], nu_dot[0], z[3], nu_dot[2]]
     at_zero = {v: 0.0 for v in z}
@@ -107,7 +108,7 @@ def sos_tilt_range(params, gains, Q=None) -> dict:
     options = RegionOfAttractionOptions()
     options.state_variables = z
     options.solver_id = ClarabelSolver.id()
-    A, B = linearize(params)
+    A, B = linearize(params, "upright", rotor)
     A_cl = (A - B @ K)[np.ix_(pitch, pitch)]
     Q_pitch = np.asarray(DEFAULT_Q if Q is None else Q, dtype=float)[np.ix_(pitch, pitch)]
     P = scipy.linalg.solve_continuous_lyapunov(A_cl.T, -Q_pitch)

@@ -34,9 +34,10 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from twabr_drake.model.derivation import DYNAMIC_PARAMS
+from twabr_drake.model.conventions import DYNAMIC_PARAMS
 from twabr_drake.model.params import PARAM_RANGES, RobotParams
 from twabr_drake.model.plant import NUM_STATES, THETA, THETA_DOT
+from twabr_drake.controllers.options import control_section
 from twabr_drake.simulation.closed_loop import LoopOptions, design
 from twabr_drake.simulation.fast_loop import FAST_CONTROLLERS, simulate_fast_loop
 from twabr_drake.simulation.metrics import FELL_ANGLE
@@ -44,7 +45,6 @@ from twabr_drake.simulation.metrics import FELL_ANGLE
 # Scaled by --uncertainty: the masses, lengths, inertias and frictions (the
 # estimates); g and the gear ratio are known.
 UNCERTAIN_PARAMS = tuple(k for k in DYNAMIC_PARAMS if k not in ("g", "gamma"))
-SPEC_PARAMS = DYNAMIC_PARAMS
 DISTRIBUTIONS = ("uniform", "normal")
 NORMAL_CLIP_SIGMAS = 3.0  # normal factors are clipped to mean +- 3 std
 DEFAULT_THETA0 = (-0.1, 0.1)  # rad
@@ -92,9 +92,9 @@ class StudySpec:
     theta0: tuple = DEFAULT_THETA0
 
     def __post_init__(self):
-        unknown = [k for k in self.factors if k not in SPEC_PARAMS]
+        unknown = [k for k in self.factors if k not in DYNAMIC_PARAMS]
         if unknown:
-            raise InputError(f"cannot vary {unknown}; allowed parameters are {list(SPEC_PARAMS)}")
+            raise InputError(f"cannot vary {unknown}; allowed parameters are {list(DYNAMIC_PARAMS)}")
         lo, hi = self.theta0
         if not (-FELL_ANGLE < lo <= hi < FELL_ANGLE):
             raise InputError(f"theta0 range must satisfy -pi/2 < A <= B < pi/2 rad, got {lo},{hi}")
@@ -326,22 +326,6 @@ def summarize(rows: list[dict], spec: StudySpec, wall_time_s: float) -> dict:
 
 # ---------------------------------------------------------------- files
 
-def _control_section(options: LoopOptions) -> dict:
-    """The design choices of the study's loop, as a robot file's ``control:`` section."""
-    import numpy as np
-
-    section = {"poles": [float(p) for p in options.poles],
-               "observer_poles": [float(p) for p in options.observer_poles]}
-    for key in ("Q", "R"):
-        if key in options.mpc:
-            section[key] = np.diag(options.mpc[key]).astype(float).tolist()
-    if options.Q_i is not None:
-        section["Q_i"] = np.diag(np.atleast_2d(options.Q_i)).astype(float).tolist()
-    if "horizon" in options.mpc:
-        section["mpc"] = {"horizon": int(options.mpc["horizon"])}
-    return section
-
-
 def replay_command(path, config: StudyConfig, row: dict) -> str:
     """The ``twabr simulate`` command that runs sample ``row`` again."""
     o = config.options
@@ -389,7 +373,7 @@ def write_outputs(directory, rows: list[dict], config: StudyConfig, nominal_sour
         ])
         body = {k: robot[k] for k in PARAM_RANGES}
         body["nominal"] = dataclasses.asdict(config.nominal)  # the gains are designed on it, as in the study
-        body["control"] = _control_section(o)
+        body["control"] = control_section(o)
         if o.noise is not None:
             body["sensors"] = dataclasses.asdict(o.noise)
         path.write_text(header + "\n" + yaml.safe_dump(body, sort_keys=False))
