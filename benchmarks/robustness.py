@@ -43,9 +43,11 @@ SEED = 1
 
 
 def old_sample(config, task):
-    """Today's path: design, build and simulate the Python diagram for the sampled robot."""
+    """The Python path: build and simulate the Python diagram for the sampled robot,
+    with the study's gains (designed on the nominal robot, as the C++ path uses)."""
     params = rb.sampled_params(config.nominal, task["factors"])
-    result = simulate_closed_loop(params, config.options, task["theta0"], config.reference, config.duration)
+    result = simulate_closed_loop(params, config.options, task["theta0"], config.reference, config.duration,
+                                  gains=config.gains)
     return result.metrics["max_abs_theta"]
 
 

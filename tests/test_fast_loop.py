@@ -19,6 +19,8 @@ def _compare(params, options, gains, theta0, reference, duration=10.0):
     np.testing.assert_allclose(new.state, old.logs["state"], rtol=0, atol=TOL)
     np.testing.assert_allclose(new.torque, old.logs["torque"], rtol=0, atol=TOL)
     np.testing.assert_allclose(new.command, old.logs["command"], rtol=0, atol=TOL)
+    deviation = max(np.max(np.abs(new.state - old.logs["state"])), np.max(np.abs(new.torque - old.logs["torque"])))
+    print(f"fast loop vs Python diagram, {options.controller}: largest deviation {deviation:.2g} (bound {TOL:g})")
     return old, new
 
 

@@ -199,6 +199,10 @@ def test_mpc_bang_bang_turn_slips_the_balancebugs_wheels():
     asks for T / r = 11.9 N of traction where a tyre carries (M + 2 m) g / 2 =
     6.4 N: the wheels spin, the odometry no longer follows the robot, and the
     MPC designed for rolling loses it. The Euler-Lagrange plant cannot slip."""
+    for name in ("balancebug", "nxtway_gs"):  # the README's figures
+        q = same_robot(name)
+        print(f"{name}: T / r = {q.torque_limit / q.r:.1f} N of traction at the torque limit, a tyre's friction "
+              f"{FRICTION * (q.M + 2 * q.m) * q.g / 2:.1f} N")
     p = same_robot("balancebug")
     assert p.torque_limit / p.r > FRICTION * (p.M + 2 * p.m) * p.g / 2
     run = simulate_closed_loop(p, LoopOptions("mpc"), 0.0, MANEUVER["balancebug"], 3.0, plant=TwabrMultibody(p))

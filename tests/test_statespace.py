@@ -26,12 +26,16 @@ def test_statespace_models(params):
 
 
 def test_linearize_and_discretize_json_have_D_dt_and_split_eigenvalues():
-    lin = json.loads(run_cli("linearize", "--json", check=True).stdout)
+    robot = ("--params", "nxtway_gs", "--rotor", "relative")
+    lin = json.loads(run_cli("linearize", *robot, "--json", check=True).stdout)
     assert lin["dt"] == 0 and np.array(lin["D"]).shape == (3, 2) and not np.any(lin["D"])
-    eig = np.linalg.eigvals(np.array(lin["A"]))
     got = np.array(lin["eigenvalues_re"]) + 1j * np.array(lin["eigenvalues_im"])
-    assert np.allclose(np.sort_complex(got), np.sort_complex(eig), atol=1e-9)
-    dis = json.loads(run_cli("discretize", "--json", "--Ts", "0.02", check=True).stdout)
+    # Yamamoto's published open-loop eigenvalues (../shared/reference/nxtway_gs.md), 1/s
+    published = np.array([-241.19374, -95.56837, -6.51986, 0, 0, 7.43672])
+    np.testing.assert_allclose(np.sort(got.real), np.sort(published), rtol=1e-5, atol=1e-5)
+    assert not np.any(got.imag)
+    eig = got
+    dis = json.loads(run_cli("discretize", *robot, "--json", "--Ts", "0.02", check=True).stdout)
     assert dis["Ts"] == dis["dt"] == 0.02 and np.array(dis["D"]).shape == (3, 2)
     got = np.array(dis["eigenvalues_discrete_re"]) + 1j * np.array(dis["eigenvalues_discrete_im"])
     assert np.allclose(np.sort_complex(got), np.sort_complex(np.exp(eig * 0.02)), atol=1e-9)

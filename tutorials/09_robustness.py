@@ -41,7 +41,11 @@ rows = run_tasks(rb.run_sample, config, tasks, workers=1)
 summary = rb.summarize(rows, spec, wall_time_s=0.0)
 lo, hi = summary["success_rate_ci95"]
 print(f"success {summary['successes']}/{summary['samples']}, 95 % Wilson interval [{lo:.3f}, {hi:.3f}]")
-assert lo <= summary["success_rate"] <= hi
+# Wilson's score interval in closed form, z = 1.96: the study's must be it
+k, n, z = summary["successes"], summary["samples"], 1.959964
+center = (k + z**2 / 2) / (n + z**2)
+half = z * np.sqrt(k * (n - k) / n + z**2 / 4) / (n + z**2)
+assert np.allclose([lo, hi], [max(0.0, center - half), min(1.0, center + half)], atol=1e-6), (lo, hi)
 
 # %% [markdown]
 # ## Which parameters matter?
