@@ -15,7 +15,8 @@ import threading
 import time
 
 from twabr_drake.hardware.emulator import EmulatorSettings, RobotEmulator, serve_tcp
-from twabr_drake.hardware.run import loop_options, run_on_robot
+from twabr_drake.hardware.driver import NO_FAULT
+from twabr_drake.hardware.run import CALIBRATION_TIME, run_on_robot, run_options
 from twabr_drake.model.params import load_params
 from twabr_drake.simulation.closed_loop import simulate_closed_loop
 
@@ -28,7 +29,7 @@ def main():
     params = load_params()
 
     start = time.perf_counter()
-    simulate_closed_loop(params, loop_options("observer", params), theta0=0.02, duration=args.duration)
+    simulate_closed_loop(params, run_options("observer", params, None), theta0=0.02, duration=args.duration)
     simulated = time.perf_counter() - start
 
     lines = queue.Queue()
@@ -40,7 +41,8 @@ def main():
     result = run_on_robot(url, params, "observer", duration=args.duration, lockstep=True)
     lockstep = time.perf_counter() - start
     thread.join(30)
-    robot_time = args.duration + 0.5  # and the calibration
+    assert result.fault == NO_FAULT, result.message  # a run cut short would inflate the factor
+    robot_time = result.t_end + CALIBRATION_TIME
     import subprocess
     import sys
 

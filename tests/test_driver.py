@@ -211,12 +211,17 @@ def test_implausible_values_are_a_fault(rig, frame, text):
     assert status[FAULT] == FAULT_IMPLAUSIBLE and text in rig.driver.fault_message()
 
 
-def test_a_fast_but_possible_wheel_is_not_implausible(rig, params):
+@pytest.mark.parametrize("margin, fault", [(-1, NO_FAULT), (+1, FAULT_IMPLAUSIBLE)])
+def test_the_wheel_speed_limit_is_where_the_docs_put_it(params, margin, fault):
+    """Frames 10 ms apart: 100 rad/s (max_wheel_speed) for 10 ms is 509.3 counts of
+    3200 per turn, plus 2 counts of quantization: a step just under passes, just over faults."""
+    rig = Rig(params)
     rig.armed_sample()
-    # 50 rad/s (half the default limit) for one 5 ms frame
-    step = int(50 * 0.005 * 3200 / (2 * math.pi))
-    _, status = rig.sample(rig.frame(counts=(step, step)))
-    assert status[FAULT] == NO_FAULT
+    limit = 100.0 * params.sample_time * 3200 / (2 * math.pi) + 2
+    step = math.floor(limit) if margin < 0 else math.ceil(limit)
+    _, status = rig.sample(rig.frame(counts=(step, 0)))
+    assert status[FAULT] == fault, rig.driver.fault_message()
+    rig.driver.port.close()
 
 
 def test_arming_is_refused_when_tilted_or_without_fresh_frames(rig, params):
@@ -291,3 +296,28 @@ def test_fuzzed_link_never_raises_and_never_yields_a_value(params, chunks):
             assert status[FRAMES] == 1  # and decoded to no frame
     finally:
         rig.driver.port.close()
+
+
+def test_tick_timing_in_constant_memory_matches_numpy():
+    """The day-long run's timing summary: counters and maxima exact, jitter
+    percentiles within their histogram bin (at most 2.3 % high) of numpy's."""
+    from twabr_drake.hardware.driver import TickTiming
+
+    Ts = 0.01
+    rng = np.random.default_rng(5)
+    periods = Ts + rng.exponential(2e-4, 20000) * rng.choice([-1, 1], 20000)
+    wall = np.concatenate([[0.0], np.cumsum(periods)])
+    lag = rng.exponential(2e-3, wall.size)
+    age = np.where(rng.random(wall.size) < 0.01, np.inf, rng.random(wall.size) * 0.02)
+    frames = rng.integers(0, 4, wall.size)
+    timing = TickTiming(Ts)
+    for w, g, a, f in zip(wall, lag, age, frames):
+        timing.add(w, g, a, int(f))
+    jitter = np.abs(np.diff(wall) - Ts)
+    for q in (50, 99):
+        exact = np.percentile(jitter, q, method="inverted_cdf")
+        assert exact <= timing.jitter_percentile(q) <= exact * 1.024, q
+    assert timing.jitter_max == jitter.max() and timing.ticks == wall.size
+    assert timing.late == np.sum(lag > Ts / 2) and timing.overruns == np.sum(lag > Ts)
+    assert timing.max_lag == lag.max() and timing.max_age == age[np.isfinite(age)].max()
+    assert timing.frames_max == frames.max() and timing.frames_sum == frames.sum()

@@ -155,7 +155,7 @@ def start_run(emu, tmp_path, *args):
     return proc
 
 
-@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP])
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT])
 def test_a_stop_signal_disarms_and_keeps_the_log(emulator, tmp_path, signum):
     emu = emulator("--listen", "127.0.0.1:0")
     proc = start_run(emu, tmp_path)

@@ -16,13 +16,13 @@ import sys
 import numpy as np
 
 from twabr_drake.errors import InputError
-from twabr_drake.model.settings import DEFAULT_COUNTS_PER_REV, DEFAULT_TILT_LIMIT, MAX_TILT_LIMIT
+from twabr_drake.model.settings import (DEFAULT_COUNTS_PER_REV, DEFAULT_TILT_LIMIT, MAX_TILT_LIMIT,
+                                       SENSOR_FRAMES_PER_PERIOD)
 
 EXIT_BAD_INPUT = 2
 EXIT_FAULT = 3
 MAX_REF = 100.0  # m and rad, the largest |--ref-x| and |--ref-alpha|
 MAX_WALL_TIME = 86400.0  # s, the longest real-time run or emulator life
-SENSOR_FRAMES_PER_PERIOD = 2  # the emulator's default sensor rate, per control period
 
 
 # ``twabr simulate``: the robot fell over (|theta| > pi/2); the report is printed first.
@@ -417,16 +417,13 @@ def cmd_robot_emulator(args):
     import signal
 
     from twabr_drake.hardware.emulator import EmulatorSettings, RobotEmulator, serve_pty, serve_tcp
-    from twabr_drake.model.params import load_params
-
     from twabr_drake.model.robot_file import load_robot
 
     robot = load_robot(args.params)
     params = robot.params
-    # by default the robot file's encoders, and SENSOR_FRAMES_PER_PERIOD frames per control period
+    # by default the robot file's encoders (and the emulator's rate per control period)
     counts = robot.sensors.counts_per_rev if args.counts_per_rev is None else args.counts_per_rev
-    rate = SENSOR_FRAMES_PER_PERIOD / params.sample_time if args.sensor_rate is None else args.sensor_rate
-    settings = EmulatorSettings(counts_per_rev=counts, sensor_rate=rate,
+    settings = EmulatorSettings(counts_per_rev=counts, sensor_rate=args.sensor_rate,
                                 accel_noise=args.accel_noise, gyro_noise=args.gyro_noise, gyro_bias=args.gyro_bias,
                                 drop=args.drop, corrupt=args.corrupt, latency=args.latency,
                                 disconnect_after=args.disconnect_after, theta0=args.theta0, seed=args.seed,

@@ -34,7 +34,6 @@ from __future__ import annotations
 
 from twabr_drake.errors import InputError
 
-import array
 import collections
 import math
 import socket
@@ -78,8 +77,52 @@ class ArmRefused(ConnectionError):
     """The robot was not armed (too tilted, no fresh sensor frames)."""
 
 
+class TickTiming:
+    """The loop's timing in constant memory (a run may last a day): counters and
+    maxima, and the period jitter |period - Ts| in a histogram of JITTER_DECADES x
+    BINS_PER_DECADE log-spaced bins from 1 us (below it: 0) for its percentiles,
+    each reported as its bin's upper edge (at most 2.3 % high)."""
+
+    BINS_PER_DECADE = 100
+    JITTER_FLOOR = 1e-6  # s
+    JITTER_DECADES = 7  # up to 10 s; beyond, the last bin
+
+    def __init__(self, Ts: float):
+        self.Ts = Ts
+        self.ticks = self.late = self.overruns = self.frames_sum = self.frames_max = 0
+        self.max_lag = self.jitter_max = 0.0
+        self.max_age = None
+        self._last_wall = None
+        self._hist = np.zeros(1 + self.JITTER_DECADES * self.BINS_PER_DECADE, dtype=np.int64)
+
+    def add(self, wall: float, lag: float, age: float, frames: int) -> None:
+        if self._last_wall is not None:
+            jitter = abs(wall - self._last_wall - self.Ts)
+            self.jitter_max = max(self.jitter_max, jitter)
+            b = 0 if jitter < self.JITTER_FLOOR else \
+                1 + int(math.log10(jitter / self.JITTER_FLOOR) * self.BINS_PER_DECADE)
+            self._hist[min(b, self._hist.size - 1)] += 1
+        self._last_wall = wall
+        self.ticks += 1
+        self.late += lag > self.Ts / 2
+        self.overruns += lag > self.Ts
+        self.max_lag = max(self.max_lag, lag)
+        if math.isfinite(age):
+            self.max_age = age if self.max_age is None else max(self.max_age, age)
+        self.frames_sum += frames
+        self.frames_max = max(self.frames_max, frames)
+
+    def jitter_percentile(self, q: float) -> float:
+        n = int(self._hist.sum())
+        if n == 0:
+            return 0.0
+        b = int(np.searchsorted(np.cumsum(self._hist), math.ceil(q / 100 * n)))
+        edge = 0.0 if b == 0 else self.JITTER_FLOOR * 10 ** (b / self.BINS_PER_DECADE)
+        return min(edge, self.jitter_max)
+
+
 class HardwareDriver(LeafSystem):
-    """Discrete driver of the robot link, period Ts (default: the robot's sample time).
+    """Discrete driver of the robot link, period Ts (the robot's sample time).
 
     Parameters
     ----------
@@ -90,12 +133,12 @@ class HardwareDriver(LeafSystem):
     clock : host clock, monotonic seconds (default ``time.monotonic``).
     """
 
-    def __init__(self, url: str, params: RobotParams, Ts: float | None = None, link: LinkSettings = LinkSettings(),
+    def __init__(self, url: str, params: RobotParams, link: LinkSettings = LinkSettings(),
                  lockstep: bool = False, clock=time.monotonic, baudrate: int = 115200):
         super().__init__()
         self.params = params
         self.link = link
-        self.Ts = check_sample_time(params.sample_time if Ts is None else Ts)
+        self.Ts = check_sample_time(params.sample_time)
         if not link.read_lead < self.Ts or not link.send_lag < self.Ts - link.read_lead:
             raise InputError(f"link.read_lead and link.send_lag must fit in the period Ts = {self.Ts} s")
         try:
@@ -134,7 +177,7 @@ class HardwareDriver(LeafSystem):
         self._robot_armed_seen = False
         self._flags = 0
         self._anchor = math.inf  # min(host time - simulated time): real time's origin
-        self.timing = {name: array.array("d") for name in ("wall", "lag", "age", "frames")}
+        self.timing = TickTiming(self.Ts)
         self.gyro_bias = 0.0  # rad/s, from calibrate()
 
         self._torque_port = self.DeclareVectorInputPort("torque", NUM_INPUTS)
@@ -201,7 +244,9 @@ class HardwareDriver(LeafSystem):
         if age > self.link.sensor_timeout:
             raise ArmRefused(f"no fresh sensor frame (newest {age:.3f} s old, limit {self.link.sensor_timeout} s)")
         theta = self.filter.theta
-        if theta is None or not abs(theta) <= self.link.arm_tilt:
+        if theta is None:
+            raise ArmRefused("no tilt estimate yet")
+        if not abs(theta) <= self.link.arm_tilt:
             raise ArmRefused(f"tilt {theta:.3f} rad is beyond the arming limit of {self.link.arm_tilt} rad: "
                              "hold the robot upright")
         self.fault, self.fault_time, self.fault_wall_time, self._fault_text = NO_FAULT, None, None, "none"
@@ -353,11 +398,7 @@ class HardwareDriver(LeafSystem):
         age = self.sensor_age(now)
         if self.armed:
             self._check_safety(t, now, lag, sensed[THETA], implausible)
-        timing = self.timing
-        timing["wall"].append(now)
-        timing["lag"].append(lag)
-        timing["age"].append(age)
-        timing["frames"].append(sensors)
+        self.timing.add(now, lag, age, sensors)
         discrete.set_value(self._state, sensed)
         stats = self.decoder.stats
         discrete.set_value(self._status, [
@@ -416,22 +457,15 @@ class HardwareDriver(LeafSystem):
     def timing_report(self) -> dict:
         """The loop's timing: period jitter |period - Ts|, ticks late by more than
         Ts/2, overruns (late by more than Ts: run back to back), sensor age, frames."""
-        wall = np.asarray(self.timing["wall"])
-        lag = np.asarray(self.timing["lag"])
-        age = np.asarray(self.timing["age"])
-        frames = np.asarray(self.timing["frames"])
-        jitter = np.abs(np.diff(wall) - self.Ts) if wall.size > 1 else np.zeros(1)
-        finite_age = age[np.isfinite(age)]
+        t = self.timing
         stats = self.decoder.stats
         return {
-            "ticks": int(wall.size),
-            "jitter_p50_s": float(np.percentile(jitter, 50)), "jitter_p99_s": float(np.percentile(jitter, 99)),
-            "jitter_max_s": float(jitter.max()),
-            "late_ticks": int(np.sum(lag > self.Ts / 2)), "overruns": int(np.sum(lag > self.Ts)),
-            "max_lag_s": float(lag.max()) if lag.size else 0.0,
-            "max_sensor_age_s": float(finite_age.max()) if finite_age.size else None,
-            "frames": self.sensor_frames, "frames_per_tick_mean": float(frames.mean()) if frames.size else 0.0,
-            "frames_per_tick_max": int(frames.max()) if frames.size else 0,
+            "ticks": t.ticks,
+            "jitter_p50_s": t.jitter_percentile(50), "jitter_p99_s": t.jitter_percentile(99),
+            "jitter_max_s": t.jitter_max,
+            "late_ticks": t.late, "overruns": t.overruns, "max_lag_s": t.max_lag, "max_sensor_age_s": t.max_age,
+            "frames": self.sensor_frames, "frames_per_tick_mean": t.frames_sum / t.ticks if t.ticks else 0.0,
+            "frames_per_tick_max": t.frames_max,
             "dropped_frames": self.dropped, "crc_errors": stats.crc_errors,
             "malformed": stats.malformed + stats.oversized, "replayed": stats.replayed,
             "round_trip_s": self._round_trip,

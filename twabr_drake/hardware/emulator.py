@@ -36,14 +36,14 @@ from twabr_drake.hardware import protocol
 from twabr_drake.model.params import RobotParams
 from twabr_drake.model.plant import (ALPHA, ALPHA_DOT, NUM_INPUTS, NUM_STATES, STATE_NAMES, THETA, THETA_DOT, V,
                                      X, TwabrPlant, set_initial_state, wheel_angles)
-from twabr_drake.model.settings import DEFAULT_COUNTS_PER_REV
+from twabr_drake.model.settings import DEFAULT_COUNTS_PER_REV, SENSOR_FRAMES_PER_PERIOD, check_range
 from twabr_drake.simulation.metrics import FELL_ANGLE
 
 
 @dataclasses.dataclass(frozen=True)
 class EmulatorSettings:
     counts_per_rev: int = DEFAULT_COUNTS_PER_REV
-    sensor_rate: float = 200.0  # Hz
+    sensor_rate: float | None = None  # Hz; None: SENSOR_FRAMES_PER_PERIOD per control period of the robot
     accel_noise: float = 0.04  # m/s^2, standard deviation per sample
     gyro_noise: float = 0.002  # rad/s
     gyro_bias: float = 0.005  # rad/s, on the pitch axis
@@ -63,23 +63,22 @@ class EmulatorSettings:
             p = getattr(self, name)
             if not 0 <= p <= 1:
                 raise InputError(f"--{name} must be a probability in [0, 1], got {p!r}")
-        if not self.sensor_rate > 0:
-            raise InputError(f"sensor_rate must be > 0 Hz, got {self.sensor_rate!r}")
+        if self.sensor_rate is not None:
+            check_range("emulator", "sensor_rate", self.sensor_rate, 0, 1e4, lo_open=True)
         if self.latency < 0:
             raise InputError(f"--latency must be >= 0 s, got {self.latency!r}")
         if self.disconnect_after is not None and self.disconnect_after < 0:
             raise InputError(f"--disconnect-after must be >= 0 s, got {self.disconnect_after!r}")
         if not abs(self.theta0) < FELL_ANGLE:
             raise InputError(f"theta0 must be within (-pi/2, pi/2) rad, got {self.theta0!r}")
-        if not isinstance(self.counts_per_rev, int) or self.counts_per_rev < 1:
-            raise InputError(f"counts_per_rev must be an integer >= 1, got {self.counts_per_rev!r}")
+        check_range("emulator", "counts_per_rev", self.counts_per_rev, 1, 10**7, integer=True)
         for name, at in self.raise_flags:
             if name not in RAISABLE_FLAGS or not at >= 0:
                 raise InputError(f"--raise-flag must be NAME:T with NAME in {sorted(RAISABLE_FLAGS)} and T >= 0 s, "
                                  f"got {name}:{at}")
 
 
-RAISABLE_FLAGS = {"fell": protocol.FLAG_FELL, "watchdog": protocol.FLAG_WATCHDOG}
+RAISABLE_FLAGS = {name.lower(): bit for bit, name in protocol.FLAG_NAMES.items()}  # fell, watchdog
 
 
 class _SocketLink:
@@ -150,7 +149,8 @@ class RobotEmulator:
                  rotor: str = "lab"):
         self.params = params
         self.settings = settings
-        self.dt = 1.0 / settings.sensor_rate
+        self.sensor_rate = settings.sensor_rate or SENSOR_FRAMES_PER_PERIOD / params.sample_time  # Hz
+        self.dt = 1.0 / self.sensor_rate
         self.rng = np.random.default_rng(settings.seed)
         self.plant = TwabrPlant(params, rotor)
         self._torque_in = self.plant.GetInputPort("torque")
@@ -347,7 +347,7 @@ class RobotEmulator:
         per_period = self.params.sample_time / self.dt
         if abs(per_period - round(per_period)) > 1e-9 or round(per_period) < 1:
             raise InputError(f"--lockstep needs --sensor-rate * sample_time to be a whole number >= 1, got "
-                             f"{self.settings.sensor_rate:g} Hz * {self.params.sample_time:g} s = {per_period:g}")
+                             f"{self.sensor_rate:g} Hz * {self.params.sample_time:g} s = {per_period:g}")
         return round(per_period)
 
     def serve_lockstep(self, link, log=print):

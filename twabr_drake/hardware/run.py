@@ -23,7 +23,7 @@ from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 
 from twabr_drake.hardware.driver import NO_FAULT, STATUS_NAMES, HardwareDriver
 from twabr_drake.model.params import RobotParams
-from twabr_drake.model.plant import MEASUREMENT_NAMES, STATE_NAMES
+from twabr_drake.model.plant import INPUT_NAMES, MEASUREMENT_NAMES, STATE_NAMES
 from twabr_drake.model.settings import LinkSettings
 from twabr_drake.controllers.registry import controller_names
 from twabr_drake.simulation.closed_loop import LoopOptions, build_closed_loop
@@ -87,11 +87,6 @@ def run_options(controller: str, params: RobotParams, options: LoopOptions | Non
         if not lockstep:
             mpc["time_limit"] = 0.5 * params.sample_time
     return dataclasses.replace(options, controller=controller, use_observer=controller != "pole", mpc=mpc)
-
-
-def loop_options(controller: str, params: RobotParams, horizon: int = 20, lockstep: bool = False) -> LoopOptions:
-    """``run_options`` with the controller's default design."""
-    return run_options(controller, params, None, horizon, lockstep)
 
 
 class RunLog(LeafSystem):
@@ -183,15 +178,14 @@ def _log_columns(loop) -> dict:
     columns = {"measurement": MEASUREMENT_NAMES}
     # the state the controller acted on: the observer's estimate, or the driver's sensed state
     columns["estimate" if loop.observer is not None else "state"] = tuple(f"est_{s}" for s in STATE_NAMES)
-    columns["command"] = ("command_T_r", "command_T_l")
+    columns["command"] = tuple(f"command_{n}" for n in INPUT_NAMES)
     columns["plant_status"] = STATUS_NAMES
     return columns
 
 
 def run_on_robot(url: str, params: RobotParams, controller: str = "observer", duration: float = 10.0,
                  reference=(0.0, 0.0), log_path=None, horizon: int = 20, link: LinkSettings = LinkSettings(),
-                 lockstep: bool = False, driver: HardwareDriver | None = None,
-                 restore_signals: bool = True, reference_rates=None, visualize=None,
+                 lockstep: bool = False, restore_signals: bool = True, reference_rates=None, visualize=None,
                  options: LoopOptions | None = None) -> RunResult:
     """Arm, run the diagram with the driver in place of the plant for ``duration``
     seconds (wall clock; robot periods in ``lockstep``), or until a fault or a stop
@@ -202,11 +196,11 @@ def run_on_robot(url: str, params: RobotParams, controller: str = "observer", du
     one arriving while the report is printed cannot kill the process either.
     ``reference_rates``: a rate-limited reference (see ``build_closed_loop``);
     ``visualize`` as in :func:`build_closed_loop` (a live view of the estimate);
-    ``options``: the loop (default ``loop_options(controller, params, horizon)``)."""
+    ``options``: the loop (default ``run_options(controller, params, None, horizon)``)."""
     if not np.isfinite(duration) or duration <= 0:
         raise InputError(f"duration must be > 0 s, got {duration!r}")
-    options = options or loop_options(controller, params, horizon, lockstep)
-    driver = driver or HardwareDriver(url, params, link=link, lockstep=lockstep)
+    options = options or run_options(controller, params, None, horizon, lockstep)
+    driver = HardwareDriver(url, params, link=link, lockstep=lockstep)
     run_log = None
     try:
         loop = build_closed_loop(params, options, reference, plant=driver, log=False,
@@ -248,7 +242,7 @@ def run_on_robot(url: str, params: RobotParams, controller: str = "observer", du
             run_log.close()
         driver.close()
     message = "ok" if driver.fault == NO_FAULT else driver.fault_message()
-    samples = run_log.rows if run_log is not None else len(driver.timing["wall"])
+    samples = run_log.rows if run_log is not None else driver.timing.ticks
     return RunResult(t_end, driver.fault, driver.fault_time, message, stopped is not None, samples, stopped,
                      driver.fault_wall_time, driver.timing_report())
 

@@ -19,6 +19,7 @@ import numpy as np
 DEFAULT_COUNTS_PER_REV = 3200  # the BalanceBug's encoders: 200 steps at 1/16 microstepping
 DEFAULT_TILT_LIMIT = 0.8  # rad: a fault on the robot, and the tilt a reference step is checked against
 MAX_TILT_LIMIT = 1.5  # rad, the largest tilt limit: short of lying flat (pi/2)
+SENSOR_FRAMES_PER_PERIOD = 2  # a robot's sensor rate by default: one lost frame does not starve a sample
 
 
 def check_range(section, name, value, lo, hi, lo_open=False, integer=False):
