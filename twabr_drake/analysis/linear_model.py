@@ -11,15 +11,9 @@ import dataclasses
 
 import numpy as np
 
+from twabr_drake.analysis.linearize import output_matrix
 from twabr_drake.model.params import RobotParams
-from twabr_drake.model.plant import MEASURED, X, ALPHA
-
-TRACKED = (X, ALPHA)
-
-
-def selection_matrix(indices, n: int = 6) -> np.ndarray:
-    """Rows of the identity that pick the state elements ``indices``."""
-    return np.eye(n)[list(indices)]
+from twabr_drake.model.plant import MEASURED, TRACKED
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,4 +40,4 @@ def linear_model(params: RobotParams, rotor: str = "lab", equilibrium: str = "up
 
     A, B = linearize(params, equilibrium, rotor)
     A_d, B_d = discretize(A, B, params.sample_time)
-    return LinearModel(A_d, B_d, selection_matrix(MEASURED), selection_matrix(TRACKED), params.sample_time)
+    return LinearModel(A_d, B_d, output_matrix(MEASURED), output_matrix(TRACKED), params.sample_time)

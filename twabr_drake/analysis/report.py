@@ -57,7 +57,7 @@ def _controller(d, C):
     """(controller tuple for margins.loop_at_plant_input, B_cr, D_cr): the reference enters as
     u = ... + D_cr r and, with an observer, xi(k+1) = ... + B_cr r."""
     n = d.A_d.shape[0]
-    K_i = getattr(d, "K_i", None)
+    K_i = d.K_i
     if K_i is not None:
         if d.L is not None:
             raise InputError("analyze covers lqi on the full state only (not with --observer)")
@@ -128,7 +128,7 @@ def analyze(d, A, C=None, reference=DEFAULT_REFERENCE, duration: float = DEFAULT
 
     full = pole_table(np.linalg.eigvals(loop.closed_loop()), d.Ts)
     # the state feedback's poles: with LQI's integrator, the whole loop's
-    feedback = full if getattr(d, "K_i", None) is not None else pole_table(np.linalg.eigvals(d.A_d - d.B_d @ d.K),
+    feedback = full if d.K_i is not None else pole_table(np.linalg.eigvals(d.A_d - d.B_d @ d.K),
                                                                             d.Ts)
     observer = None if d.L is None else pole_table(np.linalg.eigvals(d.A_d - d.L @ C), d.Ts)
     ctrb, obsv = controllability(d.A_d, d.B_d), observability(d.A_d, C)
@@ -173,7 +173,7 @@ def analyze(d, A, C=None, reference=DEFAULT_REFERENCE, duration: float = DEFAULT
         "delay_margin_capped": delay >= MAX_DELAY_SAMPLES,
         "step_info": info,
         "K": d.K.tolist(), "N": d.N.tolist(), "L": None if d.L is None else d.L.tolist(),
-        "K_i": None if getattr(d, "K_i", None) is None else np.asarray(d.K_i).tolist(),
+        "K_i": None if d.K_i is None else np.asarray(d.K_i).tolist(),
     }
     return Analysis(report, loop, feedback, observer, full, np.linalg.eigvals(d.A_d), t, linear, nl, nl_t,
                     channels, disk)

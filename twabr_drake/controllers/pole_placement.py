@@ -15,12 +15,11 @@ from pathlib import Path
 
 import numpy as np
 
-from twabr_drake.analysis.linearize import require_controllable
+from twabr_drake.analysis.linearize import output_matrix, require_controllable
 from twabr_drake.cache import cache_dir, key_of, write_atomic
-from twabr_drake.model.plant import ALPHA, NUM_STATES, X
+from twabr_drake.model.plant import TRACKED
 
 # Tracked outputs y = [x, alpha] (eq. 24).
-TRACKED = (X, ALPHA)
 NUM_REFERENCES = len(TRACKED)
 
 # Default continuous closed-loop poles for the BalanceBug (1/s): the distance
@@ -33,7 +32,7 @@ DEFAULT_OBSERVER_POLES = (-20.0, -22.0, -24.0, -26.0, -28.0, -30.0)
 
 def tracking_output_matrix() -> np.ndarray:
     """C_d picking the tracked outputs [x, alpha] from the state."""
-    return np.eye(NUM_STATES)[list(TRACKED)]
+    return output_matrix(TRACKED)
 
 
 def check_continuous_poles(poles, n: int, max_multiplicity: int, what: str = "poles") -> np.ndarray:

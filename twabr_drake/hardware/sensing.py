@@ -15,13 +15,12 @@ import math
 import numpy as np
 
 from twabr_drake.model.params import RobotParams
+from twabr_drake.model.plant import odometry
 
 
 def encoders_to_pose(counts_r: int, counts_l: int, counts_per_rev: int, params: RobotParams):
     """x = r (beta_r + beta_l) / 2 and alpha = r (beta_r - beta_l) / (2 b), in m and rad."""
-    beta_r = 2 * math.pi * counts_r / counts_per_rev
-    beta_l = 2 * math.pi * counts_l / counts_per_rev
-    return params.r * (beta_r + beta_l) / 2, params.r * (beta_r - beta_l) / (2 * params.b)
+    return odometry(2 * math.pi * counts_r / counts_per_rev, 2 * math.pi * counts_l / counts_per_rev, params)
 
 
 def accel_tilt(a_x: float, a_z: float) -> float:

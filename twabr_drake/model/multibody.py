@@ -41,7 +41,8 @@ from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, CoulombFriction
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 
 from twabr_drake.model.params import RobotParams, load_params
-from twabr_drake.model.plant import ALPHA, ALPHA_DOT, MEASURED, NUM_STATES, POSE_NAMES, THETA, THETA_DOT, V, X
+from twabr_drake.model.plant import (ALPHA, ALPHA_DOT, MEASURED, NUM_STATES, POSE_NAMES, THETA, THETA_DOT, V, X,
+                                     odometry, wheel_angles)
 from twabr_drake.model.urdf import (ACTUATORS, FRICTION, LIFT_JOINT, PITCH_JOINT, PLANAR_JOINT, ROLL_JOINT,
                                     STATIC_DEFLECTION, WHEEL_JOINTS, robot_urdf)
 
@@ -89,7 +90,7 @@ class _LabSignals(LeafSystem):
         index = joint_indices(plant)
         self._q = {name: i for name, (i, _) in index.items()}
         self._v = {name: self._nq + j for name, (_, j) in index.items()}
-        self._r, self._b = params.r, params.b
+        self._params = params
         self._x = self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
         self.DeclareVectorOutputPort("state", NUM_STATES, self.CalcState)
         self.DeclareVectorOutputPort("measurement", len(MEASURED), self.CalcMeasurement)
@@ -99,10 +100,9 @@ class _LabSignals(LeafSystem):
         wr, wl, th = WHEEL_JOINTS[0], WHEEL_JOINTS[1], PITCH_JOINT
         beta = np.array([s[self._q[wr]], s[self._q[wl]]]) + s[self._q[th]]
         beta_dot = np.array([s[self._v[wr]], s[self._v[wl]]]) + s[self._v[th]]
-        r, b = self._r, self._b
         out = np.empty(NUM_STATES)
-        out[X], out[V] = r * beta.sum() / 2, r * beta_dot.sum() / 2
-        out[ALPHA], out[ALPHA_DOT] = r * (beta[0] - beta[1]) / (2 * b), r * (beta_dot[0] - beta_dot[1]) / (2 * b)
+        out[X], out[ALPHA] = odometry(*beta, self._params)
+        out[V], out[ALPHA_DOT] = odometry(*beta_dot, self._params)
         out[THETA], out[THETA_DOT] = s[self._q[th]], s[self._v[th]]
         return out
 
@@ -179,7 +179,7 @@ class TwabrMultibody(Diagram):
         p = self.params
         plant = self.plant
         context = plant.GetMyMutableContextFromRoot(root_context)
-        beta_r, beta_l = (x + p.b * alpha) / p.r, (x - p.b * alpha) / p.r
+        beta_r, beta_l = wheel_angles(x, alpha, p)
         plant.SetPositions(context, lab_positions(plant, [0.0, 0.0, alpha, theta, beta_r, beta_l],
                                                   p.r - self.static_deflection))
         index = joint_indices(plant)

@@ -36,6 +36,8 @@ NUM_INPUTS = 2
 # measurement = [x, alpha, theta], what the encoders and the IMU give.
 MEASURED = (X, ALPHA, THETA)
 MEASUREMENT_NAMES = tuple(STATE_NAMES[i] for i in MEASURED)
+# the outputs a reference y_r = [x_r, alpha_r] tracks
+TRACKED = (X, ALPHA)
 POSE_NAMES = ("X", "Y", "alpha", "theta", "beta_r", "beta_l")
 
 
@@ -117,6 +119,12 @@ def state_label(i: int) -> str:
 def wheel_angles(x, alpha, params: RobotParams):
     """Wheel angles from distance and heading (no slip, zero at x = alpha = 0)."""
     return (x + params.b * alpha) / params.r, (x - params.b * alpha) / params.r
+
+
+def odometry(beta_r, beta_l, params: RobotParams):
+    """Distance and heading from the wheel angles, the inverse of :func:`wheel_angles`
+    (also rates from wheel rates; floats, arrays or symbolic expressions)."""
+    return params.r * (beta_r + beta_l) / 2, params.r * (beta_r - beta_l) / (2 * params.b)
 
 
 def set_initial_state(plant, context, state):

@@ -8,7 +8,7 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from twabr_drake.model.params import RobotParams
-from twabr_drake.model.plant import ALPHA, MEASURED, NUM_STATES, X, wheel_angles
+from twabr_drake.model.plant import ALPHA, MEASURED, NUM_STATES, X, odometry, wheel_angles
 from twabr_drake.model.settings import DEFAULT_COUNTS_PER_REV, check_range
 
 MAX_STD = 10.0  # the largest noise standard deviation accepted, in its unit (rad, m/s, rad/s)
@@ -67,8 +67,7 @@ class SensorModel(LeafSystem):
         beta_r, beta_l = wheel_angles(s[X], s[ALPHA], self.params)
         beta_r, beta_l = (np.round(beta / self._count) * self._count for beta in (beta_r, beta_l))
         sensed = s + self._std * w
-        sensed[X] = self.params.r * (beta_r + beta_l) / 2
-        sensed[ALPHA] = self.params.r * (beta_r - beta_l) / (2 * self.params.b)
+        sensed[X], sensed[ALPHA] = odometry(beta_r, beta_l, self.params)
         return sensed
 
     def CalcMeasurement(self, context, output):

@@ -39,10 +39,12 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import (AffineSystem, DiscreteTimeDelay, LinearSystem, MatrixGain, Multiplexer,
                                         RandomSource, Saturation, SymbolicVectorSystem, VectorLogSink)
 
+from twabr_drake.analysis.linearize import output_matrix
 from twabr_drake.model.conventions import DYNAMIC_PARAMS
 from twabr_drake.model.dynamics import numeric_dynamics
 from twabr_drake.model.params import RobotParams
-from twabr_drake.model.plant import (ALPHA, ALPHA_DOT, MEASURED, NUM_INPUTS, NUM_STATES, THETA, THETA_DOT, V, X)
+from twabr_drake.model.plant import (ALPHA, ALPHA_DOT, MEASURED, NUM_INPUTS, NUM_STATES, THETA, THETA_DOT, V, X,
+                                     odometry, wheel_angles)
 from twabr_drake.model.sensors import SensorNoise
 from twabr_drake.simulation.metrics import FELL_ANGLE, step_metrics
 
@@ -83,13 +85,11 @@ def symbolic_sensors(params: RobotParams, noise: SensorNoise) -> SymbolicVectorS
     w = MakeVectorVariable(2 * NUM_STATES, "w")
     s, n = w[:NUM_STATES], w[NUM_STATES:]
     count = 2 * np.pi / noise.counts_per_rev
-    r, b = params.r, params.b
-    beta_r, beta_l = ((s[X] + b * s[ALPHA]) / r, (s[X] - b * s[ALPHA]) / r)
-    beta_r, beta_l = (floor(beta / count + 0.5) * count for beta in (beta_r, beta_l))
+    beta_r, beta_l = wheel_angles(s[X], s[ALPHA], params)
+    beta_r, beta_l = (floor(beta / count + 0.5) * count for beta in (beta_r, beta_l))  # sensors.py: np.round
     std = noise.state_std()
     sensed = [s[i] + std[i] * n[i] for i in range(NUM_STATES)]
-    sensed[X] = r * (beta_r + beta_l) / 2
-    sensed[ALPHA] = r * (beta_r - beta_l) / (2 * b)
+    sensed[X], sensed[ALPHA] = odometry(beta_r, beta_l, params)
     # A stateless SymbolicVectorSystem fails in DoCalcTimeDerivatives (drake 1.51):
     # carry one constant state (derivative 0; no effect on the error control).
     z = MakeVectorVariable(1, "z")
@@ -176,7 +176,7 @@ def build_fast_loop(plant_params: RobotParams, design, controller: str = "pole",
         builder.Connect(mux.get_output_port(), sensors.get_input_port())
         sensed = sensors.get_output_port()
     if observed:
-        C_d = np.eye(NUM_STATES)[list(MEASURED)]
+        C_d = output_matrix(MEASURED)
         observer = builder.AddNamedSystem("observer", observer_system(design.A_d, design.B_d, design.L, C_d, Ts))
         pick = builder.AddNamedSystem("measurement", MatrixGain(C_d))
         mux = builder.AddNamedSystem("observer_input", Multiplexer([NUM_MEASUREMENTS, NUM_INPUTS]))
