@@ -145,6 +145,15 @@ class ReferencePlan:
                 f"are not within {limits})")
 
 
+class InfeasibleStep(InputError):
+    """A reference step beyond the limits; ``reason``: which peak, how far."""
+
+    def __init__(self, reason: str, reference):
+        self.reason = reason
+        super().__init__(f"reference [{reference[0]:g} m, {reference[1]:g} rad] is not feasible as a step: {reason}; "
+                         "use a smaller step or --shape-reference")
+
+
 # A step is feasible with its nominal peak torque up to the limit itself (no saturation: the
 # linear model holds), and its nominal tilt within ``margin`` of the tilt limit.
 STEP_TORQUE_MARGIN = 1.0
@@ -193,9 +202,7 @@ def plan_reference(A_d, B_d, K, N, Ts, reference, torque_limit: float, tilt_limi
         if not tilt_ok:
             what.append(f"peak tilt {peaks.tilt:.4g} rad > {margin * tilt_limit:.4g} rad "
                         f"({margin:g} of the tilt limit {tilt_limit:g} rad)")
-        raise InputError(f"reference [{reference[0]:g} m, {reference[1]:g} rad] is not feasible as a step: the "
-                         f"nominal closed loop reaches {' and '.join(what)}; use a smaller step or "
-                         f"--shape-reference")
+        raise InfeasibleStep(f"the nominal closed loop reaches {' and '.join(what)}", reference)
     # Ramp time T: bounds peaks.torque_l1 / T <= margin * torque_limit and the same for the tilt.
     T = max(peaks.tilt_l1 / (margin * tilt_limit), peaks.torque_l1 / (margin * torque_limit), Ts,
             *(abs(v) / cap for v, cap in zip(reference, max_rates)))

@@ -86,6 +86,7 @@ def evaluate(params: RobotParams, options: LoopOptions, maneuver, theta0: float,
              tilt_limit=DEFAULT_TILT_LIMIT):
     """(ok, reason, metrics) of one candidate."""
     from twabr_drake.controllers.design import design
+    from twabr_drake.controllers.reference_shaping import InfeasibleStep
     from twabr_drake.simulation.closed_loop import simulate_closed_loop
     from twabr_drake.simulation.reference_plan import plan_loop_reference
 
@@ -96,9 +97,10 @@ def evaluate(params: RobotParams, options: LoopOptions, maneuver, theta0: float,
         return False, f"no design ({err})", None
     try:
         plan_loop_reference(params, options, maneuver, tilt_limit, gains=gains)
-    except ValueError as err:
-        text = str(err)
-        return False, "the reference check: " + text[text.find("the nominal"):].split(";")[0], None
+    except InfeasibleStep as err:
+        return False, f"the reference check: {err.reason}", None
+    except ValueError as err:  # e.g. a loop the nominal model says is unstable
+        return False, f"the reference check: {err}", None
     run = simulate_closed_loop(params, options, theta0, maneuver, duration, gains=gains)
     m = run.metrics
     if m["fell"]:
