@@ -38,7 +38,7 @@ config = rb.make_config(nominal, options, duration=8.0)  # designed here, once
 spec = rb.uniform_spec(0.3, theta0=(-0.15, 0.15))
 tasks = rb.make_tasks(spec, 40, seed=3, nominal=nominal)
 rows = run_tasks(rb.run_sample, config, tasks, workers=1)
-summary = rb.summarize(rows, spec, wall_time_s=0.0)
+summary = rb.summarize(rows, spec)
 lo, hi = summary["success_rate_ci95"]
 print(f"success {summary['successes']}/{summary['samples']}, 95 % Wilson interval [{lo:.3f}, {hi:.3f}]")
 # Wilson's score interval in closed form, z = 1.96: the study's must be it

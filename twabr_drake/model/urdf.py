@@ -72,10 +72,7 @@ WHEEL = """  <link name="wheel_{side}">
 def planar_urdf(params: RobotParams) -> str:
     """URDF text of the robot's pitch plane (lab rotor convention)."""
     p = params
-    Ja = p.Jwa + p.Jra * p.gamma**2
-    # The diametral inertia does not enter the pitch plane; raise it to Ja / 2
-    # where needed so that the inertia is physically valid (triangle inequality).
-    Jd = max(p.Jwd + p.Jrd, Ja / 2)
+    Ja, Jd = wheel_inertia(p)  # the diametral one does not enter the pitch plane
     wheels = "\n".join(WHEEL.format(side=side, y=y, m=p.m, Ja=Ja, Jd=Jd, r=p.r)
                        for side, y in (("r", -p.b), ("l", p.b)))
     return TEMPLATE.format(l=p.l, M=p.M, Jxx=p.Jxx, Jyy=p.Jyy, Jzz=p.Jzz, width=2 * p.b - 0.03, height=2 * p.l,

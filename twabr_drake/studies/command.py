@@ -79,7 +79,7 @@ def cmd_robustness(args, print_json) -> int:
                             roa_tolerance=args.roa_tolerance, roa_theta_dot0=args.theta_dot0)
     tasks = rb.make_tasks(spec, args.samples, args.seed, nominal)
     rows = run_tasks(rb.run_sample, config, tasks, workers=args.workers, scheduler=args.scheduler)
-    summary = rb.summarize(rows, spec, 0.0)
+    summary = rb.summarize(rows, spec)
     summary.update(controller=args.controller, seed=args.seed, workers=args.workers, scheduler=args.scheduler,
                    K=config.gains.K, N=config.gains.N)
     if args.roa:

@@ -305,7 +305,7 @@ def drivers(rows: list[dict], names) -> tuple[str, list[dict]]:
     return target, out
 
 
-def summarize(rows: list[dict], spec: StudySpec, wall_time_s: float) -> dict:
+def summarize(rows: list[dict], spec: StudySpec) -> dict:
     """The study's report (the JSON of ``twabr robustness``)."""
     n = len(rows)
     successes = sum(r["success"] for r in rows)
@@ -320,7 +320,6 @@ def summarize(rows: list[dict], spec: StudySpec, wall_time_s: float) -> dict:
         "worst": worst, "drivers": ranked, "drivers_target": target, "drivers_method": "spearman",
         "metrics": {k: _distribution(r[k] for r in rows) for k in DISTRIBUTION_METRICS},
         "varied": {k: dataclasses.asdict(f) for k, f in spec.factors.items()}, "theta0_range": list(spec.theta0),
-        "wall_time_s": wall_time_s,
     }
 
 
