@@ -28,12 +28,12 @@ from pathlib import Path
 
 import numpy as np
 
-from twabr_drake.hardware.run import loop_options, run_on_robot
+from twabr_drake.hardware.run import run_on_robot, run_options
 from twabr_drake.model.params import load_params
 from twabr_drake.simulation.closed_loop import simulate_closed_loop
 
 params = load_params()
-options = loop_options("observer", params)
+options = run_options("observer", params)  # the observer on the driver's measurement
 
 # %% [markdown]
 # ## 1. In simulation
