@@ -4,6 +4,11 @@ A frame is ``version | type | seq | payload | crc`` (little-endian), CRC-16/CCIT
 (poly 0x1021, init 0xFFFF, ``binascii.crc_hqx``) over everything before it,
 COBS-encoded and ended by a zero byte. Every message type has a fixed payload
 size; anything else is dropped and counted, never decoded into numbers.
+
+The version byte selects the payload layouts: version 1 (``PAYLOADS_V1``) and
+version 2 (``PAYLOADS_V2``: SENSOR carries ``ack_seq``, ARM a mode byte, and the
+onboard mode's TELEMETRY and REFERENCE). A decoder accepts both by default; each
+frame says which it was (``Frame.version``).
 """
 
 from __future__ import annotations
@@ -12,40 +17,65 @@ import binascii
 import dataclasses
 import struct
 
-VERSION = 1
+V1 = 1
+V2 = 2
+VERSION = V1  # the version :func:`encode` writes unless told (v1 callers stay byte-identical)
+VERSIONS = (V1, V2)
 DELIMITER = b"\x00"
 
 # Message types.
 SENSOR = 0x01  # robot -> host
+SYNC = 0x02  # robot -> host, lockstep test mode only: "step done, robot time t_us"
+TELEMETRY = 0x03  # robot -> host, v2 onboard mode: the robot's own estimate and torques, once per period
 TORQUE = 0x10  # host -> robot
 ARM = 0x11
 DISARM = 0x12
 HEARTBEAT = 0x13
-SYNC = 0x02  # robot -> host, lockstep test mode only: "step done, robot time t_us"
+REFERENCE = 0x14  # host -> robot, v2 onboard mode: the setpoint (also feeds the watchdog)
+
+# ARM's mode byte (v2).
+MODE_HOST = 0  # the host computes the torque and sends TORQUE
+MODE_ONBOARD = 1  # the robot runs the generated controller itself
 
 HEADER = struct.Struct("<BBH")  # version, type, seq
 CRC = struct.Struct("<H")
-PAYLOADS = {
-    # t_us, enc_r, enc_l, acc_x, acc_y, acc_z, gyro_x, gyro_y, gyro_z, flags
-    SENSOR: struct.Struct("<IiihhhhhhH"),
+_SENSOR_V1 = "<IiihhhhhhH"  # t_us, enc_r, enc_l, acc_x, acc_y, acc_z, gyro_x, gyro_y, gyro_z, flags
+PAYLOADS_V1 = {
+    SENSOR: struct.Struct(_SENSOR_V1),
     TORQUE: struct.Struct("<ff"),  # T_r, T_l in N m
     ARM: struct.Struct("<"),
     DISARM: struct.Struct("<"),
     HEARTBEAT: struct.Struct("<"),
     SYNC: struct.Struct("<I"),  # t_us
 }
-MAX_FRAME = HEADER.size + max(p.size for p in PAYLOADS.values()) + CRC.size
-MAX_ENCODED = MAX_FRAME + MAX_FRAME // 254 + 1  # COBS overhead
+PAYLOADS_V2 = {
+    **PAYLOADS_V1,
+    SENSOR: struct.Struct(_SENSOR_V1 + "H"),  # the v1 26 bytes, then ack_seq
+    # t_us, x_hat[6], T_r, T_l, x_r, alpha_r, step_cycles, flags, ack_seq
+    TELEMETRY: struct.Struct("<I6f4fIHH"),
+    ARM: struct.Struct("<B"),  # mode
+    REFERENCE: struct.Struct("<ff"),  # x_r (m), alpha_r (rad)
+}
+LAYOUTS = {V1: PAYLOADS_V1, V2: PAYLOADS_V2}
+PAYLOADS = PAYLOADS_V1  # the v1 layouts, by their old name
+MESSAGE_TYPES = frozenset(PAYLOADS_V2)  # every type of either version
+MAX_FRAME = HEADER.size + max(p.size for layouts in LAYOUTS.values() for p in layouts.values()) + CRC.size  # 58
+MAX_ENCODED = MAX_FRAME + MAX_FRAME // 254 + 1  # COBS overhead: 60
 
 # IMU scaling (MPU-6050 at +-4 g and +-1000 deg/s).
 ACCEL_LSB_PER_MS2 = 8192 / 9.80665
 GYRO_LSB_PER_RADS = 32.8 * 180 / 3.141592653589793
 GYRO_RAW_LIMIT = 32767  # a reading at the end of the int16 range is out of the gyro's range
-# Status flags of a sensor frame.
+# Status flags of a sensor frame (u16, both versions).
 FLAG_ARMED = 1 << 0
 FLAG_FELL = 1 << 1
 FLAG_WATCHDOG = 1 << 2
-FLAG_NAMES = {FLAG_FELL: "FELL", FLAG_WATCHDOG: "WATCHDOG"}
+FLAG_ACK_VALID = 1 << 3  # v2: ack_seq holds the seq of a host frame the robot acted on
+FLAG_ONBOARD = 1 << 4  # armed in onboard mode
+FLAG_STEPS_LOST = 1 << 5  # reserved for stepper robots
+FLAG_NAMES = {FLAG_FELL: "FELL", FLAG_WATCHDOG: "WATCHDOG"}  # the robot's fault flags (each one ends a run)
+SENSOR_FIELDS = ("t_us", "enc_r", "enc_l", "acc_x", "acc_y", "acc_z", "gyro_x", "gyro_y", "gyro_z", "flags")
+TELEMETRY_FIELDS = ("t_us", "x_hat", "T_r", "T_l", "x_r", "alpha_r", "step_cycles", "flags", "ack_seq")
 
 
 def cobs_encode(data: bytes) -> bytes:
@@ -86,9 +116,13 @@ def cobs_decode(data: bytes) -> bytes | None:
     return bytes(out)
 
 
-def encode(msg_type: int, seq: int, payload: tuple = ()) -> bytes:
-    """One complete frame on the wire, delimiter included."""
-    body = HEADER.pack(VERSION, msg_type, seq & 0xFFFF) + PAYLOADS[msg_type].pack(*payload)
+def encode(msg_type: int, seq: int, payload: tuple = (), version: int = VERSION) -> bytes:
+    """One complete frame on the wire, delimiter included, in protocol ``version``
+    (1 or 2; the payload must have that version's fields; a TELEMETRY payload
+    as decoded, x_hat one 6-tuple, or flat)."""
+    if msg_type == TELEMETRY and len(payload) == len(TELEMETRY_FIELDS):
+        payload = (payload[0], *payload[1], *payload[2:])
+    body = HEADER.pack(version, msg_type, seq & 0xFFFF) + LAYOUTS[version][msg_type].pack(*payload)
     return cobs_encode(body + CRC.pack(binascii.crc_hqx(body, 0xFFFF))) + DELIMITER
 
 
@@ -97,6 +131,21 @@ class Frame:
     type: int
     seq: int
     payload: tuple
+    version: int = V1
+
+    @property
+    def sensor(self) -> tuple:
+        """A SENSOR frame's v1 fields (``SENSOR_FIELDS``), whatever its version."""
+        return self.payload[:len(SENSOR_FIELDS)]
+
+    @property
+    def ack_seq(self) -> int | None:
+        """The host seq the robot acknowledges (v2 SENSOR or TELEMETRY with
+        FLAG_ACK_VALID set), else None."""
+        if self.version < V2 or self.type not in (SENSOR, TELEMETRY):
+            return None
+        flags, ack = self.payload[-2:]
+        return ack if flags & FLAG_ACK_VALID else None
 
 
 @dataclasses.dataclass
@@ -117,6 +166,8 @@ class FrameDecoder:
     Parameters
     ----------
     accept : message types to return (others are dropped as malformed).
+    versions : protocol versions accepted (default both); a frame's size must be
+        that of its type in its own version.
 
     Replay tracking lasts as long as the decoder: one per connection, so a new
     host (its seq from 0 again) starts with a new one, and an old frame replayed
@@ -125,8 +176,9 @@ class FrameDecoder:
 
     REPLAY_WINDOW = 1 << 15  # a newer seq is at most this far ahead (mod 2^16)
 
-    def __init__(self, accept=(SENSOR,)):
+    def __init__(self, accept=(SENSOR,), versions=VERSIONS):
         self.accept = frozenset(accept)
+        self.versions = frozenset(versions)
         self.stats = DecoderStats()
         self._pending = b""  # bytes after the last delimiter
         self._discarding = False  # inside an oversized run, until the next delimiter
@@ -166,8 +218,8 @@ class FrameDecoder:
             self.stats.crc_errors += 1
             return None
         version, msg_type, seq = HEADER.unpack(body[:HEADER.size])
-        layout = PAYLOADS.get(msg_type)
-        if version != VERSION or msg_type not in self.accept or layout is None \
+        layout = LAYOUTS[version].get(msg_type) if version in self.versions else None
+        if msg_type not in self.accept or layout is None \
                 or len(body) != HEADER.size + layout.size:
             self.stats.malformed += 1
             return None
@@ -177,4 +229,7 @@ class FrameDecoder:
             return None
         self._last_seq[msg_type] = seq
         self.stats.frames += 1
-        return Frame(msg_type, seq, layout.unpack(body[HEADER.size:]))
+        payload = layout.unpack(body[HEADER.size:])
+        if msg_type == TELEMETRY:  # x_hat as one tuple
+            payload = (payload[0], payload[1:7], *payload[7:])
+        return Frame(msg_type, seq, payload, version)
