@@ -16,7 +16,7 @@ from twabr_drake.model.params import load_params
 from twabr_drake.model.plant import set_initial_state
 from twabr_drake.model.sensors import SensorNoise
 from twabr_drake.simulation.closed_loop import LoopOptions, build_closed_loop, controller_names
-from twabr_drake.simulation.render import render_diagram
+from twabr_drake.reporting.render import render_diagram
 
 
 def main(argv=None):

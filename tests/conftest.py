@@ -22,10 +22,11 @@ def params():
     return load_params()
 
 
-def run_cli(*args, timeout=300, check=False):
-    """Run the installed ``twabr`` entry point as a user would."""
+def run_cli(*args, timeout=300, check=False, env=None):
+    """Run the installed ``twabr`` entry point as a user would (``env``: variables to add)."""
     cmd = [sys.executable, "-m", "twabr_drake.cli", *map(str, args)]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=REPO)
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=REPO,
+                          env=None if env is None else {**os.environ, **env})
     if check and proc.returncode != 0:
         raise AssertionError(f"{cmd} failed ({proc.returncode}):\n{proc.stderr}")
     return proc

@@ -13,7 +13,7 @@ from conftest import REPO, run_cli
 
 from twabr_drake.analysis.margins import Loop, disk_margin
 from twabr_drake.controllers.lqr import DEFAULT_Q, DEFAULT_R
-from twabr_drake.controllers.pole_placement import DEFAULT_OBSERVER_POLES, DEFAULT_POLES
+from twabr_drake.controllers.pole import DEFAULT_OBSERVER_POLES, DEFAULT_POLES
 from twabr_drake.simulation.analyze import analyze_closed_loop
 from twabr_drake.simulation.closed_loop import LoopOptions
 

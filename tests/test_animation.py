@@ -18,7 +18,7 @@ from pydrake.systems.primitives import TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
 from conftest import run_cli
-from twabr_drake.simulation.animation import StatePose, floor_tiles, live_visualizer, start_meshcat
+from twabr_drake.reporting.animation import StatePose, floor_tiles, live_visualizer, start_meshcat
 from twabr_drake.simulation.closed_loop import LoopOptions, simulate_closed_loop
 
 # Chromium renders with SwiftShader (software GL): its time goes with the window's

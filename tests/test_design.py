@@ -151,7 +151,7 @@ def test_a_10_percent_mass_error_leaves_no_steady_error_for_either(params):
     import dataclasses
 
     from twabr_drake.controllers.design import design
-    from twabr_drake.controllers.pole_placement import tracking_output_matrix
+    from twabr_drake.controllers.pole import tracking_output_matrix
     from twabr_drake.simulation.closed_loop import simulate_closed_loop
 
     heavy = dataclasses.replace(params, M=1.1 * params.M)
@@ -208,17 +208,23 @@ def test_simulate_follows_a_trajectory_file(tmp_path):
 def test_a_new_controller_is_one_registry_entry(params):
     """A toy controller (zero-gain feedback through the pole-placement system) registered
     at run time: LoopOptions, the closed loop, and the CLI's choices take it."""
+    import dataclasses
+
     from twabr_drake.cli import build_parser
-    from twabr_drake.controllers.pole_placement_controller import PolePlacementController
+    from twabr_drake.controllers.state_feedback import PolePlacementController
     from twabr_drake.simulation.closed_loop import simulate_closed_loop
 
-    def toy_design(model, options):
+    @dataclasses.dataclass(frozen=True)
+    class ToySettings:
+        pass
+
+    def toy_design(model, settings, options):
         return {"K": np.zeros((2, 6)), "N": np.zeros((2, 2))}
 
     def toy_system(params, design, options):
         return PolePlacementController(design.K, design.N, design.Ts)
 
-    register(ControllerSpec("toy", toy_design, toy_system, "does nothing"))
+    register(ControllerSpec("toy", "does nothing", ToySettings, toy_design, toy_system))
     try:
         assert "toy" in controller_names()
         run = simulate_closed_loop(params, LoopOptions("toy"), theta0=0.01, duration=2.0)
@@ -299,14 +305,14 @@ def test_auto_keeps_a_files_motor_modes_as_they_are():
     """The packaged NXTway-GS file's fast poles are its open-loop motor modes (rounded):
     ``--auto`` starts from those modes, not from a near-double pole beside each."""
     from twabr_drake.analysis.linearize import linearize
-    from twabr_drake.cli_options import loop_options
-    from twabr_drake.model.robot_file import load_robot
-    from twabr_drake.studies.autotune import pole_base
+    from twabr_drake import load_robot
+    from twabr_drake.controllers.options import loop_options
+    from twabr_drake.controllers.pole.tuning import pole_base
 
     robot = load_robot("nxtway_gs")
     A, _ = linearize(robot.design_params, "upright", "lab")
     motor = sorted(e.real for e in np.linalg.eigvals(A) if e.real < -50)  # -254.9, -95.6 1/s
-    base = pole_base(robot.design_params, loop_options(robot.control, "observer"))
+    base = pole_base(robot.design_params, loop_options(robot.control, "observer")).settings
     np.testing.assert_allclose(sorted(np.real(base.poles))[:2], motor, rtol=1e-12)
     np.testing.assert_allclose(sorted(np.real(base.poles))[2:], sorted(robot.control.poles)[2:], rtol=1e-12)
 
@@ -396,10 +402,10 @@ def test_a_failed_auto_says_why_in_one_short_line():
 def test_the_control_section_reproduces_the_design(params, options):
     """What design --output and robustness failure files write: read back, the same
     loop (an LQI with feedforward lab, an MPC's own settings, an observed LQR)."""
-    from twabr_drake.cli_options import loop_options
+    from twabr_drake.controllers.options import loop_options
     from twabr_drake.controllers.design import design
     from twabr_drake.controllers.options import control_section
-    from twabr_drake.model.settings import ControlSettings
+    from twabr_drake.controllers.settings import ControlSettings
 
     original = LoopOptions(**options)
     back = loop_options(ControlSettings.from_dict(control_section(original)), original.controller,
@@ -408,6 +414,6 @@ def test_the_control_section_reproduces_the_design(params, options):
     np.testing.assert_array_equal(a.K, b.K)
     np.testing.assert_array_equal(a.N, b.N)
     assert (a.L is None) == (b.L is None) and (a.L is None or np.array_equal(a.L, b.L))
-    assert back.feedforward == original.feedforward
-    assert {k: back.mpc[k] for k in ("horizon", "v_max") if k in original.mpc} == \
-        {k: original.mpc[k] for k in ("horizon", "v_max") if k in original.mpc}
+    assert getattr(back.settings, "feedforward", None) == getattr(original.settings, "feedforward", None)
+    assert {k: getattr(back.settings, k) for k in ("horizon", "v_max") if k in options.get("mpc", {})} == \
+        {k: getattr(original.settings, k) for k in ("horizon", "v_max") if k in options.get("mpc", {})}

@@ -12,7 +12,7 @@ from twabr_drake.analysis.discretize import discretize
 from twabr_drake.analysis.linearize import linearize
 from twabr_drake.controllers.lqi import DEFAULT_Q_I, LqiController, design_lqi
 from twabr_drake.controllers.lqr import DEFAULT_Q, DEFAULT_R
-from twabr_drake.controllers.pole_placement import DEFAULT_POLES, design_pole_placement, reference_gain
+from twabr_drake.controllers.pole import DEFAULT_POLES, design_pole_placement, reference_gain
 
 TS = 0.01
 C_T = np.zeros((2, 6))

@@ -14,7 +14,7 @@ from twabr_drake.analysis.linearize import linearize
 from twabr_drake.controllers.lqr import DEFAULT_Q, DEFAULT_R, design_lqr
 from twabr_drake.controllers.mpc import (STATUS_FAILED, STATUS_SOLVED, STATUS_TIMEOUT, MpcProblem, MpcSettings,
                                          reference_state, settings_from_dict)
-from twabr_drake.controllers.mpc_controller import FALLBACK, STATUS
+from twabr_drake.controllers.mpc import FALLBACK, STATUS
 from twabr_drake.model.plant import ALPHA, THETA, V, X
 from twabr_drake.simulation.closed_loop import LoopOptions, simulate_closed_loop
 

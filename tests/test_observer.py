@@ -9,8 +9,8 @@ from pydrake.systems.primitives import ConstantVectorSource, LinearSystem, Matri
 
 from twabr_drake.analysis.discretize import discretize
 from twabr_drake.analysis.linearize import linearize, output_matrix
-from twabr_drake.controllers.pole_placement import DEFAULT_OBSERVER_POLES, design_pole_placement
-from twabr_drake.controllers.pole_placement_controller import PolePlacementController
+from twabr_drake.controllers.pole import DEFAULT_OBSERVER_POLES, design_pole_placement
+from twabr_drake.controllers.state_feedback import PolePlacementController
 from twabr_drake.estimation.observer import PredictionObserver, design_observer, kalman_gain
 
 

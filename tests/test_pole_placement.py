@@ -6,7 +6,7 @@ import scipy.optimize
 
 from twabr_drake.analysis.discretize import discretize
 from twabr_drake.analysis.linearize import linearize
-from twabr_drake.controllers.pole_placement import (DEFAULT_POLES, design_pole_placement, place_discrete,
+from twabr_drake.controllers.pole import (DEFAULT_POLES, design_pole_placement, place_discrete,
                                                     tracking_output_matrix)
 
 

@@ -222,7 +222,7 @@ def test_benchmark_runs():
 
 def test_sums_of_squares_only_where_the_pitch_plane_model_is_exact(params):
     from twabr_drake.simulation.closed_loop import design
-    from twabr_drake.studies.command import roa_by_controller
+    from twabr_drake.studies.roa import roa_by_controller
     from twabr_drake.studies.roa import sos_tilt_range
 
     # Pole placement's K differs between the wheels (tilt excites yaw): no certificate is claimed.

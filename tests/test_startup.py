@@ -61,7 +61,7 @@ def test_a_changed_derivation_is_not_served_a_stale_cache(cache, tmp_path, monke
 def test_a_corrupt_placement_cache_entry_is_replaced(cache, params):
     from twabr_drake.analysis.discretize import discretize
     from twabr_drake.analysis.linearize import linearize
-    from twabr_drake.controllers import pole_placement as pp
+    from twabr_drake.controllers import pole as pp
 
     A_d, B_d = discretize(*linearize(params), params.sample_time)
     K = pp.place_discrete(A_d, B_d, pp.DEFAULT_POLES, params.sample_time)

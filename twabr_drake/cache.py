@@ -1,7 +1,7 @@
 """A small on-disk cache shared by processes, so a ``twabr`` call need not redo work.
 
 Used for the generated equations of motion (:mod:`twabr_drake.model.dynamics`)
-and for pole-placement gains (:mod:`twabr_drake.controllers.pole_placement`):
+and for pole-placement gains (:mod:`twabr_drake.analysis.linear_design`):
 both are pure functions of their inputs, and every entry is named by a sha256
 key of those inputs and of the source code that computes them, so an entry is
 either right or not found. Writes are atomic (a reader sees a whole file or

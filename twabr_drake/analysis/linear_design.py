@@ -1,7 +1,12 @@
-"""Discrete pole placement with reference tracking (lab section 4.1.1, Q3, eqs 22-26).
+"""The linear-algebra helpers every design uses: pole placement on a discrete
+model, the reference gain N (lab eq. 26), controllability and observability.
 
-u(k) = -K x(k) + N y_r(k), y = C_d x = [x, alpha],
-N = [C_d (I - (A_d - B_d K))^-1 B_d]^-1.
+``controllers/`` and ``estimation/`` both import them from here:
+
+- ``place_discrete(A_d, B_d, poles, Ts)``: K with eig(A_d - B_d K) = e^{s_i Ts};
+- ``reference_gain(A_d, B_d, K)``: N = [C_d (I - (A_d - B_d K))^-1 B_d]^-1;
+- ``controllability``, ``observability`` and the ``require_*`` checks (from
+  :mod:`twabr_drake.analysis.linearize`, re-exported).
 """
 
 from __future__ import annotations
@@ -15,20 +20,14 @@ from pathlib import Path
 
 import numpy as np
 
-from twabr_drake.analysis.linearize import output_matrix, require_controllable
+from twabr_drake.analysis.linearize import (controllability, observability, output_matrix,  # noqa: F401
+                                            require_controllable, require_detectable, require_observable,
+                                            require_stabilizing)
 from twabr_drake.cache import cache_dir, key_of, write_atomic
 from twabr_drake.model.plant import TRACKED
 
 # Tracked outputs y = [x, alpha] (eq. 24).
 NUM_REFERENCES = len(TRACKED)
-
-# Default continuous closed-loop poles for the BalanceBug (1/s): the distance
-# and tilt modes at -2.5, -3.5, -10, -14 (slow enough that a 1 m step stays near
-# the 0.4 N m torque limit), the heading at -4, -5 (a pi/2 turn in about 1.5 s).
-DEFAULT_POLES = (-2.5, -3.5, -4.0, -5.0, -10.0, -14.0)
-# Default observer poles: about three times faster than the controller's.
-DEFAULT_OBSERVER_POLES = (-20.0, -22.0, -24.0, -26.0, -28.0, -30.0)
-
 
 def tracking_output_matrix() -> np.ndarray:
     """C_d picking the tracked outputs [x, alpha] from the state."""
@@ -171,9 +170,3 @@ def reference_gain(A_d, B_d, K, C_d=None) -> np.ndarray:
         raise InputError("reference gain: C_d (I - (A_d - B_d K))^-1 B_d is singular; "
                          "the closed loop cannot track these outputs")
     return np.linalg.inv(dc_gain)
-
-
-def design_pole_placement(A_d, B_d, Ts, poles=DEFAULT_POLES):
-    """K (eq. 22) and N (eq. 26) for the continuous poles ``poles``."""
-    K = place_discrete(A_d, B_d, poles, Ts)
-    return K, reference_gain(A_d, B_d, K)

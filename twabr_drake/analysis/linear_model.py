@@ -1,8 +1,9 @@
 """``LinearModel``: the sampled linear model every controller is designed on.
 
-x(k+1) = A_d x(k) + B_d u(k), measured y = C_meas x ([x, alpha, theta]),
-tracked y_t = C_track x ([x, alpha]); Ts s. One object instead of
-``(A_d, B_d, Ts)`` tuples, convertible to a python-control ``StateSpace``.
+x_dot = A x + B u (continuous), x(k+1) = A_d x(k) + B_d u(k) (zero-order hold
+at Ts s), measured y = C x ([x, alpha, theta], also ``C_meas``), tracked
+y_t = C_track x ([x, alpha]). One object instead of ``(A_d, B_d, Ts)`` tuples,
+as python-control's ``StateSpace`` carries its ``dt``; design functions take it.
 """
 
 from __future__ import annotations
@@ -11,7 +12,8 @@ import dataclasses
 
 import numpy as np
 
-from twabr_drake.analysis.linearize import output_matrix
+from twabr_drake.analysis.discretize import discretize
+from twabr_drake.analysis.linearize import linearize, output_matrix
 from twabr_drake.model.params import RobotParams
 from twabr_drake.model.plant import MEASURED, TRACKED
 
@@ -23,6 +25,12 @@ class LinearModel:
     C_meas: np.ndarray
     C_track: np.ndarray
     Ts: float
+    A: np.ndarray | None = None
+    B: np.ndarray | None = None
+
+    @property
+    def C(self) -> np.ndarray:
+        return self.C_meas
 
     def to_statespace(self, outputs: str = "measured"):
         """A python-control ``StateSpace`` with ``dt = Ts`` and the measured
@@ -35,9 +43,6 @@ class LinearModel:
 
 def linear_model(params: RobotParams, rotor: str = "lab", equilibrium: str = "upright") -> LinearModel:
     """Linearize (Drake's ``Linearize``) and discretize (zero-order hold) at the robot's sample time."""
-    from twabr_drake.analysis.discretize import discretize
-    from twabr_drake.analysis.linearize import linearize
-
     A, B = linearize(params, equilibrium, rotor)
     A_d, B_d = discretize(A, B, params.sample_time)
-    return LinearModel(A_d, B_d, output_matrix(MEASURED), output_matrix(TRACKED), params.sample_time)
+    return LinearModel(A_d, B_d, output_matrix(MEASURED), output_matrix(TRACKED), params.sample_time, A, B)

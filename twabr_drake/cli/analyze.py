@@ -1,10 +1,14 @@
-"""``twabr analyze``: the report and the figure (the parser is in :mod:`twabr_drake.cli`)."""
+"""``twabr analyze``: poles, margins and step responses of a designed loop; the report and the figure."""
 
 from __future__ import annotations
 
-from twabr_drake.errors import InputError
-
 import numpy as np
+
+from twabr_drake.cli.common import (add_controller_arg, add_design_args, finite_float, command_options, print_json,
+                                    robot_control)
+from twabr_drake.controllers.registry import DEFAULT_CONTROLLER
+from twabr_drake.model.plant import INPUT_NAMES
+from twabr_drake.simulation.analyze import analyze_closed_loop
 
 
 def _pole(p):
@@ -16,23 +20,15 @@ def _db(value):
     return "inf" if value is None or not np.isfinite(value) else f"{value:+.2f}"
 
 
-def run_analyze(args, print_json) -> int:
-    from twabr_drake.cli_options import loop_options, robot_control
-    from twabr_drake.controllers.registry import get_controller
-    from twabr_drake.model.plant import INPUT_NAMES
-    from twabr_drake.simulation.analyze import analyze_closed_loop
-
+def run_analyze(args) -> int:
     robot, control = robot_control(args)
     params = robot.params
-    if args.poles and get_controller(args.controller).tuning != "poles":
-        raise InputError(f"--poles applies to the pole and observer controllers, not {args.controller!r} "
-                         "(its gain comes from the LQR weights)")
-    options = loop_options(control, args.controller, estimator=args.estimator, use_observer=args.observer,
+    options = command_options(args, control, estimator=args.estimator, use_observer=args.observer,
                            rotor=args.rotor)
     analysis = analyze_closed_loop(params, options, (args.ref_x, args.ref_alpha), args.duration)
     r = analysis.report
     if args.plot:
-        from twabr_drake.simulation.analysis_plots import plot_analysis
+        from twabr_drake.reporting.analysis_plots import plot_analysis  # matplotlib: only when asked for
 
         plot_analysis(analysis, args.plot)
     if args.json:
@@ -77,3 +73,22 @@ def run_analyze(args, print_json) -> int:
     if args.plot:
         print(f"figure: {args.plot}")
     return 0
+
+
+def add_parser(sub, func):
+    p = sub.add_parser("analyze", help="poles, margins and step responses of a designed loop")
+    p.add_argument("--params", metavar="FILE")
+    add_controller_arg(p, DEFAULT_CONTROLLER, help="the loop to analyze (mpc: its unconstrained LQR)")
+    add_design_args(p)
+    p.add_argument("--estimator", choices=["luenberger", "kalman"], default="luenberger",
+                   help="observer gain (default: luenberger)")
+    p.add_argument("--observer", action="store_true", help="act on the observer's estimate (pole, lqr, mpc)")
+    p.add_argument("--ref-x", type=finite_float("--ref-x"), default=1.0, metavar="M",
+                   help="step of x for the step responses (default: 1)")
+    p.add_argument("--ref-alpha", type=finite_float("--ref-alpha"), default=1.5708, metavar="RAD",
+                   help="step of alpha (default: 1.5708)")
+    p.add_argument("--duration", type=finite_float("--duration", lo=0, lo_strict=True, hi=600), default=10.0,
+                   metavar="S", help="length of the step responses (default: 10)")
+    p.add_argument("--plot", metavar="FILE.png", help="write the one-page figure")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=func)

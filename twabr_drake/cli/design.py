@@ -3,26 +3,32 @@
 
 from __future__ import annotations
 
-from twabr_drake.errors import InputError
+import os
 
 import numpy as np
+import yaml
+
+from twabr_drake.analysis.poles import as_pairs, sort_poles
+from twabr_drake.cli.common import (add_controller_arg, add_design_args, command_options, finite_float, pair,
+                                    print_json, robot_control)
+from twabr_drake.controllers.design import design
+from twabr_drake.controllers.options import control_section
+from twabr_drake.controllers.reference_shaping import loop_matrices
+from twabr_drake.controllers.registry import DEFAULT_CONTROLLER
+from twabr_drake.controllers.settings import field_specs
+from twabr_drake.errors import InputError
+from twabr_drake.model.yaml_input import read_yaml, short_path
+from twabr_drake.studies.autotune import autotune
 
 
 def closed_loop_poles(d):
     """eig of the sampled state feedback (with the integrator for LQI), z."""
-    from twabr_drake.analysis.poles import sort_poles
-    from twabr_drake.controllers.reference_shaping import loop_matrices
-
     F, _, _ = loop_matrices(d.A_d, d.B_d, d.K, d.N, d.K_i, d.Ts, d.model.C_track)
     return sort_poles(np.linalg.eigvals(F))
 
 
 def check_gains_output(path, robot) -> None:
     """``--output`` may replace a gains file, never a robot file (the --params one or another)."""
-    import os
-
-    from twabr_drake.model.yaml_input import read_yaml, short_path
-
     if not os.path.isfile(path):
         return
     if robot.source and os.path.isfile(robot.source) and os.path.samefile(path, robot.source):
@@ -37,33 +43,22 @@ def check_gains_output(path, robot) -> None:
                          "give a new file name")
 
 
-def run_design(args, print_json) -> int:
-    import yaml
-
-    from twabr_drake.analysis.poles import as_pairs, sort_poles
-    from twabr_drake.cli_options import loop_options, robot_control
-    from twabr_drake.controllers.design import design
-    from twabr_drake.controllers.options import control_section
-
+def run_design(args) -> int:
     robot, control = robot_control(args)
     params = robot.params
     if args.output:
         check_gains_output(args.output, robot)
     if args.maneuver is not None and not args.auto:
         raise InputError("--maneuver is the step --auto tunes for; add --auto (or drop --maneuver)")
-    options = loop_options(control, args.controller, rotor=args.rotor, use_observer=args.observer)
+    options = command_options(args, control, rotor=args.rotor, use_observer=args.observer)
     auto = None
     if args.auto:
-        from twabr_drake.studies.autotune import autotune
-
         if args.maneuver is None:
             raise InputError("--auto needs --maneuver X_R,ALPHA_R (m, rad)")
-        from twabr_drake.controllers.options import FEEDFORWARDS
-
-        # a feedforward the user chose (file or flag) is kept; else --auto tries both
-        feedforwards = FEEDFORWARDS if control.feedforward is None else (control.feedforward,)
+        # a setting the user chose (file or flag) is kept; --auto varies the others
+        fixed = [f.name for f in field_specs(options.spec.settings) if f.key in control.values]
         auto = autotune(params, options, args.maneuver, args.theta0, args.duration, tilt_limit=robot.link.tilt_limit,
-                        feedforwards=feedforwards)
+                        fixed=fixed)
         options = auto.best.options
     d = design(params, options)
     z = closed_loop_poles(d)
@@ -110,3 +105,21 @@ def run_design(args, print_json) -> int:
     if args.output:
         print(f"wrote the control: section to {args.output}")
     return 0
+
+
+def add_parser(sub, func):
+    p = sub.add_parser("design", help="K, N, L and the closed-loop poles; a control: section; --auto tuning")
+    p.add_argument("--params", metavar="FILE")
+    add_controller_arg(p, DEFAULT_CONTROLLER)
+    add_design_args(p)
+    p.add_argument("--observer", action="store_true", help="also design the observer for a full-state controller")
+    p.add_argument("--auto", action="store_true", help="tune the pole speed (pole, observer) or the weight scale "
+                   "(lqr, lqi, mpc) for the fastest settling of --maneuver on the nonlinear plant")
+    p.add_argument("--maneuver", type=pair("--maneuver"), metavar="X_R,ALPHA_R", help="step for --auto (m, rad)")
+    p.add_argument("--theta0", type=finite_float("--theta0", lo=-1.5707, hi=1.5707), default=0.0, metavar="RAD",
+                   help="initial tilt of the --auto runs (default 0)")
+    p.add_argument("--duration", type=finite_float("--duration", lo=0, lo_strict=True, hi=600), default=10.0,
+                   metavar="S", help="length of the --auto runs (default 10)")
+    p.add_argument("--output", metavar="FILE.yaml", help="write the control: section (for --gains)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=func)

@@ -1,76 +1,26 @@
-"""``twabr robustness``: the study behind the command line (cli.py holds only the parser)."""
+"""``twabr robustness``: Monte Carlo over model error, noise and delay; region of attraction."""
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from pathlib import Path
 
 import numpy as np
 
-from twabr_drake.simulation.closed_loop import LoopOptions
+from twabr_drake.cli.common import (add_controller_arg, add_design_args, controller_list, finite_float,
+                                    int_in_range, print_json, robot_control, command_options, tilt_pair)
+from twabr_drake.controllers.registry import DEFAULT_CONTROLLER, all_controllers
 from twabr_drake.studies import robustness as rb
 from twabr_drake.studies.executors import run_tasks
-from twabr_drake.studies.roa import SOS_NOT_CERTIFIED, sos_tilt_range, tilt_range
+from twabr_drake.studies.roa import roa_by_controller
 
 
-def roa_by_controller(nominal, base: LoopOptions, controllers, tolerance, theta_dot0=0.0, seed=0,
-                      sos=False) -> dict:
-    """Nominal recovered tilt range of each controller (designed and simulated on ``nominal``,
-    with the study's design choices: poles, weights, rotor); with ``sos``, Drake's
-    sums-of-squares inner estimate beside it where it applies."""
-    out = {}
-    for name in controllers:
-        config = rb.make_config(nominal, dataclasses.replace(base, controller=name))
-        lo, hi = tilt_range(lambda th: rb.recovers(config, nominal, seed, th, theta_dot0), tolerance)
-        out[name] = {"theta0_min_rad": lo, "theta0_max_rad": hi, "tolerance_rad": tolerance,
-                     "theta_dot0_rad_s": theta_dot0}
-        if sos:
-            reason = SOS_NOT_CERTIFIED.get("observer" if config.options.observed else name)
-            out[name]["sos"] = ({"certified": False, "reason": reason} if reason else
-                                {"certified": True, **sos_tilt_range(nominal, config.gains, config.options.mpc.get("Q"),
-                                                                      config.options.rotor)})
-    return out
-
-
-def plot_study(rows, summary, path, title):
-    """Histogram of the peak tilt and the settling time; the top driver against the peak tilt."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    ok = np.array([r["success"] for r in rows])
-    tilt = np.array([r["max_abs_theta"] for r in rows])
-    fig, ax = plt.subplots(1, 3, figsize=(14, 4), constrained_layout=True)
-    ax[0].hist([tilt[ok], tilt[~ok]], bins=20, stacked=True, label=["success", "failure"], color=["C0", "C3"])
-    ax[0].set(xlabel="max |theta| [rad]", ylabel="samples", title="peak tilt")
-    ax[0].legend()
-    settle = [r["settling_time"] for r in rows if r["settling_time"] is not None]
-    ax[1].hist(settle, bins=20, color="C0")
-    ax[1].set(xlabel="settling time [s]", title="settling time (settled samples)")
-    top = summary["drivers"][0]["parameter"] if summary["drivers"] else "theta0"
-    x = np.array([r[top] for r in rows])
-    ax[2].scatter(x[ok], tilt[ok], s=10, color="C0", label="success")
-    ax[2].scatter(x[~ok], tilt[~ok], s=14, color="C3", marker="x", label="failure")
-    ax[2].set(xlabel=top, ylabel="max |theta| [rad]", title=f"top driver: {top}")
-    ax[2].legend()
-    lo, hi = summary["success_rate_ci95"]
-    fig.suptitle(f"{title}: success {summary['successes']}/{summary['samples']} "
-                 f"(95 % Wilson CI {lo:.3f}-{hi:.3f})")
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-
-
-def cmd_robustness(args, print_json) -> int:
-    from twabr_drake.cli_options import loop_options, robot_control
-
+def cmd_robustness(args) -> int:
     robot, control = robot_control(args)
     nominal = robot.params
     noise = robot.sensors if args.noise else None
-    mpc = {"horizon": args.horizon} if args.horizon is not None else {}
-    options = loop_options(control, args.controller, estimator=args.estimator, use_observer=args.observer,
-                           noise=noise, delay=args.delay, mpc=mpc, rotor=args.rotor)
+    options = command_options(args, control, estimator=args.estimator, use_observer=args.observer,
+                              noise=noise, delay=args.delay, rotor=args.rotor)
     spec = (rb.load_spec(args.spec, args.theta0) if args.spec
             else rb.uniform_spec(args.uncertainty, args.theta0 or rb.DEFAULT_THETA0))
     args.roa = args.roa or args.roa_sos
@@ -98,6 +48,8 @@ def cmd_robustness(args, print_json) -> int:
         summary["output"] = {"samples_csv": str(Path(args.output) / "samples.csv"),
                              "failure_files": [str(f) for f in files]}
     if args.plot:
+        from twabr_drake.reporting.robustness_plot import plot_study  # matplotlib: only when asked for
+
         plot_study(rows, summary, args.plot, f"twabr robustness --controller {args.controller}")
     if args.json:
         print_json(summary)
@@ -139,3 +91,42 @@ def _print_report(s, args):
         print(f"  rows: {s['output']['samples_csv']}; {len(s['output']['failure_files'])} failure file(s)")
     if args.plot:
         print(f"  figure: {args.plot}")
+
+
+def add_parser(sub, func):
+    p = sub.add_parser("robustness", help="Monte Carlo over model error, noise and delay; region of attraction")
+    p.add_argument("--params", metavar="FILE", help="nominal robot YAML (default: packaged BalanceBug)")
+    add_controller_arg(p, DEFAULT_CONTROLLER)
+    add_design_args(p)
+    p.add_argument("--samples", type=int_in_range("--samples", 1, 10**6), default=100, metavar="N")
+    what = p.add_mutually_exclusive_group()
+    what.add_argument("--uncertainty", type=finite_float("--uncertainty", lo=0, hi=0.99), default=0.2,
+                      metavar="FRAC", help="scale masses, lengths, inertias, frictions by U(1-FRAC, 1+FRAC)")
+    what.add_argument("--spec", metavar="FILE.yaml", help="factor distributions per parameter")
+    p.add_argument("--noise", action="store_true", help="quantized encoders and a noisy IMU")
+    p.add_argument("--delay", action="store_true", help="one sample of actuation delay")
+    p.add_argument("--estimator", choices=["luenberger", "kalman"], default="luenberger")
+    p.add_argument("--observer", action="store_true", help="act on the observer's estimate (pole, lqr, mpc)")
+    p.add_argument("--theta0", type=tilt_pair, metavar="A,B", help="initial tilt range, rad (default -0.1,0.1)")
+    p.add_argument("--ref-x", type=finite_float("--ref-x"), default=0.0, metavar="M")
+    p.add_argument("--ref-alpha", type=finite_float("--ref-alpha"), default=0.0, metavar="RAD")
+    p.add_argument("--duration", type=finite_float("--duration", lo=0, lo_strict=True, hi=3600), default=10.0,
+                   metavar="S")
+    p.add_argument("--seed", type=int_in_range("--seed", 0, 2**31 - 1), default=0)
+    p.add_argument("--workers", type=int_in_range("--workers", 1, 512), default=1, metavar="K",
+                   help="processes on this machine")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="run on a Dask cluster (tcp://HOST:PORT)")
+    p.add_argument("--roa", action="store_true", help="region of attraction in the initial tilt, by bisection")
+    p.add_argument("--roa-controllers", type=controller_list, default=[s.name for s in all_controllers() if s.roa_default],
+                   metavar="LIST", help="controllers of the nominal ROA (default: "
+                   f"{','.join(s.name for s in all_controllers() if s.roa_default)})")
+    p.add_argument("--roa-sos", action="store_true",
+                   help="also Drake's RegionOfAttraction (sums of squares) where it applies (LQR; about 30 s); implies --roa")
+    p.add_argument("--roa-tolerance", type=finite_float("--roa-tolerance", lo=1e-6, hi=0.5), default=1e-3,
+                   metavar="RAD")
+    p.add_argument("--theta-dot0", type=finite_float("--theta-dot0", lo=-20, hi=20), default=0.0,
+                   metavar="RAD/S", help="initial tilt rate of the ROA runs")
+    p.add_argument("--output", metavar="DIR", help="samples.csv and one robot file per failure")
+    p.add_argument("--plot", metavar="FILE.png", help="figure of the study")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=func)

@@ -1,19 +1,31 @@
-"""``LoopOptions``: how to close the loop (the controller, its design choices, the loop's wiring)."""
+"""``LoopOptions``: how to close the loop (the controller and its settings, the
+estimator, the loop's wiring), and the ``control:`` section that reproduces it."""
 
 from __future__ import annotations
 
-from twabr_drake.errors import InputError
-
 import dataclasses
 
-from twabr_drake.controllers.pole_placement import DEFAULT_OBSERVER_POLES, DEFAULT_POLES
+from twabr_drake.controllers.registry import get_controller
+from twabr_drake.controllers.settings import (ControlSettings, choice, control_of, convert_settings, poles,
+                                              setting, settings_from_control, settings_with)
+from twabr_drake.errors import InputError
+from twabr_drake.estimation.observer import DEFAULT_OBSERVER_POLES, ESTIMATORS
 from twabr_drake.model.sensors import SensorNoise
 
-ESTIMATORS = ("luenberger", "kalman")
-# LQI's reference feedforward: none (the reference enters through the integrator
-# only: no torque kick at a step; the default), or N of the lab's eq. 26 (faster,
-# but the step's torque comes at once: shape large steps).
-FEEDFORWARDS = ("none", "lab")
+
+@dataclasses.dataclass(frozen=True)
+class EstimatorSettings:
+    """The estimator's settings (any observed loop).
+
+    observer_poles : 6 continuous observer poles, 1/s.
+    estimator : "luenberger" (L by pole placement) or "kalman" (steady state).
+    """
+
+    observer_poles: tuple = setting(DEFAULT_OBSERVER_POLES, help="continuous observer poles", unit="1/s",
+                                    key="observer_poles", flag="--observer-poles", metavar="P1,..,P6",
+                                    parse=poles(6))
+    estimator: str = setting("luenberger", help="observer gain: luenberger (pole placement) or kalman "
+                             "(steady state)", flag="--estimator", choices=ESTIMATORS, parse=choice(ESTIMATORS))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -21,24 +33,23 @@ class LoopOptions:
     """How to close the loop.
 
     controller : a name of the controller registry
-        (``twabr_drake.controllers.registry.controller_names()``): "pole" (full
-        state), "observer" (pole placement on the Luenberger/Kalman estimate),
-        "lqr" (full state), "lqi" (LQR with integral action on [x, alpha]), "mpc".
-    poles, observer_poles : continuous poles, 1/s.
-    estimator : "luenberger" (L by pole placement) or "kalman" (steady state).
+        (``twabr_drake.controllers.registry.controller_names()``).
+    settings : the controller's settings (its ``ControllerSpec.settings`` type;
+        None: its defaults; another controller's settings: the fields they share).
+    observer_poles : continuous observer poles, 1/s. estimator : "luenberger" or "kalman".
     use_observer : act on the observer's estimate with a full-state controller.
     noise : sensor quantization and noise, or None for perfect sensors.
     delay : one sample of actuation delay between controller and motors.
     seed : seed of the sensor noise.
     rotor : rotor convention of the plant and of the design model.
-    mpc : MpcSettings fields as a dict (its Q and R are also the LQR's and LQI's weights).
-    Q_i : LQI weights of the integrals of the x and alpha errors, 1/(m s)^2, 1/(rad s)^2
-        (None: ``twabr_drake.controllers.lqi.DEFAULT_Q_I``).
-    feedforward : LQI's reference feedforward N, one of ``FEEDFORWARDS``.
+
+    Shorthands (keywords, not fields): ``poles``, ``Q_i``, ``feedforward`` set
+    the field of that name of the controller's settings, and ``mpc`` a dict of
+    its fields (``{"Q": ..., "horizon": 30}``; fields it does not have are ignored).
     """
 
     controller: str = "pole"
-    poles: tuple = DEFAULT_POLES
+    settings: object = None
     observer_poles: tuple = DEFAULT_OBSERVER_POLES
     estimator: str = "luenberger"
     use_observer: bool = False
@@ -46,53 +57,60 @@ class LoopOptions:
     delay: bool = False
     seed: int = 0
     rotor: str = "lab"
-    mpc: dict = dataclasses.field(default_factory=dict)
-    Q_i: tuple | None = None
-    feedforward: str = "none"
+    poles: dataclasses.InitVar[tuple | None] = None
+    mpc: dataclasses.InitVar[dict | None] = None
+    Q_i: dataclasses.InitVar[object] = None
+    feedforward: dataclasses.InitVar[str | None] = None
 
-    def __post_init__(self):
-        from twabr_drake.controllers.registry import get_controller
-
-        get_controller(self.controller)
+    def __post_init__(self, poles, mpc, Q_i, feedforward):
+        spec = get_controller(self.controller)
         if self.estimator not in ESTIMATORS:
             raise InputError(f"estimator must be one of {ESTIMATORS}, got {self.estimator!r}")
-        if self.feedforward not in FEEDFORWARDS:
-            raise InputError(f"feedforward must be one of {FEEDFORWARDS}, got {self.feedforward!r}")
+        settings = convert_settings(self.settings, spec.settings)
+        names = {f.name for f in dataclasses.fields(spec.settings)}
+        shorthands = {k: v for k, v in (mpc or {}).items() if k in names}
+        shorthands.update({k: v for k, v in (("poles", poles), ("Q_i", Q_i), ("feedforward", feedforward))
+                           if v is not None and k in names})
+        if shorthands:
+            settings = dataclasses.replace(settings, **shorthands)
+        object.__setattr__(self, "settings", settings)
+
+    @property
+    def spec(self):
+        return get_controller(self.controller)
 
     @property
     def observed(self) -> bool:
-        from twabr_drake.controllers.registry import get_controller
+        return self.spec.observed or self.use_observer
 
-        return get_controller(self.controller).observed or self.use_observer
+
+def loop_options(control: ControlSettings, controller: str, **wiring) -> LoopOptions:
+    """LoopOptions of ``controller`` with the design choices of ``control`` (a
+    ControlSettings: a robot file's, a gains file's, flags') and the loop's wiring
+    (noise, delay, seed, rotor, estimator, use_observer; ``settings``: a dict of
+    the controller's fields over what ``control`` sets)."""
+    spec = get_controller(controller)
+    overrides = wiring.pop("settings", None) or {}
+    settings = settings_from_control(spec.settings, control)
+    if overrides:
+        settings = dataclasses.replace(settings, **overrides)
+    estimator = settings_from_control(EstimatorSettings, control)
+    wiring.setdefault("observer_poles", estimator.observer_poles)
+    return LoopOptions(controller=controller, settings=settings, **wiring)
 
 
 def control_section(options: LoopOptions, designed_for: dict | None = None) -> dict:
-    """The ``control:`` section (``ControlSettings``' YAML form) that reproduces the
-    design of ``options``: its poles (pole placement, or an observed loop), its
-    weights and MPC settings, LQI's integral weights and feedforward;
-    ``designed_for``: {robot, fingerprint, sample_time, rotor} (a gains file's)."""
-    import numpy as np
+    """The ``control:`` section (YAML form) that reproduces the design of
+    ``options``: its controller's settings, and the observer poles of an observed
+    loop; ``designed_for``: {robot, fingerprint, sample_time, rotor} (a gains file's)."""
+    values = control_of(options.settings)
+    if options.observed:
+        values["observer_poles"] = tuple(options.observer_poles)
+    return ControlSettings(values, options.controller, designed_for).to_dict()
 
-    from twabr_drake.controllers.registry import get_controller
-    from twabr_drake.model.settings import MPC_KEYS, ControlSettings
 
-    spec = get_controller(options.controller)
-    data = {"controller": options.controller}
-    if designed_for is not None:
-        data["designed_for"] = designed_for
-    if spec.tuning == "poles" or options.observed:
-        data["poles"] = list(options.poles)
-        data["observer_poles"] = list(options.observer_poles)
-    if spec.tuning == "weights":
-        for key in ("Q", "R"):
-            if key in options.mpc:
-                data[key] = np.diag(options.mpc[key]).tolist()
-        if spec.feedforward_choice:  # LQI: its integral weights and feedforward too
-            if options.Q_i is not None:
-                data["Q_i"] = np.diag(np.atleast_2d(options.Q_i)).tolist() if np.ndim(options.Q_i) == 2 \
-                    else list(options.Q_i)
-            data["feedforward"] = options.feedforward
-        mpc = {k: options.mpc[k] for k in MPC_KEYS if k in options.mpc}
-        if mpc:
-            data["mpc"] = mpc
-    return ControlSettings.from_dict(data).to_dict()
+def settings_of(options: LoopOptions, **changes):
+    """The controller's settings of ``options`` with ``changes`` (field name -> value)."""
+    return settings_with(type(options.settings), {**{f.name: getattr(options.settings, f.name)
+                                                    for f in dataclasses.fields(options.settings)}, **changes},
+                         f"{options.controller} settings")

@@ -30,7 +30,7 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from twabr_drake.analysis.discretize import check_sample_time
-from twabr_drake.controllers.pole_placement import NUM_REFERENCES
+from twabr_drake.analysis.linear_design import NUM_REFERENCES
 from twabr_drake.model.plant import THETA
 from twabr_drake.model.settings import DEFAULT_TILT_LIMIT
 
@@ -53,7 +53,7 @@ def loop_matrices(A_d, B_d, K, N, K_i=None, Ts=None, C_t=None):
     if K_i is None:
         return A_d - B_d @ K, B_d @ N, K
     from twabr_drake.controllers.lqi import augmented_model
-    from twabr_drake.controllers.pole_placement import tracking_output_matrix
+    from twabr_drake.analysis.linear_design import tracking_output_matrix
 
     Ts = check_sample_time(Ts)
     C_t = tracking_output_matrix() if C_t is None else np.asarray(C_t, dtype=float)

@@ -6,7 +6,7 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from twabr_drake.analysis.discretize import check_sample_time
-from twabr_drake.controllers.pole_placement import NUM_REFERENCES
+from twabr_drake.analysis.linear_design import NUM_REFERENCES
 from twabr_drake.model.plant import NUM_INPUTS, NUM_STATES
 
 

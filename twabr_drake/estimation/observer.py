@@ -16,10 +16,14 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from twabr_drake.analysis.discretize import check_sample_time
 from twabr_drake.analysis.linearize import output_matrix, require_observable
-from twabr_drake.controllers.pole_placement import place_discrete
+from twabr_drake.analysis.linear_design import place_discrete
 from twabr_drake.model.plant import MEASURED, NUM_INPUTS, NUM_STATES
 
 NUM_MEASUREMENTS = len(MEASURED)
+# Default observer poles (1/s): about three times faster than the default controller's.
+DEFAULT_OBSERVER_POLES = (-20.0, -22.0, -24.0, -26.0, -28.0, -30.0)
+# The observer's gain: by pole placement, or the steady-state Kalman gain.
+ESTIMATORS = ("luenberger", "kalman")
 
 
 def design_observer(A_d, C_d, poles, Ts) -> np.ndarray:

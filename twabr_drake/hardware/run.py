@@ -25,7 +25,7 @@ from twabr_drake.hardware.driver import NO_FAULT, STATUS_NAMES, HardwareDriver
 from twabr_drake.model.params import RobotParams
 from twabr_drake.model.plant import INPUT_NAMES, MEASUREMENT_NAMES, STATE_NAMES
 from twabr_drake.model.settings import LinkSettings
-from twabr_drake.controllers.registry import controller_names
+from twabr_drake.controllers.registry import DEFAULT_CONTROLLER, controller_names, get_controller
 from twabr_drake.simulation.closed_loop import LoopOptions, build_closed_loop
 
 # Samples the loop goes on after a fault, so the log shows the zero commands.
@@ -71,22 +71,20 @@ class RunResult:
 
 def run_options(controller: str, params: RobotParams, options: LoopOptions | None = None, horizon: int | None = None,
                 lockstep: bool = False) -> LoopOptions:
-    """The loop on the robot: ``pole`` acts on the driver's state (rates from
-    encoder differences and the gyro), every other controller on the Luenberger
-    estimate; MPC solves within half a period (no limit in lockstep, where no wall
+    """The loop on the robot: a controller acts on the driver's state (rates from
+    encoder differences and the gyro) or on the Luenberger estimate, as its registry
+    entry says (``observed_on_robot``), with the options its entry wants on the robot
+    (``on_robot``: MPC solves within half a period, no limit in lockstep, where no wall
     clock may change the result). ``options``: the design choices (default: the
-    controller's defaults)."""
+    controller's defaults); ``horizon``: the MPC's, if given."""
     if controller not in controller_names(hardware=True):
         raise InputError(f"controller must be one of {controller_names(hardware=True)}, got {controller!r}")
+    spec = get_controller(controller)
     options = options or LoopOptions(controller)
-    mpc = dict(options.mpc)
-    if controller == "mpc":
-        mpc.setdefault("horizon", 20)
-        if horizon is not None:
-            mpc["horizon"] = horizon
-        if not lockstep:
-            mpc["time_limit"] = 0.5 * params.sample_time
-    return dataclasses.replace(options, controller=controller, use_observer=controller != "pole", mpc=mpc)
+    options = dataclasses.replace(options, controller=controller, use_observer=spec.observed_on_robot)
+    if horizon is not None and hasattr(options.settings, "horizon"):
+        options = dataclasses.replace(options, settings=dataclasses.replace(options.settings, horizon=horizon))
+    return spec.on_robot(options, params, lockstep)
 
 
 class RunLog(LeafSystem):
@@ -183,7 +181,7 @@ def _log_columns(loop) -> dict:
     return columns
 
 
-def run_on_robot(url: str, params: RobotParams, controller: str = "observer", duration: float = 10.0,
+def run_on_robot(url: str, params: RobotParams, controller: str = DEFAULT_CONTROLLER, duration: float = 10.0,
                  reference=(0.0, 0.0), log_path=None, horizon: int = 20, link: LinkSettings = LinkSettings(),
                  lockstep: bool = False, restore_signals: bool = True, reference_rates=None, visualize=None,
                  options: LoopOptions | None = None) -> RunResult:

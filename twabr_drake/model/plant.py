@@ -130,11 +130,25 @@ def odometry(beta_r, beta_l, params: RobotParams):
 def set_initial_state(plant, context, state):
     """Set the lab's six states of ``plant`` in ``context`` (X = Y = 0).
 
-    A plant with a ``set_initial_state(context, state)`` method of its own (the
+    ``context`` is the root context of the diagram that holds ``plant``
+    (``simulator.get_mutable_context()``) or the plant's own context
+    (``plant.GetMyMutableContextFromRoot(root)``, or one the plant created);
+    a context of another subsystem is refused with a message that says so. A
+    plant with a ``set_initial_state(context, state)`` method of its own (the
     contact model ``TwabrMultibody``) sets itself."""
     if hasattr(plant, "set_initial_state"):
         plant.set_initial_state(context, state)
         return
     full = np.zeros(NUM_CONTINUOUS_STATES)
     full[:NUM_STATES] = state
-    plant.GetMyContextFromRoot(context).get_mutable_continuous_state_vector().SetFromVector(full)
+    try:
+        plant.ValidateContext(context)
+        own = context
+    except RuntimeError:
+        try:
+            own = plant.GetMyMutableContextFromRoot(context)
+        except RuntimeError:
+            raise InputError("set_initial_state: give the root context (simulator.get_mutable_context()) or the "
+                             "plant's own context (plant.GetMyMutableContextFromRoot(root)), not the context of "
+                             "another subsystem") from None
+    own.get_mutable_continuous_state_vector().SetFromVector(full)

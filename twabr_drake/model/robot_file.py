@@ -1,6 +1,9 @@
-"""A whole robot file: the physical keys and the optional ``control:``,
-``sensors:`` and ``link:`` sections, validated like the physical keys (one line,
-naming the file and the key); and gains files written by ``twabr design``.
+"""A whole robot file: the physical keys and the optional ``sensors:`` and
+``link:`` sections, validated like the physical keys (one line, naming the file
+and the key). The ``control:`` section is kept as the file gives it (a mapping):
+its keys belong to the controllers, which validate it
+(:func:`twabr_drake.controllers.control_section.load_robot` loads a robot file
+with its ``control:`` section checked, and gains files).
 """
 
 from __future__ import annotations
@@ -13,7 +16,7 @@ from pathlib import Path
 
 from twabr_drake.model.params import (PACKAGED_ROBOTS, SECTIONS, RobotParams, packaged_params_path, params_from_dict)
 from twabr_drake.model.sensors import SensorNoise
-from twabr_drake.model.settings import ControlSettings, LinkSettings, link_from_dict, section_dict
+from twabr_drake.model.settings import LinkSettings, link_from_dict, section_dict
 from twabr_drake.model.yaml_input import read_yaml, short_path
 
 
@@ -25,7 +28,7 @@ class RobotConfig:
     come from the nominal model, the physics from this file)."""
 
     params: RobotParams
-    control: ControlSettings
+    control: object  # the control: mapping (a ControlSettings once the controllers checked it)
     sensors: SensorNoise
     link: LinkSettings
     name: str
@@ -72,7 +75,9 @@ def load_robot(path=None) -> RobotConfig:
         raise InputError(f"{source}: expected a mapping of parameter keys, got {type(data).__name__}")
     params = params_from_dict({k: v for k, v in data.items() if k not in SECTIONS}, source)
     try:
-        control = ControlSettings.from_dict(data.get("control"))
+        control = data.get("control")
+        if control is not None and not isinstance(control, dict):
+            raise InputError(f"control: expected a mapping of keys, got {type(control).__name__}")
         sensors = _sensors(data.get("sensors"), source)
         link = link_from_dict(data.get("link"), sensors.counts_per_rev)
         set_in = {k: data[k]["counts_per_rev"] for k in ("sensors", "link")
@@ -86,37 +91,4 @@ def load_robot(path=None) -> RobotConfig:
     nominal = None
     if data.get("nominal") is not None:
         nominal = params_from_dict(data["nominal"], f"{source}: nominal")
-    robot = RobotConfig(params, control, sensors, link, path.stem, source, nominal)
-    check_designed_for(control, robot, source)  # a control: section pasted from another robot's design
-    return robot
-
-
-def load_gains(path, robot: RobotConfig) -> ControlSettings:
-    """A gains file (a ``control:`` section from ``twabr design --output``), refused
-    if it was designed for another robot or sample time."""
-    source = short_path(path)
-    data = read_yaml(path, "gains file")
-    if not isinstance(data, dict) or set(data) - {"control"} or "control" not in data:
-        raise InputError(f"{source}: a gains file holds one 'control:' section (from twabr design --output)")
-    try:
-        control = ControlSettings.from_dict(data["control"])
-    except ValueError as err:
-        raise InputError(f"{source}: {err}") from None
-    check_designed_for(control, robot, source)
-    return control
-
-
-def check_designed_for(control: ControlSettings, robot: RobotConfig, source: str) -> None:
-    """Refuse gains whose ``designed_for`` names another sample time or robot."""
-    made = control.designed_for
-    if made is None:
-        return
-    Ts = float(made.get("sample_time"))
-    same_robot = fingerprint(dataclasses.replace(robot.params, sample_time=Ts)) == made.get("fingerprint")
-    if Ts != robot.params.sample_time and same_robot:  # Ts is in the fingerprint too: say what differs
-        raise InputError(f"{source}: designed for sample time {Ts:g} s, not {robot.params.sample_time:g} s: "
-                         "design the gains for this sample time")
-    if not same_robot:
-        raise InputError(f"{source}: designed for robot {made.get('robot')!r} (fingerprint "
-                         f"{made.get('fingerprint')}), not for {robot.name!r} ({robot.fingerprint()}): "
-                         "design the gains for this robot")
+    return RobotConfig(params, control or {}, sensors, link, path.stem, source, nominal)

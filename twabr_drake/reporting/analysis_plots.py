@@ -58,7 +58,7 @@ def plot_analysis(analysis, path=None, title=None):
     sp.plot(s_open.real, s_open.imag, "k+", ms=10, label="open loop eig(A)")
     sp.plot(a.state_feedback.s.real, a.state_feedback.s.imag, "bx", ms=9, label="state feedback")
     if a.observer is not None:
-        sp.plot(a.observer.s.real, a.observer.s.imag, "o", mfc="none", mec="g", ms=9, label="observer")
+        sp.plot(a.observer.s.real, a.observer.s.imag, "o", mfc="none", mec="g", ms=9, label="estimator")
     sp.axvline(0, color="k", lw=0.8)
     sp.set(xlabel="Re s [1/s]", ylabel="Im s [rad/s]", title="s-plane: s = ln(z) / Ts")
     sp.legend(fontsize=8)

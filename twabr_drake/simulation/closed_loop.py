@@ -1,15 +1,8 @@
 """The closed loop: nonlinear plant, sensors, estimator, controller, actuator limits.
 
-``build_closed_loop`` wires the diagram the lab draws in Simulink::
-
-    reference -> controller -> [delay] -> saturation -> TwabrPlant
-                     ^                        |             |
-                     |                        v             v
-                 [observer] <-------------- torque     [sensors]
-                     ^                                      |
-                     +---------------- measurement ---------+
-
-The controllers and the observer are discrete systems with period Ts; their
+``build_closed_loop`` wires the diagram the lab draws in Simulink (by
+:func:`twabr_drake.simulation.wiring.wire_loop`, the one wiring of every loop)
+with the Python blocks of :func:`loop_parts`. The controllers and the observer are discrete systems with period Ts; their
 discrete states are the zero-order holds. ``simulate_closed_loop`` runs it with
 Drake's ``Simulator`` and returns the logs and the figures of
 :func:`twabr_drake.simulation.metrics.step_metrics`.
@@ -26,20 +19,20 @@ import numpy as np
 from pydrake.common import RandomDistribution, RandomGenerator
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, EventStatus
-from pydrake.systems.primitives import (ConstantVectorSource, DiscreteTimeDelay, LogVectorOutput, RandomSource,
-                                        Saturation, TrajectorySource)
+from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput, RandomSource, TrajectorySource
 
 from twabr_drake.analysis.linearize import equilibrium_state
+from twabr_drake.analysis.linear_design import NUM_REFERENCES
 from twabr_drake.controllers.design import Design, design
-from twabr_drake.controllers.options import ESTIMATORS, LoopOptions  # noqa: F401  (re-exported)
-from twabr_drake.controllers.pole_placement import NUM_REFERENCES
+from twabr_drake.controllers.options import LoopOptions
 from twabr_drake.controllers.reference_shaping import ReferenceShaper
-from twabr_drake.controllers.registry import controller_names, get_controller
-from twabr_drake.estimation.observer import PredictionObserver
+from twabr_drake.controllers.registry import controller_names
+from twabr_drake.estimation.observer import ESTIMATORS, PredictionObserver  # noqa: F401  (re-exported)
 from twabr_drake.model.params import RobotParams, load_params
-from twabr_drake.model.plant import NUM_INPUTS, NUM_STATES, THETA, TwabrPlant, set_initial_state
+from twabr_drake.model.plant import NUM_STATES, THETA, TwabrPlant, set_initial_state
 from twabr_drake.model.sensors import SensorModel
 from twabr_drake.simulation.metrics import FELL_ANGLE, step_metrics
+from twabr_drake.simulation.wiring import LoopParts, wire_loop
 
 __all__ = ["ClosedLoop", "Design", "LoopOptions", "SimulationResult", "build_closed_loop", "controller_names",
            "design", "simulate_closed_loop"]
@@ -67,46 +60,29 @@ class ClosedLoop:
     system: object = None
 
 
-def _closed_loop_system(params, options, d, plant, log, visualize):
-    """The loop with an exported ``reference`` input: plant, sensors, estimator, controller, limits, loggers."""
-    spec = get_controller(options.controller)
-    builder = DiagramBuilder()
-    plant = builder.AddNamedSystem("plant", plant if plant is not None else TwabrPlant(params, options.rotor))
-    controller = builder.AddNamedSystem("controller", spec.make_system(params, d, options))
-    builder.ExportInput(controller.GetInputPort("reference"), "reference")
-
-    # Actuation: optional one-sample delay, then the motors' torque limit.
-    command = controller.GetOutputPort("torque")
-    if options.delay:
-        delay = builder.AddNamedSystem("actuation_delay", DiscreteTimeDelay(d.Ts, 1, NUM_INPUTS))
-        builder.Connect(command, delay.get_input_port())
-        command = delay.get_output_port()
-    limit = params.torque_limit
-    saturation = builder.AddNamedSystem("torque_limit", Saturation([-limit] * NUM_INPUTS, [limit] * NUM_INPUTS))
-    builder.Connect(command, saturation.get_input_port())
-    builder.Connect(saturation.get_output_port(), plant.GetInputPort("torque"))
-
-    # Sensing: perfect, or quantized encoders and a noisy IMU.
-    state_port, measurement_port = plant.GetOutputPort("state"), plant.GetOutputPort("measurement")
+def loop_parts(params, options: LoopOptions, d: Design, plant=None) -> LoopParts:
+    """The Python blocks of the loop: ``plant`` (default ``TwabrPlant``), the
+    controller's system from its registry entry, ``SensorModel`` with a Gaussian
+    source when ``options.noise``, the ``PredictionObserver`` when observed."""
+    sensors = noise = estimator = None
     if options.noise is not None:
-        sensors = builder.AddNamedSystem("sensors", SensorModel(params, options.noise))
-        noise = builder.AddNamedSystem("sensor_noise", RandomSource(RandomDistribution.kGaussian, NUM_STATES, d.Ts))
-        builder.Connect(plant.GetOutputPort("state"), sensors.GetInputPort("state"))
-        builder.Connect(noise.get_output_port(), sensors.GetInputPort("noise"))
-        state_port, measurement_port = sensors.GetOutputPort("state"), sensors.GetOutputPort("measurement")
-
-    observer = None
+        sensors = SensorModel(params, options.noise)
+        noise = RandomSource(RandomDistribution.kGaussian, NUM_STATES, d.Ts)
     if options.observed:
-        observer = builder.AddNamedSystem("observer", PredictionObserver(d.A_d, d.B_d, d.L, d.Ts))
-        builder.Connect(measurement_port, observer.GetInputPort("measurement"))
-        builder.Connect(saturation.get_output_port(), observer.GetInputPort("torque"))
-        builder.Connect(observer.GetOutputPort("estimate"), controller.GetInputPort("state"))
-    else:
-        builder.Connect(state_port, controller.GetInputPort("state"))
+        estimator = PredictionObserver(d.A_d, d.B_d, d.L, d.Ts)
+    return LoopParts(plant if plant is not None else TwabrPlant(params, options.rotor),
+                     options.spec.make_system(params, d, options), d.Ts, params.torque_limit, sensors, noise,
+                     estimator, options.delay)
 
+
+def _closed_loop_system(params, options, d, plant, log, visualize):
+    """The loop with an exported ``reference`` input: the wiring of :func:`wire_loop`, loggers."""
+    builder = DiagramBuilder()
+    ports = wire_loop(builder, loop_parts(params, options, d, plant))
+    plant, controller = ports.plant, ports.controller
+    builder.ExportInput(ports.reference, "reference")
     if visualize is not None:
-        acted_on = observer.GetOutputPort("estimate") if observer is not None else state_port
-        visualize(builder, plant.GetOutputPort("pose") if plant.HasOutputPort("pose") else None, acted_on)
+        visualize(builder, plant.GetOutputPort("pose") if plant.HasOutputPort("pose") else None, ports.acted_on)
 
     logs = {}
 
@@ -116,20 +92,20 @@ def _closed_loop_system(params, options, d, plant, log, visualize):
             logs[name] = LogVectorOutput(port, builder, publish_period=d.Ts)
             logs[name].set_name(f"log_{name}")
 
-    export("state", plant.GetOutputPort("state"))
+    export("state", ports.state)
     for name in ("pose", "status"):
         if plant.HasOutputPort(name):
             export(f"plant_{name}" if name == "status" else name, plant.GetOutputPort(name))
-    export("torque", saturation.get_output_port())
-    export("command", controller.GetOutputPort("torque"))
-    export("measurement", measurement_port)
-    if observer is not None:
-        export("estimate", observer.GetOutputPort("estimate"))
+    export("torque", ports.torque)
+    export("command", ports.command)
+    export("measurement", ports.measurement)
+    if ports.estimate is not None:
+        export("estimate", ports.estimate)
     if controller.HasOutputPort("status"):
         export("status", controller.GetOutputPort("status"))
     diagram = builder.Build()
     diagram.set_name("twabr_closed_loop")
-    return ClosedLoop(diagram, plant, controller, observer, logs, d, options, diagram)
+    return ClosedLoop(diagram, plant, controller, ports.estimator, logs, d, options, diagram)
 
 
 def build_closed_loop(params: RobotParams | None = None, options: LoopOptions = LoopOptions(),
@@ -149,7 +125,7 @@ def build_closed_loop(params: RobotParams | None = None, options: LoopOptions = 
     ``state`` and ``measurement``): by default the nonlinear ``TwabrPlant``;
     a ``HardwareDriver`` runs the same diagram on the robot, ``TwabrMultibody``
     on a contact simulator. ``visualize(builder, pose_port, state_port)``, if
-    given, adds a view (see :mod:`twabr_drake.simulation.animation`): the
+    given, adds a view (see :mod:`twabr_drake.reporting.animation`): the
     plant's ``pose`` (None if it has none) and the state the controller acts on.
     ``gains``: a design made elsewhere (e.g. on the nominal robot, for a
     robustness study); default: designed on ``params``.

@@ -1,4 +1,5 @@
-"""The hanging robot (theta near pi), with or without the damping controller."""
+"""The hanging robot (theta near pi), with or without the damping controller, in the
+loop's one wiring (:func:`twabr_drake.simulation.wiring.wire_loop`)."""
 
 from __future__ import annotations
 
@@ -7,12 +8,13 @@ from twabr_drake.errors import InputError
 import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import ConstantVectorSource, Saturation, VectorLogSink
+from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
 
 from twabr_drake.controllers.downward import DownwardDesign
-from twabr_drake.controllers.pole_placement_controller import PolePlacementController
+from twabr_drake.controllers.state_feedback import PolePlacementController
 from twabr_drake.model.params import RobotParams
-from twabr_drake.model.plant import NUM_INPUTS, THETA, TwabrPlant, set_initial_state
+from twabr_drake.model.plant import NUM_INPUTS, NUM_STATES, THETA, TwabrPlant, set_initial_state
+from twabr_drake.simulation.wiring import LoopParts, wire_loop
 
 
 def log_decrement_damping(signal):
@@ -27,31 +29,24 @@ def log_decrement_damping(signal):
 
 def simulate_downward(params: RobotParams, design: DownwardDesign | None, theta_offset: float, duration: float):
     """Release the hanging body at theta = pi + theta_offset; returns (t, state log).
-
-    With ``design`` None the motors are off (open loop)."""
-    builder = DiagramBuilder()
-    plant = builder.AddSystem(TwabrPlant(params))
+    With ``design`` None the motors are off (open loop: a zero gain in the same wiring)."""
     if design is None:
-        torque = builder.AddSystem(ConstantVectorSource(np.zeros(NUM_INPUTS))).get_output_port()
+        controller = PolePlacementController(np.zeros((NUM_INPUTS, NUM_STATES)), np.zeros((NUM_INPUTS, 2)),
+                                             params.sample_time)
         period = params.sample_time
     else:
-        controller = builder.AddSystem(PolePlacementController(design.K, design.N, design.Ts,
-                                                               operating_point=design.operating_point))
-        reference = builder.AddSystem(ConstantVectorSource(np.zeros(2)))
-        builder.Connect(reference.get_output_port(), controller.GetInputPort("reference"))
-        builder.Connect(plant.GetOutputPort("state"), controller.GetInputPort("state"))
-        limit = params.torque_limit
-        saturation = builder.AddSystem(Saturation([-limit] * NUM_INPUTS, [limit] * NUM_INPUTS))
-        builder.Connect(controller.GetOutputPort("torque"), saturation.get_input_port())
-        torque = saturation.get_output_port()
+        controller = PolePlacementController(design.K, design.N, design.Ts, operating_point=design.operating_point)
         period = design.Ts
-    builder.Connect(torque, plant.GetInputPort("torque"))
-    log = builder.AddSystem(VectorLogSink(6, publish_period=period / 4))
-    builder.Connect(plant.GetOutputPort("state"), log.get_input_port())
+    builder = DiagramBuilder()
+    ports = wire_loop(builder, LoopParts(TwabrPlant(params), controller, period, params.torque_limit))
+    reference = builder.AddSystem(ConstantVectorSource(np.zeros(2)))
+    builder.Connect(reference.get_output_port(), ports.reference)
+    log = builder.AddSystem(VectorLogSink(NUM_STATES, publish_period=period / 4))
+    builder.Connect(ports.state, log.get_input_port())
     simulator = Simulator(builder.Build())
-    x0 = np.zeros(6)
+    x0 = np.zeros(NUM_STATES)
     x0[THETA] = np.pi + theta_offset
-    set_initial_state(plant, simulator.get_mutable_context(), x0)
+    set_initial_state(ports.plant, simulator.get_mutable_context(), x0)
     simulator.get_mutable_integrator().set_target_accuracy(1e-8)
     simulator.AdvanceTo(duration)
     data = log.FindLog(simulator.get_context())

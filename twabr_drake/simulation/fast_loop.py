@@ -1,7 +1,7 @@
 """The closed loop of the linear controllers as Drake C++ systems only.
 
-Same diagram as :func:`twabr_drake.simulation.closed_loop.build_closed_loop`,
-with every block a C++ system, so a run never calls back into Python between
+Same wiring as :func:`twabr_drake.simulation.closed_loop.build_closed_loop`
+(:func:`twabr_drake.simulation.wiring.wire_loop`), with every block a C++ system, so a run never calls back into Python between
 its chunks (no per-step callbacks, no GIL):
 
 =====================  ==========================================================
@@ -13,7 +13,8 @@ closed_loop.py         here
 ``SensorModel``        stateless ``SymbolicVectorSystem`` (wheel angles rounded to
                        encoder counts with ``floor(. + 1/2)``) + ``RandomSource``
 ``PredictionObserver`` discrete ``LinearSystem`` with state [xi(k-1), y(k-1)]
-``PolePlacement...``   discrete ``AffineSystem`` holding u(k) = -K x(k) + N y_r
+the controller          its registry entry's ``fast_block`` (state feedback: a
+                       discrete ``AffineSystem`` holding u(k) = -K x(k) + N y_r)
 delay, torque limit    ``DiscreteTimeDelay``, ``Saturation`` (the same primitives)
 loggers                one ``VectorLogSink`` of [state, torque, command]
 =====================  ==========================================================
@@ -36,10 +37,12 @@ from pydrake.common import RandomDistribution, RandomGenerator
 from pydrake.symbolic import MakeVectorVariable, floor
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import (AffineSystem, DiscreteTimeDelay, LinearSystem, MatrixGain, Multiplexer,
-                                        RandomSource, Saturation, SymbolicVectorSystem, VectorLogSink)
+from pydrake.systems.primitives import (ConstantVectorSource, LinearSystem, MatrixGain, Multiplexer, RandomSource,
+                                        SymbolicVectorSystem, VectorLogSink)
 
 from twabr_drake.analysis.linearize import output_matrix
+from twabr_drake.controllers.options import LoopOptions
+from twabr_drake.controllers.registry import all_controllers
 from twabr_drake.model.conventions import DYNAMIC_PARAMS
 from twabr_drake.model.dynamics import numeric_dynamics
 from twabr_drake.model.params import RobotParams
@@ -47,8 +50,8 @@ from twabr_drake.model.plant import (ALPHA, ALPHA_DOT, MEASURED, NUM_INPUTS, NUM
                                      odometry, wheel_angles)
 from twabr_drake.model.sensors import SensorNoise
 from twabr_drake.simulation.metrics import FELL_ANGLE, step_metrics
+from twabr_drake.simulation.wiring import LoopParts, wire_loop
 
-FAST_CONTROLLERS = ("pole", "observer", "lqr")
 NUM_MEASUREMENTS = len(MEASURED)
 # Runs advance in chunks of this length and stop at the first chunk end after a fall.
 CHUNK = 1.0  # s
@@ -124,79 +127,100 @@ class FastRun:
     metrics: dict
 
 
+def _with_ports(name, system, inputs, outputs, extra=()):
+    """``system`` (and the ``extra`` systems it needs, as (system, wiring) pairs) in a
+    Diagram with named ports: ``inputs`` name its input ports in order (a list: a
+    ``Multiplexer`` of those sizes in front), ``outputs`` map names to output ports."""
+    builder = DiagramBuilder()
+    core = builder.AddNamedSystem(name, system)
+    if len(inputs) == 1:
+        builder.ExportInput(core.get_input_port(), inputs[0][0])
+    elif inputs:
+        mux = builder.AddNamedSystem(f"{name}_inputs", Multiplexer([n for _, n in inputs]))
+        builder.Connect(mux.get_output_port(), core.get_input_port())
+        for k, (port_name, _) in enumerate(inputs):
+            builder.ExportInput(mux.get_input_port(k), port_name)
+    for port_name, make in outputs.items():
+        builder.ExportOutput(make(builder, core.get_output_port()), port_name)
+    diagram = builder.Build()
+    diagram.set_name(name)
+    return diagram
+
+
+def _identity(builder, port):
+    return port
+
+
+def _measured(builder, port):
+    pick = builder.AddSystem(MatrixGain(output_matrix(MEASURED)))
+    builder.Connect(port, pick.get_input_port())
+    return pick.get_output_port()
+
+
+def fast_parts(plant_params: RobotParams, design, options, design_params: RobotParams | None = None) -> LoopParts:
+    """The C++ blocks of the loop (the ports of ``closed_loop.loop_parts``'s):
+    the symbolic plant, the controller's ``fast_block``, the symbolic sensors with a
+    Gaussian source, the observer as a ``LinearSystem``."""
+    spec = options.spec
+    if spec.fast_block is None:
+        raise InputError(f"the fast loop runs controllers {fast_controllers()}, got {options.controller!r}")
+    if options.observed and design.L is None:
+        raise InputError("the design has no observer gain L")
+    Ts = design.Ts
+    plant = _with_ports("symbolic_plant", symbolic_plant(plant_params, options.rotor), [("torque", NUM_INPUTS)],
+                        {"state": _identity, "measurement": _measured})
+    sensors = noise = estimator = None
+    if options.noise is not None:
+        noise = RandomSource(RandomDistribution.kGaussian, NUM_STATES, Ts)
+        sensors = _with_ports("symbolic_sensors", symbolic_sensors(design_params or plant_params, options.noise),
+                              [("state", NUM_STATES), ("noise", NUM_STATES)],
+                              {"state": _identity, "measurement": _measured})
+    if options.observed:
+        C_d = output_matrix(MEASURED)
+        estimator = _with_ports("observer_system", observer_system(design.A_d, design.B_d, design.L, C_d, Ts),
+                                [("measurement", NUM_MEASUREMENTS), ("torque", NUM_INPUTS)], {"estimate": _identity})
+    return LoopParts(plant, spec.fast_block(design, options), Ts, plant_params.torque_limit, sensors, noise,
+                     estimator, options.delay)
+
+
+def fast_controllers() -> tuple:
+    """The controllers with a C++ block (``ControllerSpec.fast_block``)."""
+    return tuple(s.name for s in all_controllers() if s.fast_block is not None)
+
+
 def build_fast_loop(plant_params: RobotParams, design, controller: str = "pole", reference=(0.0, 0.0),
                     noise: SensorNoise | None = None, delay: bool = False, use_observer: bool = False,
                     design_params: RobotParams | None = None, rotor: str = "lab"):
-    """The closed loop as a Drake ``Diagram`` of C++ systems and its logger.
+    """The closed loop as a Drake ``Diagram`` of C++ systems and its logger: the
+    wiring of :func:`twabr_drake.simulation.wiring.wire_loop` with :func:`fast_parts`.
 
     Parameters
     ----------
     plant_params : the robot simulated (its torque limit is the saturation's).
     design : ``Design`` (A_d, B_d, Ts, K, N, L) from the nominal robot.
-    controller : "pole", "observer" or "lqr" (any K of ``design``).
+    controller : a controller with a C++ block (``fast_controllers()``; any K of ``design``).
     reference : [x_r (m), alpha_r (rad)].
     noise : sensor noise, or None for perfect sensors.
     delay : one sample of actuation delay.
-    use_observer : act on the observer's estimate (implied by "observer").
+    use_observer : act on the observer's estimate (implied by an observed controller).
     design_params : robot whose r, b the sensors convert with (default plant_params).
     """
-    if controller not in FAST_CONTROLLERS:
-        raise InputError(f"the fast loop runs controllers {FAST_CONTROLLERS}, got {controller!r}")
-    observed = controller == "observer" or use_observer
-    if observed and design.L is None:
-        raise InputError("the design has no observer gain L")
-    Ts = design.Ts
-    reference = np.asarray(reference, dtype=float)
+    if controller not in fast_controllers():
+        raise InputError(f"the fast loop runs controllers {fast_controllers()}, got {controller!r}")
+    options = LoopOptions(controller, noise=noise, delay=delay, use_observer=use_observer, rotor=rotor)
     builder = DiagramBuilder()
-    # The noise source first: SetRandomContext seeds subsystems in the order they
-    # were added, and AffineSystem/LinearSystem draw from the generator too, so
-    # first is where the source gets the seed it gets in build_closed_loop.
-    if noise is not None:
-        source = builder.AddNamedSystem("sensor_noise", RandomSource(RandomDistribution.kGaussian, NUM_STATES, Ts))
-    plant = builder.AddNamedSystem("plant", symbolic_plant(plant_params, rotor))
-    ctrl = builder.AddNamedSystem("controller", AffineSystem(
-        np.zeros((NUM_INPUTS, NUM_INPUTS)), -np.asarray(design.K), np.asarray(design.N) @ reference,
-        np.eye(NUM_INPUTS), np.zeros((NUM_INPUTS, NUM_STATES)), np.zeros(NUM_INPUTS), Ts))
-    command = ctrl.get_output_port()
-    if delay:
-        d = builder.AddNamedSystem("actuation_delay", DiscreteTimeDelay(Ts, 1, NUM_INPUTS))
-        builder.Connect(command, d.get_input_port())
-        command = d.get_output_port()
-    limit = plant_params.torque_limit
-    saturation = builder.AddNamedSystem("torque_limit", Saturation([-limit] * NUM_INPUTS, [limit] * NUM_INPUTS))
-    builder.Connect(command, saturation.get_input_port())
-    builder.Connect(saturation.get_output_port(), plant.get_input_port())
-
-    sensed = plant.get_output_port()
-    if noise is not None:
-        sensors = builder.AddNamedSystem("sensors", symbolic_sensors(design_params or plant_params, noise))
-        mux = builder.AddNamedSystem("sensor_input", Multiplexer([NUM_STATES, NUM_STATES]))
-        builder.Connect(plant.get_output_port(), mux.get_input_port(0))
-        builder.Connect(source.get_output_port(), mux.get_input_port(1))
-        builder.Connect(mux.get_output_port(), sensors.get_input_port())
-        sensed = sensors.get_output_port()
-    if observed:
-        C_d = output_matrix(MEASURED)
-        observer = builder.AddNamedSystem("observer", observer_system(design.A_d, design.B_d, design.L, C_d, Ts))
-        pick = builder.AddNamedSystem("measurement", MatrixGain(C_d))
-        mux = builder.AddNamedSystem("observer_input", Multiplexer([NUM_MEASUREMENTS, NUM_INPUTS]))
-        builder.Connect(sensed, pick.get_input_port())
-        builder.Connect(pick.get_output_port(), mux.get_input_port(0))
-        builder.Connect(saturation.get_output_port(), mux.get_input_port(1))
-        builder.Connect(mux.get_output_port(), observer.get_input_port())
-        builder.Connect(observer.get_output_port(), ctrl.get_input_port())
-    else:
-        builder.Connect(sensed, ctrl.get_input_port())
-
+    ports = wire_loop(builder, fast_parts(plant_params, design, options, design_params))
+    source = builder.AddNamedSystem("reference", ConstantVectorSource(np.asarray(reference, dtype=float)))
+    builder.Connect(source.get_output_port(), ports.reference)
     logged = builder.AddNamedSystem("logged", Multiplexer([NUM_STATES, NUM_INPUTS, NUM_INPUTS]))
-    builder.Connect(plant.get_output_port(), logged.get_input_port(0))
-    builder.Connect(saturation.get_output_port(), logged.get_input_port(1))
-    builder.Connect(ctrl.get_output_port(), logged.get_input_port(2))
-    log = builder.AddNamedSystem("log", VectorLogSink(logged.get_output_port().size(), publish_period=Ts))
+    builder.Connect(ports.state, logged.get_input_port(0))
+    builder.Connect(ports.torque, logged.get_input_port(1))
+    builder.Connect(ports.command, logged.get_input_port(2))
+    log = builder.AddNamedSystem("log", VectorLogSink(logged.get_output_port().size(), publish_period=design.Ts))
     builder.Connect(logged.get_output_port(), log.get_input_port())
     diagram = builder.Build()
     diagram.set_name("twabr_fast_loop")
-    return diagram, plant, log
+    return diagram, ports.plant, log
 
 
 def simulate_fast_loop(plant_params: RobotParams, design, controller: str = "pole", theta0: float = 0.0,

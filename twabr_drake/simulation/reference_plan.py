@@ -10,9 +10,7 @@ plan's ``rates`` (``None`` for a step) as ``reference_rates`` to
 
 from __future__ import annotations
 
-import math
-
-from twabr_drake.controllers.reference_shaping import DEFAULT_TILT_LIMIT, SHAPING_MARGIN, ReferencePlan, plan_reference
+from twabr_drake.controllers.reference_shaping import DEFAULT_TILT_LIMIT, ReferencePlan, plan_reference
 from twabr_drake.model.params import RobotParams
 from twabr_drake.simulation.closed_loop import LoopOptions, design
 
@@ -21,21 +19,16 @@ def plan_loop_reference(params: RobotParams, options: LoopOptions, reference, ti
                         shape: bool = False, gains=None) -> ReferencePlan:
     """Check the step to ``reference`` (m, rad) for this loop; shape or refuse it.
 
-    With MPC the torque limit is the controller's own constraint, so a step
-    is checked for its tilt only; a shaped reference also stays below
-    ``SHAPING_MARGIN`` times the MPC's speed bound ``v_max`` (the MPC
-    predicts a reference at rest; chasing a faster one it overshoots).
+    A controller that keeps the torque limit itself (``saturation_allowed``, MPC)
+    is checked for its tilt only; a shaped reference also keeps the rates its
+    registry entry allows (``reference_rates``: MPC's speed bound).
     ``gains``: the loop's ``Design`` if the caller has it (else designed here).
     """
-    from twabr_drake.controllers.registry import get_controller
-
     d = design(params, options) if gains is None else gains
-    # a controller that keeps the torque limit itself is checked for the tilt only
-    check_torque, max_rates = not get_controller(options.controller).saturation_allowed, (math.inf, math.inf)
-    if options.controller == "mpc":  # its speed bound, one of its own settings
-        from twabr_drake.controllers.mpc import settings_from_dict
-
-        max_rates = (SHAPING_MARGIN * settings_from_dict(options.mpc).v_max, math.inf)
+    spec = options.spec
+    # a controller that keeps the torque limit itself is checked for the tilt only; it may
+    # limit a shaped reference's rates (MPC: its speed bound)
+    check_torque, max_rates = not spec.saturation_allowed, spec.reference_rates(options.settings)
     return plan_reference(d.A_d, d.B_d, d.K, d.N, d.Ts, reference, params.torque_limit, tilt_limit, shape=shape,
                           check_torque=check_torque, max_rates=max_rates, K_i=d.K_i)
 

@@ -1,23 +1,17 @@
 """``design --auto``: the fastest design that performs a maneuver on the nonlinear plant.
 
-One knob per controller (its registry entry's ``tuning``): pole placement
-scales its four slowest poles (the drive and turn modes) by c. Its two fastest
-poles (the balance) are the two fastest of the requested ones and the open
-loop's stable poles (a fast stable mode, like the NXTway-GS's motors at -95 and
--255 1/s, is left where it is: moving it costs gain); with an observer, its
-poles are tried at 1, 2 and 4 times their requested speed. LQR, LQI and MPC
-scale the weights of the position and heading (x, alpha) and the LQI integral
-weights Q_i by c and those of their rates (v, alpha_dot) by sqrt(c), so the drive
-and turn modes keep their damping, with the balance weights and R fixed; LQR and
-LQI also try the heading's weights at 1, 0.3 and 0.1 times the position's, and LQI
-both its reference feedforwards (the lab's N, and none: the reference through the
-integrator only, which puts no torque kick at the step). Each candidate is
-checked by simulating the maneuver from rest at ``theta0`` on the nonlinear
-plant: it must pass the reference check of ``twabr simulate`` (nominal peak
-torque within the limit, tilt within half the tilt limit; MPC: tilt only), not fall, settle, end within 1 mm and
-1 mrad, and never command beyond the torque limit (MPC may: it keeps the limit
-itself). The scales are tried on a grid, then refined by bisection between the
-fastest that passed and the next; among those that pass, the one that settles
+One knob per controller, its registry entry's: ``tune(options, scale)`` turns
+it (pole placement scales its slowest poles, the weight-based controllers their
+position and heading weights; see each controller's ``tuning`` module), and
+``candidates(params, options, fixed)`` gives the bases it is turned from (the
+observer's speeds, the heading's weights, LQI's feedforwards) and the scales.
+Each candidate is checked by simulating the maneuver from rest at ``theta0`` on
+the nonlinear plant: it must pass the reference check of ``twabr simulate``
+(nominal peak torque within the limit, tilt within half the tilt limit; a
+controller that keeps the limit itself: tilt only), not fall, settle, end within
+1 mm and 1 mrad, and never command beyond the torque limit (unless it keeps the
+limit itself). The scales are tried on a grid, then refined by bisection between
+the fastest that passed and the next; among those that pass, the one that settles
 first wins; the report says why the next faster candidate failed.
 """
 
@@ -29,23 +23,12 @@ import dataclasses
 
 import numpy as np
 
-from twabr_drake.controllers.lqr import DEFAULT_Q
-from twabr_drake.controllers.options import FEEDFORWARDS, LoopOptions
-from twabr_drake.controllers.registry import get_controller
+from twabr_drake.controllers.options import LoopOptions
 from twabr_drake.model.params import RobotParams
 from twabr_drake.model.settings import DEFAULT_TILT_LIMIT
 
-SCALES = tuple(np.geomspace(1e-4, 10.0, 26))  # candidates of c, a factor 1.58 apart
-# the slow poles stay slower than the balance poles; 1: the requested poles themselves are a candidate
-POLE_SCALES = tuple(sorted({*np.geomspace(0.1, 2.5, 15).tolist(), 1.0}))
-TUNED_POLES = 4  # the slowest poles, scaled
-OBSERVER_SPEEDS = (1.0, 2.0, 4.0)  # observer poles tried at these multiples of the requested ones
-POSITION_STATES = [0, 2]  # x, alpha
-RATE_STATES = [1, 3]  # v, alpha_dot
-HEADING_RATIOS = (1.0, 0.3, 0.1)  # heading-to-position weight ratios tried for lqr and lqi
 REFINEMENTS = 4  # bisection steps between the fastest passing scale and the next
 FINAL_ERROR = (1e-3, 1e-3)  # m, rad
-SAME_POLE = 1e-3  # relative distance within which a requested pole is an open-loop pole
 
 
 @dataclasses.dataclass
@@ -66,20 +49,7 @@ class AutoResult:
 
 def scaled_options(options: LoopOptions, scale: float) -> LoopOptions:
     """The design knob of ``options.controller`` turned to ``scale``."""
-    if get_controller(options.controller).tuning == "poles":
-        poles = sorted(options.poles, key=lambda p: abs(np.real(p)))
-        return dataclasses.replace(options, poles=tuple(scale * p for p in poles[:TUNED_POLES]) + tuple(poles[TUNED_POLES:]))
-    from twabr_drake.controllers.lqi import DEFAULT_Q_I
-
-    mpc = dict(options.mpc)
-    Q = np.array(mpc.get("Q", DEFAULT_Q), dtype=float)
-    # position and heading weights by c, their rates' by sqrt(c): the drive and turn modes keep
-    # their damping (as for a double integrator); the balance weights (theta, theta_dot) stay
-    Q[POSITION_STATES, POSITION_STATES] *= scale
-    Q[RATE_STATES, RATE_STATES] *= np.sqrt(scale)
-    mpc["Q"] = Q
-    Q_i = scale * np.asarray(DEFAULT_Q_I if options.Q_i is None else options.Q_i)
-    return dataclasses.replace(options, mpc=mpc, Q_i=Q_i)
+    return options.spec.tune(options, scale)
 
 
 def evaluate(params: RobotParams, options: LoopOptions, maneuver, theta0: float, duration: float,
@@ -90,7 +60,7 @@ def evaluate(params: RobotParams, options: LoopOptions, maneuver, theta0: float,
     from twabr_drake.simulation.closed_loop import simulate_closed_loop
     from twabr_drake.simulation.reference_plan import plan_loop_reference
 
-    spec = get_controller(options.controller)
+    spec = options.spec
     try:
         gains = design(params, options)
     except (ValueError, RuntimeError) as err:  # a pole placement the gains cannot reach
@@ -113,32 +83,6 @@ def evaluate(params: RobotParams, options: LoopOptions, maneuver, theta0: float,
     if np.any(error > FINAL_ERROR):
         return False, f"final error {error[0] * 1e3:.2f} mm, {error[1] * 1e3:.2f} mrad", m
     return True, "", m
-
-
-def pole_base(params: RobotParams, options: LoopOptions) -> LoopOptions:
-    """The poles ``--auto`` starts from (see the module docstring)."""
-    from twabr_drake.analysis.linearize import linearize
-
-    A, _ = linearize(params, "upright", options.rotor)
-    stable = [float(np.real(p)) for p in np.linalg.eigvals(A) if np.real(p) < -1e-9 and abs(np.imag(p)) < 1e-9]
-    poles = sorted(options.poles, key=lambda p: abs(np.real(p)))
-    # a requested pole at an open-loop pole (a file's rounded motor mode) is that mode, not another one
-    requested = [p for p in poles[TUNED_POLES:] if not any(abs(p - q) <= SAME_POLE * abs(q) for q in stable)]
-    fast = sorted(requested + stable, key=lambda p: -abs(np.real(p)))[:len(poles) - TUNED_POLES]
-    return dataclasses.replace(options, poles=tuple(poles[:TUNED_POLES]) + tuple(sorted(fast, key=abs)))
-
-
-def heading_weighted(options: LoopOptions, ratio: float) -> LoopOptions:
-    """The heading's weights (alpha, alpha_dot by sqrt, and its Q_i) times ``ratio``
-    against the position's: a turn then asks less torque of an LQR for its speed."""
-    from twabr_drake.controllers.lqi import DEFAULT_Q_I
-
-    Q = np.array(options.mpc.get("Q", DEFAULT_Q), dtype=float)
-    Q[2, 2] *= ratio
-    Q[3, 3] *= np.sqrt(ratio)
-    Q_i = np.array(DEFAULT_Q_I if options.Q_i is None else options.Q_i, dtype=float)
-    Q_i[1, 1] *= ratio
-    return dataclasses.replace(options, mpc={**options.mpc, "Q": Q}, Q_i=Q_i)
 
 
 def _search(params, options, maneuver, theta0, duration, tilt_limit, scales):
@@ -165,9 +109,11 @@ def _search(params, options, maneuver, theta0, duration, tilt_limit, scales):
 
 def _same_family(a: Candidate, b: Candidate) -> bool:
     """Candidates of the same base (the scale being the only difference)."""
-    qa, qb = (np.asarray(c.options.mpc.get("Q", DEFAULT_Q), dtype=float) for c in (a, b))
-    return bool(np.isclose(qa[2, 2] / qa[0, 0], qb[2, 2] / qb[0, 0])) and \
-        a.options.feedforward == b.options.feedforward and a.options.observer_poles == b.options.observer_poles
+    def family(c):
+        spec = c.options.spec
+        return ((spec.family(c.options) if spec.family else ()),
+                tuple(np.round(np.asarray(c.options.observer_poles, dtype=complex), 9)))
+    return family(a) == family(b)
 
 
 def failure_summary(tried) -> str:
@@ -183,23 +129,13 @@ def failure_summary(tried) -> str:
 
 
 def autotune(params: RobotParams, options: LoopOptions, maneuver, theta0: float = 0.0, duration: float = 10.0,
-             scales=None, tilt_limit: float = DEFAULT_TILT_LIMIT, feedforwards=FEEDFORWARDS) -> AutoResult:
-    """Search the scales (and, for observer-based pole placement, the observer's
-    speed; for LQR and LQI, the heading's weight; for LQI, ``feedforwards``);
-    the passing candidate that settles first wins."""
-    bases = [options]
-    if get_controller(options.controller).tuning == "poles":
-        options = pole_base(params, options)
-        bases = [options]
-        if options.observed:
-            bases = [dataclasses.replace(options, observer_poles=tuple(k * np.asarray(options.observer_poles)))
-                     for k in OBSERVER_SPEEDS]
-        scales = POLE_SCALES if scales is None else scales
-    elif not get_controller(options.controller).saturation_allowed:
-        bases = [heading_weighted(options, ratio) for ratio in HEADING_RATIOS]
-        if get_controller(options.controller).feedforward_choice:
-            bases = [dataclasses.replace(b, feedforward=f) for f in feedforwards for b in bases]
-    scales = SCALES if scales is None else scales
+             scales=None, tilt_limit: float = DEFAULT_TILT_LIMIT, fixed=()) -> AutoResult:
+    """Search the scales of each base the controller's ``candidates`` give;
+    ``fixed``: settings fields the user fixed (not varied by the bases). The
+    passing candidate that settles first wins."""
+    spec = options.spec
+    bases, default_scales = spec.candidates(params, options, tuple(fixed))
+    scales = default_scales if scales is None else scales
     tried = [t for base in bases for t in _search(params, base, maneuver, theta0, duration, tilt_limit, scales)]
     passed = [t for t in tried if t.ok]
     if not passed:

@@ -49,14 +49,10 @@ def tilt_range(recovers, tolerance: float = DEFAULT_TOLERANCE) -> tuple[float, f
 # ---------------------------------------------------------------- sums of squares
 
 SOS_TAYLOR_DEGREE = 3
-# Why Drake's RegionOfAttraction certifies only LQR here (see sos_tilt_range).
-SOS_NOT_CERTIFIED = {
-    "pole": "pole placement's K acts unequally on the two wheels, so a tilt excites the yaw: the pitch-plane "
-            "(4-state) model is not exact, and the 6-state SDP did not finish in 10 min on the 2-core machine",
-    "observer": "the loop with the observer has 12 states (plant and estimate); the 6-state SDP alone did not "
-                "finish in 10 min on the 2-core machine",
-    "mpc": "the MPC law is the solution of a constrained QP (piecewise affine), not a polynomial",
-}
+# Why Drake's RegionOfAttraction does not apply to an observed loop (a controller's own
+# reason, if it has one, is its registry entry's ``sos_reason``).
+OBSERVED_LOOP_REASON = ("the loop with the observer has 12 states (plant and estimate); the 6-state SDP alone "
+                        "did not finish in 10 min on the 2-core machine")
 
 
 def sos_tilt_range(params, gains, Q=None, rotor: str = "lab") -> dict:
@@ -84,7 +80,7 @@ def sos_tilt_range(params, gains, Q=None, rotor: str = "lab") -> dict:
     from pydrake.systems.primitives import SymbolicVectorSystem
 
     from twabr_drake.analysis.linearize import linearize
-    from twabr_drake.controllers.lqr import DEFAULT_Q
+    from twabr_drake.controllers.lqr.design import DEFAULT_Q
     from twabr_drake.model.conventions import DYNAMIC_PARAMS
     from twabr_drake.model.dynamics import numeric_dynamics
     from twabr_drake.model.plant import ALPHA, ALPHA_DOT, THETA, THETA_DOT, V, X
@@ -123,3 +119,27 @@ def sos_tilt_range(params, gains, Q=None, rotor: str = "lab") -> dict:
             "solve_time_s": solve_time, "lyapunov_degree": Polynomial(lyapunov).TotalDegree(),
             "peak_torque_n_m": float(np.max(np.abs(K[:, THETA])) * theta_max),
             "model": "pitch plane, continuous time u = -K x, no torque limit, Taylor degree 3"}
+
+
+def roa_by_controller(nominal, base, controllers, tolerance, theta_dot0=0.0, seed=0, sos=False) -> dict:
+    """Nominal recovered tilt range of each controller (designed and simulated on ``nominal``,
+    with the study's design choices: poles, weights, rotor); with ``sos``, Drake's
+    sums-of-squares inner estimate beside it where it applies."""
+    import dataclasses
+
+    from twabr_drake.studies import robustness as rb  # it imports this module
+
+    out = {}
+    for name in controllers:
+        config = rb.make_config(nominal, dataclasses.replace(base, controller=name))
+        lo, hi = tilt_range(lambda th: rb.recovers(config, nominal, seed, th, theta_dot0), tolerance)
+        out[name] = {"theta0_min_rad": lo, "theta0_max_rad": hi, "tolerance_rad": tolerance,
+                     "theta_dot0_rad_s": theta_dot0}
+        if sos:
+            options = config.options
+            reason = OBSERVED_LOOP_REASON if options.observed else options.spec.sos_reason
+            out[name]["sos"] = ({"certified": False, "reason": reason} if reason else
+                                {"certified": True, **sos_tilt_range(nominal, config.gains,
+                                                                      getattr(options.settings, "Q", None),
+                                                                      options.rotor)})
+    return out

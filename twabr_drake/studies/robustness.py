@@ -39,7 +39,7 @@ from twabr_drake.model.params import PARAM_RANGES, RobotParams
 from twabr_drake.model.plant import NUM_STATES, THETA, THETA_DOT
 from twabr_drake.controllers.options import control_section
 from twabr_drake.simulation.closed_loop import LoopOptions, design
-from twabr_drake.simulation.fast_loop import FAST_CONTROLLERS, simulate_fast_loop
+from twabr_drake.simulation.fast_loop import simulate_fast_loop
 from twabr_drake.simulation.metrics import FELL_ANGLE
 
 # Scaled by --uncertainty: the masses, lengths, inertias and frictions (the
@@ -211,7 +211,7 @@ def sampled_params(nominal: RobotParams, factors: dict) -> RobotParams:
 def run_loop(config: StudyConfig, params: RobotParams, seed: int, initial_state, reference, duration) -> dict:
     """One closed-loop run of the nominal design on robot ``params``: the figures of ``step_metrics``."""
     options = config.options
-    if options.controller in FAST_CONTROLLERS:
+    if options.spec.fast_block is not None:  # the all-C++ loop where the controller has a C++ block
         run = simulate_fast_loop(params, config.gains, options.controller, reference=reference, duration=duration,
                                  noise=options.noise, delay=options.delay, seed=seed,
                                  use_observer=options.use_observer, initial_state=initial_state,

@@ -11,7 +11,7 @@ import scipy.linalg
 
 from twabr_drake.analysis.discretize import discretize
 from twabr_drake.analysis.linearize import equilibrium_state, linearize
-from twabr_drake.controllers.pole_placement import place_discrete, reference_gain
+from twabr_drake.analysis.linear_design import place_discrete, reference_gain
 from twabr_drake.model.params import RobotParams, load_params
 
 # The distance and heading integrators get these poles (1/s), so the robot also

@@ -33,7 +33,9 @@ import scipy.sparse as sp
 from pydrake.solvers import MathematicalProgram, OsqpSolver, SolverOptions
 
 from twabr_drake.analysis.linearize import require_controllable
-from twabr_drake.controllers.lqr import DEFAULT_Q, DEFAULT_R, check_weights, design_lqr
+from twabr_drake.controllers.lqr.design import check_weights, design_lqr
+from twabr_drake.controllers.lqr.settings import weight_q, weight_r
+from twabr_drake.controllers.settings import number, setting
 from twabr_drake.model.plant import ALPHA, NUM_INPUTS, NUM_STATES, THETA, V, X
 
 BACKENDS = ("osqp", "drake")
@@ -65,18 +67,21 @@ class MpcSettings:
     backend : "osqp" or "drake".
     """
 
-    horizon: int = 20
-    Q: np.ndarray = dataclasses.field(default_factory=lambda: DEFAULT_Q.copy())
-    R: np.ndarray = dataclasses.field(default_factory=lambda: DEFAULT_R.copy())
+    horizon: int = setting(20, help="MPC horizon (default: the robot file's, else 20)", unit="samples",
+                           key="mpc.horizon", flag="--horizon", metavar="N", parse=number(1, MAX_HORIZON, True))
+    Q: np.ndarray = weight_q()
+    R: np.ndarray = weight_r()
     P: np.ndarray | None = None
-    theta_max: float = 0.35
-    v_max: float = 1.5
-    slack_weight: float = 1e4
+    theta_max: float = setting(0.35, help="MPC's soft bound on |theta|", unit="rad", key="mpc.theta_max",
+                               parse=number(1e-3, 1.5))
+    v_max: float = setting(1.5, help="MPC's soft bound on |v|", unit="m/s", key="mpc.v_max", parse=number(1e-3, 100))
+    slack_weight: float = setting(1e4, help="MPC's exact-penalty weight of the bound slack", key="mpc.slack_weight",
+                                  parse=number(1e-3, 1e9))
     eps: float = 1e-6
     max_iter: int = 4000
     check_termination: int = 5
     time_limit: float = 0.0
-    backend: str = "osqp"
+    backend: str = setting("osqp", help="MPC QP backend", flag="--backend", choices=BACKENDS)
 
     def __post_init__(self):
         if isinstance(self.horizon, bool) or not isinstance(self.horizon, (int, np.integer)) \

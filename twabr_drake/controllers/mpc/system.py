@@ -8,8 +8,8 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from twabr_drake.analysis.discretize import check_sample_time
-from twabr_drake.controllers.mpc import MpcProblem, settings_from_dict
-from twabr_drake.controllers.pole_placement import NUM_REFERENCES
+from twabr_drake.analysis.linear_design import NUM_REFERENCES
+from twabr_drake.controllers.mpc.problem import MpcProblem, MpcSettings
 from twabr_drake.model.plant import NUM_INPUTS, NUM_STATES
 
 # The ``status`` port: [solver status code, iterations, solve time (s),
@@ -71,9 +71,7 @@ class MpcController(LeafSystem):
         }
 
 
-def make_mpc_controller(params, design, options: dict | None = None) -> MpcController:
-    """An MpcController for a loop design (A_d, B_d, Ts) and a dict of MpcSettings."""
-    settings = settings_from_dict(options)
-    problem = MpcProblem(design.A_d, design.B_d, params.torque_limit, settings)
+def make_mpc_controller(params, design, settings: MpcSettings | None = None) -> MpcController:
+    """An MpcController for a loop design (A_d, B_d, Ts) and its MpcSettings."""
+    problem = MpcProblem(design.A_d, design.B_d, params.torque_limit, settings or MpcSettings())
     return MpcController(problem, design.Ts)
-

@@ -1,0 +1,382 @@
+"""What every ``twabr`` command shares: the parser, number flags, JSON output, and the
+flags of the commands that close a loop (the robot file, its gains, the controller and
+its settings' flags, from the registry), turned into ``LoopOptions``. Later wins:
+robot file's ``control:`` < ``--gains FILE`` < flags.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+import sys
+
+import numpy as np
+
+from twabr_drake.controllers.control_section import load_gains, load_robot
+from twabr_drake.controllers.options import EstimatorSettings, LoopOptions, loop_options
+from twabr_drake.controllers.registry import all_controllers, controller_names, get_controller
+from twabr_drake.controllers.settings import ControlSettings, field_specs
+from twabr_drake.errors import InputError
+
+EXIT_BAD_INPUT = 2
+EXIT_FAULT = 3
+MAX_REF = 100.0  # m and rad, the largest |--ref-x| and |--ref-alpha|
+MAX_WALL_TIME = 86400.0  # s, the longest real-time run or emulator life
+
+
+# ``twabr simulate``: the robot fell over (|theta| > pi/2); the report is printed first.
+EXIT_FELL = 4
+
+# Arguments that are negative numbers, not options: -1, -.5, -1e-1, -2E+3, -inf, -nan, and
+# comma-separated lists of (complex) numbers that start with one: -2,-3+1j,-3-1j (--poles).
+_NUM = r"(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?"
+_ELEMENT = rf"({_NUM}([-+]{_NUM}j)?|inf|infinity|nan)"
+NEGATIVE_NUMBER = re.compile(rf"^-{_ELEMENT}(,[-+]?{_ELEMENT})*$", re.IGNORECASE)
+
+
+class _HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Every flag's default in its help, unless the help already states it."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if "default" in text or action.default is None or action.default is False \
+                or action.default == argparse.SUPPRESS or not action.option_strings:
+            return text
+        default = ",".join(map(str, action.default)) if isinstance(action.default, (list, tuple)) else action.default
+        return f"{text} (default: {default})".strip()
+
+
+# Help of the flags that had none (by flag, the same meaning in every command).
+FLAG_HELP = {
+    "--params": "robot file (YAML), or a packaged robot's name such as nxtway_gs (default: the packaged BalanceBug)",
+    "--equilibrium": "operating point: upright (theta = 0) or downward (theta = pi)",
+    "--rotor": "rotor convention: lab (the lab's equations) or relative (rotor inertia on the body frame)",
+    "--duration": "length of the run, s",
+    "--ref-x": "distance reference x_r, m",
+    "--ref-alpha": "heading reference alpha_r, rad",
+    "--accel-noise": "accelerometer noise, standard deviation per sample, m/s^2",
+    "--gyro-noise": "gyro noise, standard deviation per sample, rad/s",
+    "--gyro-bias": "gyro bias on the pitch axis, rad/s",
+    "--drop": "fault injection: probability that a sensor frame is not sent",
+    "--corrupt": "fault injection: probability that one byte of a sensor frame is changed",
+    "--latency": "fault injection: delay added to every sensor frame, s",
+    "--disconnect-after": "fault injection: cut the link this long after the host's first frame, s",
+    "--theta0": "initial tilt, rad",
+    "--seed": "random seed",
+    "--samples": "number of sampled robots",
+    "--estimator": "observer gain: luenberger (pole placement) or kalman (steady state)",
+    "--roa-tolerance": "bisection tolerance of the region of attraction, rad",
+}
+
+EXAMPLES = {
+    "linearize": ["twabr linearize --json", "twabr linearize --params nxtway_gs --equilibrium downward"],
+    "discretize": ["twabr discretize --Ts 0.005 --json"],
+    "simulate": ["twabr simulate --controller observer --theta0 0.15 --ref-x 1 --ref-alpha 1.5708 --plot run.png",
+                 "twabr simulate --params nxtway_gs --gains g.yaml --controller observer --ref-x 1 --json",
+                 "twabr simulate --controller lqi --trajectory path.csv --log run.csv"],
+    "design": ["twabr design --controller pole --poles -2,-3,-4,-5,-10,-14",
+               "twabr design --params nxtway_gs --controller observer --auto --maneuver 1,1.5708 --output g.yaml"],
+    "analyze": ["twabr analyze --controller observer --plot page.png", "twabr analyze --controller lqr --json"],
+    "robot-emulator": ["twabr robot-emulator --listen 127.0.0.1:5555 --truth truth.csv",
+                       "twabr robot-emulator --listen 127.0.0.1:5555 --lockstep --drop 0.1 --seed 1"],
+    "run": ["twabr run --port socket://127.0.0.1:5555 --controller observer --duration 10 --log run.csv",
+            "twabr run --port /dev/ttyUSB0 --gains g.yaml --realtime --json"],
+    "robustness": ["twabr robustness --controller observer --samples 200 --uncertainty 0.2 --seed 1 --json",
+                   "twabr robustness --samples 1 --controller lqr --roa"],
+}
+
+
+def finish_help(parser):
+    """Help on every flag, and an examples section, for each sub-command."""
+    for name, sub in parser._subparsers._group_actions[0].choices.items():
+        for action in sub._actions:
+            if action.option_strings and not action.help:
+                action.help = FLAG_HELP.get(action.option_strings[0], "")
+        if name in EXAMPLES:
+            sub.epilog = "examples:\n" + "\n".join(f"  {line}" for line in EXAMPLES[name])
+
+
+class Parser(argparse.ArgumentParser):
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", _HelpFormatter)
+        super().__init__(*args, **kwargs)
+        # argparse's own pattern knows -1 and -0.5 only ("--theta0 -1e-1" was "expected one argument")
+        self._negative_number_matcher = NEGATIVE_NUMBER
+
+    def error(self, message):
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        raise SystemExit(EXIT_BAD_INPUT)
+
+
+def finite_float(name, lo=None, lo_strict=False, hi=None):
+    def parse(text):
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        if not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"{name} must be finite, got {text!r}")
+        if lo is not None and (value <= lo if lo_strict else value < lo):
+            raise argparse.ArgumentTypeError(f"{name} must be {'>' if lo_strict else '>='} {lo}, got {text!r}")
+        if hi is not None and value > hi:
+            raise argparse.ArgumentTypeError(f"{name} must be <= {hi}, got {text!r}")
+        return value
+    return parse
+
+
+def int_in_range(name, lo=1, hi=None):
+    def parse(text):
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") from None
+        if value < lo or (hi is not None and value > hi):
+            raise argparse.ArgumentTypeError(f"{name} must be in [{lo}, {hi}], got {text!r}")
+        return value
+    return parse
+
+
+def flag_at(text):
+    name, sep, at = text.partition(":")
+    try:
+        value = float(at)
+    except ValueError:
+        value = math.nan
+    if not sep or name not in ("fell", "watchdog") or not 0 <= value < math.inf:
+        raise argparse.ArgumentTypeError(f"--raise-flag must be NAME:T with NAME fell or watchdog and T >= 0 s, "
+                                         f"got {text!r}")
+    return name, value
+
+
+def _to_json(value):
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (np.floating, np.integer, np.bool_)):
+        return value.item()
+    raise TypeError(f"not JSON serializable: {type(value).__name__}")
+
+
+def _finite_or_none(value):
+    """Strict JSON has no NaN or infinity: such numbers become null."""
+    if isinstance(value, dict):
+        return {k: _finite_or_none(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return [_finite_or_none(v) for v in (value.tolist() if isinstance(value, np.ndarray) else value)]
+    if isinstance(value, (float, np.floating)) and not math.isfinite(value):
+        return None
+    return value
+
+
+def print_json(obj):
+    print(json.dumps(_finite_or_none(obj), default=_to_json, allow_nan=False))
+
+
+def format_matrix(name, M, row_names=None, col_names=None):
+    M = np.atleast_2d(M)
+    row_names = row_names or [""] * M.shape[0]
+    col_names = col_names or [str(j) for j in range(M.shape[1])]
+    width = max(12, *(len(c) + 2 for c in col_names))
+    lines = [f"{name} =", " " * 11 + "".join(f"{c:>{width}}" for c in col_names)]
+    for rn, row in zip(row_names, M):
+        lines.append(f"{rn:>11}" + "".join(f"{v:>{width}.6g}" for v in row))
+    return "\n".join(lines)
+
+
+def warn_late_arrival(command, plan, duration):
+    if plan.mode == "shaped" and plan.ramp_time > duration:
+        sys.stderr.write(f"twabr {command}: warning: the shaped reference arrives at t = {plan.ramp_time:.3g} s, "
+                         f"after the end of the run (--duration {duration:g})\n")
+
+
+def meshcat_view(args, params):
+    """(meshcat, visualize) for --meshcat / --animate: a Meshcat server if either
+    is asked for, and a live view in the diagram with --meshcat."""
+    if not (args.meshcat or getattr(args, "animate", None)):
+        return None, None
+    from twabr_drake.reporting.animation import live_visualizer, start_meshcat  # Meshcat: only when asked for
+
+    meshcat = start_meshcat(args.meshcat_port)
+    if not args.meshcat:
+        return meshcat, None
+    sys.stderr.write(f"twabr {args.command}: Meshcat at {meshcat.web_url()}\n")
+    return meshcat, live_visualizer(meshcat, params, params.sample_time)
+
+
+def keep_meshcat_open(args, meshcat):
+    """With --meshcat from a terminal, keep the server up until Enter."""
+    if args.meshcat and sys.stdin.isatty():
+        input(f"Meshcat at {meshcat.web_url()}; press Enter to quit ")
+
+
+def pair(name):
+    def parse(text):
+        try:
+            a, b = (float(v) for v in text.split(","))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be two numbers X_R,ALPHA_R (m, rad), got {text!r}") from None
+        if not all(math.isfinite(v) and abs(v) <= MAX_REF for v in (a, b)):
+            raise argparse.ArgumentTypeError(f"{name} values must be finite and within +-{MAX_REF:g}, got {text!r}")
+        return a, b
+    return parse
+
+
+def add_meshcat_args(p, what="the robot"):
+    p.add_argument("--meshcat", action="store_true", help=f"show {what} live in Meshcat (in real time)")
+    p.add_argument("--meshcat-port", type=int_in_range("--meshcat-port", 1024, 65535), metavar="PORT",
+                   help="Meshcat's port (default: the first free one from 7000)")
+
+
+def tilt_pair(text):
+    try:
+        lo, hi = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--theta0 must be two numbers A,B (rad), got {text!r}") from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and -1.5707 <= lo <= hi <= 1.5707):
+        raise argparse.ArgumentTypeError(f"--theta0 needs -1.5707 <= A <= B <= 1.5707 rad, got {text!r}")
+    return lo, hi
+
+
+def controller_list(text):
+    from twabr_drake.controllers.registry import controller_names
+
+    names = [n for n in text.split(",") if n]
+    if not names or any(n not in controller_names() for n in names):
+        raise argparse.ArgumentTypeError(f"--roa-controllers takes names from {','.join(controller_names())}, "
+                                         f"got {text!r}")
+    return names
+
+
+
+
+# ---------------------------------------------------------------- loops: controller, gains, settings
+
+def add_controller_arg(p, default, hardware=False, help=None, note=None):
+    """``--controller``: the registry's names; by default the one a ``--gains`` file
+    was designed for, else ``default`` (resolved by :func:`robot_control`)."""
+    text = help or "; ".join(f"{n}: {get_controller(n).help}" for n in controller_names(hardware))
+    p.add_argument("--controller", choices=controller_names(hardware), default=None,
+                   help=f"{text}{f' ({note})' if note else ''} (default: the --gains file's controller, "
+                   f"else {default})")
+    p.set_defaults(controller_default=default, controller_hardware=hardware)
+
+
+def setting_flags() -> dict:
+    """Every settings field with a CLI flag, by flag (the controllers' and the estimator's
+    observer poles), and the controllers whose settings have it."""
+    flags = {}
+    for settings_type, owner in [(EstimatorSettings, None)] + [(s.settings, s.name) for s in all_controllers()]:
+        for f in field_specs(settings_type):
+            if f.flag is None or (owner is None and f.key is None):
+                continue
+            entry = flags.setdefault(f.flag, (f, []))
+            if owner is not None:
+                entry[1].append(owner)
+    return flags
+
+
+def _flag_parser(field):
+    def parse(text):
+        if "_" in text:
+            raise argparse.ArgumentTypeError(f"{field.flag} must be a number, got {text!r}")
+        if field.choices:
+            if text not in field.choices:
+                raise argparse.ArgumentTypeError(f"{field.flag}: one of {list(field.choices)}, got {text!r}")
+            return text
+        if field.metavar and "," in field.metavar:
+            items = [t.strip() for t in text.split(",") if t.strip()]
+            n = int(re.search(r"(\d+)$", field.metavar).group(1)) if ".." in field.metavar \
+                else field.metavar.count(",") + 1
+            if len(items) != n:
+                raise argparse.ArgumentTypeError(f"{field.flag} takes {n} comma-separated numbers, got {text!r}")
+            return [_number(t) for t in items]
+        try:
+            value = int(text)
+        except ValueError:
+            value = _number(text)
+        try:
+            return field.parse(field.flag, value)
+        except ValueError as err:
+            raise argparse.ArgumentTypeError(str(err)) from None
+    return parse
+
+
+def _number(text):
+    try:
+        return float(text)
+    except ValueError:
+        return text  # complex, validated by the field
+
+
+def add_design_args(p, rotor=True):
+    """``--gains``, every settings flag of the registered controllers, ``--rotor``."""
+    p.add_argument("--gains", metavar="FILE.yaml", help="a control: section from twabr design --output "
+                   "(refused if designed for another robot or sample time)")
+    for flag, (field, owners) in setting_flags().items():
+        unit = f" ({field.unit})" if field.unit and field.unit not in field.help else ""
+        where = f" [{', '.join(owners)}]" if owners else ""
+        p.add_argument(flag, dest=f"setting_{field.name}", type=_flag_parser(field), metavar=field.metavar,
+                       default=None, help=f"{field.help}{unit}{where}")
+    if rotor:
+        p.add_argument("--rotor", choices=["lab", "relative"], default="lab",
+                       help="rotor convention of the plant and the design model (default: lab)")
+
+
+def flag_control(args) -> tuple[ControlSettings, dict]:
+    """(ControlSettings of what the file-key flags set, {field: value} of the flag-only ones)."""
+    values, only = {}, {}
+    for flag, (field, owners) in setting_flags().items():
+        value = getattr(args, f"setting_{field.name}", None)
+        if value is None:
+            continue
+        if owners and getattr(args, "controller", None) not in owners:
+            raise InputError(f"{flag} applies to the {' and '.join(owners)} controller{'s' * (len(owners) > 1)}, "
+                             f"not {args.controller!r}")
+        if field.key is None:
+            only[field.name] = value
+        else:
+            values[field.key] = field.parse(flag, value)
+    return ControlSettings(values), only
+
+
+def robot_control(args):
+    """(RobotConfig, ControlSettings): the robot file, with --gains and the flags over its control: section."""
+    robot = load_robot(getattr(args, "params", None))
+    control = robot.control
+    gains = load_gains(args.gains, robot) if getattr(args, "gains", None) else None
+    if gains is not None:
+        control = control.merged(gains)
+    _resolve_controller(args, gains)
+    rotor = (control.designed_for or {}).get("rotor")
+    if rotor is not None and getattr(args, "rotor", rotor) != rotor:
+        where = f"--gains {args.gains}" if gains is not None else f"{robot.source} (control:)"
+        raise InputError(f"{where}: designed with --rotor {rotor}, not {args.rotor}: give --rotor {rotor} or "
+                         "design again")
+    flags, only = flag_control(args)
+    args.flag_settings = only
+    return robot, control.merged(flags)
+
+
+def command_options(args, control, **wiring) -> LoopOptions:
+    """The loop options of ``args.controller`` from ``control`` (``robot_control``'s) and the
+    flag-only settings, with the loop's wiring."""
+    return loop_options(control, args.controller, settings=getattr(args, "flag_settings", None), **wiring)
+
+
+def _resolve_controller(args, gains):
+    """``args.controller``: the flag, else the gains file's controller, else the command's default.
+    Gains designed for one controller and run with another get a note (pole and
+    observer share theirs, so that can be meant)."""
+    if not hasattr(args, "controller_default"):
+        return
+    designed = gains.controller if gains is not None else None
+    if args.controller is None:
+        args.controller = designed or args.controller_default
+        choices = controller_names(args.controller_hardware)
+        if args.controller not in choices:
+            raise InputError(f"--gains {args.gains}: designed for --controller {args.controller}, which this command "
+                             f"does not run (choices {list(choices)}); give --controller")
+    elif designed is not None and designed != args.controller:
+        sys.stderr.write(f"twabr: note: {args.gains} was designed for --controller {designed}; running "
+                         f"{args.controller}\n")

@@ -1,0 +1,76 @@
+"""``twabr robot-emulator``: the nonlinear robot behind the wire protocol."""
+
+from __future__ import annotations
+
+import signal
+
+from twabr_drake.cli.common import MAX_WALL_TIME, finite_float, flag_at, int_in_range
+from twabr_drake.hardware.emulator import EmulatorSettings, RobotEmulator, serve_pty, serve_tcp
+from twabr_drake.model.robot_file import load_robot
+from twabr_drake.model.settings import DEFAULT_COUNTS_PER_REV, SENSOR_FRAMES_PER_PERIOD
+
+
+def cmd_robot_emulator(args):
+    robot = load_robot(args.params)
+    params = robot.params
+    # by default the robot file's encoders (and the emulator's rate per control period)
+    counts = robot.sensors.counts_per_rev if args.counts_per_rev is None else args.counts_per_rev
+    settings = EmulatorSettings(counts_per_rev=counts, sensor_rate=args.sensor_rate,
+                                accel_noise=args.accel_noise, gyro_noise=args.gyro_noise, gyro_bias=args.gyro_bias,
+                                drop=args.drop, corrupt=args.corrupt, latency=args.latency,
+                                disconnect_after=args.disconnect_after, theta0=args.theta0, seed=args.seed,
+                                max_time=args.max_time, raise_flags=tuple(args.raise_flag),
+                                encoder_jump=args.encoder_jump)
+    emulator = RobotEmulator(params, settings, truth_path=args.truth)
+    if args.lockstep:
+        emulator.frames_per_period()  # refused here, not when a host connects
+
+    def log(line):
+        print(line, flush=True)
+
+    def stop(signum, frame):
+        raise KeyboardInterrupt  # unwinds through serve(): link and truth file closed
+
+    for signum in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(signum, stop)
+    if args.pty:
+        serve_pty(emulator, log, args.lockstep)
+    else:
+        serve_tcp(emulator, args.listen, log, args.lockstep)
+    return 0
+
+
+def add_parser(sub, func):
+    p = sub.add_parser("robot-emulator", help="the nonlinear robot behind the wire protocol, in real time")
+    where = p.add_mutually_exclusive_group(required=True)
+    where.add_argument("--listen", metavar="HOST:PORT", help="TCP server (connect with socket://HOST:PORT); "
+                       "port 0 picks a free one, printed on stdout")
+    where.add_argument("--pty", action="store_true", help="create a pseudo-terminal and print its path")
+    p.add_argument("--params", metavar="FILE")
+    p.add_argument("--counts-per-rev", type=int_in_range("--counts-per-rev", 1, 10**7), default=None,
+                   help="encoder counts per wheel revolution (default: the robot file's sensors:, else "
+                   f"{DEFAULT_COUNTS_PER_REV})")
+    p.add_argument("--sensor-rate", type=finite_float("--sensor-rate", lo=1, hi=10000), default=None,
+                   metavar="HZ", help=f"sensor frames per second (default: {SENSOR_FRAMES_PER_PERIOD} per control "
+                   "period, 200 Hz for the BalanceBug)")
+    p.add_argument("--accel-noise", type=finite_float("--accel-noise", lo=0, hi=100), default=0.04, metavar="M/S2")
+    p.add_argument("--gyro-noise", type=finite_float("--gyro-noise", lo=0, hi=10), default=0.002, metavar="RAD/S")
+    p.add_argument("--gyro-bias", type=finite_float("--gyro-bias", lo=-10, hi=10), default=0.005, metavar="RAD/S")
+    p.add_argument("--drop", type=finite_float("--drop", lo=0, hi=1), default=0.0, metavar="P")
+    p.add_argument("--corrupt", type=finite_float("--corrupt", lo=0, hi=1), default=0.0, metavar="P")
+    p.add_argument("--latency", type=finite_float("--latency", lo=0, hi=10), default=0.0, metavar="S")
+    p.add_argument("--disconnect-after", type=finite_float("--disconnect-after", lo=0, hi=MAX_WALL_TIME),
+                   metavar="S")
+    p.add_argument("--theta0", type=finite_float("--theta0", lo=-1.5, hi=1.5), default=0.02, metavar="RAD")
+    p.add_argument("--truth", metavar="FILE.csv", help="log the true state every sample")
+    p.add_argument("--seed", type=int_in_range("--seed", 0, 2**31 - 1), default=0)
+    p.add_argument("--max-time", type=finite_float("--max-time", lo=0, lo_strict=True, hi=MAX_WALL_TIME),
+                   default=3600.0,
+                   metavar="S", help="stop by itself after this long")
+    p.add_argument("--lockstep", action="store_true",
+                   help="advance one control period per host frame, no wall clock (pair with twabr run --lockstep)")
+    p.add_argument("--raise-flag", type=flag_at, action="append", default=[], metavar="NAME:T",
+                   help="fault injection: report FELL (fell) or WATCHDOG (watchdog) from robot time T s on")
+    p.add_argument("--encoder-jump", type=finite_float("--encoder-jump", lo=0), metavar="T",
+                   help="fault injection: the right encoder reads 2^31 - 1 from robot time T s on")
+    p.set_defaults(func=func)

@@ -1,0 +1,94 @@
+"""``twabr run``: the closed loop on the robot (or the emulator), in real time."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import signal
+import sys
+
+from twabr_drake.cli.common import (EXIT_FAULT, MAX_REF, MAX_WALL_TIME, add_controller_arg, add_design_args,
+                                    add_meshcat_args, command_options, finite_float, keep_meshcat_open, meshcat_view,
+                                    print_json, robot_control, warn_late_arrival)
+from twabr_drake.controllers.registry import DEFAULT_CONTROLLER
+from twabr_drake.hardware.run import request_realtime, run_on_robot, run_options, timing_summary
+from twabr_drake.model.settings import DEFAULT_TILT_LIMIT, MAX_TILT_LIMIT
+from twabr_drake.simulation.reference_plan import plan_loop_reference, rates_of
+
+
+def cmd_run(args):
+    robot, control = robot_control(args)
+    params = robot.params
+    given = {k: getattr(args, k) for k in ("sensor_timeout", "max_lag", "tilt_limit", "arm_tilt")
+             if getattr(args, k) is not None}
+    link = dataclasses.replace(robot.link, **given)
+    options = run_options(args.controller, params, command_options(args, control, rotor=args.rotor),
+                          lockstep=args.lockstep)
+    say = sys.stderr if args.json else sys.stdout  # with --json, stdout holds only the JSON object
+    plan = plan_loop_reference(params, options, (args.ref_x, args.ref_alpha), link.tilt_limit,
+                               shape=args.shape_reference)
+    warn_late_arrival("run", plan, args.duration)
+    mode = "lockstep" if args.lockstep else "real time"
+    if not args.json:
+        print(f"twabr run: {plan.describe()}", flush=True)
+        print(f"twabr run: {args.controller} on {args.port}, {args.duration} s ({mode}); Ctrl-C disarms", flush=True)
+    if args.realtime:
+        print(f"twabr run: {request_realtime()}", file=say, flush=True)
+    meshcat, visualize = meshcat_view(args, params)
+    try:
+        result = run_on_robot(args.port, params, args.controller, args.duration, (args.ref_x, args.ref_alpha),
+                              args.log, link=link, lockstep=args.lockstep, restore_signals=False,
+                              reference_rates=rates_of(plan), visualize=visualize, options=options)
+    except ConnectionError as err:
+        sys.stderr.write(f"twabr run: {err}; robot not armed\n")
+        return EXIT_FAULT
+    if args.json:
+        print_json(result.report())
+    else:
+        print(f"twabr run: {timing_summary(result)}")
+        if args.log:
+            print(f"twabr run: logged {result.samples} samples to {args.log}")
+    if result.signal is not None:
+        sys.stderr.write(f"twabr run: stopped by {signal.Signals(result.signal).name} at t = {result.t_end:.2f} s; "
+                         "zero torque sent, robot disarmed\n")
+    elif result.fault:
+        sys.stderr.write(f"twabr run: fault at t = {result.fault_time:.2f} s: {result.message}; "
+                         "zero torque sent, robot disarmed\n")
+    elif not args.json:
+        print(f"twabr run: done at t = {result.t_end:.2f} s, disarmed")
+    keep_meshcat_open(args, meshcat)
+    return result.exit_code
+
+
+def add_parser(sub, func):
+    p = sub.add_parser("run", help="the closed loop on the robot (or the emulator), in real time")
+    p.add_argument("--port", required=True, metavar="URL", help="pyserial URL: /dev/ttyUSB0, socket://HOST:PORT")
+    p.add_argument("--params", metavar="FILE")
+    add_controller_arg(p, DEFAULT_CONTROLLER, hardware=True, note="all but the full-state ones act on the observer's estimate")
+    add_design_args(p)
+    p.add_argument("--duration", type=finite_float("--duration", lo=0, lo_strict=True, hi=MAX_WALL_TIME),
+                   default=10.0, metavar="S")
+    p.add_argument("--ref-x", type=finite_float("--ref-x", lo=-MAX_REF, hi=MAX_REF), default=0.0, metavar="M")
+    p.add_argument("--ref-alpha", type=finite_float("--ref-alpha", lo=-MAX_REF, hi=MAX_REF), default=0.0,
+                   metavar="RAD")
+    p.add_argument("--shape-reference", action=argparse.BooleanOptionalAction, default=True,
+                   help="rate-limit a step that is not feasible instead of refusing it (default: on)")
+    p.add_argument("--tilt-limit", type=finite_float("--tilt-limit", lo=0, lo_strict=True, hi=MAX_TILT_LIMIT),
+                   metavar="RAD", help="fault beyond this tilt (default: the robot file's link: section, else "
+                   f"{DEFAULT_TILT_LIMIT})")
+    p.add_argument("--log", metavar="FILE.csv", help="stream one row per sample to this CSV file")
+    p.add_argument("--sensor-timeout", type=finite_float("--sensor-timeout", lo=0, lo_strict=True, hi=10),
+                   metavar="S", help="fault when no valid sensor frame arrived for this long, or the "
+                   "newest was this old on arrival (default: the robot file's link: section, else 0.1)")
+    p.add_argument("--max-lag", type=finite_float("--max-lag", lo=0, lo_strict=True, hi=10),
+                   metavar="S", help="fault when the loop falls this far behind real time (default: the robot "
+                   "file's link: section, else 0.1)")
+    p.add_argument("--arm-tilt", type=finite_float("--arm-tilt", lo=0, lo_strict=True, hi=1.5),
+                   metavar="RAD", help="refuse to arm beyond this tilt (default: the robot file's link: section, "
+                   "else 0.2)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="one control period per exchanged frame, no wall clock (with robot-emulator --lockstep)")
+    p.add_argument("--realtime", action="store_true", help="ask for SCHED_FIFO and locked memory")
+    p.add_argument("--json", action="store_true", help="print the run's report as one JSON object")
+    add_meshcat_args(p, what="the estimated pose")
+    p.set_defaults(func=func)

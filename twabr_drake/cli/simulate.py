@@ -1,0 +1,142 @@
+"""``twabr simulate``: the closed loop on the nonlinear plant (the main job)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+import numpy as np
+
+from twabr_drake.cli.common import (EXIT_FELL, MAX_REF, add_controller_arg, add_design_args, add_meshcat_args,
+                                    command_options, finite_float, int_in_range, keep_meshcat_open, meshcat_view,
+                                    print_json, robot_control, warn_late_arrival)
+from twabr_drake.controllers.design import design
+from twabr_drake.controllers.registry import DEFAULT_FULL_STATE_CONTROLLER
+from twabr_drake.errors import InputError
+from twabr_drake.simulation.closed_loop import reference_trajectory, simulate_closed_loop
+from twabr_drake.simulation.reference_plan import TrajectoryPlan, plan_loop_reference, rates_of
+from twabr_drake.simulation.run_log import write_run_log
+
+
+def cmd_simulate(args):
+    robot, control = robot_control(args)
+    params = robot.params
+    options = command_options(args, control, estimator=args.estimator, use_observer=args.observer,
+                              noise=robot.sensors if args.noise else None, delay=args.delay, seed=args.seed,
+                              rotor=args.rotor)
+    reference = (args.ref_x, args.ref_alpha)
+    if args.trajectory and (args.ref_x, args.ref_alpha) != (0.0, 0.0):
+        raise InputError("--trajectory gives the reference; drop --ref-x and --ref-alpha")
+    # designed once, on the nominal robot of a robustness failure file (design_params), else on this one
+    gains = design(robot.design_params, options)
+    if args.trajectory:  # followed as given: the step check and shaping are for steps
+        reference = reference_trajectory(args.trajectory)
+        plan = TrajectoryPlan(args.trajectory)
+    else:
+        plan = plan_loop_reference(robot.design_params, options, reference, shape=args.shape_reference, gains=gains)
+    plant = None
+    if args.plant == "multibody":
+        from twabr_drake.model.multibody import TwabrMultibody  # Drake's MultibodyPlant: only when asked for
+
+        plant = TwabrMultibody(params)
+    meshcat, visualize = meshcat_view(args, params)
+    start = time.perf_counter()
+    result = simulate_closed_loop(params, options, args.theta0, reference, args.duration,
+                                  reference_rates=rates_of(plan), plant=plant, visualize=visualize,
+                                  realtime_rate=1.0 if args.meshcat else 0.0, gains=gains)
+    wall = time.perf_counter() - start
+    d = result.design
+    out = {"controller": args.controller, "plant": args.plant, **result.metrics, "K": d.K, "N": d.N,
+           "designed_on": "nominal" if robot.nominal is not None else "this robot"}
+    if d.L is not None:
+        out["L"] = d.L
+    if d.K_i is not None:
+        out["K_i"] = d.K_i
+    out.update(result.extra)
+    out.update(reference=[float(v) for v in result.reference], theta0=args.theta0, Ts=d.Ts, noise=args.noise,
+               delay=args.delay, wall_time_s=wall)
+    out.update(reference_mode=plan.mode, reference_ramp_time_s=plan.ramp_time,
+               reference_rates=list(rates_of(plan) or [None, None]))
+    if args.log:
+        out["log_rows"] = write_run_log(result, args.log)
+    if args.animate:
+        from twabr_drake.reporting.animation import write_animation  # Meshcat: only when asked for
+
+        write_animation(args.animate, result, params, meshcat)
+    if args.plot:
+        from twabr_drake.reporting.plotting import plot_closed_loop  # matplotlib: only when asked for
+
+        robot_name = args.params or "balancebug.yaml (packaged)"
+        title = (f"twabr simulate --controller {args.controller}: {robot_name}, theta0 = {args.theta0} rad, "
+                 f"reference x_r = {args.ref_x} m, alpha_r = {args.ref_alpha} rad"
+                 + (", sensor noise" if args.noise else "") + (", 1-sample delay" if args.delay else ""))
+        plot_closed_loop(result, args.plot, title=title, torque_limit=params.torque_limit)
+    if args.json:
+        print_json(out)
+    else:
+        m = result.metrics
+        what = "contact (multibody)" if args.plant == "multibody" else "nonlinear"
+        print(f"controller {args.controller}: simulated {m['t_final']:.2f} s of the {what} plant "
+              f"in {out['sim_wall_time_s']:.2f} s ({out['realtime_factor']:.0f}x real time)")
+        print(f"  {plan.describe()}")
+        if m["fell"]:
+            print("  fell over")
+        elif m["settling_time"] is None:
+            print("  did not settle within the run")
+        else:
+            print(f"  settling time: {m['settling_time']:.3f} s")
+        error = np.array2string(np.array(m["final_error"]), precision=6)
+        print(f"  final error [x - x_r, alpha - alpha_r, theta]: {error}")
+        print(f"  max |theta| {m['max_abs_theta']:.4f} rad, max |torque| {m['max_abs_torque']:.4f} N m "
+              f"(limit {params.torque_limit}), saturated {100 * m['saturated_fraction']:.1f} % of samples")
+        for key in ("mpc_solve_time_median_s", "mpc_solve_time_max_s", "mpc_iterations_median", "mpc_fallbacks"):
+            if key in out:
+                print(f"  {key}: {out[key]}")
+        if args.log:
+            print(f"  log: {args.log} ({out['log_rows']} samples)")
+        if args.plot:
+            print(f"  figure: {args.plot}")
+        if args.animate:
+            print(f"  animation: {args.animate}")
+    warn_late_arrival("simulate", plan, args.duration)
+    keep_meshcat_open(args, meshcat)
+    if result.metrics["fell"]:
+        sys.stderr.write(f"twabr simulate: the robot fell over at t = {result.metrics['t_final']:.2f} s "
+                         f"(exit code {EXIT_FELL})\n")
+        return EXIT_FELL
+    return 0
+
+
+def add_parser(sub, func):
+    p = sub.add_parser("simulate", help="closed loop on the nonlinear plant (the main job)")
+    p.add_argument("--params", metavar="FILE")
+    add_controller_arg(p, DEFAULT_FULL_STATE_CONTROLLER)
+    add_design_args(p)
+    p.add_argument("--trajectory", metavar="FILE.csv", help="reference trajectory, columns t, x_r, alpha_r "
+                   "(s, m, rad), linearly interpolated and held at its ends (instead of --ref-x/--ref-alpha)")
+    p.add_argument("--theta0", type=finite_float("--theta0", lo=-1.5707, hi=1.5707), default=0.0, metavar="RAD",
+                   help="initial tilt (default 0)")
+    p.add_argument("--ref-x", type=finite_float("--ref-x", lo=-MAX_REF, hi=MAX_REF), default=0.0, metavar="M",
+                   help="distance reference")
+    p.add_argument("--ref-alpha", type=finite_float("--ref-alpha", lo=-MAX_REF, hi=MAX_REF), default=0.0,
+                   metavar="RAD", help="heading reference")
+    p.add_argument("--shape-reference", action=argparse.BooleanOptionalAction, default=False,
+                   help="rate-limit a step that is not feasible instead of refusing it (default: off)")
+    p.add_argument("--duration", type=finite_float("--duration", lo=0, lo_strict=True, hi=3600), default=10.0,
+                   metavar="S")
+    p.add_argument("--noise", action="store_true", help="quantized encoders and a noisy IMU")
+    p.add_argument("--delay", action="store_true", help="one sample of actuation delay")
+    p.add_argument("--estimator", choices=["luenberger", "kalman"], default="luenberger",
+                   help="observer gain for --controller observer (or mpc with --observer)")
+    p.add_argument("--observer", action="store_true", help="act on the observer's estimate (pole, lqr, mpc)")
+    p.add_argument("--seed", type=int_in_range("--seed", 0, 2**31 - 1), default=0, help="sensor noise seed")
+    p.add_argument("--plant", choices=["lagrange", "multibody"], default="lagrange",
+                   help="Euler-Lagrange model (rolling without slip) or MultibodyPlant with wheel-floor contact")
+    p.add_argument("--plot", metavar="FILE.png", help="write a figure of the run")
+    p.add_argument("--log", metavar="FILE.csv", help="write every control sample (states, measurements, "
+                   "estimates, commands, torques, MPC solves) as CSV")
+    p.add_argument("--animate", metavar="FILE.html", help="write the run as a standalone 3-D animation")
+    add_meshcat_args(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=func)

@@ -1,0 +1,35 @@
+"""LQR's settings: the weights (also LQI's and MPC's)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from twabr_drake.controllers.lqr.design import DEFAULT_Q, DEFAULT_R
+from twabr_drake.controllers.settings import diagonal_weights, dump_diagonal, setting
+
+# Diagonal weights: beyond these the Riccati equation is ill-conditioned in double precision.
+WEIGHT_RANGES = {"Q": (0.0, 1e9), "R": (1e-9, 1e9), "Q_i": (0.0, 1e9)}
+
+
+def weight_q(default=DEFAULT_Q):
+    return setting(help="diagonal state weights of lqr, lqi, mpc (SI units^-2; default: Bryson's rule, "
+                   "DEFAULT_Q)", unit="SI^-2", key="Q", flag="--Q", metavar="q1,..,q6",
+                   parse=diagonal_weights(6, *WEIGHT_RANGES["Q"]), dump=dump_diagonal,
+                   factory=lambda: np.array(default, dtype=float))
+
+
+def weight_r(default=DEFAULT_R):
+    return setting(help="diagonal input weights of lqr, lqi, mpc (1/(N m)^2; default: DEFAULT_R)",
+                   unit="1/(N m)^2", key="R", flag="--R", metavar="r1,r2",
+                   parse=diagonal_weights(2, *WEIGHT_RANGES["R"]), dump=dump_diagonal,
+                   factory=lambda: np.array(default, dtype=float))
+
+
+@dataclasses.dataclass(frozen=True)
+class LqrSettings:
+    """Q : (6, 6) state weight, diagonal in files (SI units^-2). R : (2, 2) input weight, 1/(N m)^2."""
+
+    Q: np.ndarray = weight_q()
+    R: np.ndarray = weight_r()

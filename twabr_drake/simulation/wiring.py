@@ -1,0 +1,108 @@
+"""The closed loop, wired once: plant, sensors, estimator, controller, delay, torque limit.
+
+::
+
+    reference -> controller -> [delay] -> saturation -> plant
+                     ^                        |           |
+                     |                        v           v
+                [estimator] <------------- torque    [sensors] <- [noise]
+                     ^                                    |
+                     +-------------- measurement ---------+
+
+:func:`wire_loop` connects the blocks of a :class:`LoopParts` by their port
+names, whatever they are made of: the Python loop
+(:mod:`twabr_drake.simulation.closed_loop`), the all-C++ loop
+(:mod:`twabr_drake.simulation.fast_loop`) and the hanging robot
+(:mod:`twabr_drake.simulation.downward`) are this wiring with other blocks.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from pydrake.systems.primitives import DiscreteTimeDelay, Saturation
+
+from twabr_drake.model.plant import NUM_INPUTS
+
+
+@dataclasses.dataclass
+class LoopParts:
+    """The blocks of one loop, each a Drake system with these named ports.
+
+    plant : input ``torque``; outputs ``state`` and ``measurement`` (and maybe ``pose``, ``status``).
+    controller : inputs ``state``, ``reference``; output ``torque`` (and maybe ``status``).
+    Ts : s, the controller's period (the delay's).
+    torque_limit : N m per wheel, the saturation's.
+    sensors : inputs ``state`` and ``noise``; outputs ``state`` and ``measurement`` (None: perfect).
+    noise : the sensors' noise source (one output), added first: ``SetRandomContext``
+        seeds subsystems in the order they were added.
+    estimator : inputs ``measurement`` and ``torque``; output ``estimate`` (None: the
+        controller acts on the (sensed) state).
+    delay : one sample of actuation delay.
+    """
+
+    plant: object
+    controller: object
+    Ts: float
+    torque_limit: float
+    sensors: object | None = None
+    noise: object | None = None
+    estimator: object | None = None
+    delay: bool = False
+
+
+@dataclasses.dataclass
+class LoopPorts:
+    """What :func:`wire_loop` returns: the added systems and the loop's signals."""
+
+    plant: object
+    controller: object
+    estimator: object | None
+    state: object  # the plant's true state
+    sensed: object  # the state the sensors give (the true state without sensors)
+    measurement: object
+    torque: object  # applied (after the limit)
+    command: object  # the controller's
+    acted_on: object  # the state the controller acts on (sensed, or the estimate)
+    reference: object  # the controller's reference input (unconnected)
+    estimate: object | None = None
+
+
+def wire_loop(builder, parts: LoopParts) -> LoopPorts:
+    """Add the parts to ``builder`` and connect them; the controller's ``reference``
+    input is left for the caller."""
+    if parts.noise is not None:
+        noise = builder.AddNamedSystem("sensor_noise", parts.noise)
+    plant = builder.AddNamedSystem("plant", parts.plant)
+    controller = builder.AddNamedSystem("controller", parts.controller)
+
+    command = controller.GetOutputPort("torque")
+    applied = command
+    if parts.delay:
+        delay = builder.AddNamedSystem("actuation_delay", DiscreteTimeDelay(parts.Ts, 1, NUM_INPUTS))
+        builder.Connect(command, delay.get_input_port())
+        applied = delay.get_output_port()
+    limit = parts.torque_limit
+    saturation = builder.AddNamedSystem("torque_limit", Saturation([-limit] * NUM_INPUTS, [limit] * NUM_INPUTS))
+    builder.Connect(applied, saturation.get_input_port())
+    torque = saturation.get_output_port()
+    builder.Connect(torque, plant.GetInputPort("torque"))
+
+    state, sensed, measurement = plant.GetOutputPort("state"), plant.GetOutputPort("state"), \
+        plant.GetOutputPort("measurement")
+    if parts.sensors is not None:
+        sensors = builder.AddNamedSystem("sensors", parts.sensors)
+        builder.Connect(state, sensors.GetInputPort("state"))
+        builder.Connect(noise.get_output_port(), sensors.GetInputPort("noise"))
+        sensed, measurement = sensors.GetOutputPort("state"), sensors.GetOutputPort("measurement")
+
+    estimator = estimate = None
+    acted_on = sensed
+    if parts.estimator is not None:
+        estimator = builder.AddNamedSystem("estimator", parts.estimator)
+        builder.Connect(measurement, estimator.GetInputPort("measurement"))
+        builder.Connect(torque, estimator.GetInputPort("torque"))
+        estimate = acted_on = estimator.GetOutputPort("estimate")
+    builder.Connect(acted_on, controller.GetInputPort("state"))
+    return LoopPorts(plant, controller, estimator, state, sensed, measurement, torque, command, acted_on,
+                     controller.GetInputPort("reference"), estimate)
