@@ -14,8 +14,15 @@ SENSOR_PAYLOAD = (123456, 1000, -999, -120, 3, 8000, 5, -7, 2, protocol.FLAG_ARM
 
 
 def test_crc_is_ccitt_false():
-    # the standard check value of CRC-16/CCITT-FALSE
-    assert binascii.crc_hqx(b"123456789", 0xFFFF) == 0x29B1
+    """The CRC in the project's own frames is CRC-16/CCITT-FALSE: a bitwise reference
+    with the published check value 0x29B1 (of b"123456789") gives the frame's CRC."""
+    from test_protocol_vectors import CHECK_INPUT, CHECK_VALUE, crc16_ccitt_false
+
+    assert crc16_ccitt_false(CHECK_INPUT) == CHECK_VALUE
+    for msg_type, seq, payload in ((protocol.SENSOR, 0x0102, SENSOR_PAYLOAD), (protocol.TORQUE, 3, (0.5, -0.5)),
+                                   (protocol.HEARTBEAT, 65535, ())):
+        raw = cobs_decode(encode(msg_type, seq, payload)[:-1])
+        assert raw[-2:] == struct.pack("<H", crc16_ccitt_false(raw[:-2]))
 
 
 def test_frame_layout_is_as_documented():
