@@ -88,8 +88,8 @@ def test_the_ranges_imply_a_positive_definite_mass_matrix():
 
 
 @pytest.mark.parametrize("text, value", [
-    ("1e-2", 0.01), ("1E-2", 0.01), ("+1e-2", 0.01), ("1.0e-2", 0.01), ("0.01", 0.01), (".01", 0.01), ("1_0e-3", 0.01),
-])
+    ("1e-2", 0.01), ("1E-2", 0.01), ("+1e-2", 0.01), ("1.0e-2", 0.01), ("0.01", 0.01), (".01", 0.01),
+])  # "1_0e-3" is refused (issue 23: numbers as numbers; tests/test_input_guard.py)
 def test_numbers_in_any_yaml_spelling(tmp_path, good_text, text, value):
     (tmp_path / "r.yaml").write_text(_with(good_text, "sample_time", text))
     assert load_params(tmp_path / "r.yaml").sample_time == pytest.approx(value, rel=1e-15)

@@ -6,8 +6,12 @@
 (a decoding error names the file and the byte offset), and parses it with a
 safe loader that
 
-- reads numbers in any YAML spelling: ``1e-9``, ``1E5`` and ``+2e3`` are floats
-  (PyYAML's YAML 1.1 resolver needs a dot and reads ``1e-9`` as a string);
+- reads numbers as numbers (:data:`twabr_drake.numeric.DECIMAL`): ``1e-9``,
+  ``1E5``, ``+2e3`` and ``5e-2`` are floats (PyYAML's YAML 1.1 resolver needs a
+  dot and reads ``1e-9`` as a string), ``010`` is 10; spellings that are not
+  plain decimal numbers stay strings, so a key that needs a number refuses them:
+  ``1_0`` and ``0.0_1`` (YAML 1.1 and Python drop the underscore), ``0x10``,
+  ``0o17``, ``1:30`` (YAML 1.1 sexagesimal, 90);
 - allows at most :data:`MAX_ALIASES` aliases and :data:`MAX_DEPTH` levels of
   nesting (an alias "billion laughs" bomb or a deep nest is refused);
 - refuses duplicate keys (``M: 1`` then ``M: 2`` would otherwise keep the last).
@@ -31,8 +35,12 @@ MAX_FILE_BYTES = 256 * 1024  # bytes; a robot file is a few hundred
 MAX_ALIASES = 16
 MAX_DEPTH = 16
 
-# YAML 1.2 core-schema floats: an exponent without a dot counts too.
-_FLOAT_1_2 = re.compile(r"^[-+]?(\.[0-9]+|[0-9][0-9_]*(\.[0-9_]*)?)[eE][-+]?[0-9]+$")
+_INT_TAG, _FLOAT_TAG = "tag:yaml.org,2002:int", "tag:yaml.org,2002:float"
+# Decimal integers without leading zeros (PyYAML reads 010 as octal 8: here it is the float 10).
+_INT_PLAIN = re.compile(r"^[-+]?(0|[1-9][0-9]*)$")
+# Every other decimal number (a dot or an exponent or leading zeros), and YAML's .inf / .nan.
+_FLOAT_PLAIN = re.compile(r"^(?:[-+]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][-+]?[0-9]+)?"
+                          r"|[-+]?\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN))$")
 
 
 def short_path(path, limit: int = 80) -> str:
@@ -78,10 +86,15 @@ class _BoundedLoader(yaml.SafeLoader):
         return super().construct_mapping(node, deep=deep)
 
 
-_BoundedLoader.add_implicit_resolver("tag:yaml.org,2002:float", _FLOAT_1_2, list("-+0123456789."))
+# PyYAML's int and float resolvers (underscores, 0x, 0o, sexagesimal) out; the plain ones in.
+_BoundedLoader.yaml_implicit_resolvers = {
+    first: [(tag, rx) for tag, rx in resolvers if tag not in (_INT_TAG, _FLOAT_TAG)]
+    for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()}
+_BoundedLoader.add_implicit_resolver(_INT_TAG, _INT_PLAIN, list("-+0123456789"))
+_BoundedLoader.add_implicit_resolver(_FLOAT_TAG, _FLOAT_PLAIN, list("-+0123456789."))
 
 
-def _read_bounded(path: Path, what: str) -> bytes:
+def _read_bounded(path: Path, what: str, limit: int = MAX_FILE_BYTES) -> bytes:
     try:
         # O_NONBLOCK: opening a FIFO must not wait for a writer; fstat then refuses it.
         fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0))
@@ -94,8 +107,8 @@ def _read_bounded(path: Path, what: str) -> bytes:
                     else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode) else "not a regular file")
             raise InputError(f"cannot read {what} {short_path(path)}: it is {kind}, not a regular file")
         chunks, size = [], 0
-        while size <= MAX_FILE_BYTES:
-            chunk = os.read(fd, MAX_FILE_BYTES + 1 - size)
+        while size <= limit:
+            chunk = os.read(fd, min(limit + 1 - size, 1 << 20))
             if not chunk:
                 break
             chunks.append(chunk)
@@ -104,9 +117,33 @@ def _read_bounded(path: Path, what: str) -> bytes:
         raise InputError(f"cannot read {what} {short_path(path)}: {err.strerror}") from None
     finally:
         os.close(fd)
-    if size > MAX_FILE_BYTES:
-        raise InputError(f"{short_path(path)}: {what} larger than {MAX_FILE_BYTES} bytes")
+    if size > limit:
+        raise InputError(f"{short_path(path)}: {what} larger than {limit} bytes")
     return b"".join(chunks)
+
+
+def read_text(path, what: str = "file", limit: int = MAX_FILE_BYTES) -> str:
+    """The text of a small input file: a regular file (no FIFO, device or folder)
+    of at most ``limit`` bytes, UTF-8 (a leading byte-order mark dropped); every
+    failure is a one-line :class:`InputError` naming the file.
+
+    Parameters
+    ----------
+    path : str or Path
+    what : str
+        What the file is, for messages ("trajectory file").
+    limit : int
+        Largest size, bytes.
+    """
+    path = Path(path)
+    raw = _read_bounded(path, what, limit)
+    if raw.startswith(b"\xef\xbb\xbf"):
+        raw = raw[3:]
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise InputError(f"{short_path(path)}: {what} is not UTF-8 text (byte 0x{raw[err.start]:02x} at offset "
+                         f"{err.start})") from None
 
 
 def read_yaml(path, what: str = "file"):
@@ -124,14 +161,7 @@ def read_yaml(path, what: str = "file"):
     """
     path = Path(path)
     name = short_path(path)
-    raw = _read_bounded(path, what)
-    if raw.startswith(b"\xef\xbb\xbf"):
-        raw = raw[3:]
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as err:
-        raise InputError(f"{name}: {what} is not UTF-8 text (byte 0x{raw[err.start]:02x} at offset {err.start})"
-                         ) from None
+    text = read_text(path, what)
     try:
         return yaml.load(text, Loader=_BoundedLoader)
     except yaml.reader.ReaderError as err:

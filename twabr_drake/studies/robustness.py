@@ -24,7 +24,7 @@ nominal gains.
 
 from __future__ import annotations
 
-from twabr_drake.errors import InputError
+from twabr_drake.errors import InputError, short_repr
 
 import csv
 import dataclasses
@@ -114,13 +114,14 @@ def load_spec(path, theta0=None) -> StudySpec:
           M: {uniform: [0.8, 1.2]}
           l: {normal: [1.0, 0.05]}    # mean, std
         theta0: [-0.1, 0.1]     # rad, optional (``--theta0`` overrides it)
+
+    The file is read as a robot file is (:func:`twabr_drake.model.yaml_input.read_yaml`:
+    a small regular UTF-8 file, bounded aliases and depth, no duplicate keys,
+    numbers as numbers).
     """
-    try:
-        data = yaml.safe_load(Path(path).read_text())
-    except OSError as err:
-        raise InputError(f"cannot read spec file {str(path)!r}: {err.strerror}") from None
-    except yaml.YAMLError as err:
-        raise InputError(f"{path}: not valid YAML ({err.__class__.__name__})") from None
+    from twabr_drake.model.yaml_input import read_yaml
+
+    data = read_yaml(path, "spec file")
     if not isinstance(data, dict) or not isinstance(data.get("parameters"), dict):
         raise InputError(f"{path}: expected a mapping with a 'parameters' mapping")
     unknown = [k for k in data if k not in ("parameters", "theta0")]
@@ -133,7 +134,8 @@ def load_spec(path, theta0=None) -> StudySpec:
                              "{normal: [mean, std]}")
         (kind, bounds), = entry.items()
         if not (isinstance(bounds, list) and len(bounds) == 2 and all(_is_number(v) for v in bounds)):
-            raise InputError(f"{path}: parameter {name!r}: {kind} needs two numbers, got {bounds!r}")
+            raise InputError(f"{path}: parameter {short_repr(name)}: {short_repr(kind)} needs two numbers, "
+                             f"got {short_repr(bounds)}")
         try:
             factors[name] = Factor(kind, float(bounds[0]), float(bounds[1]))
         except ValueError as err:
@@ -141,7 +143,7 @@ def load_spec(path, theta0=None) -> StudySpec:
     if theta0 is None:
         theta0 = data.get("theta0", DEFAULT_THETA0)
         if not (isinstance(theta0, list | tuple) and len(theta0) == 2 and all(_is_number(v) for v in theta0)):
-            raise InputError(f"{path}: theta0 must be two numbers [A, B] (rad), got {theta0!r}")
+            raise InputError(f"{path}: theta0 must be two numbers [A, B] (rad), got {short_repr(theta0)}")
     try:
         return StudySpec(factors, (float(theta0[0]), float(theta0[1])))
     except ValueError as err:
