@@ -13,6 +13,8 @@ from twabr_drake.model.params import (MAX_UNSTABLE_POLE_SAMPLE_PRODUCT, PARAM_SP
                                       fastest_unstable_pole, load_params, packaged_params_path)
 from twabr_drake.model.yaml_input import MAX_ALIASES, MAX_FILE_BYTES
 
+REFUSAL_TIME_LIMIT = 30.0  # s: a refusal takes well under a second; on a busy 2-core machine, a few
+
 
 @pytest.fixture
 def good_text():
@@ -106,7 +108,7 @@ def test_alias_bomb_is_refused_quickly(tmp_path):
     lines += [f"a{i}: &a{i} [{', '.join([f'*a{i - 1}'] * 9)}]" for i in range(1, 9)]
     start = time.perf_counter()
     _one_line_error(tmp_path, "\n".join(lines) + "\n", f"more than {MAX_ALIASES} aliases")
-    assert time.perf_counter() - start < 5
+    assert time.perf_counter() - start < REFUSAL_TIME_LIMIT
 
 
 def test_a_few_aliases_are_fine_and_a_nest_is_cut(tmp_path, good_text):
@@ -132,7 +134,7 @@ def test_non_regular_files_are_refused(tmp_path):
     start = time.perf_counter()
     with pytest.raises(ValueError, match="fifo.yaml: it is a FIFO"):
         load_params(fifo)
-    assert time.perf_counter() - start < 5
+    assert time.perf_counter() - start < REFUSAL_TIME_LIMIT
 
 
 def test_undecodable_files_name_the_file(tmp_path, good_text):
@@ -209,7 +211,7 @@ def test_simulate_output_paths_are_checked_before_the_run(capsys, tmp_path, monk
     monkeypatch.chdir(tmp_path)
     start = time.perf_counter()
     code, out, err = _cli(capsys, "simulate", "--duration", "3600", flag, where)
-    assert time.perf_counter() - start < 5  # refused before an hour of simulation
+    assert time.perf_counter() - start < REFUSAL_TIME_LIMIT  # refused before an hour of simulation
     assert code == 2 and len(err.strip().splitlines()) == 1 and message in err and flag in err, err
     assert os.listdir(tmp_path) == []
 

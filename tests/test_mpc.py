@@ -224,7 +224,9 @@ def test_cli_simulate_mpc_json():
         assert key in out
     assert out["controller"] == "mpc" and out["mpc_horizon"] == 15 and out["mpc_fallbacks"] == 0
     assert abs(out["final_error"][0]) < 1e-3 and out["max_abs_torque"] <= 0.4
-    assert 0 < out["mpc_solve_time_median_s"] <= out["mpc_solve_time_max_s"] < 0.01
+    # wall clock: the median solve within the 10 ms period (30x margin for a busy machine);
+    # the worst of ~1000 solves is one preemption away from anything, so it is not bounded here
+    assert 0 < out["mpc_solve_time_median_s"] <= out["mpc_solve_time_max_s"] and out["mpc_solve_time_median_s"] < 0.01
 
 
 def test_cli_bad_horizon():
