@@ -213,3 +213,80 @@ def test_a_frame_of_exactly_the_longest_encoded_size_passes_and_one_byte_more_is
     assert dec.feed(b"\x01" * (protocol.MAX_ENCODED + 1) + b"\x00") == [] and dec.stats.oversized == 1
     dec = FrameDecoder(accept=(longest,))
     assert dec.feed(b"\x01" * protocol.MAX_ENCODED + b"\x00") == [] and dec.stats.oversized == 0
+
+
+# ------------------------------------------------------------------ v2 telemetry, by hand
+
+def test_a_hand_built_v2_telemetry_frame_decodes_field_by_field():
+    """TELEMETRY (v2): uint32 t_us, float32 x_hat[6], T_r, T_l, x_r, alpha_r, uint32 step_cycles,
+    uint16 flags, uint16 ack_seq (52 bytes, RULES' table); x_hat comes back as one 6-tuple."""
+    x_hat = (0.5, -0.25, 1.5, 2.0, -0.125, 4.0)  # exact in float32
+    values = (123456789, *x_hat, 0.0625, -0.0625, 1.0, 1.5, 4242, 0x0019, 513)
+    payload = struct.pack("<I6f4fIHH", *values)
+    assert len(payload) == 52
+    frame = hand_frame(protocol.TELEMETRY, 77, payload, version=2)
+    (got,) = FrameDecoder(accept=(protocol.TELEMETRY,)).feed(frame)
+    assert (got.type, got.seq, got.version) == (protocol.TELEMETRY, 77, 2)
+    assert got.payload == (123456789, x_hat, 0.0625, -0.0625, 1.0, 1.5, 4242, 0x0019, 513)
+    # and the encoder writes the same bytes, from the decoded (nested) and from the flat form
+    assert encode(protocol.TELEMETRY, 77, got.payload, version=2) == frame
+    assert encode(protocol.TELEMETRY, 77, values, version=2) == frame
+    assert len(frame) - 1 == 4 + 52 + 2 + 1 <= protocol.MAX_ENCODED  # 58 bytes, one COBS code
+
+
+# ------------------------------------------------------------------ the decoder's bookkeeping
+
+def test_replay_window_edges():
+    """A seq is newer when it is 1 .. 2^15 - 1 ahead of the last one (mod 2^16): exactly at
+    the edges, 32767 ahead (wrapped) is accepted, 32768 ahead and 0 ahead are replays."""
+    payload = struct.pack("<ff", 0.0, 0.0)
+    for last, seq, newer in ((40000, 40000 - 32769, True), (100, 100 + 32767, True), (100, 100 + 32768, False),
+                             (5, 5, False), (65535, 0, True), (0, 65535, False)):
+        dec = FrameDecoder(accept=(protocol.TORQUE,))
+        assert len(dec.feed(hand_frame(protocol.TORQUE, last, payload))) == 1
+        assert len(dec.feed(hand_frame(protocol.TORQUE, seq % 65536, payload))) == int(newer), (last, seq)
+        assert dec.stats.replayed == int(not newer)
+
+
+def test_each_drop_is_counted_once_in_its_own_counter():
+    ok = hand_frame(protocol.TORQUE, 1, struct.pack("<ff", 0.0, 0.0))
+    short = cobs_encode(b"\xff\xff") + b"\x00"  # 2 bytes: the CRC of nothing (0xFFFF), no header
+    tiny = hand_frame(protocol.TORQUE, 2, b"")[:-1]  # a header, a valid CRC, no payload: wrong size
+    dec = FrameDecoder(accept=(protocol.TORQUE,))
+    assert dec.feed(short + tiny + b"\x00" + short) == []  # never raises on a frame shorter than a header
+    assert (dec.stats.malformed, dec.stats.crc_errors, dec.stats.oversized, dec.stats.frames) == (3, 0, 0, 0)
+    assert len(dec.feed(ok)) == 1 and dec.stats.frames == 1 and dec.stats.malformed == 3
+
+
+def test_an_oversized_run_is_skipped_to_its_delimiter_across_reads():
+    """An undelimited run longer than any frame, arriving over several reads, is one oversized
+    drop; the decoder skips to the run's delimiter and then decodes every following frame."""
+    payload = struct.pack("<ff", 0.5, 0.5)
+    frames = [hand_frame(protocol.TORQUE, seq, payload) for seq in (1, 2, 3)]
+    dec = FrameDecoder(accept=(protocol.TORQUE,))
+    assert dec.feed(b"\x01" * (protocol.MAX_ENCODED + 10)) == []  # pending beyond the limit: discarding
+    assert dec.stats.oversized == 1
+    assert dec.feed(b"\x01" * 10) == []  # still inside the run: not a frame, not another drop
+    got = dec.feed(b"\x01" * 3 + b"\x00" + frames[0] + frames[1])  # the run ends; two frames follow
+    assert [f.seq for f in got] == [1, 2]
+    assert (dec.stats.oversized, dec.stats.malformed, dec.stats.crc_errors) == (1, 0, 0)
+    assert [f.seq for f in dec.feed(frames[2])] == [3]  # and it is no longer discarding
+
+
+def test_a_run_ending_at_the_start_of_a_read():
+    frame = hand_frame(protocol.TORQUE, 1, struct.pack("<ff", 0.5, 0.5))
+    dec = FrameDecoder(accept=(protocol.TORQUE,))
+    dec.feed(b"\x02" * (protocol.MAX_ENCODED + 1))
+    assert [f.seq for f in dec.feed(b"\x00" + frame)] == [1]  # its delimiter is this read's first byte
+    assert (dec.stats.oversized, dec.stats.malformed, dec.stats.crc_errors) == (1, 0, 0)
+
+
+def test_the_longest_frame_split_before_its_delimiter_is_kept():
+    """A pending (undelimited) chunk of exactly MAX_ENCODED bytes may still be a valid frame."""
+    x_hat = (0.5, -0.25, 1.5, 2.0, -0.125, 4.0)
+    longest = encode(protocol.TELEMETRY, 9, (1, x_hat, 0.5, 0.5, 0.5, 0.5, 7, 1, 2), version=2)
+    body = longest[:-1]
+    dec = FrameDecoder(accept=(protocol.TELEMETRY,))
+    assert len(body) == protocol.MAX_ENCODED  # COBS: one code byte for 58 bytes
+    assert dec.feed(body) == [] and dec.stats.oversized == 0
+    assert len(dec.feed(b"\x00")) == 1
