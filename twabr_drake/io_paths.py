@@ -1,17 +1,28 @@
-"""Output paths checked before the work starts.
+"""Output paths checked before the work starts, and written atomically.
 
 Every command-line flag that names a file to write (:data:`OUTPUT_PATH_FLAGS`)
 goes through :func:`check_output_path` before any simulation or robot run, so
 a bad path is a one-line ``ValueError`` at once instead of a crash (or a file
-silently written elsewhere) at the end.
+silently written elsewhere) at the end. A study's folder
+(:func:`prepare_output_dir`) is probed by writing in it, and a folder holding
+files already is refused unless the user says ``--overwrite``.
+
+Outputs are atomic (:func:`atomic_path`, :func:`atomic_write`): written to a
+temporary file beside the target and renamed over it when complete, so an
+interruption (an exception, SIGTERM, a full disk) leaves the old file as it
+was, never a 0-byte or half-written one.
 """
 
 from __future__ import annotations
 
 from twabr_drake.errors import InputError
 
+import contextlib
 import os
+import signal
 import stat
+import tempfile
+import threading
 from pathlib import Path
 
 from twabr_drake.model.yaml_input import short_path
@@ -105,3 +116,135 @@ def check_output_paths(args) -> None:
             check_output_dir(value, flag)
         else:
             check_output_path(value, flag, figure_suffixes() if dest == "plot" else None)
+
+
+# ---------------------------------------------------------------- a study's output folder
+
+STUDY_FILES = ("samples.csv", "summary.json")  # plus fail_NNNN.yaml: what a study writes into its folder
+STUDY_FILE_PATTERN = "fail_*.yaml"
+
+
+def prepare_output_dir(path, flag: str = "--output", overwrite: bool = False) -> Path:
+    """Check a study's output folder before the study: writable (probed by
+    writing a file there, so ``/proc/x`` or a read-only mount is caught even
+    for root) and empty, unless ``overwrite``. Nothing is left behind: a folder
+    made for the probe is removed again.
+
+    Parameters
+    ----------
+    path : str or Path
+    flag : str
+        The flag, for messages.
+    overwrite : bool
+        Allow a folder that holds files already (the study's own files in it
+        are replaced, see :func:`clear_study_files`).
+    """
+    p = check_output_dir(path, flag)
+    name = short_path(p)
+    made = not p.exists()
+    try:
+        if made:
+            p.mkdir()
+        elif not overwrite:
+            entries = sorted(os.listdir(p))
+            if entries:
+                shown = ", ".join(short_path(e, 40) for e in entries[:3]) + (", ..." if len(entries) > 3 else "")
+                raise InputError(f"{flag} {name}: the folder is not empty ({len(entries)} entries: {shown}); "
+                                 "give --overwrite to replace a study's files there, or another folder")
+        fd, probe = tempfile.mkstemp(prefix=".twabr-probe-", dir=p)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as err:
+        raise InputError(f"{flag} {name}: cannot write there: {err.strerror}") from None
+    finally:
+        if made:
+            with contextlib.suppress(OSError):
+                p.rmdir()
+    return p
+
+
+def clear_study_files(directory) -> list[Path]:
+    """Remove an earlier study's files from ``directory`` (``--overwrite``): its
+    samples.csv, summary.json and fail_NNNN.yaml, so two studies never mix
+    their failure files. Other files stay. Returns the files removed."""
+    directory = Path(directory)
+    removed = [directory / n for n in STUDY_FILES if (directory / n).is_file()]
+    removed += sorted(f for f in directory.glob(STUDY_FILE_PATTERN) if f.is_file())
+    for f in removed:
+        f.unlink()
+    return removed
+
+
+# ---------------------------------------------------------------- atomic outputs
+
+class _Terminated(SystemExit):
+    """SIGTERM while an output is written: unwinds like SystemExit(128 + SIGTERM)."""
+
+
+def _raise_terminated(signum, frame):
+    raise _Terminated(128 + signum)
+
+
+@contextlib.contextmanager
+def atomic_path(path):
+    """A temporary path beside ``path``, renamed to ``path`` when the block ends
+    without an exception (and removed when it does not).
+
+    The temporary name keeps the suffix (matplotlib picks the format by it).
+    While the block runs in the main thread, SIGTERM raises ``SystemExit(143)``
+    in it instead of ending the process on the spot, so the temporary file is
+    removed and the old ``path`` is left as it was. The new file gets the mode
+    a plain ``open(path, "w")`` would give it (0666 less the umask), or the old
+    file's mode.
+
+    Example
+    -------
+    >>> with atomic_path("run.png") as tmp:   # doctest: +SKIP
+    ...     fig.savefig(tmp)
+    """
+    path = Path(path)
+    folder = path.parent if str(path.parent) else Path(".")
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=f".tmp{path.suffix}", dir=folder)
+    os.close(fd)
+    tmp = Path(tmp)
+    old_handler = None
+    if threading.current_thread() is threading.main_thread():
+        old_handler = signal.signal(signal.SIGTERM, _raise_terminated)
+    try:
+        try:
+            mode = stat.S_IMODE(os.stat(path).st_mode)
+        except OSError:
+            umask = os.umask(0)
+            os.umask(umask)
+            mode = 0o666 & ~umask
+        yield tmp
+        os.chmod(tmp, mode)
+        fd = os.open(tmp, os.O_RDONLY)
+        try:
+            os.fsync(fd)  # the data on disk before the name points at it
+        finally:
+            os.close(fd)
+        os.replace(tmp, path)
+    finally:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        if old_handler is not None:
+            signal.signal(signal.SIGTERM, old_handler)
+
+
+@contextlib.contextmanager
+def atomic_write(path, mode: str = "w", **open_kwargs):
+    """``open(path, mode)`` that replaces ``path`` only once the block has
+    written all of it (see :func:`atomic_path`)."""
+    if not mode.startswith("w"):
+        raise ValueError(f"atomic_write writes a whole file (mode 'w' or 'wb'), not mode {mode!r}")
+    with atomic_path(path) as tmp:
+        with open(tmp, mode, **open_kwargs) as f:
+            yield f
+
+
+def write_text_atomic(path, text: str) -> Path:
+    """``Path(path).write_text(text)``, atomically."""
+    with atomic_write(path, "w", encoding="utf-8") as f:
+        f.write(text)
+    return Path(path)

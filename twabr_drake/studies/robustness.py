@@ -308,21 +308,43 @@ def drivers(rows: list[dict], names) -> tuple[str, list[dict]]:
 
 
 def summarize(rows: list[dict], spec: StudySpec) -> dict:
-    """The study's report (the JSON of ``twabr robustness``)."""
+    """The study's report (the JSON of ``twabr robustness``).
+
+    ``rows`` may be a :class:`~twabr_drake.studies.executors.TaskRows` of an
+    interrupted study: the report is then of the samples that finished, and says
+    so (``"interrupted": true``, ``samples_requested``, the signal or the
+    executor's error). With no finished sample the rates are ``null``."""
     n = len(rows)
     successes = sum(r["success"] for r in rows)
-    lo, hi = wilson_interval(successes, n)
+    lo, hi = wilson_interval(successes, n) if n else (None, None)
     failed = [r for r in rows if not r["success"]]
     worst = sorted(rows, key=lambda r: (r["success"], -r["max_abs_theta"]))[:NUM_WORST]
-    target, ranked = drivers(rows, list(spec.factors))
-    return {
-        "samples": n, "successes": successes, "success_rate": successes / n,
-        "success_rate_ci95": [lo, hi], "ci_method": "wilson",
+    target, ranked = drivers(rows, list(spec.factors)) if n else ("failure", [])
+    summary = {
+        "samples": n, "successes": successes, "success_rate": successes / n if n else None,
+        "success_rate_ci95": [lo, hi] if n else None, "ci_method": "wilson",
         "failures": len(failed), "failed_indices": [r["index"] for r in failed],
         "worst": worst, "drivers": ranked, "drivers_target": target, "drivers_method": "spearman",
         "metrics": {k: _distribution(r[k] for r in rows) for k in DISTRIBUTION_METRICS},
         "varied": {k: dataclasses.asdict(f) for k, f in spec.factors.items()}, "theta0_range": list(spec.theta0),
     }
+    summary.update(interruption(rows))
+    return summary
+
+
+def interruption(rows) -> dict:
+    """``interrupted`` (bool), and for an unfinished study ``samples_requested``,
+    ``interrupted_by`` (the signal) or ``error`` (one line)."""
+    total = getattr(rows, "total", len(rows))
+    signal_name, error = getattr(rows, "interrupted", None), getattr(rows, "error", None)
+    out = {"interrupted": signal_name is not None or error is not None}
+    if out["interrupted"]:
+        out["samples_requested"] = total
+        if signal_name is not None:
+            out["interrupted_by"] = signal_name
+        if error is not None:
+            out["error"] = error
+    return out
 
 
 # ---------------------------------------------------------------- files
@@ -338,18 +360,25 @@ def replay_command(path, config: StudyConfig, row: dict) -> str:
             f"--ref-x {config.reference[0]!r} --ref-alpha {config.reference[1]!r} --duration {config.duration!r}")
 
 
-def write_outputs(directory, rows: list[dict], config: StudyConfig, nominal_source: str) -> list[Path]:
+def write_outputs(directory, rows: list[dict], config: StudyConfig, nominal_source: str,
+                  overwrite: bool = False) -> list[Path]:
     """``DIR/samples.csv`` (one row per sample) and ``DIR/fail_NNNN.yaml`` per failure.
 
     Each failure file is the sampled robot with every lab key (so ``--params``
     loads it); its header holds what else the replay needs: the nominal robot
     the gains were designed on, theta0, the noise seed, the loop options.
-    Returns the failure files.
+    Every file is written atomically (:func:`twabr_drake.io_paths.atomic_write`).
+    ``overwrite``: an earlier study's files in ``DIR`` are removed first, so two
+    studies never mix their failure files. Returns the failure files.
     """
+    from twabr_drake.io_paths import atomic_write, clear_study_files, write_text_atomic
+
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    columns = list(rows[0])
-    with open(directory / "samples.csv", "w", newline="") as f:
+    if overwrite:
+        clear_study_files(directory)
+    columns = list(rows[0]) if rows else ["index", "seed", "theta0"]
+    with atomic_write(directory / "samples.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, columns)
         writer.writeheader()
         for row in rows:
@@ -377,6 +406,17 @@ def write_outputs(directory, rows: list[dict], config: StudyConfig, nominal_sour
         body["control"] = control_section(o)
         if o.noise is not None:
             body["sensors"] = dataclasses.asdict(o.noise)
-        path.write_text(header + "\n" + yaml.safe_dump(body, sort_keys=False))
+        write_text_atomic(path, header + "\n" + yaml.safe_dump(body, sort_keys=False))
         files.append(path)
     return files
+
+
+def write_summary(directory, summary: dict, to_json) -> Path:
+    """``DIR/summary.json``: the study's report (``to_json``: the ``default=`` of
+    ``json.dumps`` for numpy values), written atomically."""
+    import json
+
+    from twabr_drake.io_paths import write_text_atomic
+
+    path = Path(directory) / "summary.json"
+    return write_text_atomic(path, json.dumps(summary, default=to_json, indent=1) + "\n")

@@ -1,0 +1,201 @@
+"""Issue 23, item 5: studies survive interruption.
+
+SIGINT/SIGTERM keep the samples that finished and end every pool worker; Dask errors (a bad
+address, no worker, a lost scheduler) are one line with the finished samples kept; a study's
+output folder is probed for writing up front and a non-empty one is refused unless
+``--overwrite``. Each case runs the real thing: a child process signalled mid-study, a real
+``dask scheduler`` killed mid-study.
+"""
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from conftest import REPO
+from twabr_drake.errors import InputError
+from twabr_drake.io_paths import clear_study_files, prepare_output_dir
+
+# A study of slow samples in a child process: prints "ready", then one JSON line at the end.
+STUDY_SCRIPT = '''
+import json, os, sys, time
+from twabr_drake.studies.executors import run_tasks
+
+def slow(delay, task):
+    time.sleep(delay)
+    return {"index": task["index"], "pid": os.getpid()}
+
+if __name__ == "__main__":
+    workers, n, delay = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3])
+    scheduler = sys.argv[4] if len(sys.argv) > 4 else None
+    print("ready", flush=True)
+    try:
+        rows = run_tasks(slow, delay, [{"index": i} for i in range(n)], workers=workers, progress=False,
+                         partial=True, scheduler=scheduler, scheduler_timeout=float(os.environ.get("TIMEOUT", 10)))
+    except ValueError as err:
+        print(json.dumps({"input_error": str(err)}), flush=True)
+        sys.exit(2)
+    print(json.dumps({"n": len(rows), "total": rows.total, "interrupted": rows.interrupted, "error": rows.error,
+                      "indices": [r["index"] for r in rows]}), flush=True)
+'''
+SAMPLES, DELAY = 400, 0.05  # 20 s of samples on 1 worker, 10 s on 2: a signal after 3 s finds it busy
+
+
+def _start(tmp_path, *args, **env):
+    script = tmp_path / "study.py"
+    script.write_text(STUDY_SCRIPT)
+    proc = subprocess.Popen([sys.executable, str(script), *map(str, args)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, cwd=REPO, env=dict(os.environ, **env))
+    assert proc.stdout.readline().strip() == "ready"
+    return proc
+
+
+def _children(pid):
+    out = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True).stdout
+    return [int(p) for p in out.split()]
+
+
+def _alive(pid):
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_keeps_the_finished_samples_and_ends_every_worker(tmp_path, workers, signum):
+    proc = _start(tmp_path, workers, SAMPLES, DELAY)
+    time.sleep(3.0)
+    kids = _children(proc.pid)
+    assert len(kids) == (workers if workers > 1 else 0)
+    proc.send_signal(signum)
+    out, err = proc.communicate(timeout=30)
+    result = json.loads(out.strip().splitlines()[-1])
+    assert result["interrupted"] == signal.Signals(signum).name and result["error"] is None
+    assert 0 < result["n"] < SAMPLES and result["total"] == SAMPLES
+    assert result["indices"] == sorted(result["indices"]) and len(set(result["indices"])) == result["n"]
+    deadline = time.monotonic() + 5
+    while any(_alive(k) for k in kids) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not [k for k in kids if _alive(k)], "pool workers outlived the study"
+    assert "Traceback" not in err, err
+
+
+def test_without_partial_a_signal_still_ends_the_workers(tmp_path):
+    from twabr_drake.studies import executors
+
+    script = tmp_path / "strict.py"
+    script.write_text(STUDY_SCRIPT.replace("partial=True", "partial=False"))
+    proc = subprocess.Popen([sys.executable, str(script), "2", str(SAMPLES), str(DELAY)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, cwd=REPO)
+    assert proc.stdout.readline().strip() == "ready"
+    time.sleep(3.0)
+    kids = _children(proc.pid)
+    proc.send_signal(signal.SIGTERM)
+    proc.communicate(timeout=30)
+    assert proc.returncode == 128 + signal.SIGTERM
+    time.sleep(executors.WORKER_TERM_GRACE)
+    assert kids and not [k for k in kids if _alive(k)]
+
+
+# ---------------------------------------------------------------- Dask
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def dask_scheduler(tmp_path):
+    """A `dask scheduler` this test may kill, and a function to add a `dask worker` to it."""
+    pytest.importorskip("distributed")
+    dask = str(Path(sys.executable).parent / "dask")
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    env = dict(os.environ, DASK_TEMPORARY_DIRECTORY=str(tmp_path))
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL, "env": env, "start_new_session": True}
+    procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+                              **quiet)]
+
+    def add_worker():
+        procs.append(subprocess.Popen([dask, "worker", address, "--nworkers", "2", "--nthreads", "1",
+                                       "--no-dashboard"], cwd=REPO, **quiet))
+        from distributed import Client
+
+        with Client(address, timeout=60) as client:
+            client.wait_for_workers(2, timeout=60)
+
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                break
+        time.sleep(0.2)
+    try:
+        yield address, add_worker, procs
+    finally:
+        for proc in reversed(procs):
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)  # a group this fixture started
+            proc.wait(timeout=20)
+
+
+def test_a_bad_scheduler_address_is_one_line():
+    pytest.importorskip("distributed")
+    from twabr_drake.studies.executors import run_tasks
+
+    with pytest.raises(InputError, match="--scheduler 'garbage': cannot connect to a Dask scheduler"):
+        run_tasks(max, 0, [{"index": 0}], scheduler="garbage", progress=False)
+
+
+def test_a_scheduler_without_workers_is_one_line_within_the_timeout(tmp_path, dask_scheduler):
+    address, _, _ = dask_scheduler
+    start = time.monotonic()
+    proc = _start(tmp_path, 1, 10, 0.01, address, TIMEOUT="2")
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 2 and time.monotonic() - start < 15
+    assert "no Dask worker joined the scheduler within 2 s (--scheduler-timeout)" in json.loads(out)["input_error"]
+
+
+def test_a_lost_scheduler_keeps_the_finished_samples(tmp_path, dask_scheduler):
+    address, add_worker, procs = dask_scheduler
+    add_worker()
+    proc = _start(tmp_path, 1, SAMPLES, DELAY, address)
+    time.sleep(6.0)
+    os.killpg(procs[0].pid, signal.SIGKILL)  # the scheduler dies mid-study
+    out, err = proc.communicate(timeout=120)
+    result = json.loads(out.strip().splitlines()[-1])
+    assert result["error"].startswith(f"--scheduler {address}: lost the Dask scheduler after")
+    assert 0 < result["n"] < SAMPLES and f"after {result['n']} of {SAMPLES} samples" in result["error"]
+    assert "Traceback" not in err and "ERROR" not in err, err[-3000:]
+
+
+# ---------------------------------------------------------------- the output folder
+
+def test_the_output_folder_is_probed_up_front(tmp_path):
+    with pytest.raises(InputError, match="--output /proc/x: cannot write there"):
+        prepare_output_dir("/proc/x")
+    new = tmp_path / "new"
+    assert prepare_output_dir(new) == new and not new.exists()  # probed, nothing left behind
+    (tmp_path / "old").mkdir()
+    (tmp_path / "old" / "fail_0003.yaml").write_text("x")
+    with pytest.raises(InputError, match=r"not empty \(1 entries: fail_0003.yaml\); give --overwrite"):
+        prepare_output_dir(tmp_path / "old")
+    prepare_output_dir(tmp_path / "old", overwrite=True)
+
+
+def test_overwrite_removes_only_an_earlier_studys_files(tmp_path):
+    for name in ("samples.csv", "summary.json", "fail_0001.yaml", "fail_0042.yaml", "notes.txt"):
+        (tmp_path / name).write_text("old")
+    removed = clear_study_files(tmp_path)
+    assert sorted(p.name for p in removed) == ["fail_0001.yaml", "fail_0042.yaml", "samples.csv", "summary.json"]
+    assert os.listdir(tmp_path) == ["notes.txt"]
