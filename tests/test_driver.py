@@ -45,7 +45,9 @@ class Rig:
     def clock(self):
         return self.sim.get_context().get_time() + self.lateness
 
-    def frame(self, counts=(0, 0), theta=0.0, gyro=0.0, flags=protocol.FLAG_ARMED, raw_gyro=None, t_us=None):
+    def frame(self, counts=(0, 0), theta=0.0, gyro=0.0, flags=None, raw_gyro=None, t_us=None):
+        if flags is None:  # an obedient robot: armed while the host has it armed
+            flags = protocol.FLAG_ARMED if self.driver.armed else 0
         a = (-G * math.sin(theta), 0.0, G * math.cos(theta))
         raw_a = [int(round(v * protocol.ACCEL_LSB_PER_MS2)) for v in a]
         # sampled now on the robot's clock (which keeps time with the host's), just before the next read

@@ -117,21 +117,26 @@ def test_the_robots_flags_stop_the_run(robot, params, flag, name):
     assert result.fault_time == pytest.approx(1.0 + 0.01, abs=0.03)  # robot time 1.5 s = 0.5 s of calibration + 1 s
 
 
-def test_stale_frames_are_a_fault(robot, params):
-    """150 ms of link latency: the round trip seen when the robot acknowledges ARM
-    shows the frames are older than the 0.1 s sensor timeout."""
+def test_a_latency_the_design_cannot_take_is_refused_before_arm(robot, params):
+    """150 ms of link latency: the robot's acknowledgements of the calibration's
+    HEARTBEATs (protocol v2) show a loop delay of 155 ms (latency + one sensor period),
+    far beyond the 20 ms the default observer design tolerates: never armed."""
     bot = robot(latency=0.15)
-    result = run_on_robot(bot.url, params, "observer", duration=5.0, lockstep=True)
-    assert result.fault == FAULT_STALE and "old when it arrived" in result.message
-    assert result.fault_time < 0.5
-    bot.truth()
+    with pytest.raises(ArmRefused, match=r"measured delay, 155.0 ms .* uses up what the run accepts: the observer "
+                                         r"design tolerates 20.0 ms"):
+        run_on_robot(bot.url, params, "observer", duration=5.0, lockstep=True)
+    assert all(r["armed"] == 0 for r in bot.truth())
 
 
-def test_a_small_latency_is_reported_not_fatal(robot, params):
-    bot = robot(latency=0.04)
+def test_a_small_latency_is_measured_not_fatal(robot, params):
+    """5 ms of latency on the sensor frames: the loop delay, measured on every frame
+    by the robot's ack_seq, reads 5 ms + one sensor period (its resolution)."""
+    bot = robot(latency=0.005)
     result = run_on_robot(bot.url, params, "observer", duration=2.0, lockstep=True)
     assert result.fault == NO_FAULT, result.message
-    assert 0.04 <= result.timing["max_sensor_age_s"] <= 0.04 + 0.02
+    assert result.timing["protocol_version"] == 2
+    assert result.timing["max_loop_delay_s"] == pytest.approx(0.005 + 0.005, abs=1e-9)
+    assert result.timing["link_delay_before_arm_s"] == pytest.approx(0.010, abs=1e-9)
     bot.truth()
 
 

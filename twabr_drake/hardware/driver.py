@@ -35,6 +35,7 @@ from __future__ import annotations
 from twabr_drake.errors import InputError
 
 import collections
+import dataclasses
 import math
 import socket
 import time
@@ -45,6 +46,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from twabr_drake.analysis.discretize import check_sample_time
 from twabr_drake.hardware import protocol
+from twabr_drake.hardware.clock import OffsetFit, RobotClock
 from twabr_drake.hardware.sensing import ComplementaryFilter, accel_tilt, encoders_to_pose
 from twabr_drake.model.params import RobotParams
 from twabr_drake.model.plant import ALPHA, ALPHA_DOT, MEASURED, NUM_INPUTS, NUM_STATES, THETA, THETA_DOT, V, X
@@ -66,11 +68,46 @@ FAULT_OVERRUN = 6
 FAULT_ROBOT_FLAG = 7
 FAULT_IMPLAUSIBLE = 8
 FAULT_STALE = 9
+FAULT_CLOCK = 10  # the robot's time stamps: a run of rejected ones, or a clock drifting beyond tolerance
+FAULT_LATENCY = 11  # the loop's delay (sensor sampled -> command applied) beyond what the design tolerates
+FAULT_ARM = 12  # the robot did not acknowledge ARM in time
+FAULT_LOG = 13  # the --log file could not be written
 
 READ_CHUNK = 65536
 MAX_READ_PER_TICK = 1 << 20  # bytes; more in one period is a flood, not a robot
-LOCKSTEP_WAIT = 10.0  # s of wall time for the robot's SYNC before the link counts as lost
-OFFSET_WINDOW = 10.0  # s; the clock offset is the smallest one seen in the last 10-20 s (robot clock drift)
+LOCKSTEP_WAIT = 4.0  # s of wall time for the robot's SYNC before the link counts as lost
+LOCKSTEP_STREAMING = 2.0  # s of wall time of sensor frames with no SYNC: the robot runs in real time
+TIME_REJECT_RUN = 3  # rejected time stamps in a row: a fault while armed (a new time base before ARM)
+LATENCY_HOLD = 3  # loop delays beyond the limit in a row: a fault (one late frame is jitter)
+VERSION_FALLBACK_FRAMES = 10  # v1 sensor frames after the host's first frame, and no v2 one: a v1 robot
+PENDING = 256  # host frames remembered until the robot acknowledges them (v2)
+
+
+@dataclasses.dataclass(frozen=True)
+class LatencyLimits:
+    """What the run accepts of the link's timing.
+
+    max_sensor_age : s; the newest frame older than this when it arrived is a fault.
+    max_command_latency : s or None; the loop's delay, from the sampling of the
+        measurement a command is computed from to the robot applying it (v2:
+        robot time of the first frame acknowledging the command minus that of the
+        measurement, at most one sensor period high; v1: the sensor age at the
+        send, with the ARM round trip). Beyond it for LATENCY_HOLD samples in a
+        row is a fault, and a link measured beyond it before ARM is refused.
+        None: not checked.
+    arm_ack_timeout : s; no ARMED flag (v2: and ack of the ARM) this long after
+        ARM is a fault.
+    source : how the limits were set, for the messages.
+    """
+
+    max_sensor_age: float
+    max_command_latency: float | None = None
+    arm_ack_timeout: float = 0.1
+    source: str = "link settings"
+
+    @classmethod
+    def from_link(cls, link: LinkSettings) -> LatencyLimits:
+        return cls(link.sensor_timeout, None, link.sensor_timeout, "link settings")
 
 
 class ArmRefused(ConnectionError):
@@ -131,13 +168,23 @@ class HardwareDriver(LeafSystem):
     link : LinkSettings (timeouts, limits, encoder resolution).
     lockstep : advance one period per exchanged frame, with no wall clock.
     clock : host clock, monotonic seconds (default ``time.monotonic``).
+    limits : LatencyLimits (default: ``link.sensor_timeout`` for the sensor age
+        and the ARM acknowledgement, no loop-delay limit).
+    version : protocol version the host speaks first (2, falling back to 1 for a
+        v1 robot; 1: v1 only).
     """
 
     def __init__(self, url: str, params: RobotParams, link: LinkSettings = LinkSettings(),
-                 lockstep: bool = False, clock=time.monotonic, baudrate: int = 115200):
+                 lockstep: bool = False, clock=time.monotonic, baudrate: int = 115200,
+                 limits: LatencyLimits | None = None, version: int = protocol.V2):
         super().__init__()
         self.params = params
         self.link = link
+        self.limits = limits or LatencyLimits.from_link(link)
+        if version not in protocol.VERSIONS:
+            raise InputError(f"protocol version must be one of {protocol.VERSIONS}, got {version!r}")
+        self.version = version  # what the host sends
+        self.peer_version = None  # 2 once a v2 frame arrived, 1 after the fallback
         self.Ts = check_sample_time(params.sample_time)
         if not link.read_lead < self.Ts or not link.send_lag < self.Ts - link.read_lead:
             raise InputError(f"link.read_lead and link.send_lag must fit in the period Ts = {self.Ts} s")
@@ -164,18 +211,28 @@ class HardwareDriver(LeafSystem):
         self._crc_history = collections.deque(maxlen=link.crc_window)
         self._last = None  # (robot time, x, alpha) of the previous sample's frame
         self._counts = None  # encoder counts of the previous frame
-        self._stamp = None  # t_us of the newest frame
-        self._robot_time = 0.0  # s, unwrapped robot clock of the newest frame
+        self.robot_clock = RobotClock(max_jump=self.limits.max_sensor_age + self.Ts)
+        self.offset_fit = OffsetFit()
         self._robot_seq = None
         self.dropped = 0  # robot frames missing from the sequence numbers (lost or corrupted)
         self.sensor_frames = 0  # valid sensor frames received
         self._arrival = None  # host time the newest frame arrived
-        self._offset = [math.inf, math.inf]  # min(arrival - robot time): this window, last window
-        self._offset_window_end = None
         self._round_trip = 0.0  # s, host-to-robot-to-host margin measured at ARM
         self._arm_time = None
+        self._arm_seq = None
         self._robot_armed_seen = False
         self._flags = 0
+        self._first_write = False
+        self._v1_frames = 0  # v1 sensor frames since the host's first frame
+        self._pending = collections.deque(maxlen=PENDING)  # (seq, type, host time, robot time acted on) sent
+        self.loop_delays = []  # s, loop delays measured before ARM (calibration)
+        self._steps_seen = collections.deque(maxlen=16)  # s, the latest robot-time steps between accepted frames
+        self._delay_run = 0  # loop delays beyond the limit in a row
+        self.loop_delay = None  # s, the newest loop delay measured
+        self.max_loop_delay = None  # s, largest while armed
+        self.max_command_latency = None  # s, largest one-way command latency while armed (v2, upper bound)
+        self._clock_fault = None  # a clock problem to raise at the next safety check
+        self._lockstep_stream = None  # wall time sensor frames began arriving with no SYNC (lockstep)
         self._anchor = math.inf  # min(host time - simulated time): real time's origin
         self.timing = TickTiming(self.Ts)
         self.gyro_bias = 0.0  # rad/s, from calibrate()
@@ -193,8 +250,13 @@ class HardwareDriver(LeafSystem):
     # ------------------------------------------------------------ link
     def _write(self, msg_type, payload=(), time=None):
         seq, self._seq = self._seq, (self._seq + 1) & 0xFFFF  # used once, whatever the write does
+        version = self.version
+        if msg_type == protocol.ARM and version >= protocol.V2:
+            payload = (protocol.MODE_HOST,)
+        self._first_write = True
+        self._pending.append((seq, msg_type, self.clock(), self.robot_clock.time if self._arrival else None))
         try:
-            self.port.write(protocol.encode(msg_type, seq, payload))
+            self.port.write(protocol.encode(msg_type, seq, payload, version))
         except (serial.SerialException, OSError) as err:
             self._set_fault(FAULT_LINK_LOST, time, f"link lost ({err})")
             return False
@@ -207,6 +269,16 @@ class HardwareDriver(LeafSystem):
             self.fault, self.fault_time, self._fault_text = code, time, text
             self.fault_wall_time = self.clock()
         self.armed = False
+
+    def set_limits(self, limits: LatencyLimits) -> None:
+        """New latency limits (before calibration)."""
+        self.limits = limits
+        self.robot_clock.max_jump = limits.max_sensor_age + self.Ts
+
+    def set_fault(self, code: int, text: str, time=None):
+        """Raise a fault from outside the driver (the run's log, say): zero torque
+        and DISARM at the next command."""
+        self._set_fault(code, time, text)
 
     def _receive(self) -> list:
         """The valid sensor frames of everything buffered on the link (at most
@@ -224,17 +296,36 @@ class HardwareDriver(LeafSystem):
                 finally:
                     self.port.timeout = 0
                 if not data:
-                    raise serial.SerialException(f"no SYNC from the robot in {LOCKSTEP_WAIT} s")
+                    raise serial.SerialException(f"no SYNC from the robot in {LOCKSTEP_WAIT} s (is it running "
+                                                 "robot-emulator --lockstep?)")
             total += len(data)
             for frame in self.decoder.feed(data):
                 if self._robot_seq is not None:  # one sequence for all the robot's frames
                     self.dropped += (frame.seq - self._robot_seq - 1) % 65536
                 self._robot_seq = frame.seq
                 if frame.type == protocol.SYNC:
+                    if not self.lockstep:
+                        raise serial.SerialException("the robot sent a lockstep SYNC frame: it runs in lockstep "
+                                                     "(robot-emulator --lockstep); run with --lockstep, or start "
+                                                     "it without")
                     self._synced += 1
+                    self._lockstep_stream = None
                 else:
                     frames.append(frame)
+                    if self.lockstep and self._synced < self._steps:
+                        self._check_streaming()
         return frames
+
+    def _check_streaming(self):
+        """Lockstep: sensor frames keep coming with no SYNC for LOCKSTEP_STREAMING s
+        of wall time: the robot streams in real time."""
+        wall = time.monotonic()
+        if self._lockstep_stream is None:
+            self._lockstep_stream = wall
+        elif wall - self._lockstep_stream > LOCKSTEP_STREAMING:
+            raise serial.SerialException(f"sensor frames but no lockstep SYNC for {LOCKSTEP_STREAMING} s: the robot "
+                                         "runs in real time; run without --lockstep, or start robot-emulator "
+                                         "--lockstep")
 
     def arm(self):
         """Clear a fault and arm the robot (sends ARM), if it is upright and its
@@ -249,11 +340,16 @@ class HardwareDriver(LeafSystem):
         if not abs(theta) <= self.link.arm_tilt:
             raise ArmRefused(f"tilt {theta:.3f} rad is beyond the arming limit of {self.link.arm_tilt} rad: "
                              "hold the robot upright")
+        if self._flags & protocol.FLAG_ARMED:
+            raise ArmRefused("the robot reports ARMED before any ARM: it is not obeying this host")
         self.fault, self.fault_time, self.fault_wall_time, self._fault_text = NO_FAULT, None, None, "none"
         self._missed = 0
         self._crc_history.clear()
         self._robot_armed_seen = False
+        self._delay_run = 0
+        self._clock_fault = None
         self._arm_time = now
+        self._arm_seq = self._seq
         self.armed = self._write(protocol.ARM)
 
     def disarm(self):
@@ -267,17 +363,25 @@ class HardwareDriver(LeafSystem):
         """With the robot held still (before arming): the gyro's pitch bias is its
         mean reading, and the tilt starts from the mean accelerometer reading."""
         readings = []
+        self.loop_delays = []
         end = self.clock() + duration
+        next_heartbeat = self.clock()
         while self.clock() < end:
-            if self.lockstep:
-                self._write(protocol.HEARTBEAT)
+            if self.lockstep or self.clock() >= next_heartbeat:
+                self._write(protocol.HEARTBEAT)  # v2: the robot's acks measure the link before ARM
+                next_heartbeat += self.Ts
             try:
                 frames = self._receive()
             except (serial.SerialException, OSError) as err:
                 raise ConnectionError(f"robot link {self.url} failed during calibration: {err}") from None
             for frame in frames:
-                self._accept_sensor(frame)
-                readings.append(frame.payload)
+                accepted, _ = self._accept_sensor(frame)
+                if accepted:
+                    readings.append(frame.sensor)
+                if self._flags & protocol.FLAG_ARMED:
+                    raise ArmRefused("the robot reports ARMED before any ARM: it is not obeying this host")
+            if self.robot_clock.run >= TIME_REJECT_RUN:  # a new time base (the robot restarted, say)
+                self.robot_clock.restart()
             if not self.lockstep:
                 time.sleep(0.002)
         if not readings:
@@ -315,43 +419,120 @@ class HardwareDriver(LeafSystem):
 
     # ------------------------------------------------------------ sensing
     def _accept_sensor(self, frame):
-        """Book-keeping of one valid sensor frame: clocks, drops, the tilt filter.
-        Returns what is implausible about it, or None."""
-        t_us, *_, flags = frame.payload
-        dt = 0.0 if self._stamp is None else ((t_us - self._stamp) % 2**32) * 1e-6
-        self._stamp = t_us
-        self._robot_time += dt
-        self.sensor_frames += 1
+        """Book-keeping of one valid sensor frame: protocol version, acknowledgements,
+        the checked robot clock, the tilt filter. Returns (accepted, what is
+        implausible about it or None); a frame whose time stamp is rejected is not
+        used at all."""
         now = self.clock()
+        self._note_version(frame)
+        t_us, *_, flags = frame.sensor
+        previous = self.robot_clock.time if self.robot_clock.stamp is not None else None
+        dt = self.robot_clock.check(t_us, now)
+        if dt is None:
+            if self.robot_clock.run >= TIME_REJECT_RUN:
+                self._clock_fault = (f"{self.robot_clock.run} sensor frames in a row with a bad time stamp, the last: "
+                                     f"{self.robot_clock.last_rejection}")
+            return False, None
+        self.sensor_frames += 1
         self._arrival = now
-        if self._offset_window_end is None or now > self._offset_window_end:
-            self._offset = [math.inf, self._offset[0]]
-            self._offset_window_end = now + OFFSET_WINDOW
-        self._offset[0] = min(self._offset[0], now - self._robot_time)
-        if self._arm_time is not None and flags & protocol.FLAG_ARMED and not self._robot_armed_seen:
-            # This frame was sampled after the robot got ARM, so at least at _arm_time.
-            self._robot_armed_seen = True
-            self._round_trip = max(0.0, min(self._offset) - (self._arm_time - self._robot_time))
+        self.offset_fit.add(now, self.robot_clock.time)
+        self._clock_fault = self._clock_fault or self.offset_fit.drift_fault()
         self._flags = flags
-        _, _, _, ax, _, az, _, gy, _, _ = frame.payload
+        if previous is not None:
+            self._steps_seen.append(dt)
+        self._acknowledged(frame, now, previous)
+        if self._arm_time is not None and flags & protocol.FLAG_ARMED and not self._robot_armed_seen:
+            ack = frame.ack_seq
+            if frame.version >= protocol.V2 and (ack is None or (ack - self._arm_seq) % 65536 >= 32768):
+                if self.armed:  # armed, but not by this ARM
+                    self._set_fault(FAULT_ARM, None, "the robot reports ARMED without acknowledging the ARM "
+                                    f"(ack_seq {ack}, ARM seq {self._arm_seq})")
+            else:
+                # This frame was sampled after the robot got ARM, so at least at _arm_time.
+                self._robot_armed_seen = True
+                self._round_trip = max(0.0, self.robot_clock.time + self.offset_fit.offset(now) - self._arm_time)
+        _, _, _, ax, _, az, _, gy, _, _ = frame.sensor
         omega_y = gy / protocol.GYRO_LSB_PER_RADS - self.gyro_bias
         self.filter.update(ax / protocol.ACCEL_LSB_PER_MS2, az / protocol.ACCEL_LSB_PER_MS2, omega_y, dt)
         implausible = self._implausible(frame, dt)
-        self._counts = frame.payload[1:3]
-        return implausible
+        self._counts = frame.sensor[1:3]
+        return True, implausible
+
+    def _note_version(self, frame):
+        if frame.version >= protocol.V2:
+            self.peer_version = protocol.V2
+        elif self.peer_version is None and self._first_write and self.version >= protocol.V2:
+            self._v1_frames += 1
+            if self._v1_frames >= VERSION_FALLBACK_FRAMES:  # a v1 robot drops v2 frames: speak v1
+                self.peer_version = self.version = protocol.V1
+
+    def _acknowledged(self, frame, now, previous):
+        """v2: the host frames this one acknowledges. The loop delay of each is the
+        robot time of the first frame acknowledging it minus that of the frame the
+        host had acted on when it sent it (at most one sensor period high). When
+        frames were lost just before this one (it is more than 1.5 sensor periods
+        after the previous one, ``previous``), the robot acted somewhere between the
+        two: only the lower bound, from ``previous``, is judged. The command
+        latency: this frame's sampling instant on the host clock minus the send."""
+        ack = frame.ack_seq
+        if ack is None:
+            return
+        robot_now = self.robot_clock.time
+        period = float(np.median(self._steps_seen)) if self._steps_seen else math.inf
+        exact = previous is None or robot_now - previous <= 1.5 * period
+        while self._pending and (ack - self._pending[0][0]) % 65536 < 32768:
+            seq, msg_type, sent, acted_on = self._pending.popleft()
+            if acted_on is None:
+                continue
+            delay = robot_now - acted_on if exact else previous - acted_on
+            if self.armed and msg_type == protocol.TORQUE:
+                if exact:
+                    latency = robot_now + self.offset_fit.offset(now) - sent
+                    self.max_command_latency = latency if self.max_command_latency is None else \
+                        max(self.max_command_latency, latency)
+                self._judge_delay(delay, exact)
+            elif not self.armed and msg_type == protocol.HEARTBEAT and exact:
+                self.loop_delay = delay
+                if len(self.loop_delays) < 10000:
+                    self.loop_delays.append(delay)
+
+    def _judge_delay(self, delay, exact=True):
+        """One loop delay (``exact``: an upper bound; else a lower bound, judged only when beyond the limit)."""
+        limit = self.limits.max_command_latency
+        beyond = limit is not None and delay > limit
+        if exact or beyond:
+            self.loop_delay = delay
+            self.max_loop_delay = delay if self.max_loop_delay is None else max(self.max_loop_delay, delay)
+            self._delay_run = self._delay_run + 1 if beyond else 0
+
+    def _unacknowledged_delay(self) -> float:
+        """v2: a lower bound of the loop delay of the oldest command the robot has
+        not acknowledged (it acts on frames in order, so not before its newest frame)."""
+        for seq, msg_type, sent, acted_on in self._pending:
+            if msg_type == protocol.TORQUE and acted_on is not None:
+                return self.robot_clock.time - acted_on
+        return 0.0
+
+    def link_delay(self) -> float | None:
+        """The loop delay measured before ARM (median of the acknowledged HEARTBEATs), or None."""
+        return float(np.median(self.loop_delays)) if self.loop_delays else None
+
+    @property
+    def _robot_time(self) -> float:
+        return self.robot_clock.time
 
     def _sampled(self) -> float:
         """When the newest frame was sampled, on the host clock (at the earliest the
         round trip allows: ages are upper bounds)."""
-        return self._robot_time + min(self._offset) - self._round_trip
+        return self.robot_clock.time + self.offset_fit.offset(self._arrival) - self._round_trip
 
     def sensor_age(self, now: float) -> float:
         """s since the newest frame was sampled (host clock), inf before any frame."""
         return math.inf if self._arrival is None else max(now - self._sampled(), now - self._arrival)
 
     def _implausible(self, frame, dt):
-        _, enc_r, enc_l, *_ = frame.payload
-        gy = frame.payload[7]
+        _, enc_r, enc_l, *_ = frame.sensor
+        gy = frame.sensor[7]
         if abs(gy) >= protocol.GYRO_RAW_LIMIT:
             return f"pitch rate reading {gy} at the end of the gyro's range (+-1000 deg/s)"
         if self._counts is not None:
@@ -379,9 +560,14 @@ class HardwareDriver(LeafSystem):
         discrete = state.get_mutable_discrete_state()
         sensed = discrete.get_vector(self._state).CopyToVector()
         implausible = None
+        sensors = 0
+        newest = None
         for frame in frames:
-            implausible = self._accept_sensor(frame) or implausible
-        sensors = len(frames)
+            accepted, why = self._accept_sensor(frame)
+            implausible = why or implausible
+            if accepted:
+                sensors += 1
+                newest = frame
         if sensors:
             self._missed = 0
             x, alpha = encoders_to_pose(*self._counts, self.link.counts_per_rev, self.params)
@@ -392,7 +578,7 @@ class HardwareDriver(LeafSystem):
                     sensed[ALPHA_DOT] = (alpha - self._last[2]) / span
             self._last = (self._robot_time, x, alpha)
             sensed[X], sensed[ALPHA], sensed[THETA] = x, alpha, self.filter.theta
-            sensed[THETA_DOT] = frames[-1].payload[7] / protocol.GYRO_LSB_PER_RADS - self.gyro_bias
+            sensed[THETA_DOT] = newest.sensor[7] / protocol.GYRO_LSB_PER_RADS - self.gyro_bias
         else:
             self._missed += 1
         age = self.sensor_age(now)
@@ -407,14 +593,24 @@ class HardwareDriver(LeafSystem):
 
     def _check_safety(self, t, now, lag, theta, implausible):
         link = self.link
+        limits = self.limits
         since = math.inf if self._arrival is None else now - self._arrival
         flags = self._flags
+        delay = self._command_delay(now)
         if since > link.sensor_timeout:
             self._set_fault(FAULT_SENSOR_TIMEOUT, t, f"no valid sensor frame for {since:.3f} s "
                             f"(limit {link.sensor_timeout} s)")
-        elif self._arrival - self._sampled() > link.sensor_timeout:
+        elif self._clock_fault:
+            self._set_fault(FAULT_CLOCK, t, self._clock_fault)
+        elif not self._robot_armed_seen and now - self._arm_time > limits.arm_ack_timeout:
+            self._set_fault(FAULT_ARM, t, f"the robot did not acknowledge ARM (no ARMED flag) within "
+                            f"{limits.arm_ack_timeout:.3f} s (limit from {limits.source})")
+        elif self._arrival - self._sampled() > limits.max_sensor_age:
             self._set_fault(FAULT_STALE, t, f"the newest sensor frame was {self._arrival - self._sampled():.3f} s "
-                            f"old when it arrived (limit {link.sensor_timeout} s): link latency or a flood")
+                            f"old when it arrived (limit {limits.max_sensor_age:.3g} s): link latency or a flood "
+                            f"(limit from {limits.source})")
+        elif delay is not None:
+            self._set_fault(FAULT_LATENCY, t, delay)
         elif lag > link.max_lag:
             self._set_fault(FAULT_OVERRUN, t, f"this computer could not keep up: the control loop fell {lag:.3f} s "
                             f"behind real time (limit {link.max_lag} s)")
@@ -430,6 +626,29 @@ class HardwareDriver(LeafSystem):
             self._set_fault(FAULT_ROBOT_FLAG, t, "the robot reports it is disarmed")
         elif abs(theta) > link.tilt_limit:
             self._set_fault(FAULT_TILT, t, f"tilt {theta:.3f} rad beyond the limit of {link.tilt_limit} rad")
+
+    def _command_delay(self, now) -> str | None:
+        """Why the loop's delay is beyond ``limits.max_command_latency``, or None."""
+        limit = self.limits.max_command_latency
+        if limit is None or not self._robot_armed_seen:
+            return None
+        what = (f"beyond the {1e3 * limit:.1f} ms the run accepts (limit from {self.limits.source})")
+        if self.peer_version == protocol.V2:
+            if self._delay_run >= LATENCY_HOLD:
+                return f"the loop's delay (sensor sampled to command applied) was {1e3 * self.loop_delay:.1f} ms " \
+                       f"{LATENCY_HOLD} times in a row, {what}"
+            pending = self._unacknowledged_delay()
+            if pending > limit:
+                return f"the robot has not acknowledged a command for {1e3 * pending:.1f} ms of its time, {what}"
+            return None
+        # v1: the sensor age at the send, with the ARM round trip
+        delay = now - self._sampled() + self.link.read_lead + self.link.send_lag
+        self.loop_delay = delay
+        self._judge_delay(delay)
+        if self._delay_run >= LATENCY_HOLD:
+            return f"the loop's delay (sensor age at the send, with the ARM round trip) was {1e3 * delay:.1f} ms " \
+                   f"{LATENCY_HOLD} times in a row, {what}"
+        return None
 
     def SendCommand(self, context):
         u = np.asarray(self._torque_port.Eval(context), dtype=float)
@@ -469,4 +688,12 @@ class HardwareDriver(LeafSystem):
             "dropped_frames": self.dropped, "crc_errors": stats.crc_errors,
             "malformed": stats.malformed + stats.oversized, "replayed": stats.replayed,
             "round_trip_s": self._round_trip,
+            "protocol_version": self.peer_version or self.version,
+            "max_loop_delay_s": self.max_loop_delay, "max_command_latency_s": self.max_command_latency,
+            "link_delay_before_arm_s": self.link_delay(),
+            "time_stamps_backwards": self.robot_clock.backwards, "time_stamps_jumped": self.robot_clock.jumps,
+            "robot_clock_drift": self.offset_fit.slope,
+            "limits": {"max_sensor_age_s": self.limits.max_sensor_age,
+                       "max_command_latency_s": self.limits.max_command_latency,
+                       "arm_ack_timeout_s": self.limits.arm_ack_timeout, "source": self.limits.source},
         }

@@ -12,8 +12,21 @@ FELL or WATCHDOG flag, an encoder jump. ``truth`` streams the true state to a
 CSV file as it runs.
 
 ``serve`` runs in real time; ``serve_lockstep`` advances one control period per
-HEARTBEAT or TORQUE received and answers with that period's sensor frames and a
-SYNC frame, with no sleeping and no wall clock (deterministic link tests).
+HEARTBEAT, TORQUE or REFERENCE received and answers with that period's sensor
+frames and a SYNC frame, with no sleeping and no wall clock (deterministic link
+tests).
+
+Protocol: it speaks version 1 on each new connection until a valid version 2
+frame arrives, then version 2 (SENSOR with ``ack_seq``: the seq of the newest
+host frame it acted on). It accepts v1 and v2 host frames. The onboard mode
+(ARM with mode 1) is not emulated here: such an ARM is not acted on (and not
+acknowledged); the compiled firmware core is meant to take the robot's logic
+(:meth:`RobotEmulator.handle`, :meth:`RobotEmulator.applied_torque`,
+:meth:`RobotEmulator.status_flags`) for that.
+
+When the host goes away (a closed link, or its process killed), the robot does
+not vanish: the emulator runs on until its watchdog has zeroed the torque, and
+the truth file's last row is disarmed with zero torque.
 """
 
 from __future__ import annotations
@@ -135,7 +148,8 @@ class _FdLink:
         os.close(self.fd)
 
 
-TRUTH_COLUMNS = ["t", *STATE_NAMES, "armed", "fell"]
+TRUTH_COLUMNS = ["t", *STATE_NAMES, "armed", "fell", "T_r", "T_l", "watchdog"]  # T: the torque applied, N m
+AFTER_HOST = 5  # sensor periods the emulator runs on after its watchdog tripped with the host gone
 
 
 class RobotEmulator:
@@ -166,7 +180,10 @@ class RobotEmulator:
         self.fell = False
         self.watchdog_tripped = False
         self.torque = np.zeros(NUM_INPUTS)
+        self.applied = np.zeros(NUM_INPUTS)  # the torque of the last physics step
         self.last_command_time = None
+        self.version = protocol.V1  # what it speaks on this connection: v1 until a v2 host frame arrives
+        self.ack_seq = None  # seq of the newest host frame acted on (v2)
         self.seq = 0
         self.t = 0.0  # robot time, s
         self._prev_v = 0.0
@@ -183,17 +200,26 @@ class RobotEmulator:
             self._truth = csv.writer(self._truth_file)
             self._truth.writerow(TRUTH_COLUMNS)
 
-    @staticmethod
-    def _new_decoder():
-        return protocol.FrameDecoder(accept=(protocol.TORQUE, protocol.ARM, protocol.DISARM, protocol.HEARTBEAT))
+    def _new_decoder(self):
+        """A new connection: new replay tracking, and v1 until the host speaks v2."""
+        self.version = protocol.V1
+        self.ack_seq = None
+        return protocol.FrameDecoder(accept=(protocol.TORQUE, protocol.ARM, protocol.DISARM, protocol.HEARTBEAT,
+                                             protocol.REFERENCE))
 
     # ------------------------------------------------------------ robot
     def state(self):
         return self.context.get_continuous_state_vector().CopyToVector()[:6]
 
     def handle(self, frame: protocol.Frame, now: float):
+        """Act on one valid host frame (robot time ``now``)."""
         if self._first_frame is None:
             self._first_frame = now
+        if frame.version >= protocol.V2:
+            self.version = protocol.V2
+        if frame.type == protocol.ARM and frame.version >= protocol.V2 and frame.payload[0] != protocol.MODE_HOST:
+            return  # onboard mode: not emulated, not acted on, not acknowledged
+        self.ack_seq = frame.seq
         if frame.type == protocol.ARM:
             self.armed = self.ever_armed = True
             self.torque = np.zeros(NUM_INPUTS)  # only a TORQUE received from now on moves the wheels
@@ -207,8 +233,19 @@ class RobotEmulator:
                 u = np.array(frame.payload, dtype=float)
                 self.torque = np.clip(np.nan_to_num(u, nan=0.0, posinf=0.0, neginf=0.0),
                                       -self.params.torque_limit, self.params.torque_limit)
-        elif frame.type == protocol.HEARTBEAT:
+        elif frame.type in (protocol.HEARTBEAT, protocol.REFERENCE):
             self.last_command_time = now
+
+    def applied_torque(self, now: float):
+        """(torque to apply now, N m; whether the watchdog has tripped)."""
+        watchdog = self.last_command_time is None or now - self.last_command_time > self.settings.watchdog \
+            or self._raised(protocol.FLAG_WATCHDOG)
+        return (self.torque if self.armed and not watchdog else np.zeros(NUM_INPUTS)), self.armed and watchdog
+
+    def status_flags(self) -> int:
+        return ((protocol.FLAG_ARMED if self.armed else 0) | (protocol.FLAG_FELL if self.fell else 0)
+                | (protocol.FLAG_WATCHDOG if self.watchdog_tripped else 0)
+                | (protocol.FLAG_ACK_VALID if self.version >= protocol.V2 and self.ack_seq is not None else 0))
 
     def _raised(self, flag):
         return any(RAISABLE_FLAGS[name] == flag and self.t >= at for name, at in self.settings.raise_flags)
@@ -220,10 +257,8 @@ class RobotEmulator:
         falling behind it for good."""
         until = self.t + self.dt if until is None else max(until, self.t + self.dt)
         self._span = until - self.t
-        watchdog = self.last_command_time is None or now - self.last_command_time > self.settings.watchdog \
-            or self._raised(protocol.FLAG_WATCHDOG)
-        self.watchdog_tripped = self.armed and watchdog
-        applied = self.torque if self.armed and not watchdog else np.zeros(NUM_INPUTS)
+        applied, self.watchdog_tripped = self.applied_torque(now)
+        self.applied = np.array(applied, dtype=float)
         self._prev_v = self.state()[V]
         if self._raised(protocol.FLAG_FELL):
             self.fell = True
@@ -250,10 +285,10 @@ class RobotEmulator:
                          s[ALPHA_DOT] * math.cos(theta)]) + st.gyro_noise * noise[3:]
         a_raw = np.clip(np.round(accel * protocol.ACCEL_LSB_PER_MS2), -32768, 32767).astype(int)
         g_raw = np.clip(np.round(gyro * protocol.GYRO_LSB_PER_RADS), -32768, 32767).astype(int)
-        flags = ((protocol.FLAG_ARMED if self.armed else 0) | (protocol.FLAG_FELL if self.fell else 0)
-                 | (protocol.FLAG_WATCHDOG if self.watchdog_tripped else 0))
-        frame = protocol.encode(protocol.SENSOR, self.seq, (self._t_us(), counts[0], counts[1], *a_raw, *g_raw,
-                                                            flags))
+        fields = (self._t_us(), counts[0], counts[1], *a_raw, *g_raw, self.status_flags())
+        if self.version >= protocol.V2:
+            fields += (0 if self.ack_seq is None else self.ack_seq,)
+        frame = protocol.encode(protocol.SENSOR, self.seq, fields, self.version)
         self.seq = (self.seq + 1) & 0xFFFF
         return frame
 
@@ -271,12 +306,15 @@ class RobotEmulator:
             frame = bytes(frame)
         return frame
 
+    def _write_truth(self):
+        if self._truth:
+            self._truth.writerow([f"{self.t:.6f}", *(f"{v:.9g}" for v in self.state()), int(self.armed),
+                                  int(self.fell), *(f"{v:.9g}" for v in self.applied), int(self.watchdog_tripped)])
+
     def _tick(self, link, now, until=None):
         """One sensor period: physics, truth, the sensor frame (faults injected), due frames out."""
         self.step(now, until)
-        if self._truth:
-            self._truth.writerow([f"{self.t:.6f}", *(f"{v:.9g}" for v in self.state()), int(self.armed),
-                                  int(self.fell)])
+        self._write_truth()
         frame = self._faulty(self.sensor_frame())
         if frame is not None:
             self._outbox.append((now + self.settings.latency, frame))
@@ -302,6 +340,33 @@ class RobotEmulator:
         if self._truth_file:
             self._truth_file.close()
 
+    def run_out(self, now, clock=None):
+        """The host is gone: run on (physics and truth, no link) until the watchdog
+        has zeroed the torque, then disarm (the robot lost its host) and write that row.
+        ``clock()`` gives robot time in real time (None: lockstep, one sensor period a step)."""
+        if not self.armed:
+            return
+        after = 0
+        while self.armed and self.t < self.settings.max_time:
+            if clock is not None:
+                delay = self.t - clock()
+                if delay > 0:
+                    time.sleep(delay)
+                now = clock()
+                self.step(now, now + self.dt)
+            else:
+                now = self.t
+                self.step(now)
+            self._write_truth()
+            if self.watchdog_tripped:
+                after += 1
+                if after >= AFTER_HOST:
+                    break
+        self.armed = False
+        self.torque = np.zeros(NUM_INPUTS)
+        self.applied = np.zeros(NUM_INPUTS)
+        self._write_truth()
+
     # ------------------------------------------------------------ serving
     def serve(self, link, log=print):
         """Run the robot in real time on an open link until the host leaves, the
@@ -322,6 +387,7 @@ class RobotEmulator:
                 frames = self._receive(link)
                 if frames is None:
                     reason = "host closed the link"
+                    self.run_out(now, lambda: time.monotonic() - start)
                     break
                 for frame in frames:
                     self.handle(frame, now)
@@ -329,6 +395,7 @@ class RobotEmulator:
                     self._tick(link, now, now + self.dt)
                 except (BrokenPipeError, ConnectionError, OSError):
                     reason = "host closed the link"
+                    self.run_out(now, lambda: time.monotonic() - start)
                     break
                 next_tick += self.dt
                 delay = next_tick - time.monotonic()
@@ -367,19 +434,21 @@ class RobotEmulator:
                 frames = self._receive(link)
                 if frames is None:
                     reason = "host closed the link"
+                    self.run_out(self.t)
                     break
                 try:
                     for frame in frames:
                         self.handle(frame, self.t)
-                        if frame.type in (protocol.TORQUE, protocol.HEARTBEAT):
+                        if frame.type in (protocol.TORQUE, protocol.HEARTBEAT, protocol.REFERENCE):
                             for _ in range(per_period):
                                 self._tick(link, self.t)
-                            link.write(protocol.encode(protocol.SYNC, self.seq, (self._t_us(),)))
+                            link.write(protocol.encode(protocol.SYNC, self.seq, (self._t_us(),), self.version))
                             self.seq = (self.seq + 1) & 0xFFFF
                             if self._cut(self.t):
                                 break
                 except (BrokenPipeError, ConnectionError, OSError):
                     reason = "host closed the link"
+                    self.run_out(self.t)
                     break
         finally:
             link.close()

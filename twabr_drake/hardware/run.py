@@ -21,7 +21,8 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 
-from twabr_drake.hardware.driver import NO_FAULT, STATUS_NAMES, HardwareDriver
+from twabr_drake.hardware.driver import FAULT_LOG, NO_FAULT, STATUS_NAMES, ArmRefused, HardwareDriver, LatencyLimits
+from twabr_drake.hardware.latency import delay_tolerance
 from twabr_drake.model.params import RobotParams
 from twabr_drake.model.plant import INPUT_NAMES, MEASUREMENT_NAMES, STATE_NAMES
 from twabr_drake.model.settings import LinkSettings
@@ -96,10 +97,15 @@ class RunLog(LeafSystem):
     period after each sample t_k, so it holds the measurement read just before
     t_k, the estimate and command of t_k, and the driver's status of that read.
     The file is opened here, so a bad path is an error before the robot is armed.
+    A write that fails later (a full disk) stops the log and calls
+    ``on_error(message)`` (the run makes it a fault: zero torque, DISARM).
     """
 
-    def __init__(self, path, Ts: float, columns: dict):
+    def __init__(self, path, Ts: float, columns: dict, on_error=None):
         super().__init__()
+        self.path = str(path)
+        self.on_error = on_error
+        self.error = None
         try:
             self._file = open(path, "w", newline="", buffering=1)  # line-buffered: every row reaches the disk
         except OSError as err:
@@ -111,14 +117,26 @@ class RunLog(LeafSystem):
         self.DeclarePeriodicPublishEvent(Ts, Ts / 2, self.WriteRow)
 
     def WriteRow(self, context):
+        if self.error is not None:
+            return
         values = [context.get_time()]
         for port in self._ports:
             values += port.Eval(context).tolist()
-        self._writer.writerow(values)
+        try:
+            self._writer.writerow(values)
+        except OSError as err:
+            self.error = f"--log: cannot write {self.path!r} ({err.strerror or err}) after {self.rows} rows"
+            if self.on_error is not None:
+                self.on_error(self.error, context.get_time())
+            return
         self.rows += 1
 
     def close(self):
-        self._file.close()
+        try:
+            self._file.close()
+        except OSError as err:  # the last buffered bytes could not be written either
+            if self.error is None:
+                self.error = f"--log: cannot write {self.path!r} ({err.strerror or err}) after {self.rows} rows"
 
 
 class _StopSignals:
@@ -183,10 +201,43 @@ def _log_columns(loop) -> dict:
     return columns
 
 
+def run_limits(design, controller: str, link: LinkSettings, max_sensor_age: float | None = None,
+               max_command_latency: float | None = None) -> LatencyLimits:
+    """The run's latency limits: what the design tolerates (``latency.delay_tolerance``)
+    for the sensor age and the loop's delay, unless given explicitly (s; the CLI's
+    ``--sensor-timeout`` and ``--max-lag``); the ARM must be acknowledged within
+    ``link.sensor_timeout`` (the robot's own watchdog time)."""
+    tolerance = delay_tolerance(design)
+    source = tolerance.describe(controller)
+    if max_sensor_age is not None or max_command_latency is not None:
+        source = "explicit limits" if max_sensor_age is not None and max_command_latency is not None \
+            else f"explicit limit and {source}"
+    return LatencyLimits(max_sensor_age if max_sensor_age is not None else tolerance.limit_s,
+                         max_command_latency if max_command_latency is not None else tolerance.limit_s,
+                         link.sensor_timeout, source)
+
+
+def check_link_delay(driver: HardwareDriver) -> None:
+    """Before ARM: refuse a link whose delay, measured by the robot's acknowledgements
+    of the calibration's HEARTBEATs (protocol v2), already uses up what the run accepts."""
+    limits = driver.limits
+    if limits.max_command_latency is None or driver.peer_version != 2:
+        return  # a v1 robot: judged from the ARM round trip once armed
+    measured = driver.link_delay()
+    if measured is None:
+        raise ArmRefused("the robot speaks protocol v2 but acknowledged none of the HEARTBEATs before ARM: "
+                         "its latency cannot be measured")
+    if measured > limits.max_command_latency:
+        raise ArmRefused(f"the link's measured delay, {1e3 * measured:.1f} ms from a sensor frame's sampling to the "
+                         f"robot acting on the reply (median of {len(driver.loop_delays)} before ARM), uses up "
+                         f"what the run accepts: {limits.source}")
+
+
 def run_on_robot(url: str, params: RobotParams, controller: str = "observer", duration: float = 10.0,
                  reference=(0.0, 0.0), log_path=None, horizon: int = 20, link: LinkSettings = LinkSettings(),
                  lockstep: bool = False, restore_signals: bool = True, reference_rates=None, visualize=None,
-                 options: LoopOptions | None = None) -> RunResult:
+                 options: LoopOptions | None = None, max_sensor_age: float | None = None,
+                 max_command_latency: float | None = None, limits: LatencyLimits | None = None) -> RunResult:
     """Arm, run the diagram with the driver in place of the plant for ``duration``
     seconds (wall clock; robot periods in ``lockstep``), or until a fault or a stop
     signal, disarm, and report. Raises ConnectionError (``ArmRefused`` among them)
@@ -196,20 +247,26 @@ def run_on_robot(url: str, params: RobotParams, controller: str = "observer", du
     one arriving while the report is printed cannot kill the process either.
     ``reference_rates``: a rate-limited reference (see ``build_closed_loop``);
     ``visualize`` as in :func:`build_closed_loop` (a live view of the estimate);
-    ``options``: the loop (default ``run_options(controller, params, None, horizon)``)."""
+    ``options``: the loop (default ``run_options(controller, params, None, horizon)``).
+    Latency limits (:func:`run_limits`): ``max_sensor_age`` and ``max_command_latency``
+    (s) override the design's, ``limits`` replaces them all. A link whose delay,
+    measured before ARM, already uses up the limit is refused (``ArmRefused``)."""
     if not np.isfinite(duration) or duration <= 0:
         raise InputError(f"duration must be > 0 s, got {duration!r}")
     options = options or run_options(controller, params, None, horizon, lockstep)
-    driver = HardwareDriver(url, params, link=link, lockstep=lockstep)
+    driver = HardwareDriver(url, params, link=link, lockstep=lockstep, limits=limits)
     run_log = None
     try:
         loop = build_closed_loop(params, options, reference, plant=driver, log=False,
                                  reference_rates=reference_rates, visualize=visualize)
+        if limits is None:
+            driver.set_limits(run_limits(loop.design, options.controller, link, max_sensor_age, max_command_latency))
         builder = DiagramBuilder()
         closed_loop = builder.AddNamedSystem("closed_loop", loop.diagram)
         if log_path:
             columns = _log_columns(loop)
-            run_log = builder.AddNamedSystem("run_log", RunLog(log_path, params.sample_time, columns))
+            run_log = builder.AddNamedSystem("run_log", RunLog(log_path, params.sample_time, columns,
+                                                               on_error=lambda text, t: driver.set_fault(FAULT_LOG, text, t)))
             for name in columns:
                 builder.Connect(closed_loop.GetOutputPort(name), run_log.GetInputPort(name))
         diagram = builder.Build()
@@ -227,6 +284,7 @@ def run_on_robot(url: str, params: RobotParams, controller: str = "observer", du
         with _StopSignals(restore_signals) as signals:
             try:
                 driver.calibrate(CALIBRATION_TIME)
+                check_link_delay(driver)
                 simulator.Initialize()
                 driver.arm()
                 simulator.AdvanceTo(duration)
