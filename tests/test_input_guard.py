@@ -267,3 +267,71 @@ def test_fingerprint_unchanged():
     """The fingerprint of gains files already written stays what it was."""
     robot = load_robot()
     assert fingerprint(robot.params) == robot.fingerprint() and len(robot.fingerprint()) == 12
+
+
+# ---------------------------------------------------------------- trajectory files (--trajectory)
+
+def _trajectory(tmp_path, text):
+    path = tmp_path / "traj.csv"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize("text, message", [
+    ("t,x_r,alpha_r\n0,0,0\n1e-300,1,0\n", "t must increase by at least 1e-06 s from row to row; rows 1 and 2"),
+    ("t,x_r,alpha_r\n0,0,0\n2,1,0\n2,1,1\n", "rows 2 and 3 (t = 2.0 and 2.0 s) are 0 s apart"),
+    ("t,x_r,alpha_r\n0,0,0\n3,1,0\n1,1,0\n", "rows 2 and 3"),
+    ("t,x_r,alpha_r\n5,0,0\n6,1,0\n", "the first knot is at t = 5 s, after the run's start"),
+    ("t,x_r,alpha_r\n1e9,1,0\n", "t must be <= 1e+06"),
+    ("t,x_r,alpha_r\n0,0,0,7\n3,1,0\n", "line 2 has 4 field(s), the header 3"),
+    ("t,x_r,alpha_r\n0,0\n", "line 2 has 2 field(s)"),
+    ("t,x_r,alpha_r,speed\n0,0,0,1\n", "needs a header t,x_r,alpha_r"),
+    ("t,x_r,alpha_r\n0,0,0\n3,1_0,0\n", "line 3, x_r must be a number"),
+    ("t,x_r,alpha_r\n0,0,0\n3,inf,0\n", "line 3, x_r must be finite"),
+    ("t,x_r,alpha_r\n0,0,0\n3,101,0\n", "line 3, x_r must be <= 100"),
+])
+def test_trajectory_files_are_refused_with_the_rule(tmp_path, text, message):
+    from twabr_drake.model.trajectory_file import read_trajectory
+
+    with pytest.raises(InputError, match=f"--trajectory .*traj.csv: .*{_escape(message)}"):
+        read_trajectory(_trajectory(tmp_path, text))
+
+
+def _escape(text):
+    import re
+
+    return re.escape(text)
+
+
+def test_a_trajectory_in_any_column_order_with_exponents(tmp_path):
+    from twabr_drake.model.trajectory_file import read_trajectory
+
+    data = read_trajectory(_trajectory(tmp_path, "alpha_r,t,x_r\n0,-1,0\n\n5e-1,2.5,1e-1\n"))
+    assert data.tolist() == [[-1.0, 0.0, 0.0], [2.5, 0.1, 0.5]]
+
+
+@pytest.mark.parametrize("make, message", [
+    (lambda d: "/dev/zero", "it is a device, not a regular file"),
+    (lambda d: (os.mkfifo(d / "fifo.csv"), d / "fifo.csv")[1], "it is a FIFO"),
+    (lambda d: ((d / "bin.csv").write_bytes(b"t,x_r,alpha_r\n0,\xff,0\n"), d / "bin.csv")[1], "is not UTF-8 text"),
+])
+def test_hostile_trajectory_files_are_one_line(tmp_path, make, message):
+    proc = hostile_cli("simulate", "--trajectory", make(tmp_path), "--duration", "0.1")
+    one_line_refusal(proc, "--trajectory", message)
+
+
+def test_cli_trajectory_times_too_close_are_one_line(tmp_path):
+    """Drake's own check ("Times must be at least 2.2e-16 apart") was a traceback."""
+    proc = hostile_cli("simulate", "--trajectory", _trajectory(tmp_path, "t,x_r,alpha_r\n0,0,0\n1e-300,1,0\n"),
+                       "--duration", "0.1")
+    one_line_refusal(proc, "t must increase by at least 1e-06 s")
+
+
+def test_cli_trajectory_starting_late_is_refused(tmp_path):
+    """It held its first value all run, and the report claimed a reference [1, 0] and a 1 m error."""
+    proc = hostile_cli("simulate", "--trajectory", _trajectory(tmp_path, "t,x_r,alpha_r\n1e5,1,0\n1e5+1,1,0\n"),
+                       "--duration", "0.1")
+    one_line_refusal(proc, "--trajectory")
+    proc = hostile_cli("simulate", "--trajectory", _trajectory(tmp_path, "t,x_r,alpha_r\n100,1,0\n101,1,0\n"),
+                       "--duration", "0.1")
+    one_line_refusal(proc, "the first knot is at t = 100 s, after the run's start")

@@ -43,7 +43,7 @@ def read_trajectory(path, flag: str = "--trajectory") -> np.ndarray:
     :class:`InputError` line naming ``flag``, the file, and the row or rule.
     """
     name = f"{flag} {short_path(path)}"
-    text = read_text(path, "trajectory file", MAX_TRAJECTORY_BYTES)
+    text = read_text(path, f"{flag} file", MAX_TRAJECTORY_BYTES)
     try:
         reader = csv.reader(io.StringIO(text, newline=""), strict=True)
         header = next(reader, None)
@@ -75,7 +75,7 @@ def check_knots(data: np.ndarray, name: str = "trajectory") -> None:
     if gaps.size and np.min(gaps) < MIN_KNOT_SPACING:
         i = int(np.argmin(gaps))
         raise InputError(f"{name}: t must increase by at least {MIN_KNOT_SPACING:g} s from row to row; rows "
-                         f"{i + 1} and {i + 2} (t = {t[i]!r} and {t[i + 1]!r} s) are {gaps[i]:.3g} s apart")
+                         f"{i + 1} and {i + 2} (t = {float(t[i])!r} and {float(t[i + 1])!r} s) are {gaps[i]:.3g} s apart")
     if t[0] > RUN_START:
         raise InputError(f"{name}: the first knot is at t = {t[0]:g} s, after the run's start (t = 0): the "
                          "trajectory must cover the run; start it at t <= 0 s")

@@ -181,30 +181,16 @@ def build_closed_loop(params: RobotParams | None = None, options: LoopOptions = 
 
 def reference_trajectory(path):
     """A first-order-hold trajectory [x_r, alpha_r](t) from a CSV file with columns
-    ``t, x_r, alpha_r`` (s, m, rad; t strictly increasing); held at its ends."""
-    import csv
-
+    ``t, x_r, alpha_r`` (s, m, rad), held at its ends; the file is read and checked by
+    :func:`twabr_drake.model.trajectory_file.read_trajectory` (a guarded file, plain
+    numbers, times strictly increasing at least 1e-6 s apart from t <= 0 on)."""
     from pydrake.trajectories import PiecewisePolynomial
 
-    try:
-        with open(path, newline="") as f:
-            rows = list(csv.DictReader(f))
-    except OSError as err:
-        raise InputError(f"--trajectory: cannot read {str(path)!r}: {err.strerror}") from None
-    except (UnicodeDecodeError, csv.Error) as err:
-        raise InputError(f"--trajectory {path}: not a CSV file ({err})") from None
-    if not rows or set(rows[0]) != {"t", "x_r", "alpha_r"}:
-        raise InputError(f"--trajectory {path}: needs a header t,x_r,alpha_r and at least one row")
-    try:
-        data = np.array([[float(r["t"]), float(r["x_r"]), float(r["alpha_r"])] for r in rows])
-    except (TypeError, ValueError):
-        raise InputError(f"--trajectory {path}: every t, x_r, alpha_r must be a number") from None
-    if not np.all(np.isfinite(data)) or np.any(np.abs(data[:, 1:]) > 100):
-        raise InputError(f"--trajectory {path}: values must be finite, |x_r|, |alpha_r| <= 100")
+    from twabr_drake.model.trajectory_file import read_trajectory
+
+    data = read_trajectory(path)
     if len(data) == 1:
         data = np.vstack([data, data + [1.0, 0.0, 0.0]])
-    if np.any(np.diff(data[:, 0]) <= 0):
-        raise InputError(f"--trajectory {path}: t must be strictly increasing")
     return PiecewisePolynomial.FirstOrderHold(data[:, 0], data[:, 1:].T)
 
 
