@@ -199,3 +199,12 @@ def test_overwrite_removes_only_an_earlier_studys_files(tmp_path):
     removed = clear_study_files(tmp_path)
     assert sorted(p.name for p in removed) == ["fail_0001.yaml", "fail_0042.yaml", "samples.csv", "summary.json"]
     assert os.listdir(tmp_path) == ["notes.txt"]
+
+
+def test_cli_output_in_proc_is_refused_before_the_study():
+    from conftest import run_cli
+
+    start = time.monotonic()
+    proc = run_cli("robustness", "--samples", "1000000", "--output", "/proc/x")
+    assert proc.returncode == 2 and time.monotonic() - start < 30
+    assert proc.stderr.strip() == "twabr robustness: error: --output /proc/x: cannot write there: No such file or directory"

@@ -113,7 +113,8 @@ def check_output_paths(args) -> None:
         if value is None:
             continue
         if (getattr(args, "command", None), dest) in OUTPUT_DIR_FLAGS:
-            check_output_dir(value, flag)
+            # probed by writing; a folder with files in it only with --overwrite (where the command has it)
+            prepare_output_dir(value, flag, overwrite=getattr(args, "overwrite", True))
         else:
             check_output_path(value, flag, figure_suffixes() if dest == "plot" else None)
 
