@@ -426,3 +426,43 @@ def test_onboard_ignores_torque_tracks_reference_and_stops_on_disarm_or_silence(
     host.send(protocol.DISARM, now_us=111_000)
     fw.poll(111_000)
     assert not fw.armed and fw.torque.tolist() == [0.0, 0.0]
+
+
+# ---------------------------------------------------------------- the BalanceBug sketch on host stubs
+def test_the_balancebug_sketch_runs_on_host_stubs(tmp_path):
+    """firmware/examples/balancebug_esp32 compiled for this computer against stub Arduino headers
+    (tests/esp32_host_stubs: not an ESP32): its HAL streams the stub MPU-6050's readings, counts
+    the steps it issues as encoder counts, and turns a held torque into steps at T / J."""
+    import shutil
+    import subprocess
+
+    if shutil.which("g++") is None:
+        pytest.skip("no C++ compiler (g++) for the sketch")
+    fw_dir = firmware_core.firmware_dir()
+    stubs = Path(__file__).parent / "esp32_host_stubs"
+    sketch = fw_dir / "examples" / "balancebug_esp32" / "balancebug_esp32.ino"
+    objects = []
+    for src, lang, std in [(fw_dir / "twabr_link.c", "c", "c99"), (fw_dir / "twabr_robot.c", "c", "c99"),
+                           (sketch, "c++", "c++17"), (stubs / "host_main.cpp", "c++", "c++17")]:
+        obj = tmp_path / (src.stem + ".o")
+        cc = "gcc" if lang == "c" else "g++"
+        subprocess.run([cc, f"-std={std}", "-Wall", "-Wextra", "-Werror", "-x", lang, "-c", f"-I{fw_dir}",
+                        f"-I{stubs}", str(src), "-o", str(obj)], check=True, capture_output=True)
+        objects.append(str(obj))
+    exe = tmp_path / "balancebug"
+    subprocess.run(["g++", *objects, "-o", str(exe), "-lm"], check=True, capture_output=True)
+    torque, n = 0.01, 100  # N m, TORQUE frames one every 10 ms from 0.11 s (after an ARM at 0.1 s)
+    host = protocol.encode(protocol.ARM, 0) + b"".join(protocol.encode(protocol.TORQUE, i + 1, (torque, torque))
+                                                         for i in range(n))
+    (tmp_path / "in.bin").write_bytes(host)
+    out = subprocess.run([str(exe), "1.5", str(tmp_path / "in.bin")], capture_output=True, check=True).stdout
+    frames = robot_frames(out)
+    assert len(frames) == 299  # 200 Hz for 1.5 s, the first one period in
+    first, last = frames[0].payload, frames[-1].payload
+    assert first[3:9] == (0, 0, 8192, 0, 100, 0)  # the stub MPU-6050: 1 g on z, 100 LSB of pitch rate
+    assert any(f.payload[-1] & protocol.FLAG_ARMED for f in frames)
+    assert last[-1] == protocol.FLAG_WATCHDOG  # the host stopped at 1.1 s: tripped 100 ms later, disarmed
+    # a held torque T accelerates each wheel at T / J from its first TORQUE (0.11 s) to the watchdog (1.2 s)
+    accel = torque / 7.7e-4  # rad/s^2, the sketch's WHEEL_INERTIA
+    steps = 0.5 * accel * (1.2 - 0.11) ** 2 * 3200 / (2 * math.pi)
+    assert last[1] == last[2] and last[1] == pytest.approx(steps, rel=0.01)
