@@ -1,0 +1,254 @@
+"""The generated C chain (issue 18): dependency-free C99, the same frames as the
+emulator's, the host's Python chain reproduced frame for frame, and in the
+closed loop (software in the loop) for every linear controller on both robots.
+
+Why the closed-loop comparison has a horizon: the sensors are quantized (encoder
+counts, int16 IMU readings) and the plant is open-loop unstable. Two loops whose
+torques differ in the last bit (numpy's BLAS sums a matrix product in another
+order than the C) see the same frames, so nothing corrects the difference, and
+the tilt mode grows it by e^(sqrt(g/l) t) until a reading falls on the other side
+of a quantization step (about 2.5 s on the BalanceBug in double precision). Up
+to that frame the torques agree to 1e-9 N m; after it both loops are two
+realizations of the same quantized loop, and they are compared by their
+settling times (to 1 %) and the size of their torque difference (one
+quantization step's effect).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+import numpy as np
+import pytest
+
+from twabr_drake.codegen.frames import FrameSettings, sensor_values
+
+MANEUVER = (1.0, math.pi / 2)
+DURATION = 7.0  # s: every controller settles by 6.2 s
+THETA0 = 0.02  # rad, held at rest before arming, as the emulator's default
+LINEAR = ("pole", "observer", "lqr", "lqi")
+ROBOTS = ("balancebug", "nxtway_gs")
+QUANTIZATION_TORQUE = 2e-3  # N m: the effect of a flipped count or LSB (measured 1.3e-3 at most), 0.5 % of the limit
+
+
+def _setup(robot_name, controller):
+    from twabr_drake.cli_options import loop_options
+    from twabr_drake.hardware.run import run_options
+    from twabr_drake.model.robot_file import load_robot
+    from twabr_drake.simulation.closed_loop import design
+    from twabr_drake.simulation.reference_plan import plan_loop_reference, rates_of
+
+    robot = load_robot(robot_name)
+    options = run_options(controller, robot.params, loop_options(robot.control, controller), lockstep=True)
+    d = design(robot.params, options)
+    plan = plan_loop_reference(robot.params, options, MANEUVER, shape=True, gains=d)
+    return robot, options, d, rates_of(plan)
+
+
+_PYTHON_RUNS = {}
+_LIBRARIES = {}
+
+
+def python_run(robot_name, controller):
+    """The Python host chain in the loop (shared by the tests of one module run)."""
+    key = (robot_name, controller)
+    if key not in _PYTHON_RUNS:
+        from twabr_drake.codegen.sil import run_python_loop
+
+        robot, options, d, rates = _setup(robot_name, controller)
+        frames = FrameSettings(counts_per_rev=robot.sensors.counts_per_rev)
+        _PYTHON_RUNS[key] = run_python_loop(robot.params, options, d, MANEUVER, rates, DURATION, THETA0, frames,
+                                            robot.link)
+    return _PYTHON_RUNS[key]
+
+
+def library(robot_name, controller, precision):
+    """A fresh ChainLibrary of the generated chain (compiled once: the cache is keyed by the source hash)."""
+    from twabr_drake.codegen.chain import emit
+    from twabr_drake.codegen.sil import ChainLibrary, compile_library
+
+    key = (robot_name, controller, precision)
+    if key not in _LIBRARIES:
+        robot, options, d, rates = _setup(robot_name, controller)
+        _LIBRARIES[key] = compile_library(emit(d, robot.params, options, precision, rates, robot.link, robot_name))
+    return ChainLibrary(_LIBRARIES[key], precision)
+
+
+# ---------------------------------------------------------------- the C itself
+
+@pytest.mark.parametrize("controller", LINEAR)
+@pytest.mark.parametrize("precision", ["double", "single"])
+def test_generated_c_is_dependency_free_c99(controller, precision):
+    from twabr_drake.codegen.chain import emit
+
+    robot, options, d, rates = _setup("balancebug", controller)
+    files = emit(d, robot.params, options, precision, rates, robot.link, "balancebug")
+    assert set(files) == {"twabr_controller.h", "twabr_controller.c"}
+    text = "\n".join(files.values())
+    assert set(re.findall(r"#include\s*<([^>]+)>", text)) == {"stdint.h", "math.h"}
+    assert not re.search(r"\b(malloc|calloc|realloc|free|alloca|printf)\s*\(", text)
+    header = files["twabr_controller.h"]
+    assert f"#define TWABR_TS {robot.params.sample_time!r}" in header
+    from twabr_drake.model.robot_file import fingerprint
+
+    assert f'#define TWABR_FINGERPRINT "{fingerprint(robot.params)}"' in header
+    assert f"typedef {'float' if precision == 'single' else 'double'} twabr_real;" in header
+    # no function calls itself (no recursion): each body checked for its own name
+    source = files["twabr_controller.c"]
+    for name, body in re.findall(r"\n(?:static )?(?:void|int|uint32_t|const twabr_real \*) (\w+)\([^)]*\)\s*\{(.*?)\n\}",
+                                 source, re.S):
+        assert not re.search(rf"\b{name}\s*\(", body), name
+    library("balancebug", controller, precision)  # compiles with -std=c99 -pedantic -Wall -Wextra -Werror
+
+
+def test_sensor_values_are_the_emulators():
+    """sensor_values() against RobotEmulator.sensor_frame on the same state, history and noise."""
+    from twabr_drake.hardware import protocol
+    from twabr_drake.hardware.emulator import EmulatorSettings, RobotEmulator
+    from twabr_drake.model.params import load_params
+    from twabr_drake.model.plant import set_initial_state
+
+    params = load_params()
+    settings = EmulatorSettings()
+    noise = np.array([0.3, -1.2, 0.7, 2.1, -0.4, 1.5])
+
+    class FixedNoise:
+        def normal(self, size):
+            return noise.copy()
+
+        def random(self):
+            return 1.0
+
+    emulator = RobotEmulator(params, settings)
+    state = np.array([0.31, 0.42, -0.7, 1.3, 0.05, -0.8])
+    set_initial_state(emulator.plant, emulator.context, state)
+    emulator.rng = FixedNoise()
+    emulator.ever_armed = emulator.armed = True
+    emulator._prev_v, emulator._span, emulator.t = 0.39, 0.005, 12.345678
+    decoded = protocol.FrameDecoder().feed(emulator.sensor_frame())[0].payload[:10]
+    frames = FrameSettings(settings.counts_per_rev, settings.accel_noise, settings.gyro_noise, settings.gyro_bias)
+    ours = sensor_values(state, 0.39, 0.005, True, 12.345678, params, frames, noise)
+    np.testing.assert_array_equal(ours, np.array(decoded))
+
+
+# ---------------------------------------------------------------- frame for frame
+
+def chain_growth(d, observed):
+    """Spectral radius of the chain's own dynamics with its measurement held: the
+    controller-observer pair xi(k+1) = (A_d - B_d K - L C_d) xi(k) (with LQI's
+    integrator, [[A_d - B_d K_x - L C_d, -B_d K_i], [-Ts C_t, I]]); 0 for state feedback
+    on the sensed state. A replay's rounding differences grow by this factor per sample."""
+    if not observed:
+        return 0.0
+    C_d, C_t = np.eye(6)[[0, 2, 4]], np.eye(6)[[0, 2]]
+    F = d.A_d - d.B_d @ d.K - d.L @ C_d
+    if d.K_i is not None:
+        F = np.block([[F, -d.B_d @ d.K_i], [-d.Ts * C_t, np.eye(2)]])
+    return float(np.max(np.abs(np.linalg.eigvals(F))))
+
+
+# A replay is compared while the growth of its rounding differences stays below these factors.
+REPLAY_GROWTH = {"double": 1e5, "single": 1e2}
+REPLAY_TIME = 2.0  # s, at most
+
+
+@pytest.mark.parametrize("robot_name", ROBOTS)
+@pytest.mark.parametrize("controller", LINEAR)
+def test_chain_equals_the_python_host_chain_frame_for_frame(robot_name, controller):
+    """The Python loop's frames (calibration, then one per sample) into the C chain:
+    the same torque at every sample, to 1e-9 N m in double (1e-3 in single), over
+    2 s or, for a controller-observer pair that is unstable on its own (NXTway-GS lqr
+    and lqi: 14.6 and 17.1 1/s), while its growth stays below REPLAY_GROWTH (in the
+    loop the plant closes it: test_sil_loop_*)."""
+    robot, options, d, rates = _setup(robot_name, controller)
+    run = python_run(robot_name, controller)
+    rho = chain_growth(d, options.observed)
+    for precision, tolerance in (("double", 1e-9), ("single", 1e-3)):
+        n = int(round(REPLAY_TIME / d.Ts))
+        if rho > 1:
+            n = min(n, int(math.log(REPLAY_GROWTH[precision]) / math.log(rho)))
+        lib = library(robot_name, controller, precision)
+        lib.start(run.calibration, MANEUVER)
+        torques = np.array([lib.step(frame) for frame in run.frame.T[:n]]).T
+        # the loop's log at t_(k+1) holds the torque computed from the frame of t_k
+        error = np.max(np.abs(torques - run.torque[:, 1:n + 1]))
+        print(f"{robot_name} {controller} {precision}: frame-for-frame max |dT| {error:.3g} N m over {n} frames "
+              f"({n * d.Ts:.2f} s; chain growth {rho:.4f} per sample)")
+        assert error <= tolerance
+
+
+def test_chain_estimate_is_the_hosts_sensed_state():
+    """pole acts on the sensed state: the C's estimate is HostSensing's (the driver's) state."""
+    from twabr_drake.codegen.frames import HostSensing, calibrate
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    run = python_run("balancebug", "pole")
+    robot, options, d, rates = _setup("balancebug", "pole")
+    lib = library("balancebug", "pole", "double")
+    lib.start(run.calibration, MANEUVER)
+    sensing = HostSensing(robot.params, robot.link, calibrate(run.calibration), d.Ts)
+    context = sensing.CreateDefaultContext()
+    worst = 0.0
+    for frame in run.frame.T[:300]:
+        sensing.GetInputPort("frame").FixValue(context, frame)
+        expected = sensing.GetOutputPort("state").Eval(context)
+        lib.step(frame)
+        worst = max(worst, float(np.max(np.abs(lib.estimate() - expected))))
+        state = context.get_mutable_discrete_state()
+        sensing._update(context, state)
+    assert worst <= 1e-12
+    del DiagramBuilder, ConstantVectorSource
+
+
+# ---------------------------------------------------------------- software in the loop
+
+@pytest.mark.parametrize("robot_name", ROBOTS)
+@pytest.mark.parametrize("controller", LINEAR)
+def test_sil_loop_double_equals_the_python_loop(robot_name, controller):
+    from twabr_drake.codegen.sil import run_sil_loop
+
+    robot, options, d, rates = _setup(robot_name, controller)
+    py = python_run(robot_name, controller)
+    sil = run_sil_loop(robot.params, library(robot_name, controller, "double"), MANEUVER, DURATION, THETA0,
+                       FrameSettings(counts_per_rev=robot.sensors.counts_per_rev), options.rotor)
+    n = min(py.t.size, sil.t.size)
+    differs = np.flatnonzero(np.any(sil.frame[:, :n] != py.frame[:, :n], axis=0))
+    first = differs[0] if differs.size else n
+    # compared until the first differing frame, and while the chain's own growth stays below REPLAY_GROWTH
+    rho = chain_growth(d, options.observed)
+    horizon = min(first, int(math.log(REPLAY_GROWTH["double"]) / math.log(rho)) if rho > 1 else n)
+    before = np.max(np.abs(sil.torque[:, :horizon] - py.torque[:, :horizon]))
+    after = np.max(np.abs(sil.torque[:, :n] - py.torque[:, :n]))
+    print(f"{robot_name} {controller}: equal frames until t = {py.t[min(first, n - 1)]:.3f} s; max |dT| {before:.3g} "
+          f"N m until t = {horizon * d.Ts:.3f} s, {after:.3g} N m over the run; settling "
+          f"{py.metrics['settling_time']} / {sil.metrics['settling_time']} s, fell {py.metrics['fell']} / "
+          f"{sil.metrics['fell']}")
+    assert before <= 1e-9
+    assert horizon * d.Ts >= 0.5  # the quantization hides last bits for half a second at least
+    _same_outcome(py, sil, n)
+
+
+def _same_outcome(py, sil, n):
+    assert py.metrics["fell"] == sil.metrics["fell"]
+    if py.metrics["fell"]:
+        return  # (NXTway-GS pole and observer fall in the frame-based host chain; both loops alike)
+    assert np.max(np.abs(sil.torque[:, :n] - py.torque[:, :n])) <= QUANTIZATION_TORQUE
+    a, b = py.metrics["settling_time"], sil.metrics["settling_time"]
+    assert a is not None and b is not None and abs(a - b) <= 0.01 * a
+
+
+@pytest.mark.parametrize("robot_name", ROBOTS)
+@pytest.mark.parametrize("controller", LINEAR)
+def test_sil_loop_single_precision_settles_as_the_python_loop(robot_name, controller):
+    from twabr_drake.codegen.sil import run_sil_loop
+
+    robot, options, d, rates = _setup(robot_name, controller)
+    py = python_run(robot_name, controller)
+    sil = run_sil_loop(robot.params, library(robot_name, controller, "single"), MANEUVER, DURATION, THETA0,
+                       FrameSettings(counts_per_rev=robot.sensors.counts_per_rev), options.rotor)
+    n = min(py.t.size, sil.t.size)
+    print(f"{robot_name} {controller} single: max |dT| {np.max(np.abs(sil.torque[:, :n] - py.torque[:, :n])):.3g} "
+          f"N m; settling {py.metrics['settling_time']} / {sil.metrics['settling_time']} s")
+    _same_outcome(py, sil, n)
