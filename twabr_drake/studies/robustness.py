@@ -411,12 +411,19 @@ def write_outputs(directory, rows: list[dict], config: StudyConfig, nominal_sour
     return files
 
 
-def write_summary(directory, summary: dict, to_json) -> Path:
-    """``DIR/summary.json``: the study's report (``to_json``: the ``default=`` of
-    ``json.dumps`` for numpy values), written atomically."""
+def _json_value(value):
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (np.floating, np.integer, np.bool_)):
+        return value.item()
+    raise TypeError(f"not JSON serializable: {type(value).__name__}")
+
+
+def write_summary(directory, summary: dict) -> Path:
+    """``DIR/summary.json``: the study's report (as ``--json`` prints it), written atomically."""
     import json
 
     from twabr_drake.io_paths import write_text_atomic
 
     path = Path(directory) / "summary.json"
-    return write_text_atomic(path, json.dumps(summary, default=to_json, indent=1) + "\n")
+    return write_text_atomic(path, json.dumps(summary, default=_json_value, indent=1) + "\n")
