@@ -114,6 +114,37 @@ def number_flag(name: str, lo: float, hi: float, lo_open: bool = False, hi_open:
     return parse
 
 
+def integer_flag(name: str, lo: int, hi: int):
+    """An argparse ``type=`` for an integer flag: :func:`parse_integer` in [lo, hi]."""
+    def parse(text):
+        try:
+            return parse_integer(text, name, lo, hi)
+        except InputError as err:
+            raise argparse.ArgumentTypeError(str(err)) from None
+    parse.__name__ = f"integer {name}"
+    return parse
+
+
+def parse_numbers(text, name: str, count: int, lo: float, hi: float, what: str = "") -> tuple:
+    """``count`` comma-separated numbers, each by :func:`parse_number` in [lo, hi]."""
+    items = text.split(",") if isinstance(text, str) else []
+    if len(items) != count:
+        raise InputError(f"{name} must be {count} comma-separated numbers{f' {what}' if what else ''}, "
+                         f"got {short_repr(text)}")
+    return tuple(parse_number(item.strip(), name, lo, hi) for item in items)
+
+
+def numbers_flag(name: str, count: int, lo: float, hi: float, what: str = ""):
+    """An argparse ``type=`` for ``count`` comma-separated numbers in [lo, hi]."""
+    def parse(text):
+        try:
+            return parse_numbers(text, name, count, lo, hi, what)
+        except InputError as err:
+            raise argparse.ArgumentTypeError(str(err)) from None
+    parse.__name__ = f"numbers {name}"
+    return parse
+
+
 def nyquist_frequency(sample_time: float) -> float:
     """pi / Ts, rad/s."""
     return math.pi / sample_time
