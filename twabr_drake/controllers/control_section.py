@@ -10,9 +10,11 @@ from __future__ import annotations
 import dataclasses
 
 from twabr_drake.controllers.settings import ControlSettings
-from twabr_drake.errors import InputError
+from twabr_drake.errors import InputError, short_repr
 from twabr_drake.model import robot_file
-from twabr_drake.model.robot_file import RobotConfig, fingerprint
+from twabr_drake.model.conventions import ROTOR_CONVENTIONS
+from twabr_drake.model.params import check_value
+from twabr_drake.model.robot_file import FINGERPRINT, POLE_KEYS, RobotConfig, fingerprint
 from twabr_drake.model.yaml_input import read_yaml, short_path
 
 
@@ -23,13 +25,42 @@ def load_robot(path=None) -> RobotConfig:
     if isinstance(robot.control, ControlSettings):
         return robot
     try:
+        check_pole_spelling(robot.control)
         control = ControlSettings.from_dict(robot.control)
     except ValueError as err:
         text = str(err)
         raise InputError(text if text.startswith(robot.source) else f"{robot.source}: {text}") from None
     robot = dataclasses.replace(robot, control=control)
     check_designed_for(control, robot, robot.source)  # a control: section pasted from another robot's design
+    check_control_poles(control, robot.design_params.sample_time, f"{robot.source}: control")
     return robot
+
+
+def check_pole_spelling(section) -> None:
+    """Complex poles written as text (``"-3+2j"``) are plain numbers
+    (:func:`twabr_drake.numeric.parse_complex`: no ``1_0j``); the rest of the
+    section is :class:`ControlSettings`' to check."""
+    from twabr_drake.numeric import parse_complex
+
+    if not isinstance(section, dict):
+        return
+    for key in POLE_KEYS:
+        values = section.get(key)
+        if isinstance(values, list):
+            for i, v in enumerate(values):
+                if isinstance(v, str):
+                    parse_complex(v, f"control.{key}[{i}]")
+
+
+def check_control_poles(control: ControlSettings, sample_time: float, where: str) -> None:
+    """Every pole of ``control`` below the Nyquist frequency of ``sample_time``
+    (:func:`twabr_drake.numeric.check_poles_nyquist`)."""
+    from twabr_drake.numeric import check_poles_nyquist
+
+    for key in POLE_KEYS:
+        poles = getattr(control, key)
+        if poles is not None:
+            check_poles_nyquist(poles, sample_time, f"{where}.{key}" if where else key)
 
 
 def load_gains(path, robot: RobotConfig) -> ControlSettings:
@@ -40,28 +71,48 @@ def load_gains(path, robot: RobotConfig) -> ControlSettings:
     if not isinstance(data, dict) or set(data) - {"control"} or "control" not in data:
         raise InputError(f"{source}: a gains file holds one 'control:' section (from twabr design --output)")
     try:
+        check_pole_spelling(data["control"])
         control = ControlSettings.from_dict(data["control"])
     except ValueError as err:
         raise InputError(f"{source}: {err}") from None
     check_designed_for(control, robot, source)
+    check_control_poles(control, robot.design_params.sample_time, f"{source}: control")
     return control
 
 
 def check_designed_for(control: ControlSettings, robot: RobotConfig, source: str) -> None:
-    """Refuse gains whose ``designed_for`` names another sample time or robot."""
+    """Refuse gains whose ``designed_for`` names another sample time or robot (the
+    robot the gains are designed on: a failure file's ``nominal:``), or whose
+    ``designed_for`` is not what ``twabr design`` writes."""
     made = control.designed_for
     if made is None:
         return
-    try:
-        Ts = float(made.get("sample_time"))
-    except (TypeError, ValueError):
-        raise InputError(f"{source}: designed_for.sample_time must be a number (s), "
-                         f"got {made.get('sample_time')!r}") from None
-    same_robot = fingerprint(dataclasses.replace(robot.params, sample_time=Ts)) == made.get("fingerprint")
-    if Ts != robot.params.sample_time and same_robot:  # Ts is in the fingerprint too: say what differs
-        raise InputError(f"{source}: designed for sample time {Ts:g} s, not {robot.params.sample_time:g} s: "
+    _check_designed_for_values(made, source)
+    Ts = float(made["sample_time"])
+    design_params = robot.design_params
+    same_robot = fingerprint(dataclasses.replace(design_params, sample_time=Ts)) == made.get("fingerprint")
+    if Ts != design_params.sample_time and same_robot:  # Ts is in the fingerprint too: say what differs
+        raise InputError(f"{source}: designed for sample time {Ts:g} s, not {design_params.sample_time:g} s: "
                          "design the gains for this sample time")
     if not same_robot:
         raise InputError(f"{source}: designed for robot {made.get('robot')!r} (fingerprint "
-                         f"{made.get('fingerprint')}), not for {robot.name!r} ({robot.fingerprint()}): "
+                         f"{made.get('fingerprint')}), not for {robot.name!r} ({fingerprint(design_params)}): "
                          "design the gains for this robot")
+
+
+def _check_designed_for_values(made: dict, source: str) -> None:
+    """``designed_for``'s values as ``twabr design`` writes them: sample_time a
+    number in the range of a robot's, fingerprint 12 hex digits, robot a name,
+    rotor a convention."""
+    where = f"{source}: control.designed_for"
+    try:
+        check_value("sample_time", made.get("sample_time"))
+    except ValueError as err:
+        raise InputError(f"{where}.sample_time: {str(err).replace('parameter ', '', 1)}") from None
+    if not (isinstance(made.get("fingerprint"), str) and FINGERPRINT.match(made["fingerprint"])):
+        raise InputError(f"{where}.fingerprint must be 12 hex digits (twabr design writes it), "
+                         f"got {short_repr(made.get('fingerprint'))}")
+    if not isinstance(made.get("robot"), str):
+        raise InputError(f"{where}.robot must be a robot's name, got {short_repr(made.get('robot'))}")
+    if "rotor" in made and made["rotor"] not in ROTOR_CONVENTIONS:
+        raise InputError(f"{where}.rotor must be one of {list(ROTOR_CONVENTIONS)}, got {short_repr(made['rotor'])}")

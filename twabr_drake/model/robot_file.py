@@ -1,20 +1,23 @@
-"""A whole robot file: the physical keys and the optional ``sensors:`` and
-``link:`` sections, validated like the physical keys (one line, naming the file
-and the key). The ``control:`` section is kept as the file gives it (a mapping):
-its keys belong to the controllers, which validate it
+"""A whole robot file: the physical keys and the optional ``sensors:``, ``link:``
+and ``nominal:`` sections, validated like the physical keys (one line, naming the
+file and the key). The ``control:`` section is kept as the file gives it (a
+mapping): its keys belong to the controllers, which check it
 (:func:`twabr_drake.controllers.control_section.load_robot` loads a robot file
 with its ``control:`` section checked, and gains files).
 """
 
 from __future__ import annotations
 
-from twabr_drake.errors import InputError
+from twabr_drake.errors import InputError, short_repr
 
 import dataclasses
 import hashlib
+import re
 from pathlib import Path
 
-from twabr_drake.model.params import (PACKAGED_ROBOTS, SECTIONS, RobotParams, packaged_params_path, params_from_dict)
+from twabr_drake.model.conventions import DYNAMIC_PARAMS, ROTOR_CONVENTIONS
+from twabr_drake.model.params import (PACKAGED_ROBOTS, PARAM_SPECS, SECTIONS, RobotParams, check_value,
+                                      packaged_params_path, params_from_dict)
 from twabr_drake.model.sensors import SensorNoise
 from twabr_drake.model.settings import LinkSettings, link_from_dict, section_dict
 from twabr_drake.model.yaml_input import read_yaml, short_path
@@ -41,6 +44,13 @@ class RobotConfig:
 
     def fingerprint(self) -> str:
         return fingerprint(self.params)
+
+
+# Keys a study never varies (it scales only the dynamic parameters): the nominal
+# robot of a failure file and the sampled one share them, or the file was edited.
+SHARED_WITH_NOMINAL = tuple(k for k in PARAM_SPECS if k not in DYNAMIC_PARAMS)
+FINGERPRINT = re.compile(r"^[0-9a-f]{12}$")
+POLE_KEYS = ("poles", "observer_poles")
 
 
 def fingerprint(params: RobotParams) -> str:
@@ -88,7 +98,25 @@ def load_robot(path=None) -> RobotConfig:
     except ValueError as err:
         text = str(err)
         raise InputError(text if text.startswith(source) else f"{source}: {text}") from None
-    nominal = None
-    if data.get("nominal") is not None:
-        nominal = params_from_dict(data["nominal"], f"{source}: nominal")
+    nominal = _nominal(data, params, source)
     return RobotConfig(params, control or {}, sensors, link, path.stem, source, nominal)
+
+
+def _nominal(data: dict, params: RobotParams, source: str) -> RobotParams | None:
+    """The ``nominal:`` section (a failure file's): a whole robot, sharing
+    :data:`SHARED_WITH_NOMINAL` with the file's robot; absent: ``None``."""
+    if "nominal" not in data:
+        return None
+    section = data["nominal"]
+    if not isinstance(section, dict):
+        raise InputError(f"{source}: nominal: must hold the physical keys of the robot the gains are designed on "
+                         f"(twabr robustness writes it), got {short_repr(section)}; to design on this robot, "
+                         "leave the section out")
+    nominal = params_from_dict(section, f"{source}: nominal")
+    for key in SHARED_WITH_NOMINAL:
+        mine, theirs = getattr(params, key), getattr(nominal, key)
+        if mine != theirs:
+            raise InputError(f"{source}: nominal.{key} = {theirs:g} but {key} = {mine:g}: a study varies only the "
+                             f"dynamic parameters, so the nominal and the sampled robot share {key}; the file was "
+                             "changed after the study")
+    return nominal

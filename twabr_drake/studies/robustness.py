@@ -24,7 +24,7 @@ nominal gains.
 
 from __future__ import annotations
 
-from twabr_drake.errors import InputError
+from twabr_drake.errors import InputError, short_repr
 
 import csv
 import dataclasses
@@ -114,13 +114,14 @@ def load_spec(path, theta0=None) -> StudySpec:
           M: {uniform: [0.8, 1.2]}
           l: {normal: [1.0, 0.05]}    # mean, std
         theta0: [-0.1, 0.1]     # rad, optional (``--theta0`` overrides it)
+
+    The file is read as a robot file is (:func:`twabr_drake.model.yaml_input.read_yaml`:
+    a small regular UTF-8 file, bounded aliases and depth, no duplicate keys,
+    numbers as numbers).
     """
-    try:
-        data = yaml.safe_load(Path(path).read_text())
-    except OSError as err:
-        raise InputError(f"cannot read spec file {str(path)!r}: {err.strerror}") from None
-    except yaml.YAMLError as err:
-        raise InputError(f"{path}: not valid YAML ({err.__class__.__name__})") from None
+    from twabr_drake.model.yaml_input import read_yaml
+
+    data = read_yaml(path, "spec file")
     if not isinstance(data, dict) or not isinstance(data.get("parameters"), dict):
         raise InputError(f"{path}: expected a mapping with a 'parameters' mapping")
     unknown = [k for k in data if k not in ("parameters", "theta0")]
@@ -133,7 +134,8 @@ def load_spec(path, theta0=None) -> StudySpec:
                              "{normal: [mean, std]}")
         (kind, bounds), = entry.items()
         if not (isinstance(bounds, list) and len(bounds) == 2 and all(_is_number(v) for v in bounds)):
-            raise InputError(f"{path}: parameter {name!r}: {kind} needs two numbers, got {bounds!r}")
+            raise InputError(f"{path}: parameter {short_repr(name)}: {short_repr(kind)} needs two numbers, "
+                             f"got {short_repr(bounds)}")
         try:
             factors[name] = Factor(kind, float(bounds[0]), float(bounds[1]))
         except ValueError as err:
@@ -141,7 +143,7 @@ def load_spec(path, theta0=None) -> StudySpec:
     if theta0 is None:
         theta0 = data.get("theta0", DEFAULT_THETA0)
         if not (isinstance(theta0, list | tuple) and len(theta0) == 2 and all(_is_number(v) for v in theta0)):
-            raise InputError(f"{path}: theta0 must be two numbers [A, B] (rad), got {theta0!r}")
+            raise InputError(f"{path}: theta0 must be two numbers [A, B] (rad), got {short_repr(theta0)}")
     try:
         return StudySpec(factors, (float(theta0[0]), float(theta0[1])))
     except ValueError as err:
@@ -306,21 +308,43 @@ def drivers(rows: list[dict], names) -> tuple[str, list[dict]]:
 
 
 def summarize(rows: list[dict], spec: StudySpec) -> dict:
-    """The study's report (the JSON of ``twabr robustness``)."""
+    """The study's report (the JSON of ``twabr robustness``).
+
+    ``rows`` may be a :class:`~twabr_drake.studies.executors.TaskRows` of an
+    interrupted study: the report is then of the samples that finished, and says
+    so (``"interrupted": true``, ``samples_requested``, the signal or the
+    executor's error). With no finished sample the rates are ``null``."""
     n = len(rows)
     successes = sum(r["success"] for r in rows)
-    lo, hi = wilson_interval(successes, n)
+    lo, hi = wilson_interval(successes, n) if n else (None, None)
     failed = [r for r in rows if not r["success"]]
     worst = sorted(rows, key=lambda r: (r["success"], -r["max_abs_theta"]))[:NUM_WORST]
-    target, ranked = drivers(rows, list(spec.factors))
-    return {
-        "samples": n, "successes": successes, "success_rate": successes / n,
-        "success_rate_ci95": [lo, hi], "ci_method": "wilson",
+    target, ranked = drivers(rows, list(spec.factors)) if n else ("failure", [])
+    summary = {
+        "samples": n, "successes": successes, "success_rate": successes / n if n else None,
+        "success_rate_ci95": [lo, hi] if n else None, "ci_method": "wilson",
         "failures": len(failed), "failed_indices": [r["index"] for r in failed],
         "worst": worst, "drivers": ranked, "drivers_target": target, "drivers_method": "spearman",
         "metrics": {k: _distribution(r[k] for r in rows) for k in DISTRIBUTION_METRICS},
         "varied": {k: dataclasses.asdict(f) for k, f in spec.factors.items()}, "theta0_range": list(spec.theta0),
     }
+    summary.update(interruption(rows))
+    return summary
+
+
+def interruption(rows) -> dict:
+    """``interrupted`` (bool), and for an unfinished study ``samples_requested``,
+    ``interrupted_by`` (the signal) or ``error`` (one line)."""
+    total = getattr(rows, "total", len(rows))
+    signal_name, error = getattr(rows, "interrupted", None), getattr(rows, "error", None)
+    out = {"interrupted": signal_name is not None or error is not None}
+    if out["interrupted"]:
+        out["samples_requested"] = total
+        if signal_name is not None:
+            out["interrupted_by"] = signal_name
+        if error is not None:
+            out["error"] = error
+    return out
 
 
 # ---------------------------------------------------------------- files
@@ -336,18 +360,25 @@ def replay_command(path, config: StudyConfig, row: dict) -> str:
             f"--ref-x {config.reference[0]!r} --ref-alpha {config.reference[1]!r} --duration {config.duration!r}")
 
 
-def write_outputs(directory, rows: list[dict], config: StudyConfig, nominal_source: str) -> list[Path]:
+def write_outputs(directory, rows: list[dict], config: StudyConfig, nominal_source: str,
+                  overwrite: bool = False) -> list[Path]:
     """``DIR/samples.csv`` (one row per sample) and ``DIR/fail_NNNN.yaml`` per failure.
 
     Each failure file is the sampled robot with every lab key (so ``--params``
     loads it); its header holds what else the replay needs: the nominal robot
     the gains were designed on, theta0, the noise seed, the loop options.
-    Returns the failure files.
+    Every file is written atomically (:func:`twabr_drake.io_paths.atomic_write`).
+    ``overwrite``: an earlier study's files in ``DIR`` are removed first, so two
+    studies never mix their failure files. Returns the failure files.
     """
+    from twabr_drake.io_paths import atomic_write, clear_study_files, write_text_atomic
+
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    columns = list(rows[0])
-    with open(directory / "samples.csv", "w", newline="") as f:
+    if overwrite:
+        clear_study_files(directory)
+    columns = list(rows[0]) if rows else ["index", "seed", "theta0"]
+    with atomic_write(directory / "samples.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, columns)
         writer.writeheader()
         for row in rows:
@@ -375,6 +406,24 @@ def write_outputs(directory, rows: list[dict], config: StudyConfig, nominal_sour
         body["control"] = control_section(o)
         if o.noise is not None:
             body["sensors"] = dataclasses.asdict(o.noise)
-        path.write_text(header + "\n" + yaml.safe_dump(body, sort_keys=False))
+        write_text_atomic(path, header + "\n" + yaml.safe_dump(body, sort_keys=False))
         files.append(path)
     return files
+
+
+def _json_value(value):
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (np.floating, np.integer, np.bool_)):
+        return value.item()
+    raise TypeError(f"not JSON serializable: {type(value).__name__}")
+
+
+def write_summary(directory, summary: dict) -> Path:
+    """``DIR/summary.json``: the study's report (as ``--json`` prints it), written atomically."""
+    import json
+
+    from twabr_drake.io_paths import write_text_atomic
+
+    path = Path(directory) / "summary.json"
+    return write_text_atomic(path, json.dumps(summary, default=_json_value, indent=1) + "\n")
