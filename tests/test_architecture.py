@@ -81,9 +81,9 @@ def test_one_folder_adds_a_controller_with_its_own_setting(tmp_path):
     np.testing.assert_array_equal(from_flag["K"], np.full((2, 6), 0.75))
     bad = run_cli("design", "--params", robot, "--controller", "toy", "--toy-gain", "11", env=env)
     assert bad.returncode == 2 and "--toy-gain" in bad.stderr
-    sim = json.loads(run_cli("simulate", "--params", robot, "--controller", "toy", "--duration", "0.5", "--json",
-                             env=env).stdout)
-    assert sim["controller"] == "toy"
+    # simulate takes it too, and its reference check judges the toy's K (unstable: refused)
+    sim = run_cli("simulate", "--params", robot, "--controller", "toy", "--duration", "0.5", env=env)
+    assert sim.returncode == 2 and "not stable" in sim.stderr, sim.stderr
     written = tmp_path / "g.yaml"
     run_cli("design", "--params", robot, "--controller", "toy", "--toy-gain", "0.125", "--output", written,
             env=env, check=True)

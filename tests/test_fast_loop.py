@@ -60,7 +60,13 @@ def test_symbolic_plant_matches_the_python_plant_derivatives(params):
 def test_fast_loop_is_cpp_only(params):
     diagram, _, _ = build_fast_loop(params, design(params, LoopOptions("observer")), "observer",
                                     noise=SensorNoise(), delay=True)
-    names = {type(s).__module__ for s in diagram.GetSystems()}
+    from pydrake.systems.framework import Diagram
+
+    def leaves(d):  # the blocks, inside the sub-diagrams that give them named ports too
+        for s in d.GetSystems():
+            yield from (leaves(s) if isinstance(s, Diagram) else [s])
+
+    names = {type(s).__module__ for s in leaves(diagram)}
     assert names <= {"pydrake.systems.primitives"}, names  # no Python LeafSystem anywhere
 
 

@@ -105,8 +105,9 @@ def convert_settings(settings, settings_type):
 # ---------------------------------------------------------------- parsers
 
 
-def numbers(n: int, lo: float = -math.inf, hi: float = math.inf, complex_ok: bool = False):
-    """n finite numbers in [lo, hi] (complex as Python complex or "a+bj" strings, if allowed)."""
+def numbers(n: int, lo: float = -math.inf, hi: float = math.inf, complex_ok: bool = False, what: str = ""):
+    """n finite numbers in [lo, hi] (complex as Python complex or "a+bj" strings, if allowed);
+    ``what`` names them in the range error ("weights must be in ...")."""
     def parse(where, value):
         if not isinstance(value, (list, tuple, np.ndarray)) or len(value) != n:
             raise InputError(f"{where} must be a list of {n} numbers, got {short_repr(value)}")
@@ -129,7 +130,7 @@ def numbers(n: int, lo: float = -math.inf, hi: float = math.inf, complex_ok: boo
             v = complex(v) if isinstance(v, complex) or np.iscomplexobj(v) else float(v)
             v = v.real if isinstance(v, complex) and v.imag == 0 else v
             if not isinstance(v, complex) and not lo <= v <= hi:
-                raise InputError(f"{at} = {v:g}: must be in [{lo:g}, {hi:g}]")
+                raise InputError(f"{at} = {v:g}: {what + ' ' if what else ''}must be in [{lo:g}, {hi:g}]")
             out.append(v)
         return tuple(out)
     return parse
@@ -159,7 +160,7 @@ def pole_text(p):
 def diagonal_weights(n: int, lo: float, hi: float):
     """A weight matrix given by its n diagonal entries in [lo, hi] (beyond, the Riccati equation
     is ill-conditioned in double precision); a square matrix is taken as is."""
-    diag = numbers(n, lo, hi)
+    diag = numbers(n, lo, hi, what="weights")
 
     def parse(where, value):
         if isinstance(value, np.ndarray) and value.ndim == 2:

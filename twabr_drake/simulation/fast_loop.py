@@ -42,7 +42,7 @@ from pydrake.systems.primitives import (ConstantVectorSource, LinearSystem, Matr
 
 from twabr_drake.analysis.linearize import output_matrix
 from twabr_drake.controllers.options import LoopOptions
-from twabr_drake.controllers.registry import all_controllers
+from twabr_drake.controllers.registry import DEFAULT_FULL_STATE_CONTROLLER, all_controllers
 from twabr_drake.model.conventions import DYNAMIC_PARAMS
 from twabr_drake.model.dynamics import numeric_dynamics
 from twabr_drake.model.params import RobotParams
@@ -188,7 +188,7 @@ def fast_controllers() -> tuple:
     return tuple(s.name for s in all_controllers() if s.fast_block is not None)
 
 
-def build_fast_loop(plant_params: RobotParams, design, controller: str = "pole", reference=(0.0, 0.0),
+def build_fast_loop(plant_params: RobotParams, design, controller: str = DEFAULT_FULL_STATE_CONTROLLER, reference=(0.0, 0.0),
                     noise: SensorNoise | None = None, delay: bool = False, use_observer: bool = False,
                     design_params: RobotParams | None = None, rotor: str = "lab"):
     """The closed loop as a Drake ``Diagram`` of C++ systems and its logger: the
@@ -223,7 +223,7 @@ def build_fast_loop(plant_params: RobotParams, design, controller: str = "pole",
     return diagram, ports.plant, log
 
 
-def simulate_fast_loop(plant_params: RobotParams, design, controller: str = "pole", theta0: float = 0.0,
+def simulate_fast_loop(plant_params: RobotParams, design, controller: str = DEFAULT_FULL_STATE_CONTROLLER, theta0: float = 0.0,
                        reference=(0.0, 0.0), duration: float = 10.0, noise: SensorNoise | None = None,
                        delay: bool = False, seed: int = 0, use_observer: bool = False,
                        design_params: RobotParams | None = None, initial_state=None,

@@ -9,6 +9,7 @@ import numpy as np
 from twabr_drake.controllers.lqi.design import DEFAULT_Q_I
 from twabr_drake.controllers.lqr.settings import WEIGHT_RANGES, weight_q, weight_r
 from twabr_drake.controllers.settings import choice, diagonal_weights, dump_diagonal, setting
+from twabr_drake.errors import InputError
 
 # The reference feedforward: none (the reference enters through the integrator
 # only: no torque kick at a step; the default), or N of the lab's eq. 26 (faster,
@@ -32,3 +33,7 @@ class LqiSettings:
                                "integrator only: no torque kick) or lab (N of the lab's eq. 26: faster, the step's "
                                "torque at once; default: the robot file's, else none)", key="feedforward",
                                flag="--feedforward", choices=FEEDFORWARDS, parse=choice(FEEDFORWARDS))
+
+    def __post_init__(self):
+        if self.feedforward not in FEEDFORWARDS:
+            raise InputError(f"feedforward must be one of {FEEDFORWARDS}, got {self.feedforward!r}")

@@ -14,7 +14,8 @@ from twabr_drake.controllers.lqr import design_gains as lqr_gains  # unconstrain
 from twabr_drake.controllers.lqr import tuning
 from twabr_drake.controllers.mpc.problem import (BACKENDS, INITIAL_STATE, MAX_HORIZON, STATUS_FAILED,  # noqa: F401
                                                  STATUS_INACCURATE, STATUS_SOLVED, STATUS_TIMEOUT, MpcProblem,
-                                                 MpcSolution, MpcSettings, reference_state, settings_from_dict)
+                                                 MpcSolution, MpcSettings, _qp_matrices, reference_state,
+                                                 settings_from_dict)
 from twabr_drake.controllers.mpc.system import (FALLBACK, HISTORY_SAMPLES, STATUS, STATUS_NAMES,  # noqa: F401
                                                 MpcController, make_mpc_controller)
 from twabr_drake.controllers.reference_shaping import SHAPING_MARGIN
