@@ -252,3 +252,45 @@ def test_sil_loop_single_precision_settles_as_the_python_loop(robot_name, contro
     print(f"{robot_name} {controller} single: max |dT| {np.max(np.abs(sil.torque[:, :n] - py.torque[:, :n])):.3g} "
           f"N m; settling {py.metrics['settling_time']} / {sil.metrics['settling_time']} s")
     _same_outcome(py, sil, n)
+
+
+# ---------------------------------------------------------------- on the emulated Cortex-M4F
+
+@pytest.mark.parametrize("controller", LINEAR)
+def test_cortex_m4_torques_equal_the_host_build(controller, tmp_path):
+    """The generated chain built for a Cortex-M4F (QEMU mps2-an386, H1's runner) over 1.5 s of
+    the BalanceBug maneuver's recorded frames: the torques of the host build (x86-64, glibc) to
+    1e-6 N m in double and 1e-4 in single (newlib's and glibc's atan2 may differ in the last bit)."""
+    from twabr_drake.codegen.chain import emit
+    from twabr_drake.hardware import mcu
+
+    missing = mcu.toolchain_missing()
+    if missing:
+        pytest.skip(missing)
+    robot, options, d, rates = _setup("balancebug", controller)
+    run = python_run("balancebug", controller)
+    frames = run.frame.T[:150]
+    for precision, tolerance in (("double", 1e-6), ("single", 1e-4)):
+        out = tmp_path / precision
+        out.mkdir()
+        for name, text in emit(d, robot.params, options, precision, rates, robot.link, "balancebug").items():
+            (out / name).write_text(text)
+        table = [tuple(int(v) for v in f) for f in [*run.calibration, *frames]]
+        result = mcu.run_on_mcu(out, table, calibration=len(run.calibration), reference=MANEUVER)
+        lib = library("balancebug", controller, precision)
+        lib.start(run.calibration, MANEUVER)
+        host = np.array([lib.step(f) for f in frames])
+        error = np.max(np.abs(result.torque - host))
+        print(f"{controller} {precision}: Cortex-M4F vs host max |dT| {error:.3g} N m; "
+              f"{int(np.median(result.instructions))} instructions per step (median), {result.flash_bytes} B flash")
+        assert result.precision == precision and result.torque.shape == host.shape
+        assert error <= tolerance
+
+
+def test_mpc_code_generation_is_refused_in_one_line():
+    from twabr_drake.codegen.chain import emit
+    from twabr_drake.errors import InputError
+
+    robot, options, d, rates = _setup("balancebug", "mpc")
+    with pytest.raises(InputError, match="mpc is not available yet"):
+        emit(d, robot.params, options)

@@ -64,7 +64,8 @@ def law_emitter(controller: str):
     elif controller == "lqi":
         from twabr_drake.codegen.lqi import emit_law
     elif controller == "mpc":
-        from twabr_drake.codegen.mpc import emit_law
+        raise InputError("code generation for mpc is not available yet: its condensed QP solver in C is not "
+                         "written (the linear controllers pole, observer, lqr, lqi are)")
     else:
         raise InputError(f"controller {controller!r} has no C code generator")
     return emit_law

@@ -1,8 +1,8 @@
 """What a controller's emitter returns: the C of its control law.
 
 Every controller kind supplies one function ``emit_law(design, params, options,
-writer) -> LawCode`` (``codegen/state_feedback.py``, ``codegen/lqi.py``,
-``codegen/mpc.py``); :func:`twabr_drake.codegen.chain.emit` wraps it in the
+writer) -> LawCode`` (``codegen/state_feedback.py``, ``codegen/lqi.py``; MPC's is
+not written yet); :func:`twabr_drake.codegen.chain.emit` wraps it in the
 robot-side chain (sensing, observer, reference, torque limit). The law is two
 C functions at file scope, with any static data they need:
 
@@ -28,7 +28,7 @@ class LawCode:
     """source : C text defining ``law_reset`` and ``law_step`` (and their static data).
     description : one line for the header. files : extra generated files
     {name: text} (e.g. a QP solver), compiled with the chain.
-    flash_hint : nothing; reserved."""
+    """
 
     source: str
     description: str
