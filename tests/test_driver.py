@@ -27,10 +27,10 @@ class Rig:
     """A driver on loop://, a constant torque command, a hand-fed sensor stream, and
     a host clock the test sets (virtual time: on schedule unless a stall is made)."""
 
-    def __init__(self, params, torque=(0.1, -0.1)):
+    def __init__(self, params, torque=(0.1, -0.1), **driver_args):
         self.params = params
         self.lateness = 0.0  # s the host runs behind its schedule
-        self.driver = HardwareDriver("loop://", params, clock=self.clock)
+        self.driver = HardwareDriver("loop://", params, clock=self.clock, **driver_args)
         builder = DiagramBuilder()
         driver = builder.AddSystem(self.driver)
         self.source = builder.AddSystem(ConstantVectorSource(np.asarray(torque, dtype=float)))

@@ -1,0 +1,169 @@
+"""Firmware in the loop: the C firmware core as the robot's logic, the project's plant as its physics.
+
+:class:`FirmwareEmulator` is a :class:`~twabr_drake.hardware.emulator.RobotEmulator` whose
+robot logic (the link, arming, the watchdog, FELL, the torque it applies, the frames it sends)
+is the reference firmware (``firmware/``, through :class:`~.firmware_core.FirmwareCore`)
+instead of the Python rules; the plant, the sensor model (quantized encoders, IMU noise and
+bias), the hand that holds the robot until its first ARM, fault injection, the truth file, real
+time and lockstep serving stay the emulator's. ``twabr robot-emulator --firmware`` builds one
+with :func:`make_emulator`.
+
+How the two meet, per sensor period (the emulator's ``_tick``):
+- host bytes are split at their delimiters and each piece is fed to the core at the robot
+  time it is handled (``handle``), so lockstep still advances once per accepted TORQUE or
+  HEARTBEAT;
+- ``applied_torque`` (called by the emulator's ``step``): the core's watchdog and fault update
+  at that time (the emulator's FELL and raised flags are the HAL's fault inputs); the plant
+  then advances with the torque the core applies;
+- ``sensor_frame``: the emulator's sensor model gives the raw readings, the core samples them
+  and sends its SENSOR frame (and TELEMETRY in onboard mode); the injected faults act on those
+  bytes;
+- lockstep's SYNC is written by the core, in the robot's one sequence of frames.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from twabr_drake.hardware import protocol
+from twabr_drake.hardware.emulator import EmulatorSettings, RobotEmulator
+from twabr_drake.hardware.firmware_core import CALIBRATION_S, FirmwareCore
+from twabr_drake.model.settings import SENSOR_FRAMES_PER_PERIOD
+
+DELIMITER = protocol.DELIMITER[0]
+
+
+@dataclasses.dataclass
+class _Piece:
+    """Host bytes up to and with one delimiter (or a tail without one); ``type`` is known once handled."""
+
+    data: bytes
+    type: int | None = None
+    seq: int | None = None
+    version: int | None = None
+
+
+class _PieceDecoder:
+    """Stands where the emulator keeps its decoder: splits host bytes, counts with the core's stats."""
+
+    def __init__(self, core: FirmwareCore):
+        self.core = core
+
+    @property
+    def stats(self) -> protocol.DecoderStats:
+        return self.core.stats
+
+    def feed(self, data: bytes) -> list[_Piece]:
+        pieces, start = [], 0
+        data = bytes(data)
+        for i, byte in enumerate(data):
+            if byte == DELIMITER:
+                pieces.append(_Piece(data[start:i + 1]))
+                start = i + 1
+        if start < len(data):
+            pieces.append(_Piece(data[start:]))
+        return pieces
+
+
+class _SyncLink:
+    """Lockstep: the SYNC the emulator writes is replaced by the core's (the robot's own seq)."""
+
+    def __init__(self, link, emulator: "FirmwareEmulator"):
+        self._link, self._emulator = link, emulator
+
+    def write(self, data):
+        frames = protocol.FrameDecoder(accept=(protocol.SYNC,)).feed(data)
+        if len(frames) == 1 and data == protocol.encode(protocol.SYNC, frames[0].seq, frames[0].payload,
+                                                        frames[0].version):
+            data = self._emulator.core.sync(frames[0].payload[0])
+        self._link.write(data)
+
+    def __getattr__(self, name):
+        return getattr(self._link, name)
+
+
+def _us(t: float) -> int:
+    return int(round(t * 1e6)) % 2**32
+
+
+class FirmwareEmulator(RobotEmulator):
+    """The emulator with the C firmware core as the robot's logic.
+
+    Parameters
+    ----------
+    params, settings, truth_path, rotor : as for :class:`RobotEmulator` (the core's watchdog is
+        ``settings.watchdog``, its torque limit ``params.torque_limit``).
+    controller_dir : a ``twabr codegen`` output directory: the core is built with it and
+        accepts ARM in onboard mode (protocol v2); None: host mode only.
+    """
+
+    def __init__(self, params, settings: EmulatorSettings = EmulatorSettings(), truth_path=None, rotor: str = "lab",
+                 controller_dir=None):
+        rate = settings.sensor_rate or None
+        dt = 1.0 / rate if rate else params.sample_time / SENSOR_FRAMES_PER_PERIOD
+        # the core exists before RobotEmulator.__init__, which makes the first decoder
+        self.core = FirmwareCore(torque_limit=params.torque_limit,
+                                 samples_per_control=max(1, round(params.sample_time / dt)),
+                                 watchdog_s=settings.watchdog, calib_samples=max(1, round(CALIBRATION_S / dt)),
+                                 controller_dir=controller_dir)
+        super().__init__(params, settings, truth_path, rotor)
+        if abs(self.dt - dt) > 1e-12:  # the emulator's own rule for its sensor rate changed: follow it
+            raise AssertionError(f"sensor period {self.dt} s, core configured for {dt} s")
+
+    # ------------------------------------------------------------ the link, through the core
+    def _new_decoder(self):
+        self.core.new_connection()
+        self.version, self.ack_seq = protocol.V1, None
+        return _PieceDecoder(self.core)
+
+    def handle(self, frame, now: float):
+        accepted = self.core.receive(frame.data, _us(now))
+        if accepted:
+            frame.type, frame.seq, frame.version = accepted[-1].type, accepted[-1].seq, accepted[-1].version
+            if self._first_frame is None:
+                self._first_frame = now
+        self._sync_status()
+
+    def _sync_status(self):
+        self.armed = self.core.armed
+        self.ever_armed = self.ever_armed or self.armed
+        self.watchdog_tripped = self.core.watchdog_tripped
+        self.version = self.core.version
+
+    def _hal_faults(self):
+        self.core.set_hal_flags(fell=self.fell or self._raised(protocol.FLAG_FELL),
+                                watchdog=self._raised(protocol.FLAG_WATCHDOG))
+
+    # ------------------------------------------------------------ the seams of RobotEmulator
+    def applied_torque(self, now: float):
+        """The core's watchdog and faults at robot time ``now``; (its torque, N m; WATCHDOG)."""
+        self._hal_faults()
+        self.core.poll(_us(now))
+        self._sync_status()
+        return self.core.torque, self.core.watchdog_tripped
+
+    def status_flags(self) -> int:
+        return self.core.flags
+
+    def sensor_frame(self) -> bytes:
+        """The emulator's sensor model gives the raw readings; the core samples them and sends."""
+        readings = protocol.FrameDecoder(accept=(protocol.SENSOR,)).feed(super().sensor_frame())[0].sensor
+        _, enc_r, enc_l, ax, ay, az, gx, gy, gz, _ = readings
+        self._hal_faults()
+        self.core.set_sensors(enc_r, enc_l, (ax, ay, az), (gx, gy, gz))
+        out = self.core.sample(self._t_us())
+        self._sync_status()
+        return out
+
+    def serve_lockstep(self, link, log=print):
+        return super().serve_lockstep(_SyncLink(link, self), log)
+
+
+def make_emulator(params, settings: EmulatorSettings, truth_path=None, rotor: str = "lab", firmware: bool = False,
+                  controller_dir=None) -> RobotEmulator:
+    """The CLI's robot: the Python rules, or (``firmware``) the C firmware core."""
+    if firmware or controller_dir is not None:
+        return FirmwareEmulator(params, settings, truth_path, rotor, controller_dir=controller_dir)
+    return RobotEmulator(params, settings, truth_path, rotor)
+
+
