@@ -1,0 +1,174 @@
+"""Firmware in the loop: the C firmware core as the robot's logic, the project's plant as its physics.
+
+Every lockstep link test of ``test_link_lockstep.py`` that takes the ``robot`` fixture (balance,
+drops and corruption, MPC over the link, link cut, FELL, WATCHDOG, latency refused and measured,
+an encoder jump, a tilted robot) runs here again, unchanged, against :class:`FirmwareEmulator`; then the
+firmware's own paths: sessions and replays over the socket, onboard mode with the controller
+test double (TELEMETRY, a link cut stops it within 100 ms, DISARM disarms).
+"""
+
+import inspect
+import queue
+import re
+import socket
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import test_link_lockstep
+from twabr_drake.hardware import firmware_core, protocol
+
+if firmware_core.compiler_missing():
+    pytest.skip(f"firmware in the loop not tested: {firmware_core.compiler_missing()}", allow_module_level=True)
+
+from twabr_drake.hardware.emulator import EmulatorSettings, serve_tcp  # noqa: E402
+from twabr_drake.hardware.firmware_emulator import FirmwareEmulator, make_emulator  # noqa: E402
+
+TEST_DOUBLE = Path(__file__).parent / "firmware_test_double"
+
+
+class FirmwareRobot(test_link_lockstep.Robot):
+    """test_link_lockstep.Robot with the firmware core as the robot's logic."""
+
+    def __init__(self, params, tmp_path, controller_dir=None, **settings):
+        self.truth_path = tmp_path / "truth.csv"
+        self.emulator = FirmwareEmulator(params, EmulatorSettings(max_time=60.0, **settings),
+                                         truth_path=self.truth_path, controller_dir=controller_dir)
+        lines = queue.Queue()
+        self.thread = threading.Thread(target=serve_tcp, args=(self.emulator, "127.0.0.1:0", lines.put, True),
+                                       daemon=True)
+        self.thread.start()
+        self.url = re.search(r"socket://\S+", lines.get(timeout=30)).group(0)
+        self.lines = lines
+
+
+@pytest.fixture
+def robot(params, tmp_path):
+    return lambda **settings: FirmwareRobot(params, tmp_path, **settings)
+
+
+# The lockstep link tests over the `robot` fixture, collected here with the fixture above.
+for _name, _test in inspect.getmembers(test_link_lockstep, inspect.isfunction):
+    if _name.startswith("test_") and "robot" in inspect.signature(_test).parameters:
+        globals()[_name] = _test
+del _name, _test
+
+
+def test_the_lockstep_tests_were_collected():
+    names = [n for n in globals() if n.startswith("test_") and n != "test_the_lockstep_tests_were_collected"]
+    assert {"test_balances_and_logs_every_sample", "test_dropped_and_corrupted_frames_balance",
+            "test_link_cut_is_a_fault_with_zero_torque", "test_the_robots_flags_stop_the_run"} <= set(names)
+    assert len(names) >= 9
+
+
+def test_make_emulator_picks_the_logic(params):
+    assert type(make_emulator(params, EmulatorSettings())).__name__ == "RobotEmulator"
+    assert isinstance(make_emulator(params, EmulatorSettings(), firmware=True), FirmwareEmulator)
+
+
+# ---------------------------------------------------------------- a raw host over the socket
+class RawHost:
+    """A lockstep host written out by hand: frames in, the robot's frames and SYNC out."""
+
+    def __init__(self, url, version=protocol.V2):
+        host, port = url.removeprefix("socket://").rsplit(":", 1)
+        self.sock = socket.create_connection((host, int(port)), timeout=10)
+        self.decoder = protocol.FrameDecoder(accept=(protocol.SENSOR, protocol.TELEMETRY, protocol.SYNC))
+        self.seq, self.version = 0, version
+
+    def send(self, msg, payload=(), seq=None):
+        self.sock.sendall(protocol.encode(msg, self.seq if seq is None else seq, payload, self.version))
+        if seq is None:
+            self.seq += 1
+
+    def period(self, msg=protocol.HEARTBEAT, payload=()):
+        """Send one frame that advances the robot, return the frames up to its SYNC."""
+        self.send(msg, payload)
+        frames = []
+        while not frames or frames[-1].type != protocol.SYNC:
+            data = self.sock.recv(65536)
+            assert data, "the robot closed the link"
+            frames += self.decoder.feed(data)
+        return frames
+
+    def close(self):
+        self.sock.close()
+
+
+def test_a_replayed_arm_over_the_link_does_not_rearm(params, tmp_path):
+    bot = FirmwareRobot(params, tmp_path)
+    host = RawHost(bot.url, protocol.V1)
+    for _ in range(5):
+        host.period()
+    host.send(protocol.ARM, seq=host.seq)  # seq 5
+    arm_seq = host.seq
+    host.seq += 1
+    armed = host.period()
+    assert armed[-2].payload[-1] & protocol.FLAG_ARMED
+    host.send(protocol.DISARM)
+    host.period()
+    host.send(protocol.ARM, seq=arm_seq)  # the old ARM again
+    frames = host.period()
+    assert not frames[-2].payload[-1] & protocol.FLAG_ARMED
+    host.close()
+    bot.truth()
+    assert bot.emulator.core.stats.replayed == 1
+
+
+class _Sink:
+    def __init__(self):
+        self.data = b""
+
+    def write(self, data):
+        self.data += data
+
+
+def test_onboard_mode_telemetry_link_cut_and_disarm(params):
+    """Onboard mode with the controller test double (not a controller: the robot is not expected
+    to balance), driven period by period in robot time: TELEMETRY once per control period after
+    its SENSOR frame, the torque applied is the double's, a silent host stops it within 100 ms
+    (zero torque, WATCHDOG, disarmed), DISARM disarms it."""
+    emu = FirmwareEmulator(params, EmulatorSettings(), controller_dir=TEST_DOUBLE)
+    per_period = emu.frames_per_period()
+    decoder = protocol.FrameDecoder(accept=(protocol.SENSOR, protocol.TELEMETRY))
+    seq = 0
+
+    def send(msg, payload=()):
+        nonlocal seq
+        for piece in emu.decoder.feed(protocol.encode(msg, seq, payload, protocol.V2)):
+            emu.handle(piece, emu.t)
+        seq += 1
+
+    def period():
+        sink = _Sink()
+        for _ in range(per_period):
+            emu._tick(sink, emu.t)
+        return decoder.feed(sink.data)
+
+    for _ in range(60):  # 0.6 s at rest before ARM
+        send(protocol.HEARTBEAT)
+        period()
+    send(protocol.REFERENCE, (0.0, 0.0))
+    send(protocol.ARM, (protocol.MODE_ONBOARD,))
+    for _ in range(3):
+        send(protocol.HEARTBEAT)
+        frames = period()
+        assert [f.type for f in frames] == [protocol.SENSOR, protocol.TELEMETRY, protocol.SENSOR]
+        telemetry = frames[1].payload
+        assert telemetry[7] & protocol.FLAG_ONBOARD and telemetry[7] & protocol.FLAG_ARMED
+        assert telemetry[1][1] == 0.5 / emu.dt  # the double saw the last 0.5 s of samples before ARM
+        assert emu.core.torque.tolist() == pytest.approx(telemetry[2:4], abs=1e-7)
+    assert np.any(emu.core.torque != 0)  # the double's torque reaches the plant
+    t_cut = emu.t  # the host goes quiet: the robot's clock runs on
+    while emu.armed:
+        period()
+        assert emu.t - t_cut <= 0.1 + emu.dt + 1e-9
+    assert emu.watchdog_tripped and emu.core.torque.tolist() == [0.0, 0.0]
+    send(protocol.ARM, (protocol.MODE_ONBOARD,))
+    period()
+    assert emu.armed and emu.core.onboard
+    send(protocol.DISARM)
+    period()
+    assert not emu.armed and emu.core.torque.tolist() == [0.0, 0.0]
