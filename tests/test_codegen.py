@@ -294,3 +294,28 @@ def test_mpc_code_generation_is_refused_in_one_line():
     robot, options, d, rates = _setup("balancebug", "mpc")
     with pytest.raises(InputError, match="mpc is not available yet"):
         emit(d, robot.params, options)
+
+
+def test_codegen_command_writes_the_files_and_reports_them(tmp_path, capsys):
+    import argparse
+    import json
+
+    from twabr_drake.codegen.command import run_codegen
+
+    args = argparse.Namespace(params="nxtway_gs", gains=None, poles=None, observer_poles=None, Q=None, R=None,
+                              feedforward=None, rotor="lab", controller="lqi", controller_default="observer",
+                              controller_hardware=True, output=str(tmp_path / "out"), precision="single", json=True,
+                              ref_x=1.0, ref_alpha=1.5708, shape_reference=True, horizon=None)
+    assert run_codegen(args, lambda obj: print(json.dumps(obj))) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert set(report) == {"files", "controller", "precision", "Ts", "flash_bytes", "ram_bytes"}
+    assert report["controller"] == "lqi" and report["precision"] == "single" and report["Ts"] == 0.004
+    assert sorted(report["files"]) == sorted(str(tmp_path / "out" / n) for n in
+                                             ("twabr_controller.h", "twabr_controller.c"))
+    assert "#define TWABR_TS 0.004" in (tmp_path / "out" / "twabr_controller.h").read_text()
+    import shutil
+
+    if shutil.which("arm-none-eabi-size"):
+        assert 0 < report["flash_bytes"] < 16 * 1024 and 0 < report["ram_bytes"] < 1024
+    else:
+        assert report["flash_bytes"] is None and report["ram_bytes"] is None

@@ -49,16 +49,12 @@ STATUS_QP_FAILED = 4  # MPC: the QP was infeasible or singular (the LQR input wa
 
 def law_emitter(controller: str):
     """The controller's C emitter ``emit_law(design, params, options, writer)``: the
-    registry entry's ``codegen`` field if it has one, else this package's own."""
-    try:
-        from twabr_drake.controllers.registry import get_controller
+    registry entry's ``emit_c`` field if it has one, else this package's own."""
+    from twabr_drake.controllers.registry import get_controller
 
-        spec = get_controller(controller)
-        emitter = getattr(spec, "codegen", None)
-        if emitter is not None:
-            return emitter
-    except InputError:
-        raise
+    emitter = getattr(get_controller(controller), "emit_c", None)
+    if emitter is not None:
+        return emitter
     if controller in ("pole", "observer", "lqr"):
         from twabr_drake.codegen.state_feedback import emit_law
     elif controller == "lqi":
