@@ -1,0 +1,229 @@
+"""The batch simulator against the C++ fast loop (and, for LQI, the Python diagram), sample for sample.
+
+Both integrate the same nonlinear plant with different integrators: the fast
+loop Drake's error-controlled RK3, the batch fixed-step RK4. At the fast loop's
+default accuracy (1e-5) its own error is 2e-6 to 5e-5 in state (the batch's,
+by default, 1e-7), so the 1e-6 comparisons run the fast loop at accuracy 1e-10
+and the batch at 16 RK4 steps per period (then they agree to 1e-9): what is left is the computation of
+the loop itself (sensors, noise, observer, controller, delay, saturation).
+Encoder rounding makes the runs sensitive: an integration difference of 1e-9
+that moves a wheel angle across half a count changes that sample's
+measurement by a count, after which the runs differ by up to 1e-3 (at these
+settings 5 of 15 observer runs with noise and delay did); the cases here are
+ones without such a step (the deviation is printed with ``pytest -s``); the
+settling times agreed in all 15.
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from twabr_drake.model.sensors import SensorNoise
+from twabr_drake.simulation.closed_loop import LoopOptions, design, simulate_closed_loop
+from twabr_drake.simulation.fast_loop import simulate_fast_loop, symbolic_sensors
+from twabr_drake.studies.batch import (BATCH_CONTROLLERS, BatchDynamics, default_substeps, drake_gaussian_noise,
+                                       simulate_batch, split_source, dynamics_code)
+
+TOL = 1e-6  # m, rad, m/s, rad/s
+FINE_ACCURACY = 1e-10  # the fast loop's integrator target in the 1e-6 comparisons
+FINE_SUBSTEPS = 16  # the batch's RK4 steps per period there
+REFERENCE = (1.0, np.pi / 2)  # the lab's step
+
+
+def _robots(params):
+    return [params, params.replace(M=1.3 * params.M, l=1.2 * params.l, Jyy=0.95 * params.Jyy),
+            params.replace(m=0.9 * params.m, c_r=1.1 * params.c_r, r=1.05 * params.r)]
+
+
+def test_vectorized_dynamics_equal_the_plant(params):
+    # The batch evaluates the derivation's own code, its parameter-only terms once: the plant's numbers.
+    from twabr_drake.model.plant import TwabrPlant
+
+    rng = np.random.default_rng(0)
+    for rotor in ("lab", "relative"):
+        robots = [params.replace(M=params.M * f, l=params.l * g, c_l=params.c_l * h)
+                  for f, g, h in rng.uniform(0.8, 1.2, (5, 3))]
+        states, torques = rng.uniform(-1.5, 1.5, (6, 5)), rng.uniform(-0.4, 0.4, (2, 5))
+        batch = BatchDynamics(robots, rotor).derivative(states, torques)
+        for i, robot in enumerate(robots):
+            plant = TwabrPlant(robot, rotor)
+            context = plant.CreateDefaultContext()
+            context.SetContinuousState(np.concatenate([states[:, i], [0.0, 0.0]]))
+            plant.GetInputPort("torque").FixValue(context, torques[:, i])
+            expected = plant.EvalTimeDerivatives(context).CopyToVector()[:6]
+            np.testing.assert_allclose(batch[:, i], expected, rtol=1e-12, atol=1e-12)
+        one = BatchDynamics(params, rotor).derivative(states, torques)  # one robot for all samples
+        np.testing.assert_allclose(one[:, 0], BatchDynamics([params], rotor).derivative(states[:, :1],
+                                                                                         torques[:, :1])[:, 0],
+                                   rtol=1e-15, atol=0)
+
+
+def test_split_keeps_every_state_term():
+    # Only parameter-only terms are hoisted: no state name is evaluated once.
+    constants, state, names = split_source(dynamics_code("lab"))
+    for arg in ("alpha", "theta", "v", "alpha_dot", "theta_dot", "T_r", "T_l"):
+        assert arg not in constants.split("\n", 1)[1]
+    assert "cos(theta)" in state and "sin(theta)" in state
+
+
+@pytest.mark.parametrize("seed", [0, 7, 2**31 - 2])
+def test_noise_is_drakes_random_source(seed):
+    from pydrake.common import RandomDistribution, RandomGenerator
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import RandomSource, VectorLogSink
+
+    builder = DiagramBuilder()
+    source = builder.AddSystem(RandomSource(RandomDistribution.kGaussian, 6, 0.01))
+    log = builder.AddSystem(VectorLogSink(6, publish_period=0.01))
+    builder.Connect(source.get_output_port(), log.get_input_port())
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    diagram.SetRandomContext(simulator.get_mutable_context(), RandomGenerator(seed))
+    simulator.AdvanceTo(2.0)
+    drawn = log.FindLog(simulator.get_context()).data().T
+    # the same numbers, to an ulp of log and sqrt (numpy's against libstdc++'s)
+    np.testing.assert_allclose(drake_gaussian_noise(seed, drawn.shape[0]), drawn, rtol=1e-14, atol=0)
+
+
+def test_encoder_rounding_is_the_fast_loops(params):
+    # The fast loop's symbolic sensors and the batch's, on states near count boundaries.
+    from twabr_drake.studies import batch
+
+    noise = SensorNoise(theta_std=0.0, v_std=0.0, alpha_dot_std=0.0, theta_dot_std=0.0)
+    sensors = symbolic_sensors(params, noise)
+    context = sensors.CreateDefaultContext()
+    rng = np.random.default_rng(1)
+    count = 2 * np.pi / noise.counts_per_rev
+    states = np.zeros((6, 50))
+    states[0] = (np.arange(50) - 25 + rng.uniform(0.45, 0.55, 50)) * count * params.r  # near half counts
+    states[2] = rng.uniform(-0.3, 0.3, 50)
+    run = batch.simulate_batch([params] * 50, design(params, LoopOptions("pole")), "pole", initial_states=states.T,
+                               duration=0.01, noise=noise, keep_logs=True)
+    assert run.lengths.tolist() == [2] * 50
+    for i in range(50):
+        sensors.get_input_port().FixValue(context, np.concatenate([states[:, i], np.zeros(6)]))
+        sensed = sensors.get_output_port().Eval(context)
+        # u(0) = -K sensed: the batch's first command tells its sensed state
+        K = np.asarray(design(params, LoopOptions("pole")).K)
+        np.testing.assert_allclose(run.command[i, :, 1], -K @ sensed, rtol=0, atol=1e-12)
+
+
+def _fast(robot, gains, controller, theta0, seed, noise, delay, duration, use_observer=False):
+    return simulate_fast_loop(robot, gains, controller, theta0, REFERENCE, duration, noise, delay, seed,
+                              use_observer=use_observer, accuracy=FINE_ACCURACY)
+
+
+@pytest.mark.parametrize("controller,delay,cases", [
+    ("observer", True, [(0, 0.1, 7), (2, 0.05, 11), (1, -0.12, 3)]),
+    ("pole", True, [(0, 0.1, 7), (2, 0.05, 11)]),
+    ("lqr", False, [(0, 0.1, 7), (1, -0.05, 4)]),
+])
+def test_batch_equals_the_fast_loop(params, controller, delay, cases):
+    # Several robots, tilts and seeds in one batch, quantized noisy sensors; the nominal design.
+    noise = SensorNoise()
+    gains = design(params, LoopOptions(controller=controller))
+    robots = [_robots(params)[j] for j, _, _ in cases]
+    tilts, seeds = [c[1] for c in cases], [c[2] for c in cases]
+    batch = simulate_batch(robots, gains, controller, theta0=tilts, reference=REFERENCE, duration=10.0,
+                           noise=noise, delay=delay, seeds=seeds, substeps=FINE_SUBSTEPS)
+    for i, (robot, theta0, seed) in enumerate(zip(robots, tilts, seeds)):
+        fast = _fast(robot, gains, controller, theta0, seed, noise, delay, 10.0)
+        t, state, torque, command = batch.run(i)
+        assert state.shape == fast.state.shape
+        np.testing.assert_allclose(t, fast.t, rtol=0, atol=1e-12)
+        deviation = np.max(np.abs(state - fast.state))
+        print(f"batch vs fast loop, {controller} delay {delay}, sample {i}: {deviation:.2g} in state")
+        np.testing.assert_allclose(state, fast.state, rtol=0, atol=TOL)
+        np.testing.assert_allclose(torque, fast.torque, rtol=0, atol=10 * TOL)
+        assert batch.metrics[i]["settling_time"] == fast.metrics["settling_time"]
+        assert batch.metrics[i]["saturated_fraction"] == fast.metrics["saturated_fraction"]
+        assert batch.metrics[i]["fell"] == fast.metrics["fell"]
+
+
+def test_batch_lqi_equals_the_python_diagram(params):
+    # LQI (not in the fast loop): the Python diagram with LqiController, its anti-windup active.
+    noise = SensorNoise()
+    options = LoopOptions(controller="lqi", noise=noise, feedforward="lab")
+    gains = design(params, options)
+    robots, tilts, seeds = _robots(params)[:2], [0.1, -0.05], [7, 4]
+    batch = simulate_batch(robots, gains, "lqi", theta0=tilts, reference=REFERENCE, duration=4.0, noise=noise,
+                           seeds=seeds, substeps=FINE_SUBSTEPS)
+    for i, (robot, theta0, seed) in enumerate(zip(robots, tilts, seeds)):
+        old = simulate_closed_loop(robot, dataclasses.replace(options, seed=seed), theta0, REFERENCE, 4.0,
+                                   gains=gains, accuracy=1e-8)
+        t, state, torque, command = batch.run(i)
+        assert batch.metrics[i]["saturated_fraction"] > 0  # the integrator is frozen at times
+        deviation = np.max(np.abs(state - old.logs["state"]))
+        print(f"batch vs Python diagram, lqi, sample {i}: {deviation:.2g} in state")
+        np.testing.assert_allclose(state, old.logs["state"], rtol=0, atol=TOL)
+        np.testing.assert_allclose(command, old.logs["command"], rtol=0, atol=10 * TOL)
+        assert batch.metrics[i]["saturated_fraction"] == old.metrics["saturated_fraction"]
+
+
+def test_default_integration_gives_the_study_figures(params):
+    # The study's case at everyone's defaults: robustness samples of the observer (no noise),
+    # the fast loop at accuracy 1e-5, the batch at default_substeps: same settling times.
+    from twabr_drake.studies import robustness as rb
+
+    config = rb.make_config(params, LoopOptions(controller="observer"), duration=10.0)
+    tasks = rb.make_tasks(rb.uniform_spec(0.2), 6, 1, params)
+    robots = [rb.sampled_params(params, t["factors"]) for t in tasks]
+    batch = simulate_batch(robots, config.gains, "observer", theta0=[t["theta0"] for t in tasks], duration=10.0,
+                           keep_logs=True)
+    assert default_substeps(config.gains) == 3
+    for i, task in enumerate(tasks):
+        fast = simulate_fast_loop(robots[i], config.gains, "observer", task["theta0"], duration=10.0)
+        assert batch.metrics[i]["settling_time"] == fast.metrics["settling_time"]
+        assert batch.metrics[i]["fell"] == fast.metrics["fell"]
+        np.testing.assert_allclose(batch.run(i)[1], fast.state, rtol=0, atol=1e-4)  # the fast loop's own error
+
+
+def test_streaming_metrics_equal_step_metrics(params):
+    # keep_logs=False gathers the figures as it goes: the same dicts as step_metrics of the logs,
+    # including a robot that falls (its run ends at its first sample past pi/2) beside ones that do not.
+    noise = SensorNoise()
+    for controller, delay in (("observer", True), ("lqi", False)):
+        gains = design(params, LoopOptions(controller=controller))
+        kwargs = dict(theta0=[0.1, 1.2, -0.05], reference=[(1.0, 1.5), (0.0, 0.0), (0.0, 0.3)], duration=6.0,
+                      noise=noise, delay=delay, seeds=[1, 2, 3])
+        logged = simulate_batch(_robots(params), gains, controller, keep_logs=True, **kwargs)
+        streamed = simulate_batch(_robots(params), gains, controller, keep_logs=False, **kwargs)
+        assert logged.metrics == streamed.metrics
+        assert streamed.metrics[1]["fell"] and streamed.metrics[1]["t_final"] < 3.0
+        assert logged.lengths.tolist() == streamed.lengths.tolist()
+
+
+def test_a_fall_ends_its_sample_only(params):
+    gains = design(params, LoopOptions("pole"))
+    batch = simulate_batch([params, params], gains, "pole", theta0=[1.2, 0.05], duration=10.0)
+    fast = simulate_fast_loop(params, gains, "pole", theta0=1.2, duration=10.0)
+    assert batch.metrics[0]["fell"] and batch.metrics[0]["t_final"] == pytest.approx(fast.metrics["t_final"])
+    assert batch.lengths[0] == fast.t.size and abs(batch.run(0)[1][4, -1]) > np.pi / 2
+    assert not batch.metrics[1]["fell"] and batch.metrics[1]["t_final"] == pytest.approx(10.0)
+
+
+def test_per_sample_designs(params):
+    # design --auto's case: one robot, S designs; each sample equals its own single run.
+    designs = [design(params, LoopOptions("pole", poles=tuple(c * np.array(LoopOptions().poles))))
+               for c in (0.8, 1.0)]
+    both = simulate_batch([params, params], designs, "pole", theta0=0.05, reference=(0.5, 0.0), duration=3.0)
+    for i, d in enumerate(designs):
+        alone = simulate_batch([params], d, "pole", theta0=0.05, reference=(0.5, 0.0), duration=3.0)
+        np.testing.assert_allclose(both.run(i)[1], alone.run(0)[1], rtol=0, atol=1e-13)
+
+
+def test_bad_input(params):
+    gains = design(params, LoopOptions("lqr"))
+    assert "mpc" not in BATCH_CONTROLLERS
+    with pytest.raises(ValueError, match="batch simulator runs controllers"):
+        simulate_batch([params], gains, "mpc")
+    with pytest.raises(ValueError, match="one design or one per sample"):
+        simulate_batch([params] * 3, [gains, gains], "lqr")
+    with pytest.raises(ValueError, match="duration"):
+        simulate_batch([params], gains, "lqr", duration=0.0)
+    with pytest.raises(ValueError, match="observer gain L"):
+        simulate_batch([params], gains, "observer")
+    with pytest.raises(ValueError, match="substeps"):
+        simulate_batch([params], gains, "lqr", substeps=0)

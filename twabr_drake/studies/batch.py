@@ -1,0 +1,527 @@
+"""All samples of a study advanced together: the linear controllers' loop, vectorized with numpy.
+
+One call of :func:`simulate_batch` runs S closed loops at once: S robots
+(each its own :class:`~twabr_drake.model.params.RobotParams`), S initial
+states, S noise seeds, and one design or S designs (``design --auto``'s
+candidates). Every array carries the samples on its first axis, so each
+operation of a control period is one numpy call for all of them. It computes
+what :func:`twabr_drake.simulation.fast_loop.simulate_fast_loop` computes (and,
+for LQI, which the fast loop does not run,
+:func:`~twabr_drake.simulation.closed_loop.simulate_closed_loop` with
+``LqiController``), sample for sample:
+
+=========================  ===================================================
+the fast loop (Drake)      here
+=========================  ===================================================
+``SymbolicVectorSystem``   the project's derivation itself: the code of
+of nu_dot                  :func:`twabr_drake.model.dynamics.numeric_dynamics`,
+                           its parameter-only subexpressions evaluated once per
+                           run (:class:`BatchDynamics`; same operations, same
+                           order, so the same numbers)
+RK3, error-controlled,     classical RK4 with ``substeps`` fixed steps per
+accuracy 1e-5, step <= Ts  sample period (``tests/test_batch.py``: 1e-6 in
+                           state against the fast loop)
+``RandomSource``           the same numbers: Drake's generator is
+(kGaussian) seeded by      ``std::mt19937`` and its Gaussian libstdc++'s polar
+``RandomGenerator(seed)``  method; :func:`drake_gaussian_noise` replays both
+``floor(beta/c + 1/2)``    the same rounding of each wheel angle to a count
+prediction observer        xi(k) = (A_d - L C) xi(k-1) + L y(k-1) + B_d u(k-1)
+``AffineSystem``           u(k) = -K x(k) + N y_r held over (t_k, t_k+1]
+``DiscreteTimeDelay``      one more period of hold
+``Saturation``             ``np.clip`` at the sampled robot's torque limit
+``LqiController``          xi(k+1) = xi(k) + Ts (y_r - C_t x(k)), frozen while
+                           a saturated wheel would be pushed further out
+=========================  ===================================================
+
+Logs are sampled as the fast loop's: at t_k = k Ts, before the updates at t_k
+(state x(k); torque and command held over (t_(k-1), t_k]). A sample whose
+logged |theta| passes pi/2 stops there (its logs end at that sample, as the
+fast loop's do) and is no longer integrated.
+
+Why numpy and not numba: the dynamics are about 60 array operations per
+evaluation once the parameter-only terms are hoisted; on 500-1,000 samples an
+operation costs about 1-3 us, so a control period of 4 RK4 stages x
+``substeps`` costs well under a millisecond for all samples, and the study's
+1,000 samples run at about 1 ms each (``benchmarks/robustness.py``: over 15x
+the fast loop). numba would add a compiler to the dependencies (it is not
+one today) for the remaining factor the issue measured (about 3x), at a
+start-up cost of seconds for each process that compiles.
+"""
+
+from __future__ import annotations
+
+from twabr_drake.errors import InputError
+
+import ast
+import dataclasses
+import functools
+import math
+
+import numpy as np
+
+from twabr_drake.model.conventions import DYNAMIC_PARAMS, check_rotor
+from twabr_drake.model.plant import ALPHA, ALPHA_DOT, MEASURED, NUM_INPUTS, NUM_STATES, THETA, THETA_DOT, TRACKED, V, X
+from twabr_drake.simulation.metrics import (ALPHA_BAND_FLOOR, FELL_ANGLE, SETTLING_BAND, THETA_SETTLED, X_BAND_FLOOR,
+                                            step_metrics)
+
+BATCH_CONTROLLERS = ("pole", "observer", "lqr", "lqi")
+# RK4 steps per sample period (default): enough that h |lambda| <= RK4_STEP_RHO for the
+# fastest mode lambda of the linearized plant. At 0.06 the runs stay within 1e-6 (m, rad,
+# m/s, rad/s) of a converged solution for the packaged robots, 10-100x closer than the fast
+# loop at its accuracy 1e-5 (BalanceBug: 3 steps; NXTway-GS, whose motors are a -255 1/s
+# mode at Ts = 4 ms: 17 steps).
+RK4_STEP_RHO = 0.06
+MIN_SUBSTEPS = 2
+# Samples advanced together: beyond a few hundred a numpy operation costs in
+# proportion to the samples anyway, and the logs of a chunk stay below 100 MB.
+DEFAULT_CHUNK = 1000
+STATE_ARGS = ("alpha", "theta", "v", "alpha_dot", "theta_dot", "T_r", "T_l")
+NUM_MEASUREMENTS = len(MEASURED)
+# Drake's RandomSource draws its generator's seed from the diagram's RandomGenerator(seed).
+UINT32 = 2.0**32
+
+
+# ---------------------------------------------------------------- dynamics
+
+def _names(node) -> set:
+    return {n.id for n in ast.walk(node) if isinstance(n, ast.Name)}
+
+
+class _Hoist(ast.NodeTransformer):
+    """Replace each largest parameter-only subexpression (not a bare name or number) by a new name."""
+
+    def __init__(self, constant: set, hoisted: list):
+        self.constant, self.hoisted = constant, hoisted
+
+    def visit(self, node):
+        if isinstance(node, ast.expr) and not isinstance(node, (ast.Name, ast.Constant)) \
+                and _names(node) <= self.constant:
+            name = f"_c{sum(1 for s in self.hoisted if s.targets[0].id.startswith('_c'))}"
+            self.hoisted.append(ast.Assign([ast.Name(name, ast.Store())], node))
+            self.constant.add(name)
+            return ast.Name(name, ast.Load())
+        return self.generic_visit(node)
+
+
+@functools.lru_cache(maxsize=None)
+def split_source(source: str) -> tuple[str, str, tuple]:
+    """Split the generated ``_lambdifygenerated(alpha, ..., T_l, *params)`` in two.
+
+    Returns (constants_source, state_source, names): ``_constants(*params)``
+    returns the tuple ``names`` of every value that depends on the parameters
+    only (whole statements and the largest parameter-only subexpressions of
+    the others, in their order, after the parameters themselves);
+    ``_nu_dot(alpha, ..., T_l, *names)`` computes
+    the rest. Nothing is rearranged, so ``_nu_dot(s, *_constants(p))`` does
+    the very floating-point operations of the original, in the same order.
+    """
+    tree = ast.parse(source)
+    function = tree.body[0]
+    args = [a.arg for a in function.args.args]
+    if tuple(args[:len(STATE_ARGS)]) != STATE_ARGS or tuple(args[len(STATE_ARGS):]) != DYNAMIC_PARAMS:
+        raise RuntimeError(f"unexpected arguments of the generated dynamics: {args}")
+    constant = set(DYNAMIC_PARAMS) | {"sin", "cos"}
+    pre, post = [], []
+    for statement in function.body:
+        if isinstance(statement, ast.Assign) and _names(statement.value) <= constant:
+            pre.append(statement)
+            constant.add(statement.targets[0].id)
+            continue
+        post.append(_Hoist(constant, pre).visit(statement))
+    names = DYNAMIC_PARAMS + tuple(s.targets[0].id for s in pre)
+    constants = ast.FunctionDef("_constants", ast.arguments([], [ast.arg(a) for a in DYNAMIC_PARAMS], None, [], [],
+                                                            None, []),
+                                pre + [ast.Return(ast.Tuple([ast.Name(n, ast.Load()) for n in names], ast.Load()))],
+                                [])
+    state = ast.FunctionDef("_nu_dot", ast.arguments([], [ast.arg(a) for a in (*STATE_ARGS, *names)], None, [], [],
+                                                     None, []), post, [])
+    module = ast.Module([constants, state], [])
+    ast.fix_missing_locations(module)
+    return ast.unparse(module.body[0]), ast.unparse(module.body[1]), names
+
+
+def dynamics_code(rotor: str = "lab") -> str:
+    """The source of :func:`twabr_drake.model.dynamics.numeric_dynamics` (numpy module), as the
+    plant runs it: the cached file when there is one, else the derivation's."""
+    from twabr_drake.model import dynamics
+
+    dynamics.numeric_dynamics(rotor, "numpy")  # writes the cache file if it can
+    key = dynamics.derivation_key()
+    try:
+        header, _, body = dynamics.cache_path(rotor, "numpy", key).read_text().partition("\n")
+        if header == f"# twabr-drake derivation {key}":
+            return body
+    except (OSError, UnicodeDecodeError):
+        pass
+    from twabr_drake.model.derivation import dynamics_source
+
+    return dynamics_source(rotor, "numpy")
+
+
+@functools.lru_cache(maxsize=None)
+def _split_functions(rotor: str):
+    constants_source, state_source, names = split_source(dynamics_code(rotor))
+    namespace = {"sin": np.sin, "cos": np.cos}
+    exec(compile(constants_source + "\n\n" + state_source, f"<twabr batch dynamics {rotor}>", "exec"),  # noqa: S102
+         namespace)
+    return namespace["_constants"], namespace["_nu_dot"]
+
+
+class BatchDynamics:
+    """The plant's time derivatives for S robots at once, states along the first axis.
+
+    Parameters
+    ----------
+    params : sequence of RobotParams (S of them), or one RobotParams for all samples.
+    rotor : {"lab", "relative"}
+    """
+
+    def __init__(self, params, rotor: str = "lab"):
+        check_rotor(rotor)
+        constants, self._nu_dot = _split_functions(rotor)
+        if hasattr(params, "replace"):  # one robot
+            values = [getattr(params, k) for k in DYNAMIC_PARAMS]
+        else:
+            values = [np.array([getattr(p, k) for p in params], dtype=float) for k in DYNAMIC_PARAMS]
+        with np.errstate(all="ignore"):
+            self._constants = constants(*values)
+
+    def subset(self, mask: np.ndarray) -> BatchDynamics:
+        """The dynamics of the samples ``mask`` selects (of the S this one has)."""
+        sub = BatchDynamics.__new__(BatchDynamics)
+        sub._nu_dot = self._nu_dot
+        sub._constants = tuple(c[mask] if np.ndim(c) else c for c in self._constants)
+        return sub
+
+    def derivative(self, s: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """ds/dt (6, S) of the six lab states ``s`` (6, S) under the torques ``tau`` (2, S), N m."""
+        v_dot, alpha_ddot, theta_ddot = self._nu_dot(s[ALPHA], s[THETA], s[V], s[ALPHA_DOT], s[THETA_DOT],
+                                                     tau[0], tau[1], *self._constants)
+        out = np.empty_like(s)
+        out[X], out[V], out[ALPHA] = s[V], v_dot, s[ALPHA_DOT]
+        out[ALPHA_DOT], out[THETA], out[THETA_DOT] = alpha_ddot, s[THETA_DOT], theta_ddot
+        return out
+
+    def rk4(self, s: np.ndarray, tau: np.ndarray, h: float, steps: int) -> np.ndarray:
+        """``steps`` classical Runge-Kutta steps of ``h`` s from ``s`` (6, S) with the torque held."""
+        f = self.derivative
+        for _ in range(steps):
+            k1 = f(s, tau)
+            k2 = f(s + (h / 2) * k1, tau)
+            k3 = f(s + (h / 2) * k2, tau)
+            k4 = f(s + h * k3, tau)
+            s = s + (h / 6) * (k1 + 2 * (k2 + k3) + k4)
+        return s
+
+
+# ---------------------------------------------------------------- noise
+
+def _mt19937(seed: int, generator: np.random.MT19937 | None = None) -> np.random.MT19937:
+    """numpy's MT19937 in the state of ``std::mt19937(seed)``: both seed by init_genrand, which
+    numpy calls its legacy seeding (``RandomState(seed)``; its private ``_legacy_seeding`` is
+    the same in 1 us instead of 0.2 ms)."""
+    generator = np.random.MT19937(0) if generator is None else generator
+    if hasattr(generator, "_legacy_seeding"):
+        generator._legacy_seeding(seed)
+        return generator
+    state = np.random.RandomState(seed).get_state()
+    generator.state = {"bit_generator": "MT19937", "state": {"key": state[1], "pos": state[2]}}
+    return generator
+
+
+def drake_gaussian_noise(seed: int, samples: int, size: int = NUM_STATES,
+                         generator: np.random.MT19937 | None = None) -> np.ndarray:
+    """The first ``samples`` outputs (samples, size) of Drake's ``RandomSource(kGaussian, size, Ts)``
+    in a diagram seeded by ``SetRandomContext(context, RandomGenerator(seed))`` where it is the
+    first subsystem that draws: row 0 is its output from the start, row k its output after its
+    update at t_(k-1), an unrestricted update, which the Simulator handles before the discrete
+    updates at the same time: so the sensors feeding a discrete update at t_k read row k + 1.
+
+    Drake's ``RandomGenerator`` is ``std::mt19937``; the source seeds its own generator with
+    the diagram generator's first number and draws ``std::normal_distribution<double>``
+    (libstdc++: Marsaglia's polar method on ``generate_canonical``, two 32-bit words per
+    uniform, each accepted pair giving y m then x m). Checked against Drake in
+    ``tests/test_batch.py``. ``generator``: an MT19937 to reseed (creating one costs 50 us).
+    """
+    if not 0 <= seed < 2**32:
+        raise InputError(f"noise seed must be in [0, 2^32), got {seed!r}")
+    generator = _mt19937(seed, generator)
+    generator = _mt19937(int(generator.random_raw()), generator)
+    need = samples * size
+    out = np.empty(0)
+    while out.size < need:
+        pairs = int((need - out.size) / 2 / (math.pi / 4) * 1.05) + 16
+        raw = generator.random_raw(4 * pairs).astype(np.float64).reshape(pairs, 2, 2)
+        u = (raw[:, :, 0] + raw[:, :, 1] * UINT32) / (UINT32 * UINT32)
+        u = np.minimum(u, np.nextafter(1.0, 0.0))
+        x, y = 2.0 * u[:, 0] - 1.0, 2.0 * u[:, 1] - 1.0
+        r2 = x * x + y * y
+        ok = (r2 <= 1.0) & (r2 != 0.0)
+        x, y, r2 = x[ok], y[ok], r2[ok]
+        mult = np.sqrt(-2 * np.log(r2) / r2)
+        out = np.concatenate([out, np.column_stack([y * mult, x * mult]).ravel()])
+        # The last pair's second number would be the next call's: drawn again, the stream is
+        # continuous whatever the chunking (a pair is never split across two loops here
+        # because every loop appends whole pairs).
+    return out[:need].reshape(samples, size)
+
+
+# ---------------------------------------------------------------- the loop
+
+@dataclasses.dataclass(frozen=True)
+class BatchRun:
+    """S runs: t (k,), state (S, 6, k), torque and command (S, 2, k), ``lengths`` (S,): the
+    logged samples of each run (its logs end there), ``metrics``: S dicts of ``step_metrics``."""
+
+    t: np.ndarray
+    state: np.ndarray
+    torque: np.ndarray
+    command: np.ndarray
+    lengths: np.ndarray
+    metrics: list
+
+    def run(self, i: int) -> tuple:
+        """(t, state, torque, command) of sample i, cut at its end."""
+        n = self.lengths[i]
+        return self.t[:n], self.state[i, :, :n], self.torque[i, :, :n], self.command[i, :, :n]
+
+
+def _per_sample(value, S: int, shape: tuple, name: str) -> np.ndarray:
+    a = np.asarray(value, dtype=float)
+    if a.shape == shape:
+        a = np.broadcast_to(a, (S, *shape))
+    if a.shape != (S, *shape):
+        raise InputError(f"{name} must be {shape} or ({S}, {', '.join(map(str, shape))}), got shape {a.shape}")
+    return a
+
+
+def _gains(designs, S: int, name: str, shape: tuple) -> np.ndarray:
+    """One gain of the designs: (shape) if there is one design, else (S, *shape)."""
+    values = [getattr(d, name) for d in designs]
+    if any(v is None for v in values):
+        raise InputError(f"the design has no {'observer gain L' if name == 'L' else name}")
+    if len(values) == 1:
+        return _per_sample(values[0], 1, shape, f"design.{name}")[0]
+    return _per_sample(np.stack([np.asarray(v, dtype=float) for v in values]), S, shape, f"design.{name}")
+
+
+def default_substeps(design) -> int:
+    """RK4 steps per period: h |lambda| <= ``RK4_STEP_RHO`` for the plant's fastest mode
+    (lambda = log(z) / Ts for the eigenvalues z of the design's A_d), at least ``MIN_SUBSTEPS``."""
+    z = np.linalg.eigvals(np.asarray(design.A_d, dtype=float)).astype(complex)
+    rho_Ts = float(np.max(np.abs(np.log(z)))) if z.size else 0.0
+    return max(MIN_SUBSTEPS, math.ceil(rho_Ts / RK4_STEP_RHO))
+
+
+class _Metrics:
+    """The figures of :func:`~twabr_drake.simulation.metrics.step_metrics`, gathered sample by
+    sample as the runs go (no logs kept); ``tests/test_batch.py`` checks them against
+    ``step_metrics`` of the logs."""
+
+    def __init__(self, reference: np.ndarray, x0: np.ndarray, limit: np.ndarray):
+        S = x0.shape[0]
+        self.reference, self.x0, self.limit = reference, x0, limit
+        self.x_band = np.maximum(SETTLING_BAND * np.abs(reference[0] - x0[:, X]), X_BAND_FLOOR)
+        self.a_band = np.maximum(SETTLING_BAND * np.abs(reference[1] - x0[:, ALPHA]), ALPHA_BAND_FLOOR)
+        self.step_x = reference[0] - x0[:, X]
+        self.sign_x = np.sign(self.step_x)
+        self.saturation = limit * (1 - 1e-9)
+        self.max_theta = np.full(S, -np.inf)
+        self.max_torque = np.full(S, -np.inf)
+        self.max_beyond = np.full(S, -np.inf)
+        self.saturated = np.zeros(S, dtype=np.int64)
+        self.last_outside = np.full(S, -1)
+        self.inside = np.zeros(S, dtype=bool)
+
+    def add(self, k: int, s, applied, held, alive):
+        theta = np.abs(s[THETA])
+        inside = ((theta < THETA_SETTLED) & (np.abs(s[X] - self.reference[0]) <= self.x_band)
+                  & (np.abs(s[ALPHA] - self.reference[1]) <= self.a_band))
+        self.inside = np.where(alive, inside, self.inside)
+        self.last_outside = np.where(alive & ~inside, k, self.last_outside)
+        self.max_theta = np.where(alive, np.maximum(self.max_theta, theta), self.max_theta)
+        self.max_torque = np.where(alive, np.maximum(self.max_torque, np.abs(applied).max(axis=0)), self.max_torque)
+        self.max_beyond = np.where(alive, np.maximum(self.max_beyond, (s[X] - self.reference[0]) * self.sign_x),
+                                   self.max_beyond)
+        self.saturated += alive & np.any(np.abs(held) >= self.saturation, axis=0)
+
+    def result(self, t, final, lengths) -> list:
+        out = []
+        for i in range(final.shape[1]):
+            n = lengths[i]
+            fell = bool(abs(final[THETA, i]) > FELL_ANGLE)
+            settling = None
+            if not fell and self.inside[i]:
+                settling = float(t[0] if self.last_outside[i] < 0 else t[self.last_outside[i] + 1])
+            step = self.step_x[i]
+            out.append({
+                "t_final": float(t[n - 1]),
+                "settling_time": settling,
+                "overshoot_x": None if abs(step) < 1e-12 else float(max(0.0, self.max_beyond[i] / abs(step))),
+                "final_error": [float(final[X, i] - self.reference[0, i]), float(final[ALPHA, i] - self.reference[1, i]),
+                                float(final[THETA, i])],
+                "max_abs_theta": float(self.max_theta[i]),
+                "max_abs_torque": float(self.max_torque[i]),
+                "saturated_fraction": float(self.saturated[i] / n),
+                "fell": fell,
+            })
+        return out
+
+
+def _matvec(M, x):
+    """M x for each sample: M (a, b) shared or (S, a, b), x (b, S): (a, S)."""
+    return M @ x if M.ndim == 2 else np.einsum("sij,js->is", M, x)
+
+
+def simulate_batch(plant_params, design, controller: str = "pole", initial_states=None, theta0=0.0,
+                   reference=(0.0, 0.0), duration: float = 10.0, noise=None, delay: bool = False, seeds=0,
+                   use_observer: bool = False, design_params=None, rotor: str = "lab",
+                   substeps: int | None = None, keep_logs: bool = True) -> BatchRun:
+    """Run S closed loops of a linear controller on the nonlinear plant, together.
+
+    Parameters
+    ----------
+    plant_params : sequence of S RobotParams (each robot's torque limit is its saturation's).
+    design : one ``Design`` for all samples, or a sequence of S (same Ts).
+    controller : one of ``BATCH_CONTROLLERS``.
+    initial_states : (S, 6) or (6,), or None: from rest at tilt ``theta0`` ((S,) or scalar, rad).
+    reference : [x_r m, alpha_r rad], or (S, 2).
+    duration : s, > 0.
+    noise : SensorNoise, or None for perfect sensors.
+    delay : the loop's actuation delay (Drake's ``DiscreteTimeDelay(Ts, 1)``, as the fast loop).
+    seeds : the noise seed of each sample ((S,) or one int), as ``simulate_fast_loop``'s ``seed``.
+    use_observer : act on the observer's estimate (implied by "observer").
+    design_params : robot(s) whose r, b the sensors convert with (default plant_params).
+    substeps : RK4 steps per sample period; default :func:`default_substeps` of the (first) design.
+    keep_logs : False: the ``BatchRun`` keeps only t, lengths and metrics.
+    """
+    if controller not in BATCH_CONTROLLERS:
+        raise InputError(f"the batch simulator runs controllers {BATCH_CONTROLLERS}, got {controller!r}")
+    plant_params = [plant_params] if hasattr(plant_params, "replace") else list(plant_params)
+    S = len(plant_params)
+    if S < 1:
+        raise InputError("the batch needs at least one sample")
+    if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
+        raise InputError(f"duration must be > 0 s, got {duration!r}")
+    designs = list(design) if isinstance(design, (list, tuple)) else [design]
+    substeps = default_substeps(designs[0]) if substeps is None else substeps
+    if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
+        raise InputError(f"substeps must be an integer >= 1, got {substeps!r}")
+    if len(designs) not in (1, S):
+        raise InputError(f"give one design or one per sample ({S}), got {len(designs)}")
+    Ts = float(designs[0].Ts)
+    if any(abs(d.Ts - Ts) > 1e-12 for d in designs):
+        raise InputError("every design of a batch must have the same sample time Ts")
+    observed = controller == "observer" or use_observer
+    integral = controller == "lqi"
+
+    def gain(name, shape):
+        return _gains(designs, S, name, shape)
+
+    K, N = gain("K", (NUM_INPUTS, NUM_STATES)), gain("N", (NUM_INPUTS, 2))
+    r = np.ascontiguousarray(_per_sample(reference, S, (2,), "reference").T)  # (2, S)
+    feedforward = _matvec(N, r)
+    if integral:
+        K_i = gain("K_i", (NUM_INPUTS, 2))
+        C_t = np.eye(NUM_STATES)[list(TRACKED)]
+    if observed:
+        L, A_d = gain("L", (NUM_STATES, NUM_MEASUREMENTS)), gain("A_d", (NUM_STATES, NUM_STATES))
+        B_d = gain("B_d", (NUM_STATES, NUM_INPUTS))
+        F = A_d - L @ np.eye(NUM_STATES)[list(MEASURED)]  # A_d - L C_d: (6, 6) or (S, 6, 6)
+
+    if initial_states is None:
+        s = np.zeros((NUM_STATES, S))
+        s[THETA] = np.broadcast_to(np.asarray(theta0, dtype=float), (S,))
+    else:
+        s = np.array(_per_sample(initial_states, S, (NUM_STATES,), "initial_states").T)
+    x0 = s.T.copy()
+    limit = np.array([p.torque_limit for p in plant_params], dtype=float)
+    dynamics = BatchDynamics(plant_params if len({id(p) for p in plant_params}) > 1 else plant_params[0], rotor)
+
+    steps = int(math.floor(duration / Ts + 1e-9))  # control periods; logs at t_0 .. t_steps
+    t = np.arange(steps + 1) * Ts
+    if noise is not None:
+        seeds = np.broadcast_to(np.asarray(seeds), (S,))
+        # The source's update at t_k is an unrestricted one, which Drake handles before the
+        # discrete updates at t_k: the sensors read at t_k the source's output number k + 1.
+        generator = np.random.MT19937(0)
+        w = np.stack([drake_gaussian_noise(int(seed), steps + 2, generator=generator)[1:] for seed in seeds],
+                     axis=2)  # (k, 6, S)
+        std = noise.state_std()[:, None]
+        sensor_params = plant_params if design_params is None else \
+            ([design_params] * S if hasattr(design_params, "replace") else list(design_params))
+        wheel_r = np.array([p.r for p in sensor_params])
+        wheel_b = np.array([p.b for p in sensor_params])
+        count = 2 * np.pi / noise.counts_per_rev
+
+    if keep_logs:
+        log_state = np.full((steps + 1, NUM_STATES, S), np.nan)
+        log_torque = np.full((steps + 1, NUM_INPUTS, S), np.nan)
+        log_command = np.full((steps + 1, NUM_INPUTS, S), np.nan)
+    else:
+        figures = _Metrics(r, x0, limit)
+    held = np.zeros((NUM_INPUTS, S))  # the controller's held command
+    # DiscreteTimeDelay(Ts, 1) keeps [oldest, newest] and outputs the oldest
+    queued, newest = np.zeros((NUM_INPUTS, S)), np.zeros((NUM_INPUTS, S))
+    xi_prev = np.zeros((NUM_STATES, S))  # the observer's state [xi(k-1), y(k-1)], zero at the start
+    y_prev = np.zeros((NUM_MEASUREMENTS, S))
+    integrator = np.zeros((2, S))
+    lengths = np.full(S, steps + 1)
+    alive = np.ones(S, dtype=bool)
+    running = dynamics  # the dynamics of the samples alive
+    h = Ts / substeps
+    measured = list(MEASURED)
+    for k in range(steps + 1):
+        applied = np.clip(queued if delay else held, -limit, limit)  # over (t_(k-1), t_k]
+        if keep_logs:
+            log_state[k], log_torque[k], log_command[k] = s, applied, held
+        else:
+            figures.add(k, s, applied, held, alive)
+        fallen = alive & (np.abs(s[THETA]) > FELL_ANGLE)
+        if fallen.any():
+            lengths[fallen] = k + 1
+            alive &= ~fallen
+            running = dynamics.subset(alive)
+        if k == steps or not alive.any():
+            break
+        # the sensors at t_k
+        if noise is not None:
+            sensed = s + std * w[k]
+            beta_r = np.floor((s[X] + wheel_b * s[ALPHA]) / wheel_r / count + 0.5) * count
+            beta_l = np.floor((s[X] - wheel_b * s[ALPHA]) / wheel_r / count + 0.5) * count
+            sensed[X] = wheel_r * (beta_r + beta_l) / 2
+            sensed[ALPHA] = wheel_r * (beta_r - beta_l) / (2 * wheel_b)
+        else:
+            sensed = s
+        acted_on = sensed
+        if observed:
+            xi = _matvec(F, xi_prev) + _matvec(L, y_prev) + _matvec(B_d, applied)
+            xi_prev, y_prev = xi, sensed[measured]
+            acted_on = xi
+        # the updates at t_k, all from the values before them
+        u = feedforward - _matvec(K, acted_on)
+        if integral:
+            u = u - _matvec(K_i, integrator)
+            step = Ts * (r - C_t @ acted_on)
+            push = np.sign(-_matvec(K_i, step)) == np.sign(u)
+            frozen = np.any((np.abs(u) > limit) & push, axis=0)
+            integrator = integrator + np.where(frozen, 0.0, step)
+            u = np.clip(u, -limit, limit)
+        queued, newest, held = newest, held, u
+        applied = np.clip(queued if delay else held, -limit, limit)  # over (t_k, t_(k+1)]
+        with np.errstate(all="ignore"):
+            if running is dynamics:
+                s = dynamics.rk4(s, applied, h, substeps)
+            else:
+                s = s.copy()
+                s[:, alive] = running.rk4(s[:, alive], applied[:, alive], h, substeps)
+    if not keep_logs:
+        return BatchRun(t, None, None, None, lengths, figures.result(t, s, lengths))
+    metrics = []
+    for i in range(S):
+        n = lengths[i]
+        metrics.append(step_metrics(t[:n], log_state[:n, :, i].T, log_torque[:n, :, i].T, log_command[:n, :, i].T,
+                                    r[:, i], x0[i], plant_params[i].torque_limit,
+                                    fell=bool(abs(log_state[n - 1, THETA, i]) > FELL_ANGLE)))
+    return BatchRun(t, log_state.transpose(2, 1, 0), log_torque.transpose(2, 1, 0), log_command.transpose(2, 1, 0),
+                    lengths, metrics)
