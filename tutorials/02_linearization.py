@@ -25,7 +25,7 @@ from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
 from twabr_drake.analysis.linearize import controllability, linearize, observability, output_matrix
 from twabr_drake.model.params import load_params
 from twabr_drake.model.plant import STATE_NAMES, THETA, TwabrPlant, set_initial_state
-from twabr_drake.simulation.figures import show
+from twabr_drake.reporting.figures import show
 
 np.set_printoptions(precision=4, suppress=True, linewidth=120)
 HERE = globals().get("__file__")  # this file when run as a script; figures are saved beside it headless

@@ -26,7 +26,7 @@ from twabr_drake.analysis.discretize import discretize, discretize_system
 from twabr_drake.analysis.linearize import linearize
 from twabr_drake.model.params import load_params
 from twabr_drake.model.plant import THETA
-from twabr_drake.simulation.figures import show
+from twabr_drake.reporting.figures import show
 
 np.set_printoptions(precision=5, suppress=True, linewidth=120)
 HERE = globals().get("__file__")  # this file when run as a script; figures are saved beside it headless

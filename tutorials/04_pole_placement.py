@@ -22,14 +22,14 @@ import numpy as np
 
 from twabr_drake.analysis.discretize import discretize
 from twabr_drake.analysis.linearize import linearize
-from twabr_drake.controllers.pole_placement import (DEFAULT_POLES, discrete_poles, place_discrete,
+from twabr_drake.controllers.pole import (DEFAULT_POLES, discrete_poles, place_discrete,
                                                     reference_gain)
 from twabr_drake.model.params import load_params
 from twabr_drake.simulation.closed_loop import LoopOptions, simulate_closed_loop
-from twabr_drake.simulation.analysis_plots import plot_analysis
+from twabr_drake.reporting.analysis_plots import plot_analysis
 from twabr_drake.simulation.analyze import analyze_closed_loop
-from twabr_drake.simulation.figures import show
-from twabr_drake.simulation.plotting import plot_closed_loop
+from twabr_drake.reporting.figures import show
+from twabr_drake.reporting.plotting import plot_closed_loop
 
 np.set_printoptions(precision=4, suppress=True, linewidth=120)
 HERE = globals().get("__file__")  # this file when run as a script; figures are saved beside it headless
@@ -118,7 +118,7 @@ assert fast.metrics["saturated_fraction"] > 0
 # `twabr simulate --ref-x 1 --ref-alpha 1.5708 --animate run.html`.
 
 # %%
-from twabr_drake.simulation.animation import start_meshcat, write_animation
+from twabr_drake.reporting.animation import start_meshcat, write_animation
 
 html = write_animation("04_pole_placement.html", step, params, start_meshcat())  # Drake picks a free port
 print("animation:", html.resolve())

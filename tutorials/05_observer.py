@@ -25,16 +25,16 @@ import numpy as np
 
 from twabr_drake.analysis.discretize import discretize
 from twabr_drake.analysis.linearize import linearize, observability, output_matrix
-from twabr_drake.controllers.pole_placement import DEFAULT_OBSERVER_POLES
+from twabr_drake.controllers.pole import DEFAULT_OBSERVER_POLES
 from twabr_drake.estimation.observer import design_observer
 from twabr_drake.model.params import load_params
 from twabr_drake.model.plant import STATE_NAMES
 from twabr_drake.model.sensors import SensorNoise
 from twabr_drake.simulation.closed_loop import LoopOptions, simulate_closed_loop
-from twabr_drake.simulation.analysis_plots import plot_analysis
+from twabr_drake.reporting.analysis_plots import plot_analysis
 from twabr_drake.simulation.analyze import analyze_closed_loop
-from twabr_drake.simulation.figures import show
-from twabr_drake.simulation.plotting import plot_closed_loop
+from twabr_drake.reporting.figures import show
+from twabr_drake.reporting.plotting import plot_closed_loop
 
 np.set_printoptions(precision=4, suppress=True, linewidth=120)
 HERE = globals().get("__file__")  # this file when run as a script; figures are saved beside it headless

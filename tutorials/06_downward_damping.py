@@ -23,7 +23,7 @@ from twabr_drake.controllers.downward import design_downward_damping, pendulum_m
 from twabr_drake.model.params import load_params
 from twabr_drake.model.plant import THETA
 from twabr_drake.simulation.downward import log_decrement_damping, simulate_downward
-from twabr_drake.simulation.figures import show
+from twabr_drake.reporting.figures import show
 
 np.set_printoptions(precision=4, suppress=True, linewidth=120)
 HERE = globals().get("__file__")  # this file when run as a script; figures are saved beside it headless

@@ -32,7 +32,7 @@ from twabr_drake.controllers.mpc import MpcProblem, MpcSettings, reference_state
 from twabr_drake.model.params import load_params
 from twabr_drake.model.plant import THETA, X
 from twabr_drake.simulation.closed_loop import LoopOptions, simulate_closed_loop
-from twabr_drake.simulation.figures import show
+from twabr_drake.reporting.figures import show
 
 np.set_printoptions(precision=4, suppress=True, linewidth=120)
 HERE = globals().get("__file__")  # this file when run as a script; figures are saved beside it headless
@@ -127,7 +127,7 @@ print("x_bar (the reference state) =", x_bar)
 # leans to its theta bound, drives and turns at the torque limit.
 
 # %%
-from twabr_drake.simulation.animation import start_meshcat, write_animation
+from twabr_drake.reporting.animation import start_meshcat, write_animation
 
 html = write_animation("07_mpc.html", fast_mpc, params, start_meshcat())  # Drake picks a free port
 print("animation:", html.resolve())

@@ -26,7 +26,7 @@ import numpy as np
 from twabr_drake.model.params import load_params
 from twabr_drake.model.sensors import SensorNoise
 from twabr_drake.simulation.closed_loop import LoopOptions
-from twabr_drake.simulation.figures import show
+from twabr_drake.reporting.figures import show
 from twabr_drake.studies import robustness as rb
 from twabr_drake.studies.executors import run_tasks
 from twabr_drake.studies.roa import tilt_range
