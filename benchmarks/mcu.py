@@ -34,11 +34,11 @@ MANEUVER = (1.0, math.pi / 2)
 
 def recorded_frames(controller: str, robot_name: str = "balancebug", duration: float = 7.0):
     """(setup, calibration frames, step frames) of the maneuver through the Python host chain."""
-    from twabr_drake.cli_options import loop_options
+    from twabr_drake.controllers.options import loop_options
     from twabr_drake.codegen.frames import FrameSettings
     from twabr_drake.codegen.sil import run_python_loop
     from twabr_drake.hardware.run import run_options
-    from twabr_drake.model.robot_file import load_robot
+    from twabr_drake.controllers.control_section import load_robot
     from twabr_drake.simulation.closed_loop import design
     from twabr_drake.simulation.reference_plan import plan_loop_reference, rates_of
 

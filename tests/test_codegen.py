@@ -33,9 +33,9 @@ QUANTIZATION_TORQUE = 2e-3  # N m: the effect of a flipped count or LSB (measure
 
 
 def _setup(robot_name, controller):
-    from twabr_drake.cli_options import loop_options
+    from twabr_drake.controllers.options import loop_options
     from twabr_drake.hardware.run import run_options
-    from twabr_drake.model.robot_file import load_robot
+    from twabr_drake.controllers.control_section import load_robot
     from twabr_drake.simulation.closed_loop import design
     from twabr_drake.simulation.reference_plan import plan_loop_reference, rates_of
 

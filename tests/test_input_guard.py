@@ -18,7 +18,8 @@ import yaml
 from conftest import REPO
 from twabr_drake.errors import InputError
 from twabr_drake.model.params import load_params
-from twabr_drake.model.robot_file import fingerprint, load_gains, load_robot
+from twabr_drake.controllers.control_section import load_gains, load_robot
+from twabr_drake.model.robot_file import fingerprint
 from twabr_drake.numeric import check_poles_nyquist, parse_complex, parse_number
 
 HOSTILE_TIMEOUT = 60  # s: a guard answers in well under a second; a hang or a memory run-away does not

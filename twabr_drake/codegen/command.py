@@ -52,18 +52,15 @@ def cross_size(files: dict):
 
 def codegen_loop(args):
     """(robot, options, design, rates, plan) of the codegen/simulate flags: the loop ``twabr run`` runs."""
-    from twabr_drake.cli_options import loop_options, robot_control
+    from twabr_drake.cli.common import command_options, robot_control
     from twabr_drake.hardware.run import run_options
     from twabr_drake.simulation.closed_loop import design
     from twabr_drake.simulation.reference_plan import plan_loop_reference, rates_of
 
     robot, control = robot_control(args)
     params = robot.params
-    mpc = {}
-    if getattr(args, "horizon", None) is not None:
-        mpc["horizon"] = args.horizon
-    options = run_options(args.controller, params, loop_options(control, args.controller, mpc=mpc,
-                                                                rotor=getattr(args, "rotor", "lab")), lockstep=True)
+    options = run_options(args.controller, params, command_options(args, control, rotor=getattr(args, "rotor", "lab")),
+                          lockstep=True)
     d = design(robot.design_params, options)
     reference = (getattr(args, "ref_x", 0.0), getattr(args, "ref_alpha", 0.0))
     plan = plan_loop_reference(robot.design_params, options, reference, robot.link.tilt_limit,
