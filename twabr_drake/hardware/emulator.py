@@ -21,8 +21,8 @@ frame arrives, then version 2 (SENSOR with ``ack_seq``: the seq of the newest
 host frame it acted on). It accepts v1 and v2 host frames. The onboard mode
 (ARM with mode 1) is not emulated here: such an ARM is not acted on (and not
 acknowledged); the compiled firmware core is meant to take the robot's logic
-(:meth:`RobotEmulator.handle`, :meth:`RobotEmulator.applied_torque`,
-:meth:`RobotEmulator.status_flags`) for that.
+(:meth:`RobotEmulator.handle`, :meth:`RobotEmulator._applied_torque`,
+:meth:`RobotEmulator.sensor_readings` / ``sensor_frame``, ``_sync_frame``) for that.
 
 When the host goes away (a closed link, or its process killed), the robot does
 not vanish: the emulator runs on until its watchdog has zeroed the torque, and
@@ -149,7 +149,6 @@ class _FdLink:
 
 
 TRUTH_COLUMNS = ["t", *STATE_NAMES, "armed", "fell", "T_r", "T_l", "watchdog"]  # T: the torque applied, N m
-AFTER_HOST = 5  # sensor periods the emulator runs on after its watchdog tripped with the host gone
 
 
 class RobotEmulator:
@@ -222,6 +221,7 @@ class RobotEmulator:
         self.ack_seq = frame.seq
         if frame.type == protocol.ARM:
             self.armed = self.ever_armed = True
+            self.watchdog_tripped = False
             self.torque = np.zeros(NUM_INPUTS)  # only a TORQUE received from now on moves the wheels
             self.last_command_time = now
         elif frame.type == protocol.DISARM:
@@ -236,11 +236,17 @@ class RobotEmulator:
         elif frame.type in (protocol.HEARTBEAT, protocol.REFERENCE):
             self.last_command_time = now
 
-    def applied_torque(self, now: float):
-        """(torque to apply now, N m; whether the watchdog has tripped)."""
+    def _applied_torque(self, now: float) -> np.ndarray:
+        """The torque to apply now, N m. The watchdog (no host frame for
+        ``settings.watchdog`` s while armed, or the injected flag) zeroes it, sets
+        WATCHDOG until the next ARM and disarms: a late TORQUE never moves the wheels again."""
         watchdog = self.last_command_time is None or now - self.last_command_time > self.settings.watchdog \
             or self._raised(protocol.FLAG_WATCHDOG)
-        return (self.torque if self.armed and not watchdog else np.zeros(NUM_INPUTS)), self.armed and watchdog
+        if self.armed and watchdog:
+            self.watchdog_tripped = True
+            self.armed = False
+            self.torque = np.zeros(NUM_INPUTS)
+        return self.torque if self.armed else np.zeros(NUM_INPUTS)
 
     def status_flags(self) -> int:
         return ((protocol.FLAG_ARMED if self.armed else 0) | (protocol.FLAG_FELL if self.fell else 0)
@@ -257,19 +263,35 @@ class RobotEmulator:
         falling behind it for good."""
         until = self.t + self.dt if until is None else max(until, self.t + self.dt)
         self._span = until - self.t
-        applied, self.watchdog_tripped = self.applied_torque(now)
-        self.applied = np.array(applied, dtype=float)
+        self.applied = np.array(self._applied_torque(now), dtype=float)
         self._prev_v = self.state()[V]
         if self._raised(protocol.FLAG_FELL):
             self.fell = True
         if self.ever_armed and not self.fell:
-            self._torque_in.FixValue(self.context, applied)
+            self._torque_in.FixValue(self.context, self.applied)
             self.simulator.AdvanceTo(self.context.get_time() + self._span)
             if abs(self.state()[THETA]) > FELL_ANGLE:
                 self.fell = True  # lying on the floor: the emulation of this robot ends here
         self.t = until
 
     def sensor_frame(self) -> bytes:
+        """The next SENSOR frame (this connection's version; v2 with ack_seq)."""
+        counts, a_raw, g_raw = self.sensor_readings()
+        fields = (self._t_us(), counts[0], counts[1], *a_raw, *g_raw, self.status_flags())
+        if self.version >= protocol.V2:
+            fields += (0 if self.ack_seq is None else self.ack_seq,)
+        frame = protocol.encode(protocol.SENSOR, self.seq, fields, self.version)
+        self.seq = (self.seq + 1) & 0xFFFF
+        return frame
+
+    def _sync_frame(self) -> bytes:
+        """Lockstep: the SYNC after a period's sensor frames (one seq for all the robot's frames)."""
+        frame = protocol.encode(protocol.SYNC, self.seq, (self._t_us(),), self.version)
+        self.seq = (self.seq + 1) & 0xFFFF
+        return frame
+
+    def sensor_readings(self):
+        """What the sensors read now: encoder counts [2], raw accelerometer [3] and gyro [3] (ints)."""
         s = self.state()
         st = self.settings
         beta_r, beta_l = wheel_angles(s[X], s[ALPHA], self.params)
@@ -285,12 +307,7 @@ class RobotEmulator:
                          s[ALPHA_DOT] * math.cos(theta)]) + st.gyro_noise * noise[3:]
         a_raw = np.clip(np.round(accel * protocol.ACCEL_LSB_PER_MS2), -32768, 32767).astype(int)
         g_raw = np.clip(np.round(gyro * protocol.GYRO_LSB_PER_RADS), -32768, 32767).astype(int)
-        fields = (self._t_us(), counts[0], counts[1], *a_raw, *g_raw, self.status_flags())
-        if self.version >= protocol.V2:
-            fields += (0 if self.ack_seq is None else self.ack_seq,)
-        frame = protocol.encode(protocol.SENSOR, self.seq, fields, self.version)
-        self.seq = (self.seq + 1) & 0xFFFF
-        return frame
+        return counts, [int(v) for v in a_raw], [int(v) for v in g_raw]
 
     def _t_us(self):
         return int(round(self.t * 1e6)) % 2**32
@@ -342,11 +359,8 @@ class RobotEmulator:
 
     def run_out(self, now, clock=None):
         """The host is gone: run on (physics and truth, no link) until the watchdog
-        has zeroed the torque, then disarm (the robot lost its host) and write that row.
+        has zeroed the torque and disarmed the robot, and write that row.
         ``clock()`` gives robot time in real time (None: lockstep, one sensor period a step)."""
-        if not self.armed:
-            return
-        after = 0
         while self.armed and self.t < self.settings.max_time:
             if clock is not None:
                 delay = self.t - clock()
@@ -358,14 +372,6 @@ class RobotEmulator:
                 now = self.t
                 self.step(now)
             self._write_truth()
-            if self.watchdog_tripped:
-                after += 1
-                if after >= AFTER_HOST:
-                    break
-        self.armed = False
-        self.torque = np.zeros(NUM_INPUTS)
-        self.applied = np.zeros(NUM_INPUTS)
-        self._write_truth()
 
     # ------------------------------------------------------------ serving
     def serve(self, link, log=print):
@@ -442,8 +448,7 @@ class RobotEmulator:
                         if frame.type in (protocol.TORQUE, protocol.HEARTBEAT, protocol.REFERENCE):
                             for _ in range(per_period):
                                 self._tick(link, self.t)
-                            link.write(protocol.encode(protocol.SYNC, self.seq, (self._t_us(),), self.version))
-                            self.seq = (self.seq + 1) & 0xFFFF
+                            link.write(self._sync_frame())
                             if self._cut(self.t):
                                 break
                 except (BrokenPipeError, ConnectionError, OSError):
