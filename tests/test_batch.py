@@ -22,8 +22,8 @@ import pytest
 from twabr_drake.model.sensors import SensorNoise
 from twabr_drake.simulation.closed_loop import LoopOptions, design, simulate_closed_loop
 from twabr_drake.simulation.fast_loop import simulate_fast_loop, symbolic_sensors
-from twabr_drake.studies.batch import (BATCH_CONTROLLERS, BatchDynamics, default_substeps, drake_gaussian_noise,
-                                       simulate_batch, split_source, dynamics_code)
+from twabr_drake.studies.batch import (BatchDynamics, default_substeps, drake_gaussian_noise, dynamics_code,
+                                       simulate_batch, split_source)
 
 TOL = 1e-6  # m, rad, m/s, rad/s
 FINE_ACCURACY = 1e-10  # the fast loop's integrator target in the 1e-6 comparisons
@@ -99,7 +99,7 @@ def test_encoder_rounding_is_the_fast_loops(params):
     states = np.zeros((6, 50))
     states[0] = (np.arange(50) - 25 + rng.uniform(0.45, 0.55, 50)) * count * params.r  # near half counts
     states[2] = rng.uniform(-0.3, 0.3, 50)
-    run = batch.simulate_batch([params] * 50, design(params, LoopOptions("pole")), "pole", initial_states=states.T,
+    run = batch.simulate_batch([params] * 50, design(params, LoopOptions("pole")), initial_states=states.T,
                                duration=0.01, noise=noise, keep_logs=True)
     assert run.lengths.tolist() == [2] * 50
     for i in range(50):
@@ -126,8 +126,8 @@ def test_batch_equals_the_fast_loop(params, controller, delay, cases):
     gains = design(params, LoopOptions(controller=controller))
     robots = [_robots(params)[j] for j, _, _ in cases]
     tilts, seeds = [c[1] for c in cases], [c[2] for c in cases]
-    batch = simulate_batch(robots, gains, controller, theta0=tilts, reference=REFERENCE, duration=10.0,
-                           noise=noise, delay=delay, seeds=seeds, substeps=FINE_SUBSTEPS)
+    batch = simulate_batch(robots, gains, theta0=tilts, reference=REFERENCE, duration=10.0, noise=noise, delay=delay,
+                           seeds=seeds, observed=LoopOptions(controller=controller).observed, substeps=FINE_SUBSTEPS)
     for i, (robot, theta0, seed) in enumerate(zip(robots, tilts, seeds)):
         fast = _fast(robot, gains, controller, theta0, seed, noise, delay, 10.0)
         t, state, torque, command = batch.run(i)
@@ -148,7 +148,7 @@ def test_batch_lqi_equals_the_python_diagram(params):
     options = LoopOptions(controller="lqi", noise=noise, feedforward="lab")
     gains = design(params, options)
     robots, tilts, seeds = _robots(params)[:2], [0.1, -0.05], [7, 4]
-    batch = simulate_batch(robots, gains, "lqi", theta0=tilts, reference=REFERENCE, duration=4.0, noise=noise,
+    batch = simulate_batch(robots, gains, theta0=tilts, reference=REFERENCE, duration=4.0, noise=noise,
                            seeds=seeds, substeps=FINE_SUBSTEPS)
     for i, (robot, theta0, seed) in enumerate(zip(robots, tilts, seeds)):
         old = simulate_closed_loop(robot, dataclasses.replace(options, seed=seed), theta0, REFERENCE, 4.0,
@@ -170,7 +170,7 @@ def test_default_integration_gives_the_study_figures(params):
     config = rb.make_config(params, LoopOptions(controller="observer"), duration=10.0)
     tasks = rb.make_tasks(rb.uniform_spec(0.2), 6, 1, params)
     robots = [rb.sampled_params(params, t["factors"]) for t in tasks]
-    batch = simulate_batch(robots, config.gains, "observer", theta0=[t["theta0"] for t in tasks], duration=10.0,
+    batch = simulate_batch(robots, config.gains, theta0=[t["theta0"] for t in tasks], duration=10.0, observed=True,
                            keep_logs=True)
     assert default_substeps(config.gains) == 3
     for i, task in enumerate(tasks):
@@ -187,9 +187,9 @@ def test_streaming_metrics_equal_step_metrics(params):
     for controller, delay in (("observer", True), ("lqi", False)):
         gains = design(params, LoopOptions(controller=controller))
         kwargs = dict(theta0=[0.1, 1.2, -0.05], reference=[(1.0, 1.5), (0.0, 0.0), (0.0, 0.3)], duration=6.0,
-                      noise=noise, delay=delay, seeds=[1, 2, 3])
-        logged = simulate_batch(_robots(params), gains, controller, keep_logs=True, **kwargs)
-        streamed = simulate_batch(_robots(params), gains, controller, keep_logs=False, **kwargs)
+                      noise=noise, delay=delay, seeds=[1, 2, 3], observed=LoopOptions(controller=controller).observed)
+        logged = simulate_batch(_robots(params), gains, keep_logs=True, **kwargs)
+        streamed = simulate_batch(_robots(params), gains, keep_logs=False, **kwargs)
         assert logged.metrics == streamed.metrics
         assert streamed.metrics[1]["fell"] and streamed.metrics[1]["t_final"] < 3.0
         assert logged.lengths.tolist() == streamed.lengths.tolist()
@@ -197,7 +197,7 @@ def test_streaming_metrics_equal_step_metrics(params):
 
 def test_a_fall_ends_its_sample_only(params):
     gains = design(params, LoopOptions("pole"))
-    batch = simulate_batch([params, params], gains, "pole", theta0=[1.2, 0.05], duration=10.0)
+    batch = simulate_batch([params, params], gains, theta0=[1.2, 0.05], duration=10.0)
     fast = simulate_fast_loop(params, gains, "pole", theta0=1.2, duration=10.0)
     assert batch.metrics[0]["fell"] and batch.metrics[0]["t_final"] == pytest.approx(fast.metrics["t_final"])
     assert batch.lengths[0] == fast.t.size and abs(batch.run(0)[1][4, -1]) > np.pi / 2
@@ -206,24 +206,24 @@ def test_a_fall_ends_its_sample_only(params):
 
 def test_per_sample_designs(params):
     # design --auto's case: one robot, S designs; each sample equals its own single run.
-    designs = [design(params, LoopOptions("pole", poles=tuple(c * np.array(LoopOptions().poles))))
-               for c in (0.8, 1.0)]
-    both = simulate_batch([params, params], designs, "pole", theta0=0.05, reference=(0.5, 0.0), duration=3.0)
+    nominal = design(params, LoopOptions("pole"))
+    designs = [dataclasses.replace(nominal, K=c * np.asarray(nominal.K)) for c in (0.9, 1.0)]
+    both = simulate_batch([params, params], designs, theta0=0.05, reference=(0.5, 0.0), duration=3.0)
     for i, d in enumerate(designs):
-        alone = simulate_batch([params], d, "pole", theta0=0.05, reference=(0.5, 0.0), duration=3.0)
+        alone = simulate_batch([params], d, theta0=0.05, reference=(0.5, 0.0), duration=3.0)
         np.testing.assert_allclose(both.run(i)[1], alone.run(0)[1], rtol=0, atol=1e-13)
 
 
 def test_bad_input(params):
     gains = design(params, LoopOptions("lqr"))
-    assert "mpc" not in BATCH_CONTROLLERS
-    with pytest.raises(ValueError, match="batch simulator runs controllers"):
-        simulate_batch([params], gains, "mpc")
     with pytest.raises(ValueError, match="one design or one per sample"):
-        simulate_batch([params] * 3, [gains, gains], "lqr")
+        simulate_batch([params] * 3, [gains, gains])
     with pytest.raises(ValueError, match="duration"):
-        simulate_batch([params], gains, "lqr", duration=0.0)
+        simulate_batch([params], gains, duration=0.0)
     with pytest.raises(ValueError, match="observer gain L"):
-        simulate_batch([params], gains, "observer")
+        simulate_batch([params], gains, observed=True)
     with pytest.raises(ValueError, match="substeps"):
-        simulate_batch([params], gains, "lqr", substeps=0)
+        simulate_batch([params], gains, substeps=0)
+    lqi = design(params, LoopOptions("lqi"))
+    with pytest.raises(ValueError, match="integral action"):
+        simulate_batch([params] * 2, [gains, lqi])

@@ -64,7 +64,6 @@ from twabr_drake.model.plant import ALPHA, ALPHA_DOT, MEASURED, NUM_INPUTS, NUM_
 from twabr_drake.simulation.metrics import (ALPHA_BAND_FLOOR, FELL_ANGLE, SETTLING_BAND, THETA_SETTLED, X_BAND_FLOOR,
                                             step_metrics)
 
-BATCH_CONTROLLERS = ("pole", "observer", "lqr", "lqi")
 # RK4 steps per sample period (default): enough that h |lambda| <= RK4_STEP_RHO for the
 # fastest mode lambda of the linearized plant. At 0.06 the runs stay within 1e-6 (m, rad,
 # m/s, rad/s) of a converged solution for the packaged robots, 10-100x closer than the fast
@@ -373,30 +372,37 @@ def _matvec(M, x):
     return M @ x if M.ndim == 2 else np.einsum("sij,js->is", M, x)
 
 
-def simulate_batch(plant_params, design, controller: str = "pole", initial_states=None, theta0=0.0,
-                   reference=(0.0, 0.0), duration: float = 10.0, noise=None, delay: bool = False, seeds=0,
-                   use_observer: bool = False, design_params=None, rotor: str = "lab",
-                   substeps: int | None = None, keep_logs: bool = True) -> BatchRun:
-    """Run S closed loops of a linear controller on the nonlinear plant, together.
+def simulate_batch(plant_params, design, initial_states=None, theta0=0.0, reference=(0.0, 0.0),
+                   duration: float = 10.0, noise=None, delay: bool = False, seeds=0, observed: bool = False,
+                   design_params=None, rotor: str = "lab", substeps: int | None = None,
+                   keep_logs: bool = True) -> BatchRun:
+    """Run S closed loops of a linear control law on the nonlinear plant, together.
+
+    The law is the design's: u(k) = -K x(k) + N y_r, held over (t_k, t_(k+1)]
+    (pole placement, LQR: any K), with integral action when the design has a
+    K_i (LQI: u(k) = -K x(k) - K_i xi(k) + N y_r, the command clipped to the
+    torque limit and the integrator frozen while it would push a saturated
+    wheel further out, as ``LqiController``), acting on the sensed state or,
+    ``observed``, on the prediction observer's estimate (the design's L). It
+    is not the law of a controller that solves a problem each sample (MPC):
+    the caller runs only controllers whose law this is.
 
     Parameters
     ----------
     plant_params : sequence of S RobotParams (each robot's torque limit is its saturation's).
-    design : one ``Design`` for all samples, or a sequence of S (same Ts).
-    controller : one of ``BATCH_CONTROLLERS``.
+    design : one ``Design`` for all samples, or a sequence of S (same Ts; all with or all without K_i).
     initial_states : (S, 6) or (6,), or None: from rest at tilt ``theta0`` ((S,) or scalar, rad).
     reference : [x_r m, alpha_r rad], or (S, 2).
     duration : s, > 0.
     noise : SensorNoise, or None for perfect sensors.
     delay : the loop's actuation delay (Drake's ``DiscreteTimeDelay(Ts, 1)``, as the fast loop).
     seeds : the noise seed of each sample ((S,) or one int), as ``simulate_fast_loop``'s ``seed``.
-    use_observer : act on the observer's estimate (implied by "observer").
+    observed : act on the observer's estimate (``LoopOptions.observed``).
     design_params : robot(s) whose r, b the sensors convert with (default plant_params).
+    rotor : {"lab", "relative"}, the plant's rotor convention.
     substeps : RK4 steps per sample period; default :func:`default_substeps` of the (first) design.
-    keep_logs : False: the ``BatchRun`` keeps only t, lengths and metrics.
+    keep_logs : False: the ``BatchRun`` keeps only t, lengths and metrics (gathered as the runs go).
     """
-    if controller not in BATCH_CONTROLLERS:
-        raise InputError(f"the batch simulator runs controllers {BATCH_CONTROLLERS}, got {controller!r}")
     plant_params = [plant_params] if hasattr(plant_params, "replace") else list(plant_params)
     S = len(plant_params)
     if S < 1:
@@ -412,8 +418,9 @@ def simulate_batch(plant_params, design, controller: str = "pole", initial_state
     Ts = float(designs[0].Ts)
     if any(abs(d.Ts - Ts) > 1e-12 for d in designs):
         raise InputError("every design of a batch must have the same sample time Ts")
-    observed = controller == "observer" or use_observer
-    integral = controller == "lqi"
+    integral = designs[0].K_i is not None
+    if any((d.K_i is not None) != integral for d in designs):
+        raise InputError("the designs of a batch must all have integral action (K_i) or all not")
 
     def gain(name, shape):
         return _gains(designs, S, name, shape)
