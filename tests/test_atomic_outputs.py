@@ -113,3 +113,66 @@ def test_a_study_writes_its_files_atomically(tmp_path, monkeypatch):
         rb.write_outputs(tmp_path, rows, config=None, nominal_source="x")
     assert (tmp_path / "samples.csv").read_text() == "old rows"
     assert sorted(os.listdir(tmp_path)) == ["samples.csv"]
+
+
+# ---------------------------------------------------------------- the CLI's outputs, killed mid-write
+
+# Runs `twabr ARGS` in this process with WRITER patched to write half of the output, say so, and
+# wait: the parent then sends SIGTERM, as a user (or a system shutdown) would mid-write.
+HALF_WRITER = '''
+import sys, time
+PATCH = sys.argv[1]
+
+def stall(path, data):
+    with open(path, "wb" if isinstance(data, bytes) else "w") as f:
+        f.write(data[: len(data) // 2])
+    print("writing", flush=True)
+    time.sleep(60)
+
+if PATCH == "write_text":
+    import pathlib
+    pathlib.Path.write_text = lambda self, text, *a, **k: stall(self, text)
+elif PATCH == "savefig":
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.figure
+    matplotlib.figure.Figure.savefig = lambda self, path, *a, **k: stall(path, b"\\x89PNG half of a figure")
+elif PATCH == "safe_dump":
+    import yaml
+    real = yaml.safe_dump
+    def slow_dump(data, stream=None, **k):
+        text = real(data, **k)
+        if stream is None:
+            return text
+        stream.write(text[: len(text) // 2])
+        stream.flush()
+        print("writing", flush=True)
+        time.sleep(60)
+    yaml.safe_dump = slow_dump
+from twabr_drake.cli import main
+sys.exit(main(sys.argv[2:]))
+'''
+
+
+@pytest.mark.parametrize("patch, flag, name, args, old", [
+    ("write_text", "--animate", "run.html", ["simulate", "--duration", "0.2"], "<html>old animation</html>"),
+    ("savefig", "--plot", "run.png", ["simulate", "--duration", "0.2"], "old figure"),
+    ("savefig", "--plot", "page.png", ["analyze", "--controller", "lqr", "--duration", "0.5"], "old figure"),
+    ("safe_dump", "--output", "gains.yaml", ["design", "--controller", "pole"], "control:\n  controller: pole\n"),
+])
+def test_sigterm_mid_write_leaves_the_old_output(tmp_path, patch, flag, name, args, old):
+    target = tmp_path / name
+    target.write_text(old)
+    script = tmp_path / "half_writer.py"
+    script.write_text(HALF_WRITER)
+    proc = subprocess.Popen([sys.executable, str(script), patch, *args, flag, str(target)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, cwd=REPO)
+    line = proc.stdout.readline()
+    while line and line.strip() != "writing":
+        line = proc.stdout.readline()
+    assert line.strip() == "writing", proc.stderr.read()[-2000:]
+    proc.send_signal(signal.SIGTERM)
+    proc.communicate(timeout=60)
+    assert proc.returncode == 128 + signal.SIGTERM
+    assert target.read_text() == old
+    assert sorted(os.listdir(tmp_path)) == sorted([name, "half_writer.py"])

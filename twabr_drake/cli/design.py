@@ -80,7 +80,9 @@ def run_design(args) -> int:
                                   "settling_time": t.metrics["settling_time"] if t.metrics else None}
                                  for t in auto.tried]}
     if args.output:
-        with open(args.output, "w") as f:
+        from twabr_drake.io_paths import atomic_write
+
+        with atomic_write(args.output) as f:  # an interrupted write leaves the old gains file
             f.write(f"# twabr design --controller {args.controller} for {robot.source}; "
                     "use with --gains FILE or paste into the robot file\n")
             yaml.safe_dump({"control": section}, f, sort_keys=False)

@@ -131,7 +131,10 @@ def plot_analysis(analysis, path=None, title=None):
         axis.grid(True, which="both", alpha=0.4)
     fig.suptitle(title or f"twabr analyze --controller {r.get('controller', '')}")
     if path is not None:
-        fig.savefig(path, dpi=100)
+        from twabr_drake.io_paths import atomic_path
+
+        with atomic_path(path) as tmp:  # an interrupted write leaves the old figure
+            fig.savefig(tmp, dpi=100)
         plt.close(fig)
     return fig
 

@@ -184,8 +184,11 @@ def write_animation(path, result, params: RobotParams, meshcat: Meshcat | None =
     path = Path(path)
     if path.suffix.lower() not in (".html", ".htm"):
         raise InputError(f"animation file must end in .html, got {path.name!r}")
+    from twabr_drake.io_paths import atomic_path
+
     html = animation_html(result.t, result.logs["pose"], params, meshcat)
-    path.write_text(html)
+    with atomic_path(path) as tmp:  # SIGTERM mid-write leaves the old file, never a 0-byte one
+        tmp.write_text(html)
     return path
 
 

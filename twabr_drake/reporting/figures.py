@@ -27,7 +27,10 @@ def show(fig, name: str, tutorial_file: str | None = None):
     folder = Path(os.environ[FIGURES_ENV]) if os.environ.get(FIGURES_ENV) else where.parent
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"{where.stem}_{name}.png"
-    fig.savefig(path, dpi=90)
+    from twabr_drake.io_paths import atomic_path
+
+    with atomic_path(path) as tmp:  # an interrupted write leaves the old figure
+        fig.savefig(tmp, dpi=90)
     plt.close(fig)
     print(f"figure: {path}")
     return path

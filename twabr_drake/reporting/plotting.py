@@ -99,6 +99,9 @@ def plot_closed_loop(result, path=None, title=None, torque_limit=None):
             a.legend(loc="best", fontsize=8)
     fig.suptitle(title or "TWABR closed loop")
     if path is not None:
-        fig.savefig(path, dpi=100)
+        from twabr_drake.io_paths import atomic_path
+
+        with atomic_path(path) as tmp:  # an interrupted write leaves the old figure
+            fig.savefig(tmp, dpi=100)
         plt.close(fig)
     return fig

@@ -17,13 +17,17 @@ def render_diagram(diagram, path, max_depth: int = 2) -> Path:
     if path.suffix not in FORMATS:
         raise InputError(f"diagram file must end in one of {list(FORMATS)}, got {path.name!r}")
     dot_source = diagram.GetGraphvizString(max_depth=max_depth)
+    from twabr_drake.io_paths import atomic_path
+
     if FORMATS[path.suffix] is None:
-        path.write_text(dot_source)
+        with atomic_path(path) as tmp:  # an interrupted write leaves the old file
+            tmp.write_text(dot_source)
         return path
     dot = shutil.which("dot")
     if dot is None:
         raise RuntimeError(f"cannot write {path.name}: Graphviz's 'dot' is not installed "
                            "(apt-get install graphviz); a .dot file needs no Graphviz")
-    subprocess.run([dot, f"-T{FORMATS[path.suffix]}", "-o", str(path)], input=dot_source, text=True, check=True,
-                   capture_output=True)
+    with atomic_path(path) as tmp:
+        subprocess.run([dot, f"-T{FORMATS[path.suffix]}", "-o", str(tmp)], input=dot_source, text=True, check=True,
+                       capture_output=True)
     return path

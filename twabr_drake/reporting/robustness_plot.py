@@ -30,5 +30,8 @@ def plot_study(rows, summary, path, title):
     lo, hi = summary["success_rate_ci95"]
     fig.suptitle(f"{title}: success {summary['successes']}/{summary['samples']} "
                  f"(95 % Wilson CI {lo:.3f}-{hi:.3f})")
-    fig.savefig(path, dpi=100)
+    from twabr_drake.io_paths import atomic_path
+
+    with atomic_path(path) as tmp:  # an interrupted write leaves the old figure
+        fig.savefig(tmp, dpi=100)
     plt.close(fig)
