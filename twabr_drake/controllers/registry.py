@@ -57,6 +57,9 @@ class ControllerSpec:
         shaped reference may have for it.
     fast_block(design, options) -> a C++ Drake system with the ports of ``make_system``,
         for the all-C++ loop (None: it has none).
+    linear_law : its law is the design's u = -K x + N y_r (with a K_i: the integral action and
+        anti-windup of ``LqiController``), so studies run it on the batch simulator
+        (:mod:`twabr_drake.studies.batch`).
     roa_default : in the nominal region-of-attraction table by default.
     sos_reason : why Drake's SOS region of attraction does not apply (None: it does).
     emit_c : code generator of its C99 controller (None: not generated yet).
@@ -78,6 +81,7 @@ class ControllerSpec:
     saturation_allowed: bool = False
     reference_rates: Callable = _no_limits
     fast_block: Callable | None = None
+    linear_law: bool = False
     roa_default: bool = True
     sos_reason: str | None = None
     emit_c: Callable | None = None

@@ -43,4 +43,5 @@ def family(options) -> tuple:
 
 SPEC = register(ControllerSpec(
     "lqi", "LQR servo with integral action on [x, alpha]: no steady error under a constant disturbance",
-    LqiSettings, design_gains, make_system, tune=tuning.scaled, candidates=candidates, family=family))
+    LqiSettings, design_gains, make_system, tune=tuning.scaled, candidates=candidates, family=family,
+    linear_law=True))

@@ -29,6 +29,6 @@ def make_system(params, design, options):
 SPEC = register(ControllerSpec(
     "pole", "pole placement on the full state (lab Q3)", PoleSettings, design_gains, make_system,
     observed_on_robot=False, tuning="poles", tune=tuning.scaled, candidates=tuning.candidates, family=tuning.family,
-    fast_block=state_feedback_block,
+    fast_block=state_feedback_block, linear_law=True,
     sos_reason="pole placement's K acts unequally on the two wheels, so a tilt excites the yaw: the pitch-plane "
                "(4-state) model is not exact, and the 6-state SDP did not finish in 10 min on the 2-core machine"))
