@@ -8,6 +8,7 @@ test double (TELEMETRY, a link cut stops it within 100 ms, DISARM disarms).
 """
 
 import inspect
+import math
 import queue
 import re
 import socket
@@ -172,3 +173,82 @@ def test_onboard_mode_telemetry_link_cut_and_disarm(params):
     send(protocol.DISARM)
     period()
     assert not emu.armed and emu.core.torque.tolist() == [0.0, 0.0]
+
+
+def _generated_controller(robot_name, controller, out_dir, reference, precision="single"):
+    """`twabr codegen`'s files for the loop `twabr run` runs (as tests/test_codegen.py builds it)."""
+    from twabr_drake.codegen.chain import emit
+    from twabr_drake.controllers.control_section import load_robot
+    from twabr_drake.controllers.options import loop_options
+    from twabr_drake.hardware.run import run_options
+    from twabr_drake.simulation.closed_loop import design
+    from twabr_drake.simulation.reference_plan import plan_loop_reference, rates_of
+
+    robot = load_robot(robot_name)
+    options = run_options(controller, robot.params, loop_options(robot.control, controller), lockstep=True)
+    d = design(robot.params, options)
+    rates = rates_of(plan_loop_reference(robot.params, options, reference, shape=True, gains=d))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for name, text in emit(d, robot.params, options, precision, rates, robot.link, robot_name).items():
+        (out_dir / name).write_text(text)
+    return robot
+
+
+@pytest.mark.parametrize("controller", ["observer", "lqi"])
+def test_onboard_mode_with_the_generated_controller_balances_and_tracks(params, tmp_path, controller):
+    """The generated chain inside the firmware core, onboard mode, on the emulator's plant: the
+    robot balances and drives the 1 m, pi/2 maneuver (leaning as far as the same chain does in
+    the software-in-the-loop simulation), its TELEMETRY estimate is the truth's, and a silent
+    host stops it within 100 ms."""
+    reference = (1.0, math.pi / 2)
+    robot = _generated_controller("balancebug", controller, tmp_path / "gen", reference)
+    emu = FirmwareEmulator(robot.params, EmulatorSettings(counts_per_rev=robot.sensors.counts_per_rev),
+                           controller_dir=tmp_path / "gen")
+    per_period = emu.frames_per_period()
+    decoder = protocol.FrameDecoder(accept=(protocol.SENSOR, protocol.TELEMETRY))
+    seq = 0
+
+    def send(msg, payload=()):
+        nonlocal seq
+        for piece in emu.decoder.feed(protocol.encode(msg, seq, payload, protocol.V2)):
+            emu.handle(piece, emu.t)
+        seq += 1
+
+    def period():
+        sink = _Sink()
+        for _ in range(per_period):
+            emu._tick(sink, emu.t)
+        return decoder.feed(sink.data)
+
+    for _ in range(round(0.5 / robot.params.sample_time)):  # held at rest: the calibration samples
+        send(protocol.HEARTBEAT)
+        period()
+    send(protocol.REFERENCE, reference)
+    send(protocol.ARM, (protocol.MODE_ONBOARD,))
+    thetas, telemetry = [], []
+    for _ in range(round(8.0 / robot.params.sample_time)):
+        send(protocol.REFERENCE, reference)
+        frames = period()
+        telemetry += [f.payload for f in frames if f.type == protocol.TELEMETRY]
+        thetas.append(emu.state()[4])
+        assert emu.armed and emu.core.onboard
+    x, alpha = emu.state()[0], emu.state()[2]
+    # the same generated chain in the software-in-the-loop simulation (codegen/sil.py) leans as far
+    from twabr_drake.codegen.frames import FrameSettings
+    from twabr_drake.codegen.sil import ChainLibrary, compile_library, run_sil_loop
+
+    files = {p.name: p.read_text() for p in (tmp_path / "gen").iterdir()}
+    sil = run_sil_loop(robot.params, ChainLibrary(compile_library(files), "single"), reference, 8.0, 0.02,
+                       FrameSettings(counts_per_rev=robot.sensors.counts_per_rev))
+    sil_tilt = np.max(np.abs(sil.state[4]))
+    assert np.max(np.abs(thetas)) == pytest.approx(sil_tilt, rel=0.1) and sil_tilt < 0.5, (np.max(np.abs(thetas)),
+                                                                                           sil_tilt)
+    assert abs(x - 1.0) < 0.05 and abs(alpha - math.pi / 2) < 0.05, (x, alpha)
+    assert len(telemetry) == round(8.0 / robot.params.sample_time)
+    # TELEMETRY's estimate is the robot's own: close to the truth at the end
+    assert abs(telemetry[-1][1][0] - x) < 0.02 and abs(telemetry[-1][1][4] - emu.state()[4]) < 0.02
+    t_cut = emu.t  # the host goes quiet
+    while emu.armed:
+        period()
+        assert emu.t - t_cut <= 0.1 + emu.dt + 1e-9
+    assert emu.core.torque.tolist() == [0.0, 0.0] and emu.watchdog_tripped

@@ -12,13 +12,13 @@ How the two meet, per sensor period (the emulator's ``_tick``):
 - host bytes are split at their delimiters and each piece is fed to the core at the robot
   time it is handled (``handle``), so lockstep still advances once per accepted TORQUE or
   HEARTBEAT;
-- ``applied_torque`` (called by the emulator's ``step``): the core's watchdog and fault update
+- ``_applied_torque`` (called by the emulator's ``step``): the core's watchdog and fault update
   at that time (the emulator's FELL and raised flags are the HAL's fault inputs); the plant
   then advances with the torque the core applies;
-- ``sensor_frame``: the emulator's sensor model gives the raw readings, the core samples them
-  and sends its SENSOR frame (and TELEMETRY in onboard mode); the injected faults act on those
-  bytes;
-- lockstep's SYNC is written by the core, in the robot's one sequence of frames.
+- ``sensor_frame``: the emulator's sensor model (``sensor_readings``) gives the raw readings,
+  the core samples them and sends its SENSOR frame (and TELEMETRY in onboard mode); the
+  injected faults act on those bytes;
+- ``_sync_frame``: lockstep's SYNC is the core's, in the robot's one sequence of frames.
 """
 
 from __future__ import annotations
@@ -63,23 +63,6 @@ class _PieceDecoder:
         if start < len(data):
             pieces.append(_Piece(data[start:]))
         return pieces
-
-
-class _SyncLink:
-    """Lockstep: the SYNC the emulator writes is replaced by the core's (the robot's own seq)."""
-
-    def __init__(self, link, emulator: "FirmwareEmulator"):
-        self._link, self._emulator = link, emulator
-
-    def write(self, data):
-        frames = protocol.FrameDecoder(accept=(protocol.SYNC,)).feed(data)
-        if len(frames) == 1 and data == protocol.encode(protocol.SYNC, frames[0].seq, frames[0].payload,
-                                                        frames[0].version):
-            data = self._emulator.core.sync(frames[0].payload[0])
-        self._link.write(data)
-
-    def __getattr__(self, name):
-        return getattr(self._link, name)
 
 
 def _us(t: float) -> int:
@@ -135,28 +118,28 @@ class FirmwareEmulator(RobotEmulator):
                                 watchdog=self._raised(protocol.FLAG_WATCHDOG))
 
     # ------------------------------------------------------------ the seams of RobotEmulator
-    def applied_torque(self, now: float):
-        """The core's watchdog and faults at robot time ``now``; (its torque, N m; WATCHDOG)."""
+    def _applied_torque(self, now: float):
+        """The core's watchdog and faults at robot time ``now``; the torque it applies, N m."""
         self._hal_faults()
         self.core.poll(_us(now))
         self._sync_status()
-        return self.core.torque, self.core.watchdog_tripped
+        return self.core.torque
 
     def status_flags(self) -> int:
         return self.core.flags
 
     def sensor_frame(self) -> bytes:
-        """The emulator's sensor model gives the raw readings; the core samples them and sends."""
-        readings = protocol.FrameDecoder(accept=(protocol.SENSOR,)).feed(super().sensor_frame())[0].sensor
-        _, enc_r, enc_l, ax, ay, az, gx, gy, gz, _ = readings
+        """The emulator's sensor model gives the raw readings; the core samples them and sends its
+        SENSOR frame (and TELEMETRY once per control period in onboard mode)."""
+        counts, acc, gyro = self.sensor_readings()
         self._hal_faults()
-        self.core.set_sensors(enc_r, enc_l, (ax, ay, az), (gx, gy, gz))
+        self.core.set_sensors(counts[0], counts[1], acc, gyro)
         out = self.core.sample(self._t_us())
         self._sync_status()
         return out
 
-    def serve_lockstep(self, link, log=print):
-        return super().serve_lockstep(_SyncLink(link, self), log)
+    def _sync_frame(self) -> bytes:
+        return self.core.sync(self._t_us())
 
 
 def make_emulator(params, settings: EmulatorSettings, truth_path=None, rotor: str = "lab", firmware: bool = False,
