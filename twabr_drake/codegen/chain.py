@@ -48,23 +48,15 @@ STATUS_QP_FAILED = 4  # MPC: the QP was infeasible or singular (the LQR input wa
 
 
 def law_emitter(controller: str):
-    """The controller's C emitter ``emit_law(design, params, options, writer)``: the
-    registry entry's ``emit_c`` field if it has one, else this package's own."""
+    """The controller's C emitter ``emit_law(design, params, options, writer)``: its
+    registry entry's ``emit_c`` field (``controllers/<name>/codegen.py``)."""
     from twabr_drake.controllers.registry import get_controller
 
-    emitter = getattr(get_controller(controller), "emit_c", None)
-    if emitter is not None:
-        return emitter
-    if controller in ("pole", "observer", "lqr"):
-        from twabr_drake.codegen.state_feedback import emit_law
-    elif controller == "lqi":
-        from twabr_drake.codegen.lqi import emit_law
-    elif controller == "mpc":
-        raise InputError("code generation for mpc is not available yet: its condensed QP solver in C is not "
-                         "written (the linear controllers pole, observer, lqr, lqi are)")
-    else:
-        raise InputError(f"controller {controller!r} has no C code generator")
-    return emit_law
+    emitter = get_controller(controller).emit_c
+    if emitter is None:
+        raise InputError(f"code generation for {controller} is not available yet (its registry entry has no "
+                         "emit_c)")
+    return emitter
 
 
 def _fingerprint(params) -> str:

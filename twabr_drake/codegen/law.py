@@ -1,8 +1,9 @@
 """What a controller's emitter returns: the C of its control law.
 
 Every controller kind supplies one function ``emit_law(design, params, options,
-writer) -> LawCode`` (``codegen/state_feedback.py``, ``codegen/lqi.py``; MPC's is
-not written yet); :func:`twabr_drake.codegen.chain.emit` wraps it in the
+writer) -> LawCode`` (``controllers/pole/codegen.py``, the state feedback of pole,
+observer and lqr; ``controllers/lqi/codegen.py``), registered as its
+``ControllerSpec.emit_c``; :func:`twabr_drake.codegen.chain.emit` wraps it in the
 robot-side chain (sensing, observer, reference, torque limit). The law is two
 C functions at file scope, with any static data they need:
 

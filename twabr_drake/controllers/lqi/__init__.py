@@ -8,6 +8,7 @@ import dataclasses
 import numpy as np
 
 from twabr_drake.analysis.linear_design import reference_gain
+from twabr_drake.controllers.lqi.codegen import emit_law
 from twabr_drake.controllers.lqi.design import DEFAULT_Q_I, augmented_model, design_lqi  # noqa: F401
 from twabr_drake.controllers.lqi.settings import FEEDFORWARDS, LqiSettings
 from twabr_drake.controllers.lqi.system import LqiController
@@ -44,4 +45,4 @@ def family(options) -> tuple:
 SPEC = register(ControllerSpec(
     "lqi", "LQR servo with integral action on [x, alpha]: no steady error under a constant disturbance",
     LqiSettings, design_gains, make_system, tune=tuning.scaled, candidates=candidates, family=family,
-    linear_law=True))
+    linear_law=True, emit_c=emit_law))

@@ -8,7 +8,7 @@ from twabr_drake.analysis.linear_design import reference_gain
 from twabr_drake.controllers.lqr import tuning
 from twabr_drake.controllers.lqr.design import DEFAULT_Q, DEFAULT_R, check_weights, design_lqr  # noqa: F401
 from twabr_drake.controllers.lqr.settings import LqrSettings
-from twabr_drake.controllers.pole import make_system, state_feedback_block
+from twabr_drake.controllers.pole import emit_law, make_system, state_feedback_block
 from twabr_drake.controllers.registry import ControllerSpec, register
 
 
@@ -20,4 +20,4 @@ def design_gains(model, settings, options):
 SPEC = register(ControllerSpec(
     "lqr", "discrete LQR on the full state", LqrSettings, design_gains, make_system, tune=tuning.scaled,
     candidates=tuning.candidates, family=tuning.family, fast_block=state_feedback_block,
-    linear_law=True))
+    linear_law=True, emit_c=emit_law))
