@@ -117,20 +117,23 @@ def test_feedforward_speeds_up_the_step(model, gains):
 def test_the_step_check_includes_the_integrator(model, gains, feedforward):
     """plan_reference's nominal peaks for LQI are those of the loop with its integrator:
     with no feedforward the step's torque is not zero (the integrator drives it)."""
+    from twabr_drake.analysis.linear_model import LinearModel
+    from twabr_drake.controllers.design import Design
     from twabr_drake.controllers.reference_shaping import step_peaks
 
     A_d, B_d = model
     K_x, K_i = gains
     N = reference_gain(A_d, B_d, K_x, C_T) if feedforward == "lab" else np.zeros((2, 2))
     u, theta = _linear_step(A_d, B_d, K_x, K_i, N, n=6000)
-    peaks = step_peaks(A_d, B_d, K_x, N, TS, STEP, K_i=K_i)
+    linear = LinearModel(A_d, B_d, np.eye(6)[[0, 2, 4]], C_T, TS)
+    peaks = step_peaks(Design(linear, K_x, N, K_i=K_i), STEP)
     assert peaks.torque == pytest.approx(np.max(np.abs(u)), rel=1e-9)
     assert peaks.tilt == pytest.approx(np.max(np.abs(theta)), rel=1e-9)
     assert peaks.tilt_l1 == pytest.approx(TS * np.sum(np.abs(theta)), rel=1e-6)
     if feedforward == "none":
         assert np.all(u[0] == 0) and peaks.torque > 1e-3
         # without the integrator (the state-feedback check) the step would look free of torque
-        assert step_peaks(A_d, B_d, K_x, N, TS, STEP).torque == 0
+        assert step_peaks(Design(linear, K_x, N), STEP).torque == 0
 
 
 def test_feedforward_none_is_a_design_choice(params):

@@ -32,7 +32,7 @@ def observer_design(params):
 
 def test_step_peaks_against_scipy(observer_design):
     d = observer_design
-    peaks = step_peaks(d.A_d, d.B_d, d.K, d.N, d.Ts, (1.0, np.pi / 2))
+    peaks = step_peaks(d, (1.0, np.pi / 2))
     u, theta = _scipy_response(d, np.tile([1.0, np.pi / 2], (3000, 1)))
     assert peaks.torque == pytest.approx(np.max(np.abs(u)), rel=1e-9)
     assert peaks.tilt == pytest.approx(np.max(np.abs(theta)), rel=1e-9)
@@ -41,7 +41,7 @@ def test_step_peaks_against_scipy(observer_design):
 
 def test_shaped_reference_keeps_the_nominal_loop_within_the_margin(params, observer_design):
     d = observer_design
-    plan = plan_reference(d.A_d, d.B_d, d.K, d.N, d.Ts, (5.0, 3.0), params.torque_limit, 0.8, shape=True)
+    plan = plan_reference(d, (5.0, 3.0), params.torque_limit, 0.8, shape=True)
     assert plan.mode == "shaped" and plan.peaks.tilt > 0.8 and plan.peaks.torque > params.torque_limit
     # the reference the shaper makes: r(k) = min(k rho Ts, target), in closed form
     k = np.arange(4000)[:, None]
@@ -56,8 +56,8 @@ def test_shaped_reference_keeps_the_nominal_loop_within_the_margin(params, obser
 def test_infeasible_step_is_refused_without_shaping(params, observer_design):
     d = observer_design
     with pytest.raises(ValueError, match=r"reference \[5 m, 0 rad\] is not feasible as a step: .*peak tilt 1.74[0-9]* rad"):
-        plan_reference(d.A_d, d.B_d, d.K, d.N, d.Ts, (5.0, 0.0), params.torque_limit)
-    step = plan_reference(d.A_d, d.B_d, d.K, d.N, d.Ts, (1.0, np.pi / 2), params.torque_limit)
+        plan_reference(d, (5.0, 0.0), params.torque_limit)
+    step = plan_reference(d, (1.0, np.pi / 2), params.torque_limit)
     assert step.mode == "step" and step.describe().startswith("reference: step")
 
 

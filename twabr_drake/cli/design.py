@@ -23,7 +23,7 @@ from twabr_drake.studies.autotune import autotune
 
 def closed_loop_poles(d):
     """eig of the sampled state feedback (with the integrator for LQI), z."""
-    F, _, _ = loop_matrices(d.A_d, d.B_d, d.K, d.N, d.K_i, d.Ts, d.model.C_track)
+    F, _, _ = loop_matrices(d)
     return sort_poles(np.linalg.eigvals(F))
 
 

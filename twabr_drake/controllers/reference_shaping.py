@@ -31,6 +31,8 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from twabr_drake.analysis.discretize import check_sample_time
 from twabr_drake.analysis.linear_design import NUM_REFERENCES
+from twabr_drake.controllers.design import Design
+from twabr_drake.controllers.lqi.design import augmented_model
 from twabr_drake.model.plant import THETA
 from twabr_drake.model.settings import DEFAULT_TILT_LIMIT
 
@@ -43,20 +45,19 @@ RESPONSE_DECAY = 1e-9
 MAX_RESPONSE_SAMPLES = 200_000
 
 
-def loop_matrices(A_d, B_d, K, N, K_i=None, Ts=None, C_t=None):
-    """(F, G, K_z): the nominal closed loop z(k+1) = F z(k) + G y_r, u(k) = -K_z z(k) + N y_r.
+def loop_matrices(design: Design):
+    """(F, G, K_z): the nominal closed loop z(k+1) = F z(k) + G y_r, u(k) = -K_z z(k) + N y_r
+    of a ``Design`` (its model's A_d, B_d, Ts and its gains).
 
     z = x for state feedback; with integral action (``K_i``, LQI) z = [x; xi],
-    xi(k+1) = xi(k) + Ts (y_r - C_t x(k)) (``C_t`` default: [x, alpha]).
+    xi(k+1) = xi(k) + Ts (y_r - C_t x(k)) (C_t: the model's tracked outputs [x, alpha]).
     """
-    A_d, B_d, K, N = (np.atleast_2d(np.asarray(a, dtype=float)) for a in (A_d, B_d, K, N))
-    if K_i is None:
+    A_d, B_d, K, N = (np.atleast_2d(np.asarray(a, dtype=float)) for a in (design.A_d, design.B_d, design.K,
+                                                                          design.N))
+    if design.K_i is None:
         return A_d - B_d @ K, B_d @ N, K
-    from twabr_drake.controllers.lqi import augmented_model
-    from twabr_drake.analysis.linear_design import tracking_output_matrix
-
-    Ts = check_sample_time(Ts)
-    C_t = tracking_output_matrix() if C_t is None else np.asarray(C_t, dtype=float)
+    K_i, Ts = design.K_i, check_sample_time(design.Ts)
+    C_t = np.asarray(design.model.C_track, dtype=float)
     A_z, B_z = augmented_model(A_d, B_d, C_t, Ts)
     K_z = np.hstack([K, np.asarray(K_i, dtype=float)])
     p = C_t.shape[0]
@@ -64,17 +65,17 @@ def loop_matrices(A_d, B_d, K, N, K_i=None, Ts=None, C_t=None):
     return A_z - B_z @ K_z, G, K_z
 
 
-def step_response(A_d, B_d, K, N, reference, n_samples=None, K_i=None, Ts=None):
-    """Nominal closed-loop response to a step of ``reference`` from rest
-    (with the integrator when ``K_i`` is given; see :func:`loop_matrices`).
+def step_response(design: Design, reference, n_samples=None):
+    """Nominal closed-loop response of a ``Design`` to a step of ``reference`` from rest
+    (with the integrator when it has a ``K_i``; see :func:`loop_matrices`).
 
     Returns
     -------
     u : (n, 2) ndarray, N m, the torques u(0), u(1), ...
     theta : (n,) ndarray, rad
     """
-    F, G, K_z = loop_matrices(A_d, B_d, K, N, K_i, Ts)
-    N = np.atleast_2d(np.asarray(N, dtype=float))
+    F, G, K_z = loop_matrices(design)
+    N = np.atleast_2d(np.asarray(design.N, dtype=float))
     if n_samples is None:
         radius = float(np.max(np.abs(np.linalg.eigvals(F))))
         if not radius < 1:
@@ -102,11 +103,11 @@ class StepPeaks:
     tilt_l1: float  # rad s, Ts sum |theta(k)|
 
 
-def step_peaks(A_d, B_d, K, N, Ts, reference, K_i=None) -> StepPeaks:
-    """Peak torque and tilt of the nominal closed loop's response to a step to ``reference``
-    (``K_i``: with LQI's integrator)."""
-    Ts = check_sample_time(Ts)
-    u, theta = step_response(A_d, B_d, K, N, reference, K_i=K_i, Ts=Ts)
+def step_peaks(design: Design, reference) -> StepPeaks:
+    """Peak torque and tilt of a ``Design``'s nominal closed-loop response to a step to
+    ``reference`` (with LQI's integrator when it has a ``K_i``)."""
+    Ts = check_sample_time(design.Ts)
+    u, theta = step_response(design, reference)
     return StepPeaks(float(np.max(np.abs(u))), float(np.max(np.abs(theta))),
                      float(Ts * np.max(np.sum(np.abs(u), axis=0))), float(Ts * np.sum(np.abs(theta))))
 
@@ -159,14 +160,15 @@ class InfeasibleStep(InputError):
 STEP_TORQUE_MARGIN = 1.0
 
 
-def plan_reference(A_d, B_d, K, N, Ts, reference, torque_limit: float, tilt_limit: float = DEFAULT_TILT_LIMIT,
+def plan_reference(design: Design, reference, torque_limit: float, tilt_limit: float = DEFAULT_TILT_LIMIT,
                    shape: bool = False, check_torque: bool = True, margin: float = SHAPING_MARGIN,
-                   max_rates=(math.inf, math.inf), K_i=None) -> ReferencePlan:
+                   max_rates=(math.inf, math.inf)) -> ReferencePlan:
     """Check a step to ``reference`` against the limits; shape it or refuse it.
 
     Parameters
     ----------
-    A_d, B_d, K, N, Ts : the discrete design (s for Ts).
+    design : the loop's ``Design`` (its model's A_d, B_d, Ts; K, N, and K_i for LQI,
+        whose nominal loop then includes the integrator, :func:`loop_matrices`).
     reference : (2,) m, rad; the robot starts at rest at [0, 0].
     torque_limit : N m per wheel. tilt_limit : rad.
     shape : if the step is not feasible, plan a rate-limited reference
@@ -174,8 +176,6 @@ def plan_reference(A_d, B_d, K, N, Ts, reference, torque_limit: float, tilt_limi
     check_torque : ``False`` for a controller that keeps the torque limit
         itself (MPC): then a step is checked for its tilt only (the shaped
         reference still keeps the unconstrained loop's torque bound).
-    K_i : LQI's integrator gain (None: state feedback); the nominal loop then
-        includes the integrator (:func:`loop_matrices`).
     max_rates : (2,) m/s, rad/s; upper bounds on the shaped reference's rates
         (e.g. ``margin`` times the MPC's speed bound ``v_max``).
     margin : fraction of the limits a step's nominal peaks, and the shaped
@@ -189,7 +189,8 @@ def plan_reference(A_d, B_d, K, N, Ts, reference, torque_limit: float, tilt_limi
             raise InputError(f"{name} must be a finite number > 0, got {value!r}")
     if not 0 < margin <= 1:
         raise InputError(f"margin must be in (0, 1], got {margin!r}")
-    peaks = step_peaks(A_d, B_d, K, N, Ts, reference, K_i)
+    peaks = step_peaks(design, reference)
+    Ts = design.Ts
     # The torque is linear up to the limit; the tilt is where the model's nonlinearity bites.
     torque_ok = not check_torque or peaks.torque <= STEP_TORQUE_MARGIN * torque_limit
     tilt_ok = peaks.tilt <= margin * tilt_limit

@@ -103,14 +103,19 @@ def unregister(name: str) -> None:
     _REGISTRY.pop(name, None)
 
 
-def controller_names(hardware: bool = False) -> tuple:
+def _ordered() -> list:
+    """The built-in controllers in the order the CLI lists them, then the others by name."""
     _load()
-    return tuple(n for n, s in _REGISTRY.items() if s.hardware or not hardware)
+    return sorted(_REGISTRY.values(), key=lambda s: (_BUILTIN_ORDER.index(s.name) if s.name in _BUILTIN_ORDER
+                                                    else len(_BUILTIN_ORDER), s.name))
+
+
+def controller_names(hardware: bool = False) -> tuple:
+    return tuple(s.name for s in _ordered() if s.hardware or not hardware)
 
 
 def all_controllers() -> tuple:
-    _load()
-    return tuple(_REGISTRY.values())
+    return tuple(_ordered())
 
 
 def get_controller(name: str) -> ControllerSpec:

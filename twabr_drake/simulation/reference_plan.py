@@ -29,8 +29,8 @@ def plan_loop_reference(params: RobotParams, options: LoopOptions, reference, ti
     # a controller that keeps the torque limit itself is checked for the tilt only; it may
     # limit a shaped reference's rates (MPC: its speed bound)
     check_torque, max_rates = not spec.saturation_allowed, spec.reference_rates(options.settings)
-    return plan_reference(d.A_d, d.B_d, d.K, d.N, d.Ts, reference, params.torque_limit, tilt_limit, shape=shape,
-                          check_torque=check_torque, max_rates=max_rates, K_i=d.K_i)
+    return plan_reference(d, reference, params.torque_limit, tilt_limit, shape=shape, check_torque=check_torque,
+                          max_rates=max_rates)
 
 
 def rates_of(plan: ReferencePlan):
