@@ -252,3 +252,35 @@ def test_onboard_mode_with_the_generated_controller_balances_and_tracks(params, 
         period()
         assert emu.t - t_cut <= 0.1 + emu.dt + 1e-9
     assert emu.core.torque.tolist() == [0.0, 0.0] and emu.watchdog_tripped
+
+
+def test_cli_firmware_in_the_loop_runs_twice_the_same(tmp_path):
+    """`twabr robot-emulator --firmware --lockstep` with `twabr run --lockstep`: drops and corruption
+    injected, the run balances, and the same seed gives the same log and truth byte for byte."""
+    flags = ("--firmware", "--drop", 0.05, "--corrupt", 0.02, "--seed", 3)
+    runs = [test_link_lockstep.lockstep_cli_pair(tmp_path, f"run{i}", flags, ("--duration", 2)) for i in range(2)]
+    for run, _ in runs:
+        assert run.returncode == 0, run.stderr
+    logs = [(folder / "run.csv").read_bytes() for _, folder in runs]
+    truths = [(folder / "truth.csv").read_bytes() for _, folder in runs]
+    assert logs[0] == logs[1] and truths[0] == truths[1]
+
+
+def test_cli_firmware_fell_is_a_fault(tmp_path):
+    run, _ = test_link_lockstep.lockstep_cli_pair(tmp_path, "fell", ("--firmware", "--raise-flag", "fell:1.0"),
+                                                  ("--duration", 3))
+    assert run.returncode == 3 and "the robot reports FELL" in run.stderr
+
+
+def test_a_controller_for_another_robot_is_refused(params, tmp_path):
+    from twabr_drake.errors import InputError
+
+    other = tmp_path / "other"
+    other.mkdir()
+    header = (TEST_DOUBLE / "twabr_controller.h").read_text().replace("#define TWABR_TS 0.01", "#define TWABR_TS 0.004")
+    (other / "twabr_controller.h").write_text(header)
+    (other / "c.c").write_text((TEST_DOUBLE / "test_double_controller.c").read_text())
+    with pytest.raises(InputError, match="TWABR_TS = 0.004, not the robot's sample_time"):
+        make_emulator(params, EmulatorSettings(), firmware=True, controller_dir=other)
+    with pytest.raises(InputError, match="twabr_controller.h"):
+        make_emulator(params, EmulatorSettings(), firmware=True, controller_dir=tmp_path)

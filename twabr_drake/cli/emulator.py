@@ -21,7 +21,13 @@ def cmd_robot_emulator(args):
                                 disconnect_after=args.disconnect_after, theta0=args.theta0, seed=args.seed,
                                 max_time=args.max_time, raise_flags=tuple(args.raise_flag),
                                 encoder_jump=args.encoder_jump)
-    emulator = RobotEmulator(params, settings, truth_path=args.truth)
+    if args.firmware or args.controller_dir:
+        from twabr_drake.hardware.firmware_emulator import make_emulator
+
+        emulator = make_emulator(params, settings, truth_path=args.truth, firmware=True,
+                                 controller_dir=args.controller_dir)
+    else:
+        emulator = RobotEmulator(params, settings, truth_path=args.truth)
     if args.lockstep:
         emulator.frames_per_period()  # refused here, not when a host connects
 
@@ -71,6 +77,12 @@ def add_parser(sub, func):
                    help="advance one control period per host frame, no wall clock (pair with twabr run --lockstep)")
     p.add_argument("--raise-flag", type=flag_at, action="append", default=[], metavar="NAME:T",
                    help="fault injection: report FELL (fell) or WATCHDOG (watchdog) from robot time T s on")
-    p.add_argument("--encoder-jump", type=finite_float("--encoder-jump", lo=0), metavar="T",
+    p.add_argument("--encoder-jump", type=finite_float("--encoder-jump", lo=0, hi=MAX_WALL_TIME), metavar="T",
                    help="fault injection: the right encoder reads 2^31 - 1 from robot time T s on")
+    p.add_argument("--firmware", action="store_true",
+                   help="run the reference firmware (firmware/, C, compiled with gcc) as the robot's logic; "
+                   "the physics stays the plant's")
+    p.add_argument("--controller-dir", metavar="DIR",
+                   help="with --firmware: build in this twabr codegen output, so the robot also accepts ARM "
+                   "in onboard mode (protocol v2)")
     p.set_defaults(func=func)

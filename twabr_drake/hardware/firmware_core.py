@@ -84,6 +84,21 @@ def _sources(controller_dir) -> tuple[list[Path], list[str]]:
     return sources, flags
 
 
+def controller_constants(controller_dir) -> dict:
+    """The numeric ``#define TWABR_...`` constants of a generated ``twabr_controller.h``
+    (``TWABR_TS`` in s, ``TWABR_COUNTS_PER_REV``, ``TWABR_TORQUE_LIMIT`` in N m, ...)."""
+    import re
+
+    text = (Path(controller_dir) / "twabr_controller.h").read_text(errors="replace")
+    constants = {}
+    for name, value in re.findall(r"^\s*#define\s+(TWABR_\w+)\s+([-+0-9.eE]+)[uU]?\b", text, re.MULTILINE):
+        try:
+            constants[name] = float(value)
+        except ValueError:
+            pass
+    return constants
+
+
 def build(controller_dir=None, extra_cflags=()) -> Path:
     """Compile the core (and a generated controller) into a cached shared library; its path."""
     missing = compiler_missing()

@@ -24,10 +24,13 @@ How the two meet, per sensor period (the emulator's ``_tick``):
 from __future__ import annotations
 
 import dataclasses
+import math
+from pathlib import Path
 
+from twabr_drake.errors import InputError
 from twabr_drake.hardware import protocol
 from twabr_drake.hardware.emulator import EmulatorSettings, RobotEmulator
-from twabr_drake.hardware.firmware_core import CALIBRATION_S, FirmwareCore
+from twabr_drake.hardware.firmware_core import CALIBRATION_S, FirmwareBuildError, FirmwareCore, controller_constants
 from twabr_drake.model.settings import SENSOR_FRAMES_PER_PERIOD
 
 DELIMITER = protocol.DELIMITER[0]
@@ -84,6 +87,8 @@ class FirmwareEmulator(RobotEmulator):
                  controller_dir=None):
         rate = settings.sensor_rate or None
         dt = 1.0 / rate if rate else params.sample_time / SENSOR_FRAMES_PER_PERIOD
+        if controller_dir is not None:
+            check_controller(controller_dir, params, settings)
         # the core exists before RobotEmulator.__init__, which makes the first decoder
         self.core = FirmwareCore(torque_limit=params.torque_limit,
                                  samples_per_control=max(1, round(params.sample_time / dt)),
@@ -142,11 +147,29 @@ class FirmwareEmulator(RobotEmulator):
         return self.core.sync(self._t_us())
 
 
+def check_controller(controller_dir, params, settings: EmulatorSettings) -> None:
+    """InputError unless the generated controller was made for this robot's sample time,
+    encoders and torque limit (the numbers in its header)."""
+    if not (Path(controller_dir) / "twabr_controller.h").is_file():
+        raise InputError(f"--controller-dir {str(controller_dir)!r} must hold twabr_controller.h "
+                         "(the output of twabr codegen)")
+    c = controller_constants(controller_dir)
+    for name, want, what in (("TWABR_TS", params.sample_time, "the robot's sample_time (s)"),
+                             ("TWABR_COUNTS_PER_REV", settings.counts_per_rev, "the emulator's counts_per_rev"),
+                             ("TWABR_TORQUE_LIMIT", params.torque_limit, "the robot's torque_limit (N m)")):
+        if name in c and not math.isclose(c[name], want, rel_tol=1e-9, abs_tol=1e-12):
+            raise InputError(f"--controller-dir: the generated controller has {name} = {c[name]:g}, "
+                             f"not {what} = {want:g}: generate it for this robot (twabr codegen --params ...)")
+
+
 def make_emulator(params, settings: EmulatorSettings, truth_path=None, rotor: str = "lab", firmware: bool = False,
                   controller_dir=None) -> RobotEmulator:
     """The CLI's robot: the Python rules, or (``firmware``) the C firmware core."""
     if firmware or controller_dir is not None:
-        return FirmwareEmulator(params, settings, truth_path, rotor, controller_dir=controller_dir)
+        try:
+            return FirmwareEmulator(params, settings, truth_path, rotor, controller_dir=controller_dir)
+        except FirmwareBuildError as err:
+            raise InputError(f"--firmware: {err}") from None
     return RobotEmulator(params, settings, truth_path, rotor)
 
 
