@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 import sys
 
-from twabr_drake.cli import analyze, design, emulator, linear, robustness, run, simulate
+from twabr_drake.cli import analyze, codegen, design, emulator, linear, robustness, run, simulate
 from twabr_drake.cli.common import (EXIT_BAD_INPUT, EXIT_FAULT, EXIT_FELL, Parser, finish_help,  # noqa: F401
                                     print_json)
 from twabr_drake.errors import InputError
@@ -25,6 +25,7 @@ cmd_analyze = analyze.run_analyze
 cmd_robot_emulator = emulator.cmd_robot_emulator
 cmd_run = run.cmd_run
 cmd_robustness = robustness.cmd_robustness
+cmd_codegen = codegen.cmd_codegen
 
 
 def build_parser():
@@ -42,6 +43,7 @@ def build_parser():
     emulator.add_parser(sub, module.cmd_robot_emulator)
     run.add_parser(sub, module.cmd_run)
     robustness.add_parser(sub, module.cmd_robustness)
+    codegen.add_parser(sub, module.cmd_codegen)
     finish_help(parser)
     return parser
 

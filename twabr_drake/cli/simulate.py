@@ -20,6 +20,10 @@ from twabr_drake.simulation.run_log import write_run_log
 
 
 def cmd_simulate(args):
+    if args.codegen:
+        from twabr_drake.codegen.command import run_simulate_codegen  # the generated C in the loop
+
+        return run_simulate_codegen(args, print_json, EXIT_FELL)
     robot, control = robot_control(args)
     params = robot.params
     options = command_options(args, control, estimator=args.estimator, use_observer=args.observer,
@@ -138,5 +142,9 @@ def add_parser(sub, func):
                    "estimates, commands, torques, MPC solves) as CSV")
     p.add_argument("--animate", metavar="FILE.html", help="write the run as a standalone 3-D animation")
     add_meshcat_args(p)
+    p.add_argument("--codegen", nargs="?", const="double", choices=["double", "single"], default=None,
+                   help="software in the loop: the generated C chain (twabr codegen), compiled with the system "
+                   "compiler, on the plant's sensor frames, in place of the Python controller (precision "
+                   "double unless given)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=func)

@@ -108,6 +108,31 @@ def run_codegen(args, print_json) -> int:
     return 0
 
 
+# simulate flags the SIL loop does not take (its plant is the Lagrange model behind the emulator's sensor frames)
+SIL_REFUSED = {"trajectory": "--trajectory", "noise": "--noise", "delay": "--delay", "observer": "--observer",
+               "log": "--log", "plot": "--plot", "animate": "--animate", "meshcat": "--meshcat"}
+
+
+def run_simulate_codegen(args, print_json, exit_fell: int = 4) -> int:
+    """``twabr simulate --codegen [double|single]``: :func:`simulate_codegen`, its report
+    (the simulate JSON's figures), exit code ``exit_fell`` if the robot fell."""
+    for name, flag in SIL_REFUSED.items():
+        if getattr(args, name, None):
+            raise InputError(f"{flag} does not apply with --codegen (the generated chain runs on the emulator's "
+                             "sensor frames: quantized encoders and a noisy IMU)")
+    if getattr(args, "plant", "lagrange") != "lagrange":
+        raise InputError("--plant multibody does not apply with --codegen")
+    if getattr(args, "estimator", "luenberger") != "luenberger":
+        raise InputError("--estimator kalman does not apply with --codegen (the chain's observer is its design's L)")
+    out = simulate_codegen(args, args.codegen)
+    if args.json:
+        print_json(out)
+    if out["fell"]:
+        sys.stderr.write(f"twabr simulate: the robot fell over at t = {out['t_final']:.2f} s (exit code {exit_fell})\n")
+        return exit_fell
+    return 0
+
+
 def simulate_codegen(args, precision: str = "double", duration=None, theta0=None) -> dict:
     """``twabr simulate --codegen``: the generated chain compiled with the system compiler, in the
     loop with the nonlinear plant through its sensor frames (:func:`twabr_drake.codegen.sil.run_sil_loop`).
@@ -123,7 +148,10 @@ def simulate_codegen(args, precision: str = "double", duration=None, theta0=None
                        getattr(args, "duration", 10.0) if duration is None else duration,
                        getattr(args, "theta0", 0.02) if theta0 is None else theta0, frames, options.rotor)
     out = {"controller": options.controller, "codegen": True, "codegen_precision": precision, **run.metrics,
-           "reference_mode": plan.mode, "reference_ramp_time_s": plan.ramp_time, "Ts": d.Ts}
+           "reference": [float(args.ref_x), float(args.ref_alpha)], "theta0": run.state[4, 0], "Ts": d.Ts,
+           "reference_mode": plan.mode, "reference_ramp_time_s": plan.ramp_time,
+           "reference_rates": list(rates or [None, None]), "flash_bytes": report["flash_bytes"],
+           "ram_bytes": report["ram_bytes"]}
     if not getattr(args, "json", False):
         m = run.metrics
         print(f"controller {options.controller} (generated C, {precision}): simulated {m['t_final']:.2f} s of the "
