@@ -319,3 +319,21 @@ def test_codegen_command_writes_the_files_and_reports_them(tmp_path, capsys):
         assert 0 < report["flash_bytes"] < 16 * 1024 and 0 < report["ram_bytes"] < 1024
     else:
         assert report["flash_bytes"] is None and report["ram_bytes"] is None
+
+
+def test_cli_codegen_and_simulate_codegen(tmp_path):
+    """``twabr codegen --json`` writes the files; ``twabr simulate --codegen`` runs them in the loop."""
+    import json
+
+    from conftest import run_cli
+
+    out = json.loads(run_cli("codegen", "--params", "nxtway_gs", "--controller", "observer", "--output",
+                             tmp_path / "c", "--precision", "single", "--json", check=True).stdout)
+    assert out["controller"] == "observer" and out["Ts"] == 0.004 and len(out["files"]) == 2
+    assert (tmp_path / "c" / "twabr_controller.c").exists()
+    sim = json.loads(run_cli("simulate", "--controller", "lqi", "--codegen", "single", "--ref-x", 1, "--ref-alpha",
+                             1.5708, "--theta0", 0.02, "--duration", 7, "--json", check=True).stdout)
+    assert sim["codegen"] is True and sim["codegen_precision"] == "single" and not sim["fell"]
+    assert abs(sim["settling_time"] - python_run("balancebug", "lqi").metrics["settling_time"]) <= 0.05
+    refused = run_cli("simulate", "--codegen", "--noise")
+    assert refused.returncode == 2 and "--noise does not apply with --codegen" in refused.stderr
