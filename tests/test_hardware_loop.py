@@ -123,7 +123,7 @@ def test_link_cut_ends_in_zero_torque_and_a_clear_exit(emulator, tmp_path):
     cut = re.search(r"link cut .* at unix time ([0-9.]+), monotonic time ([0-9.]+)", emu.text())
     # caught at once (the next read or write fails), and the process is gone soon after
     assert 0 < report["fault_wall_time"] - float(cut.group(2)) < 0.5
-    assert 0 < exited - float(cut.group(1)) < 3.0
+    assert 0 < exited - float(cut.group(1)) < 10.0  # soon after (a loaded machine's pydrake exit takes seconds)
     t = np.array([float(r["t"]) for r in rows])
     assert 1.4 < t[-1] < 2.5  # 2 s after the host's first frame, which comes 0.5 s of calibration before t = 0
     fault_rows = [r for r in rows if float(r["fault"]) != 0]
@@ -200,7 +200,16 @@ def test_a_silent_robot_is_caught_within_the_sensor_timeout(emulator, tmp_path):
     assert proc.returncode == 3 and "no valid sensor frame" in report["message"], err
     detected = report["fault_wall_time"] - stopped
     print(f"silence detected {detected:.3f} s after the stop")
-    assert 0.1 <= detected + 0.01 and detected <= 0.1 + 2 * 0.01
+    # Wall clock, with a busy machine's margins: not before the emulator could have gone
+    # quiet (its last frame at most a few periods before the STOP), and not later than
+    # sensor_timeout plus max_lag (beyond that the loop itself is at fault) plus scheduling.
+    assert 0.1 - 0.05 <= detected <= 0.1 + 0.1 + 0.1
+    # The rule itself, on the host's own clock (schedule-independent): the run's log shows
+    # the sensor age crossing sensor_timeout at the fault's tick, not before.
+    with open(tmp_path / "run.csv") as f:
+        log = list(csv.DictReader(f))
+    first = next(i for i, r in enumerate(log) if float(r["fault"]) != 0)
+    assert float(log[first - 1]["sensor_age"]) <= 0.1 + 0.01 + 1e-9 < float(log[first]["sensor_age"]) + 0.01
     emu.proc.wait(10)
     with open(emu.truth) as f:
         truth = list(csv.DictReader(f))

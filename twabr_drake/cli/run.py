@@ -38,7 +38,8 @@ def cmd_run(args):
     try:
         result = run_on_robot(args.port, params, args.controller, args.duration, (args.ref_x, args.ref_alpha),
                               args.log, link=link, lockstep=args.lockstep, restore_signals=False,
-                              reference_rates=rates_of(plan), visualize=visualize, options=options)
+                              reference_rates=rates_of(plan), visualize=visualize, options=options,
+                              max_sensor_age=args.sensor_timeout, max_command_latency=args.max_lag)
     except ConnectionError as err:
         sys.stderr.write(f"twabr run: {err}; robot not armed\n")
         return EXIT_FAULT
@@ -78,11 +79,13 @@ def add_parser(sub, func):
                    f"{DEFAULT_TILT_LIMIT})")
     p.add_argument("--log", metavar="FILE.csv", help="stream one row per sample to this CSV file")
     p.add_argument("--sensor-timeout", type=finite_float("--sensor-timeout", lo=0, lo_strict=True, hi=10),
-                   metavar="S", help="fault when no valid sensor frame arrived for this long, or the "
-                   "newest was this old on arrival (default: the robot file's link: section, else 0.1)")
+                   metavar="S", help="fault when no valid sensor frame arrived for this long (default: the robot "
+                   "file's link: section, else 0.1); given, also the largest sensor age accepted (default: what "
+                   "the design's delay margin tolerates, see docs/protocol.md)")
     p.add_argument("--max-lag", type=finite_float("--max-lag", lo=0, lo_strict=True, hi=10),
                    metavar="S", help="fault when the loop falls this far behind real time (default: the robot "
-                   "file's link: section, else 0.1)")
+                   "file's link: section, else 0.1); given, also the largest loop delay (sensor sampled to command "
+                   "applied) accepted (default: what the design's delay margin tolerates)")
     p.add_argument("--arm-tilt", type=finite_float("--arm-tilt", lo=0, lo_strict=True, hi=1.5),
                    metavar="RAD", help="refuse to arm beyond this tilt (default: the robot file's link: section, "
                    "else 0.2)")

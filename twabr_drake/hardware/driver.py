@@ -78,7 +78,7 @@ MAX_READ_PER_TICK = 1 << 20  # bytes; more in one period is a flood, not a robot
 LOCKSTEP_WAIT = 4.0  # s of wall time for the robot's SYNC before the link counts as lost
 LOCKSTEP_STREAMING = 2.0  # s of wall time of sensor frames with no SYNC: the robot runs in real time
 TIME_REJECT_RUN = 3  # rejected time stamps in a row: a fault while armed (a new time base before ARM)
-LATENCY_HOLD = 3  # loop delays beyond the limit in a row: a fault (one late frame is jitter)
+LATENCY_HOLD = 0.05  # s, the run's LatencyLimits.hold: a stall of a few periods is ridden through, a latency not
 VERSION_FALLBACK_FRAMES = 10  # v1 sensor frames after the host's first frame, and no v2 one: a v1 robot
 PENDING = 256  # host frames remembered until the robot acknowledges them (v2)
 
@@ -92,11 +92,13 @@ class LatencyLimits:
         measurement a command is computed from to the robot applying it (v2:
         robot time of the first frame acknowledging the command minus that of the
         measurement, at most one sensor period high; v1: the sensor age at the
-        send, with the ARM round trip). Beyond it for LATENCY_HOLD samples in a
-        row is a fault, and a link measured beyond it before ARM is refused.
+        send, with the ARM round trip). Beyond it for ``hold`` s is a fault, and a
+        link measured beyond it before ARM is refused.
         None: not checked.
     arm_ack_timeout : s; no ARMED flag (v2: and ack of the ARM) this long after
         ARM is a fault.
+    hold : s the sensor age or the loop's delay may stay beyond its limit before
+        it is a fault (0: at once).
     source : how the limits were set, for the messages.
     """
 
@@ -104,6 +106,7 @@ class LatencyLimits:
     max_command_latency: float | None = None
     arm_ack_timeout: float = 0.1
     source: str = "link settings"
+    hold: float = 0.0
 
     @classmethod
     def from_link(cls, link: LinkSettings) -> LatencyLimits:
@@ -227,7 +230,8 @@ class HardwareDriver(LeafSystem):
         self._pending = collections.deque(maxlen=PENDING)  # (seq, type, host time, robot time acted on) sent
         self.loop_delays = []  # s, loop delays measured before ARM (calibration)
         self._steps_seen = collections.deque(maxlen=16)  # s, the latest robot-time steps between accepted frames
-        self._delay_run = 0  # loop delays beyond the limit in a row
+        self._delay_since = None  # host time the loop's delay went beyond the limit
+        self._stale_since = None  # host time the sensor age went beyond the limit
         self.loop_delay = None  # s, the newest loop delay measured
         self.max_loop_delay = None  # s, largest while armed
         self.max_command_latency = None  # s, largest one-way command latency while armed (v2, upper bound)
@@ -346,7 +350,7 @@ class HardwareDriver(LeafSystem):
         self._missed = 0
         self._crc_history.clear()
         self._robot_armed_seen = False
-        self._delay_run = 0
+        self._delay_since = self._stale_since = None
         self._clock_fault = None
         self._arm_time = now
         self._arm_seq = self._seq
@@ -499,11 +503,9 @@ class HardwareDriver(LeafSystem):
     def _judge_delay(self, delay, exact=True):
         """One loop delay (``exact``: an upper bound; else a lower bound, judged only when beyond the limit)."""
         limit = self.limits.max_command_latency
-        beyond = limit is not None and delay > limit
-        if exact or beyond:
+        if exact or (limit is not None and delay > limit):
             self.loop_delay = delay
             self.max_loop_delay = delay if self.max_loop_delay is None else max(self.max_loop_delay, delay)
-            self._delay_run = self._delay_run + 1 if beyond else 0
 
     def _unacknowledged_delay(self) -> float:
         """v2: a lower bound of the loop delay of the oldest command the robot has
@@ -596,7 +598,7 @@ class HardwareDriver(LeafSystem):
         limits = self.limits
         since = math.inf if self._arrival is None else now - self._arrival
         flags = self._flags
-        delay = self._command_delay(now)
+        delay = self._command_delay(now, lag)
         if since > link.sensor_timeout:
             self._set_fault(FAULT_SENSOR_TIMEOUT, t, f"no valid sensor frame for {since:.3f} s "
                             f"(limit {link.sensor_timeout} s)")
@@ -605,7 +607,7 @@ class HardwareDriver(LeafSystem):
         elif not self._robot_armed_seen and now - self._arm_time > limits.arm_ack_timeout:
             self._set_fault(FAULT_ARM, t, f"the robot did not acknowledge ARM (no ARMED flag) within "
                             f"{limits.arm_ack_timeout:.3f} s (limit from {limits.source})")
-        elif self._arrival - self._sampled() > limits.max_sensor_age:
+        elif self._held("_stale_since", self._arrival - self._sampled() > limits.max_sensor_age, now):
             self._set_fault(FAULT_STALE, t, f"the newest sensor frame was {self._arrival - self._sampled():.3f} s "
                             f"old when it arrived (limit {limits.max_sensor_age:.3g} s): link latency or a flood "
                             f"(limit from {limits.source})")
@@ -627,28 +629,39 @@ class HardwareDriver(LeafSystem):
         elif abs(theta) > link.tilt_limit:
             self._set_fault(FAULT_TILT, t, f"tilt {theta:.3f} rad beyond the limit of {link.tilt_limit} rad")
 
-    def _command_delay(self, now) -> str | None:
-        """Why the loop's delay is beyond ``limits.max_command_latency``, or None."""
+    def _command_delay(self, now, lag) -> str | None:
+        """Why the loop's delay has been beyond ``limits.max_command_latency`` for
+        ``limits.hold`` s, or None. v2: the newest delay acknowledged, or the time the
+        robot has gone on without acknowledging a command; v1: the sensor age at the
+        send (with the ARM round trip)."""
         limit = self.limits.max_command_latency
         if limit is None or not self._robot_armed_seen:
             return None
-        what = (f"beyond the {1e3 * limit:.1f} ms the run accepts (limit from {self.limits.source})")
         if self.peer_version == protocol.V2:
-            if self._delay_run >= LATENCY_HOLD:
-                return f"the loop's delay (sensor sampled to command applied) was {1e3 * self.loop_delay:.1f} ms " \
-                       f"{LATENCY_HOLD} times in a row, {what}"
             pending = self._unacknowledged_delay()
-            if pending > limit:
-                return f"the robot has not acknowledged a command for {1e3 * pending:.1f} ms of its time, {what}"
+            delay = max(self.loop_delay or 0.0, pending)
+            how = "not acknowledged" if pending > (self.loop_delay or 0.0) else "acknowledged"
+        else:
+            delay = now - self._sampled() + self.link.read_lead + self.link.send_lag
+            self._judge_delay(delay)
+            how = "sensor age at the send, with the ARM round trip"
+        if not self._held("_delay_since", delay > limit, now):
             return None
-        # v1: the sensor age at the send, with the ARM round trip
-        delay = now - self._sampled() + self.link.read_lead + self.link.send_lag
-        self.loop_delay = delay
-        self._judge_delay(delay)
-        if self._delay_run >= LATENCY_HOLD:
-            return f"the loop's delay (sensor age at the send, with the ARM round trip) was {1e3 * delay:.1f} ms " \
-                   f"{LATENCY_HOLD} times in a row, {what}"
-        return None
+        held = now - self._delay_since
+        stall = f"; the host loop is {1e3 * lag:.0f} ms behind real time: this computer stalled" \
+            if lag > self.Ts / 2 else ""
+        return (f"the loop's delay (sensor sampled to command applied; {how}) has been beyond the {1e3 * limit:.1f} ms "
+                f"the run accepts for {1e3 * held:.0f} ms, now {1e3 * delay:.1f} ms{stall} "
+                f"(limit from {self.limits.source})")
+
+    def _held(self, since, beyond, now) -> bool:
+        """Whether a condition has held for ``limits.hold`` s (its start in attribute ``since``)."""
+        if not beyond:
+            setattr(self, since, None)
+            return False
+        if getattr(self, since) is None:
+            setattr(self, since, now)
+        return now - getattr(self, since) >= self.limits.hold - 1e-9
 
     def SendCommand(self, context):
         u = np.asarray(self._torque_port.Eval(context), dtype=float)

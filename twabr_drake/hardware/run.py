@@ -21,7 +21,7 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 
-from twabr_drake.hardware.driver import FAULT_LOG, NO_FAULT, STATUS_NAMES, ArmRefused, HardwareDriver, LatencyLimits
+from twabr_drake.hardware.driver import FAULT_LOG, LATENCY_HOLD, NO_FAULT, STATUS_NAMES, ArmRefused, HardwareDriver, LatencyLimits
 from twabr_drake.hardware.latency import delay_tolerance
 from twabr_drake.model.params import RobotParams
 from twabr_drake.model.plant import INPUT_NAMES, MEASUREMENT_NAMES, STATE_NAMES
@@ -204,7 +204,8 @@ def run_limits(design, controller: str, link: LinkSettings, max_sensor_age: floa
     """The run's latency limits: what the design tolerates (``latency.delay_tolerance``)
     for the sensor age and the loop's delay, unless given explicitly (s; the CLI's
     ``--sensor-timeout`` and ``--max-lag``); the ARM must be acknowledged within
-    ``link.sensor_timeout`` (the robot's own watchdog time)."""
+    ``link.sensor_timeout`` (the robot's own watchdog time); either limit must be
+    exceeded for ``LATENCY_HOLD`` s (a stall of a few periods is ridden through)."""
     tolerance = delay_tolerance(design)
     source = tolerance.describe(controller)
     if max_sensor_age is not None or max_command_latency is not None:
@@ -212,7 +213,7 @@ def run_limits(design, controller: str, link: LinkSettings, max_sensor_age: floa
             else f"explicit limit and {source}"
     return LatencyLimits(max_sensor_age if max_sensor_age is not None else tolerance.limit_s,
                          max_command_latency if max_command_latency is not None else tolerance.limit_s,
-                         link.sensor_timeout, source)
+                         link.sensor_timeout, source, LATENCY_HOLD)
 
 
 def check_link_delay(driver: HardwareDriver) -> None:
