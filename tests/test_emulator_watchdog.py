@@ -202,3 +202,102 @@ def test_sensor_frames_read_the_true_state(params):
     assert ax / lsb == pytest.approx(-params.g * math.sin(0.3), abs=1 / lsb)
     assert az / lsb == pytest.approx(params.g * math.cos(0.3), abs=1 / lsb)
     assert (enc_r, enc_l, ay, gx, gy, gz, flags) == (0, 0, 0, 0, 0, 0, 0)
+
+
+def test_bench_applied_is_what_the_plant_gets(bench):
+    bench.send(protocol.ARM)
+    bench.send(protocol.TORQUE, (0.01, -0.02))
+    applied, _ = bench.tick()
+    np.testing.assert_array_equal(bench.emu.applied, applied)
+
+
+@pytest.mark.parametrize("name, flag", [("fell", protocol.FLAG_FELL), ("watchdog", protocol.FLAG_WATCHDOG)])
+def test_injected_flags_are_raised_from_their_time_and_only_theirs(params, name, flag):
+    """--raise-flag NAME:T: from robot time T on (T itself included), that flag and no other."""
+    other = protocol.FLAG_WATCHDOG if flag == protocol.FLAG_FELL else protocol.FLAG_FELL
+    at_start = Bench(params, raise_flags=((name, 0.0),))  # from the very first period
+    at_start.send(protocol.ARM)
+    at_start.send(protocol.TORQUE, (0.01, 0.01))
+    applied, flags = at_start.tick()
+    assert flags & flag and not flags & other
+    assert applied.tolist() == [0.0, 0.0]  # a robot that fell or tripped applies no torque
+    later = Bench(params, raise_flags=((name, 0.05),))
+    later.send(protocol.ARM)
+    seen = []
+    while later.now < 0.1:
+        later.send(protocol.TORQUE, (0.01, 0.01))
+        started = later.now
+        _, flags = later.tick()
+        seen.append((started, bool(flags & flag), bool(flags & other)))
+    assert all(raised == (started >= 0.05 - 1e-9) for started, raised, _ in seen if abs(started - 0.05) > 1e-9)
+    assert not any(o for *_, o in seen)
+
+
+def test_a_fall_is_detected_and_the_robot_stays_down(params):
+    """Armed, kept alive by heartbeats, no torque: from 0.3 rad it falls past pi/2; the FELL
+    flag is set and the emulation of this robot stops (its state no longer changes)."""
+    bench = Bench(params, theta0=0.3)
+    bench.send(protocol.ARM)
+    for _ in range(400):  # 2 s
+        bench.send(protocol.HEARTBEAT)
+        _, flags = bench.tick()
+        if flags & protocol.FLAG_FELL:
+            break
+    assert flags & protocol.FLAG_FELL and bench.emu.fell
+    assert abs(bench.emu.state()[4]) > math.pi / 2
+    frozen = bench.emu.state().copy()
+    for _ in range(5):
+        bench.send(protocol.HEARTBEAT)
+        _, flags = bench.tick()
+        assert flags & protocol.FLAG_FELL
+    np.testing.assert_array_equal(bench.emu.state(), frozen)
+
+
+def test_v2_host_frames_switch_the_robot_to_v2_and_are_acknowledged(bench):
+    """A v2 ARM (mode host) arms and is acknowledged: the robot then speaks v2 (SENSOR with
+    ack_seq, ACK_VALID); a v2 ARM in onboard mode is not acted on here (not emulated)."""
+    bench.emu.decoder = protocol.FrameDecoder(accept=protocol.MESSAGE_TYPES)
+    bench.decoder = protocol.FrameDecoder(accept=(protocol.SENSOR,))
+    _, flags = bench.tick()
+    assert flags == 0
+    for frame in bench.emu.decoder.feed(protocol.encode(protocol.ARM, 5, (protocol.MODE_ONBOARD,), protocol.V2)):
+        bench.emu.handle(frame, bench.now)
+    assert not bench.emu.armed
+    for frame in bench.emu.decoder.feed(protocol.encode(protocol.ARM, 6, (protocol.MODE_HOST,), protocol.V2)):
+        bench.emu.handle(frame, bench.now)
+    assert bench.emu.armed
+    bench.emu._tick(bench.link, bench.now, bench.now + bench.emu.dt)
+    (frame,) = bench.decoder.feed(bytes(bench.link.data))
+    assert frame.version == protocol.V2
+    flags, ack = frame.payload[-2], frame.payload[-1]
+    assert flags & protocol.FLAG_ARMED and flags & protocol.FLAG_ACK_VALID and ack == 6
+
+
+def test_a_v1_host_keeps_v1_frames(bench):
+    bench.send(protocol.ARM)
+    bench.emu._tick(bench.link, bench.now, bench.now + bench.emu.dt)
+    (frame,) = bench.decoder.feed(bytes(bench.link.data))
+    assert frame.version == protocol.V1 and not frame.payload[-1] & protocol.FLAG_ACK_VALID
+
+
+def test_the_link_cut_counts_from_the_hosts_first_frame(params):
+    bench = Bench(params, disconnect_after=0.5)
+    assert not bench.emu._cut(10.0)  # no host frame yet: nothing to count from
+    bench.now = 1.0
+    bench.send(protocol.HEARTBEAT)
+    bench.now = 2.0
+    bench.send(protocol.HEARTBEAT)  # a later frame does not restart the count
+    assert not bench.emu._cut(1.49) and bench.emu._cut(1.5)
+
+
+def test_step_advances_one_sensor_period_or_to_until(params):
+    emu = RobotEmulator(params, EmulatorSettings(theta0=0.0))
+    emu.ever_armed = True
+    dt = emu.dt
+    emu.step(0.0)
+    assert emu.t == pytest.approx(dt, abs=1e-15) and emu.context.get_time() == pytest.approx(dt, abs=1e-12)
+    emu.step(0.0, until=emu.t + 0.1)  # a stall: the robot clock keeps wall time
+    assert emu.t == pytest.approx(dt + 0.1, abs=1e-12) and emu.context.get_time() == pytest.approx(dt + 0.1, abs=1e-12)
+    before = emu.t
+    emu.step(0.0, until=before - 0.05)  # never backwards, never less than one period
+    assert emu.t == pytest.approx(before + dt, abs=1e-12)

@@ -1,0 +1,362 @@
+"""The README's figures, each printed and asserted against an independent computation (issue 24).
+
+Each test reads the figure from README.md (so a changed README fails here until the
+figure is checked again), computes it independently (a closed form, scipy, or the
+independent loop of tests/independent.py: the equations of motion integrated by
+scipy's solve_ivp, the linear model by central differences and expm, gains by scipy's
+place_poles), prints both, and asserts the README's number to its printed precision.
+Gains come from ``twabr design --json`` only where the figure is about the designed
+loop; where they can be, they are re-derived (place_poles) and compared first.
+``pytest -s tests/test_readme_figures.py`` prints every figure; docs/testing.md lists them.
+"""
+
+import functools
+import math
+import re
+
+import numpy as np
+import pytest
+import scipy.signal
+
+from conftest import REPO
+from independent import (ALPHA, C_MEAS, C_TRACK, THETA, X, Model, cli_json, place, recovers, settling_time,
+                         simulate)
+from twabr_drake.model.params import load_params
+
+README = " ".join((REPO / "README.md").read_text().split())  # whitespace-normalized
+
+
+@functools.lru_cache(maxsize=None)
+def design(*args):
+    """``twabr design ARGS --json``, once per session."""
+    return cli_json("design", *args)
+
+
+def said(pattern, group=1):
+    """The number the README states where ``pattern`` (whitespace-normalized) matches."""
+    m = re.search(pattern, README)
+    assert m, f"the README no longer says {pattern!r}"
+    return float(m.group(group))
+
+
+def decimals(_stated: float, digits: int) -> float:
+    """Half a unit of the README's last printed digit (``digits`` after the point): the rounding tolerance."""
+    return 0.5 * 10 ** -digits
+
+
+@pytest.fixture(scope="module")
+def balancebug():
+    return load_params()
+
+
+@pytest.fixture(scope="module")
+def bb_model(balancebug):
+    return Model(balancebug)
+
+
+# ------------------------------------------------------------------ a constant torque disturbance
+
+def test_readme_pole_steady_error_under_a_torque_disturbance(balancebug, bb_model):
+    """'pole stays 0.228 m off' under 0.02 N m on both wheels, after a 0.3 m step.
+
+    Closed form: at rest upright the wheels carry no net torque, so u = -d, and with
+    N = K C_t' (the lab's N for this plant) -K C_t' (y - y_r) = -d: e = (K C_t')^-1 d."""
+    stated = said(r"where `pole` stays ([\d.]+) m off")
+    d = design("--controller", "pole")
+    K, N = np.array(d["K"]), np.array(d["N"])
+    A_d, B_d = bb_model.discrete()
+    np.testing.assert_allclose(K, place(A_d, B_d, [p[0] for p in d["poles_s"]], balancebug.sample_time), rtol=1e-6)
+    disturbance = np.array([0.02, 0.02])
+    closed_form = np.linalg.solve(K @ C_TRACK.T, disturbance)
+    run = simulate(bb_model, K, N, reference=(0.3, 0.0), duration=20.0, disturbance=disturbance)
+    final = run.x[-1, [X, ALPHA]] - [0.3, 0.0]
+    print(f"pole under 0.02 N m: closed form e = {closed_form} m, rad; independent run {final}; README {stated} m")
+    np.testing.assert_allclose(final, closed_form, atol=1e-6)  # 20 s: the slowest mode has decayed
+    assert abs(closed_form[0]) == pytest.approx(stated, abs=decimals(stated, 3))
+
+
+def test_readme_lqi_ends_within_2e_9_under_a_torque_disturbance(balancebug, bb_model):
+    """'it ends 0.3 m steps within 2e-9 m': integral action, the independent loop, 20 s."""
+    stated = said(r"ends 0\.3 m steps within (\de-\d+) m")
+    d = design("--controller", "lqi")
+    run = simulate(bb_model, np.array(d["K"]), np.array(d["N"]), reference=(0.3, 0.0), duration=20.0,
+                   disturbance=(0.02, 0.02), K_i=np.array(d["K_i"]))
+    final = run.x[-1, [X, ALPHA]] - [0.3, 0.0]
+    assert not np.any(np.abs(run.command) >= balancebug.torque_limit)  # no saturation: the linear argument holds
+    # the linear prediction of the residual at 20 s: the loop's slowest mode from the start
+    print(f"lqi under 0.02 N m: independent run ends {final[0]:.3g} m, {final[1]:.3g} rad; README {stated} m")
+    assert abs(final[0]) <= stated and abs(final[1]) <= stated
+    assert abs(final[0]) > stated / 100  # the figure is this run's, not a loose bound
+
+
+def test_readme_pole_and_lqi_agree_with_the_project_loop(balancebug):
+    """The same run on the project's diagram (simulate_closed_loop) gives the independent figures."""
+    from test_design import disturbed_plant  # noqa: the tests' disturbed TwabrPlant
+    from twabr_drake.controllers.options import LoopOptions
+    from twabr_drake.simulation.closed_loop import simulate_closed_loop
+
+    model = Model(balancebug)
+    for controller in ("pole", "lqi"):
+        project = simulate_closed_loop(balancebug, LoopOptions(controller), reference=(0.3, 0.0), duration=20.0,
+                                       plant=disturbed_plant(balancebug, [0.02, 0.02])).metrics["final_error"]
+        d = design("--controller", controller)
+        mine = simulate(model, np.array(d["K"]), np.array(d["N"]), reference=(0.3, 0.0), duration=20.0,
+                        disturbance=(0.02, 0.02), K_i=None if controller == "pole" else np.array(d["K_i"]))
+        print(controller, "project", project[:2], "independent", mine.x[-1, [X, ALPHA]] - [0.3, 0.0])
+        np.testing.assert_allclose(project[:2], mine.x[-1, [X, ALPHA]] - [0.3, 0.0], atol=1e-6 if controller ==
+                                   "pole" else 2e-9)
+
+
+# ------------------------------------------------------------------ the NXTway-GS observer, --auto
+
+@pytest.fixture(scope="module")
+def nxt_auto(tmp_path_factory):
+    gains = tmp_path_factory.mktemp("auto") / "g.yaml"
+    design = cli_json("design", "--params", "nxtway_gs", "--controller", "observer", "--auto", "--maneuver",
+                      "1,1.5708", "--theta0", 0.05, "--output", gains)
+    return design, gains
+
+
+def test_readme_nxtway_observer_auto_design(nxt_auto):
+    """'keeps its motor modes (-95.6, -254.9 1/s), puts the others at -1.5 to -3.0 1/s with
+    observer poles at -40 to -60 1/s': the motor modes are the open loop's (independent
+    linearization), the rest as printed."""
+    design, _ = nxt_auto
+    nxt = load_params("nxtway_gs")
+    A, _ = Model(nxt).linearized()
+    motor = sorted(e.real for e in np.linalg.eigvals(A) if e.real < -50)
+    stated_motor = sorted([said(r"keeps its motor modes \((-[\d.]+), (-[\d.]+) 1/s\)", g) for g in (1, 2)])
+    poles = sorted(p[0] for p in design["poles_s"])
+    print("motor modes: open loop", motor, "design", poles[:2], "README", stated_motor)
+    np.testing.assert_allclose(poles[:2], motor, rtol=1e-6)
+    np.testing.assert_allclose(motor, stated_motor, atol=0.05)
+    lo, hi = said(r"puts the others at (-[\d.]+) to -[\d.]+ 1/s"), said(r"puts the others at -[\d.]+ to (-[\d.]+) 1/s")
+    lo, hi = sorted((lo, hi))
+    assert lo - 0.05 <= min(poles[2:]) and max(poles[2:]) <= hi + 0.05
+    obs = sorted(p[0] for p in design["observer_poles_s"])
+    olo, ohi = said(r"observer poles at (-[\d.]+) to -[\d.]+ 1/s"), said(r"observer poles at -[\d.]+ to (-[\d.]+) 1/s")
+    olo, ohi = sorted((olo, ohi))
+    print("other poles", poles[2:], "observer poles", obs)
+    assert obs[0] == pytest.approx(olo, abs=0.5) and obs[-1] == pytest.approx(ohi, abs=0.5)
+
+
+def test_readme_nxtway_observer_auto_settles_at_the_stated_torque(nxt_auto):
+    """'settles in 3.8 s at 0.377 N m (limit 0.379)', then 'ends within 2 um': the gains
+    re-derived by place_poles on the independent linear model, run on the independent loop."""
+    design, gains = nxt_auto
+    nxt = load_params("nxtway_gs")
+    model = Model(nxt)
+    A_d, B_d = model.discrete()
+    Ts = nxt.sample_time
+    K = place(A_d, B_d, [p[0] for p in design["poles_s"]], Ts)
+    L = place(A_d.T, C_MEAS.T, [p[0] for p in design["observer_poles_s"]], Ts).T
+    N = np.linalg.inv(C_TRACK @ np.linalg.solve(np.eye(6) - (A_d - B_d @ K), B_d))  # lab eq. 26
+    np.testing.assert_allclose(K, design["K"], rtol=1e-5, atol=1e-9)
+    step = (1.0, 1.5708)
+    run = simulate(model, K, N, reference=step, theta0=0.05, duration=10.0, L=L, A_d=A_d, B_d=B_d)
+    settling, torque = settling_time(run, step), float(np.max(np.abs(run.u)))
+    final = run.x[-1, X] - step[0]
+    stated_t = said(r"settles in ([\d.]+) s at [\d.]+ N m \(limit")
+    stated_u = said(r"settles in [\d.]+ s at ([\d.]+) N m \(limit")
+    stated_limit = said(r"N m \(limit ([\d.]+)\)")
+    stated_end = said(r"then ends within (\d+) um")
+    print(f"NXTway-GS observer --auto: independent settling {settling:.3f} s (README {stated_t}), peak torque "
+          f"{torque:.5f} N m (README {stated_u}, limit {nxt.torque_limit}), final x error {final:.3g} m "
+          f"(README {stated_end} um); the design's own: {design['auto']['settling_time']:.3f} s, "
+          f"{design['auto']['max_abs_torque']:.5f} N m")
+    assert not run.fell and settling == pytest.approx(stated_t, abs=0.05)
+    assert torque == pytest.approx(stated_u, abs=5e-4) and torque <= nxt.torque_limit
+    assert stated_limit == nxt.torque_limit
+    assert abs(final) <= stated_end * 1e-6 * 1.25  # 2 um as printed (1.9 um; integration differences 1e-8)
+    # the command, with the gains file, says the same
+    out = cli_json("simulate", "--params", "nxtway_gs", "--gains", gains, "--controller", "observer", "--theta0", 0.05,
+                   "--ref-x", 1, "--ref-alpha", 1.5708)
+    assert out["settling_time"] == pytest.approx(settling, abs=2 * Ts)
+    assert out["max_abs_torque"] == pytest.approx(torque, abs=1e-4)
+    assert abs(out["final_error"][0]) <= stated_end * 1e-6
+
+
+def test_readme_nxtway_next_faster_design_breaks_the_reference_check(nxt_auto):
+    """'the next faster one's nominal peak is 0.381 N m': the smallest rejected scale above the
+    chosen one, placed by scipy, its nominal linear step response by scipy's dlsim."""
+    design, _ = nxt_auto
+    stated = said(r"the next faster one's nominal peak is ([\d.]+) N m")
+    nxt = load_params("nxtway_gs")
+    model = Model(nxt)
+    A_d, B_d = model.discrete()
+    Ts = nxt.sample_time
+    auto = design["auto"]
+    faster = min(c["scale"] for c in auto["tried"] if not c["ok"] and c["scale"] > auto["scale"])
+    poles = sorted(p[0] for p in design["poles_s"])  # the chosen design's: its four slowest scale
+    candidate = poles[:2] + [p * faster / auto["scale"] for p in poles[2:]]
+    K = place(A_d, B_d, candidate, Ts)
+    N = np.linalg.inv(C_TRACK @ np.linalg.solve(np.eye(6) - (A_d - B_d @ K), B_d))
+    F = A_d - B_d @ K
+    steps = np.tile([1.0, 1.5708], (4000, 1))
+    _, u, _ = scipy.signal.dlsim((F, B_d @ N, -K, N, Ts), steps)
+    peak = float(np.max(np.abs(u)))
+    print(f"next faster scale {faster:.4f}: nominal peak {peak:.5f} N m (README {stated}, limit {nxt.torque_limit})")
+    assert peak == pytest.approx(stated, abs=5e-4) and peak > nxt.torque_limit
+
+
+# ------------------------------------------------------------------ regions of attraction
+
+ROA = {"pole": r"pole placement \+-([\d.]+) rad", "observer": r"observer \+-([\d.]+),",
+       "lqr": r"LQR \+-([\d.]+),", "lqi": r"LQI \+-([\d.]+),", "mpc": r"MPC \+-([\d.]+) \(with"}
+
+
+@pytest.mark.parametrize("controller", ["pole", "lqr", "observer", "lqi"])
+def test_readme_region_of_attraction_by_an_independent_loop(bb_model, controller):
+    """'pole placement +-1.126 rad, observer +-0.979, LQR +-1.189, LQI +-1.096' (tolerance
+    1 mrad): the independent loop recovers (|theta| < 0.01 rad at 6 s, never past pi/2) from
+    1 mrad inside the bound, both signs, and not from 2 mrad outside it."""
+    stated = said(ROA[controller])
+    d = design("--controller", controller)
+    K, L = np.array(d["K"]), None if d.get("L") is None else np.array(d["L"])
+    K_i = None if d.get("K_i") is None else np.array(d["K_i"])
+    inside = [recovers(bb_model, K, s * (stated - 1e-3), L=L, K_i=K_i) for s in (1, -1)]
+    outside = [recovers(bb_model, K, s * (stated + 2e-3), L=L, K_i=K_i) for s in (1, -1)]
+    print(f"{controller}: README +-{stated} rad; recovers at -1 mrad {inside}, at +2 mrad {outside}")
+    assert all(inside) and not any(outside)
+
+
+def test_readme_region_of_attraction_of_mpc():
+    """'MPC +-0.518 (with the 0.4 N m limit; from 0.52 rad it falls)': no independent MPC here;
+    the project's simulate (not the study's bisection) from just inside and outside, and the
+    fall from 0.52 rad. (The README said +-1.190 until issue 24: a bisection whose 6 s
+    criterion was met by a robot that fell later; from 0.8 rad the MPC falls within 15 s.)"""
+    stated = said(ROA["mpc"])
+    falls_from = said(r"from ([\d.]+) rad it falls\)")
+    results = {}
+    for theta0 in (stated - 1e-3, stated + 2e-3):
+        out = cli_json("simulate", "--controller", "mpc", "--theta0", theta0, "--duration", 6)
+        results[theta0] = not out["fell"] and abs(out["final_error"][2]) < 0.01
+    fell = cli_json("simulate", "--controller", "mpc", "--theta0", falls_from, "--duration", 6)["fell"]
+    print(f"mpc: README +-{stated} rad, recovers {results}; falls from {falls_from} rad: {fell}")
+    assert list(results.values()) == [True, False] and fell
+
+
+def test_readme_sums_of_squares_certificate():
+    """'certifies +-0.292 rad for LQR ... (u reaches 0.70 N m there)': the command's bound, the
+    0.70 N m as |K x| at that tilt (closed form), and the bound inside the true region of the
+    unlimited continuous loop (the independent model from +-bound converges)."""
+    stated = said(r"certifies \+-([\d.]+) rad for LQR")
+    u_stated = said(r"u reaches ([\d.]+) N m there")
+    out = cli_json("robustness", "--samples", 1, "--controller", "lqr", "--roa", "--roa-controllers", "lqr",
+                   "--roa-sos")
+    sos = out["roa"]["lqr"]["sos"]
+    assert sos["certified"], sos
+    bounds = [v for k, v in sos.items() if "theta" in k and isinstance(v, (int, float))]
+    print("SOS:", sos, "README", stated)
+    assert bounds and all(abs(b) == pytest.approx(stated, abs=5e-4) for b in bounds)
+    K = np.array(design("--controller", "lqr")["K"])
+    u = np.abs(K[:, THETA] * stated)
+    print(f"|u| at theta = {stated} rad: {u} N m (README {u_stated})")
+    assert np.max(u) == pytest.approx(u_stated, abs=5e-3)
+    import scipy.integrate
+
+    params = load_params()
+    model = Model(params)
+    for sign in (1, -1):
+        x0 = np.zeros(6)
+        x0[THETA] = sign * stated
+        sol = scipy.integrate.solve_ivp(lambda t, s: model.f(s, -K @ s), (0, 10), x0, rtol=1e-8, atol=1e-10)
+        assert np.max(np.abs(sol.y[THETA])) < math.pi / 2 and abs(sol.y[THETA, -1]) < 1e-3
+
+
+# ------------------------------------------------------------------ feasible references
+
+def _step_response(A_d, B_d, K, N, Ts, target, n=6000):
+    F = A_d - B_d @ K
+    C = np.vstack([-K, np.eye(6)[[THETA]]])
+    D = np.vstack([N, np.zeros((1, 2))])
+    _, y, _ = scipy.signal.dlsim((F, B_d @ N, C, D, Ts), np.tile(target, (n, 1)))
+    return y[:, :2], y[:, 2]
+
+
+def test_readme_five_metre_step_peaks_and_ramp(balancebug, bb_model):
+    """'--ref-x 5 nominally needs 0.49 N m and 1.74 rad as a step ... ramps it at 1.58 m/s over
+    3.2 s': the step response by dlsim, the ramp time from its l1 norms (rho Ts sum |s(k)|
+    within half the limits: 0.4 N m, 0.8 rad), independently of the project's planner."""
+    u_stated = said(r"`--ref-x 5` nominally needs ([\d.]+) N m and [\d.]+ rad as a step")
+    tilt_stated = said(r"`--ref-x 5` nominally needs [\d.]+ N m and ([\d.]+) rad as a step")
+    rate_stated = said(r"ramps it at ([\d.]+) m/s over [\d.]+ s")
+    time_stated = said(r"ramps it at [\d.]+ m/s over ([\d.]+) s")
+    Ts = balancebug.sample_time
+    A_d, B_d = bb_model.discrete()
+    d = design("--controller", "observer")
+    K = place(A_d, B_d, [p[0] for p in d["poles_s"]], Ts)
+    N = np.linalg.inv(C_TRACK @ np.linalg.solve(np.eye(6) - (A_d - B_d @ K), B_d))
+    u, theta = _step_response(A_d, B_d, K, N, Ts, [5.0, 0.0])
+    peak_u, peak_tilt = np.max(np.abs(u)), np.max(np.abs(theta))
+    margin, tilt_limit = 0.5, 0.8
+    T = max(Ts * np.sum(np.abs(theta)) / (margin * tilt_limit),
+            Ts * np.max(np.sum(np.abs(u), axis=0)) / (margin * balancebug.torque_limit))
+    print(f"5 m step: peaks {peak_u:.4f} N m, {peak_tilt:.4f} rad (README {u_stated}, {tilt_stated}); ramp "
+          f"{5 / T:.4f} m/s over {T:.4f} s (README {rate_stated} m/s, {time_stated} s)")
+    assert peak_u == pytest.approx(u_stated, abs=5e-3) and peak_tilt == pytest.approx(tilt_stated, abs=5e-3)
+    assert 5 / T == pytest.approx(rate_stated, abs=5e-3) and T == pytest.approx(time_stated, abs=0.05)
+    # the project's planner gives the same ramp (the golden 3.17 s of test_reference_shaping, derived here)
+    from twabr_drake.controllers.options import LoopOptions
+    from twabr_drake.simulation.reference_plan import plan_loop_reference
+
+    plan = plan_loop_reference(balancebug, LoopOptions("observer"), (5.0, 0.0), shape=True)
+    assert plan.ramp_time == pytest.approx(T, rel=1e-4)
+
+
+def test_readme_five_metres_shaped_on_the_nonlinear_plant(balancebug, bb_model):
+    """'reaches 5 m within 1 mm with |theta| <= 0.21 rad': the shaped reference
+    r(k) = min(k rho Ts, 5 m) on the independent observer loop."""
+    tilt_stated = said(r"reaches 5 m within 1 mm with \|theta\| <= ([\d.]+) rad")
+    rate = said(r"ramps it at ([\d.]+) m/s over")
+    Ts = balancebug.sample_time
+    A_d, B_d = bb_model.discrete()
+    d = design("--controller", "observer")
+    K, N, L = np.array(d["K"]), np.array(d["N"]), np.array(d["L"])
+    exact_rate = 5.0 / max(  # as in the test above, unrounded
+        Ts * np.sum(np.abs(_step_response(A_d, B_d, K, N, Ts, [5.0, 0.0])[1])) / 0.4,
+        Ts * np.max(np.sum(np.abs(_step_response(A_d, B_d, K, N, Ts, [5.0, 0.0])[0]), axis=0)) / 0.2)
+    assert exact_rate == pytest.approx(rate, abs=5e-3)
+    run = simulate(bb_model, K, N, reference=lambda k: (min(k * exact_rate * Ts, 5.0), 0.0), duration=10.0, L=L,
+                   A_d=A_d, B_d=B_d)
+    peak = float(np.max(np.abs(run.x[:, THETA])))
+    print(f"shaped 5 m: independent loop ends {run.x[-1, X] - 5:.2e} m off, peak |theta| {peak:.4f} rad "
+          f"(README <= {tilt_stated})")
+    assert not run.fell and abs(run.x[-1, X] - 5.0) < 1e-3 and peak <= tilt_stated
+    assert not np.any(np.abs(run.command) >= balancebug.torque_limit)
+
+
+def test_readme_a_2_2_metre_step_falls(balancebug, bb_model):
+    """'A 2.2 m step (nominal tilt 0.77 rad, under the 0.8 rad limit) falls on the nonlinear plant.'"""
+    tilt_stated = said(r"A 2\.2 m step \(nominal tilt ([\d.]+) rad")
+    Ts = balancebug.sample_time
+    A_d, B_d = bb_model.discrete()
+    d = design("--controller", "observer")
+    K, N, L = np.array(d["K"]), np.array(d["N"]), np.array(d["L"])
+    _, theta = _step_response(A_d, B_d, K, N, Ts, [2.2, 0.0])
+    run = simulate(bb_model, K, N, reference=(2.2, 0.0), duration=3.0, L=L, A_d=A_d, B_d=B_d)
+    print(f"2.2 m step: nominal tilt {np.max(np.abs(theta)):.4f} rad (README {tilt_stated}); falls: {run.fell}")
+    assert np.max(np.abs(theta)) == pytest.approx(tilt_stated, abs=5e-3) and np.max(np.abs(theta)) < 0.8
+    assert run.fell
+
+
+def test_readme_lqr_one_metre_step_torque(balancebug, bb_model):
+    """'LQR steps of 1 m are refused without shaping (nominal peak torque 0.88 N m)':
+    the LQR re-derived by scipy's discrete Riccati solver, its step response by dlsim."""
+    import scipy.linalg
+
+    stated = said(r"nominal peak torque ([\d.]+) N m\)")
+    Ts = balancebug.sample_time
+    A_d, B_d = bb_model.discrete()
+    d = design("--controller", "lqr")
+    # Bryson's rule weights of the default LQR: 1 / (0.1 m, 0.5 m/s, 0.1 rad, 1 rad/s, 0.05 rad, 1 rad/s)^2, 1 / (0.4 N m)^2
+    Q = np.diag(1 / np.array([0.1, 0.5, 0.1, 1.0, 0.05, 1.0]) ** 2)
+    R = np.diag(1 / np.array([0.4, 0.4]) ** 2)
+    P = scipy.linalg.solve_discrete_are(A_d, B_d, Q, R)
+    K = np.linalg.solve(R + B_d.T @ P @ B_d, B_d.T @ P @ A_d)
+    np.testing.assert_allclose(K, d["K"], rtol=1e-5, atol=1e-8)
+    N = np.linalg.inv(C_TRACK @ np.linalg.solve(np.eye(6) - (A_d - B_d @ K), B_d))
+    u, _ = _step_response(A_d, B_d, K, N, Ts, [1.0, 0.0])
+    peak = float(np.max(np.abs(u)))
+    print(f"LQR 1 m step: nominal peak {peak:.4f} N m (README {stated}; limit {balancebug.torque_limit})")
+    assert peak == pytest.approx(stated, abs=5e-3) and peak > balancebug.torque_limit
