@@ -199,6 +199,7 @@ class Segment:
     tau: np.ndarray
     source: str
     filtered_theta: bool  # theta comes from the driver's complementary filter
+    theta_dot: np.ndarray | None = None  # (n,) the gyro's pitch rate (rad/s), if the log has it
 
 
 def read_log(path) -> dict:
@@ -229,7 +230,10 @@ def _column(log, names, path):
     raise InputError(f"--log {path}: no column {' or '.join(names)} (a log of twabr run --log or simulate --log)")
 
 
-def segment_from_log(log: dict, path: str = "log") -> Segment:
+GYRO_COLUMNS = ("meas_theta_dot",)  # the gyro's bias-corrected pitch rate, when a log has it
+
+
+def segment_from_log(log: dict, path: str = "log", gyro_columns=GYRO_COLUMNS) -> Segment:
     """The measurement chain of a log: encoders' x, alpha; the IMU's theta; the applied torque.
 
     A run log (it has the driver's ``armed`` column) is cut to its armed, fault-free
@@ -256,7 +260,14 @@ def segment_from_log(log: dict, path: str = "log") -> Segment:
         tau = np.hstack([tau[:, 1:], np.full((2, 1), np.nan)])
         index = index[:-1] if index[-1] == t.size - 1 else index
         index = index[np.all(np.isfinite(tau[:, index]), axis=0)]
-    return Segment(t[index], y[:, index], tau[:, index], str(path), run_log)
+    gyro = next((log[c] for c in gyro_columns if c in log), None)
+    if gyro is None and "est_theta_dot" in log and all(
+            f"est_{n}" in log and np.array_equal(log[f"est_{n}"], log[n]) for n in ("x", "alpha", "theta")):
+        # a run log whose est_ columns are the driver's own sensed state (the pole controller's): its
+        # x, alpha, theta are the measurement's, and its theta_dot is the gyro's rate
+        gyro = log["est_theta_dot"]
+    return Segment(t[index], y[:, index], tau[:, index], str(path), run_log,
+                   None if gyro is None else gyro[index])
 
 
 def _trim_samples(Ts: float) -> int:
@@ -320,10 +331,13 @@ def filtered_signals(seg: Segment, params: RobotParams, filter_tau: float, senso
     tau = seg.tau.copy()
     tau[:, 1:] = 0.5 * (seg.tau[:, 1:] + seg.tau[:, :-1])
     tau = np.vstack([smooth(row) for row in tau])
+    # the gyro, where the log has it, gives the pitch rate itself: one difference fewer to the acceleration
+    theta_dot = first(theta) if seg.theta_dot is None else seg.theta_dot
+    theta_ddot = second(theta) if seg.theta_dot is None else first(seg.theta_dot)
     signals = {"measured": np.vstack([x, alpha, theta]),  # unfiltered, theta corrected
                "x": smooth(x), "alpha": smooth(alpha), "theta": smooth(theta),
-               "v": smooth(first(x)), "alpha_dot": smooth(first(alpha)), "theta_dot": smooth(first(theta)),
-               "v_dot": smooth(second(x)), "alpha_ddot": smooth(second(alpha)), "theta_ddot": smooth(second(theta))}
+               "v": smooth(first(x)), "alpha_dot": smooth(first(alpha)), "theta_dot": smooth(theta_dot),
+               "v_dot": smooth(second(x)), "alpha_ddot": smooth(second(alpha)), "theta_ddot": smooth(theta_ddot)}
     return signals, tau
 
 
