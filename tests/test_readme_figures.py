@@ -360,3 +360,140 @@ def test_readme_lqr_one_metre_step_torque(balancebug, bb_model):
     peak = float(np.max(np.abs(u)))
     print(f"LQR 1 m step: nominal peak {peak:.4f} N m (README {stated}; limit {balancebug.torque_limit})")
     assert peak == pytest.approx(stated, abs=5e-3) and peak > balancebug.torque_limit
+
+
+# ------------------------------------------------------------------ the margins table
+
+def _loop(A, B, K, L=None):
+    """(Ac, Bc, Cc): the loop broken at the plant input, from the plant input w to -u (the
+    controller's command, sign flipped: negative feedback); an observer sees the command."""
+    if L is None:
+        return A, B, K
+    C = C_MEAS
+    Ac = np.block([[A, np.zeros((6, 6))], [L @ C, A - B @ K - L @ C]])
+    return Ac, np.vstack([B, np.zeros((6, 2))]), np.hstack([np.zeros((2, 6)), K])
+
+
+def _freq(loop, w, Ts):
+    Ac, Bc, Cc = loop
+    eye = np.eye(Ac.shape[0])
+    return np.array([Cc @ np.linalg.solve(np.exp(1j * wk * Ts) * eye - Ac, Bc) for wk in np.atleast_1d(w)])
+
+
+def _wheel(G):
+    """Wheel 1's loop with wheel 2's closed: l = G11 - G12 G21 / (1 + G22)."""
+    return G[:, 0, 0] - G[:, 0, 1] * G[:, 1, 0] / (1 + G[:, 1, 1])
+
+
+def _stable(M):
+    return np.max(np.abs(np.linalg.eigvals(M))) < 1
+
+
+def _gain_loop(A, B, K, L, k):
+    """Closed loop with the multiplier k on wheel 1's plant input."""
+    D = np.diag([k, 1.0])
+    if L is None:
+        return A - B @ D @ K
+    C = C_MEAS
+    return np.block([[A, -B @ D @ K], [L @ C, A - B @ K - L @ C]])
+
+
+def _delay_loop(A, B, K, L, d):
+    """Closed loop with d extra samples of delay on both wheels' plant input."""
+    n = 6 if L is None else 12
+    size = n + 2 * d
+    M = np.zeros((size, size))
+    if L is None:
+        command = np.hstack([-K, np.zeros((2, 2 * d))])
+        M[:6, :6] = A
+    else:
+        C = C_MEAS
+        command = np.hstack([np.zeros((2, 6)), -K, np.zeros((2, 2 * d))])
+        M[:6, :6] = A
+        M[6:12, :6] = L @ C
+        M[6:12, 6:12] = A - L @ C
+        M[6:12, :] += B @ command  # the observer sees the command, undelayed
+    if d == 0:
+        M[:6, :] += B @ command
+        return M
+    M[:6, size - 2:] = B  # the oldest command in the delay line reaches the plant
+    M[n:n + 2, :] = command  # newest command in
+    for i in range(1, d):
+        M[n + 2 * i:n + 2 * i + 2, n + 2 * (i - 1):n + 2 * i] = np.eye(2)
+    return M
+
+
+def _bisect(f, good, bad, tol=1e-7):
+    while abs(bad - good) > tol * max(1.0, abs(good)):
+        mid = (good + bad) / 2
+        good, bad = (mid, bad) if f(mid) else (good, mid)
+    return good
+
+
+TABLE = re.compile(r"\| (pole|observer|lqr, mpc) \| \+-([\d.]+) dB, \+-([\d.]+) deg \| (-?[\d.]+) / \+([\d.]+) dB "
+                   r"\| ([\d.]+) deg \| (\d+) samples(?: \((\d+) ms\))? \|")
+
+
+@pytest.mark.parametrize("row", ["pole", "observer", "lqr, mpc"])
+def test_readme_margins_table_by_independent_computation(balancebug, bb_model, row):
+    """Each entry of the README's margins table, from the independent linear model and the
+    designed gains, by definitions the README gives: the disk margin alpha = 1/||S - I/2||_inf
+    by a frequency sweep (numpy); the per-wheel gain range (T_r) by closed-loop eigenvalues
+    under a gain on that wheel (bisection: no frequency response at all); the phase margin
+    from wheel 1's loop with wheel 2 closed, at |l| = 1; the delay margin by eigenvalues of
+    the loop with d samples of delay. Tolerance: the table's last digit."""
+    m = {r[0]: r for r in TABLE.findall(README)}
+    assert set(m) == {"pole", "observer", "lqr, mpc"}, "the README's margins table changed its form"
+    _, disk_db, disk_deg, low_db, high_db, phase, delay, delay_ms = m[row]
+    controller = row.split(",")[0]
+    Ts = balancebug.sample_time
+    A, B = bb_model.discrete()
+    d = design("--controller", controller)
+    K = np.array(d["K"])
+    if row == "lqr, mpc":  # MPC analyzed through its unconstrained solution: the same K
+        np.testing.assert_allclose(design("--controller", "mpc")["K"], K, rtol=1e-9, atol=1e-12)
+    L = None if controller != "observer" else np.array(d["L"])
+    loop = _loop(A, B, K, L)
+    # disk margin: a dense sweep, refined around its peak
+    w = np.concatenate([np.logspace(-3, np.log10(np.pi / Ts), 4000)])
+    S_half = lambda w: [np.linalg.norm(np.linalg.inv(np.eye(2) + G) - np.eye(2) / 2, 2) for G in _freq(loop, w, Ts)]
+    peak = np.argmax(S_half(w))
+    fine = np.linspace(w[max(peak - 1, 0)], w[min(peak + 1, w.size - 1)], 400)
+    alpha = 1 / max(S_half(fine))
+    gain_db = 20 * np.log10((2 + alpha) / (2 - alpha))
+    phase_deg = np.degrees(2 * np.arctan(alpha / 2))
+    # per-wheel gain range: eigenvalues under the multiplier k on wheel 1
+    assert _stable(_gain_loop(A, B, K, L, 1.0))
+    low = _bisect(lambda k: _stable(_gain_loop(A, B, K, L, k)), 1.0, 0.0)
+    top = 2.0
+    while _stable(_gain_loop(A, B, K, L, top)) and top < 1e4:
+        top *= 2
+    high = _bisect(lambda k: _stable(_gain_loop(A, B, K, L, k)), 1.0, top)
+    # phase margin of wheel 1: every |l| = 1 crossing, refined
+    lw = _wheel(_freq(loop, w, Ts))
+    crossings = np.flatnonzero(np.diff(np.sign(np.abs(lw) - 1)))
+    margins = []
+    for i in crossings:
+        a, b = w[i], w[i + 1]
+        for _ in range(60):
+            mid = (a + b) / 2
+            if np.sign(abs(_wheel(_freq(loop, [mid], Ts))[0]) - 1) == np.sign(abs(lw[i]) - 1):
+                a = mid
+            else:
+                b = mid
+        angle = np.degrees(np.angle(_wheel(_freq(loop, [a], Ts))[0]))
+        margins.append(abs(((angle + 180) + 180) % 360 - 180))
+    pm = min(margins)
+    # delay margin: stable up to D extra samples, unstable at D + 1
+    stable_delays = [_stable(_delay_loop(A, B, K, L, k)) for k in range(0, 12)]
+    D = stable_delays.index(False) - 1 if False in stable_delays else 11
+    print(f"{row}: disk +-{gain_db:.3f} dB, +-{phase_deg:.3f} deg (README {disk_db}, {disk_deg}); wheel T_r "
+          f"{20 * np.log10(low):.3f} / +{20 * np.log10(high):.3f} dB (README {low_db} / +{high_db}); phase "
+          f"{pm:.3f} deg (README {phase}); delay {D} samples (README {delay})")
+    assert gain_db == pytest.approx(float(disk_db), abs=0.006)
+    assert phase_deg == pytest.approx(float(disk_deg), abs=0.06)
+    assert 20 * np.log10(low) == pytest.approx(float(low_db), abs=0.06)
+    assert 20 * np.log10(high) == pytest.approx(float(high_db), abs=0.06)
+    assert pm == pytest.approx(float(phase), abs=0.06)
+    assert D == int(delay) and all(stable_delays[:D + 1])
+    assert delay_ms == "" or int(delay_ms) == round(D * Ts * 1000)
