@@ -134,3 +134,82 @@ def test_bad_inputs_and_a_broken_controller(tmp_path):
     (broken / "c.c").write_text('#include "twabr_controller.h"\nvoid twabr_controller_init(void) { syntax error }\n')
     with pytest.raises(mcu.McuError, match="failed"):
         mcu.run_on_mcu(broken, recorded_frames())
+
+
+# ---------------------------------------------------------------- the firmware core itself on the Cortex-M4F
+def _script(rng, onboard):
+    """Host chunks and sensor samples exercising the core: v1 then v2, clipping, NaN, replays,
+    corruption, the watchdog, a fall, and (onboard) REFERENCE and the controller."""
+    chunks, samples, seq = [], [], 0
+
+    def host(t, msg, payload=(), version=protocol.V1, seq_override=None, corrupt=False):
+        nonlocal seq
+        frame = bytearray(protocol.encode(msg, seq if seq_override is None else seq_override, payload, version))
+        if seq_override is None:
+            seq += 1
+        if corrupt:
+            frame[int(rng.integers(0, len(frame) - 1))] ^= 0x5A
+        chunks.append((t, bytes(frame)))
+
+    period = 5000
+    for k in range(600):
+        t = period * (k + 1)
+        tilt = 1.4 if 420 <= k < 450 else 0.0  # lying on the floor for 30 samples
+        acc = (int(-8192 * np.sin(tilt)) + int(rng.integers(-40, 40)), 0, int(8192 * np.cos(tilt)))
+        samples.append((t, int(rng.integers(-5000, 5000)), int(rng.integers(-5000, 5000)), acc,
+                        (0, int(rng.integers(-300, 300)), 0), protocol.FLAG_STEPS_LOST if k == 500 else 0))
+        if k == 100:
+            host(t - 1000, protocol.ARM, (protocol.MODE_ONBOARD,) if onboard else (), protocol.V2 if onboard else 1)
+        if 100 < k < 300 and k % 2 == 0:
+            if onboard:
+                host(t - 700, protocol.REFERENCE, (float(rng.normal()), float(rng.normal())), protocol.V2)
+            else:
+                u = (float(rng.normal() * 0.3), float(rng.choice([rng.normal() * 0.3, np.nan, np.inf, -5.0])))
+                host(t - 700, protocol.TORQUE, u, protocol.V2 if k > 200 else protocol.V1, corrupt=k % 20 == 0)
+        if k == 150:
+            host(t - 300, protocol.ARM, seq_override=0)  # an old seq: a replay
+        if k == 320:  # the watchdog trips by 340; then a new ARM, and a fall at 420
+            host(t - 100, protocol.HEARTBEAT, (), protocol.V2)
+        if k == 360:
+            host(t - 900, protocol.ARM, (protocol.MODE_ONBOARD,) if onboard else (protocol.MODE_HOST,), protocol.V2)
+        if 360 < k < 560 and k % 2 == 0:
+            host(t - 500, protocol.HEARTBEAT, (), protocol.V2)
+    return chunks, samples
+
+
+def _host_build(chunks, samples, **config):
+    from twabr_drake.hardware import firmware_core
+
+    fw = firmware_core.FirmwareCore(**config)
+    out, torque, c = b"", [], 0
+    for t, enc_r, enc_l, acc, gyro, faults in samples:
+        while c < len(chunks) and chunks[c][0] <= t:
+            fw.receive(chunks[c][1], chunks[c][0])
+            c += 1
+        fw.set_hal_flags(fell=bool(faults & protocol.FLAG_FELL), watchdog=bool(faults & protocol.FLAG_WATCHDOG),
+                         steps_lost=bool(faults & protocol.FLAG_STEPS_LOST))
+        fw.set_sensors(enc_r, enc_l, acc, gyro)
+        out += fw.sample(t)
+        torque.append(fw.torque)
+    return out, np.array(torque)
+
+
+@pytest.mark.parametrize("onboard", [False, True], ids=["host_mode", "onboard_mode"])
+def test_the_firmware_core_on_the_cortex_m4_sends_what_the_host_build_sends(tmp_path, onboard):
+    from twabr_drake.hardware import firmware_core
+
+    if firmware_core.compiler_missing():
+        pytest.skip(firmware_core.compiler_missing())
+    chunks, samples = _script(np.random.default_rng(9 + onboard), onboard)
+    config = dict(torque_limit=0.4, samples_per_control=2, calib_samples=100,
+                  controller_dir=TEST_DOUBLE if onboard else None)
+    run = mcu.run_core_on_mcu(chunks, samples, workdir=tmp_path, **config)
+    out, torque = _host_build(chunks, samples, **config)
+    assert run.output == out  # every frame, byte for byte (little-endian, IEEE single on both)
+    np.testing.assert_array_equal(run.torque, torque)
+    frames = protocol.FrameDecoder(accept=(protocol.SENSOR, protocol.TELEMETRY)).feed(out)
+    flags = [f.payload[9] for f in frames if f.type == protocol.SENSOR]
+    assert any(f & protocol.FLAG_ARMED for f in flags) and any(f & protocol.FLAG_WATCHDOG for f in flags)
+    assert any(f & protocol.FLAG_FELL for f in flags) and any(f & protocol.FLAG_STEPS_LOST for f in flags)
+    assert np.any(torque != 0) and np.all(np.abs(torque) <= np.float32(0.4))
+    assert (protocol.TELEMETRY in {f.type for f in frames}) == onboard

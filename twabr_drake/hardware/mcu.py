@@ -37,6 +37,7 @@ CPU_FLAGS = ("-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d1
 CFLAGS = ("-std=c99", "-Wall", "-Wextra", "-ffunction-sections", "-fdata-sections")
 LDFLAGS = ("-Wl,--gc-sections", "--specs=nano.specs", "--specs=nosys.specs", "-nostartfiles")
 MCU_SOURCES = ("mcu/startup.c", "mcu/mcu_io.c", "mcu/bench_main.c")
+CORE_MCU_SOURCES = ("mcu/startup.c", "mcu/mcu_io.c", "mcu/core_main.c", "twabr_link.c", "twabr_robot.c")
 LINKER_SCRIPT = "mcu/mps2_an386.ld"
 CORE_CLOCK_HZ = 25_000_000  # the mps2 boards' core clock in QEMU
 INSTRUCTIONS_PER_TICK = 1_000_000_000 // CORE_CLOCK_HZ  # 40 at -icount shift=0 (1 ns per instruction)
@@ -244,3 +245,92 @@ def run_on_mcu(controller_dir, frames, *, calibration: int = 0, reference=(0.0, 
         precision="single" if width == 8 else "double",
         flash_bytes=flash, ram_bytes=ram, image_flash_bytes=image_flash, image_ram_bytes=image_ram,
         elf=elf, uart=uart)
+
+
+# ---------------------------------------------------------------- the firmware core itself on the MCU
+@dataclasses.dataclass
+class CoreRun:
+    output: bytes  # every byte the core sent, in order
+    torque: np.ndarray  # (n_samples, 2) float32 values, the torque applied after each sample
+    elf: Path
+    uart: str
+
+
+def _f32(value: float) -> str:
+    v = float(np.float32(value))
+    if not np.isfinite(v):
+        raise InputError(f"a configuration value must be finite, got {value!r}")
+    return f"{v!r}f"
+
+
+def _script_c(chunks, samples, config: dict) -> str:
+    rx, table, offset = [], [], 0
+    for t_us, data in chunks:
+        data = bytes(data)
+        table.append(f"  {{{int(t_us) & 0xFFFFFFFF}u, {offset}u, {len(data)}u}}")
+        rx += [str(b) for b in data]
+        offset += len(data)
+    rows = []
+    for t_us, enc_r, enc_l, acc, gyro, faults in samples:
+        rows.append(f"  {{{int(t_us) & 0xFFFFFFFF}u, {int(enc_r)}, {int(enc_l)}, {{{', '.join(str(int(a)) for a in acc)}}}, "
+                    f"{{{', '.join(str(int(g)) for g in gyro)}}}, {int(faults)}u}}")
+    c = config
+    return ("/* written by twabr_drake/hardware/mcu.py: a recorded script for core_main.c */\n"
+            "#include \"twabr_robot.h\"\n"
+            "typedef struct { uint32_t t_us, offset, len; } twabr_mcu_chunk_t;\n"
+            "typedef struct { uint32_t t_us; int32_t enc_r, enc_l; int16_t acc[3]; int16_t gyro[3]; uint16_t faults; }"
+            " twabr_mcu_sample_t;\n"
+            f"const uint8_t twabr_mcu_rx[] = {{{', '.join(rx) or '0'}}};\n"
+            f"const twabr_mcu_chunk_t twabr_mcu_chunks[] = {{\n{(',' + chr(10)).join(table) or '  {0u, 0u, 0u}'}\n}};\n"
+            f"const uint32_t twabr_mcu_n_chunks = {len(table)}u;\n"
+            f"const twabr_mcu_sample_t twabr_mcu_samples[] = {{\n{(',' + chr(10)).join(rows)}\n}};\n"
+            f"const uint32_t twabr_mcu_n_samples = {len(rows)}u;\n"
+            "const twabr_robot_config_t twabr_mcu_config = {\n"
+            f"  .sensor_period_us = 0u, .samples_per_control = {int(c['samples_per_control'])}u,\n"
+            f"  .calib_samples = {int(c['calib_samples'])}u, .watchdog_us = {round(c['watchdog_s'] * 1e6)}u,\n"
+            f"  .session_us = {round(c['session_s'] * 1e6)}u, .torque_limit = {_f32(c['torque_limit'])},\n"
+            f"  .fell_angle = {_f32(c['fell_angle'])}, .fell_samples = {int(c['fell_samples'])}u\n}};\n")
+
+
+def run_core_on_mcu(chunks, samples, *, torque_limit: float, samples_per_control: int = 2, calib_samples: int = 100,
+                    watchdog_s: float = 0.1, session_s: float = 1.0, fell_angle: float = 1.2, fell_samples: int = 20,
+                    controller_dir=None, opt: str = "-O2", timeout: float = 120.0, workdir=None) -> CoreRun:
+    """The firmware core (``firmware/``, with a generated controller if ``controller_dir``) on the
+    emulated Cortex-M4F over a script: ``chunks`` of host bytes ``(t_us, bytes)``, handed to
+    ``twabr_robot_receive`` at their time, and sensor ``samples`` ``(t_us, enc_r, enc_l, acc[3],
+    gyro[3], hal_faults)``, each one ``twabr_robot_sample``. Chunks due at or before a sample are
+    received before it. Returns every byte the core sent and the torque after each sample."""
+    _check_toolchain()
+    if not samples:
+        raise InputError("samples must hold at least one sensor sample")
+    fw = firmware_dir()
+    work = Path(workdir) if workdir else Path(tempfile.mkdtemp(prefix="twabr-mcu-core-"))
+    work.mkdir(parents=True, exist_ok=True)
+    script = work / "twabr_mcu_script.c"
+    script.write_text(_script_c(chunks, samples, dict(
+        samples_per_control=samples_per_control, calib_samples=calib_samples, watchdog_s=watchdog_s,
+        session_s=session_s, torque_limit=torque_limit, fell_angle=fell_angle, fell_samples=fell_samples)))
+    flags, sources = [f"-I{fw}", f"-I{fw / 'mcu'}"], []
+    if controller_dir is not None:
+        sources = _controller_sources(controller_dir, ())
+        flags += [f"-I{controller_dir}", "-DTWABR_WITH_CONTROLLER=1"]
+    elf = work / "core.elf"
+    _run([CC, *CPU_FLAGS, *CFLAGS, opt, *flags, *(fw / s for s in CORE_MCU_SOURCES), *sources, script,
+          f"-T{fw / LINKER_SCRIPT}", *LDFLAGS, "-o", elf, "-lm"], "arm-none-eabi-gcc (core image)")
+    uart = run_image(elf, timeout)
+    output, torque, end = bytearray(), [], None
+    for line in uart.splitlines():
+        fields = line.split()
+        if not fields:
+            continue
+        if fields[0] == "X" and len(fields) == 2:
+            output += bytes.fromhex(fields[1])
+        elif fields[0] == "T" and len(fields) == 4:
+            torque.append([_real(fields[2]), _real(fields[3])])
+        elif fields[0] == "END":
+            end = int(fields[1])
+        elif fields[0] == "FAULT":
+            raise McuError(f"the MCU faulted; output tail:\n{uart[-2000:]}")
+    if end is None or end != len(torque) or end != len(samples):
+        raise McuError(f"the MCU's output is incomplete; tail:\n{uart[-2000:]}")
+    return CoreRun(bytes(output), np.array(torque, dtype=float).reshape(-1, 2), elf, uart)
