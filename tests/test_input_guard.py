@@ -336,3 +336,62 @@ def test_cli_trajectory_starting_late_is_refused(tmp_path):
     proc = hostile_cli("simulate", "--trajectory", _trajectory(tmp_path, "t,x_r,alpha_r\n100,1,0\n101,1,0\n"),
                        "--duration", "0.1")
     one_line_refusal(proc, "the first knot is at t = 100 s, after the run's start")
+
+
+# ---------------------------------------------------------------- numeric flags on every command
+
+def _number_actions():
+    """(command, flag, type) of every flag that takes a value through a ``type=`` parser."""
+    from twabr_drake.cli import build_parser
+
+    parser = build_parser()
+    sub = parser._subparsers._group_actions[0]
+    for command, p in sub.choices.items():
+        for action in p._actions:
+            if action.option_strings and action.type is not None and action.nargs != 0:
+                yield command, action.option_strings[0], action.type
+
+
+@pytest.mark.parametrize("probe", ["1e308", "-1e308", "1_0", "0.0_1", "nan", "1e308,1e308", "1_0,0"])
+def test_every_numeric_flag_refuses_what_is_no_number_or_out_of_range(probe):
+    import argparse
+
+    accepted = []
+    for command, flag, parse in _number_actions():
+        try:
+            parse(probe)
+        except (argparse.ArgumentTypeError, ValueError):
+            continue
+        accepted.append(f"{command} {flag}")
+    assert accepted == [], f"{probe!r} accepted by {accepted}"
+
+
+@pytest.mark.parametrize("args, message", [
+    (["analyze", "--ref-x", "1e308"], "--ref-x must be <= 100"),
+    (["discretize", "--Ts", "0.0_1"], "--Ts must be a number"),
+    (["robustness", "--seed", "1_0"], "--seed must be an integer"),
+    (["robustness", "--ref-alpha", "1e308"], "--ref-alpha must be <= 100"),
+    (["simulate", "--theta0", "1_0e-2"], "--theta0 must be a number"),
+])
+def test_numeric_flags_in_range_on_every_command(args, message):
+    proc = hostile_cli(*args)
+    assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+
+
+@pytest.mark.parametrize("poles, message", [
+    ("-2,-3,-3+400j,-3-400j,-10,-14", r"--poles[2] = -3+400j: |Im| = 400 rad/s is not below the Nyquist frequency"),
+    ("-2,-3,-3+1e300j,-3-1e300j,-10,-14", "is not below the Nyquist frequency pi/Ts = 314.159 rad/s"),
+    ("-2,-3,-3+1_0j,-3-1_0j,-10,-14", "--poles must be a number"),
+])
+def test_design_poles_beyond_nyquist_are_refused(poles, message):
+    proc = hostile_cli("design", "--controller", "pole", f"--poles={poles}")
+    one_line_refusal(proc, message)
+
+
+def test_design_poles_below_nyquist_are_placed():
+    import json as _json
+
+    proc = hostile_cli("design", "--controller", "pole", "--poles=-2,-3,-3+300j,-3-300j,-10,-14", "--json")
+    assert proc.returncode == 0, proc.stderr
+    s = [complex(*p) for p in _json.loads(proc.stdout)["poles_s"]]
+    assert any(abs(p - complex(-3, 300)) < 1e-6 * 300 for p in s)  # the pole asked for, not an alias

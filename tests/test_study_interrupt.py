@@ -208,3 +208,57 @@ def test_cli_output_in_proc_is_refused_before_the_study():
     proc = run_cli("robustness", "--samples", "1000000", "--output", "/proc/x")
     assert proc.returncode == 2 and time.monotonic() - start < 30
     assert proc.stderr.strip() == "twabr robustness: error: --output /proc/x: cannot write there: No such file or directory"
+
+
+# ---------------------------------------------------------------- twabr robustness, interrupted
+
+CLI_STUDY = ["robustness", "--controller", "lqr", "--samples", "3000", "--duration", "2", "--seed", "3"]
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_cli_study_interrupted_writes_what_finished(tmp_path, signum):
+    out_dir = tmp_path / "study"
+    proc = subprocess.Popen([sys.executable, "-m", "twabr_drake.cli", *CLI_STUDY, "--workers", "2", "--output",
+                             str(out_dir), "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            cwd=REPO)
+    deadline = time.monotonic() + 120
+    kids = []
+    while time.monotonic() < deadline and len(kids) < 2:
+        kids = _children(proc.pid)
+        time.sleep(0.2)
+    time.sleep(8.0)  # samples finish meanwhile
+    kids = _children(proc.pid)
+    proc.send_signal(signum)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signum, err[-2000:]
+    summary = json.loads(out)
+    assert summary["interrupted"] is True and summary["interrupted_by"] == signal.Signals(signum).name
+    assert 0 < summary["samples"] < 3000 and summary["samples_requested"] == 3000
+    rows = (out_dir / "samples.csv").read_text().strip().splitlines()
+    assert len(rows) == summary["samples"] + 1
+    assert json.loads((out_dir / "summary.json").read_text())["samples"] == summary["samples"]
+    assert err.strip().splitlines()[-1].startswith(f"twabr robustness: interrupted by {signal.Signals(signum).name}")
+    time.sleep(1.0)
+    assert kids and not [k for k in kids if _alive(k)]
+
+
+def test_cli_bad_scheduler_is_one_line():
+    from conftest import run_cli
+
+    proc = run_cli("robustness", "--samples", "2", "--scheduler", "garbage", "--scheduler-timeout", "2")
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert "--scheduler 'garbage': cannot connect to a Dask scheduler" in proc.stderr
+
+
+def test_cli_a_second_study_into_one_folder_needs_overwrite(tmp_path):
+    from conftest import run_cli
+
+    out_dir = tmp_path / "study"
+    out_dir.mkdir()
+    (out_dir / "fail_0007.yaml").write_text("an earlier study's failure")
+    proc = run_cli("robustness", "--controller", "lqr", "--samples", "2", "--duration", "1", "--output", out_dir)
+    assert proc.returncode == 2 and "not empty" in proc.stderr and "--overwrite" in proc.stderr
+    proc = run_cli("robustness", "--controller", "lqr", "--samples", "2", "--duration", "1", "--uncertainty", "0",
+                   "--output", out_dir, "--overwrite", "--json")
+    assert proc.returncode == 0, proc.stderr
+    assert not (out_dir / "fail_0007.yaml").exists() and (out_dir / "samples.csv").exists()

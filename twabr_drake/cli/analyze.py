@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from twabr_drake.cli.common import (add_controller_arg, add_design_args, finite_float, command_options, print_json,
+from twabr_drake.cli.common import (MAX_REF, add_controller_arg, add_design_args, finite_float, command_options, print_json,
                                     robot_control)
 from twabr_drake.controllers.registry import DEFAULT_CONTROLLER
 from twabr_drake.model.plant import INPUT_NAMES
@@ -83,9 +83,9 @@ def add_parser(sub, func):
     p.add_argument("--estimator", choices=["luenberger", "kalman"], default="luenberger",
                    help="observer gain (default: luenberger)")
     p.add_argument("--observer", action="store_true", help="act on the observer's estimate (pole, lqr, mpc)")
-    p.add_argument("--ref-x", type=finite_float("--ref-x"), default=1.0, metavar="M",
+    p.add_argument("--ref-x", type=finite_float("--ref-x", lo=-MAX_REF, hi=MAX_REF), default=1.0, metavar="M",
                    help="step of x for the step responses (default: 1)")
-    p.add_argument("--ref-alpha", type=finite_float("--ref-alpha"), default=1.5708, metavar="RAD",
+    p.add_argument("--ref-alpha", type=finite_float("--ref-alpha", lo=-MAX_REF, hi=MAX_REF), default=1.5708, metavar="RAD",
                    help="step of alpha (default: 1.5708)")
     p.add_argument("--duration", type=finite_float("--duration", lo=0, lo_strict=True, hi=600), default=10.0,
                    metavar="S", help="length of the step responses (default: 10)")

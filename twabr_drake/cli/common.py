@@ -19,7 +19,9 @@ from twabr_drake.controllers.options import EstimatorSettings, LoopOptions, loop
 from twabr_drake.controllers.registry import all_controllers, controller_names, get_controller
 from twabr_drake.controllers.settings import ControlSettings, field_specs
 from twabr_drake.errors import InputError
+from twabr_drake.numeric import COMPLEX, DECIMAL, parse_complex, parse_integer, parse_number
 
+_NOT_FINITE_TEXT = re.compile(r"^[-+]?(inf|infinity|nan)$", re.IGNORECASE)  # refused by range, with its message
 EXIT_BAD_INPUT = 2
 EXIT_FAULT = 3
 MAX_REF = 100.0  # m and rad, the largest |--ref-x| and |--ref-alpha|
@@ -111,40 +113,30 @@ class Parser(argparse.ArgumentParser):
 
 
 def finite_float(name, lo=None, lo_strict=False, hi=None):
+    """A number flag (:func:`twabr_drake.numeric.parse_number`: plain decimal, no ``1_0``,
+    finite, in [lo, hi]). Every number flag gives both ends (tests/test_input_guard.py)."""
     def parse(text):
         try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
-        if not math.isfinite(value):
-            raise argparse.ArgumentTypeError(f"{name} must be finite, got {text!r}")
-        if lo is not None and (value <= lo if lo_strict else value < lo):
-            raise argparse.ArgumentTypeError(f"{name} must be {'>' if lo_strict else '>='} {lo}, got {text!r}")
-        if hi is not None and value > hi:
-            raise argparse.ArgumentTypeError(f"{name} must be <= {hi}, got {text!r}")
-        return value
+            return parse_number(text, name, lo, hi, lo_open=lo_strict)
+        except InputError as err:
+            raise argparse.ArgumentTypeError(str(err)) from None
     return parse
 
 
 def int_in_range(name, lo=1, hi=None):
+    """An integer flag (decimal digits only: ``1_0`` is refused) in [lo, hi]."""
     def parse(text):
         try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") from None
-        if value < lo or (hi is not None and value > hi):
-            raise argparse.ArgumentTypeError(f"{name} must be in [{lo}, {hi}], got {text!r}")
-        return value
+            return parse_integer(text, name, lo, hi if hi is not None else 2**63 - 1)
+        except InputError as err:
+            raise argparse.ArgumentTypeError(str(err)) from None
     return parse
 
 
 def flag_at(text):
     name, sep, at = text.partition(":")
-    try:
-        value = float(at)
-    except ValueError:
-        value = math.nan
-    if not sep or name not in ("fell", "watchdog") or not 0 <= value < math.inf:
+    value = float(at) if DECIMAL.match(at) else math.nan
+    if not sep or name not in ("fell", "watchdog") or not 0 <= value <= MAX_WALL_TIME:
         raise argparse.ArgumentTypeError(f"--raise-flag must be NAME:T with NAME fell or watchdog and T >= 0 s, "
                                          f"got {text!r}")
     return name, value
@@ -212,10 +204,10 @@ def keep_meshcat_open(args, meshcat):
 
 def pair(name):
     def parse(text):
-        try:
-            a, b = (float(v) for v in text.split(","))
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be two numbers X_R,ALPHA_R (m, rad), got {text!r}") from None
+        items = text.split(",")
+        if len(items) != 2 or not all(DECIMAL.match(v.strip()) or _NOT_FINITE_TEXT.match(v.strip()) for v in items):
+            raise argparse.ArgumentTypeError(f"{name} must be two numbers X_R,ALPHA_R (m, rad), got {text!r}")
+        a, b = (float(v) for v in items)
         if not all(math.isfinite(v) and abs(v) <= MAX_REF for v in (a, b)):
             raise argparse.ArgumentTypeError(f"{name} values must be finite and within +-{MAX_REF:g}, got {text!r}")
         return a, b
@@ -229,10 +221,10 @@ def add_meshcat_args(p, what="the robot"):
 
 
 def tilt_pair(text):
-    try:
-        lo, hi = (float(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--theta0 must be two numbers A,B (rad), got {text!r}") from None
+    items = text.split(",")
+    if len(items) != 2 or not all(DECIMAL.match(v.strip()) or _NOT_FINITE_TEXT.match(v.strip()) for v in items):
+        raise argparse.ArgumentTypeError(f"--theta0 must be two numbers A,B (rad), got {text!r}")
+    lo, hi = (float(v) for v in items)
     if not (math.isfinite(lo) and math.isfinite(hi) and -1.5707 <= lo <= hi <= 1.5707):
         raise argparse.ArgumentTypeError(f"--theta0 needs -1.5707 <= A <= B <= 1.5707 rad, got {text!r}")
     return lo, hi
@@ -290,7 +282,12 @@ def _flag_parser(field):
                 else field.metavar.count(",") + 1
             if len(items) != n:
                 raise argparse.ArgumentTypeError(f"{field.flag} takes {n} comma-separated numbers, got {text!r}")
-            return [_number(t) for t in items]
+            values = [_number(t) for t in items]
+            try:
+                field.parse(field.flag, values)  # every number flag range-checked as it is parsed
+            except ValueError as err:
+                raise argparse.ArgumentTypeError(str(err)) from None
+            return values
         try:
             value = int(text)
         except ValueError:
@@ -303,10 +300,11 @@ def _flag_parser(field):
 
 
 def _number(text):
-    try:
+    if DECIMAL.match(text):
         return float(text)
-    except ValueError:
-        return text  # complex, validated by the field
+    if COMPLEX.match(text.replace(" ", "")):
+        return parse_complex(text, "")
+    return text  # not a number: the field says so
 
 
 def add_design_args(p, rotor=True):
@@ -354,8 +352,21 @@ def robot_control(args):
         raise InputError(f"{where}: designed with --rotor {rotor}, not {args.rotor}: give --rotor {rotor} or "
                          "design again")
     flags, only = flag_control(args)
+    check_flag_poles(flags, robot.design_params.sample_time)
     args.flag_settings = only
     return robot, control.merged(flags)
+
+
+def check_flag_poles(flags: ControlSettings, sample_time: float) -> None:
+    """``--poles`` and ``--observer-poles`` below the Nyquist frequency pi/Ts
+    (:func:`twabr_drake.numeric.check_poles_nyquist`; the files' poles are checked as they load)."""
+    from twabr_drake.model.robot_file import POLE_KEYS
+    from twabr_drake.numeric import check_poles_nyquist
+
+    for key in POLE_KEYS:
+        poles = getattr(flags, key, None)
+        if poles is not None:
+            check_poles_nyquist(poles, sample_time, "--" + key.replace("_", "-"))
 
 
 def command_options(args, control, **wiring) -> LoopOptions:

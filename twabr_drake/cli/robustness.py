@@ -2,16 +2,17 @@
 
 from __future__ import annotations
 
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from twabr_drake.cli.common import (add_controller_arg, add_design_args, controller_list, finite_float,
+from twabr_drake.cli.common import (MAX_REF, add_controller_arg, add_design_args, controller_list, finite_float,
                                     int_in_range, print_json, robot_control, command_options, tilt_pair)
 from twabr_drake.controllers.registry import DEFAULT_CONTROLLER, all_controllers
 from twabr_drake.studies import robustness as rb
-from twabr_drake.studies.executors import run_tasks
+from twabr_drake.studies.executors import DASK_CONNECT_TIMEOUT, run_tasks
 from twabr_drake.studies.roa import roa_by_controller
 
 
@@ -28,11 +29,19 @@ def cmd_robustness(args) -> int:
     config = rb.make_config(nominal, options, (args.ref_x, args.ref_alpha), args.duration, roa=args.roa,
                             roa_tolerance=args.roa_tolerance, roa_theta_dot0=args.theta_dot0)
     tasks = rb.make_tasks(spec, args.samples, args.seed, nominal)
-    rows = run_tasks(rb.run_sample, config, tasks, workers=args.workers, scheduler=args.scheduler)
+    # SIGINT/SIGTERM or a lost scheduler: the rows that finished come back, marked (rows.interrupted, rows.error)
+    rows = run_tasks(rb.run_sample, config, tasks, workers=args.workers, scheduler=args.scheduler, partial=True,
+                     scheduler_timeout=args.scheduler_timeout)
     summary = rb.summarize(rows, spec)
     summary.update(controller=args.controller, seed=args.seed, workers=args.workers, scheduler=args.scheduler,
                    K=config.gains.K, N=config.gains.N)
-    if args.roa:
+    if args.output:  # first: what finished is kept whatever comes next
+        files = rb.write_outputs(args.output, rows, config, args.params or "(packaged BalanceBug)",
+                                 overwrite=args.overwrite)
+        summary["output"] = {"samples_csv": str(Path(args.output) / "samples.csv"),
+                             "summary_json": str(Path(args.output) / "summary.json"),
+                             "failure_files": [str(f) for f in files]}
+    if args.roa and rows.complete:
         roa = roa_by_controller(nominal, options, args.roa_controllers, args.roa_tolerance, args.theta_dot0,
                                 sos=args.roa_sos)
         lows = [r["roa_theta0_min"] for r in rows]
@@ -44,10 +53,8 @@ def cmd_robustness(args) -> int:
         summary["roa"] = roa
     summary["wall_time_s"] = time.perf_counter() - start
     if args.output:
-        files = rb.write_outputs(args.output, rows, config, args.params or "(packaged BalanceBug)")
-        summary["output"] = {"samples_csv": str(Path(args.output) / "samples.csv"),
-                             "failure_files": [str(f) for f in files]}
-    if args.plot:
+        rb.write_summary(args.output, summary)
+    if args.plot and rows:
         from twabr_drake.reporting.robustness_plot import plot_study  # matplotlib: only when asked for
 
         plot_study(rows, summary, args.plot, f"twabr robustness --controller {args.controller}")
@@ -55,10 +62,26 @@ def cmd_robustness(args) -> int:
         print_json(summary)
     else:
         _print_report(summary, args)
-    return 0
+    return _stopped(rows, args)
+
+
+def _stopped(rows, args) -> int:
+    """0 for a whole study; else one line on stderr and 128 + the signal, or 1 for a lost scheduler."""
+    if rows.complete:
+        return 0
+    kept = f"; kept in {args.output}" if args.output else ""
+    if rows.interrupted is not None:
+        sys.stderr.write(f"twabr robustness: interrupted by {rows.interrupted} after {len(rows)} of {rows.total} "
+                         f"samples{kept}\n")
+        return 128 + rows.signal_number
+    sys.stderr.write(f"twabr robustness: error: {rows.error}{kept}\n")
+    return 1
 
 
 def _print_report(s, args):
+    if not s["samples"]:
+        print(f"twabr robustness: {args.controller}, no sample finished")
+        return
     lo, hi = s["success_rate_ci95"]
     print(f"twabr robustness: {args.controller}, {s['samples']} samples in {s['wall_time_s']:.1f} s")
     print(f"  success {s['successes']}/{s['samples']} = {s['success_rate']:.3f} (95 % Wilson CI {lo:.3f}-{hi:.3f})")
@@ -108,14 +131,18 @@ def add_parser(sub, func):
     p.add_argument("--estimator", choices=["luenberger", "kalman"], default="luenberger")
     p.add_argument("--observer", action="store_true", help="act on the observer's estimate (pole, lqr, mpc)")
     p.add_argument("--theta0", type=tilt_pair, metavar="A,B", help="initial tilt range, rad (default -0.1,0.1)")
-    p.add_argument("--ref-x", type=finite_float("--ref-x"), default=0.0, metavar="M")
-    p.add_argument("--ref-alpha", type=finite_float("--ref-alpha"), default=0.0, metavar="RAD")
+    p.add_argument("--ref-x", type=finite_float("--ref-x", lo=-MAX_REF, hi=MAX_REF), default=0.0, metavar="M")
+    p.add_argument("--ref-alpha", type=finite_float("--ref-alpha", lo=-MAX_REF, hi=MAX_REF), default=0.0,
+                   metavar="RAD")
     p.add_argument("--duration", type=finite_float("--duration", lo=0, lo_strict=True, hi=3600), default=10.0,
                    metavar="S")
     p.add_argument("--seed", type=int_in_range("--seed", 0, 2**31 - 1), default=0)
     p.add_argument("--workers", type=int_in_range("--workers", 1, 512), default=1, metavar="K",
                    help="processes on this machine")
     p.add_argument("--scheduler", metavar="ADDRESS", help="run on a Dask cluster (tcp://HOST:PORT)")
+    p.add_argument("--scheduler-timeout", type=finite_float("--scheduler-timeout", lo=0, lo_strict=True, hi=3600),
+                   default=DASK_CONNECT_TIMEOUT, metavar="S",
+                   help="seconds to reach the Dask scheduler and for its first worker")
     p.add_argument("--roa", action="store_true", help="region of attraction in the initial tilt, by bisection")
     p.add_argument("--roa-controllers", type=controller_list, default=[s.name for s in all_controllers() if s.roa_default],
                    metavar="LIST", help="controllers of the nominal ROA (default: "
@@ -126,7 +153,10 @@ def add_parser(sub, func):
                    metavar="RAD")
     p.add_argument("--theta-dot0", type=finite_float("--theta-dot0", lo=-20, hi=20), default=0.0,
                    metavar="RAD/S", help="initial tilt rate of the ROA runs")
-    p.add_argument("--output", metavar="DIR", help="samples.csv and one robot file per failure")
+    p.add_argument("--output", metavar="DIR", help="samples.csv, summary.json and one robot file per failure "
+                   "(written also when the study is interrupted)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="allow an --output folder with files in it (an earlier study's files there are replaced)")
     p.add_argument("--plot", metavar="FILE.png", help="figure of the study")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=func)

@@ -34,6 +34,9 @@ import time
 # Chunks per worker: small enough to balance the load, big enough that the
 # per-chunk overhead (pickling the config, a round trip) stays small.
 CHUNKS_PER_WORKER = 4
+# At most this many samples per chunk: an interrupted study loses only the chunks in flight
+# (a sample takes 10 ms to a few s; a chunk's overhead is a pickled config and a round trip, ~1 ms).
+MAX_CHUNK = 8
 DASK_CONNECT_TIMEOUT = 10.0  # s, the default of --scheduler-timeout
 POLL_PERIOD = 0.2  # s, how often a wait for results looks at signals and the scheduler
 WORKER_TERM_GRACE = 2.0  # s a terminated worker has to exit before it is killed
@@ -90,7 +93,7 @@ def _worker_init():
 
 
 def _chunks(tasks, workers):
-    size = max(1, -(-len(tasks) // (workers * CHUNKS_PER_WORKER)))
+    size = min(MAX_CHUNK, max(1, -(-len(tasks) // (workers * CHUNKS_PER_WORKER))))
     return [tasks[i:i + size] for i in range(0, len(tasks), size)]
 
 
