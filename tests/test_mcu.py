@@ -213,3 +213,8 @@ def test_the_firmware_core_on_the_cortex_m4_sends_what_the_host_build_sends(tmp_
     assert any(f & protocol.FLAG_FELL for f in flags) and any(f & protocol.FLAG_STEPS_LOST for f in flags)
     assert np.any(torque != 0) and np.all(np.abs(torque) <= np.float32(0.4))
     assert (protocol.TELEMETRY in {f.type for f in frames}) == onboard
+    print(f"core per sample on the Cortex-M4F ({'onboard, test double' if onboard else 'host mode'}): "
+          f"median {np.median(run.instructions):.0f}, max {run.instructions.max()} instructions")
+    # a sample (SENSOR frame, CRC and COBS included) costs a few thousand instructions: ~20 us at 168 MHz,
+    # against a 5 ms period; the ARM of onboard mode (100 calibration calls) is the most expensive one
+    assert np.median(run.instructions) < 5_000 and run.instructions.max() < 40_000

@@ -2,8 +2,9 @@
  * recorded script compiled in as const tables (twabr_mcu_script.c, written by
  * twabr_drake/hardware/mcu.py): host byte chunks arriving at given robot times, and sensor
  * samples. Its HAL prints what the core does over UART0, one line each:
- *   X <hex bytes>            bytes the core sent (twabr_hal_uart_write)
- *   T <sample> <T_r> <T_l>   the torque applied after each sample (float bits, hex)
+ *   X <hex bytes>            bytes the core sent (twabr_hal_uart_write), after the sample
+ *   T <sample> <T_r> <T_l> <ticks>   the torque applied after each sample (float bits, hex) and the
+ *                            SysTick counts of receiving that sample's host chunks and sampling
  *   END <samples>
  * The same script through the host build (firmware_core.FirmwareCore) must print the same. */
 #include <stdint.h>
@@ -34,6 +35,8 @@ extern const uint32_t twabr_mcu_n_samples;
 extern const twabr_robot_config_t twabr_mcu_config;
 
 static const twabr_mcu_sample_t *current;
+static uint8_t tx[1024];
+static uint32_t tx_n;
 static uint32_t now;
 static float torque[2];
 
@@ -70,11 +73,27 @@ size_t twabr_hal_uart_read(uint8_t *buf, size_t cap)
 
 void twabr_hal_uart_write(const uint8_t *buf, size_t n)
 {
-    mcu_puts("X ");
-    while (n--) {
-        mcu_put_hex(buf++, 1u);
+    /* kept until the sample is measured, then printed */
+    if (tx_n + n + 1u <= sizeof tx) {
+        tx[tx_n++] = (uint8_t)n;
+        while (n--) {
+            tx[tx_n++] = *buf++;
+        }
     }
-    mcu_putc('\n');
+}
+
+static void flush_tx(void)
+{
+    uint32_t i = 0;
+    while (i < tx_n) {
+        uint32_t n = tx[i++];
+        mcu_puts("X ");
+        while (n--) {
+            mcu_put_hex(&tx[i++], 1u);
+        }
+        mcu_putc('\n');
+    }
+    tx_n = 0;
 }
 
 uint16_t twabr_hal_faults(void) { return current ? current->faults : 0u; }
@@ -86,6 +105,9 @@ int main(void)
     twabr_robot_init(&twabr_mcu_config);
     for (k = 0; k < twabr_mcu_n_samples; k++) {
         const twabr_mcu_sample_t *s = &twabr_mcu_samples[k];
+        uint32_t t0, t1;
+        mcu_systick_start();
+        t0 = mcu_systick_now();
         for (; c < twabr_mcu_n_chunks && (int32_t)(twabr_mcu_chunks[c].t_us - s->t_us) <= 0; c++) {
             now = twabr_mcu_chunks[c].t_us;
             twabr_robot_receive(twabr_mcu_rx + twabr_mcu_chunks[c].offset, twabr_mcu_chunks[c].len, now);
@@ -93,12 +115,16 @@ int main(void)
         current = s;
         now = s->t_us;
         twabr_robot_sample(now);
+        t1 = mcu_systick_now();
+        flush_tx();
         mcu_puts("T ");
         mcu_put_u32(k);
         mcu_putc(' ');
         mcu_put_hex(&torque[0], 4u);
         mcu_putc(' ');
         mcu_put_hex(&torque[1], 4u);
+        mcu_putc(' ');
+        mcu_put_u32(mcu_systick_elapsed(t0, t1));
         mcu_putc('\n');
     }
     mcu_puts("END ");

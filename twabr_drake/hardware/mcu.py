@@ -252,6 +252,8 @@ def run_on_mcu(controller_dir, frames, *, calibration: int = 0, reference=(0.0, 
 class CoreRun:
     output: bytes  # every byte the core sent, in order
     torque: np.ndarray  # (n_samples, 2) float32 values, the torque applied after each sample
+    systick: np.ndarray  # (n_samples,) SysTick counts of each sample's receive + twabr_robot_sample
+    instructions: np.ndarray  # systick * INSTRUCTIONS_PER_TICK
     elf: Path
     uart: str
 
@@ -318,19 +320,22 @@ def run_core_on_mcu(chunks, samples, *, torque_limit: float, samples_per_control
     _run([CC, *CPU_FLAGS, *CFLAGS, opt, *flags, *(fw / s for s in CORE_MCU_SOURCES), *sources, script,
           f"-T{fw / LINKER_SCRIPT}", *LDFLAGS, "-o", elf, "-lm"], "arm-none-eabi-gcc (core image)")
     uart = run_image(elf, timeout)
-    output, torque, end = bytearray(), [], None
+    output, torque, ticks, end = bytearray(), [], [], None
     for line in uart.splitlines():
         fields = line.split()
         if not fields:
             continue
         if fields[0] == "X" and len(fields) == 2:
             output += bytes.fromhex(fields[1])
-        elif fields[0] == "T" and len(fields) == 4:
+        elif fields[0] == "T" and len(fields) == 5:
             torque.append([_real(fields[2]), _real(fields[3])])
+            ticks.append(int(fields[4]))
         elif fields[0] == "END":
             end = int(fields[1])
         elif fields[0] == "FAULT":
             raise McuError(f"the MCU faulted; output tail:\n{uart[-2000:]}")
     if end is None or end != len(torque) or end != len(samples):
         raise McuError(f"the MCU's output is incomplete; tail:\n{uart[-2000:]}")
-    return CoreRun(bytes(output), np.array(torque, dtype=float).reshape(-1, 2), elf, uart)
+    ticks = np.array(ticks, dtype=np.int64)
+    return CoreRun(bytes(output), np.array(torque, dtype=float).reshape(-1, 2), ticks, ticks * INSTRUCTIONS_PER_TICK,
+                   elf, uart)
