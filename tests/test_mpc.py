@@ -176,7 +176,8 @@ def fast_runs(params, model):
     K, _ = design_lqr(A_d, B_d, FAST_Q, DEFAULT_R)
     poles = tuple(np.log(np.linalg.eigvals(A_d - B_d @ K).astype(complex)) / params.sample_time)
     pole = simulate_closed_loop(params, LoopOptions("pole", poles=poles), 0.0, STEP, 10.0)
-    mpc = simulate_closed_loop(params, LoopOptions("mpc", mpc={"Q": FAST_Q}), 0.0, STEP, 10.0)
+    # the lab's MPC (no traction bound: this plant rolls without slip whatever the torque)
+    mpc = simulate_closed_loop(params, LoopOptions("mpc", mpc={"Q": FAST_Q, "friction": 0.0}), 0.0, STEP, 10.0)
     return pole, mpc
 
 
@@ -210,7 +211,8 @@ def test_closed_loop_default_mpc_tracks_the_step_with_the_observer(params, backe
 
 
 def test_closed_loop_from_beyond_the_theta_bound(params):
-    r = simulate_closed_loop(params, LoopOptions("mpc"), theta0=0.5, duration=5.0)
+    # settles in 4.75 s (3.8 s without the traction bound, whose 2.6 N per tyre the recovery respects)
+    r = simulate_closed_loop(params, LoopOptions("mpc"), theta0=0.5, duration=6.0)
     assert not r.metrics["fell"] and r.extra["mpc_max_slack"] > 0.1
     assert r.extra["mpc_fallbacks"] == 0 and abs(r.metrics["final_error"][2]) < 1e-3
 

@@ -203,3 +203,39 @@ def test_balancebug_torque_limit_exceeds_traction(params):
     at_rest = traction_model(params, A, B)
     assert np.max(np.abs(at_rest.F_u @ [params.torque_limit, 0.0])) > at_rest.normal_load
     assert t.F_max == pytest.approx(TRACTION_USABLE_FRACTION * at_rest.normal_load)
+
+
+# ---------------------------------------------------------------- the contact plant (issue 21, item 4)
+
+@pytest.mark.parametrize("theta0, reference", [(0.1, (0.0, 0.0)), (0.1, (1.0, np.pi / 2)), (0.0, (1.0, np.pi / 2))])
+def test_default_mpc_balances_on_the_contact_plant(theta0, reference):
+    """With the traction bound the MPC asks no tyre for more than 0.4 mu N: on the
+    MultibodyPlant with wheel-floor contact it balances, tracks the 1 m / pi/2 step
+    and ends with the true heading within 0.015 rad of the odometric one (the tyres'
+    deflection alone is 0.005 rad). Without the bound it falls at 0.44 s from 0.1 rad
+    (tests/test_multibody.py shows the spinning wheels)."""
+    from twabr_drake.model.multibody import TwabrMultibody
+
+    p = load_params()
+    run = simulate_closed_loop(p, LoopOptions("mpc"), theta0, reference, 6.0, plant=TwabrMultibody(p))
+    m = run.metrics
+    assert not m["fell"] and run.extra["mpc_backend"] == "daqp" and run.extra["mpc_fallbacks"] == 0
+    assert abs(m["final_error"][0]) < 1e-3 and abs(m["final_error"][1]) < 1e-3 and abs(m["final_error"][2]) < 1e-3
+    heading_slip = float(np.max(np.abs(run.logs["state"][ALPHA] - run.logs["pose"][2])))
+    assert heading_slip < 0.015
+    print(f"contact plant, theta0 {theta0}, reference {reference}: settled in {m['settling_time']} s, "
+          f"max |torque| {m['max_abs_torque']:.3f} N m, heading slip {heading_slip:.4f} rad")
+
+
+def test_cli_simulate_mpc_on_the_contact_plant_balances():
+    """The issue's command: exit 0 (it was 4, the robot fell) and the daqp backend by default."""
+    import json
+
+    from conftest import run_cli
+
+    proc = run_cli("simulate", "--controller", "mpc", "--plant", "multibody", "--theta0", "0.1", "--ref-x", "1",
+                   "--ref-alpha", "1.5708", "--duration", "5", "--json")
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert not out["fell"] and out["mpc_backend"] == "daqp" and out["plant"] == "multibody"
+    assert abs(out["final_error"][0]) < 1e-3 and abs(out["final_error"][1]) < 1e-3

@@ -176,39 +176,49 @@ def test_closed_loop_maneuver_agrees(robot):
     print(f"{robot} {controller}: largest differences {largest}, heading {heading:.3g} rad (bound factor {e:.4f})")
 
 
-def test_mpc_saturated_turn_slips_the_nxtways_wheels():
-    """MPC turns at the 0.379 N m limit: T / r = 9.5 N against a tyre's
-    mu (M + 2 m) g / 2 = 3.2 N. The wheels slip, so the true heading ends short of
-    the odometric one by far more than the deflection's eps; the loop, closed on
-    odometry, still tracks and the lab signals stay within the bounds."""
-    p, ref, runs = maneuver("nxtway_gs", "mpc")
+def test_mpc_turn_without_the_traction_bound_slips_the_nxtways_wheels():
+    """The lab's MPC (no traction bound) turns at the 0.379 N m limit: T / r = 9.5 N
+    against a tyre's mu (M + 2 m) g / 2 = 3.2 N. The wheels slip, so the true
+    heading ends short of the odometric one by far more than the deflection's eps;
+    the loop, closed on odometry, still tracks. With the traction bound (the
+    default) the true heading falls short by the deflection alone."""
+    p, ref = same_robot("nxtway_gs"), MANEUVER["nxtway_gs"]
     assert p.torque_limit / p.r > FRICTION * (p.M + 2 * p.m) * p.g / 2
-    assert not any(r.metrics["fell"] for r in runs)
     e, eps = relative_bound(p)
-    el, mb = (r.logs["state"] for r in runs)
+    lab = LoopOptions("mpc", mpc={"friction": 0.0})
+    el, mb = (simulate_closed_loop(p, lab, 0.0, ref, 10.0, plant=plant) for plant in (None, TwabrMultibody(p)))
+    assert not el.metrics["fell"] and not mb.metrics["fell"]
     for i in (X, ALPHA, THETA):
-        assert np.max(np.abs(mb[i] - el[i])) < e * np.max(np.abs(el[i]))
-    odometric, true = mb[ALPHA, -1], runs[1].logs["pose"][2, -1]
+        assert np.max(np.abs(mb.logs["state"][i] - el.logs["state"][i])) < e * np.max(np.abs(el.logs["state"][i]))
+    odometric, true = mb.logs["state"][ALPHA, -1], mb.logs["pose"][2, -1]
     assert abs(odometric - ref[1]) < 1e-3
     assert odometric - true > 10 * eps * ref[1]
-    print(f"nxtway_gs mpc: odometric heading {odometric:.4f} rad, true {true:.4f} rad")
+    bounded = simulate_closed_loop(p, LoopOptions("mpc"), 0.0, ref, 10.0, plant=TwabrMultibody(p))
+    odometric_b, true_b = bounded.logs["state"][ALPHA, -1], bounded.logs["pose"][2, -1]
+    assert not bounded.metrics["fell"] and abs(odometric_b - ref[1]) < 1e-3
+    assert odometric_b - true_b < 2 * eps * ref[1]
+    print(f"nxtway_gs mpc: true heading short of the odometric one by {odometric - true:.4f} rad without the "
+          f"traction bound, {odometric_b - true_b:.4f} rad with it (deflection: {eps * ref[1]:.4f} rad)")
 
 
-def test_mpc_bang_bang_turn_slips_the_balancebugs_wheels():
-    """MPC starts the 1 m / pi/2 step with a wheel at the 0.4 N m limit, which
-    asks for T / r = 11.9 N of traction where a tyre carries (M + 2 m) g / 2 =
-    6.4 N: the wheels spin, the odometry no longer follows the robot, and the
-    MPC designed for rolling loses it. The Euler-Lagrange plant cannot slip."""
+def test_mpc_without_the_traction_bound_spins_the_balancebugs_wheels():
+    """The lab's MPC starts the 1 m / pi/2 step with a wheel at the 0.4 N m limit,
+    which asks for T / r = 11.9 N of traction where a tyre carries (M + 2 m) g / 2 =
+    6.4 N: the wheels spin and the odometry no longer follows the robot (here half
+    a radian of heading; the packaged robot, whose wheel's diametral inertia differs,
+    falls at 0.56 s). The Euler-Lagrange plant cannot slip. The default MPC bounds
+    the wheels' ground force and balances (tests/test_mpc_daqp.py)."""
     for name in ("balancebug", "nxtway_gs"):  # the README's figures
         q = same_robot(name)
         print(f"{name}: T / r = {q.torque_limit / q.r:.1f} N of traction at the torque limit, a tyre's friction "
               f"{FRICTION * (q.M + 2 * q.m) * q.g / 2:.1f} N")
     p = same_robot("balancebug")
     assert p.torque_limit / p.r > FRICTION * (p.M + 2 * p.m) * p.g / 2
-    run = simulate_closed_loop(p, LoopOptions("mpc"), 0.0, MANEUVER["balancebug"], 3.0, plant=TwabrMultibody(p))
+    run = simulate_closed_loop(p, LoopOptions("mpc", mpc={"friction": 0.0}), 0.0, MANEUVER["balancebug"], 3.0,
+                               plant=TwabrMultibody(p))
     slip = np.abs(run.logs["state"][ALPHA] - run.logs["pose"][2])
     assert np.max(slip[run.t < 0.1]) > 0.02  # odometric and true heading part in the first 0.1 s
-    assert run.metrics["fell"]
+    assert run.metrics["fell"] or np.max(slip) > 0.3
 
 
 def test_cli_simulate_multibody():

@@ -12,10 +12,11 @@ import math
 
 from twabr_drake.controllers.lqr import design_gains as lqr_gains  # unconstrained, MPC is the LQR of its weights
 from twabr_drake.controllers.lqr import tuning
+from twabr_drake.controllers.mpc import codegen
 from twabr_drake.controllers.mpc.problem import (BACKENDS, INITIAL_STATE, MAX_HORIZON, STATUS_FAILED,  # noqa: F401
                                                  STATUS_INACCURATE, STATUS_SOLVED, STATUS_TIMEOUT, MpcProblem,
-                                                 MpcSolution, MpcSettings, _qp_matrices, reference_state,
-                                                 settings_from_dict)
+                                                 MpcSolution, MpcSettings, _qp_matrices, make_problem,
+                                                 reference_state, settings_from_dict)
 from twabr_drake.controllers.mpc.system import (FALLBACK, HISTORY_SAMPLES, STATUS, STATUS_NAMES,  # noqa: F401
                                                 MpcController, make_mpc_controller)
 from twabr_drake.controllers.reference_shaping import SHAPING_MARGIN
@@ -25,7 +26,7 @@ DEFAULT_ROBOT_HORIZON = 20  # samples, on the robot
 
 
 def make_system(params, design, options):
-    return make_mpc_controller(params, design, options.settings)
+    return make_mpc_controller(params, design, options.settings, options.rotor)
 
 
 def on_robot(options, params, lockstep):
@@ -48,7 +49,8 @@ def candidates(params, options, fixed=()):
 
 
 SPEC = register(ControllerSpec(
-    "mpc", "constrained linear MPC solved by OSQP every sample", MpcSettings, lqr_gains, make_system,
+    "mpc", "constrained linear MPC solved every sample (DAQP, or OSQP)", MpcSettings, lqr_gains, make_system,
     on_robot=on_robot, tune=tuning.scaled, candidates=candidates, saturation_allowed=True,
     reference_rates=reference_rates,
-    sos_reason="the MPC law is the solution of a constrained QP (piecewise affine), not a polynomial"))
+    sos_reason="the MPC law is the solution of a constrained QP (piecewise affine), not a polynomial",
+    emit_c=codegen.emit_law))

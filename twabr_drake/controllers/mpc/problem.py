@@ -14,8 +14,18 @@ Riccati solution for (Q_x, R): where no constraint is active, the first input is
 the LQR's, -K (x_0 - x_bar) = -K x_0 + N y_r. The slack's linear weight rho
 makes the penalty exact: a state bound is violated only when it must be.
 
+Traction (``friction`` > 0, the controller's default): the lab's model rolls
+without slip, but a tyre holds only while the floor's force on it stays within
+mu N. The ground force on each wheel is linear in (x_j, u_j)
+(:mod:`twabr_drake.model.traction`); the MPC bounds it softly, |F_j| <=
+F_max + t_j (j = 0..N-1), t_j weighted as s_j. Without it the MPC commands the
+BalanceBug's full 0.4 N m, 1.9 mu N of traction: on the contact plant the
+wheels spin and the robot falls (issue 21).
+
 The QP is assembled once as a Drake ``MathematicalProgram``; each sample only
 changes the bounds on x_0 and the reference terms of the costs. Backends:
+``"daqp"`` (:mod:`twabr_drake.controllers.mpc.condensed`: the same QP condensed
+to the inputs, solved by DAQP, the default when ``daqp`` is installed),
 ``"drake"`` (Drake's ``OsqpSolver``, which sets up OSQP on every call) and
 ``"osqp"`` (one persistent OSQP workspace from the same program's matrices,
 warm-started with the previous primal and dual solution).
@@ -26,6 +36,7 @@ from __future__ import annotations
 from twabr_drake.errors import InputError
 
 import dataclasses
+import importlib.util
 import time
 
 import numpy as np
@@ -38,7 +49,9 @@ from twabr_drake.controllers.lqr.settings import weight_q, weight_r
 from twabr_drake.controllers.settings import number, setting
 from twabr_drake.model.plant import ALPHA, NUM_INPUTS, NUM_STATES, THETA, V, X
 
-BACKENDS = ("osqp", "drake")
+BACKENDS = ("daqp", "osqp", "drake")
+# DAQP (the condensed QP) when the daqp package is installed, else the OSQP workspace.
+DEFAULT_BACKEND = "daqp" if importlib.util.find_spec("daqp") is not None else "osqp"
 INITIAL_STATE = "initial state"
 # The slack's quadratic weight, as a fraction of its linear (exact-penalty) weight.
 SLACK_QUADRATIC_FRACTION = 0.01
@@ -64,7 +77,9 @@ class MpcSettings:
     eps : OSQP's absolute and relative tolerance. max_iter : OSQP iterations.
     check_termination : OSQP checks convergence every this many iterations.
     time_limit : seconds per solve (0 = none); past it the LQR input is used.
-    backend : "osqp" or "drake".
+    backend : "daqp" (default when installed), "osqp" or "drake".
+    friction : tyre-floor Coulomb coefficient the traction bound assumes; 0 = no
+        traction bound (the lab's MPC). Used by ``make_mpc_controller``.
     """
 
     horizon: int = setting(20, help="MPC horizon (default: the robot file's, else 20)", unit="samples",
@@ -81,7 +96,10 @@ class MpcSettings:
     max_iter: int = 4000
     check_termination: int = 5
     time_limit: float = 0.0
-    backend: str = setting("osqp", help="MPC QP backend", flag="--backend", choices=BACKENDS)
+    backend: str = setting(DEFAULT_BACKEND, help="MPC QP backend (default: daqp when installed, else osqp)",
+                           flag="--backend", choices=BACKENDS)
+    friction: float = setting(1.0, help="tyre-floor Coulomb coefficient of the MPC's traction bound (0: none)",
+                              key="mpc.friction", parse=number(0.0, 10.0))
 
     def __post_init__(self):
         if isinstance(self.horizon, bool) or not isinstance(self.horizon, (int, np.integer)) \
@@ -89,6 +107,10 @@ class MpcSettings:
             raise InputError(f"horizon must be an integer in [1, {MAX_HORIZON}], got {self.horizon!r}")
         if self.backend not in BACKENDS:
             raise InputError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
+        if self.backend == "daqp" and importlib.util.find_spec("daqp") is None:
+            raise InputError("backend daqp needs the daqp package (pip install daqp); or use osqp")
+        if not np.isfinite(self.friction) or not 0 <= self.friction <= 10:
+            raise InputError(f"friction must be in [0, 10] (0: no traction bound), got {self.friction!r}")
         for name in ("theta_max", "v_max", "slack_weight", "eps"):
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:
@@ -162,9 +184,10 @@ class MpcProblem:
     Parameters
     ----------
     A_d, B_d : discrete model; torque_limit : N m; settings : MpcSettings.
+    traction : optional :class:`~twabr_drake.model.traction.TractionBound` on the wheels' ground force.
     """
 
-    def __init__(self, A_d, B_d, torque_limit, settings: MpcSettings = MpcSettings()):
+    def __init__(self, A_d, B_d, torque_limit, settings: MpcSettings = MpcSettings(), traction=None):
         self.A_d = np.asarray(A_d, dtype=float)
         self.B_d = np.asarray(B_d, dtype=float)
         self.settings = s = settings
@@ -200,6 +223,21 @@ class MpcProblem:
             prog.AddLinearCost(np.full(len(bound), s.slack_weight), 0.0, self.slack[j - 1])
             prog.AddQuadraticCost(2 * SLACK_QUADRATIC_FRACTION * s.slack_weight * np.eye(len(bound)),
                                   np.zeros(len(bound)), self.slack[j - 1], is_convex=True)
+        self.traction = traction
+        if traction is not None:
+            # -F_max <= F_x x_j + F_u u_j -/+ t_j <= F_max, t_j >= 0, weighted as s_j (j = 0..N-1)
+            F = np.hstack([traction.F_x, traction.F_u])
+            F_max = np.full(len(F), float(traction.F_max))
+            free = np.full(len(F), np.inf)
+            self.traction_slack = [prog.NewContinuousVariables(len(F), f"t{j}") for j in range(N)]
+            for j in range(N):
+                xut = np.concatenate([self.x[j], self.u[j], self.traction_slack[j]])
+                prog.AddLinearConstraint(np.hstack([F, -np.eye(len(F))]), -free, F_max, xut)
+                prog.AddLinearConstraint(np.hstack([F, np.eye(len(F))]), -F_max, free, xut)
+                prog.AddBoundingBoxConstraint(0, np.inf, self.traction_slack[j])
+                prog.AddLinearCost(np.full(len(F), s.slack_weight), 0.0, self.traction_slack[j])
+                prog.AddQuadraticCost(2 * SLACK_QUADRATIC_FRACTION * s.slack_weight * np.eye(len(F)),
+                                      np.zeros(len(F)), self.traction_slack[j], is_convex=True)
         self.state_costs = [prog.AddQuadraticErrorCost(s.Q, np.zeros(n), self.x[j]) for j in range(N)]
         self.state_costs.append(prog.AddQuadraticErrorCost(self.P, np.zeros(n), self.x[N]))
         for j in range(N):
@@ -208,7 +246,10 @@ class MpcProblem:
         self._u0_index = prog.FindDecisionVariableIndices(self.u[0])
         self._slack_index = np.concatenate([prog.FindDecisionVariableIndices(v) for v in self.slack])
         self._x_bar = np.zeros(n)
-        if s.backend == "osqp":
+        # This is the sparse QP: Drake's OsqpSolver for "drake", else the OSQP workspace
+        # (``make_problem`` gives the condensed DAQP one for "daqp").
+        self.backend = "drake" if s.backend == "drake" else "osqp"
+        if self.backend == "osqp":
             self._setup_osqp()
         else:
             self._setup_drake()
@@ -320,7 +361,7 @@ class MpcProblem:
         if x0.shape != (NUM_STATES,) or not np.all(np.isfinite(x0)):
             return MpcSolution(np.zeros(NUM_INPUTS), STATUS_FAILED, 0, 0.0, 0.0, True)
         x_bar = reference_state(y_r)
-        if self.settings.backend == "osqp":
+        if self.backend == "osqp":
             z, status, iterations, elapsed = self._solve_osqp(x0, x_bar)
         else:
             self._set_problem_data(x0, x_bar)
@@ -335,3 +376,13 @@ class MpcProblem:
         self._set_problem_data(np.asarray(x0, dtype=float), reference_state(y_r))
         P, q, A, lo, hi, _ = _qp_matrices(self.prog)
         return P, q, A, lo, hi
+
+
+def make_problem(A_d, B_d, torque_limit, settings: MpcSettings = MpcSettings(), traction=None):
+    """The MPC QP of ``settings.backend``: the condensed DAQP one for "daqp",
+    :class:`MpcProblem` (OSQP workspace or Drake's OsqpSolver) otherwise."""
+    if settings.backend == "daqp":
+        from twabr_drake.controllers.mpc.condensed import CondensedMpcProblem
+
+        return CondensedMpcProblem(A_d, B_d, torque_limit, settings, traction=traction)
+    return MpcProblem(A_d, B_d, torque_limit, settings, traction=traction)

@@ -9,7 +9,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from twabr_drake.analysis.discretize import check_sample_time
 from twabr_drake.analysis.linear_design import NUM_REFERENCES
-from twabr_drake.controllers.mpc.problem import MpcProblem, MpcSettings
+from twabr_drake.controllers.mpc.problem import MpcProblem, MpcSettings, make_problem
 from twabr_drake.model.plant import NUM_INPUTS, NUM_STATES
 
 # The ``status`` port: [solver status code, iterations, solve time (s),
@@ -67,11 +67,22 @@ class MpcController(LeafSystem):
             "mpc_fallbacks": int(sum(s.fallback for s in self.history)),
             "mpc_max_slack": float(max(s.max_slack for s in self.history)),
             "mpc_horizon": self.problem.settings.horizon,
-            "mpc_backend": self.problem.settings.backend,
+            "mpc_backend": self.problem.backend,
         }
 
 
-def make_mpc_controller(params, design, settings: MpcSettings | None = None) -> MpcController:
-    """An MpcController for a loop design (A_d, B_d, Ts) and its MpcSettings."""
-    problem = MpcProblem(design.A_d, design.B_d, params.torque_limit, settings or MpcSettings())
+def make_mpc_controller(params, design, settings: MpcSettings | None = None, rotor: str = "lab") -> MpcController:
+    """An MpcController for a loop design (A_d, B_d, Ts; A, B for the traction bound)
+    and its MpcSettings: the backend's QP, with the wheels' traction bound unless
+    ``settings.friction`` is 0."""
+    settings = settings or MpcSettings()
+    traction = None
+    if settings.friction > 0:
+        from twabr_drake.analysis.linearize import linearize
+        from twabr_drake.model.traction import traction_bound
+
+        model = getattr(design, "model", None)
+        A, B = (model.A, model.B) if model is not None and model.A is not None else linearize(params, rotor=rotor)
+        traction = traction_bound(params, A, B, rotor, friction=settings.friction)
+    problem = make_problem(design.A_d, design.B_d, params.torque_limit, settings, traction=traction)
     return MpcController(problem, design.Ts)
