@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 import sys
 
-from twabr_drake.cli import analyze, codegen, design, emulator, linear, robustness, run, simulate
+from twabr_drake.cli import analyze, codegen, design, emulator, identify, linear, plot, robustness, run, simulate
 from twabr_drake.cli.common import (EXIT_BAD_INPUT, EXIT_FAULT, EXIT_FELL, Parser, finish_help,  # noqa: F401
                                     print_json)
 from twabr_drake.errors import InputError
@@ -26,6 +26,8 @@ cmd_robot_emulator = emulator.cmd_robot_emulator
 cmd_run = run.cmd_run
 cmd_robustness = robustness.cmd_robustness
 cmd_codegen = codegen.cmd_codegen
+cmd_identify = identify.cmd_identify
+cmd_plot = plot.cmd_plot
 
 
 def build_parser():
@@ -44,6 +46,8 @@ def build_parser():
     run.add_parser(sub, module.cmd_run)
     robustness.add_parser(sub, module.cmd_robustness)
     codegen.add_parser(sub, module.cmd_codegen)
+    identify.add_parser(sub, module.cmd_identify)
+    plot.add_parser(sub, module.cmd_plot)
     finish_help(parser)
     return parser
 

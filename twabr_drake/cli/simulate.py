@@ -44,6 +44,14 @@ def cmd_simulate(args):
         from twabr_drake.model.multibody import TwabrMultibody  # Drake's MultibodyPlant: only when asked for
 
         plant = TwabrMultibody(params)
+    if args.excite:  # an identification experiment: reference chirp and torque dither about the reference
+        from twabr_drake.hardware.excitation import Excitation, ExcitationPlan, excite_loop
+
+        if args.trajectory:
+            raise InputError("--excite makes its own reference; drop --trajectory")
+        excitation = Excitation(duration=args.duration, seed=args.seed)
+        reference, plant = excite_loop(excitation, params, reference, plant, args.rotor)
+        plan = ExcitationPlan(excitation)
     meshcat, visualize = meshcat_view(args, params)
     start = time.perf_counter()
     result = simulate_closed_loop(params, options, args.theta0, reference, args.duration,
@@ -137,6 +145,9 @@ def add_parser(sub, func):
     p.add_argument("--seed", type=int_in_range("--seed", 0, 2**31 - 1), default=0, help="sensor noise seed")
     p.add_argument("--plant", choices=["lagrange", "multibody"], default="lagrange",
                    help="Euler-Lagrange model (rolling without slip) or MultibodyPlant with wheel-floor contact")
+    p.add_argument("--excite", action="store_true", help="identification experiment over the whole --duration "
+                   "(60 s recommended): a reference chirp and a PRBS torque dither about the reference "
+                   "(twabr_drake/hardware/excitation.py); log it with --log for twabr identify")
     p.add_argument("--plot", metavar="FILE.png", help="write a figure of the run")
     p.add_argument("--log", metavar="FILE.csv", help="write every control sample (states, measurements, "
                    "estimates, commands, torques, MPC solves) as CSV")

@@ -150,18 +150,22 @@ def dithered_plant(plant, dither, torque_limit: float):
     [T_r, T_l] (N m), what the driver's status reports as ``sent_T_r, sent_T_l``.
     """
     from pydrake.systems.framework import DiagramBuilder
-    from pydrake.systems.primitives import Adder, Saturation, TrajectorySource
+    from pydrake.systems.primitives import Adder, Saturation, TrajectorySource, ZeroOrderHold
     from pydrake.trajectories import PiecewisePolynomial
 
     t, values = dither
+    Ts = float(t[1] - t[0])
     builder = DiagramBuilder()
     inner = builder.AddNamedSystem("robot", plant)
     source = builder.AddNamedSystem("torque_dither",
                                     TrajectorySource(PiecewisePolynomial.ZeroOrderHold(t, values)))
+    # sampled at each t_k like the controller's own command, so both change together
+    hold = builder.AddNamedSystem("dither_hold", ZeroOrderHold(Ts, 2))
     adder = builder.AddNamedSystem("add_dither", Adder(2, 2))
     limit = builder.AddNamedSystem("dither_torque_limit", Saturation([-torque_limit] * 2, [torque_limit] * 2))
     builder.ExportInput(adder.get_input_port(0), "torque")
-    builder.Connect(source.get_output_port(), adder.get_input_port(1))
+    builder.Connect(source.get_output_port(), hold.get_input_port())
+    builder.Connect(hold.get_output_port(), adder.get_input_port(1))
     builder.Connect(adder.get_output_port(), limit.get_input_port())
     builder.Connect(limit.get_output_port(), inner.GetInputPort("torque"))
     for i in range(inner.num_output_ports()):
@@ -171,4 +175,23 @@ def dithered_plant(plant, dither, torque_limit: float):
         builder.ExportOutput(limit.get_output_port(), "status")
     diagram = builder.Build()
     diagram.set_name("dithered_" + (plant.get_name() or "plant"))
+    diagram.reports_applied_torque = not inner.HasOutputPort("status")  # its status is the torque applied
     return diagram
+
+
+class ExcitationPlan:
+    """The reference plan of an ``--excite`` run (as ``reference_plan.TrajectoryPlan``: followed as given)."""
+
+    mode = "trajectory"
+    ramp_time = 0.0
+    rates = None
+
+    def __init__(self, excitation: Excitation):
+        self.excitation = excitation
+
+    def describe(self) -> str:
+        e = self.excitation
+        return (f"reference: excitation (--excite) for {e.duration:g} s: chirp {e.f_low:g}-{e.f_high:g} Hz, "
+                f"x +-{e.x_amplitude:g} m (<= {e.x_accel:g} m/s^2), alpha +-{e.alpha_amplitude:g} rad "
+                f"(<= {e.alpha_accel:g} rad/s^2), PRBS torque dither +-{e.dither:g} N m per wheel "
+                f"(seed {e.seed}), about the given reference")

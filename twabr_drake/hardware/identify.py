@@ -27,10 +27,12 @@ column; for a ``twabr run`` log the accelerometer's view of the robot's own
 acceleration, theta_acc = theta - atan(v_dot / g), which the filter passes
 below 1 / (2 pi tau), is added back with the same filter), and the torque
 applied (``sent_T_r, sent_T_l`` of a run log, ``torque_T_r, torque_T_l`` of a
-simulation log; the zero-order hold's half-sample delay is taken out). Rates
-and accelerations are Savitzky-Golay derivatives (scipy.signal.savgol_filter)
-of the positions, and the torques are smoothed by the same filter, so (1)
-holds for the filtered signals as it does for the true ones.
+simulation log), and the gyro's pitch rate where the log has it. Rates and
+accelerations are central differences passed, like every other signal and the
+torque, through one zero-phase Butterworth low-pass (scipy.signal.filtfilt):
+with the torque held over each period, the second difference of a position is
+exactly the mean torque of the two periods over the inertia, so (1) holds for
+the filtered signals as it does for the true ones (:func:`filtered_signals`).
 
 The three equations (forward force, yaw and pitch torques) are stacked, each
 weighted by its residual's standard deviation, and solved by least squares in
@@ -732,7 +734,7 @@ def write_robot_file(result: Identification, prior_path, output) -> None:
         lines.append(f"#   {name} = {result.fit.value[j]:.6g}{ci}"
                      f"{'' if result.fit.identifiable[j] else ' (not identifiable: the prior)'}")
     lines.append("# every other value is the prior's, changed as little as the identified lumped parameters allow")
-    text = "\n".join(lines) + "\n" + yaml.safe_dump(out, sort_keys=False, default_flow_style=None)
+    text = "\n".join(lines) + "\n" + yaml.safe_dump(out, sort_keys=False, default_flow_style=False)
     try:
         output.write_text(text)
     except OSError as err:
@@ -769,7 +771,8 @@ def identify_command(args, print_json=None) -> int:
     [--plot FILE.png]``. ``args.log``: a list of paths."""
     import json
 
-    logs = args.log if isinstance(args.log, (list, tuple)) else [args.log]
+    logs = getattr(args, "logs", None) or getattr(args, "log", None) or []
+    logs = list(logs) if isinstance(logs, (list, tuple)) else [logs]
     if not logs or any(p is None for p in logs):
         raise InputError("identify: give at least one --log FILE.csv")
     output = getattr(args, "output", None)
@@ -784,6 +787,8 @@ def identify_command(args, print_json=None) -> int:
         plot_identification(result, args.plot)
     if getattr(args, "json", False):
         report = result.report()
+        if output:
+            report["output"] = str(output)
         if print_json is not None:
             print_json(report)
         else:

@@ -4,7 +4,8 @@ One row per sample t_k = k Ts (the last logged sample, which has no command
 yet, is left out). At t_k: the true state, the measurement the controller's
 side sees (quantized and noisy with ``--noise``), the estimate (with an
 observer), the command the controller computed at t_k before the torque limit
-and the torque after it, both held until t_(k+1), and for MPC the solve of t_k.
+and the torque applied (after the limit, and with ``--excite`` the dither),
+both held until t_(k+1), and for MPC the solve of t_k.
 """
 
 from __future__ import annotations
@@ -36,7 +37,10 @@ def write_run_log(result, path) -> int:
     if "estimate" in logs:
         blocks.append(logs["estimate"][:, :n])
     # logged at t_(k+1): the command computed at t_k and held over (t_k, t_(k+1)]
-    blocks += [logs["command"][:, 1:n + 1], logs["torque"][:, 1:n + 1]]
+    torque = logs["torque"]
+    if getattr(result.loop.plant, "reports_applied_torque", False):  # a plant with a torque dither (--excite)
+        torque = logs["plant_status"]  # the torque applied: the limited command plus the dither
+    blocks += [logs["command"][:, 1:n + 1], torque[:, 1:n + 1]]
     if "status" in logs:
         blocks.append(logs["status"][:, 1:n + 1])
     rows = np.vstack(blocks).T

@@ -1,0 +1,26 @@
+"""``twabr identify``: the model's lumped parameters from the robot's own logs (issue 20)."""
+
+from __future__ import annotations
+
+from twabr_drake.cli.common import print_json
+
+
+def cmd_identify(args):
+    from twabr_drake.hardware.identify import identify_command  # sympy and scipy: only when asked for
+
+    return identify_command(args, print_json)
+
+
+def add_parser(sub, func):
+    p = sub.add_parser("identify", help="identify the robot's parameters from run logs (least squares on the "
+                       "Euler-Lagrange regressor)")
+    p.add_argument("--log", dest="logs", action="append", required=True, metavar="RUN.csv",
+                   help="a log of twabr run --log or simulate --log (give --log more than once for several; "
+                   "record them with --excite)")
+    p.add_argument("--params", metavar="FILE", help="the prior robot file: kept for what the data cannot tell "
+                   "(default: the packaged BalanceBug)")
+    p.add_argument("--output", metavar="ROBOT.yaml", help="write the identified robot file (not replacing one)")
+    p.add_argument("--rotor", choices=["lab", "relative"], default="lab", help="rotor inertia convention")
+    p.add_argument("--plot", metavar="FILE.png", help="measured vs identified on the held-out data")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=func)
