@@ -284,3 +284,5 @@ def test_a_controller_for_another_robot_is_refused(params, tmp_path):
         make_emulator(params, EmulatorSettings(), firmware=True, controller_dir=other)
     with pytest.raises(InputError, match="twabr_controller.h"):
         make_emulator(params, EmulatorSettings(), firmware=True, controller_dir=tmp_path)
+    with pytest.raises(InputError, match="whole number"):
+        make_emulator(params, EmulatorSettings(sensor_rate=250.0), controller_dir=TEST_DOUBLE)

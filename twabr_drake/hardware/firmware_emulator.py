@@ -89,6 +89,11 @@ class FirmwareEmulator(RobotEmulator):
         dt = 1.0 / rate if rate else params.sample_time / SENSOR_FRAMES_PER_PERIOD
         if controller_dir is not None:
             check_controller(controller_dir, params, settings)
+            per_period = params.sample_time / dt
+            if abs(per_period - round(per_period)) > 1e-9 or round(per_period) < 1:
+                raise InputError(f"--controller-dir needs --sensor-rate * sample_time to be a whole number >= 1 "
+                                 f"(the controller runs every n-th sample), got {1 / dt:g} Hz * "
+                                 f"{params.sample_time:g} s = {per_period:g}")
         # the core exists before RobotEmulator.__init__, which makes the first decoder
         self.core = FirmwareCore(torque_limit=params.torque_limit,
                                  samples_per_control=max(1, round(params.sample_time / dt)),
