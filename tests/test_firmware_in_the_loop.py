@@ -194,12 +194,12 @@ def _generated_controller(robot_name, controller, out_dir, reference, precision=
     return robot
 
 
-@pytest.mark.parametrize("controller", ["observer", "lqi"])
-def test_onboard_mode_with_the_generated_controller_balances_and_tracks(params, tmp_path, controller):
+@pytest.mark.parametrize("controller, ending", [("observer", "link cut"), ("lqi", "disarm")])
+def test_onboard_mode_with_the_generated_controller_balances_and_tracks(params, tmp_path, controller, ending):
     """The generated chain inside the firmware core, onboard mode, on the emulator's plant: the
     robot balances and drives the 1 m, pi/2 maneuver (leaning as far as the same chain does in
     the software-in-the-loop simulation), its TELEMETRY estimate is the truth's, and a silent
-    host stops it within 100 ms."""
+    host stops it within 100 ms (zero torque, WATCHDOG), or DISARM stops it at once."""
     reference = (1.0, math.pi / 2)
     robot = _generated_controller("balancebug", controller, tmp_path / "gen", reference)
     emu = FirmwareEmulator(robot.params, EmulatorSettings(counts_per_rev=robot.sensors.counts_per_rev),
@@ -247,6 +247,12 @@ def test_onboard_mode_with_the_generated_controller_balances_and_tracks(params, 
     assert len(telemetry) == round(8.0 / robot.params.sample_time)
     # TELEMETRY's estimate is the robot's own: close to the truth at the end
     assert abs(telemetry[-1][1][0] - x) < 0.02 and abs(telemetry[-1][1][4] - emu.state()[4]) < 0.02
+    if ending == "disarm":
+        send(protocol.DISARM)
+        assert not emu.armed and emu.core.torque.tolist() == [0.0, 0.0]
+        period()
+        assert emu.applied.tolist() == [0.0, 0.0] and not emu.watchdog_tripped
+        return
     t_cut = emu.t  # the host goes quiet
     while emu.armed:
         period()
