@@ -167,7 +167,8 @@ def test_infeasible_start_gives_the_slack_osqp_gives(model, params):
 def test_failure_time_out_and_nan_fall_back_to_the_clipped_lqr(model, params):
     _, _, A_d, B_d = model
     x0 = np.array([0.0, 0.0, 0.0, 0.0, 0.2, 0.0])
-    for settings, expected in ((MpcSettings(max_iter=1), STATUS_FAILED), (MpcSettings(time_limit=1e-9), STATUS_TIMEOUT)):
+    cases = ((MpcSettings(max_iter=1), STATUS_FAILED), (MpcSettings(time_limit=1e-9), STATUS_TIMEOUT))
+    for settings, expected in cases:
         mpc = CondensedMpcProblem(A_d, B_d, params.torque_limit, settings)
         sol = mpc.solve(x0, (0.0, 0.0))
         assert sol.fallback and sol.status == expected

@@ -1,10 +1,13 @@
-"""The MPC of :mod:`twabr_drake.controllers.mpc`, condensed to the inputs and solved by DAQP.
+"""The MPC of :mod:`twabr_drake.controllers.mpc.problem`, condensed to the inputs and solved by DAQP.
 
-The problem is exactly ``MpcProblem``'s (lab section 4.2, eqs 31-36): stage
-cost (x_j - x_bar)' Q (x_j - x_bar) + u_j' R u_j, terminal cost
-(x_N - x_bar)' P (x_N - x_bar), the hard torque box |u_j| <= T_max and the
-soft bounds |theta_j| <= theta_max + s, |v_j| <= v_max + s (j = 1..N), each
-slack s >= 0 costing rho s + SLACK_QUADRATIC_FRACTION rho s^2.
+The backend ``"daqp"``. The problem is exactly ``MpcProblem``'s (lab section
+4.2, eqs 31-36): stage cost (x_j - x_bar)' Q (x_j - x_bar) + u_j' R u_j,
+terminal cost (x_N - x_bar)' P (x_N - x_bar), the hard torque box
+|u_j| <= T_max and the soft bounds |theta_j| <= theta_max + s,
+|v_j| <= v_max + s (j = 1..N), each slack s >= 0 costing
+rho s + SLACK_QUADRATIC_FRACTION rho s^2; with ``traction``, also the soft
+bound |F_x x_j + F_u u_j| <= F_max + t on each wheel's ground force
+(j = 0..N-1, :mod:`twabr_drake.model.traction`), t weighted as s.
 
 Condensing. With x~ = x - x_bar (x_bar is an equilibrium at u = 0) and the
 LQR's K pre-stabilizing the prediction, u_j = -K x~_j + v_j, the predicted
@@ -16,6 +19,7 @@ state bounds become general constraints on V,
 
     -T_max      <= Mu V + Nu x~_0            <= T_max        (hard)
     -bound      <= Ms V + Ns x~_0 + Cs x_bar <= bound        (soft)
+    -F_max      <= Mf V + Nf x~_0 + Df x_bar <= F_max        (soft, traction)
 
 and the cost 1/2 V' H V + (F x~_0)' V with H and F constant. With P the
 Riccati solution, H = blkdiag(2 (R + B_d' P B_d)) and F = 0: the unconstrained
@@ -24,17 +28,14 @@ optimum is V = 0, the LQR. Nothing but the bounds' offsets changes per sample.
 DAQP (Arnström, Bemporad, Axehill, "A dual active-set solver for embedded
 quadratic programming using recursive LDL' updates", IEEE TAC 2022) is set up
 once (``daqp.Model``: it factors H at setup) and warm-started from the previous
-sample's active set, which its workspace keeps. The state bounds are DAQP soft
-constraints: a row violated by s costs w s + s^2 / (2 rho_i) with the per-row
-weights w = rho and rho_i = 1 / (2 SLACK_QUADRATIC_FRACTION rho), which is the
-project's rho s + SLACK_QUADRATIC_FRACTION rho s^2 exactly. One slack per side
-instead of one per bound changes nothing (both sides of a bound cannot be
-violated at once). ``tests/test_mpc_daqp.py`` checks the optimum
-against the uncondensed QP solved by Clarabel.
-
-Optionally (``traction``) the ground's longitudinal force on each wheel is
-bounded too (soft, same slack weighting); see
-:mod:`twabr_drake.model.traction`.
+sample's active set, which its workspace keeps. The soft rows are DAQP soft
+constraints: with per-row weights (``Model.soft_weights``) a row violated by s
+costs w s + s^2 / (2 rho_i); w = rho and rho_i = 1 / (2 SLACK_QUADRATIC_FRACTION rho)
+give the project's rho s + SLACK_QUADRATIC_FRACTION rho s^2, up to DAQP's primal
+tolerance (``PRIMAL_TOLERANCE``). One slack per side instead of one per bound
+changes nothing (both sides of a bound cannot be violated at once).
+``tests/test_mpc_daqp.py`` checks the optimum against the uncondensed QP solved
+by Clarabel.
 """
 
 from __future__ import annotations
@@ -45,8 +46,8 @@ import numpy as np
 
 from twabr_drake.analysis.linearize import require_controllable
 from twabr_drake.controllers.lqr.design import design_lqr
-from twabr_drake.controllers.mpc.problem import (SLACK_QUADRATIC_FRACTION, STATUS_FAILED, STATUS_SOLVED, STATUS_TIMEOUT,
-                                         MpcSettings, MpcSolution, reference_state)
+from twabr_drake.controllers.mpc.problem import (SLACK_QUADRATIC_FRACTION, STATUS_FAILED, STATUS_SOLVED,
+                                                 STATUS_TIMEOUT, MpcSettings, MpcSolution, reference_state)
 from twabr_drake.model.plant import NUM_INPUTS, NUM_STATES, THETA, V
 from twabr_drake.model.traction import TractionBound
 
@@ -57,24 +58,11 @@ CONSTRAINED = (THETA, V)
 SENSE_SOFT = 8
 EXIT_OPTIMAL = 1
 EXIT_SOFT_OPTIMAL = 2  # optimal, some soft constraint violated
-# DAQP's primal feasibility tolerance. Its default, 1e-6, leaves a soft row
-# violated by up to 1e-6 unpenalized: at the slack weight 1e4 that moves the
-# inputs by up to 1e-5 N m from the optimum. At 1e-9 they are within 1e-8.
+# DAQP's primal feasibility tolerance. At its default, 1e-6, a soft row violated
+# by less goes unpenalized: at the slack weight 1e4 that moved the inputs by up
+# to 2e-5 N m from the optimum (tests/test_mpc_daqp.py); at 1e-9 they agree
+# with the independent solve to 1e-6.
 PRIMAL_TOLERANCE = 1e-9
-
-
-def daqp_available() -> bool:
-    """True when the ``daqp`` package can be imported (the default MPC backend then)."""
-    try:
-        import daqp  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
-def default_backend() -> str:
-    """``"daqp"`` when DAQP is installed, else ``"osqp"``."""
-    return BACKEND if daqp_available() else "osqp"
 
 
 def prediction_matrices(A_d, B_d, K, N):
@@ -100,10 +88,11 @@ def prediction_matrices(A_d, B_d, K, N):
 class CondensedMpcProblem:
     """``MpcProblem``'s QP condensed to the inputs and solved by DAQP.
 
-    Same interface as :class:`twabr_drake.controllers.mpc.MpcProblem`
-    (``solve``, ``lqr_input``, ``K``, ``P``, ``settings``, ``torque_limit``),
-    so :class:`~twabr_drake.controllers.mpc_controller.MpcController` takes
-    either. ``settings.backend`` is not read (this class is the ``daqp`` backend).
+    Same interface as :class:`twabr_drake.controllers.mpc.problem.MpcProblem`
+    (``solve``, ``lqr_input``, ``K``, ``P``, ``settings``, ``torque_limit``,
+    ``backend``), so :class:`~twabr_drake.controllers.mpc.system.MpcController`
+    takes either; ``make_problem`` picks it for ``settings.backend == "daqp"``.
+    ``last_solution`` is the last solve's V.
 
     Parameters
     ----------
@@ -113,7 +102,8 @@ class CondensedMpcProblem:
 
     backend = BACKEND
 
-    def __init__(self, A_d, B_d, torque_limit, settings: MpcSettings = MpcSettings(), traction: TractionBound | None = None):
+    def __init__(self, A_d, B_d, torque_limit, settings: MpcSettings = MpcSettings(),
+                 traction: TractionBound | None = None):
         import daqp
 
         self.A_d = np.asarray(A_d, dtype=float)
