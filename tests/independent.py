@@ -91,8 +91,9 @@ class Run:
 
 
 def simulate(model, K, N=None, reference=(0.0, 0.0), theta0=0.0, duration=10.0, L=None, K_i=None,
-             disturbance=(0.0, 0.0), A_d=None, B_d=None, limit=True, rtol=1e-9, atol=1e-11):
-    """The discrete loop of the module docstring on the nonlinear model; stops when |theta| > pi/2."""
+             disturbance=(0.0, 0.0), A_d=None, B_d=None, limit=True, rtol=1e-9, atol=1e-11, delay=False):
+    """The discrete loop of the module docstring on the nonlinear model; stops when |theta| > pi/2.
+    ``delay``: one sample of actuation delay (the plant gets sat(command(k-1)) over [t_k, t_k+1))."""
     Ts = model.Ts
     K = np.asarray(K, dtype=float)
     N = np.zeros((2, 2)) if N is None else np.asarray(N, dtype=float)
@@ -123,6 +124,8 @@ def simulate(model, K, N=None, reference=(0.0, 0.0), theta0=0.0, duration=10.0, 
             if np.all(np.abs(command) <= lim):
                 q = q + Ts * (r - C_TRACK @ x)
         u = np.clip(command, -lim, lim)
+        if delay:
+            u, held = (np.zeros(2) if k == 0 else held), u
         us.append(u)
         cs.append(command)
         if L is not None:

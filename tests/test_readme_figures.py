@@ -497,3 +497,139 @@ def test_readme_margins_table_by_independent_computation(balancebug, bb_model, r
     assert pm == pytest.approx(float(phase), abs=0.06)
     assert D == int(delay) and all(stable_delays[:D + 1])
     assert delay_ms == "" or int(delay_ms) == round(D * Ts * 1000)
+
+
+# ------------------------------------------------------------------ closed loops and closed forms
+
+@pytest.mark.parametrize("controller", ["pole", "observer", "lqr"])
+def test_readme_one_metre_quarter_turn_ends_within_1_mm(balancebug, bb_model, controller):
+    """'the 1 m / pi/2 step ends within 1 mm and 1 mrad after 10 s with pole placement, the
+    observer, LQR' (MPC: tests/test_mpc.py): the independent loop with the designed gains."""
+    assert re.search(r"the 1 m / pi/2 step ends within 1 mm and 1 mrad after 10 s", README)
+    d = design("--controller", controller)
+    L = None if controller != "observer" else np.array(d["L"])
+    run = simulate(bb_model, np.array(d["K"]), np.array(d["N"]), reference=(1.0, np.pi / 2), duration=10.0, L=L)
+    err = run.x[-1, [X, ALPHA]] - [1.0, np.pi / 2]
+    print(f"{controller}: 1 m, pi/2 ends {err[0] * 1e3:.3f} mm, {err[1] * 1e3:.3f} mrad off")
+    assert not run.fell and abs(err[0]) < 1e-3 and abs(err[1]) < 1e-3
+
+
+def test_readme_ten_percent_heavier_body_pole_ends_on_the_reference(balancebug):
+    """'designed on the nominal robot and run with a 10 % heavier body, pole too ends on the
+    reference (to 1e-6 m)': the nominal gains on the heavier model, independent loop, 15 s."""
+    bound = said(r"`pole` too ends on the reference \(to (\de-\d+) m\)")
+    heavy = Model(balancebug.replace(M=1.1 * balancebug.M))
+    d = design("--controller", "pole")
+    run = simulate(heavy, np.array(d["K"]), np.array(d["N"]), reference=(0.3, 0.5), duration=15.0)
+    err = run.x[-1, [X, ALPHA]] - [0.3, 0.5]
+    print(f"pole, 10 % heavier body: ends {err} (README within {bound} m)")
+    assert np.all(np.abs(err) < bound)
+
+
+def test_readme_lqi_lab_feedforward_kick(tmp_path):
+    """'With the lab's feedforward N the step's torque comes at t = 0 (3.9 N m nominal for
+    this step on the NXTway-GS with the default weights)': u(0) = N y_r, N by eq. 26 with K_x."""
+    stated = said(r"the step's torque comes at t = 0 \(([\d.]+) N m nominal")
+    nxt = load_params("nxtway_gs")
+    robot = tmp_path / "nxtway_gs.yaml"  # the packaged physics without its control: section (default weights)
+    text = (REPO / "models" / "nxtway_gs.yaml").read_text()
+    robot.write_text(text.split("\ncontrol:")[0] + "\n")
+    d = cli_json("design", "--params", robot, "--controller", "lqi", "--feedforward", "lab")
+    A_d, B_d = Model(nxt).discrete()
+    K_x = np.array(d["K"])
+    N = np.linalg.inv(C_TRACK @ np.linalg.solve(np.eye(6) - (A_d - B_d @ K_x), B_d))
+    np.testing.assert_allclose(N, d["N"], rtol=1e-5)
+    kick = float(np.max(np.abs(N @ [1.0, 1.5708])))
+    print(f"LQI lab feedforward on the NXTway-GS: u(0) = {kick:.3f} N m (README {stated})")
+    assert kick == pytest.approx(stated, abs=0.05)
+
+
+def test_readme_unstable_pole_and_sample_time_limit(balancebug, bb_model):
+    """'sample_time * p <= 0.5 for the fastest unstable open-loop pole p (9.82 1/s for the
+    BalanceBug: sample_time <= 0.051 s)': the pole of the independent linearization."""
+    p_stated = said(r"\(([\d.]+) 1/s for the BalanceBug")
+    ts_stated = said(r"sample_time <= ([\d.]+) s\)")
+    A, _ = bb_model.linearized()
+    p = max(np.linalg.eigvals(A).real)
+    print(f"BalanceBug fastest unstable pole {p:.4f} 1/s (README {p_stated}); 0.5 / p = {0.5 / p:.4f} s")
+    assert p == pytest.approx(p_stated, abs=0.005) and 0.5 / p == pytest.approx(ts_stated, abs=5e-4)
+
+
+@pytest.mark.parametrize("robot, force, friction", [("balancebug", r"T / r = ([\d.]+) N", r"a tyre's ([\d.]+) N"),
+                                                    ("nxtway_gs", r"\(BalanceBug\) and ([\d.]+) N \(NXTway-GS\)",
+                                                     r"a tyre's [\d.]+ N and ([\d.]+) N of")])
+def test_readme_torque_limit_against_tyre_friction(robot, force, friction):
+    """'MPC turns at the torque limit, T / r = 11.9 N (BalanceBug) and 9.5 N (NXTway-GS) against
+    a tyre's 6.4 N and 3.2 N of friction': closed forms, friction 1.0 times half the weight."""
+    from twabr_drake.model.urdf import FRICTION
+
+    p = load_params(robot)
+    push = p.torque_limit / p.r
+    grip = FRICTION * (p.M + 2 * p.m) * p.g / 2
+    print(f"{robot}: T / r = {push:.3f} N, tyre friction {grip:.3f} N")
+    assert push == pytest.approx(said(force), abs=0.05) and grip == pytest.approx(said(friction), abs=0.05)
+    assert FRICTION == said(r"point contacts with friction ([\d.]+)")
+
+
+@pytest.mark.parametrize("robot, pattern", [("balancebug", r"0\.5 rad ([\d.]+) / [\d.]+ s \(BalanceBug\)"),
+                                            ("nxtway_gs", r"and ([\d.]+) / [\d.]+ s \(NXTway-GS\)")])
+def test_readme_time_to_fall_of_the_euler_lagrange_plant(robot, pattern):
+    """'Motors off, from 0.05 rad: time to fall to 0.5 rad 0.2961 / 0.2960 s (BalanceBug) and
+    0.3946 / 0.3940 s (NXTway-GS)': the first figure (the Euler-Lagrange plant) by solve_ivp
+    on the equations of motion, the robot as the URDF has it (tests/test_multibody.py)."""
+    import scipy.integrate
+
+    from twabr_drake.model.urdf import wheel_inertia
+
+    stated = said(pattern)
+    p = load_params(robot)
+    p = p.replace(Jwd=wheel_inertia(p)[1] - p.Jrd)
+    model = Model(p)
+    x0 = np.zeros(6)
+    x0[THETA] = 0.05
+    event = lambda t, s: s[THETA] - 0.5
+    event.terminal = True
+    sol = scipy.integrate.solve_ivp(lambda t, s: model.f(s, (0.0, 0.0)), (0, 5), x0, events=event, rtol=1e-10,
+                                    atol=1e-12)
+    t_fall = float(sol.t_events[0][0])
+    print(f"{robot}: falls to 0.5 rad in {t_fall:.5f} s (README {stated})")
+    assert t_fall == pytest.approx(stated, abs=5e-5)
+
+
+def test_readme_default_lqr_with_one_sample_of_delay_does_not_settle(balancebug, bb_model):
+    """'twabr simulate --controller lqr --delay --theta0 0.02 does not settle (65 % of the
+    samples saturated, a limit cycle)'. The independent loop does not settle with one sample
+    of delay (the delay margin of 0 samples); the 65 % is that of TWO samples, which is what
+    --delay gives today: the controller's held command, then DiscreteTimeDelay(Ts, 1), which
+    samples that held value at t_k and outputs the one it sampled at t_(k-1) (reported to the
+    lead: the README and wiring.py call it one sample)."""
+    stated = said(r"does not settle \((\d+) % of the samples saturated")
+    d = design("--controller", "lqr")
+    K, N = np.array(d["K"]), np.array(d["N"])
+    one = simulate(bb_model, K, N, theta0=0.02, duration=10.0, delay=True)
+    assert settling_time(one, (0.0, 0.0)) is None and not one.fell
+    two = _two_sample_delay_run(bb_model, K, 0.02, 10.0)
+    out = cli_json("simulate", "--controller", "lqr", "--delay", "--theta0", 0.02)
+    saturated = lambda c: 100 * np.mean(np.any(np.abs(c) >= balancebug.torque_limit * (1 - 1e-9), axis=1))
+    print(f"lqr with delay: one sample {saturated(one.command):.1f} % saturated, two samples "
+          f"{saturated(two):.1f} %, twabr simulate --delay {100 * out['saturated_fraction']:.1f} % (README {stated} %)")
+    assert out["settling_time"] is None and not out["fell"]
+    assert 100 * out["saturated_fraction"] == pytest.approx(stated, abs=1.0)
+    assert saturated(two) == pytest.approx(stated, abs=1.5)
+
+
+def _two_sample_delay_run(model, K, theta0, duration):
+    """State feedback whose sat(command(k)) reaches the plant over [t_(k+2), t_(k+3)); the commands."""
+    import scipy.integrate
+
+    x = np.zeros(6)
+    x[THETA] = theta0
+    line = [np.zeros(2), np.zeros(2)]
+    commands = []
+    for _ in range(int(round(duration / model.Ts)) + 1):
+        command = -K @ x
+        commands.append(command)
+        line.append(np.clip(command, -model.limit, model.limit))
+        u = line.pop(0)
+        x = scipy.integrate.solve_ivp(lambda t, s: model.f(s, u), (0, model.Ts), x, rtol=1e-9, atol=1e-11).y[:, -1]
+    return np.array(commands)
