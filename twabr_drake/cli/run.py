@@ -14,6 +14,7 @@ from twabr_drake.controllers.registry import DEFAULT_CONTROLLER
 from twabr_drake.hardware.run import request_realtime, run_on_robot, run_options, timing_summary
 from twabr_drake.model.settings import DEFAULT_TILT_LIMIT, MAX_TILT_LIMIT
 from twabr_drake.simulation.reference_plan import plan_loop_reference, rates_of
+from twabr_drake.cli.rerun_flags import add_rerun_args, close_recording, combine_views, rerun_view
 
 
 def cmd_run(args):
@@ -35,6 +36,10 @@ def cmd_run(args):
     if args.realtime:
         print(f"twabr run: {request_realtime()}", file=say, flush=True)
     meshcat, visualize = meshcat_view(args, params)
+    from twabr_drake.hardware.driver import STATUS_NAMES
+
+    recording, telemetry = rerun_view(args, params, STATUS_NAMES)
+    visualize = combine_views(visualize, telemetry)
     try:
         result = run_on_robot(args.port, params, args.controller, args.duration, (args.ref_x, args.ref_alpha),
                               args.log, link=link, lockstep=args.lockstep, restore_signals=False,
@@ -43,6 +48,8 @@ def cmd_run(args):
     except ConnectionError as err:
         sys.stderr.write(f"twabr run: {err}; robot not armed\n")
         return EXIT_FAULT
+    finally:
+        close_recording(recording)
     if args.json:
         print_json(result.report())
     else:
@@ -94,4 +101,5 @@ def add_parser(sub, func):
     p.add_argument("--realtime", action="store_true", help="ask for SCHED_FIFO and locked memory")
     p.add_argument("--json", action="store_true", help="print the run's report as one JSON object")
     add_meshcat_args(p, what="the estimated pose")
+    add_rerun_args(p)
     p.set_defaults(func=func)

@@ -17,6 +17,7 @@ from twabr_drake.errors import InputError
 from twabr_drake.simulation.closed_loop import reference_trajectory, simulate_closed_loop
 from twabr_drake.simulation.reference_plan import TrajectoryPlan, plan_loop_reference, rates_of
 from twabr_drake.simulation.run_log import write_run_log
+from twabr_drake.cli.rerun_flags import add_rerun_args, close_recording, combine_views, rerun_view
 
 
 def cmd_simulate(args):
@@ -53,11 +54,14 @@ def cmd_simulate(args):
         reference, plant = excite_loop(excitation, params, reference, plant, args.rotor)
         plan = ExcitationPlan(excitation)
     meshcat, visualize = meshcat_view(args, params)
+    recording, telemetry = rerun_view(args, params)
+    visualize = combine_views(visualize, telemetry)
     start = time.perf_counter()
     result = simulate_closed_loop(params, options, args.theta0, reference, args.duration,
                                   reference_rates=rates_of(plan), plant=plant, visualize=visualize,
                                   realtime_rate=1.0 if args.meshcat else 0.0, gains=gains)
     wall = time.perf_counter() - start
+    close_recording(recording)
     d = result.design
     out = {"controller": args.controller, "plant": args.plant, **result.metrics, "K": d.K, "N": d.N,
            "designed_on": "nominal" if robot.nominal is not None else "this robot"}
@@ -153,6 +157,7 @@ def add_parser(sub, func):
                    "estimates, commands, torques, MPC solves) as CSV")
     p.add_argument("--animate", metavar="FILE.html", help="write the run as a standalone 3-D animation")
     add_meshcat_args(p)
+    add_rerun_args(p)
     p.add_argument("--codegen", nargs="?", const="double", choices=["double", "single"], default=None,
                    help="software in the loop: the generated C chain (twabr codegen), compiled with the system "
                    "compiler, on the plant's sensor frames, in place of the Python controller (precision "

@@ -82,7 +82,11 @@ def _closed_loop_system(params, options, d, plant, log, visualize):
     plant, controller = ports.plant, ports.controller
     builder.ExportInput(ports.reference, "reference")
     if visualize is not None:
-        visualize(builder, plant.GetOutputPort("pose") if plant.HasOutputPort("pose") else None, ports.acted_on)
+        pose = plant.GetOutputPort("pose") if plant.HasOutputPort("pose") else None
+        if getattr(visualize, "wants_ports", False):  # a view of more than the pose (hardware/telemetry.py)
+            visualize(builder, pose, ports.acted_on, ports=ports)
+        else:
+            visualize(builder, pose, ports.acted_on)
 
     logs = {}
 
