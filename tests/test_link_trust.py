@@ -16,7 +16,7 @@ import pytest
 from test_driver import G, Rig
 from twabr_drake.hardware import protocol
 from twabr_drake.hardware.driver import (ARMED, FAULT, FAULT_ARM, FAULT_CLOCK, FAULT_IMPLAUSIBLE, FAULT_LATENCY,
-                                         FAULT_STALE, NO_FAULT, ArmRefused, LatencyLimits)
+                                         FAULT_SENSOR_TIMEOUT, FAULT_STALE, LATENCY_HOLD, NO_FAULT, ArmRefused, LatencyLimits)
 from twabr_drake.hardware.latency import DELAY_MARGIN_FRACTION, delay_tolerance
 from twabr_drake.hardware.run import check_link_delay, run_limits, run_options
 from twabr_drake.simulation.closed_loop import design
@@ -297,8 +297,9 @@ def test_latency_creeping_up_3_ms_per_s_is_caught(make):
     status = bot.run(20.0)
     assert status[FAULT] == FAULT_LATENCY, rig.driver.fault_message()
     t_fault = rig.driver.fault_time
-    # delay = latency + 2..10 ms of sampling and reading + 5 ms resolution: past 20 ms between 1.5 and 5 s
-    assert 1.0 < t_fault < 6.0
+    # delay = latency + 2..10 ms of sampling and reading + 5 ms resolution: past 20 ms between 1.5 and 5 s,
+    # then held for LATENCY_HOLD
+    assert 1.0 < t_fault < 6.0 + LATENCY_HOLD
     assert "beyond the 20.0 ms the run accepts" in rig.driver.fault_message()
     assert rig.driver.sent.tolist() == [0.0, 0.0]
 
@@ -359,4 +360,16 @@ def test_a_v1_robot_gets_v1_frames(make):
     status = bot.run(1.0)
     assert status[FAULT] == FAULT_LATENCY and "sensor age at the send, with the ARM round trip" in \
         rig.driver.fault_message()
-    assert rig.driver.fault_time - start < 0.1
+    assert rig.driver.fault_time - start < LATENCY_HOLD + 0.1  # sustained for the hold, then a fault
+
+
+def test_a_latency_jump_beyond_the_robots_watchdog_is_a_fault_at_once(make):
+    """A sustained latency is judged after LATENCY_HOLD (stalls are ridden through);
+    one beyond the robot's own watchdog time (sensor_timeout, 0.1 s) at once."""
+    rig, bot = make()
+    armed(rig, bot)
+    start = rig.clock()
+    bot.latency = lambda t: 0.2 if t > start else 0.0
+    status = bot.run(1.0)
+    assert status[FAULT] in (FAULT_LATENCY, FAULT_STALE, FAULT_SENSOR_TIMEOUT), rig.driver.fault_message()
+    assert rig.driver.fault_time - start <= 0.1 + 2 * rig.params.sample_time

@@ -35,8 +35,9 @@ class RobotClock:
     Parameters
     ----------
     max_jump : s; a forward step may exceed the host time since the previous
-        accepted frame (times 1 + DRIFT_TOLERANCE) by at most this much (the
-        previous frame's latency: frames sampled apart can arrive together).
+        accepted frame (times 1 + DRIFT_TOLERANCE), plus that frame's latency
+        beyond the smallest (``excess``, set by the caller from the offset fit:
+        frames sampled apart can arrive together), by at most this much.
     """
 
     def __init__(self, max_jump: float):
@@ -48,6 +49,7 @@ class RobotClock:
         self.jumps = 0  # frames rejected: forward jump beyond the bound
         self.run = 0  # rejections in a row
         self.last_rejection = ""
+        self.excess = 0.0  # s, the newest accepted frame's latency beyond the smallest (caller's estimate)
 
     def check(self, t_us: int, now: float):
         """dt (s) if the frame's stamp is plausible (then it becomes the newest),
@@ -63,7 +65,7 @@ class RobotClock:
             self.last_rejection = f"the robot's time stamp ran back {back} us ({self.stamp} -> {t_us})"
             return None
         dt = step * US
-        allowed = (now - self.arrival) * (1 + DRIFT_TOLERANCE) + self.max_jump
+        allowed = (now - self.arrival) * (1 + DRIFT_TOLERANCE) + self.excess + self.max_jump
         if dt > allowed:
             self.jumps += 1
             self.run += 1
@@ -72,6 +74,7 @@ class RobotClock:
             return None
         self.stamp, self.arrival, self.run = t_us, now, 0
         self.time += dt
+        self.excess = 0.0
         return dt
 
     def restart(self):

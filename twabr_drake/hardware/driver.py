@@ -78,7 +78,8 @@ MAX_READ_PER_TICK = 1 << 20  # bytes; more in one period is a flood, not a robot
 LOCKSTEP_WAIT = 4.0  # s of wall time for the robot's SYNC before the link counts as lost
 LOCKSTEP_STREAMING = 2.0  # s of wall time of sensor frames with no SYNC: the robot runs in real time
 TIME_REJECT_RUN = 3  # rejected time stamps in a row: a fault while armed (a new time base before ARM)
-LATENCY_HOLD = 0.05  # s, the run's LatencyLimits.hold: a stall of a few periods is ridden through, a latency not
+CLOCK_SLACK = 0.01  # s, a forward step may exceed what the host clock and the latencies explain by this + Ts
+LATENCY_HOLD = 0.5  # s, LatencyLimits.hold of a run: a stall is ridden through, a sustained latency is not
 VERSION_FALLBACK_FRAMES = 10  # v1 sensor frames after the host's first frame, and no v2 one: a v1 robot
 PENDING = 256  # host frames remembered until the robot acknowledges them (v2)
 
@@ -99,6 +100,8 @@ class LatencyLimits:
         ARM is a fault.
     hold : s the sensor age or the loop's delay may stay beyond its limit before
         it is a fault (0: at once).
+    hard_limit : s or None; a sensor age or loop delay beyond this is a fault at
+        once, whatever ``hold`` (a stall longer than the robot's own watchdog).
     source : how the limits were set, for the messages.
     """
 
@@ -107,6 +110,7 @@ class LatencyLimits:
     arm_ack_timeout: float = 0.1
     source: str = "link settings"
     hold: float = 0.0
+    hard_limit: float | None = None
 
     @classmethod
     def from_link(cls, link: LinkSettings) -> LatencyLimits:
@@ -214,7 +218,7 @@ class HardwareDriver(LeafSystem):
         self._crc_history = collections.deque(maxlen=link.crc_window)
         self._last = None  # (robot time, x, alpha) of the previous sample's frame
         self._counts = None  # encoder counts of the previous frame
-        self.robot_clock = RobotClock(max_jump=self.limits.max_sensor_age + self.Ts)
+        self.robot_clock = RobotClock(max_jump=CLOCK_SLACK + self.Ts)
         self.offset_fit = OffsetFit()
         self._robot_seq = None
         self.dropped = 0  # robot frames missing from the sequence numbers (lost or corrupted)
@@ -232,9 +236,11 @@ class HardwareDriver(LeafSystem):
         self._steps_seen = collections.deque(maxlen=16)  # s, the latest robot-time steps between accepted frames
         self._delay_since = None  # host time the loop's delay went beyond the limit
         self._stale_since = None  # host time the sensor age went beyond the limit
+        self._stall_lag = 0.0  # s, the host's largest lag while a limit is exceeded
         self.loop_delay = None  # s, the newest loop delay measured
         self.max_loop_delay = None  # s, largest while armed
         self.max_command_latency = None  # s, largest one-way command latency while armed (v2, upper bound)
+        self._latency_min = math.inf  # s, smallest command latency acknowledged (v2): a bound of the round trip
         self._clock_fault = None  # a clock problem to raise at the next safety check
         self._lockstep_stream = None  # wall time sensor frames began arriving with no SYNC (lockstep)
         self._anchor = math.inf  # min(host time - simulated time): real time's origin
@@ -277,7 +283,6 @@ class HardwareDriver(LeafSystem):
     def set_limits(self, limits: LatencyLimits) -> None:
         """New latency limits (before calibration)."""
         self.limits = limits
-        self.robot_clock.max_jump = limits.max_sensor_age + self.Ts
 
     def set_fault(self, code: int, text: str, time=None):
         """Raise a fault from outside the driver (the run's log, say): zero torque
@@ -371,9 +376,8 @@ class HardwareDriver(LeafSystem):
         end = self.clock() + duration
         next_heartbeat = self.clock()
         while self.clock() < end:
-            if self.lockstep or self.clock() >= next_heartbeat:
-                self._write(protocol.HEARTBEAT)  # v2: the robot's acks measure the link before ARM
-                next_heartbeat += self.Ts
+            if self.lockstep:
+                self._write(protocol.HEARTBEAT)  # one period; v2: the robot's acks measure the link before ARM
             try:
                 frames = self._receive()
             except (serial.SerialException, OSError) as err:
@@ -387,6 +391,9 @@ class HardwareDriver(LeafSystem):
             if self.robot_clock.run >= TIME_REJECT_RUN:  # a new time base (the robot restarted, say)
                 self.robot_clock.restart()
             if not self.lockstep:
+                if self.clock() >= next_heartbeat:  # right after the read, as a command would go out
+                    self._write(protocol.HEARTBEAT)
+                    next_heartbeat = max(next_heartbeat + self.Ts, self.clock())
                 time.sleep(0.002)
         if not readings:
             raise ConnectionError(f"no valid sensor frame from {self.url} in {duration} s: is the robot on?")
@@ -440,6 +447,7 @@ class HardwareDriver(LeafSystem):
         self.sensor_frames += 1
         self._arrival = now
         self.offset_fit.add(now, self.robot_clock.time)
+        self.robot_clock.excess = max(0.0, now - self.robot_clock.time - self.offset_fit.offset(now))
         self._clock_fault = self._clock_fault or self.offset_fit.drift_fault()
         self._flags = flags
         if previous is not None:
@@ -489,9 +497,11 @@ class HardwareDriver(LeafSystem):
             if acted_on is None:
                 continue
             delay = robot_now - acted_on if exact else previous - acted_on
+            latency = robot_now + self.offset_fit.offset(now) - sent
+            if exact:
+                self._latency_min = min(self._latency_min, max(latency, 0.0))
             if self.armed and msg_type == protocol.TORQUE:
                 if exact:
-                    latency = robot_now + self.offset_fit.offset(now) - sent
                     self.max_command_latency = latency if self.max_command_latency is None else \
                         max(self.max_command_latency, latency)
                 self._judge_delay(delay, exact)
@@ -525,8 +535,10 @@ class HardwareDriver(LeafSystem):
 
     def _sampled(self) -> float:
         """When the newest frame was sampled, on the host clock (at the earliest the
-        round trip allows: ages are upper bounds)."""
-        return self.robot_clock.time + self.offset_fit.offset(self._arrival) - self._round_trip
+        round trip allows: ages are upper bounds). The round trip: the one measured at
+        ARM, or (v2) the smallest command latency acknowledged, if smaller (one ARM
+        acknowledged late, in a stall, would make every later age look old)."""
+        return self.robot_clock.time + self.offset_fit.offset(self._arrival) - min(self._round_trip, self._latency_min)
 
     def sensor_age(self, now: float) -> float:
         """s since the newest frame was sampled (host clock), inf before any frame."""
@@ -607,10 +619,10 @@ class HardwareDriver(LeafSystem):
         elif not self._robot_armed_seen and now - self._arm_time > limits.arm_ack_timeout:
             self._set_fault(FAULT_ARM, t, f"the robot did not acknowledge ARM (no ARMED flag) within "
                             f"{limits.arm_ack_timeout:.3f} s (limit from {limits.source})")
-        elif self._held("_stale_since", self._arrival - self._sampled() > limits.max_sensor_age, now):
+        elif self._held("_stale_since", self._arrival - self._sampled(), limits.max_sensor_age, now, lag):
             self._set_fault(FAULT_STALE, t, f"the newest sensor frame was {self._arrival - self._sampled():.3f} s "
-                            f"old when it arrived (limit {limits.max_sensor_age:.3g} s): link latency or a flood "
-                            f"(limit from {limits.source})")
+                            f"old when it arrived (limit {limits.max_sensor_age:.3g} s{self._held_for('_stale_since', now)})"
+                            f": link latency or a flood{self._stall_text()} (limit from {limits.source})")
         elif delay is not None:
             self._set_fault(FAULT_LATENCY, t, delay)
         elif lag > link.max_lag:
@@ -645,23 +657,35 @@ class HardwareDriver(LeafSystem):
             delay = now - self._sampled() + self.link.read_lead + self.link.send_lag
             self._judge_delay(delay)
             how = "sensor age at the send, with the ARM round trip"
-        if not self._held("_delay_since", delay > limit, now):
+        if not self._held("_delay_since", delay, limit, now, lag):
             return None
-        held = now - self._delay_since
-        stall = f"; the host loop is {1e3 * lag:.0f} ms behind real time: this computer stalled" \
-            if lag > self.Ts / 2 else ""
-        return (f"the loop's delay (sensor sampled to command applied; {how}) has been beyond the {1e3 * limit:.1f} ms "
-                f"the run accepts for {1e3 * held:.0f} ms, now {1e3 * delay:.1f} ms{stall} "
+        return (f"the loop's delay (sensor sampled to command applied; {how}) was {1e3 * delay:.1f} ms, beyond the "
+                f"{1e3 * limit:.1f} ms the run accepts{self._held_for('_delay_since', now)}{self._stall_text()} "
                 f"(limit from {self.limits.source})")
 
-    def _held(self, since, beyond, now) -> bool:
-        """Whether a condition has held for ``limits.hold`` s (its start in attribute ``since``)."""
-        if not beyond:
+    def _held(self, since, value, limit, now, lag) -> bool:
+        """Whether ``value`` has been beyond ``limit`` for ``limits.hold`` s (its start in
+        attribute ``since``), or is beyond ``limits.hard_limit`` now; the host's largest
+        lag meanwhile is kept for the message."""
+        if not value > limit:
             setattr(self, since, None)
             return False
         if getattr(self, since) is None:
             setattr(self, since, now)
-        return now - getattr(self, since) >= self.limits.hold - 1e-9
+            self._stall_lag = 0.0
+        self._stall_lag = max(self._stall_lag, lag)
+        hard = self.limits.hard_limit
+        return now - getattr(self, since) >= self.limits.hold - 1e-9 or (hard is not None and value > hard)
+
+    def _held_for(self, since, now) -> str:
+        held = now - getattr(self, since)
+        return f", for {1e3 * held:.0f} ms" if held > 0 else ""
+
+    def _stall_text(self) -> str:
+        if self._stall_lag > self.Ts / 2:
+            return (f"; meanwhile the host loop fell up to {1e3 * self._stall_lag:.0f} ms behind real time: this "
+                    "computer stalled")
+        return ""
 
     def SendCommand(self, context):
         u = np.asarray(self._torque_port.Eval(context), dtype=float)

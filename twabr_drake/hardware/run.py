@@ -204,8 +204,10 @@ def run_limits(design, controller: str, link: LinkSettings, max_sensor_age: floa
     """The run's latency limits: what the design tolerates (``latency.delay_tolerance``)
     for the sensor age and the loop's delay, unless given explicitly (s; the CLI's
     ``--sensor-timeout`` and ``--max-lag``); the ARM must be acknowledged within
-    ``link.sensor_timeout`` (the robot's own watchdog time); either limit must be
-    exceeded for ``LATENCY_HOLD`` s (a stall of a few periods is ridden through)."""
+    ``link.sensor_timeout`` (the robot's own watchdog time). Either limit must be
+    exceeded for ``LATENCY_HOLD`` s (at least twice ``link.max_lag``): a stall the
+    loop may have (see docs/timing.md) and its catch-up are ridden through, a
+    sustained latency is not; beyond ``link.sensor_timeout`` it is a fault at once."""
     tolerance = delay_tolerance(design)
     source = tolerance.describe(controller)
     if max_sensor_age is not None or max_command_latency is not None:
@@ -213,7 +215,8 @@ def run_limits(design, controller: str, link: LinkSettings, max_sensor_age: floa
             else f"explicit limit and {source}"
     return LatencyLimits(max_sensor_age if max_sensor_age is not None else tolerance.limit_s,
                          max_command_latency if max_command_latency is not None else tolerance.limit_s,
-                         link.sensor_timeout, source, LATENCY_HOLD)
+                         link.sensor_timeout, source, max(LATENCY_HOLD, 2 * link.max_lag),
+                         link.sensor_timeout)
 
 
 def check_link_delay(driver: HardwareDriver) -> None:
