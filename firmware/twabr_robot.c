@@ -189,6 +189,19 @@ static void arm(const twabr_frame_t *f, uint32_t now_us)
 #endif
 }
 
+/* The torque of the current state to the motors: the host's command or the controller's while armed, else 0. */
+static void output(void)
+{
+    if (R.armed) {
+        const float *u = R.onboard ? R.onboard_torque : R.command;
+        R.applied[0] = u[0];
+        R.applied[1] = u[1];
+    } else {
+        R.applied[0] = R.applied[1] = 0.0f;
+    }
+    twabr_hal_set_torque(R.applied[0], R.applied[1]);
+}
+
 static void handle(const twabr_frame_t *f, uint32_t now_us)
 {
     if (f->version == TWABR_V2) {
@@ -235,6 +248,7 @@ static void handle(const twabr_frame_t *f, uint32_t now_us)
     default:
         break;
     }
+    output();                                     /* a TORQUE moves, a DISARM stops the motors at once */
     if (R.hook) {
         R.hook(f);
     }
@@ -267,14 +281,7 @@ void twabr_robot_update(uint32_t now_us)
     if (!R.armed && R.have_rx && R.cfg.session_us > 0u && elapsed(now_us, R.last_rx_us) > (int32_t)R.cfg.session_us) {
         new_session();                            /* a silent link: the next host starts afresh */
     }
-    if (R.armed) {
-        const float *u = R.onboard ? R.onboard_torque : R.command;
-        R.applied[0] = u[0];
-        R.applied[1] = u[1];
-    } else {
-        R.applied[0] = R.applied[1] = 0.0f;
-    }
-    twabr_hal_set_torque(R.applied[0], R.applied[1]);
+    output();
 }
 
 uint16_t twabr_robot_flags(void)

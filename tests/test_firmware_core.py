@@ -466,3 +466,13 @@ def test_the_balancebug_sketch_runs_on_host_stubs(tmp_path):
     accel = torque / 7.7e-4  # rad/s^2, the sketch's WHEEL_INERTIA
     steps = 0.5 * accel * (1.2 - 0.11) ** 2 * 3200 / (2 * math.pi)
     assert last[1] == last[2] and last[1] == pytest.approx(steps, rel=0.01)
+
+
+def test_torque_and_disarm_reach_the_motors_at_once(fw):
+    """No wait for the next poll: a TORQUE is applied and a DISARM stops the motors as they arrive."""
+    host = Host(fw)
+    host.send(protocol.ARM)
+    host.send(protocol.TORQUE, (0.1, -0.1))
+    assert fw.torque.tolist() == pytest.approx([0.1, -0.1])
+    host.send(protocol.DISARM)
+    assert fw.torque.tolist() == [0.0, 0.0]
