@@ -50,11 +50,16 @@ def robot(params, tmp_path):
     return lambda **settings: FirmwareRobot(params, tmp_path, **settings)
 
 
-# The lockstep link tests over the `robot` fixture, collected here with the fixture above.
+# The lockstep link tests over the `robot` fixture, collected here with the fixture above (and
+# any other fixture that module defines, so they resolve here too).
+for _name, _obj in vars(test_link_lockstep).copy().items():
+    if _name != "robot" and (hasattr(_obj, "_pytestfixturefunction")
+                             or type(_obj).__name__ == "FixtureFunctionDefinition"):
+        globals()[_name] = _obj
 for _name, _test in inspect.getmembers(test_link_lockstep, inspect.isfunction):
     if _name.startswith("test_") and "robot" in inspect.signature(_test).parameters:
         globals()[_name] = _test
-del _name, _test
+del _name, _obj, _test
 
 
 def test_the_lockstep_tests_were_collected():
