@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import signal
 import sys
 
@@ -38,24 +39,51 @@ def cmd_run(args):
     meshcat, visualize = meshcat_view(args, params)
     from twabr_drake.hardware.driver import STATUS_NAMES
 
+    from twabr_drake.hardware.run_metrics import metric_lines, metrics_view
+
     recording, telemetry = rerun_view(args, params, STATUS_NAMES)
-    visualize = combine_views(visualize, telemetry)
+    metrics = metrics_view(params, (args.ref_x, args.ref_alpha))  # simulate's figures, from the sensed state
+    visualize = combine_views(visualize, telemetry, metrics)
+    log_path, scratch = args.log, None
+    if args.plot and not log_path:  # the figure is drawn from the log: a scratch one beside the figure
+        import tempfile
+
+        fd, scratch = tempfile.mkstemp(suffix=".csv", prefix=".twabr_run_", dir=os.path.dirname(
+            os.path.abspath(args.plot)))
+        os.close(fd)
+        log_path = scratch
     try:
         result = run_on_robot(args.port, params, args.controller, args.duration, (args.ref_x, args.ref_alpha),
-                              args.log, link=link, lockstep=args.lockstep, restore_signals=False,
+                              log_path, link=link, lockstep=args.lockstep, restore_signals=False,
                               reference_rates=rates_of(plan), visualize=visualize, options=options,
                               max_sensor_age=args.sensor_timeout, max_command_latency=args.max_lag)
     except ConnectionError as err:
         sys.stderr.write(f"twabr run: {err}; robot not armed\n")
+        if scratch:
+            os.remove(scratch)
         return EXIT_FAULT
     finally:
         close_recording(recording)
+    figures = metrics.system.metrics() if metrics.system is not None else {}
+    if args.plot:
+        from twabr_drake.hardware.identify_plot import plot_logs  # matplotlib: only when asked for
+
+        try:
+            plot_logs(log_path, args.plot, title=f"twabr run --controller {args.controller} on {args.port}: "
+                      f"reference x_r = {args.ref_x} m, alpha_r = {args.ref_alpha} rad (measured)")
+        finally:
+            if scratch:
+                os.remove(scratch)
     if args.json:
-        print_json(result.report())
+        print_json({**result.report(), **figures})
     else:
+        for line in metric_lines(figures, params.torque_limit) if figures.get("t_final") is not None else []:
+            print(f"twabr run: {line}")
         print(f"twabr run: {timing_summary(result)}")
         if args.log:
             print(f"twabr run: logged {result.samples} samples to {args.log}")
+        if args.plot:
+            print(f"twabr run: figure: {args.plot}")
     if result.signal is not None:
         sys.stderr.write(f"twabr run: stopped by {signal.Signals(result.signal).name} at t = {result.t_end:.2f} s; "
                          "zero torque sent, robot disarmed\n")
@@ -102,4 +130,6 @@ def add_parser(sub, func):
     p.add_argument("--json", action="store_true", help="print the run's report as one JSON object")
     add_meshcat_args(p, what="the estimated pose")
     add_rerun_args(p)
+    p.add_argument("--plot", metavar="FILE.png", help="write a figure of the run (measured x, alpha, theta, "
+                   "the reference and the torques, from the log)")
     p.set_defaults(func=func)
