@@ -10,8 +10,8 @@ with :func:`make_emulator`.
 
 How the two meet, per sensor period (the emulator's ``_tick``):
 - host bytes are split at their delimiters and each piece is fed to the core at the robot
-  time it is handled (``handle``), so lockstep still advances once per accepted TORQUE or
-  HEARTBEAT;
+  time it is handled (``handle``), so lockstep still advances once per accepted TORQUE,
+  HEARTBEAT or REFERENCE;
 - ``_applied_torque`` (called by the emulator's ``step``): the core's watchdog and fault update
   at that time (the emulator's FELL and raised flags are the HAL's fault inputs); the plant
   then advances with the torque the core applies;
@@ -32,9 +32,6 @@ from twabr_drake.hardware import protocol
 from twabr_drake.hardware.emulator import EmulatorSettings, RobotEmulator
 from twabr_drake.hardware.firmware_core import CALIBRATION_S, FirmwareBuildError, FirmwareCore, controller_constants
 from twabr_drake.model.settings import SENSOR_FRAMES_PER_PERIOD
-
-DELIMITER = protocol.DELIMITER[0]
-
 
 @dataclasses.dataclass
 class _Piece:
@@ -57,15 +54,9 @@ class _PieceDecoder:
         return self.core.stats
 
     def feed(self, data: bytes) -> list[_Piece]:
-        pieces, start = [], 0
-        data = bytes(data)
-        for i, byte in enumerate(data):
-            if byte == DELIMITER:
-                pieces.append(_Piece(data[start:i + 1]))
-                start = i + 1
-        if start < len(data):
-            pieces.append(_Piece(data[start:]))
-        return pieces
+        *whole, tail = bytes(data).split(protocol.DELIMITER)
+        pieces = [_Piece(part + protocol.DELIMITER) for part in whole]
+        return pieces + [_Piece(tail)] if tail else pieces
 
 
 def _us(t: float) -> int:
