@@ -246,8 +246,8 @@ class FirmwareCore:
         (valid and new; acted on or, like a TORQUE while disarmed, ignored), payloads left empty."""
         data = bytes(data)
         frames = []
-        for start in range(0, max(len(data), 1), 4096):  # the shim logs at most MAX_ACCEPTED frames per call
-            chunk = data[start:start + 4096]
+        for start in range(0, max(len(data), 1), 2048):  # <= 256 frames of >= 8 bytes: the shim logs MAX_ACCEPTED
+            chunk = data[start:start + 2048]
             n = self.lib.shim_receive(chunk, len(chunk), int(now_us) & 0xFFFFFFFF, self._types, self._seqs,
                                       self._versions, MAX_ACCEPTED)
             frames += [protocol.Frame(self._types[i], self._seqs[i], (), self._versions[i]) for i in range(n)]
