@@ -38,13 +38,15 @@ def condensed_problem(design, params, options):
     """The loop's MPC QP condensed (``CondensedMpcProblem``: its settings and its traction
     bound, as the controller's ``make_system`` builds them, with the daqp backend)."""
     import dataclasses
+    import importlib.util
 
-    from twabr_drake.controllers.mpc.condensed import CondensedMpcProblem, daqp_available
-    from twabr_drake.controllers.registry import get_controller
     from twabr_drake.errors import InputError
 
-    if not daqp_available():
+    if importlib.util.find_spec("daqp") is None:
         raise InputError("MPC code generation reads the condensed QP of the daqp backend: pip install daqp")
+    from twabr_drake.controllers.mpc.condensed import CondensedMpcProblem
+    from twabr_drake.controllers.registry import get_controller
+
     make_system = get_controller(options.controller).make_system
     try:
         options = dataclasses.replace(options, settings=dataclasses.replace(options.settings, backend="daqp"))
