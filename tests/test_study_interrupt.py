@@ -27,8 +27,11 @@ STUDY_SCRIPT = '''
 import json, os, sys, time
 from twabr_drake.studies.executors import run_tasks
 
-def slow(delay, task):
+def slow(config, task):
+    delay, progress = config
     time.sleep(delay)
+    with open(progress, "a") as f:  # the test waits for samples to finish before it strikes
+        f.write(f"{task['index']}\\n")
     return {"index": task["index"], "pid": os.getpid()}
 
 if __name__ == "__main__":
@@ -36,7 +39,7 @@ if __name__ == "__main__":
     scheduler = sys.argv[4] if len(sys.argv) > 4 else None
     print("ready", flush=True)
     try:
-        rows = run_tasks(slow, delay, [{"index": i} for i in range(n)], workers=workers, progress=False,
+        rows = run_tasks(slow, (delay, os.environ["PROGRESS"]), [{"index": i} for i in range(n)], workers=workers, progress=False,
                          partial=True, scheduler=scheduler, scheduler_timeout=float(os.environ.get("TIMEOUT", 10)))
     except ValueError as err:
         print(json.dumps({"input_error": str(err)}), flush=True)
@@ -44,16 +47,31 @@ if __name__ == "__main__":
     print(json.dumps({"n": len(rows), "total": rows.total, "interrupted": rows.interrupted, "error": rows.error,
                       "indices": [r["index"] for r in rows]}), flush=True)
 '''
-SAMPLES, DELAY = 400, 0.05  # 20 s of samples on 1 worker, 10 s on 2: a signal after 3 s finds it busy
+SAMPLES, DELAY = 400, 0.05  # 20 s of samples on 1 worker, 10 s on 2
+STRIKE_AFTER = 20  # samples finished before the test sends its signal (or kills the scheduler)
 
 
-def _start(tmp_path, *args, **env):
+def _start(tmp_path, *args, script_text=STUDY_SCRIPT, **env):
     script = tmp_path / "study.py"
-    script.write_text(STUDY_SCRIPT)
+    script.write_text(script_text)
+    progress = tmp_path / "progress.txt"
     proc = subprocess.Popen([sys.executable, str(script), *map(str, args)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, cwd=REPO, env=dict(os.environ, **env))
+                            stderr=subprocess.PIPE, text=True, cwd=REPO,
+                            env=dict(os.environ, PROGRESS=str(progress), **env))
     assert proc.stdout.readline().strip() == "ready"
+    proc.progress = progress
     return proc
+
+
+def _wait_for_samples(proc, count=STRIKE_AFTER, timeout=120):
+    """Until ``count`` samples have finished (each appends a line), so the strike finds a study under way."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc.progress.exists() and len(proc.progress.read_text().splitlines()) >= count:
+            return
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.05)
+    raise AssertionError(f"fewer than {count} samples in {timeout} s")
 
 
 def _children(pid):
@@ -73,7 +91,7 @@ def _alive(pid):
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_keeps_the_finished_samples_and_ends_every_worker(tmp_path, workers, signum):
     proc = _start(tmp_path, workers, SAMPLES, DELAY)
-    time.sleep(3.0)
+    _wait_for_samples(proc)
     kids = _children(proc.pid)
     assert len(kids) == (workers if workers > 1 else 0)
     proc.send_signal(signum)
@@ -92,12 +110,8 @@ def test_a_signal_keeps_the_finished_samples_and_ends_every_worker(tmp_path, wor
 def test_without_partial_a_signal_still_ends_the_workers(tmp_path):
     from twabr_drake.studies import executors
 
-    script = tmp_path / "strict.py"
-    script.write_text(STUDY_SCRIPT.replace("partial=True", "partial=False"))
-    proc = subprocess.Popen([sys.executable, str(script), "2", str(SAMPLES), str(DELAY)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, cwd=REPO)
-    assert proc.stdout.readline().strip() == "ready"
-    time.sleep(3.0)
+    proc = _start(tmp_path, 2, SAMPLES, DELAY, script_text=STUDY_SCRIPT.replace("partial=True", "partial=False"))
+    _wait_for_samples(proc)
     kids = _children(proc.pid)
     proc.send_signal(signal.SIGTERM)
     proc.communicate(timeout=30)
@@ -169,8 +183,8 @@ def test_a_scheduler_without_workers_is_one_line_within_the_timeout(tmp_path, da
 def test_a_lost_scheduler_keeps_the_finished_samples(tmp_path, dask_scheduler):
     address, add_worker, procs = dask_scheduler
     add_worker()
-    proc = _start(tmp_path, 1, SAMPLES, DELAY, address)
-    time.sleep(6.0)
+    proc = _start(tmp_path, 1, SAMPLES, DELAY, address, TIMEOUT="60")
+    _wait_for_samples(proc)
     os.killpg(procs[0].pid, signal.SIGKILL)  # the scheduler dies mid-study
     out, err = proc.communicate(timeout=120)
     result = json.loads(out.strip().splitlines()[-1])
