@@ -226,6 +226,7 @@ class RobotEmulator:
             self.last_command_time = now
         elif frame.type == protocol.DISARM:
             self.armed = False
+            self.watchdog_tripped = False  # as the reference firmware: WATCHDOG until the next ARM or DISARM
             self.torque = np.zeros(NUM_INPUTS)
         elif frame.type == protocol.TORQUE:
             self.last_command_time = now
@@ -239,7 +240,7 @@ class RobotEmulator:
     def _applied_torque(self, now: float) -> np.ndarray:
         """The torque to apply now, N m. The watchdog (no host frame for
         ``settings.watchdog`` s while armed, or the injected flag) zeroes it, sets
-        WATCHDOG until the next ARM and disarms: a late TORQUE never moves the wheels again."""
+        WATCHDOG until the next ARM or DISARM and disarms: a late TORQUE never moves the wheels again."""
         watchdog = self.last_command_time is None or now - self.last_command_time > self.settings.watchdog \
             or self._raised(protocol.FLAG_WATCHDOG)
         if self.armed and watchdog:
