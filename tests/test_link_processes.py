@@ -3,7 +3,6 @@ a `--log` that fails mid-run is a fault, `--lockstep` on one side only is caught
 5 s either way, and the emulator's truth file outlives a host killed with SIGKILL."""
 
 import csv
-import json
 import re
 import resource
 import signal

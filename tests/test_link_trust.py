@@ -8,7 +8,6 @@ acknowledges (protocol v2 ack_seq) the newest host frame written before each
 sample, as a robot that acts on commands at once.
 """
 
-import math
 
 import numpy as np
 import pytest
@@ -16,7 +15,7 @@ import pytest
 from test_driver import G, Rig
 from twabr_drake.hardware import protocol
 from twabr_drake.hardware.driver import (ARMED, FAULT, FAULT_ARM, FAULT_CLOCK, FAULT_IMPLAUSIBLE, FAULT_LATENCY,
-                                         FAULT_SENSOR_TIMEOUT, FAULT_STALE, LATENCY_HOLD, NO_FAULT, ArmRefused, LatencyLimits)
+                                         FAULT_SENSOR_TIMEOUT, FAULT_STALE, LATENCY_HOLD, NO_FAULT, ArmRefused)
 from twabr_drake.hardware.latency import DELAY_MARGIN_FRACTION, delay_tolerance
 from twabr_drake.hardware.run import check_link_delay, run_limits, run_options
 from twabr_drake.simulation.closed_loop import design
@@ -277,13 +276,16 @@ def test_a_robot_crystal_1_percent_off_for_30_s_is_no_fault(make, rate):
     assert report["max_loop_delay_s"] < 0.015
 
 
-def test_a_robot_clock_twice_too_fast_is_a_fault(make):
-    """Each step is within the jump bound (the frames 5 ms apart claim 10 ms), but the
-    fitted drift is 100 %: a fault once the fit spans 5 s... or the jumps bound first."""
+def test_a_robot_clock_half_again_too_fast_is_a_fault(make):
+    """Each step passes the jump bound (frames 5 ms apart claim 7.5 ms), but the fitted
+    drift is what it is: arrival - robot time falls 0.5 s per s, a fault once the fit
+    spans 5 s, naming the 50 %."""
     rig, bot = make(clock_rate=1.5)
     armed(rig, bot, settle=0.2)
     status = bot.run(10.0)
-    assert status[FAULT] == FAULT_CLOCK and "clock" in rig.driver.fault_message()
+    assert status[FAULT] == FAULT_CLOCK
+    assert "the robot's clock runs 50.0 % fast against the host's (at most 5 %)" in rig.driver.fault_message()
+    assert 5.0 <= rig.driver.fault_time <= 6.0
 
 
 # ---------------------------------------------------------------- latency

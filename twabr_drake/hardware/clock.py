@@ -99,7 +99,8 @@ class OffsetFit:
         self._blocks = collections.deque(maxlen=self.BLOCKS)  # (host time, value) of each block's minimum
         self._current = None  # [block end, host time, value] of the block being filled
         self._origin = None  # host time origin, for numeric precision
-        self.slope = 0.0  # drift: s of offset per s of host time (> 0: robot clock slow)
+        self.slope = 0.0  # drift: s of offset per s of host time (> 0: robot clock slow), as used (clipped)
+        self.fitted_slope = 0.0  # the least-squares slope itself
         self.span = 0.0
         self._intercept = math.inf
 
@@ -125,8 +126,8 @@ class OffsetFit:
         v = np.array([p[1] for p in points])
         self.span = float(a[-1] - a[0]) if len(points) > 1 else 0.0
         if self.span >= self.MIN_SPAN:
-            slope = float(np.polyfit(a, v, 1)[0])
-            self.slope = float(np.clip(slope, -2 * DRIFT_TOLERANCE, 2 * DRIFT_TOLERANCE))
+            self.fitted_slope = float(np.polyfit(a, v, 1)[0])
+            self.slope = float(np.clip(self.fitted_slope, -2 * DRIFT_TOLERANCE, 2 * DRIFT_TOLERANCE))
         self._intercept = float(np.min(v - self.slope * a))
 
     def offset(self, at: float) -> float:
@@ -137,8 +138,8 @@ class OffsetFit:
         return self._intercept + self.slope * (at - self._origin)
 
     def drift_fault(self) -> str | None:
-        if self.span >= self.DRIFT_SPAN and abs(self.slope) > DRIFT_TOLERANCE:
-            way = "slow" if self.slope > 0 else "fast"
-            return (f"the robot's clock runs {100 * abs(self.slope):.1f} % {way} against the host's "
+        if self.span >= self.DRIFT_SPAN and abs(self.fitted_slope) > DRIFT_TOLERANCE:
+            way = "slow" if self.fitted_slope > 0 else "fast"
+            return (f"the robot's clock runs {100 * abs(self.fitted_slope):.1f} % {way} against the host's "
                     f"(at most {100 * DRIFT_TOLERANCE:g} %)")
         return None
