@@ -84,6 +84,7 @@ FILTER_CUTOFF = 5.0  # Hz, the zero-phase Butterworth low-pass every signal goes
 FILTER_ORDER = 4
 FILTER_EDGE = 0.5  # s dropped at each end of a log (the filter's start-up)
 RANK_TOLERANCE = 1e-3  # singular values below this times the largest are the null space
+RESIDUAL_FLOOR = 1e-4  # equations are weighted by their residual, at most as if it were this part of the motors'
 IDENTIFIABLE_CI = 0.02  # a lumped parameter is identifiable if its 95 % half-interval is under 2 % of its size
 NULL_SPACE_TOLERANCE = 0.1  # ... and at most this much of its direction is in the null space
 VALIDATION_FRACTION = 0.25  # the last quarter of every log is held out
@@ -359,6 +360,16 @@ def regression_data(signals, tau, params: RobotParams, reg: Regressor, trim: int
 
 # ------------------------------------------------------------------ least squares
 
+def residual_floors(params: RobotParams, reg: Regressor) -> np.ndarray:
+    """Per equation, RESIDUAL_FLOOR of what the motors can do: |E_hat| applied to the torque limit
+    on both wheels, alike and opposed (N, N m, N m)."""
+    known = _known(params)
+    limit = params.torque_limit
+    alike = np.abs(np.array(reg.rhs(limit, limit, *known), dtype=float))
+    opposed = np.abs(np.array(reg.rhs(limit, -limit, *known), dtype=float))
+    return RESIDUAL_FLOOR * np.maximum(alike, opposed)
+
+
 def _effective_samples(residual: np.ndarray) -> float:
     """n / (1 + 2 sum rho_k): independent samples in an autocorrelated residual (rho summed
     until it first drops below zero)."""
@@ -387,11 +398,18 @@ class LumpedFit:
     condition: float
     residual_rms: dict  # per equation, in its unit
     weights: np.ndarray  # (3,) 1 / residual std
+    estimated: np.ndarray | None = None  # (p,) bool: outside the null space (identifiable ones among them)
 
 
-def least_squares(A: np.ndarray, b: np.ndarray, prior: np.ndarray, sizes: np.ndarray | None = None) -> LumpedFit:
-    """Solve W pi = E_hat tau (A (3, n, p), b (3, n)) as described in the module docstring."""
+def least_squares(A: np.ndarray, b: np.ndarray, prior: np.ndarray, sizes: np.ndarray | None = None,
+                  floors: np.ndarray | None = None) -> LumpedFit:
+    """Solve W pi = E_hat tau (A (3, n, p), b (3, n)) as described in the module docstring.
+
+    ``floors`` (3,): the smallest residual standard deviation each equation is weighted by
+    (default: none), so an equation the data do not excite (a robot that never turns: its yaw
+    equation fits noise-free data to 1e-9) cannot make its tiny columns count."""
     p = prior.size
+    floors = np.full(3, 1e-12) if floors is None else np.maximum(np.asarray(floors, dtype=float), 1e-12)
     sizes = np.abs(prior) if sizes is None else np.asarray(sizes, dtype=float)
     scale = np.where(sizes > 0, sizes, 1.0)  # relative parameters pi / size
 
@@ -401,37 +419,32 @@ def least_squares(A: np.ndarray, b: np.ndarray, prior: np.ndarray, sizes: np.nda
         return As, bs
 
     # pass 1: equal weights per equation (by the spread of its torque side); pass 2: by residual std
-    weights = 1.0 / np.maximum(np.std(b, axis=1), 1e-12)
+    weights = 1.0 / np.maximum(np.std(b, axis=1), floors)
     for _ in range(2):
         As, bs = stack(weights)
         z, *_ = np.linalg.lstsq(As, bs, rcond=None)
         residual = (np.einsum("inp,p->in", A, z * scale) - b)
-        weights = 1.0 / np.maximum(np.std(residual, axis=1), 1e-12)
+        weights = 1.0 / np.maximum(np.std(residual, axis=1), floors)
     As, bs = stack(weights)
     U, sigma, Vt = np.linalg.svd(As, full_matrices=False)
     keep = sigma > RANK_TOLERANCE * sigma[0]
     rank = int(np.count_nonzero(keep))
     null = Vt[~keep]  # rows: null-space directions
     in_null = np.sqrt(np.sum(null**2, axis=0)) if null.size else np.zeros(p)
-    candidate = in_null < NULL_SPACE_TOLERANCE
-    identifiable = candidate.copy()
-    for _ in range(p):  # solve with the others at the prior; drop those whose interval is too wide
-        z, cov = _solve_subset(As, bs, A, b, weights, scale, prior, identifiable)
-        rel_ci = np.full(p, np.inf)
-        rel_ci[identifiable] = Z95 * np.sqrt(np.diag(cov))  # relative to the size
-        worst = np.argmax(np.where(identifiable, rel_ci, -np.inf))
-        if not identifiable.any() or rel_ci[worst] <= IDENTIFIABLE_CI:
-            break
-        identifiable[worst] = False
+    estimated = in_null < NULL_SPACE_TOLERANCE  # the data tell these (the null space keeps the prior)
     value = prior.copy()
     ci = np.full(p, np.nan)
-    if identifiable.any():
-        value[identifiable] = z * scale[identifiable]
-        ci[identifiable] = Z95 * np.sqrt(np.diag(cov)) * scale[identifiable]
+    if estimated.any():
+        z, cov = _solve_subset(As, bs, A, b, weights, scale, prior, estimated)
+        value[estimated] = z * scale[estimated]
+        ci[estimated] = Z95 * np.sqrt(np.diag(cov)) * scale[estimated]
+    # identifiable: told, and to within IDENTIFIABLE_CI of its size (95 %); the others told less well are
+    # still estimated (fixing them at a wrong prior would bias the rest), but the robot file keeps their prior
+    identifiable = estimated & (ci <= IDENTIFIABLE_CI * scale)
     residual = np.einsum("inp,p->in", A, value) - b
     rms = {name: float(np.sqrt(np.mean(residual[i] ** 2))) for i, name in enumerate(EQUATIONS)}
     condition = float(sigma[0] / sigma[rank - 1]) if rank else math.inf
-    return LumpedFit(value, prior, ci, identifiable, sigma, rank, condition, rms, weights)
+    return LumpedFit(value, prior, ci, identifiable, sigma, rank, condition, rms, weights, estimated)
 
 
 def _solve_subset(As, bs, A, b, weights, scale, prior, subset):
@@ -649,9 +662,12 @@ class Identification:
         for k in KNOWN_PARAMS:
             parameters[k] = {"value": getattr(self.params, k), "prior": getattr(self.prior, k), "ci95": None,
                              "identified": False, "known": True}
+        estimated = fit.estimated if fit.estimated is not None else fit.identifiable
         lumped = {name: {"value": float(fit.value[j]), "prior": float(fit.prior[j]),
-                         "ci95": None if not fit.identifiable[j] else float(fit.ci95[j]),
-                         "identifiable": bool(fit.identifiable[j])} for j, name in enumerate(self.names)}
+                         "ci95": None if not estimated[j] else float(fit.ci95[j]),
+                         "identifiable": bool(fit.identifiable[j]), "estimated": bool(estimated[j]),
+                         "in_robot_file": float(fit.value[j] if fit.identifiable[j] else fit.prior[j])}
+                  for j, name in enumerate(self.names)}
         return {"parameters": parameters, "lumped": lumped, "rank": fit.rank, "condition": fit.condition,
                 "singular_values": [float(s) for s in fit.singular_values],
                 "residual_rms": fit.residual_rms, "validation_fit": self.validation, "rotor": self.rotor,
@@ -685,7 +701,7 @@ def identify(paths, prior_robot=None, rotor: str = "lab", validation_fraction: f
     A = np.concatenate(As, axis=1)
     b = np.concatenate(bs, axis=1)
     prior_pi = lumped_values(prior, rotor)
-    fit = least_squares(A, b, prior_pi, lumped_sizes(prior, rotor))
+    fit = least_squares(A, b, prior_pi, lumped_sizes(prior, rotor), residual_floors(prior, reg))
     cov = np.diag(np.where(fit.identifiable, (np.nan_to_num(fit.ci95) / Z95) ** 2, 0.0))
     params, identified, ci95 = physical_from_lumped(prior, fit.value, fit.identifiable, rotor, cov)
     validation = validation_fit(held_out, {"identified": params, "prior": prior}, rotor, prior.sample_time)
@@ -730,9 +746,10 @@ def write_robot_file(result: Identification, prior_path, output) -> None:
              else "# no physical parameter is identified on its own",
              "# lumped parameters (value, 95 % interval, identifiable):"]
     for j, name in enumerate(result.names):
-        ci = "" if not result.fit.identifiable[j] else f" +- {result.fit.ci95[j]:.3g}"
-        lines.append(f"#   {name} = {result.fit.value[j]:.6g}{ci}"
-                     f"{'' if result.fit.identifiable[j] else ' (not identifiable: the prior)'}")
+        if result.fit.identifiable[j]:
+            lines.append(f"#   {name} = {result.fit.value[j]:.6g} +- {result.fit.ci95[j]:.3g}")
+        else:
+            lines.append(f"#   {name} = {result.fit.prior[j]:.6g} (the prior: not identifiable)")
     lines.append("# every other value is the prior's, changed as little as the identified lumped parameters allow")
     text = "\n".join(lines) + "\n" + yaml.safe_dump(out, sort_keys=False, default_flow_style=False)
     try:
@@ -751,8 +768,11 @@ def summary_lines(result: Identification) -> list:
     for j, name in enumerate(result.names):
         if fit.identifiable[j]:
             lines.append(f"  {name:<48} {fit.value[j]:.6g} +- {fit.ci95[j]:.2g}  (prior {fit.prior[j]:.6g})")
+        elif fit.estimated is not None and fit.estimated[j]:
+            lines.append(f"  {name:<48} not identifiable: {fit.value[j]:.3g} +- {fit.ci95[j]:.2g}, "
+                         f"wider than {100 * IDENTIFIABLE_CI:g} %: the robot file keeps the prior {fit.prior[j]:.6g}")
         else:
-            lines.append(f"  {name:<48} not identifiable: kept the prior {fit.prior[j]:.6g}")
+            lines.append(f"  {name:<48} not identifiable (null space): kept the prior {fit.prior[j]:.6g}")
     ids = [k for k in UNKNOWN_PARAMS if result.identified[k]]
     lines.append("physical parameters identified on their own: " + (", ".join(
         f"{k} = {getattr(result.params, k):.4g}" for k in ids) if ids else "none (only the lumped ones)"))

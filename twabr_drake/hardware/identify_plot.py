@@ -33,9 +33,11 @@ def log_signals(log: dict, path: str = "log") -> dict:
     run_log = "armed" in log
     for name in ("x", "alpha", "theta"):
         out[name] = _column(log, (f"meas_{name}", name), path)
-    torque = np.vstack([_column(log, (f"torque_{n}", f"sent_{n}"), path) for n in ("T_r", "T_l")])
-    if run_log and "torque_T_r" not in log:
+    if run_log:  # what was sent (the dither of --excite included), read at the next sample
+        torque = np.vstack([_column(log, (f"sent_{n}",), path) for n in ("T_r", "T_l")])
         torque = np.hstack([torque[:, 1:], torque[:, -1:]])
+    else:
+        torque = np.vstack([_column(log, (f"torque_{n}",), path) for n in ("T_r", "T_l")])
     out["T_r"], out["T_l"] = torque
     for name, column in (("x_r", "ref_x"), ("alpha_r", "ref_alpha")):
         if column in log:

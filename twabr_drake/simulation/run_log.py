@@ -17,6 +17,11 @@ import numpy as np
 from twabr_drake.model.plant import INPUT_NAMES, MEASUREMENT_NAMES, STATE_NAMES
 
 MPC_COLUMNS = ("mpc_status", "mpc_iterations", "mpc_solve_time_s", "mpc_fallback", "mpc_max_slack")
+# The columns ``simulate --log`` and ``run --log`` share, with the same meaning: t (s), the measured
+# x, alpha, theta, the controller's command and the torque after the limit (and est_* with an observer).
+# A run's row is written half a period after its sample t_k (its t is t_k + Ts / 2), a simulation's at t_k.
+SHARED_COLUMNS = ("t", *(f"meas_{n}" for n in MEASUREMENT_NAMES), *(f"command_{n}" for n in INPUT_NAMES),
+                  *(f"torque_{n}" for n in INPUT_NAMES))
 
 
 def log_columns(logs) -> list:
