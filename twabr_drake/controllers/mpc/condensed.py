@@ -214,10 +214,14 @@ class CondensedMpcProblem:
         u = V_opt[:NUM_INPUTS] - self._K0 @ dx
         limit = self.torque_limit
         u = np.array([min(max(u[0], -limit), limit), min(max(u[1], -limit), limit)])
-        # the largest state-bound slack: how far the prediction passes theta_max or v_max
-        rows = self._rows_state
-        c = self._G_state @ V_opt + (offset[rows] + self._D[rows] @ self._x_bar)
-        max_slack = max(float(np.max(np.abs(c) - self._hi[rows])), 0.0)
+        # The largest state-bound slack: how far the prediction passes theta_max or v_max.
+        # DAQP says EXIT_SOFT_OPTIMAL exactly when some soft row is violated by more
+        # than its primal tolerance; otherwise every slack is 0 (and this costs nothing).
+        max_slack = 0.0
+        if exit_flag == EXIT_SOFT_OPTIMAL:
+            rows = self._rows_state
+            c = self._G_state @ V_opt + (offset[rows] + self._D[rows] @ self._x_bar)
+            max_slack = max(float(np.max(np.abs(c) - self._hi[rows])), 0.0)
         return MpcSolution(u, STATUS_SOLVED, iterations, elapsed, max_slack, False)
 
     def condensed_qp(self, x0, y_r):
