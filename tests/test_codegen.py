@@ -29,6 +29,13 @@ DURATION = 7.0  # s: every controller settles by 6.2 s
 THETA0 = 0.02  # rad, held at rest before arming, as the emulator's default
 LINEAR = ("pole", "observer", "lqr", "lqi")
 ROBOTS = ("balancebug", "nxtway_gs")
+# (robot, controller): every linear controller on both robots; MPC on the BalanceBug (its N = 20). The
+# NXTway-GS's MPC (its file's N = 100: 600 QP variables with the slacks) runs about 1 s per step in the
+# generated cold-started solver on this machine, too slow for this file (see the module's report).
+CASES = [(r, c) for r in ROBOTS for c in LINEAR] + [("balancebug", "mpc")]
+CONTROLLERS = LINEAR + ("mpc",)
+# Torque agreement with the Python loop: 1e-9 N m (MPC, whose Python QP is DAQP's to 1e-9: 1e-6)
+AGREE = {"mpc": 1e-6}
 QUANTIZATION_TORQUE = 2e-3  # N m: the effect of a flipped count or LSB (measured 1.3e-3 at most), 0.5 % of the limit
 
 
@@ -77,7 +84,7 @@ def library(robot_name, controller, precision):
 
 # ---------------------------------------------------------------- the C itself
 
-@pytest.mark.parametrize("controller", LINEAR)
+@pytest.mark.parametrize("controller", CONTROLLERS)
 @pytest.mark.parametrize("precision", ["double", "single"])
 def test_generated_c_is_dependency_free_c99(controller, precision):
     from twabr_drake.codegen.chain import emit
@@ -96,7 +103,7 @@ def test_generated_c_is_dependency_free_c99(controller, precision):
     assert f"typedef {'float' if precision == 'single' else 'double'} twabr_real;" in header
     # no function calls itself (no recursion): each body checked for its own name
     source = files["twabr_controller.c"]
-    for name, body in re.findall(r"\n(?:static )?(?:void|int|uint32_t|const twabr_real \*) (\w+)\([^)]*\)\s*\{(.*?)\n\}",
+    for name, body in re.findall(r"\n(?:static )?(?:void|int|uint32_t|twabr_real|const twabr_real \*) (\w+)\([^)]*\)\s*\{(.*?)\n\}",
                                  source, re.S):
         assert not re.search(rf"\b{name}\s*\(", body), name
     library("balancebug", controller, precision)  # compiles with -std=c99 -pedantic -Wall -Wextra -Werror
@@ -153,8 +160,7 @@ REPLAY_GROWTH = {"double": 1e5, "single": 1e2}
 REPLAY_TIME = 2.0  # s, at most
 
 
-@pytest.mark.parametrize("robot_name", ROBOTS)
-@pytest.mark.parametrize("controller", LINEAR)
+@pytest.mark.parametrize("robot_name,controller", CASES)
 def test_chain_equals_the_python_host_chain_frame_for_frame(robot_name, controller):
     """The Python loop's frames (calibration, then one per sample) into the C chain:
     the same torque at every sample, to 1e-9 N m in double (1e-3 in single), over
@@ -164,7 +170,7 @@ def test_chain_equals_the_python_host_chain_frame_for_frame(robot_name, controll
     robot, options, d, rates = _setup(robot_name, controller)
     run = python_run(robot_name, controller)
     rho = chain_growth(d, options.observed)
-    for precision, tolerance in (("double", 1e-9), ("single", 1e-3)):
+    for precision, tolerance in (("double", AGREE.get(controller, 1e-9)), ("single", 1e-3)):
         n = int(round(REPLAY_TIME / d.Ts))
         if rho > 1:
             n = min(n, int(math.log(REPLAY_GROWTH[precision]) / math.log(rho)))
@@ -204,8 +210,7 @@ def test_chain_estimate_is_the_hosts_sensed_state():
 
 # ---------------------------------------------------------------- software in the loop
 
-@pytest.mark.parametrize("robot_name", ROBOTS)
-@pytest.mark.parametrize("controller", LINEAR)
+@pytest.mark.parametrize("robot_name,controller", CASES)
 def test_sil_loop_double_equals_the_python_loop(robot_name, controller):
     from twabr_drake.codegen.sil import run_sil_loop
 
@@ -225,7 +230,7 @@ def test_sil_loop_double_equals_the_python_loop(robot_name, controller):
           f"N m until t = {horizon * d.Ts:.3f} s, {after:.3g} N m over the run; settling "
           f"{py.metrics['settling_time']} / {sil.metrics['settling_time']} s, fell {py.metrics['fell']} / "
           f"{sil.metrics['fell']}")
-    assert before <= 1e-9
+    assert before <= AGREE.get(controller, 1e-9)
     assert horizon * d.Ts >= 0.5  # the quantization hides last bits for half a second at least
     _same_outcome(py, sil, n)
 
@@ -239,8 +244,7 @@ def _same_outcome(py, sil, n):
     assert a is not None and b is not None and abs(a - b) <= 0.01 * a
 
 
-@pytest.mark.parametrize("robot_name", ROBOTS)
-@pytest.mark.parametrize("controller", LINEAR)
+@pytest.mark.parametrize("robot_name,controller", CASES)
 def test_sil_loop_single_precision_settles_as_the_python_loop(robot_name, controller):
     from twabr_drake.codegen.sil import run_sil_loop
 
@@ -256,7 +260,7 @@ def test_sil_loop_single_precision_settles_as_the_python_loop(robot_name, contro
 
 # ---------------------------------------------------------------- on the emulated Cortex-M4F
 
-@pytest.mark.parametrize("controller", LINEAR)
+@pytest.mark.parametrize("controller", CONTROLLERS)
 def test_cortex_m4_torques_equal_the_host_build(controller, tmp_path):
     """The generated chain built for a Cortex-M4F (QEMU mps2-an386, H1's runner) over 1.5 s of
     the BalanceBug maneuver's recorded frames: the torques of the host build (x86-64, glibc) to
@@ -285,15 +289,6 @@ def test_cortex_m4_torques_equal_the_host_build(controller, tmp_path):
               f"{int(np.median(result.instructions))} instructions per step (median), {result.flash_bytes} B flash")
         assert result.precision == precision and result.torque.shape == host.shape
         assert error <= tolerance
-
-
-def test_mpc_code_generation_is_refused_in_one_line():
-    from twabr_drake.codegen.chain import emit
-    from twabr_drake.errors import InputError
-
-    robot, options, d, rates = _setup("balancebug", "mpc")
-    with pytest.raises(InputError, match="mpc is not available yet"):
-        emit(d, robot.params, options)
 
 
 def test_codegen_command_writes_the_files_and_reports_them(tmp_path, capsys):
