@@ -13,7 +13,7 @@ whether the issue's targets are met: linear controllers under 3,000
 instructions per step and 16 KiB of flash in single precision; MPC (N = 20)
 under 168,000 instructions per step and 256 KiB of flash.
 
-    python benchmarks/mcu.py [--json] [--controllers pole,observer,lqr,lqi] [--duration S]
+    python benchmarks/mcu.py [--json] [--controllers pole,observer,lqr,lqi,mpc] [--duration S]
 """
 
 from __future__ import annotations
@@ -97,7 +97,7 @@ def main(argv=None) -> int:
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true")
-    parser.add_argument("--controllers", default="pole,observer,lqr,lqi")
+    parser.add_argument("--controllers", default="pole,observer,lqr,lqi,mpc")
     parser.add_argument("--duration", type=float, default=7.0, help="s of the maneuver recorded")
     args = parser.parse_args(argv)
     missing = mcu.toolchain_missing()
