@@ -181,6 +181,9 @@ class HardwareDriver(LeafSystem):
         v1 robot; 1: v1 only).
     """
 
+    ARM_MODE = protocol.MODE_HOST  # the mode a v2 ARM asks for (onboard.OnboardDriver: MODE_ONBOARD)
+    COMMAND = protocol.TORQUE  # the host frame whose acknowledgement measures the loop's delay while armed
+
     def __init__(self, url: str, params: RobotParams, link: LinkSettings = LinkSettings(),
                  lockstep: bool = False, clock=time.monotonic, baudrate: int = 115200,
                  limits: LatencyLimits | None = None, version: int = protocol.V2):
@@ -262,7 +265,7 @@ class HardwareDriver(LeafSystem):
         seq, self._seq = self._seq, (self._seq + 1) & 0xFFFF  # used once, whatever the write does
         version = self.version
         if msg_type == protocol.ARM and version >= protocol.V2:
-            payload = (protocol.MODE_HOST,)
+            payload = (self.ARM_MODE,)
         self._first_write = True
         self._pending.append((seq, msg_type, self.clock(), self.robot_clock.time if self._arrival else None))
         try:
@@ -270,7 +273,7 @@ class HardwareDriver(LeafSystem):
         except (serial.SerialException, OSError) as err:
             self._set_fault(FAULT_LINK_LOST, time, f"link lost ({err})")
             return False
-        if self.lockstep and msg_type in (protocol.TORQUE, protocol.HEARTBEAT):
+        if self.lockstep and msg_type in (protocol.TORQUE, protocol.HEARTBEAT, protocol.REFERENCE):
             self._steps += 1
         return True
 
@@ -500,7 +503,7 @@ class HardwareDriver(LeafSystem):
             latency = robot_now + self.offset_fit.offset(now) - sent
             if exact:
                 self._latency_min = min(self._latency_min, max(latency, 0.0))
-            if self.armed and msg_type == protocol.TORQUE:
+            if self.armed and msg_type == self.COMMAND:
                 if exact:
                     self.max_command_latency = latency if self.max_command_latency is None else \
                         max(self.max_command_latency, latency)
@@ -521,7 +524,7 @@ class HardwareDriver(LeafSystem):
         """v2: a lower bound of the loop delay of the oldest command the robot has
         not acknowledged (it acts on frames in order, so not before its newest frame)."""
         for seq, msg_type, sent, acted_on in self._pending:
-            if msg_type == protocol.TORQUE and acted_on is not None:
+            if msg_type == self.COMMAND and acted_on is not None:
                 return self.robot_clock.time - acted_on
         return 0.0
 
