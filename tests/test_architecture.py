@@ -139,3 +139,12 @@ def test_no_import_circles():
         if m not in state:
             visit(m, [m])
     assert not cycles, cycles
+
+
+def test_every_package_is_installed():
+    """A non-editable install (CI's) has every package folder: pyproject.toml lists them all."""
+    import tomllib
+
+    listed = set(tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    found = {".".join(p.parent.relative_to(REPO).parts) for p in PACKAGE.rglob("__init__.py")}
+    assert found <= listed, sorted(found - listed)
