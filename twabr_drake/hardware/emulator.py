@@ -388,6 +388,8 @@ class RobotEmulator:
                 now = time.monotonic() - start
                 if self._cut(now):
                     reason = self._cut_reason()
+                    link.close()  # the robot runs on, on its own, until its watchdog stops it
+                    self.run_out(now, lambda: time.monotonic() - start)
                     break
                 if now >= st.max_time:
                     break
@@ -434,6 +436,8 @@ class RobotEmulator:
             while self.t < self.settings.max_time - 1e-9:
                 if self._cut(self.t):
                     reason = self._cut_reason()
+                    link.close()  # the robot runs on, on its own, until its watchdog stops it
+                    self.run_out(self.t)
                     break
                 if not link.wait(LOCKSTEP_IDLE):
                     reason = f"no host frame for {LOCKSTEP_IDLE} s"
