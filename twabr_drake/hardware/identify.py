@@ -37,13 +37,16 @@ the filtered signals as it does for the true ones (:func:`filtered_signals`).
 The three equations (forward force, yaw and pitch torques) are stacked, each
 weighted by its residual's standard deviation, and solved by least squares in
 relative parameters pi_j / pi_prior_j. Its SVD gives the rank and the
-condition number; a lumped parameter is *identifiable* when its direction lies
-in the span of the singular vectors above ``RANK_TOLERANCE`` sigma_max and its
-95 % interval is within ``IDENTIFIABLE_CI`` of its value; the others keep the
-prior and the identifiable ones are solved again with them fixed. The 95 %
-intervals use the residuals' variance with the number of independent samples
-counted from the residuals' autocorrelation (filtered residuals are correlated
-over the filter window).
+condition number. A lumped parameter whose direction lies in the span of the
+singular vectors above ``RANK_TOLERANCE`` sigma_max is estimated (the others,
+in the null space, keep the prior), and *identifiable* when its 95 % interval
+is within ``IDENTIFIABLE_CI`` of its size (the sum of its terms' magnitudes:
+``c_r - c_l`` is 0 for a symmetric robot, its scale is that of ``c_r + c_l``).
+The 95 % intervals use the residuals' variance with the number of
+independent samples counted from the residuals' autocorrelation (filtered
+residuals are correlated over the filter window), widened to the difference
+between the estimates from the two halves of the data where that is wider (a
+bias the residuals cannot show).
 
 The robot file written keeps the prior (``--params``) for everything the data
 cannot tell: the physical parameters closest to the prior (least relative
@@ -438,6 +441,16 @@ def least_squares(A: np.ndarray, b: np.ndarray, prior: np.ndarray, sizes: np.nda
         z, cov = _solve_subset(As, bs, A, b, weights, scale, prior, estimated)
         value[estimated] = z * scale[estimated]
         ci[estimated] = Z95 * np.sqrt(np.diag(cov)) * scale[estimated]
+        # what the residuals cannot show (a bias of the filtering, of the model): the two halves of the
+        # data must agree; their difference is taken as a 95 % half-width when it is the wider
+        n = A.shape[1]
+        halves = []
+        for part in (slice(0, n // 2), slice(n // 2, n)):
+            Ah, bh = A[:, part], b[:, part]
+            Ash = np.concatenate([w * Ah[i] for i, w in enumerate(weights)]) * scale
+            bsh = np.concatenate([w * bh[i] for i, w in enumerate(weights)])
+            halves.append(_solve_subset(Ash, bsh, Ah, bh, weights, scale, prior, estimated)[0])
+        ci[estimated] = np.maximum(ci[estimated], np.abs(halves[0] - halves[1]) * scale[estimated])
     # identifiable: told, and to within IDENTIFIABLE_CI of its size (95 %); the others told less well are
     # still estimated (fixing them at a wrong prior would bias the rest), but the robot file keeps their prior
     identifiable = estimated & (ci <= IDENTIFIABLE_CI * scale)
