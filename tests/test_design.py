@@ -257,6 +257,9 @@ def test_auto_design_performs_the_maneuver(tmp_path, robot, controller):
     assert abs(out["final_error"][0]) < 1e-3 and abs(out["final_error"][1]) < 1e-3
     assert out["max_abs_torque"] <= limit + 1e-9
     assert controller == "mpc" or out["saturated_fraction"] == 0
+    from test_readme_figures import check_auto_table_row  # the README's table row, independently (issue 24)
+
+    check_auto_table_row(robot, controller, auto, out, gains)
 
 
 @pytest.mark.parametrize("controller", ["pole", "observer", "lqi", "mpc"])

@@ -633,3 +633,59 @@ def _two_sample_delay_run(model, K, theta0, duration):
         u = line.pop(0)
         x = scipy.integrate.solve_ivp(lambda t, s: model.f(s, u), (0, model.Ts), x, rtol=1e-9, atol=1e-11).y[:, -1]
     return np.array(commands)
+
+
+# ------------------------------------------------------------------ the design --auto table
+# Checked where the runs are made: tests/test_design.py::test_auto_design_performs_the_maneuver
+# (one --auto per robot and controller) calls check_auto_table_row with its outputs.
+
+AUTO_ROBOT = {"nxtway_gs": "NXTway-GS", "balancebug": "BalanceBug"}
+AUTO_ROW = re.compile(r"\| (NXTway-GS|BalanceBug) \| ([a-z, ]+?)(?: \([^|]*\))? \| ([\d.]+)(?: \([^|]*\))? \| "
+                      r"([\d.]+) s \| ([\d., ]+?) N m(?: \([^|]*\))? \| ([^|]+?) \|")
+
+
+def _half_unit(text):
+    return 0.5 * 10 ** -(len(text.split(".")[1]) if "." in text else 0)
+
+
+def auto_table_row(robot, controller):
+    """(scale, settling, torque, limited_by) as the README's table prints them (strings)."""
+    for name, controllers, scale, settling, torques, limited in AUTO_ROW.findall(README):
+        names = [c.strip() for c in controllers.split(",")]
+        if name == AUTO_ROBOT[robot] and controller in names:
+            torques = [t.strip() for t in torques.split(",")]
+            return scale, settling, torques[names.index(controller) if len(torques) > 1 else 0], limited
+    raise AssertionError(f"the README's --auto table has no row for {robot} {controller}")
+
+
+def check_auto_table_row(robot, controller, auto, simulated, gains):
+    """The README's row against this run of --auto and of simulate --gains, and (except MPC)
+    the independent loop with the gains file's K, N, L, K_i: settling (the README's criterion)
+    and peak torque."""
+    scale, settling, torque, limited = auto_table_row(robot, controller)
+    print(f"{robot} {controller}: --auto scale {auto['scale']:.4g}, settling {auto['settling_time']:.3f} s, "
+          f"simulate peak torque {simulated['max_abs_torque']:.4f} N m, limited by {auto['limited_by']!r}; "
+          f"README {scale}, {settling} s, {torque} N m, {limited!r}")
+    if not scale.startswith("1 ") and scale != "1":
+        assert auto["scale"] == pytest.approx(float(scale), rel=0.006)
+    else:
+        assert auto["scale"] == 1.0
+    assert auto["settling_time"] == pytest.approx(float(settling), abs=_half_unit(settling) + 1e-9)
+    assert simulated["max_abs_torque"] == pytest.approx(float(torque), abs=_half_unit(torque) + 1e-9)
+    for word in ("reference check", "torque", "tilt", "final error", "settling"):
+        if word in limited:
+            assert word in auto["limited_by"] or (word == "settling" and "slower" in auto["limited_by"]), word
+    if controller == "mpc":
+        return  # no independent MPC
+    p = load_params(robot)
+    d = cli_json("design", "--params", robot, "--gains", gains, "--controller", controller)
+    L = None if d.get("L") is None else np.array(d["L"])
+    K_i = None if d.get("K_i") is None else np.array(d["K_i"])
+    step = (1.0, 1.5708)
+    run = simulate(Model(p), np.array(d["K"]), np.array(d["N"]), reference=step, theta0=0.05, duration=10.0, L=L,
+                   K_i=K_i)
+    mine_settling, mine_torque = settling_time(run, step), float(np.max(np.abs(run.u)))
+    print(f"  independent loop: settling {mine_settling} s, peak torque {mine_torque:.4f} N m")
+    assert mine_settling == pytest.approx(simulated["settling_time"], abs=2 * p.sample_time + 1e-9)
+    assert mine_torque == pytest.approx(simulated["max_abs_torque"], abs=1e-3)
+    assert mine_settling == pytest.approx(float(settling), abs=_half_unit(settling) + 2 * p.sample_time)
