@@ -345,10 +345,10 @@ def test_a_robot_reporting_armed_before_arm_is_refused(make):
 
 
 def test_a_v1_robot_gets_v1_frames(make):
-    """A v1 robot drops v2 frames: after VERSION_FALLBACK_FRAMES v1 frames the host
-    speaks v1 (and judges latency from the ARM round trip)."""
+    """A v1 robot drops v2 frames: after VERSION_FALLBACK_FRAMES v1 frames and
+    VERSION_FALLBACK_TIME s the host speaks v1 (and judges latency from the ARM round trip)."""
     rig, bot = make(v2=False)
-    bot.run(0.2)
+    bot.run(0.3)
     assert rig.driver.peer_version == protocol.V1 and rig.driver.version == protocol.V1
     v1_only = protocol.FrameDecoder(accept=(protocol.ARM,), versions=(protocol.V1,))
     arms = []

@@ -80,7 +80,8 @@ LOCKSTEP_STREAMING = 2.0  # s of wall time of sensor frames with no SYNC: the ro
 TIME_REJECT_RUN = 3  # rejected time stamps in a row: a fault while armed (a new time base before ARM)
 CLOCK_SLACK = 0.01  # s, a forward step may exceed what the host clock and the latencies explain by this + Ts
 LATENCY_HOLD = 0.5  # s, LatencyLimits.hold of a run: a stall is ridden through, a sustained latency is not
-VERSION_FALLBACK_FRAMES = 10  # v1 sensor frames after the host's first frame, and no v2 one: a v1 robot
+VERSION_FALLBACK_FRAMES = 10  # v1 sensor frames, and VERSION_FALLBACK_TIME s, after the host's first frame and
+VERSION_FALLBACK_TIME = 0.25  # no v2 one: a v1 robot (a v2 frame later switches back to v2)
 PENDING = 256  # host frames remembered until the robot acknowledges them (v2)
 
 
@@ -193,7 +194,7 @@ class HardwareDriver(LeafSystem):
         self.limits = limits or LatencyLimits.from_link(link)
         if version not in protocol.VERSIONS:
             raise InputError(f"protocol version must be one of {protocol.VERSIONS}, got {version!r}")
-        self.version = version  # what the host sends
+        self.version = self._initial_version = version  # what the host sends
         self.peer_version = None  # 2 once a v2 frame arrived, 1 after the fallback
         self.Ts = check_sample_time(params.sample_time)
         if not link.read_lead < self.Ts or not link.send_lag < self.Ts - link.read_lead:
@@ -232,7 +233,7 @@ class HardwareDriver(LeafSystem):
         self._arm_seq = None
         self._robot_armed_seen = False
         self._flags = 0
-        self._first_write = False
+        self._first_write = None  # host time of the host's first frame
         self._v1_frames = 0  # v1 sensor frames since the host's first frame
         self._pending = collections.deque(maxlen=PENDING)  # (seq, type, host time, robot time acted on) sent
         self.loop_delays = []  # s, loop delays measured before ARM (calibration)
@@ -266,7 +267,8 @@ class HardwareDriver(LeafSystem):
         version = self.version
         if msg_type == protocol.ARM and version >= protocol.V2:
             payload = (self.ARM_MODE,)
-        self._first_write = True
+        if self._first_write is None:
+            self._first_write = self.clock()
         self._pending.append((seq, msg_type, self.clock(), self.robot_clock.time if self._arrival else None))
         try:
             self.port.write(protocol.encode(msg_type, seq, payload, version))
@@ -476,10 +478,12 @@ class HardwareDriver(LeafSystem):
     def _note_version(self, frame):
         if frame.version >= protocol.V2:
             self.peer_version = protocol.V2
-        elif self.peer_version is None and self._first_write and self.version >= protocol.V2:
+            self.version = self._initial_version
+        elif self.peer_version is None and self._first_write is not None and self.version >= protocol.V2:
             self._v1_frames += 1
-            if self._v1_frames >= VERSION_FALLBACK_FRAMES:  # a v1 robot drops v2 frames: speak v1
-                self.peer_version = self.version = protocol.V1
+            if self._v1_frames >= VERSION_FALLBACK_FRAMES and \
+                    self.clock() - self._first_write >= VERSION_FALLBACK_TIME:
+                self.peer_version = self.version = protocol.V1  # a v1 robot drops v2 frames: speak v1
 
     def _acknowledged(self, frame, now, previous):
         """v2: the host frames this one acknowledges. The loop delay of each is the
