@@ -12,6 +12,7 @@ from twabr_drake.cli.common import (EXIT_FAULT, MAX_REF, MAX_WALL_TIME, add_cont
                                     add_meshcat_args, command_options, finite_float, keep_meshcat_open, meshcat_view,
                                     print_json, robot_control, warn_late_arrival)
 from twabr_drake.controllers.registry import DEFAULT_CONTROLLER
+from twabr_drake.errors import InputError
 from twabr_drake.hardware.run import request_realtime, run_on_robot, run_options, timing_summary
 from twabr_drake.model.settings import DEFAULT_TILT_LIMIT, MAX_TILT_LIMIT
 from twabr_drake.simulation.reference_plan import plan_loop_reference, rates_of
@@ -19,6 +20,8 @@ from twabr_drake.cli.rerun_flags import add_rerun_args, close_recording, combine
 
 
 def cmd_run(args):
+    if args.onboard:
+        refuse_with_onboard(args)
     robot, control = robot_control(args)
     params = robot.params
     given = {k: getattr(args, k) for k in ("sensor_timeout", "max_lag", "tilt_limit", "arm_tilt")
@@ -33,9 +36,12 @@ def cmd_run(args):
     mode = "lockstep" if args.lockstep else "real time"
     if not args.json:
         print(f"twabr run: {plan.describe()}", flush=True)
-        print(f"twabr run: {args.controller} on {args.port}, {args.duration} s ({mode}); Ctrl-C disarms", flush=True)
+        where = "the robot's generated controller (onboard mode)" if args.onboard else args.controller
+        print(f"twabr run: {where} on {args.port}, {args.duration} s ({mode}); Ctrl-C disarms", flush=True)
     if args.realtime:
         print(f"twabr run: {request_realtime()}", file=say, flush=True)
+    if args.onboard:
+        return run_onboard_command(args, params, link, options, plan)
     meshcat, visualize = meshcat_view(args, params)
     from twabr_drake.hardware.driver import STATUS_NAMES
 
@@ -96,6 +102,49 @@ def cmd_run(args):
     return result.exit_code
 
 
+ONBOARD_REFUSED = ("meshcat", "rerun", "rerun_save", "plot")  # views of the host's loop, which onboard mode has not
+
+
+def refuse_with_onboard(args):
+    given = ["--" + name.replace("_", "-") for name in ONBOARD_REFUSED if getattr(args, name, None)]
+    if given:
+        raise InputError(f"--onboard does not take {', '.join(given)} (the robot runs the controller; "
+                         "--log records its TELEMETRY)")
+
+
+def run_onboard_command(args, params, link, options, plan):
+    """``twabr run --onboard``: the robot runs its generated controller, the host sends the reference."""
+    from twabr_drake.hardware.onboard import onboard_summary, run_onboard
+
+    try:
+        result = run_onboard(args.port, params, options, args.duration, (args.ref_x, args.ref_alpha), rates_of(plan),
+                             args.log, link=link, lockstep=args.lockstep, restore_signals=False,
+                             max_sensor_age=args.sensor_timeout, max_command_latency=args.max_lag)
+    except ConnectionError as err:
+        sys.stderr.write(f"twabr run: {err}; robot not armed\n")
+        return EXIT_FAULT
+    if args.json:
+        print_json(result.report())
+    else:
+        from twabr_drake.hardware.run_metrics import metric_lines
+
+        for line in metric_lines(result.figures, params.torque_limit) if result.figures.get("t_final") is not None \
+                else []:
+            print(f"twabr run: {line} (the robot's estimate)")
+        print(f"twabr run: {timing_summary(result)}")
+        print(f"twabr run: {onboard_summary(result)}")
+        if args.log:
+            print(f"twabr run: logged {result.samples} samples to {args.log}")
+    if result.signal is not None:
+        sys.stderr.write(f"twabr run: stopped by {signal.Signals(result.signal).name} at t = {result.t_end:.2f} s; "
+                         "DISARM sent\n")
+    elif result.fault:
+        sys.stderr.write(f"twabr run: fault at t = {result.fault_time:.2f} s: {result.message}; DISARM sent\n")
+    elif not args.json:
+        print(f"twabr run: done at t = {result.t_end:.2f} s, DISARM sent")
+    return result.exit_code
+
+
 def add_parser(sub, func):
     p = sub.add_parser("run", help="the closed loop on the robot (or the emulator), in real time")
     p.add_argument("--port", required=True, metavar="URL", help="pyserial URL: /dev/ttyUSB0, socket://HOST:PORT")
@@ -126,6 +175,11 @@ def add_parser(sub, func):
                    "else 0.2)")
     p.add_argument("--lockstep", action="store_true",
                    help="one control period per exchanged frame, no wall clock (with robot-emulator --lockstep)")
+    p.add_argument("--onboard", action="store_true",
+                   help="onboard mode (protocol v2): the robot runs its generated controller (twabr codegen, built "
+                   "into the firmware); this computer sends ARM, the reference every period and DISARM, and "
+                   "checks the robot's TELEMETRY; give the --controller, --params and design flags the C was "
+                   "generated with")
     p.add_argument("--realtime", action="store_true", help="ask for SCHED_FIFO and locked memory")
     p.add_argument("--json", action="store_true", help="print the run's report as one JSON object")
     add_meshcat_args(p, what="the estimated pose")

@@ -1,0 +1,341 @@
+"""``twabr run --onboard``: the host side of onboard mode (protocol v2, ``docs/protocol.md``).
+
+The robot runs the generated controller (``twabr codegen``) from its own sensors; the host
+plans the reference as ``twabr run`` does (the feasible step, or its rate-limited shaping),
+sends ARM with mode 1, a REFERENCE every control period, DISARM at the end, and watches the
+robot through its SENSOR and TELEMETRY frames.
+
+:class:`OnboardDriver` is a :class:`~twabr_drake.hardware.driver.HardwareDriver` (its decoder,
+checked robot clock, ack_seq round trips, latency limits and safety rules) whose command is a
+REFERENCE instead of a TORQUE (input port ``reference`` [x_r, alpha_r], m and rad; the base's
+``torque`` input is not used) and which also reads TELEMETRY (output ports ``estimate``: the
+robot's x_hat [6]; ``applied_torque``: the torque the robot applied [2], N m; ``telemetry``:
+``TELEMETRY_NAMES``). On top of host mode's rules, while armed, each a fault (zero torque: the
+robot disarms at the DISARM that follows):
+
+- the robot not ARMED and ONBOARD (acknowledging this ARM) within the ARM timeout, or ARMED
+  without ONBOARD (a robot in host mode: it would hold zero torque and let the robot fall);
+- no valid TELEMETRY (decoded, newer than the last, its stamp within ``sensor_timeout`` of
+  the newest SENSOR frame's, finite) for ``sensor_timeout``;
+- the TELEMETRY's FELL or WATCHDOG flag, or its estimate's |theta| beyond ``tilt_limit``.
+
+The loop's delay measured by the acknowledgements of REFERENCE frames is judged against the
+design's limits as host mode judges TORQUE's (``run.run_limits``): here it bounds how late the
+host's view of the robot and its setpoint are, not the robot's own loop.
+
+:func:`run_onboard` runs it in a small diagram (reference source, the host's reference shaper,
+the driver, the ``--log`` writer, the step figures) in real time or in lockstep.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+import serial
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import BasicVector, DiagramBuilder, EventStatus
+from pydrake.systems.primitives import ConstantVectorSource
+
+from twabr_drake.errors import InputError
+from twabr_drake.hardware import protocol
+from twabr_drake.hardware.driver import (FAULT_ARM, FAULT_BAD_COMMAND, FAULT_IMPLAUSIBLE, FAULT_LINK_LOST, FAULT_LOG,
+                                         FAULT_ROBOT_FLAG, FAULT_SENSOR_TIMEOUT, FAULT_TILT, NO_FAULT, STATUS_NAMES,
+                                         ArmRefused, HardwareDriver, LatencyLimits)
+from twabr_drake.hardware.run import (CALIBRATION_TIME, SAMPLES_AFTER_FAULT, RunLog, RunResult, Stopped, _StopSignals,
+                                      check_link_delay, run_limits)
+from twabr_drake.model.params import RobotParams
+from twabr_drake.model.plant import INPUT_NAMES, MEASUREMENT_NAMES, NUM_INPUTS, NUM_STATES, STATE_NAMES, THETA
+from twabr_drake.model.settings import LinkSettings
+
+NUM_REFERENCES = 2
+# TELEMETRY's fields besides the estimate and the torque, and the host's own count
+TELEMETRY_NAMES = ("robot_t", "ref_x_r", "ref_alpha_r", "step_cycles", "robot_flags", "sent_x_r", "sent_alpha_r",
+                   "telemetry_frames")
+ROBOT_T, REF_X, REF_ALPHA, STEP_CYCLES, ROBOT_FLAGS, SENT_X, SENT_ALPHA, TELEMETRY_FRAMES = range(len(TELEMETRY_NAMES))
+DISARM_CONFIRM_WAIT = 0.25  # s of wall time for a SENSOR frame acknowledging the final DISARM
+DISARM_CONFIRM_PERIODS = 20  # lockstep: periods for the same
+
+
+class OnboardDriver(HardwareDriver):
+    """The robot link in onboard mode (see the module docstring); parameters as
+    :class:`HardwareDriver`'s. ``version`` is 2: onboard mode does not exist in version 1."""
+
+    ARM_MODE = protocol.MODE_ONBOARD
+    COMMAND = protocol.REFERENCE
+
+    def __init__(self, url: str, params: RobotParams, link: LinkSettings = LinkSettings(), lockstep: bool = False,
+                 clock=time.monotonic, baudrate: int = 115200, limits: LatencyLimits | None = None):
+        super().__init__(url, params, link, lockstep, clock, baudrate, limits, protocol.V2)
+        self.decoder = protocol.FrameDecoder(accept=(protocol.SENSOR, protocol.TELEMETRY, protocol.SYNC))
+        self.reference_sent = np.full(NUM_REFERENCES, np.nan)
+        self.telemetry_frames = 0  # valid TELEMETRY frames
+        self.telemetry_rejected = 0  # decoded, but stale, not newer than the last, or stamped off the robot's clock
+        self.max_step_cycles = None
+        self.robot_disarmed = None  # the robot's flags after the final DISARM: True, False, or None (not seen)
+        self._tel_stamp = None  # t_us of the newest valid TELEMETRY
+        self._tel_arrival = None  # host time it arrived
+        self._tel_bad = None  # why the newest TELEMETRY's numbers cannot be used, or None
+        self._tel_flags = 0  # flags of the newest valid TELEMETRY
+        self._tel = (np.zeros(NUM_STATES), np.zeros(NUM_INPUTS), np.zeros(len(TELEMETRY_NAMES)))
+        self._reference_port = self.DeclareVectorInputPort("reference", NUM_REFERENCES)
+        self._estimate = self.DeclareDiscreteState(BasicVector(np.zeros(NUM_STATES)))
+        self._applied = self.DeclareDiscreteState(BasicVector(np.zeros(NUM_INPUTS)))
+        self._telemetry = self.DeclareDiscreteState(BasicVector(np.zeros(len(TELEMETRY_NAMES))))
+        self.DeclareStateOutputPort("estimate", self._estimate)
+        self.DeclareStateOutputPort("applied_torque", self._applied)
+        self.DeclareStateOutputPort("telemetry", self._telemetry)
+
+    # ------------------------------------------------------------ frames
+    def _accept_sensor(self, frame):
+        """SENSOR frames as in host mode; a TELEMETRY frame is taken here, in the order it came."""
+        if frame.type != protocol.TELEMETRY:
+            return super()._accept_sensor(frame)
+        self._accept_telemetry(frame, self.clock())
+        return False, None
+
+    def _accept_telemetry(self, frame, now):
+        t_us, x_hat, T_r, T_l, x_r, alpha_r, cycles, flags, _ = frame.payload
+        stamp = self.robot_clock.stamp
+        if stamp is None or (self._tel_stamp is not None and not 0 < (t_us - self._tel_stamp) % 2**32 < 2**31):
+            self.telemetry_rejected += 1  # before any SENSOR frame, or not newer than the last
+            return
+        behind = (stamp - t_us) % 2**32
+        behind = (behind - 2**32 if behind >= 2**31 else behind) * 1e-6  # s the sample is older than the newest SENSOR's
+        if not -self.Ts <= behind <= self.link.sensor_timeout:
+            self.telemetry_rejected += 1
+            return
+        values = np.array([*x_hat, T_r, T_l, x_r, alpha_r], dtype=float)
+        self._tel_bad = None if np.all(np.isfinite(values)) else \
+            f"non-finite values in the robot's TELEMETRY (estimate {list(x_hat)}, torque {[T_r, T_l]})"
+        self._tel_stamp, self._tel_arrival = t_us, now
+        self.telemetry_frames += 1
+        self.max_step_cycles = cycles if self.max_step_cycles is None else max(self.max_step_cycles, cycles)
+        extra = np.zeros(len(TELEMETRY_NAMES))
+        extra[ROBOT_T] = self.robot_clock.time - behind
+        extra[REF_X], extra[REF_ALPHA], extra[STEP_CYCLES], extra[ROBOT_FLAGS] = x_r, alpha_r, cycles, flags
+        self._tel = (values[:NUM_STATES], values[NUM_STATES:NUM_STATES + NUM_INPUTS], extra)
+        self._tel_flags = flags
+
+    # ------------------------------------------------------------ arming and safety
+    def arm(self, reference=None):
+        """Send the setpoint the robot arms with (REFERENCE), then ARM in onboard mode, after host
+        mode's checks (fresh frames, upright, not armed before); :class:`ArmRefused` otherwise."""
+        if self.peer_version != protocol.V2:
+            raise ArmRefused("the robot does not speak protocol v2 (only v2 has onboard mode): "
+                             f"{'it answered in v1' if self.peer_version == protocol.V1 else 'no v2 frame from it'}")
+        if reference is not None:
+            reference = np.asarray(reference, dtype=float)
+            if reference.shape != (NUM_REFERENCES,) or not np.all(np.isfinite(reference)):
+                raise InputError(f"reference must be two finite numbers [x_r, alpha_r], got {reference!r}")
+            self._write(protocol.REFERENCE, tuple(reference))
+            self.reference_sent = reference
+        self._tel_stamp = self._tel_arrival = self._tel_bad = None
+        super().arm()
+
+    def _check_safety(self, t, now, lag, theta, implausible):
+        flags, limits = self._flags, self.limits
+        if self._robot_armed_seen and flags & protocol.FLAG_ARMED and not flags & protocol.FLAG_ONBOARD:
+            self._set_fault(FAULT_ARM, t, "the robot armed in host mode, not onboard (no ONBOARD flag after ARM "
+                            "with mode 1): it would hold zero torque")
+        elif not self._robot_armed_seen and now - self._arm_time > limits.arm_ack_timeout:
+            self._set_fault(FAULT_ARM, t, f"the robot did not enter onboard mode (no ARMED and ONBOARD flags "
+                            f"acknowledging the ARM) within {limits.arm_ack_timeout:.3f} s (limit from "
+                            f"{limits.source}): a robot built without a generated controller ignores ARM with mode 1")
+        super()._check_safety(t, now, lag, theta, implausible)
+        if self.fault != NO_FAULT or not self._robot_armed_seen:
+            return
+        since = now - (self._arm_time if self._tel_arrival is None else self._tel_arrival)
+        estimate = self._tel[0]
+        if since > self.link.sensor_timeout:
+            self._set_fault(FAULT_SENSOR_TIMEOUT, t, f"no valid TELEMETRY frame for {since:.3f} s (limit "
+                            f"{self.link.sensor_timeout} s): the robot's controller is not reporting")
+        elif self._tel_bad:
+            self._set_fault(FAULT_IMPLAUSIBLE, t, self._tel_bad)
+        elif self._tel_flags & (protocol.FLAG_FELL | protocol.FLAG_WATCHDOG):
+            names = [name for bit, name in protocol.FLAG_NAMES.items() if self._tel_flags & bit]
+            self._set_fault(FAULT_ROBOT_FLAG, t, f"the robot reports {' and '.join(names)} (TELEMETRY)")
+        elif not self._tel_flags & protocol.FLAG_ONBOARD or not self._tel_flags & protocol.FLAG_ARMED:
+            self._set_fault(FAULT_ROBOT_FLAG, t, "the robot's TELEMETRY reports it is not armed in onboard mode")
+        elif abs(estimate[THETA]) > self.link.tilt_limit:
+            self._set_fault(FAULT_TILT, t, f"tilt {estimate[THETA]:.3f} rad (the robot's estimate) beyond the "
+                            f"limit of {self.link.tilt_limit} rad")
+
+    def ReadSensors(self, context, state):
+        super().ReadSensors(context, state)
+        estimate, applied, extra = self._tel
+        extra = extra.copy()
+        extra[SENT_X], extra[SENT_ALPHA] = self.reference_sent
+        extra[TELEMETRY_FRAMES] = self.telemetry_frames
+        discrete = state.get_mutable_discrete_state()
+        discrete.set_value(self._estimate, estimate)
+        discrete.set_value(self._applied, applied)
+        discrete.set_value(self._telemetry, extra)
+
+    # ------------------------------------------------------------ commands
+    def SendCommand(self, context):
+        """Armed: this period's REFERENCE. After a fault: DISARM (then a HEARTBEAT, which also
+        advances a lockstep robot, so the log shows it stopped). Else a HEARTBEAT."""
+        t = context.get_time()
+        r = np.asarray(self._reference_port.Eval(context), dtype=float)
+        if self.armed and not np.all(np.isfinite(r)):
+            self._set_fault(FAULT_BAD_COMMAND, t, f"non-finite reference {r.tolist()}")
+        if self.armed:
+            if self._write(protocol.REFERENCE, tuple(r), t):
+                self.reference_sent = r
+        elif self.port.is_open and self.fault != FAULT_LINK_LOST:
+            if self.fault != NO_FAULT:
+                self._write(protocol.DISARM, (), t)
+            self._write(protocol.HEARTBEAT, (), t)
+
+    def confirm_disarm(self) -> bool | None:
+        """Send DISARM and read until a SENSOR frame acknowledges it (``DISARM_CONFIRM_WAIT`` s;
+        lockstep: ``DISARM_CONFIRM_PERIODS`` periods): True if its flags say disarmed, False if
+        not, None if no such frame came (the link is gone, say). Sets ``robot_disarmed``."""
+        self.armed = False
+        if not self.port.is_open or self.fault == FAULT_LINK_LOST:
+            return None
+        seq = self._seq
+        if not self._write(protocol.DISARM):
+            return None
+        end = time.monotonic() + DISARM_CONFIRM_WAIT
+        for _ in range(DISARM_CONFIRM_PERIODS if self.lockstep else 10**6):
+            if self.lockstep:
+                self._write(protocol.HEARTBEAT)
+            elif time.monotonic() > end:
+                break
+            try:
+                frames = self._receive()
+            except (serial.SerialException, OSError):
+                return None
+            for frame in frames:
+                ack = frame.ack_seq
+                if frame.type == protocol.SENSOR and ack is not None and (ack - seq) % 65536 < 32768:
+                    self.robot_disarmed = not frame.sensor[-1] & (protocol.FLAG_ARMED | protocol.FLAG_ONBOARD)
+                    return self.robot_disarmed
+            if not self.lockstep:
+                time.sleep(0.002)
+        return None
+
+    def onboard_report(self) -> dict:
+        estimate, applied, extra = self._tel
+        return {"mode": "onboard", "telemetry_frames": self.telemetry_frames,
+                "telemetry_rejected": self.telemetry_rejected, "max_step_cycles": self.max_step_cycles,
+                "robot_disarmed": self.robot_disarmed,
+                "final_estimate": estimate.tolist() if self.telemetry_frames else None,
+                "final_robot_reference": [extra[REF_X], extra[REF_ALPHA]] if self.telemetry_frames else None}
+
+
+@dataclasses.dataclass
+class OnboardResult(RunResult):
+    """A run in onboard mode: host mode's report, and the step figures of ``twabr run``
+    (``figures``: ``run_metrics.METRIC_KEYS``) from the robot's own estimate and torque."""
+
+    figures: dict = dataclasses.field(default_factory=dict)
+
+    def report(self) -> dict:
+        return {**super().report(), **self.figures}
+
+
+def _log_columns() -> dict:
+    return {"measurement": MEASUREMENT_NAMES, "estimate": tuple(f"est_{s}" for s in STATE_NAMES),
+            "applied_torque": tuple(f"torque_{n}" for n in INPUT_NAMES), "telemetry": TELEMETRY_NAMES,
+            "status": STATUS_NAMES}
+
+
+def run_onboard(url: str, params: RobotParams, options, duration: float = 10.0, reference=(0.0, 0.0),
+                reference_rates=None, log_path=None, link: LinkSettings = LinkSettings(), lockstep: bool = False,
+                restore_signals: bool = True, max_sensor_age: float | None = None,
+                max_command_latency: float | None = None, limits: LatencyLimits | None = None) -> OnboardResult:
+    """Calibrate (the host's arming checks; the robot calibrates itself), arm the robot in
+    onboard mode, send the reference (``reference`` m, rad, through a ``ReferenceShaper`` with
+    ``reference_rates`` if given: the plan of ``twabr run``) every period for ``duration`` s
+    (lockstep: robot periods), or until a fault or a stop signal; DISARM, confirmed by the
+    robot's flags (``timing["robot_disarmed"]``). ``options``: the loop the robot's generated
+    controller was made from (its design gives the latency limits, :func:`run.run_limits`).
+    Raises ConnectionError (``ArmRefused`` among them) if the robot could not be armed.
+    The result's ``timing`` holds host mode's timing keys and :meth:`OnboardDriver.onboard_report`'s."""
+    from twabr_drake.controllers.reference_shaping import ReferenceShaper
+    from twabr_drake.hardware.run_metrics import RunMetrics
+    from twabr_drake.simulation.closed_loop import design
+
+    if not np.isfinite(duration) or duration <= 0:
+        raise InputError(f"duration must be > 0 s, got {duration!r}")
+    reference = np.asarray(reference, dtype=float)
+    if reference.shape != (NUM_REFERENCES,) or not np.all(np.isfinite(reference)):
+        raise InputError(f"reference must be two finite numbers [x_r, alpha_r], got {reference!r}")
+    Ts = params.sample_time
+    driver = OnboardDriver(url, params, link=link, lockstep=lockstep, limits=limits)
+    run_log = None
+    try:
+        if limits is None:
+            driver.set_limits(run_limits(design(params, options), options.controller, link, max_sensor_age,
+                                         max_command_latency))
+        builder = DiagramBuilder()
+        builder.AddNamedSystem("driver", driver)
+        port = builder.AddNamedSystem("reference", ConstantVectorSource(reference)).get_output_port()
+        if reference_rates is not None:
+            shaper = builder.AddNamedSystem("reference_shaper", ReferenceShaper(reference_rates, Ts))
+            builder.Connect(port, shaper.GetInputPort("target"))
+            port = shaper.GetOutputPort("reference")
+        builder.Connect(port, driver.GetInputPort("reference"))
+        metrics = builder.AddNamedSystem("run_metrics", RunMetrics(Ts, reference, params.torque_limit))
+        builder.Connect(driver.GetOutputPort("estimate"), metrics.GetInputPort("state"))
+        for name in ("command", "torque"):  # the robot's torque, after its limit
+            builder.Connect(driver.GetOutputPort("applied_torque"), metrics.GetInputPort(name))
+        if log_path:
+            columns = _log_columns()
+            run_log = builder.AddNamedSystem("run_log", RunLog(log_path, Ts, columns, on_error=lambda text, t:
+                                                               driver.set_fault(FAULT_LOG, text, t)))
+            for name in columns:
+                builder.Connect(driver.GetOutputPort(name), run_log.GetInputPort(name))
+        diagram = builder.Build()
+        simulator = Simulator(diagram)
+        if not lockstep:
+            simulator.set_target_realtime_rate(1.0)
+
+        def stop_after_fault(context):
+            if driver.fault != NO_FAULT and context.get_time() >= (driver.fault_time or 0) + SAMPLES_AFTER_FAULT * Ts:
+                return EventStatus.ReachedTermination(driver, driver.fault_message())
+            return EventStatus.DidNothing()
+
+        simulator.set_monitor(stop_after_fault)
+        armed = False
+        with _StopSignals(restore_signals) as signals:
+            try:
+                driver.calibrate(CALIBRATION_TIME)
+                check_link_delay(driver)
+                simulator.Initialize()
+                start = driver.GetInputPort("reference").Eval(driver.GetMyContextFromRoot(simulator.get_context()))
+                driver.arm(start)
+                armed = True
+                simulator.AdvanceTo(duration)
+            except Stopped:
+                pass
+            finally:
+                signals.shutting_down = True
+                if armed:
+                    driver.confirm_disarm()
+                driver.close()  # zero torque and DISARM, whatever happened; no signal can interrupt it
+        stopped = signals.received[0] if signals.received else None
+        t_end = simulator.get_context().get_time()
+    finally:
+        if run_log is not None:
+            run_log.close()
+        driver.close()
+    message = "ok" if driver.fault == NO_FAULT else driver.fault_message()
+    samples = run_log.rows if run_log is not None else driver.timing.ticks
+    figures = metrics.accumulator.metrics()
+    return OnboardResult(t_end, driver.fault, driver.fault_time, message, stopped is not None, samples, stopped,
+                         driver.fault_wall_time, {**driver.timing_report(), **driver.onboard_report()}, figures)
+
+
+def onboard_summary(result: RunResult) -> str:
+    """One line on what the robot reported, for people."""
+    t = result.timing
+    cycles = t.get("max_step_cycles")
+    disarmed = {True: "its flags say disarmed", False: "its flags still say ARMED",
+                None: "no frame acknowledged the DISARM"}[t.get("robot_disarmed")]
+    return (f"onboard: {t['telemetry_frames']} TELEMETRY frames ({t['telemetry_rejected']} rejected), "
+            f"max step {'n/a' if cycles is None else cycles} cycles; after DISARM {disarmed}")
