@@ -23,7 +23,7 @@ def _db(value):
 def run_analyze(args) -> int:
     robot, control = robot_control(args)
     params = robot.params
-    options = command_options(args, control, estimator=args.estimator, use_observer=args.observer,
+    options = command_options(args, control, estimator=args.estimator, use_observer=args.use_observer,
                            rotor=args.rotor)
     analysis = analyze_closed_loop(params, options, (args.ref_x, args.ref_alpha), args.duration)
     r = analysis.report
@@ -82,7 +82,7 @@ def add_parser(sub, func):
     add_design_args(p)
     p.add_argument("--estimator", choices=["luenberger", "kalman"], default="luenberger",
                    help="observer gain (default: luenberger)")
-    p.add_argument("--observer", action="store_true", help="act on the observer's estimate (pole, lqr, mpc)")
+    p.add_argument("--observer", dest="use_observer", action="store_true", help="act on the observer's estimate (pole, lqr, mpc)")
     p.add_argument("--ref-x", type=finite_float("--ref-x", lo=-MAX_REF, hi=MAX_REF), default=1.0, metavar="M",
                    help="step of x for the step responses (default: 1)")
     p.add_argument("--ref-alpha", type=finite_float("--ref-alpha", lo=-MAX_REF, hi=MAX_REF), default=1.5708, metavar="RAD",

@@ -50,7 +50,7 @@ def run_design(args) -> int:
         check_gains_output(args.output, robot)
     if args.maneuver is not None and not args.auto:
         raise InputError("--maneuver is the step --auto tunes for; add --auto (or drop --maneuver)")
-    options = command_options(args, control, rotor=args.rotor, use_observer=args.observer)
+    options = command_options(args, control, rotor=args.rotor, use_observer=args.use_observer)
     auto = None
     if args.auto:
         if args.maneuver is None:
@@ -114,7 +114,7 @@ def add_parser(sub, func):
     p.add_argument("--params", metavar="FILE")
     add_controller_arg(p, DEFAULT_CONTROLLER)
     add_design_args(p)
-    p.add_argument("--observer", action="store_true", help="also design the observer for a full-state controller")
+    p.add_argument("--observer", dest="use_observer", action="store_true", help="also design the observer for a full-state controller")
     p.add_argument("--auto", action="store_true", help="tune the pole speed (pole, observer) or the weight scale "
                    "(lqr, lqi, mpc) for the fastest settling of --maneuver on the nonlinear plant")
     p.add_argument("--maneuver", type=pair("--maneuver"), metavar="X_R,ALPHA_R", help="step for --auto (m, rad)")

@@ -27,7 +27,7 @@ def cmd_simulate(args):
         return run_simulate_codegen(args, print_json, EXIT_FELL)
     robot, control = robot_control(args)
     params = robot.params
-    options = command_options(args, control, estimator=args.estimator, use_observer=args.observer,
+    options = command_options(args, control, estimator=args.estimator, use_observer=args.use_observer,
                               noise=robot.sensors if args.noise else None, delay=args.delay, seed=args.seed,
                               rotor=args.rotor)
     reference = (args.ref_x, args.ref_alpha)
@@ -145,7 +145,7 @@ def add_parser(sub, func):
     p.add_argument("--delay", action="store_true", help="one sample of actuation delay")
     p.add_argument("--estimator", choices=["luenberger", "kalman"], default="luenberger",
                    help="observer gain for --controller observer (or mpc with --observer)")
-    p.add_argument("--observer", action="store_true", help="act on the observer's estimate (pole, lqr, mpc)")
+    p.add_argument("--observer", dest="use_observer", action="store_true", help="act on the observer's estimate (pole, lqr, mpc)")
     p.add_argument("--seed", type=int_in_range("--seed", 0, 2**31 - 1), default=0, help="sensor noise seed")
     p.add_argument("--plant", choices=["lagrange", "multibody"], default="lagrange",
                    help="Euler-Lagrange model (rolling without slip) or MultibodyPlant with wheel-floor contact")

@@ -109,7 +109,7 @@ def run_codegen(args, print_json) -> int:
 
 
 # simulate flags the SIL loop does not take (its plant is the Lagrange model behind the emulator's sensor frames)
-SIL_REFUSED = {"trajectory": "--trajectory", "noise": "--noise", "delay": "--delay", "observer": "--observer",
+SIL_REFUSED = {"trajectory": "--trajectory", "noise": "--noise", "delay": "--delay", "use_observer": "--observer",
                "log": "--log", "plot": "--plot", "animate": "--animate", "meshcat": "--meshcat"}
 
 
