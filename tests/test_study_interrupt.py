@@ -226,7 +226,35 @@ def test_cli_output_in_proc_is_refused_before_the_study():
 
 # ---------------------------------------------------------------- twabr robustness, interrupted
 
-CLI_STUDY = ["robustness", "--controller", "lqr", "--samples", "3000", "--duration", "2", "--seed", "3"]
+# MPC runs sample by sample (about 0.3 s each): a 400-sample study on 2 workers takes a minute, and its
+# first chunks finish within seconds, however the executor chunks it (>= 4 chunks per worker).
+CLI_SAMPLES = 400
+CLI_STUDY = ["robustness", "--controller", "mpc", "--samples", str(CLI_SAMPLES), "--duration", "2", "--seed", "3"]
+
+
+class _StderrWatch:
+    """Reads a child's stderr in a thread; ``finished()`` is the progress bar's count of finished samples."""
+
+    def __init__(self, stream):
+        import threading
+
+        self.text = ""
+        self._thread = threading.Thread(target=self._read, args=(stream,), daemon=True)
+        self._thread.start()
+
+    def _read(self, stream):
+        for chunk in iter(lambda: stream.read(64), ""):
+            self.text += chunk
+
+    def finished(self, total):
+        import re
+
+        counts = [int(n) for n in re.findall(rf"(\d+)/{total}\b", self.text)]
+        return max(counts, default=0)
+
+    def join(self):
+        self._thread.join(timeout=30)
+        return self.text
 
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
@@ -235,23 +263,26 @@ def test_cli_study_interrupted_writes_what_finished(tmp_path, signum):
     proc = subprocess.Popen([sys.executable, "-m", "twabr_drake.cli", *CLI_STUDY, "--workers", "2", "--output",
                              str(out_dir), "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             cwd=REPO)
-    deadline = time.monotonic() + 120
-    kids = []
-    while time.monotonic() < deadline and len(kids) < 2:
-        kids = _children(proc.pid)
-        time.sleep(0.2)
-    time.sleep(8.0)  # samples finish meanwhile
+    watch = _StderrWatch(proc.stderr)
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and watch.finished(CLI_SAMPLES) < 8 and proc.poll() is None:
+        time.sleep(0.2)  # until the progress bar shows finished samples
+    assert 8 <= watch.finished(CLI_SAMPLES) < CLI_SAMPLES, watch.text[-2000:]
     kids = _children(proc.pid)
     proc.send_signal(signum)
-    out, err = proc.communicate(timeout=120)
+    out = proc.stdout.read()
+    proc.wait(timeout=120)
+    err = watch.join()
     assert proc.returncode == 128 + signum, err[-2000:]
     summary = json.loads(out)
     assert summary["interrupted"] is True and summary["interrupted_by"] == signal.Signals(signum).name
-    assert 0 < summary["samples"] < 3000 and summary["samples_requested"] == 3000
+    assert 8 <= summary["samples"] < CLI_SAMPLES and summary["samples_requested"] == CLI_SAMPLES
     rows = (out_dir / "samples.csv").read_text().strip().splitlines()
     assert len(rows) == summary["samples"] + 1
     assert json.loads((out_dir / "summary.json").read_text())["samples"] == summary["samples"]
-    assert err.strip().splitlines()[-1].startswith(f"twabr robustness: interrupted by {signal.Signals(signum).name}")
+    last = err.strip().replace("\r", "\n").splitlines()[-1]
+    assert last.startswith(f"twabr robustness: interrupted by {signal.Signals(signum).name} after"), last
+    assert "Traceback" not in err
     time.sleep(1.0)
     assert kids and not [k for k in kids if _alive(k)]
 
