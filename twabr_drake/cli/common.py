@@ -87,6 +87,9 @@ EXAMPLES = {
             "twabr run --port /dev/ttyUSB0 --gains g.yaml --realtime --json"],
     "robustness": ["twabr robustness --controller observer --samples 200 --uncertainty 0.2 --seed 1 --json",
                    "twabr robustness --samples 1 --controller lqr --roa"],
+    "identify": ["twabr identify --log excite.csv --params balancebug --output my_robot.yaml --plot identify.png",
+                 "twabr identify --log a.csv --log b.csv --json"],
+    "plot": ["twabr plot run.csv --output run.png", "twabr plot run.csv --compare sim.csv --output run_vs_sim.png"],
 }
 
 
