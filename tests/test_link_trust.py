@@ -375,3 +375,18 @@ def test_a_latency_jump_beyond_the_robots_watchdog_is_a_fault_at_once(make):
     status = bot.run(1.0)
     assert status[FAULT] in (FAULT_LATENCY, FAULT_STALE, FAULT_SENSOR_TIMEOUT), rig.driver.fault_message()
     assert rig.driver.fault_time - start <= 0.1 + 2 * rig.params.sample_time
+
+
+def test_armed_without_acknowledging_the_arm_is_a_fault(make):
+    """A v2 robot that sets ARMED with an ack_seq older than the ARM was armed by
+    something else than this ARM."""
+    rig, bot = make()
+    bot.run(0.5)
+    bot.override = lambda n, fields: fields[:-1] + [fields[-1] | protocol.FLAG_ARMED] if rig.driver.armed else fields
+    stale_ack = bot._ack_at
+    arm_time = rig.clock()
+    bot._ack_at = lambda t: stale_ack(min(t, arm_time - 0.005))  # acknowledges nothing after the ARM
+    rig.driver.arm()
+    status = bot.run(0.5)
+    assert status[FAULT] == FAULT_ARM and "without acknowledging the ARM" in rig.driver.fault_message()
+    assert rig.driver.fault_time is not None and rig.driver.sent.tolist() == [0.0, 0.0]

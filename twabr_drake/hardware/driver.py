@@ -246,6 +246,7 @@ class HardwareDriver(LeafSystem):
         self.max_command_latency = None  # s, largest one-way command latency while armed (v2, upper bound)
         self._latency_min = math.inf  # s, smallest command latency acknowledged (v2): a bound of the round trip
         self._clock_fault = None  # a clock problem to raise at the next safety check
+        self._arm_fault = None  # an ARM problem to raise at the next safety check
         self._lockstep_stream = None  # wall time sensor frames began arriving with no SYNC (lockstep)
         self._anchor = math.inf  # min(host time - simulated time): real time's origin
         self.timing = TickTiming(self.Ts)
@@ -361,7 +362,7 @@ class HardwareDriver(LeafSystem):
         self._crc_history.clear()
         self._robot_armed_seen = False
         self._delay_since = self._stale_since = None
-        self._clock_fault = None
+        self._clock_fault = self._arm_fault = None
         self._arm_time = now
         self._arm_seq = self._seq
         self.armed = self._write(protocol.ARM)
@@ -461,9 +462,9 @@ class HardwareDriver(LeafSystem):
         if self._arm_time is not None and flags & protocol.FLAG_ARMED and not self._robot_armed_seen:
             ack = frame.ack_seq
             if frame.version >= protocol.V2 and (ack is None or (ack - self._arm_seq) % 65536 >= 32768):
-                if self.armed:  # armed, but not by this ARM
-                    self._set_fault(FAULT_ARM, None, "the robot reports ARMED without acknowledging the ARM "
-                                    f"(ack_seq {ack}, ARM seq {self._arm_seq})")
+                if self.armed:  # armed, but not by this ARM: a fault at the next safety check
+                    self._arm_fault = (f"the robot reports ARMED without acknowledging the ARM (ack_seq {ack}, "
+                                       f"ARM seq {self._arm_seq})")
             else:
                 # This frame was sampled after the robot got ARM, so at least at _arm_time.
                 self._robot_armed_seen = True
@@ -623,6 +624,8 @@ class HardwareDriver(LeafSystem):
                             f"(limit {link.sensor_timeout} s)")
         elif self._clock_fault:
             self._set_fault(FAULT_CLOCK, t, self._clock_fault)
+        elif self._arm_fault:
+            self._set_fault(FAULT_ARM, t, self._arm_fault)
         elif not self._robot_armed_seen and now - self._arm_time > limits.arm_ack_timeout:
             self._set_fault(FAULT_ARM, t, f"the robot did not acknowledge ARM (no ARMED flag) within "
                             f"{limits.arm_ack_timeout:.3f} s (limit from {limits.source})")

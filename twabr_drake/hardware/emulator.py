@@ -218,7 +218,8 @@ class RobotEmulator:
             self.version = protocol.V2
         if frame.type == protocol.ARM and frame.version >= protocol.V2 and frame.payload[0] != protocol.MODE_HOST:
             return  # onboard mode: not emulated, not acted on, not acknowledged
-        self.ack_seq = frame.seq
+        if frame.type != protocol.TORQUE or self.armed:  # a TORQUE is acted on only while armed
+            self.ack_seq = frame.seq
         if frame.type == protocol.ARM:
             self.armed = self.ever_armed = True
             self.watchdog_tripped = False
