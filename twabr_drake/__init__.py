@@ -27,6 +27,8 @@ The package, by layer (each imports only those above it):
 Names are imported on first use, so ``import twabr_drake`` stays fast.
 """
 
+import importlib
+
 __version__ = "0.1.0"
 
 _API = {
@@ -63,8 +65,6 @@ __all__ = sorted(_API)
 def __getattr__(name):
     if name not in _API:
         raise AttributeError(f"module 'twabr_drake' has no attribute {name!r}")
-    import importlib
-
     module, attr = _API[name]
     value = getattr(importlib.import_module(module), attr)
     globals()[name] = value
