@@ -6,9 +6,10 @@ which also fills the derivation cache), the wall time of
     baseline:  python -c "import pydrake.systems.framework"
     linearize: twabr linearize --json
     simulate:  twabr simulate --duration 0.1
+    analyze:   twabr analyze --controller observer --json
 
 and prints the medians and the ratios ``linearize_ratio``, ``simulate_ratio``
-(goal: both <= 3). The commands run as ``python -m twabr_drake.cli`` with the
+(goal: both <= 3) and ``analyze_ratio`` (goal: <= 4). The commands run as ``python -m twabr_drake.cli`` with the
 same interpreter, so the baseline pays the same interpreter start-up.
 
     python benchmarks/startup.py [--repeat N] [--json]
@@ -27,6 +28,7 @@ COMMANDS = {
     "baseline": [sys.executable, "-c", "import pydrake.systems.framework"],
     "linearize": [sys.executable, "-m", "twabr_drake.cli", "linearize", "--json"],
     "simulate": [sys.executable, "-m", "twabr_drake.cli", "simulate", "--duration", "0.1"],
+    "analyze": [sys.executable, "-m", "twabr_drake.cli", "analyze", "--controller", "observer", "--json"],
 }
 
 
@@ -46,8 +48,10 @@ def measure(repeat: int) -> dict:
     median = {name: statistics.median(t) for name, t in times.items()}
     return {
         "baseline_s": median["baseline"], "linearize_s": median["linearize"], "simulate_s": median["simulate"],
+        "analyze_s": median["analyze"],
         "linearize_ratio": median["linearize"] / median["baseline"],
         "simulate_ratio": median["simulate"] / median["baseline"],
+        "analyze_ratio": median["analyze"] / median["baseline"],
         "repeat": repeat,
     }
 
@@ -64,7 +68,7 @@ def main(argv=None):
         print(json.dumps(result))
     else:
         print(f"import pydrake.systems.framework: {result['baseline_s']:.3f} s (median of {args.repeat})")
-        for name in ("linearize", "simulate"):
+        for name in ("linearize", "simulate", "analyze"):
             print(f"twabr {name}: {result[name + '_s']:.3f} s = {result[name + '_ratio']:.2f} x baseline")
     return 0
 

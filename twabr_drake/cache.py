@@ -13,6 +13,7 @@ else ``~/.cache/twabr-drake``.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import tempfile
@@ -26,6 +27,22 @@ def cache_dir() -> Path:
         return Path(os.environ[CACHE_ENV])
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     return Path(base) / "twabr-drake"
+
+
+@functools.lru_cache(maxsize=None)
+def package_version(name: str) -> str:
+    """The installed version of package ``name``, looked up once per process (a look-up in the
+    package metadata costs 2-70 ms: it reads every ``*.dist-info`` on ``sys.path``)."""
+    import importlib.metadata
+
+    return importlib.metadata.version(name)
+
+
+@functools.lru_cache(maxsize=None)
+def source_bytes(path) -> bytes:
+    """The bytes of a source file of this package, read once per process (it does not change
+    while the process runs)."""
+    return Path(path).read_bytes()
 
 
 def key_of(*parts) -> str:

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 from twabr_drake.errors import InputError
 
-import importlib.metadata
 import io
 import warnings
 from pathlib import Path
@@ -23,6 +22,7 @@ import numpy as np
 from twabr_drake.analysis.linearize import (controllability, observability, output_matrix,  # noqa: F401
                                             require_controllable, require_detectable, require_observable,
                                             require_stabilizing)
+from twabr_drake import cache
 from twabr_drake.cache import cache_dir, key_of, write_atomic
 from twabr_drake.model.plant import TRACKED
 
@@ -126,8 +126,8 @@ _SOURCE = Path(__file__)
 
 def _cache_path(A_d, B_d, z) -> Path:
     key = key_of(np.ascontiguousarray(A_d, dtype=float).tobytes(), np.ascontiguousarray(B_d, dtype=float).tobytes(),
-                 A_d.shape, B_d.shape, np.ascontiguousarray(z, dtype=complex).tobytes(), _SOURCE.read_bytes(),
-                 importlib.metadata.version("scipy"), importlib.metadata.version("control"))
+                 A_d.shape, B_d.shape, np.ascontiguousarray(z, dtype=complex).tobytes(), cache.source_bytes(_SOURCE),
+                 cache.package_version("scipy"), cache.package_version("control"))
     return cache_dir() / f"place_{key[:32]}.npy"
 
 

@@ -9,6 +9,7 @@ as python-control's ``StateSpace`` carries its ``dt``; design functions take it.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 
@@ -16,6 +17,8 @@ from twabr_drake.analysis.discretize import discretize
 from twabr_drake.analysis.linearize import linearize, output_matrix
 from twabr_drake.model.params import RobotParams
 from twabr_drake.model.plant import MEASURED, TRACKED
+
+LINEAR_MODELS_KEPT = 16
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,7 +45,19 @@ class LinearModel:
 
 
 def linear_model(params: RobotParams, rotor: str = "lab", equilibrium: str = "upright") -> LinearModel:
-    """Linearize (Drake's ``Linearize``) and discretize (zero-order hold) at the robot's sample time."""
+    """Linearize (Drake's ``Linearize``) and discretize (zero-order hold) at the robot's sample time.
+
+    Remembered per process for the last robots asked (``design --auto`` designs dozens of
+    candidates on one robot); the arrays are read-only, as the model is shared."""
+    return _linear_model(params, rotor, equilibrium)
+
+
+@functools.lru_cache(maxsize=LINEAR_MODELS_KEPT)
+def _linear_model(params: RobotParams, rotor: str, equilibrium: str) -> LinearModel:
     A, B = linearize(params, equilibrium, rotor)
     A_d, B_d = discretize(A, B, params.sample_time)
-    return LinearModel(A_d, B_d, output_matrix(MEASURED), output_matrix(TRACKED), params.sample_time, A, B)
+    arrays = (A_d, B_d, output_matrix(MEASURED), output_matrix(TRACKED), params.sample_time, A, B)
+    for a in arrays:
+        if isinstance(a, np.ndarray):
+            a.flags.writeable = False
+    return LinearModel(*arrays)

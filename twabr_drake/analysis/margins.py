@@ -160,19 +160,38 @@ class DiskMargin:
     frequency: float
 
 
-def disk_margin(loop: Loop) -> DiskMargin:
-    """alpha = 1 / ||S - I/2||_inf (H-infinity norm by python-control's ``linfnorm``, SLICOT AB13DD)."""
-    import control
+HINF_TOL = 1e-10  # relative accuracy of the H-infinity norm (python-control's linfnorm default)
 
+
+def hinf_norm(A, B, C, D, Ts: float, tol: float = HINF_TOL) -> tuple[float, float]:
+    """(||G||_inf, frequency of the peak in rad/s) of the stable discrete system
+    x(k+1) = A x + B u, y = C x + D u with sample time ``Ts`` s.
+
+    SLICOT's AB13DD (Bruinsma-Steinbuch), called through slycot as python-control's
+    ``linfnorm`` calls it (same arguments: E = I, balancing, D given), without importing
+    python-control and its plotting stack (scipy.signal, matplotlib: about 1 s).
+    ``tests/test_analyze.py`` checks it against ``control.linfnorm``.
+    """
+    from slycot import ab13dd
+
+    A, B, C, D = (np.atleast_2d(np.asarray(a, dtype=float)) for a in (A, B, C, D))
+    n, m, p = A.shape[0], B.shape[1], C.shape[0]
+    if n == 0:
+        return float(np.linalg.svd(D, compute_uv=False)[0]), 0.0
+    jobd = "Z" if not np.any(D) else "D"
+    peak, frequency = ab13dd("D", "I", "S", jobd, n, m, p, A, np.eye(n), B, C, D, tol)
+    return float(peak), float(frequency) / Ts
+
+
+def disk_margin(loop: Loop) -> DiskMargin:
+    """alpha = 1 / ||S - I/2||_inf (H-infinity norm by SLICOT AB13DD, :func:`hinf_norm`)."""
     F = loop.closed_loop()
     if not is_stable(F):
         raise InputError(f"disk margin: the nominal closed loop is unstable (spectral radius {spectral_radius(F):.6g})")
     m = loop.num_inputs
     # S maps a disturbance d at the plant input to the plant's input e = d - C_L s.
-    S_minus_half = control.ss(F, loop.B_L, -loop.C_L, np.eye(m) / 2, loop.Ts)
-    peak, frequency = control.linfnorm(S_minus_half)
-    alpha = 1.0 / float(peak)
-    return disk_from_alpha(alpha, float(frequency))
+    peak, frequency = hinf_norm(F, loop.B_L, -loop.C_L, np.eye(m) / 2, loop.Ts)
+    return disk_from_alpha(1.0 / peak, frequency)
 
 
 def disk_from_alpha(alpha: float, frequency: float = float("nan")) -> DiskMargin:

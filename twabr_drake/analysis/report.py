@@ -80,14 +80,42 @@ def linear_reference_response(loop: Loop, B_ref, reference, samples: int) -> np.
     return s
 
 
-def step_info(t, y, target):
-    """python-control's ``step_info`` of one response from rest; None for a zero step or a
-    response that never reaches 90 % of it (no rise time: too short a run, or a fall)."""
-    import control
+SETTLING_THRESHOLD = 0.02  # python-control's step_info defaults
+RISE_TIME_LIMITS = (0.1, 0.9)
 
-    if abs(target) < 1e-12 or not np.all(np.isfinite(y)) or not np.any(np.asarray(y) / target >= 0.9):
+
+def step_info(t, y, target):
+    """python-control's ``step_info`` of one response from rest, for time series (its
+    computation, without importing python-control; ``tests/test_analyze.py`` checks the two
+    agree); None for a zero step or a response that never reaches 90 % of it (no rise
+    time: too short a run, or a fall).
+
+    Keys: RiseTime, SettlingTime (s; 10-90 %, 2 % band of ``target``), SettlingMin,
+    SettlingMax, Overshoot, Undershoot (%), Peak, PeakTime, SteadyStateValue (= target).
+    """
+    y = np.asarray(y, dtype=float)
+    t = np.asarray(t, dtype=float)
+    if abs(target) < 1e-12 or not np.all(np.isfinite(y)) or not np.any(y / target >= 0.9):
         return None
-    return {k: float(v) for k, v in control.step_info(y, timepts=t, final_output=target).items()}
+    sign = np.sign(target)
+    lower = np.nonzero(sign * (y - RISE_TIME_LIMITS[0] * target) >= 0)[0][0]
+    upper = np.nonzero(sign * (y - RISE_TIME_LIMITS[1] * target) >= 0)[0][0]
+    outside = np.nonzero(np.abs(y / target - 1) >= SETTLING_THRESHOLD)[0]
+    settled = 0 if outside.size == 0 else outside[-1] + 1
+    beyond = np.abs((sign * y).max()) - np.abs(target)
+    lowest = y[(sign * y).argmin()]
+    peak = np.abs(y).argmax()
+    return {
+        "RiseTime": float(t[upper] - t[lower]),
+        "SettlingTime": float(t[settled]) if settled < len(t) else math.nan,
+        "SettlingMin": float(min(y[upper:].min(), target)),
+        "SettlingMax": float(max(y[upper:].max(), target)),
+        "Overshoot": float(np.abs(100.0 * beyond / target)) if beyond > 0 else 0.0,
+        "Undershoot": float(-100.0 * lowest / target) if sign * lowest < 0 else 0.0,
+        "Peak": float(np.abs(y[peak])),
+        "PeakTime": float(t[peak]),
+        "SteadyStateValue": float(target),
+    }
 
 
 def _table_json(table: PoleTable | None, prefix: str) -> dict:

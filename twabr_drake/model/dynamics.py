@@ -17,11 +17,10 @@ from __future__ import annotations
 from twabr_drake.errors import InputError
 
 import functools
-import importlib.metadata
 import math
 from pathlib import Path
 
-from twabr_drake.cache import cache_dir, key_of, write_atomic
+from twabr_drake.cache import cache_dir, key_of, package_version, write_atomic
 from twabr_drake.model.conventions import check_rotor
 
 # Bump when the way the cached code is written or loaded changes.
@@ -36,7 +35,7 @@ def derivation_key(source: bytes | None = None) -> str:
     """sha256 of the derivation's source (``derivation.py``, ``conventions.py``; or
     ``source``), the sympy version and GENERATOR_VERSION."""
     source = b"".join(p.read_bytes() for p in _SOURCES) if source is None else source
-    return key_of(source, importlib.metadata.version("sympy"), GENERATOR_VERSION)
+    return key_of(source, package_version("sympy"), GENERATOR_VERSION)
 
 
 def cache_path(rotor: str, module: str, key: str) -> Path:

@@ -28,6 +28,9 @@ from twabr_drake.model.params import RobotParams
 from twabr_drake.model.settings import DEFAULT_TILT_LIMIT
 
 REFINEMENTS = 4  # bisection steps between the fastest passing scale and the next
+# Candidates of a controller with a linear law run together on the batch simulator
+# (False: one by one on the Python diagram, as before; benchmarks/design_speed.py compares).
+USE_BATCH = True
 FINAL_ERROR = (1e-3, 1e-3)  # m, rad
 
 
@@ -52,30 +55,30 @@ def scaled_options(options: LoopOptions, scale: float) -> LoopOptions:
     return options.spec.tune(options, scale)
 
 
-def evaluate(params: RobotParams, options: LoopOptions, maneuver, theta0: float, duration: float,
-             tilt_limit=DEFAULT_TILT_LIMIT):
-    """(ok, reason, metrics) of one candidate."""
+def _prepare(params: RobotParams, options: LoopOptions, maneuver, tilt_limit):
+    """(gains, "") of a candidate that passes its design and the reference check, else (None, reason)."""
     from twabr_drake.controllers.design import design
     from twabr_drake.controllers.reference_shaping import InfeasibleStep
-    from twabr_drake.simulation.closed_loop import simulate_closed_loop
     from twabr_drake.simulation.reference_plan import plan_loop_reference
 
-    spec = options.spec
     try:
         gains = design(params, options)
     except (ValueError, RuntimeError) as err:  # a pole placement the gains cannot reach
-        return False, f"no design ({err})", None
+        return None, f"no design ({err})"
     try:
         plan_loop_reference(params, options, maneuver, tilt_limit, gains=gains)
     except InfeasibleStep as err:
-        return False, f"the reference check: {err.reason}", None
+        return None, f"the reference check: {err.reason}"
     except ValueError as err:  # e.g. a loop the nominal model says is unstable
-        return False, f"the reference check: {err}", None
-    run = simulate_closed_loop(params, options, theta0, maneuver, duration, gains=gains)
-    m = run.metrics
+        return None, f"the reference check: {err}"
+    return gains, ""
+
+
+def _judge(options: LoopOptions, m: dict, duration: float):
+    """(ok, reason, metrics) of a candidate's run."""
     if m["fell"]:
         return False, f"the robot falls at t = {m['t_final']:.2f} s", m
-    if not spec.saturation_allowed and m["saturated_fraction"] > 0:
+    if not options.spec.saturation_allowed and m["saturated_fraction"] > 0:
         return False, f"the torque limit: {100 * m['saturated_fraction']:.1f} % of samples saturate", m
     if m["settling_time"] is None:
         return False, f"no settling within {duration:g} s", m
@@ -85,26 +88,102 @@ def evaluate(params: RobotParams, options: LoopOptions, maneuver, theta0: float,
     return True, "", m
 
 
-def _search(params, options, maneuver, theta0, duration, tilt_limit, scales):
-    tried = []
+def evaluate(params: RobotParams, options: LoopOptions, maneuver, theta0: float, duration: float,
+             tilt_limit=DEFAULT_TILT_LIMIT):
+    """(ok, reason, metrics) of one candidate, simulated on the Python diagram."""
+    from twabr_drake.simulation.closed_loop import simulate_closed_loop
 
-    def run(c):
-        candidate_options = scaled_options(options, c)
-        ok, reason, metrics = evaluate(params, candidate_options, maneuver, theta0, duration, tilt_limit)
-        tried.append(Candidate(float(c), candidate_options, ok, reason, metrics))
-        return tried[-1]
+    gains, reason = _prepare(params, options, maneuver, tilt_limit)
+    if gains is None:
+        return False, reason, None
+    run = simulate_closed_loop(params, options, theta0, maneuver, duration, gains=gains)
+    return _judge(options, run.metrics, duration)
 
-    grid = [run(c) for c in sorted(scales)]
-    passed = [i for i, t in enumerate(grid) if t.ok]
-    if passed and passed[-1] + 1 < len(grid):
-        lo, hi = grid[passed[-1]].scale, grid[passed[-1] + 1].scale
+
+def _batchable(options: LoopOptions, maneuver) -> bool:
+    from twabr_drake.studies.batch import runs_on_batch
+
+    return USE_BATCH and runs_on_batch(options) and not hasattr(maneuver, "value")
+
+
+def evaluate_many(params: RobotParams, candidates, maneuver, theta0: float, duration: float,
+                  tilt_limit=DEFAULT_TILT_LIMIT) -> list:
+    """:func:`evaluate` of each candidate (LoopOptions that differ in their settings only):
+    the runs of a controller with a linear law together on the batch simulator
+    (:mod:`twabr_drake.studies.batch`), the others one by one."""
+    if not candidates or not _batchable(candidates[0], maneuver):
+        return [evaluate(params, c, maneuver, theta0, duration, tilt_limit) for c in candidates]
+    from twabr_drake.studies.batch import simulate_batch
+
+    prepared = [_prepare(params, c, maneuver, tilt_limit) for c in candidates]
+    out = [(False, reason, None) for _, reason in prepared]
+    runnable = [i for i, (gains, _) in enumerate(prepared) if gains is not None]
+    if runnable:
+        first = candidates[runnable[0]]
+        if not np.isfinite(theta0) or abs(theta0) >= np.pi / 2:
+            raise InputError(f"theta0 must be within (-pi/2, pi/2) rad, got {theta0!r}")
+        run = simulate_batch([params] * len(runnable), [prepared[i][0] for i in runnable], theta0=theta0,
+                             reference=maneuver, duration=duration, noise=first.noise, delay=first.delay,
+                             seeds=first.seed, observed=first.observed, rotor=first.rotor, keep_logs=False)
+        for i, m in zip(runnable, run.metrics):
+            out[i] = _judge(candidates[i], m, duration)
+    return out
+
+
+def _search_all(params, bases, maneuver, theta0, duration, tilt_limit, scales):
+    """Every base's grid of scales, then its refinement by bisection between the fastest
+    scale that passed and the next. Returns the tried candidates, base by base: each grid,
+    then the scales its bisection tried.
+
+    On the batch simulator the candidates of all bases run together: first the grids, then
+    every scale any bisection could try (the tree of ``REFINEMENTS`` levels of geometric
+    midpoints, each computed as the bisection computes it), after which each bisection is
+    replayed on those results: it tries, in order, the very scales it would have tried one
+    by one, and only those are reported."""
+    def evaluate_pairs(pairs):
+        options = [scaled_options(bases[b], c) for b, c in pairs]
+        results = evaluate_many(params, options, maneuver, theta0, duration, tilt_limit)
+        return [Candidate(float(c), o, ok, reason, metrics)
+                for (b, c), o, (ok, reason, metrics) in zip(pairs, options, results)]
+
+    tried = [[] for _ in bases]
+    grid_pairs = [(b, c) for b in range(len(bases)) for c in sorted(scales)]
+    for (b, _), t in zip(grid_pairs, evaluate_pairs(grid_pairs)):
+        tried[b].append(t)
+    brackets = {}
+    for b in range(len(bases)):
+        passed = [i for i, t in enumerate(tried[b]) if t.ok]
+        if passed and passed[-1] + 1 < len(tried[b]):
+            brackets[b] = (tried[b][passed[-1]].scale, tried[b][passed[-1] + 1].scale)
+    if not brackets:
+        return [t for per_base in tried for t in per_base]
+    if _batchable(bases[0], maneuver):
+        tree = {}
+
+        def midpoints(b, lo, hi, depth):
+            mid = float(np.sqrt(lo * hi))
+            tree[(b, lo, hi)] = mid
+            if depth > 1:
+                midpoints(b, lo, mid, depth - 1)
+                midpoints(b, mid, hi, depth - 1)
+
+        for b, (lo, hi) in brackets.items():
+            midpoints(b, lo, hi, REFINEMENTS)
+        keys = list(tree)
+        results = dict(zip(keys, evaluate_pairs([(key[0], tree[key]) for key in keys])))
+        for b, (lo, hi) in brackets.items():
+            for _ in range(REFINEMENTS):
+                t = results[(b, lo, hi)]
+                tried[b].append(t)
+                lo, hi = (t.scale, hi) if t.ok else (lo, t.scale)
+        return [t for per_base in tried for t in per_base]
+    for b, (lo, hi) in brackets.items():  # one by one
         for _ in range(REFINEMENTS):
             mid = float(np.sqrt(lo * hi))
-            if run(mid).ok:
-                lo = mid
-            else:
-                hi = mid
-    return tried
+            t = evaluate_pairs([(b, mid)])[0]
+            tried[b].append(t)
+            lo, hi = (mid, hi) if t.ok else (lo, mid)
+    return [t for per_base in tried for t in per_base]
 
 
 def _same_family(a: Candidate, b: Candidate) -> bool:
@@ -136,7 +215,7 @@ def autotune(params: RobotParams, options: LoopOptions, maneuver, theta0: float 
     spec = options.spec
     bases, default_scales = spec.candidates(params, options, tuple(fixed))
     scales = default_scales if scales is None else scales
-    tried = [t for base in bases for t in _search(params, base, maneuver, theta0, duration, tilt_limit, scales)]
+    tried = _search_all(params, bases, maneuver, theta0, duration, tilt_limit, scales)
     passed = [t for t in tried if t.ok]
     if not passed:
         raise InputError(f"design --auto: no {options.controller} design of the scales {min(scales):.3g}-"
