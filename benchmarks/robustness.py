@@ -3,10 +3,11 @@
 The same samples (observer, 10 s, every uncertain parameter scaled by
 U(0.8, 1.2), tilt in [-0.1, 0.1] rad, the nominal design), in this run:
 
-* new: :mod:`twabr_drake.studies.batch` (all samples of a worker advanced
-  together, numpy), at 1 and 2 workers (a forked process pool, one chunk per worker);
+* new: ``twabr_drake.studies.robustness.run_samples`` (the study's path: the
+  batch simulator of :mod:`twabr_drake.studies.batch`, all samples of a chunk
+  advanced together, one chunk per worker), through ``run_tasks`` at 1 and 2 workers;
 * old: ``twabr_drake.studies.robustness.run_sample`` per sample (the C++ loop of
-  ``simulation/fast_loop.py``), through ``run_tasks`` at 1 and 2 workers;
+  ``simulation/fast_loop.py``, the study's path before), through ``run_tasks`` at 1 and 2 workers;
 * python: ``simulate_closed_loop`` per sample (the Python diagram), on the first
   ``--python-samples`` samples, 1 worker;
 * Drake's ``MonteCarloSimulation`` over the fast loop's diagrams on the same
@@ -27,9 +28,7 @@ loop's, sample for sample.
 from __future__ import annotations
 
 import argparse
-import concurrent.futures
 import json
-import multiprocessing
 import os
 import time
 
@@ -49,17 +48,10 @@ SEED = 1
 
 
 def old_sample(config, task):
-    """The fast loop (today's study path): the sample's metrics."""
+    """The fast loop (the study's path before): the sample's row."""
     params = rb.sampled_params(config.nominal, task["factors"])
-    return rb.run_loop(config, params, task["seed"], rb.initial_state(task["theta0"]), config.reference,
-                       config.duration)
-
-
-def new_chunk(config, tasks):
-    """The batch: the metrics of a chunk of samples."""
-    params = [rb.sampled_params(config.nominal, t["factors"]) for t in tasks]
-    return batch.loop_metrics(config, params, [t["seed"] for t in tasks],
-                              [rb.initial_state(t["theta0"]) for t in tasks], config.reference, config.duration)
+    return rb.sample_row(task, params, rb.run_loop(config, params, task["seed"], rb.initial_state(task["theta0"]),
+                                                   config.reference, config.duration))
 
 
 def python_sample(config, task):
@@ -73,16 +65,6 @@ def _timed(run):
     wall, cpu = time.perf_counter(), time.process_time()
     out = run()
     return time.perf_counter() - wall, time.process_time() - cpu, out
-
-
-def run_new(config, tasks, workers):
-    if workers == 1:
-        return new_chunk(config, tasks)
-    size = -(-len(tasks) // workers)
-    chunks = [tasks[i:i + size] for i in range(0, len(tasks), size)]
-    context = multiprocessing.get_context("fork")
-    with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-        return [m for part in pool.map(new_chunk, [config] * len(chunks), chunks) for m in part]
 
 
 def monte_carlo_per_sample(config, tasks):
@@ -140,7 +122,7 @@ def main(argv=None):
     config = rb.make_config(nominal, LoopOptions(controller=CONTROLLER), duration=DURATION)
     tasks = rb.make_tasks(rb.uniform_spec(UNCERTAINTY), args.samples, SEED, nominal)
     old_sample(config, tasks[0])  # warm up: derivation and lambdify caches, shared by forked workers
-    new_chunk(config, tasks[:2])
+    rb.run_samples(config, tasks[:2])
     python_sample(config, tasks[0])
     out = {"samples": args.samples, "controller": CONTROLLER, "duration_s": DURATION, "cpus": os.cpu_count(),
            "substeps": batch.default_substeps(config.gains)}
@@ -150,11 +132,11 @@ def main(argv=None):
         if workers == 1:
             out["per_sample_cpu_s_old"] = cpu / len(tasks)
             old_metrics = list(old)
-        wall, cpu, new = _timed(lambda: run_new(config, tasks, workers))
+        wall, cpu, new = _timed(lambda: run_tasks(rb.run_samples, config, tasks, workers=workers, progress=False))
         out[f"per_sample_s_new_{workers}w"] = wall / len(tasks)
         if workers == 1:
             out["per_sample_cpu_s_new"] = cpu / len(tasks)
-            new_metrics = new
+            new_metrics = list(new)
     subset = tasks[:max(1, min(args.python_samples, len(tasks)))]
     wall, _, _ = _timed(lambda: run_tasks(python_sample, config, subset, workers=1, progress=False))
     out["per_sample_s_python"] = wall / len(subset)

@@ -227,3 +227,48 @@ def test_bad_input(params):
     lqi = design(params, LoopOptions("lqi"))
     with pytest.raises(ValueError, match="integral action"):
         simulate_batch([params] * 2, [gains, lqi])
+
+
+def _study(params, controller, samples, roa=False, noise=None, delay=False):
+    from twabr_drake.studies import robustness as rb
+
+    options = LoopOptions(controller=controller, noise=noise, delay=delay)
+    config = rb.make_config(params, options, (0.3, 0.0), 6.0, roa=roa, roa_tolerance=0.02)
+    return rb, config, rb.make_tasks(rb.uniform_spec(0.2), samples, 3, params)
+
+
+def test_study_rows_do_not_depend_on_the_chunking(params):
+    # --workers and Dask cut the tasks in chunks: each row is the same in any chunk.
+    from twabr_drake.studies.executors import run_tasks
+
+    rb, config, tasks = _study(params, "observer", 9, noise=SensorNoise(), delay=True)
+    whole = rb.run_samples(config, tasks)
+    pieces = rb.run_samples(config, tasks[:2]) + rb.run_samples(config, tasks[2:7]) + rb.run_samples(config, tasks[7:])
+    assert whole == pieces
+    assert list(run_tasks(rb.run_samples, config, tasks, workers=2, progress=False)) == whole
+
+
+def test_study_rows_agree_with_the_fast_loop(params):
+    # The rows of run_sample (the fast loop, one by one) and of the batch: same keys, same verdicts.
+    rb, config, tasks = _study(params, "pole", 6)
+    batch_rows = rb.run_samples(config, tasks)
+    for task, row in zip(tasks, batch_rows):
+        old = rb.run_sample(config, task)
+        assert list(row) == list(old)
+        assert {k: row[k] for k in ("index", "seed", "theta0", "success", "fell", "settled", "settling_time")} == \
+            {k: old[k] for k in ("index", "seed", "theta0", "success", "fell", "settled", "settling_time")}
+        assert row["max_abs_theta"] == pytest.approx(old["max_abs_theta"], abs=1e-5)
+
+
+def test_study_tilt_ranges_are_the_bisections(params):
+    # --roa: every sample's bisection in step on the batch, against roa.tilt_range on the fast loop.
+    from twabr_drake.studies.roa import tilt_range
+
+    rb, config, tasks = _study(params, "lqr", 3, roa=True)
+    rows = rb.run_samples(config, tasks)
+    for task, row in zip(tasks, rows):
+        robot = rb.sampled_params(params, task["factors"])
+        lo, hi = tilt_range(lambda th: rb.recovers(config, robot, task["seed"], th), 0.02)
+        print(f"tilt range, sample {task['index']}: batch [{row['roa_theta0_min']:.4f}, "
+              f"{row['roa_theta0_max']:.4f}], fast loop [{lo:.4f}, {hi:.4f}] rad")
+        assert (row["roa_theta0_min"], row["roa_theta0_max"]) == (lo, hi)

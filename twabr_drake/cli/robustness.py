@@ -30,7 +30,7 @@ def cmd_robustness(args) -> int:
                             roa_tolerance=args.roa_tolerance, roa_theta_dot0=args.theta_dot0)
     tasks = rb.make_tasks(spec, args.samples, args.seed, nominal)
     # SIGINT/SIGTERM or a lost scheduler: the rows that finished come back, marked (rows.interrupted, rows.error)
-    rows = run_tasks(rb.run_sample, config, tasks, workers=args.workers, scheduler=args.scheduler, partial=True,
+    rows = run_tasks(rb.run_samples, config, tasks, workers=args.workers, scheduler=args.scheduler, partial=True,
                      scheduler_timeout=args.scheduler_timeout)
     summary = rb.summarize(rows, spec)
     summary.update(controller=args.controller, seed=args.seed, workers=args.workers, scheduler=args.scheduler,

@@ -368,8 +368,21 @@ class _Metrics:
 
 
 def _matvec(M, x):
-    """M x for each sample: M (a, b) shared or (S, a, b), x (b, S): (a, S)."""
-    return M @ x if M.ndim == 2 else np.einsum("sij,js->is", M, x)
+    """M x for each sample: M (a, b) shared or (S, a, b), x (b, S): (a, S).
+
+    Summed column by column in a fixed order, with elementwise operations only, so a
+    sample's result does not depend on the other samples of its batch (a BLAS product's
+    rounding may depend on the matrix sizes): rows are the same in any chunking."""
+    columns = M.shape[-1]
+    if M.ndim == 2:
+        out = M[:, :1] * x[0]
+        for j in range(1, columns):
+            out = out + M[:, j:j + 1] * x[j]
+        return out
+    out = M[:, :, 0].T * x[0]
+    for j in range(1, columns):
+        out = out + M[:, :, j].T * x[j]
+    return out
 
 
 def simulate_batch(plant_params, design, initial_states=None, theta0=0.0, reference=(0.0, 0.0),
@@ -443,7 +456,7 @@ def simulate_batch(plant_params, design, initial_states=None, theta0=0.0, refere
         s = np.array(_per_sample(initial_states, S, (NUM_STATES,), "initial_states").T)
     x0 = s.T.copy()
     limit = np.array([p.torque_limit for p in plant_params], dtype=float)
-    dynamics = BatchDynamics(plant_params if len({id(p) for p in plant_params}) > 1 else plant_params[0], rotor)
+    dynamics = BatchDynamics(plant_params, rotor)  # per-sample arrays even for one robot: the same numbers
 
     steps = int(math.floor(duration / Ts + 1e-9))  # control periods; logs at t_0 .. t_steps
     t = np.arange(steps + 1) * Ts
@@ -532,3 +545,82 @@ def simulate_batch(plant_params, design, initial_states=None, theta0=0.0, refere
                                     fell=bool(abs(log_state[n - 1, THETA, i]) > FELL_ANGLE)))
     return BatchRun(t, log_state.transpose(2, 1, 0), log_torque.transpose(2, 1, 0), log_command.transpose(2, 1, 0),
                     lengths, metrics)
+
+
+# ---------------------------------------------------------------- studies
+
+def runs_on_batch(options) -> bool:
+    """Whether the controller of ``options`` has a law the batch simulator runs
+    (its registry entry's ``linear_law``)."""
+    return bool(getattr(options.spec, "linear_law", False))
+
+
+def loop_metrics(config, params, seeds, initial_states, reference, duration: float,
+                 chunk: int = DEFAULT_CHUNK) -> list[dict]:
+    """The figures of ``step_metrics`` of each run of a study's loop (``StudyConfig``: the
+    nominal design and the loop options), S robots at once, ``chunk`` at a time (a
+    sample's figures do not depend on the chunk it runs in)."""
+    o = config.options
+    initial_states = np.asarray(initial_states, dtype=float)
+    reference = np.broadcast_to(np.asarray(reference, dtype=float), (len(params), 2))
+    out = []
+    for i in range(0, len(params), chunk):
+        part = slice(i, i + chunk)
+        out += simulate_batch(params[part], config.gains, initial_states=initial_states[part],
+                              reference=reference[part], duration=duration, noise=o.noise, delay=o.delay,
+                              seeds=list(seeds[part]), observed=o.observed, rotor=o.rotor, keep_logs=False).metrics
+    return out
+
+
+def recoveries(config, params, seeds, theta0, theta_dot0: float = 0.0) -> np.ndarray:
+    """:func:`twabr_drake.studies.robustness.recovers` of each (robot, seed, tilt), at once."""
+    from twabr_drake.studies.roa import RECOVERED_THETA, RECOVERY_TIME
+
+    states = np.zeros((len(params), NUM_STATES))
+    states[:, THETA], states[:, THETA_DOT] = theta0, theta_dot0
+    metrics = loop_metrics(config, params, seeds, states, (0.0, 0.0), RECOVERY_TIME)
+    return np.array([(not m["fell"]) and m["t_final"] >= RECOVERY_TIME - 1e-9
+                     and abs(m["final_error"][2]) < RECOVERED_THETA for m in metrics])
+
+
+def tilt_ranges(config, params, seeds, tolerance: float, theta_dot0: float = 0.0) -> list[tuple]:
+    """:func:`twabr_drake.studies.roa.tilt_range` of each robot, the bisections of all robots
+    and both signs in step (each sample's sequence of tilts is the one its own bisection tries)."""
+    from twabr_drake.studies.roa import MAX_TILT
+
+    if not tolerance > 0:
+        raise InputError(f"tolerance must be > 0 rad, got {tolerance!r}")
+    S = len(params)
+    lanes_params, lanes_seeds = list(params) * 2, list(seeds) * 2
+    sign = np.repeat([-1.0, 1.0], S)
+    whole = recoveries(config, lanes_params, lanes_seeds, sign * MAX_TILT, theta_dot0)
+    good, bad = np.zeros(2 * S), np.full(2 * S, MAX_TILT)
+    active = ~whole & (bad - good > tolerance)
+    while active.any():
+        lanes = np.flatnonzero(active)
+        mid = (good[lanes] + bad[lanes]) / 2
+        ok = recoveries(config, [lanes_params[j] for j in lanes], [lanes_seeds[j] for j in lanes],
+                        sign[lanes] * mid, theta_dot0)
+        good[lanes] = np.where(ok, mid, good[lanes])
+        bad[lanes] = np.where(ok, bad[lanes], mid)
+        active = ~whole & (bad - good > tolerance)
+    bound = np.where(whole, sign * MAX_TILT, np.where(good > 0, sign * good, 0.0))
+    return [(float(bound[i]) if bound[i] != 0 else 0.0, float(bound[S + i]) if bound[S + i] != 0 else 0.0)
+            for i in range(S)]
+
+
+def sample_rows(config, tasks) -> list[dict]:
+    """The rows :func:`twabr_drake.studies.robustness.run_sample` gives for ``tasks``, on the batch
+    (a chunk of a study; see ``executors.run_tasks``)."""
+    from twabr_drake.studies import robustness as rb
+
+    params = [rb.sampled_params(config.nominal, task["factors"]) for task in tasks]
+    seeds = [task["seed"] for task in tasks]
+    metrics = loop_metrics(config, params, seeds, [rb.initial_state(task["theta0"]) for task in tasks],
+                           config.reference, config.duration)
+    rows = [rb.sample_row(task, p, m) for task, p, m in zip(tasks, params, metrics)]
+    if config.roa:
+        for row, (lo, hi) in zip(rows, tilt_ranges(config, params, seeds, config.roa_tolerance,
+                                                   config.roa_theta_dot0)):
+            row.update(roa_theta0_min=lo, roa_theta0_max=hi)
+    return rows

@@ -37,6 +37,9 @@ CHUNKS_PER_WORKER = 4
 # At most this many samples per chunk: an interrupted study loses only the chunks in flight
 # (a sample takes 10 ms to a few s; a chunk's overhead is a pickled config and a round trip, ~1 ms).
 MAX_CHUNK = 8
+# A batched function's chunk (see run_chunk): up to this many samples advanced together
+# (the batch simulator costs about 1.5x more per sample at 250 than at 1,000).
+BATCH_CHUNK = 1000
 DASK_CONNECT_TIMEOUT = 10.0  # s, the default of --scheduler-timeout
 POLL_PERIOD = 0.2  # s, how often a wait for results looks at signals and the scheduler
 WORKER_TERM_GRACE = 2.0  # s a terminated worker has to exit before it is killed
@@ -76,7 +79,11 @@ class _Interrupted(BaseException):
 
 
 def run_chunk(function, config, tasks):
-    """Run ``function(config, task)`` for each task of one chunk (in a worker)."""
+    """Run ``function(config, task)`` for each task of one chunk (in a worker); a
+    ``batched`` function (``function.batched`` true) takes the whole chunk at once:
+    ``function(config, tasks) -> rows``."""
+    if getattr(function, "batched", False):
+        return list(function(config, tasks))
     return [function(config, task) for task in tasks]
 
 
@@ -92,7 +99,10 @@ def _worker_init():
             ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
 
 
-def _chunks(tasks, workers):
+def _chunks(tasks, workers, batched=False):
+    if batched:  # one chunk per worker: the batch simulator is fastest on many samples at once
+        size = max(1, min(BATCH_CHUNK, -(-len(tasks) // workers)))
+        return [tasks[i:i + size] for i in range(0, len(tasks), size)]
     size = min(MAX_CHUNK, max(1, -(-len(tasks) // (workers * CHUNKS_PER_WORKER))))
     return [tasks[i:i + size] for i in range(0, len(tasks), size)]
 
@@ -168,6 +178,11 @@ def run_tasks(function, config, tasks, workers: int = 1, scheduler: str | None =
         with _signals_raise():
             if scheduler is not None:
                 _run_dask(function, config, tasks, scheduler, progress, desc, scheduler_timeout, rows)
+            elif workers == 1 and getattr(function, "batched", False):
+                with _progress(len(tasks), progress, desc) as bar:
+                    for chunk in _chunks(tasks, 1, batched=True):
+                        rows.extend(function(config, chunk))
+                        bar.update(len(chunk))
             elif workers == 1:
                 with _progress(len(tasks), progress, desc) as bar:
                     for task in tasks:
@@ -191,7 +206,7 @@ def _run_pool(function, config, tasks, workers, progress, desc, rows):
     # instead of paying about 2.5 s each to import and derive again.
     methods = multiprocessing.get_all_start_methods()
     context = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
-    chunks = _chunks(tasks, workers)
+    chunks = _chunks(tasks, workers, getattr(function, "batched", False))
     results = [None] * len(chunks)
     pool = concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_worker_init)
     try:
@@ -287,7 +302,7 @@ def _run_dask_quietly(function, config, tasks, scheduler, progress, desc, timeou
             raise InputError(f"--scheduler {scheduler}: no Dask worker joined the scheduler within {timeout:g} s "
                              "(--scheduler-timeout); start one with: dask worker ADDRESS") from None
         workers = max(1, len(client.scheduler_info()["workers"]))
-        chunks = _chunks(tasks, workers)
+        chunks = _chunks(tasks, workers, getattr(function, "batched", False))
         shared = client.scatter(config, broadcast=True)
         futures = [client.submit(run_chunk, function, shared, chunk, pure=False) for chunk in chunks]
         pending = dict(enumerate(futures))

@@ -236,6 +236,32 @@ def run_sample(config: StudyConfig, task: dict) -> dict:
     """One row: index, seed, theta0, the sampled parameter values, the metrics (and the sample's ROA)."""
     params = sampled_params(config.nominal, task["factors"])
     m = run_loop(config, params, task["seed"], initial_state(task["theta0"]), config.reference, config.duration)
+    row = sample_row(task, params, m)
+    if config.roa:
+        from twabr_drake.studies.roa import tilt_range
+
+        lo, hi = tilt_range(lambda th: recovers(config, params, task["seed"], th, config.roa_theta_dot0),
+                            config.roa_tolerance)
+        row.update(roa_theta0_min=lo, roa_theta0_max=hi)
+    return row
+
+
+def run_samples(config: StudyConfig, tasks: list) -> list[dict]:
+    """The rows of :func:`run_sample` for a chunk of tasks: on the batch simulator
+    (:mod:`twabr_drake.studies.batch`, all the chunk's samples together) when the
+    controller has a linear law, else one by one. Batched (``executors.run_chunk``)."""
+    from twabr_drake.studies import batch
+
+    if batch.runs_on_batch(config.options):
+        return batch.sample_rows(config, tasks)
+    return [run_sample(config, task) for task in tasks]
+
+
+run_samples.batched = True
+
+
+def sample_row(task: dict, params: RobotParams, m: dict) -> dict:
+    """The row of a sample from its task, its robot and the figures of its run."""
     settled = m["settling_time"] is not None
     row = {"index": task["index"], "seed": task["seed"], "theta0": task["theta0"]}
     row.update({k: getattr(params, k) for k in task["factors"]})
@@ -244,12 +270,6 @@ def run_sample(config: StudyConfig, task: dict) -> dict:
                final_error_alpha=m["final_error"][1], final_error_theta=m["final_error"][2],
                max_abs_theta=m["max_abs_theta"], max_abs_torque=m["max_abs_torque"],
                saturated_fraction=m["saturated_fraction"])
-    if config.roa:
-        from twabr_drake.studies.roa import tilt_range
-
-        lo, hi = tilt_range(lambda th: recovers(config, params, task["seed"], th, config.roa_theta_dot0),
-                            config.roa_tolerance)
-        row.update(roa_theta0_min=lo, roa_theta0_max=hi)
     return row
 
 
