@@ -50,7 +50,8 @@ from twabr_drake.model.plant import INPUT_NAMES, MEASUREMENT_NAMES, NUM_INPUTS, 
 from twabr_drake.model.settings import LinkSettings
 
 NUM_REFERENCES = 2
-# TELEMETRY's fields besides the estimate and the torque, and the host's own count
+# TELEMETRY's fields besides the estimate and the torque (robot_t: its t_us, unwrapped, s; ref_*: the
+# reference the robot uses; robot_flags), the reference this host sent last and its count of valid TELEMETRY
 TELEMETRY_NAMES = ("robot_t", "ref_x_r", "ref_alpha_r", "step_cycles", "robot_flags", "sent_x_r", "sent_alpha_r",
                    "telemetry_frames")
 ROBOT_T, REF_X, REF_ALPHA, STEP_CYCLES, ROBOT_FLAGS, SENT_X, SENT_ALPHA, TELEMETRY_FRAMES = range(len(TELEMETRY_NAMES))
@@ -78,6 +79,7 @@ class OnboardDriver(HardwareDriver):
         self._tel_arrival = None  # host time it arrived
         self._tel_bad = None  # why the newest TELEMETRY's numbers cannot be used, or None
         self._tel_flags = 0  # flags of the newest valid TELEMETRY
+        self._tel_time = None  # s, its t_us unwrapped
         self._tel = (np.zeros(NUM_STATES), np.zeros(NUM_INPUTS), np.zeros(len(TELEMETRY_NAMES)))
         self._reference_port = self.DeclareVectorInputPort("reference", NUM_REFERENCES)
         self._estimate = self.DeclareDiscreteState(BasicVector(np.zeros(NUM_STATES)))
@@ -109,11 +111,14 @@ class OnboardDriver(HardwareDriver):
         values = np.array([*x_hat, T_r, T_l, x_r, alpha_r], dtype=float)
         self._tel_bad = None if np.all(np.isfinite(values)) else \
             f"non-finite values in the robot's TELEMETRY (estimate {list(x_hat)}, torque {[T_r, T_l]})"
+        # the robot's clock, unwrapped: TELEMETRY stamps are checked above against the SENSOR frames'
+        self._tel_time = t_us * 1e-6 if self._tel_time is None else \
+            self._tel_time + ((t_us - self._tel_stamp) % 2**32) * 1e-6
         self._tel_stamp, self._tel_arrival = t_us, now
         self.telemetry_frames += 1
         self.max_step_cycles = cycles if self.max_step_cycles is None else max(self.max_step_cycles, cycles)
         extra = np.zeros(len(TELEMETRY_NAMES))
-        extra[ROBOT_T] = self.robot_clock.time - behind
+        extra[ROBOT_T] = self._tel_time
         extra[REF_X], extra[REF_ALPHA], extra[STEP_CYCLES], extra[ROBOT_FLAGS] = x_r, alpha_r, cycles, flags
         self._tel = (values[:NUM_STATES], values[NUM_STATES:NUM_STATES + NUM_INPUTS], extra)
         self._tel_flags = flags
@@ -131,7 +136,7 @@ class OnboardDriver(HardwareDriver):
                 raise InputError(f"reference must be two finite numbers [x_r, alpha_r], got {reference!r}")
             self._write(protocol.REFERENCE, tuple(reference))
             self.reference_sent = reference
-        self._tel_stamp = self._tel_arrival = self._tel_bad = None
+        self._tel_stamp = self._tel_arrival = self._tel_bad = self._tel_time = None
         super().arm()
 
     def _check_safety(self, t, now, lag, theta, implausible):
