@@ -16,6 +16,7 @@ from twabr_drake.cli.common import (EXIT_BAD_INPUT, EXIT_FAULT, EXIT_FELL, Parse
                                     print_json)
 from twabr_drake.errors import InputError
 from twabr_drake.io_paths import check_output_paths
+from twabr_drake import __version__
 
 cmd_linearize = linear.cmd_linearize
 cmd_discretize = linear.cmd_discretize
@@ -31,8 +32,6 @@ cmd_plot = plot.cmd_plot
 
 
 def build_parser():
-    from twabr_drake import __version__
-
     parser = Parser(prog="twabr", description="Two-wheeled auto-balancing robot with Drake")
     parser.add_argument("--version", action="version", version=f"twabr-drake {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)

@@ -9,7 +9,7 @@ from twabr_drake.controllers.registry import DEFAULT_CONTROLLER
 
 
 def cmd_codegen(args):
-    from twabr_drake.codegen.command import run_codegen
+    from twabr_drake.codegen.command import run_codegen  # start-up: the codegen machinery loads only for twabr codegen
 
     return run_codegen(args, print_json)
 

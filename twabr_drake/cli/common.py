@@ -20,6 +20,8 @@ from twabr_drake.controllers.registry import all_controllers, controller_names, 
 from twabr_drake.controllers.settings import ControlSettings, field_specs
 from twabr_drake.errors import InputError
 from twabr_drake.numeric import COMPLEX, DECIMAL, parse_complex, parse_integer, parse_number
+from twabr_drake.model.robot_file import POLE_KEYS
+from twabr_drake.numeric import check_poles_nyquist
 
 _NOT_FINITE_TEXT = re.compile(r"^[-+]?(inf|infinity|nan)$", re.IGNORECASE)  # refused by range, with its message
 EXIT_BAD_INPUT = 2
@@ -234,8 +236,6 @@ def tilt_pair(text):
 
 
 def controller_list(text):
-    from twabr_drake.controllers.registry import controller_names
-
     names = [n for n in text.split(",") if n]
     if not names or any(n not in controller_names() for n in names):
         raise argparse.ArgumentTypeError(f"--roa-controllers takes names from {','.join(controller_names())}, "
@@ -363,9 +363,6 @@ def robot_control(args):
 def check_flag_poles(flags: ControlSettings, sample_time: float) -> None:
     """``--poles`` and ``--observer-poles`` below the Nyquist frequency pi/Ts
     (:func:`twabr_drake.numeric.check_poles_nyquist`; the files' poles are checked as they load)."""
-    from twabr_drake.model.robot_file import POLE_KEYS
-    from twabr_drake.numeric import check_poles_nyquist
-
     for key in POLE_KEYS:
         poles = getattr(flags, key, None)
         if poles is not None:

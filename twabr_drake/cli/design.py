@@ -19,6 +19,7 @@ from twabr_drake.controllers.settings import field_specs
 from twabr_drake.errors import InputError
 from twabr_drake.model.yaml_input import read_yaml, short_path
 from twabr_drake.studies.autotune import autotune
+from twabr_drake.io_paths import atomic_write
 
 
 def closed_loop_poles(d):
@@ -80,8 +81,6 @@ def run_design(args) -> int:
                                   "settling_time": t.metrics["settling_time"] if t.metrics else None}
                                  for t in auto.tried]}
     if args.output:
-        from twabr_drake.io_paths import atomic_write
-
         with atomic_write(args.output) as f:  # an interrupted write leaves the old gains file
             f.write(f"# twabr design --controller {args.controller} for {robot.source}; "
                     "use with --gains FILE or paste into the robot file\n")

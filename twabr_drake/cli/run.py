@@ -7,6 +7,7 @@ import dataclasses
 import os
 import signal
 import sys
+import tempfile
 
 from twabr_drake.cli.common import (EXIT_FAULT, MAX_REF, MAX_WALL_TIME, add_controller_arg, add_design_args,
                                     add_meshcat_args, command_options, finite_float, keep_meshcat_open, meshcat_view,
@@ -17,6 +18,7 @@ from twabr_drake.hardware.run import request_realtime, run_on_robot, run_options
 from twabr_drake.model.settings import DEFAULT_TILT_LIMIT, MAX_TILT_LIMIT
 from twabr_drake.simulation.reference_plan import plan_loop_reference, rates_of
 from twabr_drake.cli.rerun_flags import add_rerun_args, close_recording, combine_views, rerun_view
+from twabr_drake.hardware.driver import STATUS_NAMES
 
 
 def cmd_run(args):
@@ -43,17 +45,13 @@ def cmd_run(args):
     if args.onboard:
         return run_onboard_command(args, params, link, options, plan)
     meshcat, visualize = meshcat_view(args, params)
-    from twabr_drake.hardware.driver import STATUS_NAMES
-
-    from twabr_drake.hardware.run_metrics import metric_lines, metrics_view
+    from twabr_drake.hardware.run_metrics import metric_lines, metrics_view  # start-up: hardware.run_metrics loads only when a run starts
 
     recording, telemetry = rerun_view(args, params, STATUS_NAMES)
     metrics = metrics_view(params, (args.ref_x, args.ref_alpha))  # simulate's figures, from the sensed state
     visualize = combine_views(visualize, telemetry, metrics)
     log_path, scratch = args.log, None
     if args.plot and not log_path:  # the figure is drawn from the log: a scratch one beside the figure
-        import tempfile
-
         fd, scratch = tempfile.mkstemp(suffix=".csv", prefix=".twabr_run_", dir=os.path.dirname(
             os.path.abspath(args.plot)))
         os.close(fd)
@@ -114,7 +112,7 @@ def refuse_with_onboard(args):
 
 def run_onboard_command(args, params, link, options, plan):
     """``twabr run --onboard``: the robot runs its generated controller, the host sends the reference."""
-    from twabr_drake.hardware.onboard import onboard_summary, run_onboard
+    from twabr_drake.hardware.onboard import onboard_summary, run_onboard  # start-up: hardware.onboard loads only with --onboard
 
     try:
         result = run_onboard(args.port, params, options, args.duration, (args.ref_x, args.ref_alpha), rates_of(plan),
@@ -126,7 +124,7 @@ def run_onboard_command(args, params, link, options, plan):
     if args.json:
         print_json(result.report())
     else:
-        from twabr_drake.hardware.run_metrics import metric_lines
+        from twabr_drake.hardware.run_metrics import metric_lines  # start-up: hardware.run_metrics loads only when a run starts
 
         for line in metric_lines(result.figures, params.torque_limit) if result.figures.get("t_final") is not None \
                 else []:
