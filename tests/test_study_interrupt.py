@@ -307,3 +307,41 @@ def test_cli_a_second_study_into_one_folder_needs_overwrite(tmp_path):
                    "--output", out_dir, "--overwrite", "--json")
     assert proc.returncode == 0, proc.stderr
     assert not (out_dir / "fail_0007.yaml").exists() and (out_dir / "samples.csv").exists()
+
+
+def test_cli_scheduler_without_workers_is_one_line(dask_scheduler):
+    from conftest import run_cli
+
+    address, _, _ = dask_scheduler
+    start = time.monotonic()
+    proc = run_cli("robustness", "--samples", "2", "--scheduler", address, "--scheduler-timeout", "2")
+    assert proc.returncode == 2 and time.monotonic() - start < 60
+    assert proc.stderr.strip().splitlines() == [
+        f"twabr robustness: error: --scheduler {address}: no Dask worker joined the scheduler within 2 s "
+        "(--scheduler-timeout); start one with: dask worker ADDRESS"]
+
+
+def test_cli_lost_scheduler_keeps_the_finished_samples(tmp_path, dask_scheduler):
+    address, add_worker, procs = dask_scheduler
+    add_worker()
+    out_dir = tmp_path / "study"
+    proc = subprocess.Popen([sys.executable, "-m", "twabr_drake.cli", *CLI_STUDY, "--scheduler", address,
+                             "--output", str(out_dir), "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, cwd=REPO)
+    watch = _StderrWatch(proc.stderr)
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and watch.finished(CLI_SAMPLES) < 8 and proc.poll() is None:
+        time.sleep(0.2)
+    assert 8 <= watch.finished(CLI_SAMPLES) < CLI_SAMPLES, watch.text[-2000:]
+    os.killpg(procs[0].pid, signal.SIGKILL)  # the scheduler dies mid-study
+    out = proc.stdout.read()
+    proc.wait(timeout=120)
+    err = watch.join()
+    assert proc.returncode == 1, err[-2000:]
+    summary = json.loads(out)
+    assert summary["interrupted"] is True and summary["error"].startswith(f"--scheduler {address}: lost the Dask")
+    assert 8 <= summary["samples"] < CLI_SAMPLES
+    assert len((out_dir / "samples.csv").read_text().strip().splitlines()) == summary["samples"] + 1
+    last = err.strip().replace("\r", "\n").splitlines()[-1]
+    assert last.startswith(f"twabr robustness: error: --scheduler {address}: lost the Dask scheduler after"), last
+    assert "Traceback" not in err and "distributed" not in err, err[-3000:]
