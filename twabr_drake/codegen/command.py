@@ -19,6 +19,11 @@ import tempfile
 from pathlib import Path
 
 from twabr_drake.errors import InputError
+from twabr_drake.cli.common import command_options, robot_control
+from twabr_drake.hardware.run import run_options
+from twabr_drake.simulation.closed_loop import design
+from twabr_drake.simulation.reference_plan import plan_loop_reference, rates_of
+from twabr_drake.codegen.chain import emit
 
 # The Cortex-M4F build of the MCU runner (H1's twabr_drake/hardware/mcu.py uses the same).
 ARM_CC = "arm-none-eabi-gcc"
@@ -52,11 +57,6 @@ def cross_size(files: dict):
 
 def codegen_loop(args):
     """(robot, options, design, rates, plan) of the codegen/simulate flags: the loop ``twabr run`` runs."""
-    from twabr_drake.cli.common import command_options, robot_control
-    from twabr_drake.hardware.run import run_options
-    from twabr_drake.simulation.closed_loop import design
-    from twabr_drake.simulation.reference_plan import plan_loop_reference, rates_of
-
     robot, control = robot_control(args)
     params = robot.params
     options = run_options(args.controller, params, command_options(args, control, rotor=getattr(args, "rotor", "lab")),
@@ -70,8 +70,6 @@ def codegen_loop(args):
 
 def generate(robot, options, d, rates, precision: str, output=None) -> dict:
     """The files of the loop and the JSON report; written to ``output`` (a directory) if given."""
-    from twabr_drake.codegen.chain import emit
-
     files = emit(d, robot.params, options, precision, rates, robot.link, robot.name)
     written = []
     if output is not None:
@@ -137,8 +135,8 @@ def simulate_codegen(args, precision: str = "double", duration=None, theta0=None
     """``twabr simulate --codegen``: the generated chain compiled with the system compiler, in the
     loop with the nonlinear plant through its sensor frames (:func:`twabr_drake.codegen.sil.run_sil_loop`).
     Returns the simulate JSON's figures (``step_metrics`` keys) and ``codegen_precision``."""
-    from twabr_drake.codegen.frames import FrameSettings
-    from twabr_drake.codegen.sil import ChainLibrary, compile_library, run_sil_loop
+    from twabr_drake.codegen.frames import FrameSettings  # only for twabr simulate --codegen, not twabr codegen
+    from twabr_drake.codegen.sil import ChainLibrary, compile_library, run_sil_loop  # only for twabr simulate --codegen
 
     robot, options, d, rates, plan = codegen_loop(args)
     files, report = generate(robot, options, d, rates, precision)

@@ -21,6 +21,10 @@ import math
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
+from twabr_drake.hardware import protocol
+from twabr_drake.model.plant import ALPHA, ALPHA_DOT, THETA, THETA_DOT, V, X, wheel_angles
+from twabr_drake.hardware.sensing import ComplementaryFilter, accel_tilt, encoders_to_pose
+
 FRAME_FIELDS = ("t_us", "enc_r", "enc_l", "acc_x", "acc_y", "acc_z", "gyro_x", "gyro_y", "gyro_z", "flags")
 NUM_FRAME = len(FRAME_FIELDS)
 CALIBRATION_TIME = 0.5  # s at rest before arming, as twabr run (hardware/run.py)
@@ -49,9 +53,6 @@ def sensor_values(state, prev_v: float, span: float, ever_armed: bool, t: float,
     ``state`` [x, v, alpha, alpha_dot, theta, theta_dot] at robot time ``t`` (s),
     as ``RobotEmulator.sensor_frame``: ``prev_v`` the speed one physics step
     (``span`` s) earlier, ``noise`` six unit normal numbers."""
-    from twabr_drake.hardware import protocol
-    from twabr_drake.model.plant import ALPHA, ALPHA_DOT, THETA, THETA_DOT, V, X, wheel_angles
-
     s = np.asarray(state, dtype=float)
     beta_r, beta_l = wheel_angles(s[X], s[ALPHA], params)
     counts = [int(round(b / (2 * math.pi) * settings.counts_per_rev)) for b in (beta_r, beta_l)]
@@ -132,9 +133,6 @@ class Calibration:
 def calibrate(frames) -> Calibration:
     """``HardwareDriver.calibrate`` on recorded frames (``FRAME_FIELDS`` rows): the gyro
     bias is the mean pitch-rate reading, the tilt the mean accelerometer's."""
-    from twabr_drake.hardware import protocol
-    from twabr_drake.hardware.sensing import accel_tilt
-
     p = np.asarray(frames, dtype=float)
     robot_time, stamp = 0.0, None
     for t_us in p[:, 0].astype(np.int64):
@@ -176,9 +174,6 @@ class HostSensing(LeafSystem):
         self.DeclareVectorOutputPort("measurement", 3, lambda c, o: o.SetFromVector(self._sense(c)[1][[0, 2, 4]]))
 
     def _sense(self, context):
-        from twabr_drake.hardware import protocol
-        from twabr_drake.hardware.sensing import ComplementaryFilter, encoders_to_pose
-
         h = context.get_discrete_state(self._held).CopyToVector()
         t_us, enc_r, enc_l, ax, _, az, _, gy, _, _ = (int(round(v)) for v in self._frame.Eval(context))
         dt = ((t_us - int(h[H_STAMP])) % 2**32) * 1e-6  # _accept_sensor
@@ -206,7 +201,5 @@ class HostSensing(LeafSystem):
 def initial_estimate(calibration: Calibration, params, counts_per_rev: int) -> np.ndarray:
     """The estimate at ARM from the sensors: [x, 0, alpha, 0, theta, 0] of the newest
     calibration frame and the calibrated tilt (the generated chain's ``arm``)."""
-    from twabr_drake.hardware.sensing import encoders_to_pose
-
     x, alpha = encoders_to_pose(*calibration.counts, counts_per_rev, params)
     return np.array([x, 0.0, alpha, 0.0, calibration.theta, 0.0])
