@@ -35,3 +35,7 @@ control:
   observer_poles: [-40, -44, -48, -52, -56, -60]
   mpc:
     horizon: 100   # samples: 0.4 s at Ts = 4 ms (20 samples see only 80 ms ahead)
+    # No traction bound (0.4 mu N = 1.28 N a tyre): with it this MPC lets the tilt reach
+    # 0.29 rad early in the 1 m / pi/2 step, beyond what 0.379 N m recovers (falls at 0.77 s);
+    # without it the wheels slip (45 mrad of heading on the contact plant) but it balances.
+    friction: 0.0
