@@ -30,3 +30,11 @@ def run_cli(*args, timeout=300, check=False, env=None):
     if check and proc.returncode != 0:
         raise AssertionError(f"{cmd} failed ({proc.returncode}):\n{proc.stderr}")
     return proc
+
+
+# Hypothesis' default 200 ms deadline per example is a wall-clock assertion a busy 2-core
+# machine breaks (issue 24): no deadline unless a test sets one.
+from hypothesis import settings as _hypothesis_settings  # noqa: E402
+
+_hypothesis_settings.register_profile("twabr", deadline=None)
+_hypothesis_settings.load_profile("twabr")

@@ -38,6 +38,7 @@ def test_frame_layout_is_as_documented():
     assert len(encode(protocol.ARM, 2)) == 1 + 4 + 2 + 1
 
 
+@settings(deadline=None)  # no wall-clock deadline: a busy machine is not a failure
 @given(st.binary(max_size=600))
 def test_cobs_round_trip(data):
     encoded = cobs_encode(data)
