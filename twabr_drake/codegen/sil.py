@@ -23,10 +23,17 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
-from twabr_drake.codegen.frames import NUM_FRAME, FrameSettings
+from twabr_drake.cache import cache_dir, key_of
+from twabr_drake.codegen.frames import NUM_FRAME, FrameSettings, HostSensing, SensorFrames, calibrate, initial_estimate
 from twabr_drake.errors import InputError
+from twabr_drake.model.plant import TwabrPlant, set_initial_state
+from twabr_drake.model.settings import LinkSettings
+from twabr_drake.simulation.closed_loop import build_closed_loop, design as make_design
+from twabr_drake.simulation.metrics import FELL_ANGLE, step_metrics
 
 CC = os.environ.get("CC", "gcc")
 # No FMA contraction and no fast-math: the double build computes what numpy computes.
@@ -44,8 +51,6 @@ def compile_library(files: dict, cc: str = CC) -> Path:
     """Compile the generated ``files`` ({name: text}) into a shared library; returns its
     path. Cached in ``twabr_drake.cache.cache_dir() / "codegen"`` under a key of the
     sources, the flags and the compiler's version; warnings are errors."""
-    from twabr_drake.cache import cache_dir, key_of
-
     key = key_of(*(f"{n}\0{files[n]}" for n in sorted(files)), CFLAGS, _compiler_version(cc))[:32]
     out = cache_dir() / "codegen" / key / "libtwabr_controller.so"
     if out.exists():
@@ -199,9 +204,6 @@ STEPS_PER_PERIOD = 4
 
 
 def _plant_and_frames(builder, params, frames: FrameSettings, duration, theta0, rotor, Ts):
-    from twabr_drake.codegen.frames import SensorFrames
-    from twabr_drake.model.plant import TwabrPlant
-
     x0 = np.zeros(6)
     x0[4] = theta0
     plant = builder.AddNamedSystem("plant", TwabrPlant(params, rotor))
@@ -211,11 +213,6 @@ def _plant_and_frames(builder, params, frames: FrameSettings, duration, theta0, 
 
 
 def _simulate(diagram, plant, x0, Ts, duration, logs, before=None):
-    from pydrake.systems.analysis import Simulator
-
-    from twabr_drake.model.plant import set_initial_state
-    from twabr_drake.simulation.metrics import FELL_ANGLE
-
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
     set_initial_state(plant, context, x0)
@@ -236,8 +233,6 @@ def _simulate(diagram, plant, x0, Ts, duration, logs, before=None):
 
 
 def _run(data, sensors, params, reference, x0, estimate=None) -> LoopRun:
-    from twabr_drake.simulation.metrics import step_metrics
-
     t, state = data["state"]
     torque, frame = data["torque"][1], data["frame"][1]
     metrics = step_metrics(t, state, torque, torque, np.asarray(reference, dtype=float), x0, params.torque_limit)
@@ -251,9 +246,6 @@ def run_sil_loop(params, library: ChainLibrary, reference=(0.0, 0.0), duration: 
     The chain is calibrated on ``calibration_time`` s of frames at rest at tilt
     ``theta0`` (rad), given the target ``reference`` (m, rad), armed at t = 0.
     """
-    from pydrake.systems.framework import DiagramBuilder
-    from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
-
     Ts = params.sample_time
     builder = DiagramBuilder()
     plant, sensors, x0 = _plant_and_frames(builder, params, frames, duration, theta0, rotor, Ts)
@@ -278,13 +270,6 @@ def run_python_loop(params, options, design=None, reference=(0.0, 0.0), referenc
     (the driver's sensing) as the plant of ``build_closed_loop`` with ``options``
     (``run_options``: pole on the sensed state, the others on the observer), the
     observer started from the sensors as the generated chain's ``arm`` does."""
-    from pydrake.systems.framework import DiagramBuilder
-    from pydrake.systems.primitives import LogVectorOutput
-
-    from twabr_drake.codegen.frames import HostSensing, calibrate, initial_estimate
-    from twabr_drake.model.settings import LinkSettings
-    from twabr_drake.simulation.closed_loop import build_closed_loop, design as make_design
-
     link = link if link is not None else LinkSettings(counts_per_rev=frames.counts_per_rev)
     if link.counts_per_rev != frames.counts_per_rev:
         raise InputError("the host's counts_per_rev must be the frames' (link and sensors)")
