@@ -20,6 +20,10 @@ import pytest
 from conftest import REPO
 
 TWABR = [sys.executable, "-m", "twabr_drake.cli"]
+# These test the loop's mechanics on a busy machine, not its latency budget: the
+# design's (20 ms of loop delay for the observer) is tested in lockstep and virtual
+# time (test_link_trust.py, test_link_latency_sweep.py); here the robot's own 0.1 s.
+LOOP_LIMITS = ("--sensor-timeout", "0.1", "--max-lag", "0.1")
 
 
 class Emulator:
@@ -77,7 +81,7 @@ def emulator(tmp_path):
 def run(url, tmp_path, *args, duration=5):
     log = tmp_path / "run.csv"
     proc = subprocess.Popen([*TWABR, "run", "--port", url, "--duration", str(duration), "--log", str(log), "--json",
-                             *map(str, args)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
+                             *LOOP_LIMITS, *map(str, args)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
     try:
         while proc.poll() is None:
             time.sleep(0.01)
@@ -147,7 +151,7 @@ def test_no_robot_is_a_clear_error(tmp_path):
 
 def start_run(emu, tmp_path, *args):
     proc = subprocess.Popen([*TWABR, "run", "--port", emu.where, "--duration", "30", "--log", str(tmp_path / "run.csv"),
-                             "--json", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
+                             "--json", *LOOP_LIMITS, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
     end = time.time() + 60
     while "host connected" not in emu.text() or emu.truth.stat().st_size < 20000:  # armed and running
         assert time.time() < end and proc.poll() is None, emu.text()
