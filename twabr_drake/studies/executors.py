@@ -38,8 +38,11 @@ CHUNKS_PER_WORKER = 4
 # (a sample takes 10 ms to a few s; a chunk's overhead is a pickled config and a round trip, ~1 ms).
 MAX_CHUNK = 8
 # A batched function's chunk (see run_chunk): up to this many samples advanced together
-# (the batch simulator costs about 1.5x more per sample at 250 than at 1,000).
+# (the batch simulator costs about 1.5x more per sample at 250 than at 1,000), and at least
+# BATCH_MIN; still CHUNKS_PER_WORKER chunks per worker where that fits, since an interrupted
+# study keeps only the chunks that finished.
 BATCH_CHUNK = 1000
+BATCH_MIN = 64
 DASK_CONNECT_TIMEOUT = 10.0  # s, the default of --scheduler-timeout
 POLL_PERIOD = 0.2  # s, how often a wait for results looks at signals and the scheduler
 WORKER_TERM_GRACE = 2.0  # s a terminated worker has to exit before it is killed
@@ -80,9 +83,9 @@ class _Interrupted(BaseException):
 
 def run_chunk(function, config, tasks):
     """Run ``function(config, task)`` for each task of one chunk (in a worker); a
-    ``batched`` function (``function.batched`` true) takes the whole chunk at once:
-    ``function(config, tasks) -> rows``."""
-    if getattr(function, "batched", False):
+    ``batched`` function (``function.batched`` true, or a callable of the config)
+    takes the whole chunk at once: ``function(config, tasks) -> rows``."""
+    if _takes_chunks(function):
         return list(function(config, tasks))
     return [function(config, task) for task in tasks]
 
@@ -99,11 +102,24 @@ def _worker_init():
             ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
 
 
+def _takes_chunks(function) -> bool:
+    """``function(config, tasks)`` (a batched function) rather than ``function(config, task)``."""
+    return getattr(function, "batched", False) is not False
+
+
+def _big_chunks(function, config) -> bool:
+    """Whether ``function`` runs a chunk faster the bigger it is, for this config
+    (``function.batched``: True, or a callable ``batched(config) -> bool``)."""
+    flag = getattr(function, "batched", False)
+    return bool(flag(config)) if callable(flag) else bool(flag)
+
+
 def _chunks(tasks, workers, batched=False):
-    if batched:  # one chunk per worker: the batch simulator is fastest on many samples at once
-        size = max(1, min(BATCH_CHUNK, -(-len(tasks) // workers)))
+    per_worker = -(-len(tasks) // (workers * CHUNKS_PER_WORKER))
+    if batched:  # big chunks (the batch simulator is fastest on many samples at once), 4 per worker
+        size = min(BATCH_CHUNK, max(BATCH_MIN, per_worker))
         return [tasks[i:i + size] for i in range(0, len(tasks), size)]
-    size = min(MAX_CHUNK, max(1, -(-len(tasks) // (workers * CHUNKS_PER_WORKER))))
+    size = min(MAX_CHUNK, max(1, per_worker))
     return [tasks[i:i + size] for i in range(0, len(tasks), size)]
 
 
@@ -178,9 +194,9 @@ def run_tasks(function, config, tasks, workers: int = 1, scheduler: str | None =
         with _signals_raise():
             if scheduler is not None:
                 _run_dask(function, config, tasks, scheduler, progress, desc, scheduler_timeout, rows)
-            elif workers == 1 and getattr(function, "batched", False):
+            elif workers == 1 and _takes_chunks(function):
                 with _progress(len(tasks), progress, desc) as bar:
-                    for chunk in _chunks(tasks, 1, batched=True):
+                    for chunk in _chunks(tasks, 1, batched=_big_chunks(function, config)):
                         rows.extend(function(config, chunk))
                         bar.update(len(chunk))
             elif workers == 1:
@@ -206,7 +222,7 @@ def _run_pool(function, config, tasks, workers, progress, desc, rows):
     # instead of paying about 2.5 s each to import and derive again.
     methods = multiprocessing.get_all_start_methods()
     context = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
-    chunks = _chunks(tasks, workers, getattr(function, "batched", False))
+    chunks = _chunks(tasks, workers, _big_chunks(function, config))
     results = [None] * len(chunks)
     pool = concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_worker_init)
     try:
@@ -302,7 +318,7 @@ def _run_dask_quietly(function, config, tasks, scheduler, progress, desc, timeou
             raise InputError(f"--scheduler {scheduler}: no Dask worker joined the scheduler within {timeout:g} s "
                              "(--scheduler-timeout); start one with: dask worker ADDRESS") from None
         workers = max(1, len(client.scheduler_info()["workers"]))
-        chunks = _chunks(tasks, workers, getattr(function, "batched", False))
+        chunks = _chunks(tasks, workers, _big_chunks(function, config))
         shared = client.scatter(config, broadcast=True)
         futures = [client.submit(run_chunk, function, shared, chunk, pure=False) for chunk in chunks]
         pending = dict(enumerate(futures))

@@ -257,7 +257,15 @@ def run_samples(config: StudyConfig, tasks: list) -> list[dict]:
     return [run_sample(config, task) for task in tasks]
 
 
-run_samples.batched = True
+def _on_batch(config: StudyConfig) -> bool:
+    """Big chunks only where the batch simulator runs them (sample by sample, e.g. MPC, a chunk
+    is no faster for being big, and an interrupted study keeps only its finished chunks)."""
+    from twabr_drake.studies import batch
+
+    return batch.runs_on_batch(config.options)
+
+
+run_samples.batched = _on_batch  # executors: takes a chunk; big chunks when _on_batch(config)
 
 
 def sample_row(task: dict, params: RobotParams, m: dict) -> dict:
