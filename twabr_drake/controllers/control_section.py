@@ -16,6 +16,7 @@ from twabr_drake.model.conventions import ROTOR_CONVENTIONS
 from twabr_drake.model.params import check_value
 from twabr_drake.model.robot_file import FINGERPRINT, POLE_KEYS, RobotConfig, fingerprint
 from twabr_drake.model.yaml_input import read_yaml, short_path
+from twabr_drake.numeric import check_poles_nyquist, parse_complex
 
 
 def load_robot(path=None) -> RobotConfig:
@@ -40,8 +41,6 @@ def check_pole_spelling(section) -> None:
     """Complex poles written as text (``"-3+2j"``) are plain numbers
     (:func:`twabr_drake.numeric.parse_complex`: no ``1_0j``); the rest of the
     section is :class:`ControlSettings`' to check."""
-    from twabr_drake.numeric import parse_complex
-
     if not isinstance(section, dict):
         return
     for key in POLE_KEYS:
@@ -55,8 +54,6 @@ def check_pole_spelling(section) -> None:
 def check_control_poles(control: ControlSettings, sample_time: float, where: str) -> None:
     """Every pole of ``control`` below the Nyquist frequency of ``sample_time``
     (:func:`twabr_drake.numeric.check_poles_nyquist`)."""
-    from twabr_drake.numeric import check_poles_nyquist
-
     for key in POLE_KEYS:
         poles = getattr(control, key)
         if poles is not None:

@@ -18,6 +18,7 @@ from typing import Callable
 
 import numpy as np
 
+from twabr_drake.controllers.registry import all_controllers
 from twabr_drake.errors import InputError, short_repr
 
 # ---------------------------------------------------------------- fields
@@ -203,8 +204,7 @@ DESIGNED_FOR_KEYS = {"robot", "fingerprint", "sample_time"}
 
 def control_fields() -> dict[str, FieldSpec]:
     """Every ``control:`` key the registered controllers (and the estimator) declare, by key."""
-    from twabr_drake.controllers.options import EstimatorSettings
-    from twabr_drake.controllers.registry import all_controllers
+    from twabr_drake.controllers.options import EstimatorSettings  # cycle: controllers.options imports this module
 
     out = {}
     for settings_type in [EstimatorSettings] + [s.settings for s in all_controllers()]:

@@ -27,9 +27,15 @@ sample is solved from the same start, so its solution does not depend on the pas
 
 from __future__ import annotations
 
+import dataclasses
+import importlib.util
+
 import numpy as np
 
 from twabr_drake.codegen.law import LawCode
+from twabr_drake.controllers.mpc.problem import SLACK_QUADRATIC_FRACTION
+from twabr_drake.controllers.registry import get_controller
+from twabr_drake.errors import InputError
 
 MAX_ITERATIONS_PER_CONSTRAINT = 3  # the iteration limit: this many per one-sided constraint, at least 50
 
@@ -37,15 +43,9 @@ MAX_ITERATIONS_PER_CONSTRAINT = 3  # the iteration limit: this many per one-side
 def condensed_problem(design, params, options):
     """The loop's MPC QP condensed (``CondensedMpcProblem``: its settings and its traction
     bound, as the controller's ``make_system`` builds them, with the daqp backend)."""
-    import dataclasses
-    import importlib.util
-
-    from twabr_drake.errors import InputError
-
     if importlib.util.find_spec("daqp") is None:
         raise InputError("MPC code generation reads the condensed QP of the daqp backend: pip install daqp")
-    from twabr_drake.controllers.mpc.condensed import CondensedMpcProblem
-    from twabr_drake.controllers.registry import get_controller
+    from twabr_drake.controllers.mpc.condensed import CondensedMpcProblem  # start-up: the condensed QP loads only for MPC code generation
 
     make_system = get_controller(options.controller).make_system
     try:
@@ -61,8 +61,6 @@ def condensed_problem(design, params, options):
 
 def emit_law(design, params, options, w) -> LawCode:
     """The law of an MPC design: its condensed QP's matrices and the solver."""
-    from twabr_drake.controllers.mpc.problem import SLACK_QUADRATIC_FRACTION
-
     p = condensed_problem(design, params, options)
     G, E, D, hi, soft = p._G, p._E, p._D, p._hi, p._soft
     H, F = p._H, p._F

@@ -104,7 +104,7 @@ class CondensedMpcProblem:
 
     def __init__(self, A_d, B_d, torque_limit, settings: MpcSettings = MpcSettings(),
                  traction: TractionBound | None = None):
-        import daqp
+        import daqp  # optional dependency (daqp, the fast extra)
 
         self.A_d = np.asarray(A_d, dtype=float)
         self.B_d = np.asarray(B_d, dtype=float)

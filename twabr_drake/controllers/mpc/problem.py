@@ -293,7 +293,7 @@ class MpcProblem:
 
     # ------------------------------------------------------------ osqp backend
     def _setup_osqp(self):
-        import osqp
+        import osqp  # start-up: osqp loads only for the osqp backend
 
         P, q0, A, lo, hi, rows = _qp_matrices(self.prog)
         self._rows_x0 = rows[INITIAL_STATE]
@@ -382,7 +382,7 @@ def make_problem(A_d, B_d, torque_limit, settings: MpcSettings = MpcSettings(), 
     """The MPC QP of ``settings.backend``: the condensed DAQP one for "daqp",
     :class:`MpcProblem` (OSQP workspace or Drake's OsqpSolver) otherwise."""
     if settings.backend == "daqp":
-        from twabr_drake.controllers.mpc.condensed import CondensedMpcProblem
+        from twabr_drake.controllers.mpc.condensed import CondensedMpcProblem  # cycle: controllers.mpc.condensed imports this module
 
         return CondensedMpcProblem(A_d, B_d, torque_limit, settings, traction=traction)
     return MpcProblem(A_d, B_d, torque_limit, settings, traction=traction)

@@ -9,6 +9,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from twabr_drake.analysis.discretize import check_sample_time
 from twabr_drake.analysis.linear_design import NUM_REFERENCES
+from twabr_drake.analysis.linearize import linearize
 from twabr_drake.controllers.mpc.problem import MpcProblem, MpcSettings, make_problem
 from twabr_drake.model.plant import NUM_INPUTS, NUM_STATES
 
@@ -78,8 +79,7 @@ def make_mpc_controller(params, design, settings: MpcSettings | None = None, rot
     settings = settings or MpcSettings()
     traction = None
     if settings.friction > 0:
-        from twabr_drake.analysis.linearize import linearize
-        from twabr_drake.model.traction import traction_bound
+        from twabr_drake.model.traction import traction_bound  # start-up: model.traction loads only when an MPC controller is built
 
         model = getattr(design, "model", None)
         A, B = (model.A, model.B) if model is not None and model.A is not None else linearize(params, rotor=rotor)

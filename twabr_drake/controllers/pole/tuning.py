@@ -11,6 +11,8 @@ import dataclasses
 
 import numpy as np
 
+from twabr_drake.analysis.linearize import linearize
+
 # the slow poles stay slower than the balance poles; 1: the requested poles themselves are a candidate
 POLE_SCALES = tuple(sorted({*np.geomspace(0.1, 2.5, 15).tolist(), 1.0}))
 TUNED_POLES = 4  # the slowest poles, scaled
@@ -31,8 +33,6 @@ def scaled(options, scale: float):
 
 def pole_base(params, options):
     """The poles ``--auto`` starts from (see the module docstring)."""
-    from twabr_drake.analysis.linearize import linearize
-
     A, _ = linearize(params, "upright", options.rotor)
     stable = [float(np.real(p)) for p in np.linalg.eigvals(A) if np.real(p) < -1e-9 and abs(np.imag(p)) < 1e-9]
     poles = _sorted_poles(options)
