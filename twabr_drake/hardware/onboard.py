@@ -134,7 +134,10 @@ class OnboardDriver(HardwareDriver):
             reference = np.asarray(reference, dtype=float)
             if reference.shape != (NUM_REFERENCES,) or not np.all(np.isfinite(reference)):
                 raise InputError(f"reference must be two finite numbers [x_r, alpha_r], got {reference!r}")
-            self._write(protocol.REFERENCE, tuple(reference))
+            if self._write(protocol.REFERENCE, tuple(reference)):
+                # not a loop delay to judge: the newest frame it could refer to is the calibration's last
+                seq, msg_type, sent, _ = self._pending[-1]
+                self._pending[-1] = (seq, msg_type, sent, None)
             self.reference_sent = reference
         self._tel_stamp = self._tel_arrival = self._tel_bad = self._tel_time = None
         super().arm()
