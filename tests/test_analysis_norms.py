@@ -75,3 +75,32 @@ def test_analyze_imports_no_python_control():
             "('control', 'matplotlib'))), file=sys.stderr)")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True)
     assert proc.stderr.strip().splitlines()[-1] == "[]"
+
+
+def test_brent_methods_give_scipys_numbers():
+    import scipy.optimize
+
+    from twabr_drake.analysis.scalar_search import brentq, minimize_bounded
+
+    functions = [(lambda x: np.cos(x) - x, 0.0, 1.0), (lambda x: x**3 - 2 * x - 5, 2.0, 3.0),
+                 (lambda x: np.exp(x) - 10, -1.0, 4.0), (lambda x: np.tanh(50 * (x - 0.3)), 0.0, 1.0)]
+    for f, a, b in functions:
+        assert brentq(f, a, b, xtol=1e-14) == scipy.optimize.brentq(f, a, b, xtol=1e-14)
+    for f, a, b in [(lambda x: (x - 0.7) ** 2 + 0.1 * np.sin(9 * x), 0.0, 2.0), (lambda x: abs(x - 0.25), 0.0, 1.0),
+                    (lambda x: -np.exp(-x * x), -1.0, 3.0)]:
+        expected = scipy.optimize.minimize_scalar(f, bounds=(a, b), method="bounded", options={"xatol": 1e-14})
+        assert minimize_bounded(f, a, b, xatol=1e-14) == (expected.x, expected.fun)
+
+
+def test_analyze_imports_no_scipy_optimize():
+    # with the gains cached (the first run places them: scipy.signal, and scipy.optimize to check)
+    import subprocess
+    import sys
+
+    from conftest import run_cli
+
+    run_cli("analyze", "--controller", "observer", "--json", check=True)
+    code = ("import sys; from twabr_drake.cli import main; main(['analyze', '--controller', 'observer', '--json']); "
+            "print('scipy.optimize' in sys.modules, file=sys.stderr)")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True)
+    assert proc.stderr.strip().splitlines()[-1] == "False"

@@ -47,6 +47,11 @@ import numpy as np
 # Frequency grid for the crossing searches: w Ts in (W_MIN, pi], log-spaced.
 W_MIN = 1e-5  # rad/sample
 NUM_FREQUENCIES = 20000
+# The frequency grid's responses through the eigenvectors (Loop.frequency_response) when
+# there are more frequencies than this and cond(V) is below MODAL_CONDITION (a relative
+# error of about cond(V) x 1e-16 on the grid; the crossings are then refined by solves).
+MODAL_MIN_FREQUENCIES = 64
+MODAL_CONDITION = 1e6
 # Stability: spectral radius below 1 by at least this much.
 STABILITY_TOL = 1e-9
 # The delay search stops at this many samples (2 s at 100 Hz; the loop then
@@ -84,9 +89,18 @@ class Loop:
         return Loop(A, self.B_L[:, [i]], self.C_L[[i], :], self.Ts)
 
     def frequency_response(self, w_Ts) -> np.ndarray:
-        """L(e^{j w Ts}) for each normalized frequency w Ts (rad/sample): (k, m, m) complex."""
+        """L(e^{j w Ts}) for each normalized frequency w Ts (rad/sample): (k, m, m) complex.
+
+        On many frequencies through the eigenvectors of A_L, L = (C V) diag(1 / (z - lambda))
+        (V^-1 B), when they are well conditioned (``MODAL_CONDITION``): O(k n) instead of a
+        solve per frequency; else (and on a few frequencies) by solving (zI - A_L) X = B_L."""
         z = np.exp(1j * np.asarray(w_Ts, dtype=float))
         n = self.A_L.shape[0]
+        if z.size > MODAL_MIN_FREQUENCIES and n:
+            lam, V = np.linalg.eig(self.A_L)
+            if np.linalg.cond(V) < MODAL_CONDITION:
+                left, right = self.C_L @ V, np.linalg.solve(V, self.B_L)
+                return np.einsum("ik,fk,kj->fij", left, 1.0 / (z[:, None] - lam[None, :]), right)
         B = np.broadcast_to(self.B_L, (z.size, *self.B_L.shape))
         return self.C_L @ np.linalg.solve(z[:, None, None] * np.eye(n) - self.A_L, B)
 
@@ -224,21 +238,20 @@ class ChannelMargins:
 def _crossings(w, f_of_w, values):
     """Roots of a real function f of w Ts located on the grid ``w``: at each sign change of
     ``values`` (= f on the grid), and at each local extremum of |f| where a refined
-    search finds a pair of close roots the grid steps over."""
-    import scipy.optimize
+    search finds a pair of close roots the grid steps over (Brent's methods, as scipy.optimize's,
+    from :mod:`twabr_drake.analysis.scalar_search`)."""
+    from twabr_drake.analysis.scalar_search import brentq, minimize_bounded
 
-    roots = [scipy.optimize.brentq(f_of_w, w[k], w[k + 1], xtol=1e-14)
+    roots = [brentq(f_of_w, w[k], w[k + 1], xtol=1e-14)
              for k in np.flatnonzero(np.sign(values[:-1]) * np.sign(values[1:]) < 0)]
     a = np.abs(values)
     for k in np.flatnonzero((a[1:-1] < a[:-2]) & (a[1:-1] < a[2:])) + 1:
         if np.sign(values[k - 1]) != np.sign(values[k + 1]) or np.sign(values[k]) != np.sign(values[k - 1]):
             continue  # a sign change already found
         sign = np.sign(values[k])
-        best = scipy.optimize.minimize_scalar(lambda x: sign * f_of_w(x), bounds=(w[k - 1], w[k + 1]),
-                                              method="bounded", options={"xatol": 1e-14})
-        if sign * best.fun < 0:
-            roots += [scipy.optimize.brentq(f_of_w, w[k - 1], best.x, xtol=1e-14),
-                      scipy.optimize.brentq(f_of_w, best.x, w[k + 1], xtol=1e-14)]
+        x, fx = minimize_bounded(lambda x: sign * f_of_w(x), w[k - 1], w[k + 1], xatol=1e-14)
+        if sign * fx < 0:
+            roots += [brentq(f_of_w, w[k - 1], x, xtol=1e-14), brentq(f_of_w, x, w[k + 1], xtol=1e-14)]
     return sorted(roots)
 
 

@@ -25,7 +25,13 @@ def analyze_closed_loop(params: RobotParams | None = None, options: LoopOptions 
     A, _ = linearize(params, "upright", options.rotor)
     gains = design(params, options)
     response = None
-    if nonlinear:
+    if nonlinear and options.spec.fast_block is not None:  # the all-C++ loop: the same run, 10x sooner
+        from twabr_drake.simulation.fast_loop import simulate_fast_loop
+
+        run = simulate_fast_loop(params, gains, options.controller, 0.0, reference, duration, options.noise,
+                                 options.delay, options.seed, options.use_observer, rotor=options.rotor)
+        response = (run.t, run.state, run.metrics["fell"])
+    elif nonlinear:
         run = simulate_closed_loop(params, options, 0.0, reference, duration, gains=gains)
         response = (run.t, run.logs["state"], run.metrics["fell"])
     analysis = analyze(gains, A, reference=reference, duration=duration, nonlinear=response)
