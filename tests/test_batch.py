@@ -272,3 +272,20 @@ def test_study_tilt_ranges_are_the_bisections(params):
         print(f"tilt range, sample {task['index']}: batch [{row['roa_theta0_min']:.4f}, "
               f"{row['roa_theta0_max']:.4f}], fast loop [{lo:.4f}, {hi:.4f}] rad")
         assert (row["roa_theta0_min"], row["roa_theta0_max"]) == (lo, hi)
+
+
+def test_auto_on_the_batch_tries_and_chooses_as_one_by_one(params, monkeypatch):
+    # design --auto's search: the candidates of each stage together on the batch, the bisection
+    # replayed on its tree of midpoints; against the one-by-one search on the Python diagram.
+    from twabr_drake.studies import autotune
+
+    options = LoopOptions("pole")
+    scales = (0.4, 0.8, 1.6)
+    batch = autotune.autotune(params, options, (0.5, 0.0), 0.02, 6.0, scales=scales)
+    monkeypatch.setattr(autotune, "USE_BATCH", False)
+    alone = autotune.autotune(params, options, (0.5, 0.0), 0.02, 6.0, scales=scales)
+    assert [t.scale for t in batch.tried] == [t.scale for t in alone.tried]
+    assert [t.ok for t in batch.tried] == [t.ok for t in alone.tried]
+    assert batch.best.scale == alone.best.scale
+    assert batch.best.metrics["settling_time"] == alone.best.metrics["settling_time"]
+    assert len(batch.tried) > len(scales)  # a bisection ran
