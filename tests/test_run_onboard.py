@@ -17,7 +17,6 @@ import sys
 import threading
 import time
 
-import numpy as np
 import pytest
 
 from conftest import REPO, run_cli
@@ -27,7 +26,8 @@ if firmware_core.compiler_missing():
     pytest.skip(f"onboard mode not tested: {firmware_core.compiler_missing()}", allow_module_level=True)
 
 from twabr_drake.hardware import protocol  # noqa: E402
-from twabr_drake.hardware.driver import FAULT_ARM, FAULT_LINK_LOST, FAULT_ROBOT_FLAG, FAULT_SENSOR_TIMEOUT, FAULT_TILT, NO_FAULT  # noqa: E402,E501
+from twabr_drake.hardware.driver import (FAULT_ARM, FAULT_LINK_LOST, FAULT_ROBOT_FLAG,  # noqa: E402
+                                         FAULT_SENSOR_TIMEOUT, FAULT_TILT)
 from twabr_drake.hardware.emulator import EmulatorSettings, RobotEmulator, serve_tcp  # noqa: E402
 from twabr_drake.hardware.firmware_emulator import FirmwareEmulator  # noqa: E402
 from twabr_drake.hardware.onboard import run_onboard  # noqa: E402
@@ -141,7 +141,8 @@ def test_onboard_run_balances_tracks_and_disarms_at_the_end(tmp_path, gen, robot
     # the log: the robot's TELEMETRY every period; its estimate is the plant's state
     rows = read_csv(tmp_path / "run.csv")
     assert len(rows) == 1000
-    assert {"est_x", "est_theta", "torque_T_r", "ref_x_r", "step_cycles", "robot_t", "sent_x_r", "fault"} <= set(rows[0])
+    assert {"est_x", "est_theta", "torque_T_r", "ref_x_r", "step_cycles", "robot_t", "sent_x_r",
+            "fault"} <= set(rows[0])
     last = rows[-1]
     assert abs(last["est_x"] - end["x"]) < 0.01 and abs(last["est_theta"] - end["theta"]) < 0.01
     assert last["ref_x_r"] == pytest.approx(REFERENCE[0]) and last["ref_alpha_r"] == pytest.approx(REFERENCE[1])
@@ -242,7 +243,8 @@ def test_ctrl_c_disarms_and_exits_130(tmp_path, gen):
     assert "after DISARM its flags say disarmed" in out
     truth = read_csv(tmp_path / "truth.csv")
     assert any(r["armed"] == 1 for r in truth)
-    assert truth[-1]["armed"] == 0 and truth[-1]["watchdog"] == 0 and truth[-1]["T_r"] == 0  # the DISARM, not the watchdog
+    # disarmed by the DISARM, not by the watchdog
+    assert truth[-1]["armed"] == 0 and truth[-1]["watchdog"] == 0 and truth[-1]["T_r"] == 0
 
 
 def test_real_time_onboard_run_balances(tmp_path, gen):

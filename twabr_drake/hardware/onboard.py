@@ -104,7 +104,7 @@ class OnboardDriver(HardwareDriver):
             self.telemetry_rejected += 1  # before any SENSOR frame, or not newer than the last
             return
         behind = (stamp - t_us) % 2**32
-        behind = (behind - 2**32 if behind >= 2**31 else behind) * 1e-6  # s the sample is older than the newest SENSOR's
+        behind = (behind - 2**32 if behind >= 2**31 else behind) * 1e-6  # s older than the newest SENSOR frame
         if not -self.Ts <= behind <= self.link.sensor_timeout:
             self.telemetry_rejected += 1
             return
