@@ -3,8 +3,10 @@
 One call of :func:`simulate_batch` runs S closed loops at once: S robots
 (each its own :class:`~twabr_drake.model.params.RobotParams`), S initial
 states, S noise seeds, and one design or S designs (``design --auto``'s
-candidates). Every array carries the samples on its first axis, so each
-operation of a control period is one numpy call for all of them. It computes
+candidates). Every array carries the samples on its last axis (states on the
+first), so each operation of a control period is one numpy call for all of
+them, and elementwise: a sample's numbers do not depend on the others in its
+batch, so a study's rows are the same however its samples are chunked. It computes
 what :func:`twabr_drake.simulation.fast_loop.simulate_fast_loop` computes (and,
 for LQI, which the fast loop does not run,
 :func:`~twabr_drake.simulation.closed_loop.simulate_closed_loop` with
@@ -19,15 +21,16 @@ of nu_dot                  :func:`twabr_drake.model.dynamics.numeric_dynamics`,
                            run (:class:`BatchDynamics`; same operations, same
                            order, so the same numbers)
 RK3, error-controlled,     classical RK4 with ``substeps`` fixed steps per
-accuracy 1e-5, step <= Ts  sample period (``tests/test_batch.py``: 1e-6 in
-                           state against the fast loop)
+accuracy 1e-5, step <= Ts  sample period (:func:`default_substeps`: h times
+                           the fastest plant mode <= 0.06; ``tests/test_batch.py``:
+                           1e-6 in state against the fast loop)
 ``RandomSource``           the same numbers: Drake's generator is
 (kGaussian) seeded by      ``std::mt19937`` and its Gaussian libstdc++'s polar
 ``RandomGenerator(seed)``  method; :func:`drake_gaussian_noise` replays both
 ``floor(beta/c + 1/2)``    the same rounding of each wheel angle to a count
 prediction observer        xi(k) = (A_d - L C) xi(k-1) + L y(k-1) + B_d u(k-1)
 ``AffineSystem``           u(k) = -K x(k) + N y_r held over (t_k, t_k+1]
-``DiscreteTimeDelay``      one more period of hold
+``DiscreteTimeDelay(Ts,1)`` its two-entry buffer: u(k-2) over (t_k, t_k+1]
 ``Saturation``             ``np.clip`` at the sampled robot's torque limit
 ``LqiController``          xi(k+1) = xi(k) + Ts (y_r - C_t x(k)), frozen while
                            a saturated wheel would be pushed further out
@@ -38,14 +41,15 @@ Logs are sampled as the fast loop's: at t_k = k Ts, before the updates at t_k
 logged |theta| passes pi/2 stops there (its logs end at that sample, as the
 fast loop's do) and is no longer integrated.
 
-Why numpy and not numba: the dynamics are about 60 array operations per
-evaluation once the parameter-only terms are hoisted; on 500-1,000 samples an
-operation costs about 1-3 us, so a control period of 4 RK4 stages x
-``substeps`` costs well under a millisecond for all samples, and the study's
-1,000 samples run at about 1 ms each (``benchmarks/robustness.py``: over 15x
-the fast loop). numba would add a compiler to the dependencies (it is not
-one today) for the remaining factor the issue measured (about 3x), at a
-start-up cost of seconds for each process that compiles.
+Why numpy and not numba: the dynamics are about 90 array operations per
+evaluation once the parameter-only terms are hoisted; on 1,000 samples an
+operation costs about 1 us, so a control period (4 RK4 stages x 3 substeps
+for the BalanceBug) costs about a millisecond for all samples: the study's
+1,000 samples of 10 s took 2.6 ms of CPU each against the fast loop's 43.9
+(``benchmarks/robustness.py``, cores shared with other jobs: 20x in wall
+time). numba is not a dependency (llvmlite, a compiler); the issue measured
+about 3x more from it, at a compile of seconds in each process: not needed
+for the goal, not taken.
 """
 
 from __future__ import annotations
