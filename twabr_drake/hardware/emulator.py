@@ -511,7 +511,7 @@ def serve_tcp(emulator: RobotEmulator, listen: str, log=print, lockstep: bool = 
 
 def serve_pty(emulator: RobotEmulator, log=print, lockstep: bool = False):
     """Create a pseudo-terminal, announce its path, serve whoever opens it."""
-    import tty
+    import tty  # POSIX only (termios): this module stays importable elsewhere
 
     master, slave = os.openpty()
     tty.setraw(slave)

@@ -32,8 +32,12 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import Adder, Saturation, TrajectorySource, ZeroOrderHold
+from pydrake.trajectories import PiecewisePolynomial
 
 from twabr_drake.errors import InputError
+from twabr_drake.model.plant import TwabrPlant
 
 RECOMMENDED_DURATION = 60.0  # s
 
@@ -111,8 +115,6 @@ def reference_samples(e: Excitation, Ts: float, offset=(0.0, 0.0)):
 
 def excitation_reference(e: Excitation, Ts: float, offset=(0.0, 0.0)):
     """The reference [x_r, alpha_r](t) as a pydrake first-order-hold ``PiecewisePolynomial``."""
-    from pydrake.trajectories import PiecewisePolynomial
-
     t, values = reference_samples(e, Ts, offset)
     return PiecewisePolynomial.FirstOrderHold(t, values)
 
@@ -133,8 +135,6 @@ def excite_loop(e: Excitation, params, reference=(0.0, 0.0), plant=None, rotor: 
     ``simulate_closed_loop`` / ``run_on_robot``. ``plant``: the robot's stand-in (a
     ``HardwareDriver``, ``TwabrMultibody``), default a ``TwabrPlant`` of ``params``."""
     if plant is None:
-        from twabr_drake.model.plant import TwabrPlant
-
         plant = TwabrPlant(params, rotor)
     offset = tuple(float(v) for v in np.asarray(reference, dtype=float).ravel()[:2])
     return (excitation_reference(e, params.sample_time, offset),
@@ -149,10 +149,6 @@ def dithered_plant(plant, dither, torque_limit: float):
     ``status`` output (the simulated ones) gets one: the torque applied
     [T_r, T_l] (N m), what the driver's status reports as ``sent_T_r, sent_T_l``.
     """
-    from pydrake.systems.framework import DiagramBuilder
-    from pydrake.systems.primitives import Adder, Saturation, TrajectorySource, ZeroOrderHold
-    from pydrake.trajectories import PiecewisePolynomial
-
     t, values = dither
     Ts = float(t[1] - t[0])
     builder = DiagramBuilder()

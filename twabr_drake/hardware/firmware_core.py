@@ -19,9 +19,11 @@ from __future__ import annotations
 import ctypes
 import dataclasses
 import os
+import re
 import shutil
 import subprocess
 import tempfile
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -53,7 +55,6 @@ def firmware_dir() -> Path:
     if (tree / "twabr_robot.c").is_file():
         return tree
     try:
-        from importlib import resources
         return Path(str(resources.files("twabr_drake.firmware")))
     except (ImportError, ModuleNotFoundError, TypeError):
         return tree
@@ -87,8 +88,6 @@ def _sources(controller_dir) -> tuple[list[Path], list[str]]:
 def controller_constants(controller_dir) -> dict:
     """The numeric ``#define TWABR_...`` constants of a generated ``twabr_controller.h``
     (``TWABR_TS`` in s, ``TWABR_COUNTS_PER_REV``, ``TWABR_TORQUE_LIMIT`` in N m, ...)."""
-    import re
-
     text = (Path(controller_dir) / "twabr_controller.h").read_text(errors="replace")
     constants = {}
     for name, value in re.findall(r"^\s*#define\s+(TWABR_\w+)\s+([-+0-9.eE]+)[uU]?\b", text, re.MULTILINE):

@@ -21,6 +21,7 @@ import dataclasses
 
 import numpy as np
 
+from twabr_drake.analysis.linearize import output_matrix
 from twabr_drake.analysis.margins import (MAX_DELAY_SAMPLES, delay_margin_samples, loop_at_plant_input,
                                           observer_feedback, state_feedback)
 
@@ -75,8 +76,6 @@ def _controller(d, C):
 
 def delay_tolerance(d, C=None) -> DelayTolerance:
     """The delay a Design tolerates on the plant input."""
-    from twabr_drake.analysis.linearize import output_matrix
-
     C = output_matrix() if C is None else np.asarray(C, dtype=float)
     controller = _controller(d, C)
     loop = loop_at_plant_input(d.A_d, d.B_d, controller, d.Ts)

@@ -45,7 +45,7 @@ REFERENCE_NAMES = ("x_r", "alpha_r")
 def open_recording(spawn: bool = False, save=None, name: str = APPLICATION_ID):
     """A ``rerun.RecordingStream`` that spawns a viewer (``spawn``) and/or records to ``save`` (.rrd)."""
     try:
-        import rerun as rr
+        import rerun as rr  # optional dependency (rerun-sdk), only with --rerun
     except ImportError:
         raise InputError("--rerun needs the rerun-sdk package: pip install rerun-sdk") from None
     if save is not None and not str(save).endswith(".rrd"):
@@ -85,7 +85,7 @@ class RerunTelemetry(LeafSystem):
 
     def __init__(self, recording, Ts: float, channels: dict, params, pose: bool, offset: float | None = None):
         super().__init__()
-        import rerun as rr
+        import rerun as rr  # optional dependency (rerun-sdk), only with --rerun
 
         self._rr = rr
         self.recording = recording
@@ -176,7 +176,7 @@ def telemetry_view(recording, params, status_names=None, offset: float | None = 
 def read_recording(path) -> dict:
     """A recording read back with Rerun's own reader: entity path -> {"sample": (n,) ints,
     "time": (n,) s, component column name -> list of values}."""
-    from rerun.chunk import RrdReader
+    from rerun.chunk import RrdReader  # optional dependency (rerun-sdk), only to read a recording
 
     out = {}
     for chunk in RrdReader(str(path)).stream():
