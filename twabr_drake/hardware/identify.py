@@ -68,14 +68,20 @@ from __future__ import annotations
 import csv
 import dataclasses
 import functools
+import json
 import math
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from twabr_drake.errors import InputError
 from twabr_drake.model.conventions import DYNAMIC_PARAMS, check_rotor
-from twabr_drake.model.params import RobotParams
+from twabr_drake.model.dynamics import numeric_dynamics
+from twabr_drake.model.params import PACKAGED_ROBOTS, PARAM_SPECS, RobotParams, packaged_params_path
+from twabr_drake.model.robot_file import load_robot
+from twabr_drake.model.settings import SENSOR_FRAMES_PER_PERIOD
+from twabr_drake.model.yaml_input import read_yaml
 
 # Parameters the data are asked about; the rest (r, b, g, gamma) are measured with a ruler or known.
 UNKNOWN_PARAMS = ("M", "m", "l", "Jxx", "Jyy", "Jzz", "Jwa", "Jwd", "Jra", "Jrd", "c_r", "c_l")
@@ -117,9 +123,9 @@ class Regressor:
 
 def _structure(rotor: str):
     """The lumped parameters and the regressor as sympy, from :func:`derivation.derive`."""
-    import sympy as sp
+    import sympy as sp  # sympy: slow to import; only when the regressor is derived
 
-    from twabr_drake.model.derivation import SYMBOLS, T_l, T_r, derive, nu, q
+    from twabr_drake.model.derivation import SYMBOLS, T_l, T_r, derive, nu, q  # sympy: model.derivation imports sympy; only when the regressor is derived
 
     d = derive(rotor)
     nu_dot = sp.Matrix(sp.symbols("v_dot alpha_ddot theta_ddot", real=True))
@@ -159,7 +165,7 @@ def _structure(rotor: str):
 @functools.lru_cache(maxsize=None)
 def derive_regressor(rotor: str = "lab") -> Regressor:
     """Equation (1) for a rotor convention, as numpy functions (cached)."""
-    import sympy as sp
+    import sympy as sp  # sympy: slow to import; only when the regressor is derived
 
     check_rotor(rotor)
     lumped, W, rhs, signals, known, unknown, torques = _structure(rotor)
@@ -283,7 +289,7 @@ def _trim_samples(Ts: float) -> int:
 
 def smoothing_filter(Ts: float):
     """The zero-phase low-pass applied alike to every signal: x -> filtfilt(butter) x."""
-    from scipy.signal import butter, filtfilt
+    from scipy.signal import butter, filtfilt  # scipy.signal: slow to import, only this function needs it
 
     cutoff = min(FILTER_CUTOFF, 0.4 / Ts)  # Hz, below Nyquist
     b, a = butter(FILTER_ORDER, cutoff, fs=1.0 / Ts)
@@ -302,9 +308,7 @@ def filtered_signals(seg: Segment, params: RobotParams, filter_tau: float, senso
     time over ``SENSOR_FRAMES_PER_PERIOD``, as the emulator and the BalanceBug send them).
     Returns (signals dict of (n,) arrays, tau (2, n)).
     """
-    from scipy.signal import lfilter
-
-    from twabr_drake.model.settings import SENSOR_FRAMES_PER_PERIOD
+    from scipy.signal import lfilter  # scipy.signal: slow to import, only this function needs it
 
     Ts = float(np.median(np.diff(seg.t)))
     sensor_period = Ts / SENSOR_FRAMES_PER_PERIOD if sensor_period is None else sensor_period
@@ -545,8 +549,6 @@ def physical_from_lumped(prior: RobotParams, target: np.ndarray, mask: np.ndarra
 
 def _simulate_window(params, rotor, x0, tau, Ts):
     """Open-loop RK4 of the nonlinear model from x0 (6,) with ZOH torques tau (2, m): (6, m + 1) states."""
-    from twabr_drake.model.dynamics import numeric_dynamics
-
     f = numeric_dynamics(rotor, "math")
     p = [getattr(params, k) for k in DYNAMIC_PARAMS]
 
@@ -576,8 +578,6 @@ def _simulate_window(params, rotor, x0, tau, Ts):
 
 def _jacobian(params, rotor, state):
     """d(state_dot)/d(state) (6 x 6) of the nonlinear model at ``state`` and zero torque (central differences)."""
-    from twabr_drake.model.dynamics import numeric_dynamics
-
     f = numeric_dynamics(rotor, "math")
     p = [getattr(params, k) for k in DYNAMIC_PARAMS]
 
@@ -599,7 +599,7 @@ def predict_window(params, rotor, x0_guess, tau, y, Ts):
     """The model's outputs [x, alpha, theta] over a window from the initial state that fits
     the measured ``y`` (3, m + 1) best (one Gauss-Newton step from ``x0_guess`` with the
     linearized sensitivity, as MATLAB's ``compare`` estimates initial conditions)."""
-    from scipy.linalg import expm
+    from scipy.linalg import expm  # scipy.linalg: slow to import, only this function needs it
 
     first = _simulate_window(params, rotor, x0_guess, tau, Ts)
     A = _jacobian(params, rotor, np.asarray(x0_guess, dtype=float))
@@ -689,8 +689,6 @@ class Identification:
 
 def identify(paths, prior_robot=None, rotor: str = "lab", validation_fraction: float = VALIDATION_FRACTION):
     """Identify from one or more log files (see the module docstring); returns :class:`Identification`."""
-    from twabr_drake.model.robot_file import load_robot
-
     robot = prior_robot if prior_robot is not None and not isinstance(prior_robot, (str, Path)) \
         else load_robot(prior_robot)
     prior = robot.params
@@ -733,11 +731,6 @@ def write_robot_file(result: Identification, prior_path, output) -> None:
     """The prior's file with its physical values replaced by the identified ones; its
     ``sensors:``, ``link:`` and ``control:`` sections kept (a ``control:`` section's
     ``designed_for`` and a ``nominal:`` section, which name the prior robot, dropped)."""
-    import yaml
-
-    from twabr_drake.model.params import PARAM_SPECS, PACKAGED_ROBOTS, packaged_params_path
-    from twabr_drake.model.yaml_input import read_yaml
-
     output = Path(output)
     if prior_path is None:
         prior_path = packaged_params_path()
@@ -802,8 +795,6 @@ def summary_lines(result: Identification) -> list:
 def identify_command(args, print_json=None) -> int:
     """``twabr identify --log RUN.csv [--log ...] [--params PRIOR] --output ROBOT.yaml [--rotor] [--json]
     [--plot FILE.png]``. ``args.log``: a list of paths."""
-    import json
-
     logs = getattr(args, "logs", None) or getattr(args, "log", None) or []
     logs = list(logs) if isinstance(logs, (list, tuple)) else [logs]
     if not logs or any(p is None for p in logs):
@@ -815,7 +806,7 @@ def identify_command(args, print_json=None) -> int:
     if output:
         write_robot_file(result, getattr(args, "params", None), output)
     if getattr(args, "plot", None):
-        from twabr_drake.hardware.identify_plot import plot_identification
+        from twabr_drake.hardware.identify_plot import plot_identification  # cycle: hardware.identify_plot imports this module (and only with --plot)
 
         plot_identification(result, args.plot)
     if getattr(args, "json", False):

@@ -12,6 +12,8 @@ from __future__ import annotations
 import numpy as np
 
 from twabr_drake.errors import InputError
+from twabr_drake.hardware.identify import VALIDATION_WINDOW, _column, _trim_samples, predict_window, read_log
+from twabr_drake.io_paths import atomic_path, check_output_path, figure_suffixes
 
 PANELS = (("x", "distance x [m]", "x_r"), ("alpha", "heading alpha [rad]", "alpha_r"),
           ("theta", "tilt theta [rad]", None), ("T", "torque applied [N m]", None))
@@ -26,8 +28,6 @@ def log_signals(log: dict, path: str = "log") -> dict:
     ``t`` is t_k + Ts / 2) and its ``sent_T`` columns hold the previous sample's
     torque; both are put back on t_k here.
     """
-    from twabr_drake.hardware.identify import _column
-
     t = _column(log, ("t",), path).astype(float)
     out = {}
     run_log = "armed" in log
@@ -54,12 +54,10 @@ def log_signals(log: dict, path: str = "log") -> dict:
 
 def plot_logs(path, output, compare=None, title=None):
     """Draw the log at ``path`` (and ``compare`` over it, dashed) into ``output``; returns the Figure."""
-    import matplotlib
+    import matplotlib  # matplotlib: only when a figure is drawn (slow to import)
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from twabr_drake.hardware.identify import read_log
+    import matplotlib.pyplot as plt  # matplotlib: only when a figure is drawn (slow to import)
 
     runs = [(str(path), log_signals(read_log(path), str(path)))]
     if compare:
@@ -90,8 +88,6 @@ def plot_logs(path, output, compare=None, title=None):
 
 
 def _save(fig, output):
-    from twabr_drake.io_paths import atomic_path
-
     try:
         with atomic_path(output) as tmp:
             fig.savefig(tmp, dpi=110)
@@ -101,8 +97,6 @@ def _save(fig, output):
 
 def plot_command(args) -> int:
     """``twabr plot LOG.csv [--compare OTHER.csv] --output FILE.png``."""
-    from twabr_drake.io_paths import check_output_path, figure_suffixes
-
     check_output_path(args.output, "--output", figure_suffixes())
     plot_logs(args.log, args.output, getattr(args, "compare", None), getattr(args, "title", None))
     print(f"figure: {args.output}")
@@ -112,12 +106,10 @@ def plot_command(args) -> int:
 def plot_identification(result, output, windows: int = 4):
     """Held-out data (measured) against the identified and the prior model's open-loop
     predictions over the first ``windows`` validation windows of the first log."""
-    import matplotlib
+    import matplotlib  # matplotlib: only when a figure is drawn (slow to import)
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from twabr_drake.hardware.identify import VALIDATION_WINDOW, _trim_samples, predict_window
+    import matplotlib.pyplot as plt  # matplotlib: only when a figure is drawn (slow to import)
 
     seg, signals, start = result.data["held_out"][0]
     Ts = result.prior.sample_time

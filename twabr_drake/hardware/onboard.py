@@ -38,6 +38,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import BasicVector, DiagramBuilder, EventStatus
 from pydrake.systems.primitives import ConstantVectorSource
 
+from twabr_drake.controllers.reference_shaping import ReferenceShaper
 from twabr_drake.errors import InputError
 from twabr_drake.hardware import protocol
 from twabr_drake.hardware.driver import (FAULT_ARM, FAULT_BAD_COMMAND, FAULT_IMPLAUSIBLE, FAULT_LINK_LOST, FAULT_LOG,
@@ -45,9 +46,11 @@ from twabr_drake.hardware.driver import (FAULT_ARM, FAULT_BAD_COMMAND, FAULT_IMP
                                          ArmRefused, HardwareDriver, LatencyLimits)
 from twabr_drake.hardware.run import (CALIBRATION_TIME, SAMPLES_AFTER_FAULT, RunLog, RunResult, Stopped, _StopSignals,
                                       check_link_delay, run_limits)
+from twabr_drake.hardware.run_metrics import RunMetrics
 from twabr_drake.model.params import RobotParams
 from twabr_drake.model.plant import INPUT_NAMES, MEASUREMENT_NAMES, NUM_INPUTS, NUM_STATES, STATE_NAMES, THETA
 from twabr_drake.model.settings import LinkSettings
+from twabr_drake.simulation.closed_loop import design
 
 NUM_REFERENCES = 2
 # TELEMETRY's fields besides the estimate and the torque (robot_t: its t_us, unwrapped, s; ref_*: the
@@ -138,6 +141,12 @@ class OnboardDriver(HardwareDriver):
                 # not a loop delay to judge: the newest frame it could refer to is the calibration's last
                 seq, msg_type, sent, _ = self._pending[-1]
                 self._pending[-1] = (seq, msg_type, sent, None)
+                if self.lockstep:  # it advanced the robot a period: take that period's frames, as a read would
+                    try:
+                        for frame in self._receive():
+                            self._accept_sensor(frame)
+                    except (serial.SerialException, OSError) as err:
+                        raise ConnectionError(f"robot link {self.url} failed before ARM: {err}") from None
             self.reference_sent = reference
         self._tel_stamp = self._tel_arrival = self._tel_bad = self._tel_time = None
         super().arm()
@@ -264,10 +273,6 @@ def run_onboard(url: str, params: RobotParams, options, duration: float = 10.0, 
     controller was made from (its design gives the latency limits, :func:`run.run_limits`).
     Raises ConnectionError (``ArmRefused`` among them) if the robot could not be armed.
     The result's ``timing`` holds host mode's timing keys and :meth:`OnboardDriver.onboard_report`'s."""
-    from twabr_drake.controllers.reference_shaping import ReferenceShaper
-    from twabr_drake.hardware.run_metrics import RunMetrics
-    from twabr_drake.simulation.closed_loop import design
-
     if not np.isfinite(duration) or duration <= 0:
         raise InputError(f"duration must be > 0 s, got {duration!r}")
     reference = np.asarray(reference, dtype=float)
