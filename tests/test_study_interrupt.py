@@ -39,7 +39,8 @@ if __name__ == "__main__":
     scheduler = sys.argv[4] if len(sys.argv) > 4 else None
     print("ready", flush=True)
     try:
-        rows = run_tasks(slow, (delay, os.environ["PROGRESS"]), [{"index": i} for i in range(n)], workers=workers, progress=False,
+        rows = run_tasks(slow, (delay, os.environ["PROGRESS"]), [{"index": i} for i in range(n)], workers=workers,
+                         progress=bool(os.environ.get("BAR")),
                          partial=True, scheduler=scheduler, scheduler_timeout=float(os.environ.get("TIMEOUT", 10)))
     except ValueError as err:
         print(json.dumps({"input_error": str(err)}), flush=True)
@@ -183,13 +184,20 @@ def test_a_scheduler_without_workers_is_one_line_within_the_timeout(tmp_path, da
 def test_a_lost_scheduler_keeps_the_finished_samples(tmp_path, dask_scheduler):
     address, add_worker, procs = dask_scheduler
     add_worker()
-    proc = _start(tmp_path, 1, SAMPLES, DELAY, address, TIMEOUT="60")
-    _wait_for_samples(proc)
+    proc = _start(tmp_path, 1, SAMPLES, DELAY, address, TIMEOUT="60", BAR="1")
+    watch = _StderrWatch(proc.stderr)
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and watch.finished(SAMPLES) < STRIKE_AFTER and proc.poll() is None:
+        time.sleep(0.05)  # until the client holds finished rows (its progress bar counts them)
+    assert STRIKE_AFTER <= watch.finished(SAMPLES) < SAMPLES, watch.text[-2000:]
     os.killpg(procs[0].pid, signal.SIGKILL)  # the scheduler dies mid-study
-    out, err = proc.communicate(timeout=120)
+    out = proc.stdout.read()
+    proc.wait(timeout=120)
+    err = watch.join()
     result = json.loads(out.strip().splitlines()[-1])
     assert result["error"].startswith(f"--scheduler {address}: lost the Dask scheduler after")
     assert 0 < result["n"] < SAMPLES and f"after {result['n']} of {SAMPLES} samples" in result["error"]
+    assert result["n"] >= STRIKE_AFTER
     assert "Traceback" not in err and "ERROR" not in err, err[-3000:]
 
 
