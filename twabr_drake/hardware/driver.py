@@ -89,7 +89,9 @@ PENDING = 256  # host frames remembered until the robot acknowledges them (v2)
 class LatencyLimits:
     """What the run accepts of the link's timing.
 
-    max_sensor_age : s; the newest frame older than this when it arrived is a fault.
+    max_sensor_age : s; the newest frame older than this when it arrived is a fault
+        (with a v2 robot and a loop-delay limit, which holds the sensor age: only
+        beyond ``hard_limit``).
     max_command_latency : s or None; the loop's delay, from the sampling of the
         measurement a command is computed from to the robot applying it (v2:
         robot time of the first frame acknowledging the command minus that of the
@@ -629,9 +631,9 @@ class HardwareDriver(LeafSystem):
         elif not self._robot_armed_seen and now - self._arm_time > limits.arm_ack_timeout:
             self._set_fault(FAULT_ARM, t, f"the robot did not acknowledge ARM (no ARMED flag) within "
                             f"{limits.arm_ack_timeout:.3f} s (limit from {limits.source})")
-        elif self._held("_stale_since", self._arrival - self._sampled(), limits.max_sensor_age, now, lag):
+        elif self._held("_stale_since", self._arrival - self._sampled(), self._age_limit(), now, lag):
             self._set_fault(FAULT_STALE, t, f"the newest sensor frame was {self._arrival - self._sampled():.3f} s "
-                            f"old when it arrived (limit {limits.max_sensor_age:.3g} s{self._held_for('_stale_since', now)})"
+                            f"old when it arrived (limit {self._age_limit():.3g} s{self._held_for('_stale_since', now)})"
                             f": link latency or a flood{self._stall_text()} (limit from {limits.source})")
         elif delay is not None:
             self._set_fault(FAULT_LATENCY, t, delay)
@@ -650,6 +652,17 @@ class HardwareDriver(LeafSystem):
             self._set_fault(FAULT_ROBOT_FLAG, t, "the robot reports it is disarmed")
         elif abs(theta) > link.tilt_limit:
             self._set_fault(FAULT_TILT, t, f"tilt {theta:.3f} rad beyond the limit of {link.tilt_limit} rad")
+
+    def _age_limit(self) -> float:
+        """The sensor age judged: ``limits.max_sensor_age``; with a v2 robot whose
+        acknowledgements measure the loop's delay (which holds the sensor age, on the
+        robot's clock, without the round-trip bound an age on the host clock needs),
+        only ``limits.hard_limit``."""
+        limits = self.limits
+        if self.peer_version == protocol.V2 and limits.max_command_latency is not None \
+                and limits.hard_limit is not None:
+            return max(limits.hard_limit, limits.max_sensor_age)
+        return limits.max_sensor_age
 
     def _command_delay(self, now, lag) -> str | None:
         """Why the loop's delay has been beyond ``limits.max_command_latency`` for
