@@ -20,7 +20,8 @@ def test_dot_source_has_every_block(tmp_path):
     proc = _run("--controller", "observer", "--noise", "--delay", "--output", str(out))
     assert proc.returncode == 0, proc.stderr
     dot = out.read_text()
-    for block in ("plant", "controller", "observer", "torque_limit", "actuation_delay", "sensors", "sensor_noise",
+    # the observer is the loop's "estimator" block (the wiring names blocks by their role)
+    for block in ("plant", "controller", "estimator", "torque_limit", "actuation_delay", "sensors", "sensor_noise",
                   "reference", "log_state"):
         assert f"name={block}" in dot, block
     # it balanced the robot after the 1 m / pi/2 step started from 0.1 rad
