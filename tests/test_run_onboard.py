@@ -198,6 +198,28 @@ def test_tilt_beyond_the_limit_is_a_fault(tmp_path, gen, robot_file):
     assert 0.18 < abs(at_fault["theta"]) < 0.3  # stopped as it passed the limit (within a few periods)
 
 
+def test_a_latency_the_design_cannot_take_is_refused_before_arm(tmp_path, gen, robot_file):
+    """As in host mode: 150 ms of link latency, measured by the acknowledged HEARTBEATs before ARM
+    (155 ms: the latency and one sensor period), beyond the 20 ms the observer design tolerates."""
+    from twabr_drake.hardware.driver import ArmRefused
+
+    bot = firmware_robot(robot_file, gen, tmp_path, latency=0.15)
+    with pytest.raises(ArmRefused, match=r"measured delay, 155.0 ms .* the observer design tolerates 20.0 ms"):
+        onboard(robot_file, bot, 3.0)
+    assert all(r["armed"] == 0 for r in bot.truth())
+
+
+def test_the_loop_delay_is_measured_on_the_references(tmp_path, gen, robot_file):
+    """5 ms of latency: each REFERENCE's acknowledgement (ack_seq) gives the delay from the sensor
+    frame the host had to the robot acting on it: 5 ms + one sensor period, its resolution."""
+    bot = firmware_robot(robot_file, gen, tmp_path, latency=0.005)
+    result = onboard(robot_file, bot, 2.0)
+    assert result.fault == 0 and result.exit_code == 0, result.message
+    assert result.timing["max_loop_delay_s"] == pytest.approx(0.005 + 0.005, abs=1e-9)
+    assert result.timing["max_command_latency_s"] is not None
+    bot.truth()
+
+
 class HostModeOnly(RobotEmulator):
     """A fake robot that takes ARM with mode 1 as a host-mode ARM: ARMED, never ONBOARD."""
 
@@ -222,7 +244,10 @@ def test_a_robot_that_never_sets_onboard_is_refused(tmp_path, robot_file, fake, 
     assert truth[-1]["armed"] == 0 and all(r["T_r"] == 0 for r in truth)
 
 
-def test_ctrl_c_disarms_and_exits_130(tmp_path, gen):
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_ctrl_c_disarms_and_exits_130(tmp_path, gen, signum):
+    """Ctrl-C (SIGINT) or SIGTERM to `twabr run --onboard`: DISARM, the robot's flags say disarmed,
+    exit 128 + the signal's number."""
     emu, cmd = lockstep_pair(tmp_path, gen, ("--duration", 600))
     try:
         run = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
@@ -231,15 +256,15 @@ def test_ctrl_c_disarms_and_exits_130(tmp_path, gen):
         while time.monotonic() < deadline and (not log.exists() or len(log.read_text().splitlines()) < 200):
             time.sleep(0.1)  # armed and running: 2 s of robot time logged
         assert run.poll() is None, run.communicate()
-        run.send_signal(signal.SIGINT)
+        run.send_signal(signum)
         out, err = run.communicate(timeout=60)
         emu.wait(60)
     finally:
         for p in (emu, run):
             if p.poll() is None:
                 p.kill()
-    assert run.returncode == 130, err
-    assert "stopped by SIGINT" in err and "DISARM sent" in err and "Traceback" not in err
+    assert run.returncode == 128 + signum, err
+    assert f"stopped by {signal.Signals(signum).name}" in err and "DISARM sent" in err and "Traceback" not in err
     assert "after DISARM its flags say disarmed" in out
     truth = read_csv(tmp_path / "truth.csv")
     assert any(r["armed"] == 1 for r in truth)

@@ -42,8 +42,8 @@ from twabr_drake.controllers.reference_shaping import ReferenceShaper
 from twabr_drake.errors import InputError
 from twabr_drake.hardware import protocol
 from twabr_drake.hardware.driver import (FAULT_ARM, FAULT_BAD_COMMAND, FAULT_IMPLAUSIBLE, FAULT_LINK_LOST, FAULT_LOG,
-                                         FAULT_ROBOT_FLAG, FAULT_SENSOR_TIMEOUT, FAULT_TILT, NO_FAULT, STATUS_NAMES,
-                                         ArmRefused, HardwareDriver, LatencyLimits)
+                                         FAULT_ROBOT_FLAG, FAULT_SENSOR_TIMEOUT, FAULT_TILT, LOCKSTEP_WAIT, NO_FAULT,
+                                         READ_CHUNK, STATUS_NAMES, ArmRefused, HardwareDriver, LatencyLimits)
 from twabr_drake.hardware.run import (CALIBRATION_TIME, SAMPLES_AFTER_FAULT, RunLog, RunResult, Stopped, _StopSignals,
                                       check_link_delay, run_limits)
 from twabr_drake.hardware.run_metrics import RunMetrics
@@ -59,7 +59,7 @@ TELEMETRY_NAMES = ("robot_t", "ref_x_r", "ref_alpha_r", "step_cycles", "robot_fl
                    "telemetry_frames")
 ROBOT_T, REF_X, REF_ALPHA, STEP_CYCLES, ROBOT_FLAGS, SENT_X, SENT_ALPHA, TELEMETRY_FRAMES = range(len(TELEMETRY_NAMES))
 DISARM_CONFIRM_WAIT = 0.25  # s of wall time for a SENSOR frame acknowledging the final DISARM
-DISARM_CONFIRM_PERIODS = 20  # lockstep: periods for the same
+DISARM_CONFIRM_PERIODS = 20  # lockstep: periods for the same (within LOCKSTEP_WAIT s of wall time)
 
 
 class OnboardDriver(HardwareDriver):
@@ -208,32 +208,46 @@ class OnboardDriver(HardwareDriver):
 
     def confirm_disarm(self) -> bool | None:
         """Send DISARM and read until a SENSOR frame acknowledges it (``DISARM_CONFIRM_WAIT`` s;
-        lockstep: ``DISARM_CONFIRM_PERIODS`` periods): True if its flags say disarmed, False if
-        not, None if no such frame came (the link is gone, say). Sets ``robot_disarmed``."""
+        lockstep: up to ``DISARM_CONFIRM_PERIODS`` periods, each asked for by a HEARTBEAT once the
+        previous one's SYNC came): True if its flags say disarmed, False if not, None if no such
+        frame came (the link is gone, say). Sets ``robot_disarmed``. It reads on its own, not
+        through the run's SYNC accounting, which a stop signal may have cut short mid-read."""
         self.armed = False
         if not self.port.is_open or self.fault == FAULT_LINK_LOST:
             return None
         seq = self._seq
         if not self._write(protocol.DISARM):
             return None
-        end = time.monotonic() + DISARM_CONFIRM_WAIT
-        for _ in range(DISARM_CONFIRM_PERIODS if self.lockstep else 10**6):
-            if self.lockstep:
-                self._write(protocol.HEARTBEAT)
-            elif time.monotonic() > end:
-                break
+        end = time.monotonic() + (LOCKSTEP_WAIT if self.lockstep else DISARM_CONFIRM_WAIT)
+        periods, synced = 0, True
+        while time.monotonic() < end:
+            if self.lockstep and synced and periods < DISARM_CONFIRM_PERIODS:
+                if not self._write(protocol.HEARTBEAT):
+                    return None
+                periods, synced = periods + 1, False
             try:
-                frames = self._receive()
+                frames = self._read_frames(0.01)
             except (serial.SerialException, OSError):
                 return None
             for frame in frames:
                 ack = frame.ack_seq
-                if frame.type == protocol.SENSOR and ack is not None and (ack - seq) % 65536 < 32768:
+                if frame.type == protocol.SYNC:
+                    synced = True
+                elif frame.type == protocol.SENSOR and ack is not None and (ack - seq) % 65536 < 32768:
                     self.robot_disarmed = not frame.sensor[-1] & (protocol.FLAG_ARMED | protocol.FLAG_ONBOARD)
                     return self.robot_disarmed
-            if not self.lockstep:
-                time.sleep(0.002)
         return None
+
+    def _read_frames(self, wait: float) -> list:
+        """The frames of what arrives within ``wait`` s (all that is buffered, once a byte came)."""
+        self.port.timeout = wait
+        try:
+            data = self.port.read(1)
+        finally:
+            self.port.timeout = 0
+        if not data:
+            return []
+        return self.decoder.feed(data + self.port.read(READ_CHUNK))
 
     def onboard_report(self) -> dict:
         estimate, applied, extra = self._tel
