@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import importlib.metadata
 import os
 import tempfile
 from pathlib import Path
@@ -33,8 +34,6 @@ def cache_dir() -> Path:
 def package_version(name: str) -> str:
     """The installed version of package ``name``, looked up once per process (a look-up in the
     package metadata costs 2-70 ms: it reads every ``*.dist-info`` on ``sys.path``)."""
-    import importlib.metadata
-
     return importlib.metadata.version(name)
 
 

@@ -97,7 +97,7 @@ def place_discrete(A_d, B_d, poles, Ts: float) -> np.ndarray:
 
 
 def _place(A_d, B_d, z) -> np.ndarray:
-    import scipy.signal
+    import scipy.signal  # scipy.signal: slow to import; only on this path
 
     # scipy's robust Tits-Yang placement first; it can miss repeated poles, and
     # then Varga's Schur method (SLICOT, through python-control) takes over.
@@ -108,7 +108,7 @@ def _place(A_d, B_d, z) -> np.ndarray:
         except ValueError:
             K = None
     if K is None or placement_error(A_d - B_d @ K, z) > PLACEMENT_TOL:
-        import control
+        import control  # python-control: slow to import (scipy.signal, matplotlib); only on this path
 
         K = np.asarray(control.place_varga(A_d, B_d, z, dtime=True))
     error = placement_error(A_d - B_d @ K, z)
@@ -153,7 +153,7 @@ PLACEMENT_TOL = 1e-6
 
 def placement_error(F, z) -> float:
     """Largest distance between eig(F) and z, matched one to one."""
-    import scipy.optimize
+    import scipy.optimize  # scipy.optimize: slow to import (0.5 s); only on this path
 
     got = np.linalg.eigvals(F)
     cost = np.abs(got[:, None] - np.asarray(z)[None, :])

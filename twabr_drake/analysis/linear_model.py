@@ -38,7 +38,7 @@ class LinearModel:
     def to_statespace(self, outputs: str = "measured"):
         """A python-control ``StateSpace`` with ``dt = Ts`` and the measured
         (``"measured"``) or tracked (``"tracked"``) outputs."""
-        import control
+        import control  # python-control: slow to import (scipy.signal, matplotlib); only on this path
 
         C = self.C_meas if outputs == "measured" else self.C_track
         return control.ss(self.A_d, self.B_d, C, np.zeros((C.shape[0], self.B_d.shape[1])), self.Ts)

@@ -37,12 +37,13 @@ the plant input, and the loop is closed by e = -r (return difference I + L).
 
 from __future__ import annotations
 
-from twabr_drake.errors import InputError
-
 import dataclasses
 import math
 
 import numpy as np
+
+from twabr_drake.analysis.scalar_search import brentq, minimize_bounded
+from twabr_drake.errors import InputError
 
 # Frequency grid for the crossing searches: w Ts in (W_MIN, pi], log-spaced.
 W_MIN = 1e-5  # rad/sample
@@ -186,7 +187,7 @@ def hinf_norm(A, B, C, D, Ts: float, tol: float = HINF_TOL) -> tuple[float, floa
     python-control and its plotting stack (scipy.signal, matplotlib: about 1 s).
     ``tests/test_analyze.py`` checks it against ``control.linfnorm``.
     """
-    from slycot import ab13dd
+    from slycot import ab13dd  # slycot (Fortran): only the H-infinity norm needs it
 
     A, B, C, D = (np.atleast_2d(np.asarray(a, dtype=float)) for a in (A, B, C, D))
     n, m, p = A.shape[0], B.shape[1], C.shape[0]
@@ -240,7 +241,6 @@ def _crossings(w, f_of_w, values):
     ``values`` (= f on the grid), and at each local extremum of |f| where a refined
     search finds a pair of close roots the grid steps over (Brent's methods, as scipy.optimize's,
     from :mod:`twabr_drake.analysis.scalar_search`)."""
-    from twabr_drake.analysis.scalar_search import brentq, minimize_bounded
 
     roots = [brentq(f_of_w, w[k], w[k + 1], xtol=1e-14)
              for k in np.flatnonzero(np.sign(values[:-1]) * np.sign(values[1:]) < 0)]

@@ -12,11 +12,12 @@ import numpy as np
 
 from twabr_drake.analysis.discretize import check_sample_time, discretize
 from twabr_drake.analysis.linearize import linearize, output_matrix
+from twabr_drake.model.params import load_params
 from twabr_drake.model.plant import INPUT_NAMES, MEASURED, STATE_NAMES
 
 
 def _statespace(A, B, C, dt, outputs):
-    import control
+    import control  # python-control: slow to import (scipy.signal, matplotlib); only on this path
 
     C = output_matrix(MEASURED) if C is None else np.atleast_2d(np.asarray(C, dtype=float))
     names = [STATE_NAMES[i] for i in MEASURED] if outputs is None else list(outputs)
@@ -49,8 +50,6 @@ def discrete_statespace(params=None, equilibrium: str = "upright", rotor: str = 
 
     Ts : float, optional. Sample time, s (default: the parameter file's ``sample_time``).
     """
-    from twabr_drake.model.params import load_params
-
     params = params if params is not None else load_params()
     Ts = check_sample_time(params.sample_time if Ts is None else Ts)
     A, B = linearize(params, equilibrium, rotor)

@@ -39,14 +39,14 @@ Rotor conventions (``rotor``):
 
 from __future__ import annotations
 
-from twabr_drake.errors import InputError
-
 import dataclasses
 import functools
+import inspect
 import re
 
 import sympy as sp
 
+from twabr_drake.errors import InputError
 from twabr_drake.model.conventions import DYNAMIC_PARAMS, ROTOR_CONVENTIONS, check_rotor
 
 __all__ = ["DYNAMIC_PARAMS", "ROTOR_CONVENTIONS", "derive", "energies", "lab_equations", "numeric_dynamics",
@@ -198,8 +198,6 @@ def numeric_dynamics(rotor: str = "lab", module: str = "numpy"):
 def dynamics_source(rotor: str = "lab", module: str = "numpy") -> str:
     """The Python source of :func:`numeric_dynamics` (a function ``_lambdifygenerated``
     that uses only ``sin`` and ``cos``), as :mod:`twabr_drake.model.dynamics` caches it."""
-    import inspect
-
     source = inspect.getsource(numeric_dynamics(rotor, module))
     names = set(re.findall(r"\b([A-Za-z_][A-Za-z_0-9.]*)\(", source)) - {"_lambdifygenerated"}
     if not names <= {"sin", "cos"}:

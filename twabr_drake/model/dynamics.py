@@ -14,13 +14,14 @@ The directory is :func:`twabr_drake.cache.cache_dir`.
 
 from __future__ import annotations
 
-from twabr_drake.errors import InputError
-
 import functools
 import math
 from pathlib import Path
 
+import numpy as np
+
 from twabr_drake.cache import cache_dir, key_of, package_version, write_atomic
+from twabr_drake.errors import InputError
 from twabr_drake.model.conventions import check_rotor
 
 # Bump when the way the cached code is written or loaded changes.
@@ -45,8 +46,6 @@ def cache_path(rotor: str, module: str, key: str) -> Path:
 def _namespace(module):
     if module == "math":
         return {"sin": math.sin, "cos": math.cos}
-    import numpy as np
-
     return {"sin": np.sin, "cos": np.cos}
 
 
@@ -72,7 +71,7 @@ def numeric_dynamics(rotor: str = "lab", module: str = "numpy"):
         return _load(path.read_text(), module, key, str(path))
     except (OSError, ValueError, SyntaxError, KeyError, UnicodeDecodeError):
         pass
-    from twabr_drake.model.derivation import dynamics_source
+    from twabr_drake.model.derivation import dynamics_source  # sympy: model.derivation imports sympy; only when the cache misses
 
     text = f"# twabr-drake derivation {key}\n" + dynamics_source(rotor, module)
     write_atomic(path, text.encode())

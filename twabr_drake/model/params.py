@@ -10,8 +10,6 @@ only, bounded aliases).
 
 from __future__ import annotations
 
-from twabr_drake.errors import InputError
-
 import dataclasses
 import math
 from importlib import resources
@@ -19,6 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
+from twabr_drake.errors import InputError
+from twabr_drake.model.conventions import DYNAMIC_PARAMS
+from twabr_drake.model.dynamics import numeric_dynamics
 from twabr_drake.model.yaml_input import read_yaml, short_path, short_repr
 
 # Physical range of every key: (lowest, highest, unit, meaning), SI units, both
@@ -145,9 +146,6 @@ def fastest_unstable_pole(p: "RobotParams") -> float:
     differences about upright: quick, and free of Drake, so that validating a
     file costs no diagram. ``analysis.linearize`` is the exact linear model.
     """
-    from twabr_drake.model.conventions import DYNAMIC_PARAMS
-    from twabr_drake.model.dynamics import numeric_dynamics
-
     f = numeric_dynamics("lab", "math")
     values = [getattr(p, k) for k in DYNAMIC_PARAMS]
     # nu_dot(theta, v, alpha_dot, theta_dot) about rest; columns of the Jacobian.
