@@ -5,7 +5,10 @@ from __future__ import annotations
 
 from twabr_drake.controllers.control_section import load_gains, load_robot
 from twabr_drake.controllers.options import LoopOptions, loop_options
+from twabr_drake.controllers.registry import DEFAULT_CONTROLLER
 from twabr_drake.model.robot_file import RobotConfig
+from twabr_drake.studies import robustness as rb
+from twabr_drake.studies.executors import run_tasks
 
 
 def options_from_files(robot: RobotConfig | str | None, controller: str | None = None, gains=None,
@@ -23,8 +26,6 @@ def options_from_files(robot: RobotConfig | str | None, controller: str | None =
     wiring : ``LoopOptions`` fields of the loop (``noise``, ``delay``, ``seed``,
         ``use_observer``, ``estimator``, ``rotor``).
     """
-    from twabr_drake.controllers.registry import DEFAULT_CONTROLLER
-
     if not isinstance(robot, RobotConfig):
         robot = load_robot(robot)
     control = robot.control
@@ -44,9 +45,6 @@ def robustness(nominal, options: LoopOptions, samples: int = 100, uncertainty: f
     masses, lengths, inertias and frictions scaled by U(1 - uncertainty, 1 + uncertainty),
     under ``options`` designed on ``nominal`` (``RobotParams``); returns the summary
     (``success_rate``, ``success_rate_ci95``, ``metrics``, ``drivers``, ...) and its ``rows``."""
-    from twabr_drake.studies import robustness as rb
-    from twabr_drake.studies.executors import run_tasks
-
     spec = rb.uniform_spec(uncertainty)
     config = rb.make_config(nominal, options, reference, duration)
     rows = run_tasks(rb.run_sample, config, rb.make_tasks(spec, samples, seed, nominal), workers=workers)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from twabr_drake.io_paths import atomic_path
 from twabr_drake.model.plant import INPUT_NAMES
 
 NUM_BODE_POINTS = 600
@@ -17,11 +18,11 @@ def plot_analysis(analysis, path=None, title=None):
     """z-plane and s-plane pole maps, linear vs nonlinear steps of x and alpha,
     the loop's singular values and per-wheel Bode plots with the margins marked.
     Saves to ``path`` (PNG/SVG/PDF) if given; returns the figure."""
-    import matplotlib
+    import matplotlib  # matplotlib: only when a figure is drawn (slow to import)
 
     if path is not None:
         matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # matplotlib: only when a figure is drawn (slow to import)
 
     a, r = analysis, analysis.report
     Ts = r["Ts"]
@@ -131,8 +132,6 @@ def plot_analysis(analysis, path=None, title=None):
         axis.grid(True, which="both", alpha=0.4)
     fig.suptitle(title or f"twabr analyze --controller {r.get('controller', '')}")
     if path is not None:
-        from twabr_drake.io_paths import atomic_path
-
         with atomic_path(path) as tmp:  # an interrupted write leaves the old figure
             fig.savefig(tmp, dpi=100)
         plt.close(fig)

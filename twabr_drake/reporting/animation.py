@@ -12,8 +12,6 @@ closed-loop diagram for a live view.
 
 from __future__ import annotations
 
-from twabr_drake.errors import InputError
-
 import math
 from pathlib import Path
 
@@ -22,9 +20,11 @@ from pydrake.geometry import Box, Meshcat, MeshcatParams, MeshcatVisualizer, Mes
 from pydrake.math import RigidTransform
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
+from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
+from twabr_drake.errors import InputError
+from twabr_drake.io_paths import atomic_path
 from twabr_drake.model.multibody import lab_positions
 from twabr_drake.model.params import RobotParams
 from twabr_drake.model.plant import ALPHA, NUM_STATES, POSE_NAMES, THETA, X, wheel_angles
@@ -184,8 +184,6 @@ def write_animation(path, result, params: RobotParams, meshcat: Meshcat | None =
     path = Path(path)
     if path.suffix.lower() not in (".html", ".htm"):
         raise InputError(f"animation file must end in .html, got {path.name!r}")
-    from twabr_drake.io_paths import atomic_path
-
     html = animation_html(result.t, result.logs["pose"], params, meshcat)
     with atomic_path(path) as tmp:  # SIGTERM mid-write leaves the old file, never a 0-byte one
         tmp.write_text(html)

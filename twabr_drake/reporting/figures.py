@@ -11,14 +11,16 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from twabr_drake.io_paths import atomic_path
+
 FIGURES_ENV = "TWABR_FIGURES_DIR"
 _FILE_BACKENDS = {"agg", "pdf", "svg", "ps", "pgf", "cairo", "template"}
 
 
 def show(fig, name: str, tutorial_file: str | None = None):
     """Show ``fig``, or save it headless as ``<stem>_<name>.png``; returns the saved path or None."""
-    import matplotlib
-    import matplotlib.pyplot as plt
+    import matplotlib  # matplotlib: only when a figure is drawn (slow to import)
+    import matplotlib.pyplot as plt  # matplotlib: only when a figure is drawn (slow to import)
 
     if matplotlib.get_backend().lower() not in _FILE_BACKENDS:
         plt.show()
@@ -27,8 +29,6 @@ def show(fig, name: str, tutorial_file: str | None = None):
     folder = Path(os.environ[FIGURES_ENV]) if os.environ.get(FIGURES_ENV) else where.parent
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"{where.stem}_{name}.png"
-    from twabr_drake.io_paths import atomic_path
-
     with atomic_path(path) as tmp:  # an interrupted write leaves the old figure
         fig.savefig(tmp, dpi=90)
     plt.close(fig)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from twabr_drake.io_paths import atomic_path
 from twabr_drake.model.plant import ALPHA, ALPHA_DOT, THETA, THETA_DOT, V, X, state_label
 
 # measurement rows: [x, alpha, theta]
@@ -32,11 +33,11 @@ def plot_closed_loop(result, path=None, title=None, torque_limit=None):
     theta_dot), both torques with the limit, the path on the floor, the
     estimates and (with sensor noise) the measurements, the settling time, and
     a box with the run's figures. Saves to ``path`` (PNG/SVG/PDF) if given."""
-    import matplotlib
+    import matplotlib  # matplotlib: only when a figure is drawn (slow to import)
 
     if path is not None:
         matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # matplotlib: only when a figure is drawn (slow to import)
 
     t, logs = result.t, result.logs
     state, pose, torque = logs["state"], logs["pose"], logs["torque"]
@@ -99,8 +100,6 @@ def plot_closed_loop(result, path=None, title=None, torque_limit=None):
             a.legend(loc="best", fontsize=8)
     fig.suptitle(title or "TWABR closed loop")
     if path is not None:
-        from twabr_drake.io_paths import atomic_path
-
         with atomic_path(path) as tmp:  # an interrupted write leaves the old figure
             fig.savefig(tmp, dpi=100)
         plt.close(fig)

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-from twabr_drake.errors import InputError
-
 import shutil
 import subprocess
 from pathlib import Path
+
+from twabr_drake.errors import InputError
+from twabr_drake.io_paths import atomic_path
 
 FORMATS = {".svg": "svg", ".png": "png", ".pdf": "pdf", ".dot": None}
 
@@ -17,8 +18,6 @@ def render_diagram(diagram, path, max_depth: int = 2) -> Path:
     if path.suffix not in FORMATS:
         raise InputError(f"diagram file must end in one of {list(FORMATS)}, got {path.name!r}")
     dot_source = diagram.GetGraphvizString(max_depth=max_depth)
-    from twabr_drake.io_paths import atomic_path
-
     if FORMATS[path.suffix] is None:
         with atomic_path(path) as tmp:  # an interrupted write leaves the old file
             tmp.write_text(dot_source)

@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 
+from twabr_drake.io_paths import atomic_path
+
 
 def plot_study(rows, summary, path, title):
     """Histogram of the peak tilt and the settling time; the top driver against the peak tilt."""
-    import matplotlib
+    import matplotlib  # matplotlib: only when a figure is drawn (slow to import)
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # matplotlib: only when a figure is drawn (slow to import)
 
     ok = np.array([r["success"] for r in rows])
     tilt = np.array([r["max_abs_theta"] for r in rows])
@@ -30,8 +32,6 @@ def plot_study(rows, summary, path, title):
     lo, hi = summary["success_rate_ci95"]
     fig.suptitle(f"{title}: success {summary['successes']}/{summary['samples']} "
                  f"(95 % Wilson CI {lo:.3f}-{hi:.3f})")
-    from twabr_drake.io_paths import atomic_path
-
     with atomic_path(path) as tmp:  # an interrupted write leaves the old figure
         fig.savefig(tmp, dpi=100)
     plt.close(fig)

@@ -11,6 +11,7 @@ from twabr_drake.analysis.linearize import linearize
 from twabr_drake.analysis.report import DEFAULT_DURATION, DEFAULT_REFERENCE, Analysis, analyze
 from twabr_drake.model.params import RobotParams, load_params
 from twabr_drake.simulation.closed_loop import LoopOptions, design, simulate_closed_loop
+from twabr_drake.simulation.fast_loop import simulate_fast_loop
 
 
 def analyze_closed_loop(params: RobotParams | None = None, options: LoopOptions = LoopOptions(),
@@ -26,8 +27,6 @@ def analyze_closed_loop(params: RobotParams | None = None, options: LoopOptions 
     gains = design(params, options)
     response = None
     if nonlinear and options.spec.fast_block is not None:  # the all-C++ loop: the same run, 10x sooner
-        from twabr_drake.simulation.fast_loop import simulate_fast_loop
-
         run = simulate_fast_loop(params, gains, options.controller, 0.0, reference, duration, options.noise,
                                  options.delay, options.seed, options.use_observer, rotor=options.rotor)
         response = (run.t, run.state, run.metrics["fell"])
