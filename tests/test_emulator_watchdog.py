@@ -301,3 +301,20 @@ def test_step_advances_one_sensor_period_or_to_until(params):
     before = emu.t
     emu.step(0.0, until=before - 0.05)  # never backwards, never less than one period
     assert emu.t == pytest.approx(before + dt, abs=1e-12)
+
+
+def test_watchdog_flag_lasts_until_the_next_arm_or_disarm(bench):
+    """The watchdog disarms and keeps WATCHDOG set; DISARM (the host acknowledging) and ARM clear it."""
+    for clear in (protocol.DISARM, protocol.ARM):
+        bench.send(protocol.ARM)
+        bench.send(protocol.TORQUE, (0.01, 0.01))
+        quiet_from = bench.now
+        while bench.now <= quiet_from + WATCHDOG + 2 * bench.emu.dt:
+            _, flags = bench.tick()
+        assert flags & protocol.FLAG_WATCHDOG
+        bench.send(clear)
+        applied, flags = bench.tick()
+        assert not flags & protocol.FLAG_WATCHDOG, clear
+        assert applied.tolist() == [0.0, 0.0]
+        if clear == protocol.DISARM:
+            bench.send(protocol.HEARTBEAT)

@@ -290,3 +290,13 @@ def test_the_longest_frame_split_before_its_delimiter_is_kept():
     assert len(body) == protocol.MAX_ENCODED  # COBS: one code byte for 58 bytes
     assert dec.feed(body) == [] and dec.stats.oversized == 0
     assert len(dec.feed(b"\x00")) == 1
+
+
+def test_two_oversized_runs_are_two_drops():
+    frame = hand_frame(protocol.TORQUE, 1, struct.pack("<ff", 0.5, 0.5))
+    dec = FrameDecoder(accept=(protocol.TORQUE,))
+    for n in range(1, 3):
+        dec.feed(b"\x01" * (protocol.MAX_ENCODED + 5))  # undelimited: dropped while pending
+        dec.feed(b"\x00")
+        assert dec.stats.oversized == n
+    assert len(dec.feed(frame)) == 1

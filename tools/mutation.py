@@ -33,6 +33,7 @@ CONFIG = REPO / "tools" / "mutation.cfg"
 MUTMUT = "mutmut>=3.8,<4"
 KILLED = {"killed", "timeout", "caught by type check", "segfault"}
 SURVIVED = {"survived", "no tests"}
+MAX_DIFFS = 80  # survivors shown with their diff per section (each `mutmut show` is a process)
 
 
 def ensure_mutmut():
@@ -105,7 +106,10 @@ def run_section(name: str, section, jobs: int, workdir: Path, report: Path, repo
     (report / f"{name}.json").write_text(json.dumps({**result, "survivors": survived}, indent=1) + "\n")
     with open(report / f"{name}.md", "w") as out:
         out.write(f"# {file}: {killed} killed, {len(survived)} survived ({counts})\n\n")
-        for key in survived:
+        for i, key in enumerate(survived):
+            if i >= MAX_DIFFS:
+                out.write(f"## {key} ({status[key]})\n\n")
+                continue
             diff = mutmut(workdir, "show", key, capture=True).stdout
             out.write(f"## {key} ({status[key]})\n\n```diff\n{diff.strip()}\n```\n\n")
     score = "n/a" if result["score"] is None else f"{100 * result['score']:.1f} %"
