@@ -38,9 +38,9 @@ CHUNKS_PER_WORKER = 4
 # (a sample takes 10 ms to a few s; a chunk's overhead is a pickled config and a round trip, ~1 ms).
 MAX_CHUNK = 8
 # A batched function's chunk (see run_chunk): up to this many samples advanced together
-# (the batch simulator costs about 1.5x more per sample at 250 than at 1,000), and at least
-# BATCH_MIN; still CHUNKS_PER_WORKER chunks per worker where that fits, since an interrupted
-# study keeps only the chunks that finished.
+# (the batch simulator costs 1.6x more CPU per sample in chunks of 250 than in one of 1,000:
+# benchmarks/robustness.py, 4.1 against 2.6 ms), and at least BATCH_MIN; one chunk per worker
+# (a 1,000-sample study takes about 10 s on the batch: an interrupt loses at most that).
 BATCH_CHUNK = 1000
 BATCH_MIN = 64
 DASK_CONNECT_TIMEOUT = 10.0  # s, the default of --scheduler-timeout
@@ -116,8 +116,8 @@ def _big_chunks(function, config) -> bool:
 
 def _chunks(tasks, workers, batched=False):
     per_worker = -(-len(tasks) // (workers * CHUNKS_PER_WORKER))
-    if batched:  # big chunks (the batch simulator is fastest on many samples at once), 4 per worker
-        size = min(BATCH_CHUNK, max(BATCH_MIN, per_worker))
+    if batched:  # one big chunk per worker: the batch simulator is fastest on many samples at once
+        size = min(BATCH_CHUNK, max(BATCH_MIN, -(-len(tasks) // workers)))
         return [tasks[i:i + size] for i in range(0, len(tasks), size)]
     size = min(MAX_CHUNK, max(1, per_worker))
     return [tasks[i:i + size] for i in range(0, len(tasks), size)]
