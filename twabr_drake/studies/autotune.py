@@ -17,15 +17,19 @@ first wins; the report says why the next faster candidate failed.
 
 from __future__ import annotations
 
-from twabr_drake.errors import InputError
-
 import dataclasses
+import re
 
 import numpy as np
 
+from twabr_drake.controllers.design import design
 from twabr_drake.controllers.options import LoopOptions
+from twabr_drake.controllers.reference_shaping import InfeasibleStep
+from twabr_drake.errors import InputError
 from twabr_drake.model.params import RobotParams
 from twabr_drake.model.settings import DEFAULT_TILT_LIMIT
+from twabr_drake.simulation.closed_loop import simulate_closed_loop
+from twabr_drake.simulation.reference_plan import plan_loop_reference
 
 REFINEMENTS = 4  # bisection steps between the fastest passing scale and the next
 # Candidates of a controller with a linear law run together on the batch simulator
@@ -57,10 +61,6 @@ def scaled_options(options: LoopOptions, scale: float) -> LoopOptions:
 
 def _prepare(params: RobotParams, options: LoopOptions, maneuver, tilt_limit):
     """(gains, "") of a candidate that passes its design and the reference check, else (None, reason)."""
-    from twabr_drake.controllers.design import design
-    from twabr_drake.controllers.reference_shaping import InfeasibleStep
-    from twabr_drake.simulation.reference_plan import plan_loop_reference
-
     try:
         gains = design(params, options)
     except (ValueError, RuntimeError) as err:  # a pole placement the gains cannot reach
@@ -91,8 +91,6 @@ def _judge(options: LoopOptions, m: dict, duration: float):
 def evaluate(params: RobotParams, options: LoopOptions, maneuver, theta0: float, duration: float,
              tilt_limit=DEFAULT_TILT_LIMIT):
     """(ok, reason, metrics) of one candidate, simulated on the Python diagram."""
-    from twabr_drake.simulation.closed_loop import simulate_closed_loop
-
     gains, reason = _prepare(params, options, maneuver, tilt_limit)
     if gains is None:
         return False, reason, None
@@ -101,7 +99,7 @@ def evaluate(params: RobotParams, options: LoopOptions, maneuver, theta0: float,
 
 
 def _batchable(options: LoopOptions, maneuver) -> bool:
-    from twabr_drake.studies.batch import runs_on_batch
+    from twabr_drake.studies.batch import runs_on_batch  # start-up: studies.batch loads only for batched runs
 
     return USE_BATCH and runs_on_batch(options) and not hasattr(maneuver, "value")
 
@@ -113,7 +111,7 @@ def evaluate_many(params: RobotParams, candidates, maneuver, theta0: float, dura
     (:mod:`twabr_drake.studies.batch`), the others one by one."""
     if not candidates or not _batchable(candidates[0], maneuver):
         return [evaluate(params, c, maneuver, theta0, duration, tilt_limit) for c in candidates]
-    from twabr_drake.studies.batch import simulate_batch
+    from twabr_drake.studies.batch import simulate_batch  # start-up: studies.batch loads only for batched runs
 
     prepared = [_prepare(params, c, maneuver, tilt_limit) for c in candidates]
     out = [(False, reason, None) for _, reason in prepared]
@@ -198,8 +196,6 @@ def _same_family(a: Candidate, b: Candidate) -> bool:
 def failure_summary(tried) -> str:
     """The candidates' reasons, one per kind (numbers aside), each as the gentlest
     candidate (smallest scale) gave it, with how many failed so."""
-    import re
-
     kinds = {}
     for t in sorted(tried, key=lambda t: t.scale):
         kinds.setdefault(re.sub(r"[-+]?\d[\d.e+-]*", "#", t.reason), []).append(t)

@@ -54,8 +54,6 @@ for the goal, not taken.
 
 from __future__ import annotations
 
-from twabr_drake.errors import InputError
-
 import ast
 import dataclasses
 import functools
@@ -63,10 +61,14 @@ import math
 
 import numpy as np
 
+from twabr_drake.errors import InputError
+from twabr_drake.model import dynamics
 from twabr_drake.model.conventions import DYNAMIC_PARAMS, check_rotor
 from twabr_drake.model.plant import ALPHA, ALPHA_DOT, MEASURED, NUM_INPUTS, NUM_STATES, THETA, THETA_DOT, TRACKED, V, X
 from twabr_drake.simulation.metrics import (ALPHA_BAND_FLOOR, FELL_ANGLE, SETTLING_BAND, THETA_SETTLED, X_BAND_FLOOR,
                                             step_metrics)
+from twabr_drake.studies import robustness as rb
+from twabr_drake.studies.roa import MAX_TILT, RECOVERED_THETA, RECOVERY_TIME
 
 # RK4 steps per sample period (default): enough that h |lambda| <= RK4_STEP_RHO for the
 # fastest mode lambda of the linearized plant. At 0.06 the runs stay within 1e-6 (m, rad,
@@ -146,8 +148,6 @@ def split_source(source: str) -> tuple[str, str, tuple]:
 def dynamics_code(rotor: str = "lab") -> str:
     """The source of :func:`twabr_drake.model.dynamics.numeric_dynamics` (numpy module), as the
     plant runs it: the cached file when there is one, else the derivation's."""
-    from twabr_drake.model import dynamics
-
     dynamics.numeric_dynamics(rotor, "numpy")  # writes the cache file if it can
     key = dynamics.derivation_key()
     try:
@@ -156,7 +156,7 @@ def dynamics_code(rotor: str = "lab") -> str:
             return body
     except (OSError, UnicodeDecodeError):
         pass
-    from twabr_drake.model.derivation import dynamics_source
+    from twabr_drake.model.derivation import dynamics_source  # sympy: model.derivation imports sympy; only when the cache misses
 
     return dynamics_source(rotor, "numpy")
 
@@ -578,8 +578,6 @@ def loop_metrics(config, params, seeds, initial_states, reference, duration: flo
 
 def recoveries(config, params, seeds, theta0, theta_dot0: float = 0.0) -> np.ndarray:
     """:func:`twabr_drake.studies.robustness.recovers` of each (robot, seed, tilt), at once."""
-    from twabr_drake.studies.roa import RECOVERED_THETA, RECOVERY_TIME
-
     states = np.zeros((len(params), NUM_STATES))
     states[:, THETA], states[:, THETA_DOT] = theta0, theta_dot0
     metrics = loop_metrics(config, params, seeds, states, (0.0, 0.0), RECOVERY_TIME)
@@ -590,8 +588,6 @@ def recoveries(config, params, seeds, theta0, theta_dot0: float = 0.0) -> np.nda
 def tilt_ranges(config, params, seeds, tolerance: float, theta_dot0: float = 0.0) -> list[tuple]:
     """:func:`twabr_drake.studies.roa.tilt_range` of each robot, the bisections of all robots
     and both signs in step (each sample's sequence of tilts is the one its own bisection tries)."""
-    from twabr_drake.studies.roa import MAX_TILT
-
     if not tolerance > 0:
         raise InputError(f"tolerance must be > 0 rad, got {tolerance!r}")
     S = len(params)
@@ -616,8 +612,6 @@ def tilt_ranges(config, params, seeds, tolerance: float, theta_dot0: float = 0.0
 def sample_rows(config, tasks) -> list[dict]:
     """The rows :func:`twabr_drake.studies.robustness.run_sample` gives for ``tasks``, on the batch
     (a chunk of a study; see ``executors.run_tasks``)."""
-    from twabr_drake.studies import robustness as rb
-
     params = [rb.sampled_params(config.nominal, task["factors"]) for task in tasks]
     seeds = [task["seed"] for task in tasks]
     metrics = loop_metrics(config, params, seeds, [rb.initial_state(task["theta0"]) for task in tasks],

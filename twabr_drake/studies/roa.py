@@ -11,7 +11,21 @@ the tolerance does not.
 
 from __future__ import annotations
 
+import dataclasses
+import time
+
+import numpy as np
+from pydrake.solvers import ClarabelSolver
+from pydrake.symbolic import Expression, MakeVectorVariable, Polynomial, TaylorExpand
+from pydrake.systems.analysis import RegionOfAttraction, RegionOfAttractionOptions
+from pydrake.systems.primitives import SymbolicVectorSystem
+
+from twabr_drake.analysis.linearize import linearize
+from twabr_drake.controllers.lqr.design import DEFAULT_Q
 from twabr_drake.errors import InputError
+from twabr_drake.model.conventions import DYNAMIC_PARAMS
+from twabr_drake.model.dynamics import numeric_dynamics
+from twabr_drake.model.plant import ALPHA, ALPHA_DOT, THETA, THETA_DOT, V, X
 
 RECOVERY_TIME = 6.0  # s
 RECOVERED_THETA = 0.01  # rad
@@ -70,20 +84,7 @@ def sos_tilt_range(params, gains, Q=None, rotor: str = "lab") -> dict:
     times that tilt, to compare with the torque limit (above it, the
     certificate does not hold for the robot).
     """
-    import time
-
-    import numpy as np
-    import scipy.linalg
-    from pydrake.solvers import ClarabelSolver
-    from pydrake.symbolic import Expression, MakeVectorVariable, Polynomial, TaylorExpand
-    from pydrake.systems.analysis import RegionOfAttraction, RegionOfAttractionOptions
-    from pydrake.systems.primitives import SymbolicVectorSystem
-
-    from twabr_drake.analysis.linearize import linearize
-    from twabr_drake.controllers.lqr.design import DEFAULT_Q
-    from twabr_drake.model.conventions import DYNAMIC_PARAMS
-    from twabr_drake.model.dynamics import numeric_dynamics
-    from twabr_drake.model.plant import ALPHA, ALPHA_DOT, THETA, THETA_DOT, V, X
+    import scipy.linalg  # scipy.linalg: slow to import; only the SOS search needs it
 
     K = np.asarray(gains.K)
     pitch = [X, V, THETA, THETA_DOT]
@@ -125,8 +126,6 @@ def roa_by_controller(nominal, base, controllers, tolerance, theta_dot0=0.0, see
     """Nominal recovered tilt range of each controller (designed and simulated on ``nominal``,
     with the study's design choices: poles, weights, rotor); with ``sos``, Drake's
     sums-of-squares inner estimate beside it where it applies."""
-    import dataclasses
-
     from twabr_drake.studies import robustness as rb  # it imports this module
 
     out = {}

@@ -24,23 +24,26 @@ nominal gains.
 
 from __future__ import annotations
 
-from twabr_drake.errors import InputError, short_repr
-
 import csv
 import dataclasses
+import json
 import math
 from pathlib import Path
 
 import numpy as np
 import yaml
 
+from twabr_drake.controllers.options import control_section
+from twabr_drake.errors import InputError, short_repr
+from twabr_drake.io_paths import atomic_write, clear_study_files, write_text_atomic
 from twabr_drake.model.conventions import DYNAMIC_PARAMS
 from twabr_drake.model.params import PARAM_RANGES, RobotParams
 from twabr_drake.model.plant import NUM_STATES, THETA, THETA_DOT
-from twabr_drake.controllers.options import control_section
-from twabr_drake.simulation.closed_loop import LoopOptions, design
+from twabr_drake.model.yaml_input import read_yaml
+from twabr_drake.simulation.closed_loop import LoopOptions, design, simulate_closed_loop
 from twabr_drake.simulation.fast_loop import simulate_fast_loop
 from twabr_drake.simulation.metrics import FELL_ANGLE
+from twabr_drake.studies.roa import RECOVERED_THETA, RECOVERY_TIME, tilt_range
 
 # Scaled by --uncertainty: the masses, lengths, inertias and frictions (the
 # estimates); g and the gear ratio are known.
@@ -119,8 +122,6 @@ def load_spec(path, theta0=None) -> StudySpec:
     a small regular UTF-8 file, bounded aliases and depth, no duplicate keys,
     numbers as numbers).
     """
-    from twabr_drake.model.yaml_input import read_yaml
-
     data = read_yaml(path, "spec file")
     if not isinstance(data, dict) or not isinstance(data.get("parameters"), dict):
         raise InputError(f"{path}: expected a mapping with a 'parameters' mapping")
@@ -219,8 +220,6 @@ def run_loop(config: StudyConfig, params: RobotParams, seed: int, initial_state,
                                  use_observer=options.use_observer, initial_state=initial_state,
                                  rotor=options.rotor)
         return run.metrics
-    from twabr_drake.simulation.closed_loop import simulate_closed_loop
-
     result = simulate_closed_loop(params, dataclasses.replace(options, seed=seed), reference=reference,
                                   duration=duration, initial_state=initial_state, gains=config.gains)
     return result.metrics
@@ -238,8 +237,6 @@ def run_sample(config: StudyConfig, task: dict) -> dict:
     m = run_loop(config, params, task["seed"], initial_state(task["theta0"]), config.reference, config.duration)
     row = sample_row(task, params, m)
     if config.roa:
-        from twabr_drake.studies.roa import tilt_range
-
         lo, hi = tilt_range(lambda th: recovers(config, params, task["seed"], th, config.roa_theta_dot0),
                             config.roa_tolerance)
         row.update(roa_theta0_min=lo, roa_theta0_max=hi)
@@ -250,7 +247,7 @@ def run_samples(config: StudyConfig, tasks: list) -> list[dict]:
     """The rows of :func:`run_sample` for a chunk of tasks: on the batch simulator
     (:mod:`twabr_drake.studies.batch`, all the chunk's samples together) when the
     controller has a linear law, else one by one. Batched (``executors.run_chunk``)."""
-    from twabr_drake.studies import batch
+    from twabr_drake.studies import batch  # start-up: studies.batch loads only for batched runs
 
     if batch.runs_on_batch(config.options):
         return batch.sample_rows(config, tasks)
@@ -260,7 +257,7 @@ def run_samples(config: StudyConfig, tasks: list) -> list[dict]:
 def _on_batch(config: StudyConfig) -> bool:
     """Big chunks only where the batch simulator runs them (sample by sample, e.g. MPC, a chunk
     is no faster for being big, and an interrupted study keeps only its finished chunks)."""
-    from twabr_drake.studies import batch
+    from twabr_drake.studies import batch  # start-up: studies.batch loads only for batched runs
 
     return batch.runs_on_batch(config.options)
 
@@ -284,8 +281,6 @@ def sample_row(task: dict, params: RobotParams, m: dict) -> dict:
 def recovers(config: StudyConfig, params: RobotParams, seed: int, theta0: float, theta_dot0: float = 0.0) -> bool:
     """Recovery from tilt ``theta0`` (rad) and rate ``theta_dot0`` (rad/s) with zero reference:
     never past the fall angle and |theta| < 0.01 rad at the end of ``RECOVERY_TIME``."""
-    from twabr_drake.studies.roa import RECOVERED_THETA, RECOVERY_TIME
-
     m = run_loop(config, params, seed, initial_state(theta0, theta_dot0), (0.0, 0.0), RECOVERY_TIME)
     return (not m["fell"]) and m["t_final"] >= RECOVERY_TIME - 1e-9 and abs(m["final_error"][2]) < RECOVERED_THETA
 
@@ -316,7 +311,7 @@ def drivers(rows: list[dict], names) -> tuple[str, list[dict]]:
     """Spearman rank correlation of each varied parameter (and theta0) with the failure
     indicator, or with ``max_abs_theta`` if all samples succeed or all fail;
     sorted by |rho|. Returns (target, [{parameter, spearman_rho, p_value}])."""
-    from scipy.stats import spearmanr
+    from scipy.stats import spearmanr  # scipy.stats: slow to import; only for the drivers' ranking
 
     failed = np.array([not r["success"] for r in rows], dtype=float)
     if 0 < failed.sum() < len(rows):
@@ -399,8 +394,6 @@ def write_outputs(directory, rows: list[dict], config: StudyConfig, nominal_sour
     ``overwrite``: an earlier study's files in ``DIR`` are removed first, so two
     studies never mix their failure files. Returns the failure files.
     """
-    from twabr_drake.io_paths import atomic_write, clear_study_files, write_text_atomic
-
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     if overwrite:
@@ -449,9 +442,5 @@ def _json_value(value):
 
 def write_summary(directory, summary: dict) -> Path:
     """``DIR/summary.json``: the study's report (as ``--json`` prints it), written atomically."""
-    import json
-
-    from twabr_drake.io_paths import write_text_atomic
-
     path = Path(directory) / "summary.json"
     return write_text_atomic(path, json.dumps(summary, default=_json_value, indent=1) + "\n")
