@@ -21,15 +21,17 @@ A bad scheduler address, or no worker within ``scheduler_timeout``, is one
 
 from __future__ import annotations
 
-from twabr_drake.errors import InputError
-
 import concurrent.futures
 import contextlib
+import ctypes
+import logging
 import multiprocessing
 import signal
 import sys
 import threading
 import time
+
+from twabr_drake.errors import InputError
 
 # Chunks per worker: small enough to balance the load, big enough that the
 # per-chunk overhead (pickling the config, a round trip) stays small.
@@ -97,8 +99,6 @@ def _worker_init():
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     if sys.platform.startswith("linux"):
         with contextlib.suppress(Exception):
-            import ctypes
-
             ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
 
 
@@ -124,7 +124,7 @@ def _chunks(tasks, workers, batched=False):
 
 
 def _progress(total, enabled, desc):
-    from tqdm import tqdm
+    from tqdm import tqdm  # start-up: tqdm loads only when a study runs
 
     return tqdm(total=total, desc=desc, unit="sample", file=sys.stderr, disable=not enabled, mininterval=0.5)
 
@@ -270,8 +270,6 @@ def _quiet_dask(rows):
     """Dask's own log lines (a lost scheduler logs tracebacks from its reconnect loop)
     off while the study runs: what went wrong is the study's one line. After a lost
     scheduler they stay off: the client's loop still logs while the process exits."""
-    import logging
-
     names = ("distributed", "tornado", "asyncio")
     loggers = [logging.getLogger(name) for name in names]  # and their children (distributed.client, ...)
     loggers += [logging.getLogger(name) for name in list(logging.root.manager.loggerDict)
@@ -298,7 +296,7 @@ def _run_dask(function, config, tasks, scheduler, progress, desc, timeout, rows)
 
 
 def _run_dask_quietly(function, config, tasks, scheduler, progress, desc, timeout, rows):
-    from distributed import Client
+    from distributed import Client  # optional dependency (dask distributed), only with --scheduler
 
     try:
         client = Client(scheduler, timeout=timeout)
