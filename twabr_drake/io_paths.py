@@ -42,7 +42,7 @@ OUTPUT_DIR_FLAGS = {("robustness", "output")}
 
 def figure_suffixes() -> tuple:
     """File suffixes matplotlib can write (``.png``, ``.pdf``, ``.svg``, ...)."""
-    from matplotlib.backend_bases import FigureCanvasBase  # matplotlib: slow to import; only when a figure's format is checked
+    from matplotlib.backend_bases import FigureCanvasBase  # matplotlib: slow to import; only for figure formats
 
     return tuple(f".{ext}" for ext in sorted(FigureCanvasBase.get_supported_filetypes()))
 

@@ -22,7 +22,7 @@ def cmd_robot_emulator(args):
                                 max_time=args.max_time, raise_flags=tuple(args.raise_flag),
                                 encoder_jump=args.encoder_jump)
     if args.firmware or args.controller_dir:
-        from twabr_drake.hardware.firmware_emulator import make_emulator  # start-up: only with --firmware or --controller-dir
+        from twabr_drake.hardware.firmware_emulator import make_emulator  # start-up: --firmware, --controller-dir only
 
         emulator = make_emulator(params, settings, truth_path=args.truth, firmware=True,
                                  controller_dir=args.controller_dir)

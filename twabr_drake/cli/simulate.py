@@ -46,7 +46,7 @@ def cmd_simulate(args):
 
         plant = TwabrMultibody(params)
     if args.excite:  # an identification experiment: reference chirp and torque dither about the reference
-        from twabr_drake.hardware.excitation import Excitation, ExcitationPlan, excite_loop  # start-up: hardware.excitation loads only with --excite
+        from twabr_drake.hardware.excitation import Excitation, ExcitationPlan, excite_loop  # start-up: --excite only
 
         if args.trajectory:
             raise InputError("--excite makes its own reference; drop --trajectory")

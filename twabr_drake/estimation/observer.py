@@ -55,7 +55,7 @@ def kalman_gain(A_d, C_d, W, V) -> np.ndarray:
     W : (n, n) process noise covariance per sample; V : (p, p) measurement
     noise covariance (m^2, rad^2).
     """
-    from pydrake.systems.estimators import DiscreteTimeSteadyStateKalmanFilter  # start-up: pydrake.systems.estimators loads only for the Kalman filter
+    from pydrake.systems.estimators import DiscreteTimeSteadyStateKalmanFilter  # start-up: only for the Kalman filter
 
     require_observable(np.asarray(A_d, dtype=float), np.asarray(C_d, dtype=float), "Kalman filter design")
     W = np.atleast_2d(np.asarray(W, dtype=float))

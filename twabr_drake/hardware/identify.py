@@ -125,7 +125,7 @@ def _structure(rotor: str):
     """The lumped parameters and the regressor as sympy, from :func:`derivation.derive`."""
     import sympy as sp  # sympy: slow to import; only when the regressor is derived
 
-    from twabr_drake.model.derivation import SYMBOLS, T_l, T_r, derive, nu, q  # sympy: model.derivation imports sympy; only when the regressor is derived
+    from twabr_drake.model.derivation import SYMBOLS, T_l, T_r, derive, nu, q  # model.derivation imports sympy (slow)
 
     d = derive(rotor)
     nu_dot = sp.Matrix(sp.symbols("v_dot alpha_ddot theta_ddot", real=True))
@@ -806,7 +806,7 @@ def identify_command(args, print_json=None) -> int:
     if output:
         write_robot_file(result, getattr(args, "params", None), output)
     if getattr(args, "plot", None):
-        from twabr_drake.hardware.identify_plot import plot_identification  # cycle: hardware.identify_plot imports this module (and only with --plot)
+        from twabr_drake.hardware.identify_plot import plot_identification  # cycle: identify_plot imports this module
 
         plot_identification(result, args.plot)
     if getattr(args, "json", False):

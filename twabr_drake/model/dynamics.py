@@ -71,7 +71,7 @@ def numeric_dynamics(rotor: str = "lab", module: str = "numpy"):
         return _load(path.read_text(), module, key, str(path))
     except (OSError, ValueError, SyntaxError, KeyError, UnicodeDecodeError):
         pass
-    from twabr_drake.model.derivation import dynamics_source  # sympy: model.derivation imports sympy; only when the cache misses
+    from twabr_drake.model.derivation import dynamics_source  # sympy (via model.derivation): only on a cache miss
 
     text = f"# twabr-drake derivation {key}\n" + dynamics_source(rotor, module)
     write_atomic(path, text.encode())

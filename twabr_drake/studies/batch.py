@@ -156,7 +156,7 @@ def dynamics_code(rotor: str = "lab") -> str:
             return body
     except (OSError, UnicodeDecodeError):
         pass
-    from twabr_drake.model.derivation import dynamics_source  # sympy: model.derivation imports sympy; only when the cache misses
+    from twabr_drake.model.derivation import dynamics_source  # sympy (via model.derivation): only on a cache miss
 
     return dynamics_source(rotor, "numpy")
 

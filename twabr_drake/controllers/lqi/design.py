@@ -90,7 +90,7 @@ def design_lqi(A_d, B_d, C_t, Ts, Q=DEFAULT_Q, R=DEFAULT_R, Q_i=DEFAULT_Q_I):
     K_i : (m, p) ndarray
         Integrator gain, N m / (m s) and N m / (rad s); u = -K_x x - K_i xi.
     """
-    from pydrake.systems.controllers import DiscreteTimeLinearQuadraticRegulator  # start-up: pydrake.systems.controllers loads MultibodyPlant (0.5 s)
+    from pydrake.systems.controllers import DiscreteTimeLinearQuadraticRegulator  # start-up: loads MultibodyPlant
 
     Ts = check_sample_time(Ts)
     A_d = np.atleast_2d(np.asarray(A_d, dtype=float))

@@ -33,7 +33,7 @@ def design_lqr(A_d, B_d, Q=DEFAULT_Q, R=DEFAULT_R):
     S is the solution of the discrete algebraic Riccati equation (the cost-to-go
     x' S x), used as the MPC's terminal cost.
     """
-    from pydrake.systems.controllers import DiscreteTimeLinearQuadraticRegulator  # start-up: pydrake.systems.controllers loads MultibodyPlant (0.5 s)
+    from pydrake.systems.controllers import DiscreteTimeLinearQuadraticRegulator  # start-up: loads MultibodyPlant
 
     A_d = np.asarray(A_d, dtype=float)
     B_d = np.asarray(B_d, dtype=float)

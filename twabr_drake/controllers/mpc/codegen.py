@@ -45,7 +45,7 @@ def condensed_problem(design, params, options):
     bound, as the controller's ``make_system`` builds them, with the daqp backend)."""
     if importlib.util.find_spec("daqp") is None:
         raise InputError("MPC code generation reads the condensed QP of the daqp backend: pip install daqp")
-    from twabr_drake.controllers.mpc.condensed import CondensedMpcProblem  # start-up: the condensed QP loads only for MPC code generation
+    from twabr_drake.controllers.mpc.condensed import CondensedMpcProblem  # start-up: only for MPC code generation
 
     make_system = get_controller(options.controller).make_system
     try:

@@ -382,7 +382,7 @@ def make_problem(A_d, B_d, torque_limit, settings: MpcSettings = MpcSettings(), 
     """The MPC QP of ``settings.backend``: the condensed DAQP one for "daqp",
     :class:`MpcProblem` (OSQP workspace or Drake's OsqpSolver) otherwise."""
     if settings.backend == "daqp":
-        from twabr_drake.controllers.mpc.condensed import CondensedMpcProblem  # cycle: controllers.mpc.condensed imports this module
+        from twabr_drake.controllers.mpc.condensed import CondensedMpcProblem  # cycle: condensed.py imports this module
 
         return CondensedMpcProblem(A_d, B_d, torque_limit, settings, traction=traction)
     return MpcProblem(A_d, B_d, torque_limit, settings, traction=traction)

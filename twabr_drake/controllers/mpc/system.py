@@ -79,7 +79,7 @@ def make_mpc_controller(params, design, settings: MpcSettings | None = None, rot
     settings = settings or MpcSettings()
     traction = None
     if settings.friction > 0:
-        from twabr_drake.model.traction import traction_bound  # start-up: model.traction loads only when an MPC controller is built
+        from twabr_drake.model.traction import traction_bound  # start-up: only when an MPC controller is built
 
         model = getattr(design, "model", None)
         A, B = (model.A, model.B) if model is not None and model.A is not None else linearize(params, rotor=rotor)
