@@ -42,7 +42,6 @@ import math
 
 import numpy as np
 
-from twabr_drake.analysis.scalar_search import brentq, minimize_bounded
 from twabr_drake.errors import InputError
 
 # Frequency grid for the crossing searches: w Ts in (W_MIN, pi], log-spaced.
@@ -241,6 +240,7 @@ def _crossings(w, f_of_w, values):
     ``values`` (= f on the grid), and at each local extremum of |f| where a refined
     search finds a pair of close roots the grid steps over (Brent's methods, as scipy.optimize's,
     from :mod:`twabr_drake.analysis.scalar_search`)."""
+    from twabr_drake.analysis.scalar_search import brentq, minimize_bounded  # start-up: only to search crossings
 
     roots = [brentq(f_of_w, w[k], w[k + 1], xtol=1e-14)
              for k in np.flatnonzero(np.sign(values[:-1]) * np.sign(values[1:]) < 0)]

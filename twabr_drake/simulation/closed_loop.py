@@ -32,7 +32,6 @@ from twabr_drake.estimation.observer import ESTIMATORS, PredictionObserver  # no
 from twabr_drake.model.params import RobotParams, load_params
 from twabr_drake.model.plant import NUM_STATES, THETA, TwabrPlant, set_initial_state
 from twabr_drake.model.sensors import SensorModel
-from twabr_drake.model.trajectory_file import read_trajectory
 from twabr_drake.simulation.metrics import FELL_ANGLE, step_metrics
 from twabr_drake.simulation.wiring import LoopParts, wire_loop
 
@@ -166,6 +165,8 @@ def reference_trajectory(path):
     ``t, x_r, alpha_r`` (s, m, rad), held at its ends; the file is read and checked by
     :func:`twabr_drake.model.trajectory_file.read_trajectory` (a guarded file, plain
     numbers, times strictly increasing at least 1e-6 s apart from t <= 0 on)."""
+    from twabr_drake.model.trajectory_file import read_trajectory  # start-up: only with --trajectory
+
     data = read_trajectory(path)
     if len(data) == 1:
         data = np.vstack([data, data + [1.0, 0.0, 0.0]])
