@@ -99,3 +99,22 @@ def test_plot_compare_overlays_a_run_and_its_simulation(tmp_path):
     assert {"T_r, run.csv", "T_l, run.csv", "T_r, sim.csv", "T_l, sim.csv"} <= set(labels)
     # the two runs end at the same place: the figure lays the same maneuver over itself
     assert run_x.get_ydata()[-1] == pytest.approx(sim_x.get_ydata()[-1], abs=0.03)
+
+
+def test_simulate_and_run_logs_share_their_columns(tmp_path):
+    from twabr_drake.simulation.run_log import SHARED_COLUMNS
+
+    emu, url = _emulator()
+    try:
+        run_cli("run", "--port", url, "--lockstep", "--duration", "1", "--log", tmp_path / "run.csv", check=True)
+    finally:
+        emu.wait(60)
+    run_cli("simulate", "--controller", "observer", "--duration", "1", "--log", tmp_path / "sim.csv", check=True)
+    import csv
+
+    headers = {}
+    for name in ("run", "sim"):
+        with open(tmp_path / f"{name}.csv") as f:
+            headers[name] = next(csv.reader(f))
+    for column in (*SHARED_COLUMNS, *(f"est_{s}" for s in ("x", "v", "alpha", "alpha_dot", "theta", "theta_dot"))):
+        assert column in headers["run"] and column in headers["sim"], column

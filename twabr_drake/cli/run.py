@@ -32,8 +32,15 @@ def cmd_run(args):
     options = run_options(args.controller, params, command_options(args, control, rotor=args.rotor),
                           lockstep=args.lockstep)
     say = sys.stderr if args.json else sys.stdout  # with --json, stdout holds only the JSON object
-    plan = plan_loop_reference(params, options, (args.ref_x, args.ref_alpha), link.tilt_limit,
-                               shape=args.shape_reference)
+    excitation = None
+    if args.excite:  # an identification experiment: reference chirp and torque dither about the reference
+        from twabr_drake.hardware.excitation import Excitation, ExcitationPlan
+
+        excitation = Excitation(duration=args.duration)
+        plan = ExcitationPlan(excitation)
+    else:
+        plan = plan_loop_reference(params, options, (args.ref_x, args.ref_alpha), link.tilt_limit,
+                                   shape=args.shape_reference)
     warn_late_arrival("run", plan, args.duration)
     mode = "lockstep" if args.lockstep else "real time"
     if not args.json:
@@ -60,7 +67,8 @@ def cmd_run(args):
         result = run_on_robot(args.port, params, args.controller, args.duration, (args.ref_x, args.ref_alpha),
                               log_path, link=link, lockstep=args.lockstep, restore_signals=False,
                               reference_rates=rates_of(plan), visualize=visualize, options=options,
-                              max_sensor_age=args.sensor_timeout, max_command_latency=args.max_lag)
+                              max_sensor_age=args.sensor_timeout, max_command_latency=args.max_lag,
+                              excitation=excitation)
     except ConnectionError as err:
         sys.stderr.write(f"twabr run: {err}; robot not armed\n")
         if scratch:
@@ -182,6 +190,9 @@ def add_parser(sub, func):
     p.add_argument("--json", action="store_true", help="print the run's report as one JSON object")
     add_meshcat_args(p, what="the estimated pose")
     add_rerun_args(p)
+    p.add_argument("--excite", action="store_true", help="identification experiment over the whole --duration "
+                   "(60 s recommended): a reference chirp and a PRBS torque dither about the reference "
+                   "(twabr_drake/hardware/excitation.py); log it with --log for twabr identify")
     p.add_argument("--plot", metavar="FILE.png", help="write a figure of the run (measured x, alpha, theta, "
                    "the reference and the torques, from the log)")
     p.set_defaults(func=func)

@@ -191,11 +191,20 @@ def request_realtime(priority: int = 50) -> str:
 
 
 def _log_columns(loop) -> dict:
-    columns = {"measurement": MEASUREMENT_NAMES}
+    """{RunLog input: (the closed loop's output port, column names)}. The first columns are the
+    ones the run log always had; then the columns it shares with ``simulate --log``
+    (``simulation.run_log.SHARED_COLUMNS``): the driver's sensed state as ``meas_*`` (x, alpha from
+    the encoders, theta from the complementary filter, v and alpha_dot from encoder differences,
+    theta_dot the gyro's) and the torque after the limit as ``torque_*`` (``sent_T_*`` is what was
+    sent, read at the next sample: with ``--excite`` the dither included)."""
+    columns = {"measurement": ("measurement", MEASUREMENT_NAMES)}
     # the state the controller acted on: the observer's estimate, or the driver's sensed state
-    columns["estimate" if loop.observer is not None else "state"] = tuple(f"est_{s}" for s in STATE_NAMES)
-    columns["command"] = tuple(f"command_{n}" for n in INPUT_NAMES)
-    columns["plant_status"] = STATUS_NAMES
+    acted_on = "estimate" if loop.observer is not None else "state"
+    columns["acted_on"] = (acted_on, tuple(f"est_{s}" for s in STATE_NAMES))
+    columns["command"] = ("command", tuple(f"command_{n}" for n in INPUT_NAMES))
+    columns["plant_status"] = ("plant_status", STATUS_NAMES)
+    columns["sensed"] = ("state", tuple(f"meas_{s}" for s in STATE_NAMES))
+    columns["torque"] = ("torque", tuple(f"torque_{n}" for n in INPUT_NAMES))
     return columns
 
 
@@ -239,7 +248,8 @@ def run_on_robot(url: str, params: RobotParams, controller: str = DEFAULT_CONTRO
                  reference=(0.0, 0.0), log_path=None, horizon: int = 20, link: LinkSettings = LinkSettings(),
                  lockstep: bool = False, restore_signals: bool = True, reference_rates=None, visualize=None,
                  options: LoopOptions | None = None, max_sensor_age: float | None = None,
-                 max_command_latency: float | None = None, limits: LatencyLimits | None = None) -> RunResult:
+                 max_command_latency: float | None = None, limits: LatencyLimits | None = None,
+                 excitation=None) -> RunResult:
     """Arm, run the diagram with the driver in place of the plant for ``duration``
     seconds (wall clock; robot periods in ``lockstep``), or until a fault or a stop
     signal, disarm, and report. Raises ConnectionError (``ArmRefused`` among them)
@@ -252,14 +262,22 @@ def run_on_robot(url: str, params: RobotParams, controller: str = DEFAULT_CONTRO
     ``options``: the loop (default ``run_options(controller, params, None, horizon)``).
     Latency limits (:func:`run_limits`): ``max_sensor_age`` and ``max_command_latency``
     (s) override the design's, ``limits`` replaces them all. A link whose delay,
-    measured before ARM, already uses up the limit is refused (``ArmRefused``)."""
+    measured before ARM, already uses up the limit is refused (``ArmRefused``).
+    ``excitation``: an identification experiment (``hardware.excitation.Excitation``): the reference
+    chirp about ``reference`` and the torque dither in front of the driver."""
     if not np.isfinite(duration) or duration <= 0:
         raise InputError(f"duration must be > 0 s, got {duration!r}")
     options = options or run_options(controller, params, None, horizon, lockstep)
     driver = HardwareDriver(url, params, link=link, lockstep=lockstep, limits=limits)
     run_log = None
     try:
-        loop = build_closed_loop(params, options, reference, plant=driver, log=False,
+        plant, loop_reference = driver, reference
+        if excitation is not None:
+            from twabr_drake.hardware.excitation import excite_loop
+
+            loop_reference, plant = excite_loop(excitation, params, reference, driver, options.rotor)
+            reference_rates = None  # the chirp is followed as given
+        loop = build_closed_loop(params, options, loop_reference, plant=plant, log=False,
                                  reference_rates=reference_rates, visualize=visualize)
         if limits is None:
             driver.set_limits(run_limits(loop.design, options.controller, link, max_sensor_age, max_command_latency))
@@ -267,10 +285,11 @@ def run_on_robot(url: str, params: RobotParams, controller: str = DEFAULT_CONTRO
         closed_loop = builder.AddNamedSystem("closed_loop", loop.diagram)
         if log_path:
             columns = _log_columns(loop)
-            run_log = builder.AddNamedSystem("run_log", RunLog(log_path, params.sample_time, columns,
+            run_log = builder.AddNamedSystem("run_log", RunLog(log_path, params.sample_time,
+                                                               {name: labels for name, (_, labels) in columns.items()},
                                                                on_error=lambda text, t: driver.set_fault(FAULT_LOG, text, t)))
-            for name in columns:
-                builder.Connect(closed_loop.GetOutputPort(name), run_log.GetInputPort(name))
+            for name, (port, _) in columns.items():
+                builder.Connect(closed_loop.GetOutputPort(port), run_log.GetInputPort(name))
         diagram = builder.Build()
         simulator = Simulator(diagram)
         if not lockstep:
