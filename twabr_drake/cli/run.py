@@ -34,7 +34,7 @@ def cmd_run(args):
     say = sys.stderr if args.json else sys.stdout  # with --json, stdout holds only the JSON object
     excitation = None
     if args.excite:  # an identification experiment: reference chirp and torque dither about the reference
-        from twabr_drake.hardware.excitation import Excitation, ExcitationPlan
+        from twabr_drake.hardware.excitation import Excitation, ExcitationPlan  # start-up: --excite only
 
         excitation = Excitation(duration=args.duration)
         plan = ExcitationPlan(excitation)
@@ -52,7 +52,7 @@ def cmd_run(args):
     if args.onboard:
         return run_onboard_command(args, params, link, options, plan)
     meshcat, visualize = meshcat_view(args, params)
-    from twabr_drake.hardware.run_metrics import metric_lines, metrics_view  # start-up: hardware.run_metrics loads only when a run starts
+    from twabr_drake.hardware.run_metrics import metric_lines, metrics_view  # start-up: only when a run starts
 
     recording, telemetry = rerun_view(args, params, STATUS_NAMES)
     metrics = metrics_view(params, (args.ref_x, args.ref_alpha))  # simulate's figures, from the sensed state
@@ -120,7 +120,7 @@ def refuse_with_onboard(args):
 
 def run_onboard_command(args, params, link, options, plan):
     """``twabr run --onboard``: the robot runs its generated controller, the host sends the reference."""
-    from twabr_drake.hardware.onboard import onboard_summary, run_onboard  # start-up: hardware.onboard loads only with --onboard
+    from twabr_drake.hardware.onboard import onboard_summary, run_onboard  # start-up: --onboard only
 
     try:
         result = run_onboard(args.port, params, options, args.duration, (args.ref_x, args.ref_alpha), rates_of(plan),
@@ -132,7 +132,7 @@ def run_onboard_command(args, params, link, options, plan):
     if args.json:
         print_json(result.report())
     else:
-        from twabr_drake.hardware.run_metrics import metric_lines  # start-up: hardware.run_metrics loads only when a run starts
+        from twabr_drake.hardware.run_metrics import metric_lines  # start-up: only when a run starts
 
         for line in metric_lines(result.figures, params.torque_limit) if result.figures.get("t_final") is not None \
                 else []:

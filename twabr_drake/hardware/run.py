@@ -273,7 +273,7 @@ def run_on_robot(url: str, params: RobotParams, controller: str = DEFAULT_CONTRO
     try:
         plant, loop_reference = driver, reference
         if excitation is not None:
-            from twabr_drake.hardware.excitation import excite_loop
+            from twabr_drake.hardware.excitation import excite_loop  # start-up: --excite only
 
             loop_reference, plant = excite_loop(excitation, params, reference, driver, options.rotor)
             reference_rates = None  # the chirp is followed as given
