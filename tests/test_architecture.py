@@ -1,10 +1,12 @@
 """The package's architecture, checked (issue 17): one folder adds a controller,
-no controller's name outside ``controllers/``, layers import one way, no circles."""
+no controller's name outside ``controllers/``, layers import one way, no circles, function-local imports say why."""
 
 import ast
+import io
 import json
 import os
 import textwrap
+import tokenize
 from pathlib import Path
 
 import numpy as np
@@ -148,3 +150,28 @@ def test_every_package_is_installed():
     listed = set(tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
     found = {".".join(p.parent.relative_to(REPO).parts) for p in PACKAGE.rglob("__init__.py")}
     assert found <= listed, sorted(found - listed)
+
+
+def _comment_lines(source: str) -> set:
+    return {tok.start[0] for tok in tokenize.generate_tokens(io.StringIO(source).readline)
+            if tok.type == tokenize.COMMENT}
+
+
+def test_function_local_imports_say_why():
+    """Issue 17 item 3: an import inside a function is there for a reason (start-up, an optional
+    dependency, a slow module only one path needs, an import cycle) and says so: a comment on its
+    line (the first line of a multi-line import) or a comment line just above it."""
+    bare = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        source = path.read_text()
+        lines = source.splitlines()
+        comments = _comment_lines(source)
+        for node in ast.walk(ast.parse(source)):
+            if not isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                continue
+            for sub in ast.walk(node):
+                if isinstance(sub, (ast.Import, ast.ImportFrom)):
+                    above = lines[sub.lineno - 2].strip() if sub.lineno > 1 else ""
+                    if sub.lineno not in comments and not above.startswith("#"):
+                        bare.append(f"{path.relative_to(PACKAGE)}:{sub.lineno} {lines[sub.lineno - 1].strip()}")
+    assert not bare, "function-local imports without a reason comment:\n" + "\n".join(sorted(set(bare)))
