@@ -70,7 +70,7 @@ def test_run_reports_the_simulate_figures_and_plots(tmp_path):
 
 def test_plot_compare_overlays_a_run_and_its_simulation(tmp_path):
     from twabr_drake.hardware.identify import read_log
-    from twabr_drake.hardware.identify_plot import plot_logs
+    from twabr_drake.reporting.identify_plot import plot_logs
 
     emu, url = _emulator()
     try:

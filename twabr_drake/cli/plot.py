@@ -4,7 +4,7 @@ from __future__ import annotations
 
 
 def cmd_plot(args):
-    from twabr_drake.hardware.identify_plot import plot_command  # matplotlib: only when asked for
+    from twabr_drake.reporting.identify_plot import plot_command  # matplotlib: only when asked for
 
     return plot_command(args)
 

@@ -78,7 +78,7 @@ def cmd_run(args):
         close_recording(recording)
     figures = metrics.system.metrics() if metrics.system is not None else {}
     if args.plot:
-        from twabr_drake.hardware.identify_plot import plot_logs  # matplotlib: only when asked for
+        from twabr_drake.reporting.identify_plot import plot_logs  # matplotlib: only when asked for
 
         try:
             plot_logs(log_path, args.plot, title=f"twabr run --controller {args.controller} on {args.port}: "

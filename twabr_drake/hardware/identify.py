@@ -806,7 +806,7 @@ def identify_command(args, print_json=None) -> int:
     if output:
         write_robot_file(result, getattr(args, "params", None), output)
     if getattr(args, "plot", None):
-        from twabr_drake.hardware.identify_plot import plot_identification  # cycle: identify_plot imports this module
+        from twabr_drake.reporting.identify_plot import plot_identification  # cycle: identify_plot imports this module
 
         plot_identification(result, args.plot)
     if getattr(args, "json", False):
