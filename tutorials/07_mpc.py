@@ -66,7 +66,10 @@ K_fast, _ = design_lqr(A_d, B_d, FAST_Q, DEFAULT_R)
 poles = tuple(np.log(np.linalg.eigvals(A_d - B_d @ K_fast).astype(complex)) / params.sample_time)
 step = (1.0, np.pi / 2)
 pole = simulate_closed_loop(params, LoopOptions("pole", poles=poles), 0.0, step, 10.0)
-fast_mpc = simulate_closed_loop(params, LoopOptions("mpc", mpc={"Q": FAST_Q}), 0.0, step, 10.0)
+# friction 0 turns off the MPC's tyre-force bound (on by default, mpc.friction = 1): this cell
+# shows the tilt bound alone. With both soft bounds the MPC trades some tilt (0.42 rad here)
+# for keeping the wheels' ground force within what the tyres hold.
+fast_mpc = simulate_closed_loop(params, LoopOptions("mpc", mpc={"Q": FAST_Q, "friction": 0.0}), 0.0, step, 10.0)
 
 fig, ax = plt.subplots(1, 3, figsize=(15, 4), constrained_layout=True)
 for name, run in (("pole placement", pole), ("MPC", fast_mpc)):
