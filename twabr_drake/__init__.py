@@ -3,7 +3,7 @@
 ``import twabr_drake as tw`` gives what a script needs::
 
     robot = tw.load_robot("nxtway_gs")              # a robot file (or a packaged robot's name)
-    options = tw.options_from_files(robot, "observer", gains="g.yaml")  # + a gains file
+    options = tw.options_from_files(robot, gains="g.yaml")  # + a gains file (its controller)
     loop = tw.build_closed_loop(robot.params, options, reference=(1.0, 1.5708))
     run = tw.simulate_closed_loop(robot.params, options, theta0=0.1, reference=(1.0, 0.0))
 

@@ -33,7 +33,8 @@ from twabr_drake.errors import InputError
 from twabr_drake.hardware import protocol
 
 CORE_SOURCES = ("twabr_link.c", "twabr_robot.c", "host/twabr_shim.c")
-CFLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-pedantic", "-shared", "-fPIC")
+# -Werror: the code that runs on the robot builds warning-free, or not at all
+CFLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-pedantic", "-Werror", "-shared", "-fPIC")
 MAX_ACCEPTED = 512  # host frames reported per receive() call (the shim's log)
 WATCHDOG_S = 0.1  # s, docs/protocol.md
 SESSION_S = 1.0  # s of silence while disarmed: a new session (the core's default)

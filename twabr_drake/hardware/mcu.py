@@ -34,7 +34,8 @@ SIZE = "arm-none-eabi-size"
 QEMU = "qemu-system-arm"
 MACHINE = "mps2-an386"
 CPU_FLAGS = ("-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16")
-CFLAGS = ("-std=c99", "-Wall", "-Wextra", "-ffunction-sections", "-fdata-sections")
+# -Werror: the code that runs on the robot builds warning-free, or not at all
+CFLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-ffunction-sections", "-fdata-sections")
 LDFLAGS = ("-Wl,--gc-sections", "--specs=nano.specs", "--specs=nosys.specs", "-nostartfiles")
 MCU_SOURCES = ("mcu/startup.c", "mcu/mcu_io.c", "mcu/bench_main.c")
 CORE_MCU_SOURCES = ("mcu/startup.c", "mcu/mcu_io.c", "mcu/core_main.c", "twabr_link.c", "twabr_robot.c")
