@@ -187,7 +187,7 @@ def check_physical(data, source: str = "parameters") -> dict:
 
 
 # Optional sections of a robot file beside the physical keys (see model/robot_file.py).
-SECTIONS = ("control", "sensors", "link", "nominal")
+SECTIONS = ("control", "sensors", "link", "nominal", "actuator")
 
 
 def params_from_dict(data: dict, source: str = "parameters") -> RobotParams:

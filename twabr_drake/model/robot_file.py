@@ -1,5 +1,5 @@
-"""A whole robot file: the physical keys and the optional ``sensors:``, ``link:``
-and ``nominal:`` sections, validated like the physical keys (one line, naming the
+"""A whole robot file: the physical keys and the optional ``sensors:``, ``link:``,
+``actuator:`` and ``nominal:`` sections, validated like the physical keys (one line, naming the
 file and the key). The ``control:`` section is kept as the file gives it (a
 mapping): its keys belong to the controllers, which check it
 (:func:`twabr_drake.controllers.control_section.load_robot` loads a robot file
@@ -15,6 +15,7 @@ import hashlib
 import re
 from pathlib import Path
 
+from twabr_drake.model.actuators.config import ActuatorConfig, actuator_from_dict
 from twabr_drake.model.conventions import DYNAMIC_PARAMS, ROTOR_CONVENTIONS
 from twabr_drake.model.params import (PACKAGED_ROBOTS, PARAM_SPECS, SECTIONS, RobotParams, check_value,
                                       packaged_params_path, params_from_dict)
@@ -37,6 +38,8 @@ class RobotConfig:
     name: str
     source: str
     nominal: RobotParams | None = None
+    # the actuator: section (model/actuators/config.py); default the ideal torque source
+    actuator: ActuatorConfig = ActuatorConfig()
 
     @property
     def design_params(self) -> RobotParams:
@@ -90,6 +93,7 @@ def load_robot(path=None) -> RobotConfig:
             raise InputError(f"control: expected a mapping of keys, got {type(control).__name__}")
         sensors = _sensors(data.get("sensors"), source)
         link = link_from_dict(data.get("link"), sensors.counts_per_rev)
+        actuator = actuator_from_dict(data.get("actuator"), params)
         set_in = {k: data[k]["counts_per_rev"] for k in ("sensors", "link")
                   if isinstance(data.get(k), dict) and "counts_per_rev" in data[k]}
         if len(set(set_in.values())) > 1:
@@ -99,7 +103,7 @@ def load_robot(path=None) -> RobotConfig:
         text = str(err)
         raise InputError(text if text.startswith(source) else f"{source}: {text}") from None
     nominal = _nominal(data, params, source)
-    return RobotConfig(params, control or {}, sensors, link, path.stem, source, nominal)
+    return RobotConfig(params, control or {}, sensors, link, path.stem, source, nominal, actuator)
 
 
 def _nominal(data: dict, params: RobotParams, source: str) -> RobotParams | None:
