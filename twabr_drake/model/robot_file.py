@@ -19,7 +19,7 @@ from twabr_drake.model.actuators.config import ActuatorConfig, actuator_from_dic
 from twabr_drake.model.conventions import DYNAMIC_PARAMS, ROTOR_CONVENTIONS
 from twabr_drake.model.params import (PACKAGED_ROBOTS, PARAM_SPECS, SECTIONS, RobotParams, check_value,
                                       packaged_params_path, params_from_dict)
-from twabr_drake.model.sensors import SensorNoise
+from twabr_drake.model.sensors import WIRING_KEYS, SensorNoise, SensorWiring
 from twabr_drake.model.settings import LinkSettings, link_from_dict, section_dict
 from twabr_drake.model.yaml_input import read_yaml, short_path
 
@@ -40,6 +40,8 @@ class RobotConfig:
     nominal: RobotParams | None = None
     # the actuator: section (model/actuators/config.py); default the ideal torque source
     actuator: ActuatorConfig = ActuatorConfig()
+    # the sensors: section's wiring keys (model/sensors.py SensorWiring; the host driver applies them)
+    sensor_wiring: SensorWiring = SensorWiring()
 
     @property
     def design_params(self) -> RobotParams:
@@ -62,12 +64,25 @@ def fingerprint(params: RobotParams) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 
-def _sensors(data, source) -> SensorNoise:
+def _sensors(data, source) -> tuple[SensorNoise, SensorWiring]:
+    """The ``sensors:`` section: its noise keys (SensorNoise) and its wiring keys (SensorWiring)."""
+    if isinstance(data, dict):
+        unknown = [k for k in data if k not in WIRING_KEYS and k not in NOISE_KEYS]
+        if unknown:
+            raise InputError(f"{source}: sensors: unknown key(s) {short_repr(unknown, 120)}; allowed keys are "
+                             f"{list(NOISE_KEYS + WIRING_KEYS)}")
+        wiring = {k: v for k, v in data.items() if k in WIRING_KEYS}
+        data = {k: v for k, v in data.items() if k not in WIRING_KEYS}
+    else:
+        wiring = {}
     data = section_dict(data, SensorNoise, "sensors")
     try:
-        return SensorNoise(**data)
+        return SensorNoise(**data), SensorWiring(**wiring)
     except ValueError as err:
         raise InputError(f"{source}: {err}") from None
+
+
+NOISE_KEYS = tuple(f.name for f in dataclasses.fields(SensorNoise))
 
 
 def _resolve(path) -> Path:
@@ -91,7 +106,7 @@ def load_robot(path=None) -> RobotConfig:
         control = data.get("control")
         if control is not None and not isinstance(control, dict):
             raise InputError(f"control: expected a mapping of keys, got {type(control).__name__}")
-        sensors = _sensors(data.get("sensors"), source)
+        sensors, sensor_wiring = _sensors(data.get("sensors"), source)
         link = link_from_dict(data.get("link"), sensors.counts_per_rev)
         actuator = actuator_from_dict(data.get("actuator"), params)
         set_in = {k: data[k]["counts_per_rev"] for k in ("sensors", "link")
@@ -103,7 +118,8 @@ def load_robot(path=None) -> RobotConfig:
         text = str(err)
         raise InputError(text if text.startswith(source) else f"{source}: {text}") from None
     nominal = _nominal(data, params, source)
-    return RobotConfig(params, control or {}, sensors, link, path.stem, source, nominal, actuator)
+    return RobotConfig(params, control or {}, sensors, link, path.stem, source, nominal, actuator,
+                       sensor_wiring)
 
 
 def _nominal(data: dict, params: RobotParams, source: str) -> RobotParams | None:
