@@ -129,7 +129,8 @@ def simulate(model, K, N=None, reference=(0.0, 0.0), theta0=0.0, duration=10.0, 
         us.append(u)
         cs.append(command)
         if L is not None:
-            xi_prev, u_prev, y_prev = xi.copy(), u.copy(), C_MEAS @ x
+            # the observer is fed the command within the limit (before the delay), as the robot's
+            xi_prev, u_prev, y_prev = xi.copy(), np.clip(command, -lim, lim), C_MEAS @ x
         if k == n - 1:
             break
         sol = scipy.integrate.solve_ivp(lambda t, s: model.f(s, u + d), (0.0, Ts), x, method="DOP853",

@@ -597,12 +597,11 @@ def test_readme_time_to_fall_of_the_euler_lagrange_plant(robot, pattern):
 
 
 def test_readme_default_lqr_with_one_sample_of_delay_does_not_settle(balancebug, bb_model):
-    """'twabr simulate --controller lqr --delay --theta0 0.02 does not settle (65 % of the
-    samples saturated, a limit cycle)'. The independent loop does not settle with one sample
-    of delay (the delay margin of 0 samples); the 65 % is that of TWO samples, which is what
-    --delay gives today: the controller's held command, then DiscreteTimeDelay(Ts, 1), which
-    samples that held value at t_k and outputs the one it sampled at t_(k-1) (reported to the
-    lead: the README and wiring.py call it one sample)."""
+    """'twabr simulate --controller lqr --delay --theta0 0.02 does not settle (19 % of the
+    samples saturated, a limit cycle)'. The independent loop with one sample of delay (the
+    plant gets sat(command(k-1)) over [t_k, t_(k+1))) does not settle either (the delay
+    margin of 0 samples) and saturates as many samples; two samples would saturate far more
+    (what --delay gave before issue 22: 65 %)."""
     stated = said(r"does not settle \((\d+) % of the samples saturated")
     d = design("--controller", "lqr")
     K, N = np.array(d["K"]), np.array(d["N"])
@@ -615,7 +614,8 @@ def test_readme_default_lqr_with_one_sample_of_delay_does_not_settle(balancebug,
           f"{saturated(two):.1f} %, twabr simulate --delay {100 * out['saturated_fraction']:.1f} % (README {stated} %)")
     assert out["settling_time"] is None and not out["fell"]
     assert 100 * out["saturated_fraction"] == pytest.approx(stated, abs=1.0)
-    assert saturated(two) == pytest.approx(stated, abs=1.5)
+    assert saturated(one.command) == pytest.approx(stated, abs=1.5)
+    assert saturated(two) > stated + 20  # the two-sample loop is another, and not what --delay gives
 
 
 def _two_sample_delay_run(model, K, theta0, duration):

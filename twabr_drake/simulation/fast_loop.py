@@ -15,7 +15,7 @@ closed_loop.py         here
 ``PredictionObserver`` discrete ``LinearSystem`` with state [xi(k-1), y(k-1)]
 the controller          its registry entry's ``fast_block`` (state feedback: a
                        discrete ``AffineSystem`` holding u(k) = -K x(k) + N y_r)
-delay, torque limit    ``DiscreteTimeDelay``, ``Saturation`` (the same primitives)
+delay, torque limit    ``ZeroOrderHold``, ``Saturation`` (the same primitives)
 loggers                one ``VectorLogSink`` of [state, torque, command]
 =====================  ==========================================================
 

@@ -2,10 +2,10 @@
 
 ::
 
-    reference -> controller -> [delay] -> saturation -> plant
-                     ^                        |           |
-                     |                        v           v
-                [estimator] <------------- torque    [sensors] <- [noise]
+    reference -> controller -> saturation -> [delay] -> plant
+                     ^                 |                   |
+                     |                 v                   v
+                [estimator] <-- limited command       [sensors] <- [noise]
                      ^                                    |
                      +-------------- measurement ---------+
 
@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from pydrake.systems.primitives import DiscreteTimeDelay, Saturation
+from pydrake.systems.primitives import Saturation, ZeroOrderHold
 
 from twabr_drake.model.plant import NUM_INPUTS
 
@@ -36,9 +36,11 @@ class LoopParts:
     sensors : inputs ``state`` and ``noise``; outputs ``state`` and ``measurement`` (None: perfect).
     noise : the sensors' noise source (one output), added first: ``SetRandomContext``
         seeds subsystems in the order they were added.
-    estimator : inputs ``measurement`` and ``torque``; output ``estimate`` (None: the
+    estimator : inputs ``measurement`` and ``torque`` (the command within the limit, before the
+        delay: what the controller knows, as on the robot); output ``estimate`` (None: the
         controller acts on the (sensed) state).
-    delay : one sample of actuation delay.
+    delay : one sample of actuation delay: the command u(k) computed at t_k reaches the motors
+        over [t_(k+1), t_(k+2)) (a ``ZeroOrderHold`` after the controller's own hold).
     """
 
     plant: object
@@ -61,7 +63,7 @@ class LoopPorts:
     state: object  # the plant's true state
     sensed: object  # the state the sensors give (the true state without sensors)
     measurement: object
-    torque: object  # applied (after the limit)
+    torque: object  # applied to the plant (after the limit and the delay)
     command: object  # the controller's
     acted_on: object  # the state the controller acts on (sensed, or the estimate)
     reference: object  # the controller's reference input (unconnected)
@@ -77,15 +79,17 @@ def wire_loop(builder, parts: LoopParts) -> LoopPorts:
     controller = builder.AddNamedSystem("controller", parts.controller)
 
     command = controller.GetOutputPort("torque")
-    applied = command
-    if parts.delay:
-        delay = builder.AddNamedSystem("actuation_delay", DiscreteTimeDelay(parts.Ts, 1, NUM_INPUTS))
-        builder.Connect(command, delay.get_input_port())
-        applied = delay.get_output_port()
     limit = parts.torque_limit
     saturation = builder.AddNamedSystem("torque_limit", Saturation([-limit] * NUM_INPUTS, [limit] * NUM_INPUTS))
-    builder.Connect(applied, saturation.get_input_port())
-    torque = saturation.get_output_port()
+    builder.Connect(command, saturation.get_input_port())
+    limited = torque = saturation.get_output_port()  # the command within the limit: what the estimator is fed
+    if parts.delay:
+        # One sample: the hold samples the limited command at t_k before the controller's own update
+        # (Drake's simultaneous discrete updates), so u(k-1) reaches the motors over [t_k, t_(k+1)).
+        # (DiscreteTimeDelay(Ts, 1) would be two samples: it outputs the value it sampled at t_(k-1).)
+        delay = builder.AddNamedSystem("actuation_delay", ZeroOrderHold(parts.Ts, NUM_INPUTS))
+        builder.Connect(torque, delay.get_input_port())
+        torque = delay.get_output_port()
     builder.Connect(torque, plant.GetInputPort("torque"))
 
     state, sensed, measurement = plant.GetOutputPort("state"), plant.GetOutputPort("state"), \
@@ -101,7 +105,7 @@ def wire_loop(builder, parts: LoopParts) -> LoopPorts:
     if parts.estimator is not None:
         estimator = builder.AddNamedSystem("estimator", parts.estimator)
         builder.Connect(measurement, estimator.GetInputPort("measurement"))
-        builder.Connect(torque, estimator.GetInputPort("torque"))
+        builder.Connect(limited, estimator.GetInputPort("torque"))  # the command, not the delayed torque
         estimate = acted_on = estimator.GetOutputPort("estimate")
     builder.Connect(acted_on, controller.GetInputPort("state"))
     return LoopPorts(plant, controller, estimator, state, sensed, measurement, torque, command, acted_on,

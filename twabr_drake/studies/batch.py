@@ -30,7 +30,7 @@ accuracy 1e-5, step <= Ts  sample period (:func:`default_substeps`: h times
 ``floor(beta/c + 1/2)``    the same rounding of each wheel angle to a count
 prediction observer        xi(k) = (A_d - L C) xi(k-1) + L y(k-1) + B_d u(k-1)
 ``AffineSystem``           u(k) = -K x(k) + N y_r held over (t_k, t_k+1]
-``DiscreteTimeDelay(Ts,1)`` its two-entry buffer: u(k-2) over (t_k, t_k+1]
+``ZeroOrderHold`` (delay)   one more period of hold: u(k-1) over (t_k, t_k+1]
 ``Saturation``             ``np.clip`` at the sampled robot's torque limit
 ``LqiController``          xi(k+1) = xi(k) + Ts (y_r - C_t x(k)), frozen while
                            a saturated wheel would be pushed further out
@@ -412,7 +412,7 @@ def simulate_batch(plant_params, design, initial_states=None, theta0=0.0, refere
     reference : [x_r m, alpha_r rad], or (S, 2).
     duration : s, > 0.
     noise : SensorNoise, or None for perfect sensors.
-    delay : the loop's actuation delay (Drake's ``DiscreteTimeDelay(Ts, 1)``, as the fast loop).
+    delay : one sample of actuation delay (the wiring's ``ZeroOrderHold``, as the fast loop).
     seeds : the noise seed of each sample ((S,) or one int), as ``simulate_fast_loop``'s ``seed``.
     observed : act on the observer's estimate (``LoopOptions.observed``).
     design_params : robot(s) whose r, b the sensors convert with (default plant_params).
@@ -485,8 +485,7 @@ def simulate_batch(plant_params, design, initial_states=None, theta0=0.0, refere
     else:
         figures = _Metrics(r, x0, limit)
     held = np.zeros((NUM_INPUTS, S))  # the controller's held command
-    # DiscreteTimeDelay(Ts, 1) keeps [oldest, newest] and outputs the oldest
-    queued, newest = np.zeros((NUM_INPUTS, S)), np.zeros((NUM_INPUTS, S))
+    queued = np.zeros((NUM_INPUTS, S))  # the delay's hold: the controller's command of the sample before
     xi_prev = np.zeros((NUM_STATES, S))  # the observer's state [xi(k-1), y(k-1)], zero at the start
     y_prev = np.zeros((NUM_MEASUREMENTS, S))
     integrator = np.zeros((2, S))
@@ -519,7 +518,8 @@ def simulate_batch(plant_params, design, initial_states=None, theta0=0.0, refere
             sensed = s
         acted_on = sensed
         if observed:
-            xi = _matvec(F, xi_prev) + _matvec(L, y_prev) + _matvec(B_d, applied)
+            # fed the limited command u(k-1), before the delay (the wiring's estimator input)
+            xi = _matvec(F, xi_prev) + _matvec(L, y_prev) + _matvec(B_d, np.clip(held, -limit, limit))
             xi_prev, y_prev = xi, sensed[measured]
             acted_on = xi
         # the updates at t_k, all from the values before them
@@ -531,7 +531,7 @@ def simulate_batch(plant_params, design, initial_states=None, theta0=0.0, refere
             frozen = np.any((np.abs(u) > limit) & push, axis=0)
             integrator = integrator + np.where(frozen, 0.0, step)
             u = np.clip(u, -limit, limit)
-        queued, newest, held = newest, held, u
+        queued, held = held, u
         applied = np.clip(queued if delay else held, -limit, limit)  # over (t_k, t_(k+1)]
         with np.errstate(all="ignore"):
             if running is dynamics:
