@@ -4,6 +4,7 @@
     python tools/mutation.py                 # every section, one after the other
     python tools/mutation.py protocol driver # some sections
     python tools/mutation.py --jobs 2 --report out/mutation
+    python tools/mutation.py driver --incremental  # after new tests: only what they may change
 
 Each section runs in its own copy of the working tree (``--workdir``, default
 ``/tmp/twabr-mutation/SECTION``), so mutmut's ``mutants/`` folder never appears in
@@ -11,7 +12,11 @@ the repository and a run does not see other edits made meanwhile. mutmut is
 installed into this interpreter's environment if it is missing. Per section the
 script writes ``REPORT/SECTION.json`` (counts and the score) and
 ``REPORT/SECTION.md`` (every surviving mutant's diff); docs/testing.md explains
-the survivors. The score is killed / (killed + survived), timeouts counted as
+the survivors. ``--incremental`` keeps the section's earlier results (mutmut's
+cache in ``WORKDIR/mutants``), copies today's tree over it and lets mutmut retest
+only what changed: mutants of edited functions, and the survivors of functions
+that new tests reach (mutants killed before stay killed, as new tests cannot
+revive them; edited test files retest what they reached). The score is killed / (killed + survived), timeouts counted as
 killed (a mutant that hangs a test is caught), mutants no selected test reaches
 counted as survived.
 """
@@ -44,12 +49,19 @@ def ensure_mutmut():
         subprocess.run([sys.executable, "-m", "pip", "install", "-q", MUTMUT], check=True)
 
 
-def copy_tree(dest: Path):
-    """The repository's tracked and new (not ignored) files, as they are now."""
+def copy_tree(dest: Path, keep: bool = False, rev: str | None = None):
+    """The repository's tracked and new (not ignored) files, as they are now, or as
+    commit ``rev`` has them (a shared working tree may hold others' unfinished edits);
+    ``keep``: over the folder's earlier copy, keeping mutmut's cache in it."""
+    if dest.exists() and not keep:
+        shutil.rmtree(dest)
+    if rev:
+        dest.mkdir(parents=True, exist_ok=True)
+        archive = subprocess.run(["git", "archive", rev], cwd=REPO, check=True, capture_output=True).stdout
+        subprocess.run(["tar", "-x", "-C", str(dest)], input=archive, check=True)
+        return
     files = subprocess.run(["git", "ls-files", "-c", "-o", "--exclude-standard", "-z"], cwd=REPO, check=True,
                            capture_output=True).stdout.decode().split("\0")
-    if dest.exists():
-        shutil.rmtree(dest)
     for name in filter(None, files):
         src = REPO / name
         if src.is_file():
@@ -57,10 +69,11 @@ def copy_tree(dest: Path):
             shutil.copy2(src, dest / name)
 
 
-def setup_cfg(file: str, tests: list[str]) -> str:
+def setup_cfg(file: str, tests: list[str], deselect: list[str] = ()) -> str:
     lines = ["[mutmut]", "source_paths = twabr_drake", f"only_mutate = {file}",
              "pytest_add_cli_args_test_selection =", *(f"    {t}" for t in tests),
              "pytest_add_cli_args =", "    -p", "    no:cacheprovider", "    -q",
+             *(line for test in deselect for line in ("    --deselect", f"    {test}")),
              "also_copy =", "    models/", "    docs/", "    README.md", "    benchmarks/", ""]
     return "\n".join(lines)
 
@@ -71,14 +84,16 @@ def mutmut(workdir: Path, *args, capture=False):
                           check=False, text=True, capture_output=capture)
 
 
-def run_section(name: str, section, jobs: int, workdir: Path, report: Path, report_only: bool = False) -> dict:
+def run_section(name: str, section, jobs: int, workdir: Path, report: Path, report_only: bool = False,
+                incremental: bool = False, rev: str | None = None) -> dict:
     file = section["file"]
     tests = section["tests"].split()
+    deselect = section.get("deselect", "").split()
     patterns = section.get("mutants", "").split()
     start = time.monotonic()
     if not report_only:
-        copy_tree(workdir)
-        (workdir / "setup.cfg").write_text(setup_cfg(file, tests))
+        copy_tree(workdir, keep=incremental and (workdir / "mutants").is_dir(), rev=rev)
+        (workdir / "setup.cfg").write_text(setup_cfg(file, tests, deselect))
         mutmut(workdir, "run", "--max-children", str(jobs), *patterns)
     elapsed = time.monotonic() - start
     listing = mutmut(workdir, "results", "--all", "true", capture=True).stdout
@@ -97,11 +112,12 @@ def run_section(name: str, section, jobs: int, workdir: Path, report: Path, repo
     survived = sorted(k for k, v in status.items() if v in SURVIVED)
     tested = killed + len(survived)
     pending = sum(n for s, n in counts.items() if s not in KILLED | SURVIVED)
-    result = {"section": name, "file": file, "tests": tests, "mutants": patterns or ["*"], "counts": counts,
+    result = {"section": name, "file": file, "tests": tests, "deselect": deselect, "mutants": patterns or ["*"],
+              "counts": counts,
               "killed": killed, "survived": len(survived), "score": killed / tested if tested else None, "not_run": pending,
               "wall_time_s": round(elapsed, 1),
-              "commit": subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True,
-                                       text=True).stdout.strip()}
+              "commit": subprocess.run(["git", "rev-parse", "--short", rev or "HEAD"], cwd=REPO, capture_output=True,
+                                       text=True).stdout.strip() + ("" if rev else " (working tree)")}
     report.mkdir(parents=True, exist_ok=True)
     (report / f"{name}.json").write_text(json.dumps({**result, "survivors": survived}, indent=1) + "\n")
     with open(report / f"{name}.md", "w") as out:
@@ -126,6 +142,10 @@ def main(argv=None):
     parser.add_argument("--report", type=Path, default=REPO / "out" / "mutation")
     parser.add_argument("--report-only", action="store_true",
                         help="only report on the mutants already run in --workdir (an interrupted run)")
+    parser.add_argument("--incremental", action="store_true",
+                        help="keep the earlier results in --workdir: retest only what changed since (new tests, "
+                             "edited code)")
+    parser.add_argument("--rev", help="mutate this commit's tree (e.g. HEAD) instead of the working tree")
     args = parser.parse_args(argv)
     config = configparser.ConfigParser()
     config.read(CONFIG, encoding="utf-8")
@@ -134,7 +154,9 @@ def main(argv=None):
     if unknown:
         parser.error(f"unknown sections {unknown}; tools/mutation.cfg has {config.sections()}")
     ensure_mutmut()
-    results = [run_section(n, config[n], args.jobs, args.workdir / n, args.report, args.report_only) for n in names]
+    results = [run_section(n, config[n], args.jobs, args.workdir / n, args.report, args.report_only, args.incremental,
+                           args.rev)
+               for n in names]
     print(json.dumps([{k: r[k] for k in ("section", "score", "killed", "survived")} for r in results]))
 
 

@@ -1,0 +1,329 @@
+"""HardwareDriver safety rules pinned by the driver's surviving mutants (issue 24), in
+virtual time: each test asserts what docs/protocol.md (Host) and the driver's docstrings
+state, with the numbers worked out by hand, never the code's own earlier output.
+"""
+
+from twabr_drake.hardware.driver import LatencyLimits
+from twabr_drake.model.settings import LinkSettings
+
+
+def test_latency_limits_from_the_link_settings_alone():
+    """Without a design (the driver alone, docs/protocol.md): sensor_timeout for the age,
+    at once (no hold, no hard limit), no loop-delay limit, ARM acknowledged within
+    sensor_timeout."""
+    link = LinkSettings(sensor_timeout=0.37)
+    limits = LatencyLimits.from_link(link)
+    assert limits == LatencyLimits(max_sensor_age=0.37, max_command_latency=None, arm_ack_timeout=0.37,
+                                   source="link settings", hold=0.0, hard_limit=None)
+
+
+# ---------------------------------------------------------------- a lockstep robot, in process
+
+import math  # noqa: E402
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+import serial  # noqa: E402
+
+from twabr_drake.hardware import driver as driver_module  # noqa: E402
+from twabr_drake.hardware import protocol  # noqa: E402
+from twabr_drake.hardware.driver import (FAULT_LINK_LOST, FAULT_LOG, NO_FAULT, ArmRefused,  # noqa: E402
+                                         HardwareDriver)
+
+# docs/protocol.md, the SENSOR payload: accelerometer 8192 LSB/g, gyro 32.8 LSB/(deg/s)
+STANDARD_G = 9.80665  # m/s^2 per g
+ACCEL_LSB_PER_MS2 = 8192 / STANDARD_G
+GYRO_LSB_PER_RADS = 32.8 * 180 / math.pi
+ADVANCING = (protocol.TORQUE, protocol.HEARTBEAT, protocol.REFERENCE)  # host frames that advance a lockstep robot
+
+
+def host_frames(data: bytes) -> list:
+    return protocol.FrameDecoder(accept=protocol.MESSAGE_TYPES).feed(data)
+
+
+class LockstepRobot:
+    """A robot behind a driver's loop:// port, in lockstep (docs/protocol.md, Lockstep test
+    mode): each TORQUE, HEARTBEAT or REFERENCE the host writes advances it one period, and
+    it answers with that period's SENSOR frame (``reading(k)``: the raw acc[3], gyro[3],
+    flags of period k, or None for no frame) and then one SYNC. The host's own bytes are
+    recorded in ``host``, not echoed."""
+
+    def __init__(self, driver, reading, sync=True, version=protocol.V1):
+        self.driver, self.reading, self.sync, self.version = driver, reading, sync, version
+        self.port = driver.port
+        self._write = self.port.write
+        self.port.write = self.write
+        self.host = []
+        self.k = 0
+        self.seq = 0
+        self.Ts = driver.Ts
+
+    def write(self, data):
+        frames = host_frames(data)
+        self.host += frames
+        for frame in frames:
+            if frame.type in ADVANCING:
+                self.k += 1
+                t_us = int(round(self.k * self.Ts * 1e6))
+                answer = self.reading(self.k)
+                if answer is not None:
+                    acc, gyro, flags = answer
+                    self.seq += 1
+                    payload = (t_us, 0, 0, *acc, *gyro, flags)
+                    if self.version >= protocol.V2:  # acknowledges the frame it acted on: this one
+                        payload = (*payload[:-1], flags | protocol.FLAG_ACK_VALID, frame.seq)
+                    self._write(protocol.encode(protocol.SENSOR, self.seq, payload, self.version))
+                if self.sync:
+                    self.seq += 1
+                    self._write(protocol.encode(protocol.SYNC, self.seq, (t_us,)))
+        return len(data)
+
+    def types(self):
+        return [f.type for f in self.host]
+
+
+def raw_acc(theta, a_y=0.0):
+    """The accelerometer at rest tilted by theta (sensing: theta = atan2(-a_x, a_z))."""
+    return [int(round(v * ACCEL_LSB_PER_MS2)) for v in (-STANDARD_G * math.sin(theta), a_y, STANDARD_G * math.cos(theta))]
+
+
+@pytest.fixture
+def lockstep(params):
+    driver = HardwareDriver("loop://", params, lockstep=True, version=protocol.V1)
+    yield driver
+    driver.port.close()
+
+
+def test_calibration_in_lockstep_is_the_mean_of_its_readings(lockstep):
+    """0.5 s at rest, one HEARTBEAT per period (each advances the lockstep robot one
+    period): the gyro bias is the mean pitch-rate reading (gyro_y), the tilt
+    atan2(-mean a_x, mean a_z), from every reading; computed here from the raw values."""
+    tilts = (0.05, 0.15, 0.35)
+    gyro_y = (100, 250, -50, 700)
+
+    def reading(k):
+        return raw_acc(tilts[k % 3], a_y=3.0), (900, gyro_y[k % 4], -900), 0
+
+    robot = LockstepRobot(lockstep, reading)
+    periods = int(round(0.5 / lockstep.Ts))  # 50
+    assert lockstep.calibrate(0.5) == periods
+    assert robot.types() == [protocol.HEARTBEAT] * periods
+    samples = [reading(k) for k in range(1, periods + 1)]
+    bias = np.mean([g[1] for _, g, _ in samples]) / GYRO_LSB_PER_RADS
+    assert lockstep.gyro_bias == pytest.approx(bias, rel=1e-12)
+    tilt = math.atan2(-np.mean([a[0] for a, _, _ in samples]), np.mean([a[2] for a, _, _ in samples]))
+    assert lockstep.filter.theta == pytest.approx(tilt, rel=1e-12)
+
+
+def test_calibration_without_frames_or_with_an_armed_robot_is_refused(lockstep, params):
+    LockstepRobot(lockstep, lambda k: None)  # SYNCs but no sensor frame
+    with pytest.raises(ConnectionError, match="no valid sensor frame from loop:// in 0.2 s"):
+        lockstep.calibrate(0.2)
+    armed = HardwareDriver("loop://", params, lockstep=True, version=protocol.V1)
+    try:
+        LockstepRobot(armed, lambda k: (raw_acc(0.0), (0, 0, 0), protocol.FLAG_ARMED))
+        with pytest.raises(ArmRefused, match="reports ARMED before any ARM"):
+            armed.calibrate(0.2)
+    finally:
+        armed.port.close()
+
+
+def test_calibration_in_real_time_sends_a_heartbeat_each_period(params, monkeypatch):
+    """Not lockstep: the host clock (here virtual: each 2 ms sleep of the loop advances it
+    2 ms) decides; one HEARTBEAT per period Ts, the first right away."""
+    ticks = [0]
+    driver = HardwareDriver("loop://", params, clock=lambda: ticks[0] * 0.002, version=protocol.V1)
+    monkeypatch.setattr(driver_module.time, "sleep", lambda s: ticks.__setitem__(0, ticks[0] + 1))
+    sent = []
+    real_write = driver.port.write
+
+    def write(data):
+        sent.extend(host_frames(data))
+        if not hasattr(write, "fed"):  # the robot's frames: 1 per 10 ms, all buffered at once for simplicity
+            write.fed = True
+            real_write(protocol.encode(protocol.SENSOR, 1, (0, 0, 0, *raw_acc(0.1), 0, 330, 0, 0)))
+        return len(data)
+
+    driver.port.write = write
+    try:
+        assert driver.calibrate(0.5) == 1
+        assert [f.type for f in sent] == [protocol.HEARTBEAT] * int(round(0.5 / driver.Ts))
+        assert [f.seq for f in sent] == list(range(len(sent)))
+        assert driver.gyro_bias == pytest.approx(330 / GYRO_LSB_PER_RADS, rel=1e-12)
+        assert driver.filter.theta == pytest.approx(0.1, abs=2e-4)  # accelerometer resolution
+    finally:
+        driver.port.close()
+
+
+def test_disarm_sends_zero_torque_then_disarm(lockstep):
+    robot = LockstepRobot(lockstep, lambda k: (raw_acc(0.0), (0, 0, 0), protocol.FLAG_ARMED if k > 1 else 0))
+    lockstep.sent = np.array([0.3, -0.2])
+    lockstep.armed = True
+    lockstep.disarm()
+    assert not lockstep.armed and lockstep.sent.tolist() == [0.0, 0.0]
+    assert robot.types() == [protocol.TORQUE, protocol.DISARM]
+    assert robot.host[0].payload == (0.0, 0.0) and robot.host[1].payload == ()
+    assert [f.seq for f in robot.host] == [0, 1]
+
+
+def test_close_disarms_first_and_closes_the_link(lockstep):
+    robot = LockstepRobot(lockstep, lambda k: None)
+    lockstep.close()
+    assert robot.types() == [protocol.TORQUE, protocol.DISARM] and robot.host[0].payload == (0.0, 0.0)
+    assert not lockstep.port.is_open
+    lockstep.close()  # closed already: nothing more is written, no error
+    assert len(robot.host) == 2
+
+
+def test_close_over_tcp_sends_disarm_and_ends_the_stream(params):
+    """socket://: the DISARM reaches the robot before the host's end of stream (the
+    driver half-closes, drains and closes, so no reset destroys the DISARM in flight)."""
+    import socket
+    import threading
+
+    server = socket.create_server(("127.0.0.1", 0))
+    received = bytearray()
+
+    def robot():
+        conn, _ = server.accept()
+        conn.sendall(b"\x00" * 100)  # unread input at the host when it closes
+        conn.settimeout(10)
+        while chunk := conn.recv(4096):
+            received.extend(chunk)
+        conn.close()
+
+    thread = threading.Thread(target=robot)
+    thread.start()
+    driver = HardwareDriver(f"socket://127.0.0.1:{server.getsockname()[1]}", params, version=protocol.V1)
+    driver.close()
+    thread.join(10)
+    server.close()
+    assert not thread.is_alive()  # the robot saw the end of the stream
+    assert [f.type for f in host_frames(bytes(received))] == [protocol.TORQUE, protocol.DISARM]
+    assert not driver.port.is_open
+
+
+def test_a_fault_raised_from_outside_zeroes_the_torque_and_disarms(lockstep):
+    """set_fault (the run's log, say): disarmed at once, the first fault kept, its time
+    and text; the next command period sends TORQUE(0, 0) and DISARM."""
+    robot = LockstepRobot(lockstep, lambda k: (raw_acc(0.0), (0, 0, 0), 0))
+    lockstep.armed = True
+    lockstep.sent = np.array([0.1, 0.1])
+    lockstep.set_fault(FAULT_LOG, "the log could not be written", time=1.25)
+    assert not lockstep.armed
+    assert lockstep.fault == FAULT_LOG and lockstep.fault_time == 1.25
+    assert lockstep.fault_message() == "the log could not be written"
+    assert lockstep.fault_wall_time == lockstep.clock()
+    lockstep.set_fault(FAULT_LINK_LOST, "a second one")
+    assert lockstep.fault == FAULT_LOG and lockstep.fault_message() == "the log could not be written"
+    assert lockstep.fault_time == 1.25
+    robot.host.clear()
+    context = lockstep.CreateDefaultContext()
+    lockstep.get_input_port(0).FixValue(context, [0.2, 0.2])
+    lockstep.SendCommand(context)
+    assert robot.types() == [protocol.TORQUE, protocol.DISARM] and robot.host[0].payload == (0.0, 0.0)
+    assert lockstep.sent.tolist() == [0.0, 0.0]
+
+
+def test_set_limits_replaces_the_limits(lockstep):
+    limits = driver_module.LatencyLimits(0.05, 0.02, 0.07, "a test", hold=0.3, hard_limit=0.09)
+    lockstep.set_limits(limits)
+    assert lockstep.limits is limits
+    assert lockstep.timing_report()["limits"] == {"max_sensor_age_s": 0.05, "max_command_latency_s": 0.02,
+                                                  "arm_ack_timeout_s": 0.07, "source": "a test"}
+
+
+def test_lockstep_robot_without_sync_or_streaming_ends_the_run(lockstep, params, monkeypatch):
+    """--lockstep: a robot that sends nothing for LOCKSTEP_WAIT s (here 0.05 s), or streams
+    sensor frames with no SYNC for LOCKSTEP_STREAMING s of wall time (here a wall clock
+    the test sets), is a lost link."""
+    monkeypatch.setattr(driver_module, "LOCKSTEP_WAIT", 0.05)
+    LockstepRobot(lockstep, lambda k: None, sync=False)
+    lockstep._write(protocol.HEARTBEAT)
+    with pytest.raises(serial.SerialException, match="no SYNC from the robot in 0.05 s"):
+        lockstep._receive()
+    assert lockstep.port.timeout == 0  # back to non-blocking reads
+
+    streaming = HardwareDriver("loop://", params, lockstep=True, version=protocol.V1)
+    wall = [100.0]
+    monkeypatch.setattr(driver_module.time, "monotonic", lambda: wall[0])
+    reads = []
+
+    def read(size=1):  # a robot streaming in real time: a frame every 0.5 s of wall time, no SYNC
+        wall[0] += 0.5
+        reads.append(size)
+        return protocol.encode(protocol.SENSOR, len(reads), (5000 * len(reads), 0, 0, *raw_acc(0.0), 0, 0, 0, 0))
+
+    streaming.port.read = read
+    try:
+        streaming._write(protocol.HEARTBEAT)
+        with pytest.raises(serial.SerialException, match="no lockstep SYNC for 2.0 s"):
+            streaming._receive()
+        # the first frame starts the wall clock; 2.0 s after it is not yet too long, 2.5 s is
+        assert len(reads) == 6
+    finally:
+        del streaming.port.read
+        streaming.port.close()
+
+
+def test_a_sync_frame_without_lockstep_is_a_lost_link(params):
+    """Without --lockstep, a SYNC frame (a lockstep robot) ends the run at once."""
+    driver = HardwareDriver("loop://", params, clock=lambda: 0.0, version=protocol.V1)
+    try:
+        driver.port.write(protocol.encode(protocol.SYNC, 1, (10000,)))
+        with pytest.raises(serial.SerialException, match="lockstep SYNC frame"):
+            driver._receive()
+    finally:
+        driver.port.close()
+
+
+def test_a_limit_held_and_the_stall_in_the_message(lockstep):
+    """A value beyond its limit is a fault once it has been beyond it for ``hold`` s (or at
+    once beyond ``hard_limit``); the message says for how long, and names a host stall
+    when the loop meanwhile lagged more than half a period (docs/protocol.md)."""
+    Ts = lockstep.Ts
+    lockstep.set_limits(driver_module.LatencyLimits(0.03, hold=0.05, hard_limit=0.2))
+    held = [lockstep._held("_stale_since", 0.031, 0.03, 1.0 + k * Ts, 0.0) for k in range(6)]
+    assert held == [False] * 5 + [True]  # from 1.00 s, held at 1.05 s
+    assert lockstep._held_for("_stale_since", 1.05) == ", for 50 ms"
+    assert lockstep._held_for("_stale_since", 1.0) == ""
+    assert lockstep._stall_text() == ""
+    assert not lockstep._held("_stale_since", 0.03, 0.03, 1.06, 0.0)  # at the limit: not beyond it
+    assert lockstep._stale_since is None
+    assert lockstep._held("_stale_since", 0.2001, 0.03, 2.0, 0.0)  # beyond the hard limit: at once
+    lockstep._held("_delay_since", 0.05, 0.03, 3.0, Ts / 2)  # a new excursion: the lag meanwhile from 0
+    assert lockstep._stall_text() == ""  # half a period behind is no stall
+    lockstep._held("_delay_since", 0.05, 0.03, 3.01, 0.0123)
+    lockstep._held("_delay_since", 0.05, 0.03, 3.02, 0.002)
+    assert lockstep._stall_text() == ("; meanwhile the host loop fell up to 12 ms behind real time: this computer "
+                                      "stalled")
+    lockstep._held("_delay_since", 0.01, 0.03, 3.03, 0.0)
+    lockstep._held("_delay_since", 0.05, 0.03, 3.04, 0.0)
+    assert lockstep._stall_text() == ""
+
+
+def test_the_timing_report_of_a_v2_link_before_arm(params):
+    """A v2 robot in lockstep acknowledging each HEARTBEAT at its next frame: the loop's
+    delay before ARM is one period (the frame the host acted on when it sent period k's
+    HEARTBEAT is period k-1's); no command latency or loop delay while armed yet;
+    version 2; an oversized run counts as malformed."""
+    driver = HardwareDriver("loop://", params, lockstep=True)
+    try:
+        assert driver.timing_report()["protocol_version"] == protocol.V2  # what the host speaks first
+        assert driver.timing_report()["frames_per_tick_mean"] == 0.0  # no tick yet
+        robot = LockstepRobot(driver, lambda k: (raw_acc(0.0), (0, 0, 0), 0), version=protocol.V2)
+        driver.calibrate(0.2)
+        robot._write(b"\x01" * 70 + b"\x00")  # longer than any frame: dropped as malformed
+        driver._receive()
+        report = driver.timing_report()
+        assert report["link_delay_before_arm_s"] == pytest.approx(driver.Ts, abs=1e-9)
+        assert report["protocol_version"] == protocol.V2
+        assert report["max_loop_delay_s"] is None and report["max_command_latency_s"] is None
+        assert report["malformed"] == 1 and report["round_trip_s"] == 0.0
+        assert report["time_stamps_backwards"] == 0 and report["time_stamps_jumped"] == 0
+    finally:
+        driver.port.close()
+
+
+def test_a_v1_host_reports_version_1(lockstep):
+    assert lockstep.timing_report()["protocol_version"] == protocol.V1
