@@ -12,6 +12,7 @@ import os
 import sys
 
 from twabr_drake.cli import analyze, codegen, design, emulator, identify, linear, plot, robustness, run, simulate
+from twabr_drake.cli import check_robot
 from twabr_drake.cli.common import (EXIT_BAD_INPUT, EXIT_FAULT, EXIT_FELL, Parser, finish_help,  # noqa: F401
                                     print_json)
 from twabr_drake.errors import InputError
@@ -29,6 +30,7 @@ cmd_robustness = robustness.cmd_robustness
 cmd_codegen = codegen.cmd_codegen
 cmd_identify = identify.cmd_identify
 cmd_plot = plot.cmd_plot
+cmd_check_robot = check_robot.cmd_check_robot
 
 
 def build_parser():
@@ -47,6 +49,7 @@ def build_parser():
     codegen.add_parser(sub, module.cmd_codegen)
     identify.add_parser(sub, module.cmd_identify)
     plot.add_parser(sub, module.cmd_plot)
+    check_robot.add_parser(sub, module.cmd_check_robot)
     finish_help(parser)
     return parser
 

@@ -7,7 +7,12 @@ import signal
 from twabr_drake.cli.common import MAX_WALL_TIME, finite_float, flag_at, int_in_range
 from twabr_drake.hardware.emulator import EmulatorSettings, RobotEmulator, serve_pty, serve_tcp
 from twabr_drake.model.robot_file import load_robot
+from twabr_drake.model.sensors import WHEELS
 from twabr_drake.model.settings import DEFAULT_COUNTS_PER_REV, SENSOR_FRAMES_PER_PERIOD
+
+
+DEFAULT_THETA0 = 0.02  # rad, the robot's tilt before the first ARM
+STAND_TILT = 0.1  # rad, the body's lean on a bring-up stand (forward; check-robot reads the IMU's heading from it)
 
 
 def cmd_robot_emulator(args):
@@ -15,12 +20,15 @@ def cmd_robot_emulator(args):
     params = robot.params
     # by default the robot file's encoders (and the emulator's rate per control period)
     counts = robot.sensors.counts_per_rev if args.counts_per_rev is None else args.counts_per_rev
+    theta0 = args.theta0 if args.theta0 is not None else STAND_TILT if args.on_stand else DEFAULT_THETA0
     settings = EmulatorSettings(counts_per_rev=counts, sensor_rate=args.sensor_rate,
                                 accel_noise=args.accel_noise, gyro_noise=args.gyro_noise, gyro_bias=args.gyro_bias,
                                 drop=args.drop, corrupt=args.corrupt, latency=args.latency,
-                                disconnect_after=args.disconnect_after, theta0=args.theta0, seed=args.seed,
+                                disconnect_after=args.disconnect_after, theta0=theta0, seed=args.seed,
                                 max_time=args.max_time, raise_flags=tuple(args.raise_flag),
-                                encoder_jump=args.encoder_jump)
+                                encoder_jump=args.encoder_jump, swap_wheels=args.swap_wheels,
+                                invert_encoder=tuple(args.invert_encoder), invert_motor=tuple(args.invert_motor),
+                                imu_rotation=args.imu_rotation, on_stand=args.on_stand)
     if args.firmware or args.controller_dir:
         from twabr_drake.hardware.firmware_emulator import make_emulator  # start-up: --firmware, --controller-dir only
 
@@ -61,13 +69,16 @@ def add_parser(sub, func):
                    "period, 200 Hz for the BalanceBug)")
     p.add_argument("--accel-noise", type=finite_float("--accel-noise", lo=0, hi=100), default=0.04, metavar="M/S2")
     p.add_argument("--gyro-noise", type=finite_float("--gyro-noise", lo=0, hi=10), default=0.002, metavar="RAD/S")
-    p.add_argument("--gyro-bias", type=finite_float("--gyro-bias", lo=-10, hi=10), default=0.005, metavar="RAD/S")
+    p.add_argument("--gyro-bias", type=finite_float("--gyro-bias", lo=-10, hi=10), default=0.005, metavar="RAD/S",
+                   help="the pitch gyro's zero-rate offset (default 0.005; check-robot reports one beyond 0.05)")
     p.add_argument("--drop", type=finite_float("--drop", lo=0, hi=1), default=0.0, metavar="P")
     p.add_argument("--corrupt", type=finite_float("--corrupt", lo=0, hi=1), default=0.0, metavar="P")
     p.add_argument("--latency", type=finite_float("--latency", lo=0, hi=10), default=0.0, metavar="S")
     p.add_argument("--disconnect-after", type=finite_float("--disconnect-after", lo=0, hi=MAX_WALL_TIME),
                    metavar="S")
-    p.add_argument("--theta0", type=finite_float("--theta0", lo=-1.5, hi=1.5), default=0.02, metavar="RAD")
+    p.add_argument("--theta0", type=finite_float("--theta0", lo=-1.5, hi=1.5), default=None, metavar="RAD",
+                   help=f"initial tilt, held until the first ARM (default {DEFAULT_THETA0}); with --on-stand the "
+                   f"body's lean on the stand (default {STAND_TILT}, forward)")
     p.add_argument("--truth", metavar="FILE.csv", help="log the true state every sample")
     p.add_argument("--seed", type=int_in_range("--seed", 0, 2**31 - 1), default=0)
     p.add_argument("--max-time", type=finite_float("--max-time", lo=0, lo_strict=True, hi=MAX_WALL_TIME),
@@ -85,4 +96,18 @@ def add_parser(sub, func):
     p.add_argument("--controller-dir", metavar="DIR",
                    help="with --firmware: build in this twabr codegen output, so the robot also accepts ARM "
                    "in onboard mode (protocol v2)")
+    wiring = p.add_argument_group("wiring faults (twabr check-robot finds them; any combination)")
+    wiring.add_argument("--on-stand", action="store_true", help="the robot on a bring-up stand: wheels off the "
+                        "ground spinning freely (wheel and rotor inertia, the robot file's c_r, c_l), body held "
+                        "still at --theta0")
+    wiring.add_argument("--swap-wheels", action="store_true", help="the two wheels' motor and encoder cables "
+                        "exchanged (TORQUE T_r drives the left wheel, enc_r reads the left wheel)")
+    wiring.add_argument("--invert-encoder", choices=WHEELS, action="append", default=[], metavar="r|l",
+                        help="that wheel's encoder counts backwards (repeat for both)")
+    wiring.add_argument("--invert-motor", choices=WHEELS, action="append", default=[], metavar="r|l",
+                        help="that wheel's motor turns backwards (repeat for both)")
+    wiring.add_argument("--imu-rotation", type=finite_float("--imu-rotation", lo=-360, hi=360), default=0.0,
+                        metavar="DEG", help="the IMU mounted turned by DEG about the body's vertical axis, "
+                        "counter-clockwise seen from above (180: facing backwards); its accelerometer and gyro "
+                        "axes turn with it")
     p.set_defaults(func=func)

@@ -48,6 +48,7 @@ from twabr_drake.analysis.discretize import check_sample_time
 from twabr_drake.hardware import protocol
 from twabr_drake.hardware.clock import OffsetFit, RobotClock
 from twabr_drake.hardware.sensing import ComplementaryFilter, accel_tilt, encoders_to_pose
+from twabr_drake.hardware.wiring_faults import Wiring
 from twabr_drake.model.params import RobotParams
 from twabr_drake.model.plant import ALPHA, ALPHA_DOT, MEASURED, NUM_INPUTS, NUM_STATES, THETA, THETA_DOT, V, X
 from twabr_drake.model.settings import LinkSettings
@@ -182,6 +183,9 @@ class HardwareDriver(LeafSystem):
         and the ARM acknowledgement, no loop-delay limit).
     version : protocol version the host speaks first (2, falling back to 1 for a
         v1 robot; 1: v1 only).
+    wiring : how the robot is wired (:class:`~twabr_drake.hardware.wiring_faults.Wiring`,
+        from the robot file's ``sensors:`` and ``actuator:`` keys): undone on every SENSOR
+        frame as it arrives and on every TORQUE sent (default: wired as the protocol says).
     """
 
     ARM_MODE = protocol.MODE_HOST  # the mode a v2 ARM asks for (onboard.OnboardDriver: MODE_ONBOARD)
@@ -189,8 +193,9 @@ class HardwareDriver(LeafSystem):
 
     def __init__(self, url: str, params: RobotParams, link: LinkSettings = LinkSettings(),
                  lockstep: bool = False, clock=time.monotonic, baudrate: int = 115200,
-                 limits: LatencyLimits | None = None, version: int = protocol.V2):
+                 limits: LatencyLimits | None = None, version: int = protocol.V2, wiring: Wiring = Wiring()):
         super().__init__()
+        self.wiring = wiring
         self.params = params
         self.link = link
         self.limits = limits or LatencyLimits.from_link(link)
@@ -270,6 +275,8 @@ class HardwareDriver(LeafSystem):
         version = self.version
         if msg_type == protocol.ARM and version >= protocol.V2:
             payload = (self.ARM_MODE,)
+        if msg_type == protocol.TORQUE:  # the wheels' torques, through the robot's motor wiring
+            payload = self.wiring.sent_torques(payload, self.params.torque_limit)
         if self._first_write is None:
             self._first_write = self.clock()
         self._pending.append((seq, msg_type, self.clock(), self.robot_clock.time if self._arrival else None))
@@ -328,6 +335,9 @@ class HardwareDriver(LeafSystem):
                     self._synced += 1
                     self._lockstep_stream = None
                 else:
+                    if frame.type == protocol.SENSOR and not self.wiring.is_identity:  # as the wheels and body see it
+                        fixed = self.wiring.fix_sensor_fields(frame.sensor, protocol.GYRO_LSB_PER_RADS)
+                        frame = dataclasses.replace(frame, payload=fixed + frame.payload[len(fixed):])
                     frames.append(frame)
                     if self.lockstep and self._synced < self._steps:
                         self._check_streaming()

@@ -11,6 +11,13 @@ Faults can be injected: dropped, corrupted or delayed frames, a link cut, the
 FELL or WATCHDOG flag, an encoder jump. ``truth`` streams the true state to a
 CSV file as it runs.
 
+The robot can be wired wrong (``twabr check-robot`` finds it): wheels swapped, an
+encoder or a motor inverted, the IMU turned about the vertical axis
+(:mod:`twabr_drake.hardware.wiring_faults`, applied at the robot's boundary: the raw
+readings leaving it and the torques reaching it, the physics untouched), and it can sit
+on a stand (``on_stand``: :class:`twabr_drake.hardware.stand.StandPlant`, wheels in the
+air, body held at ``theta0``).
+
 ``serve`` runs in real time; ``serve_lockstep`` advances one control period per
 HEARTBEAT, TORQUE or REFERENCE received and answers with that period's sensor
 frames and a SYNC frame, with no sleeping and no wall clock (deterministic link
@@ -46,9 +53,12 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 
 from twabr_drake.hardware import protocol
+from twabr_drake.hardware.stand import StandPlant
+from twabr_drake.hardware.wiring_faults import Wiring, wrap_degrees
 from twabr_drake.model.params import RobotParams
 from twabr_drake.model.plant import (ALPHA, ALPHA_DOT, NUM_INPUTS, NUM_STATES, STATE_NAMES, THETA, THETA_DOT, V,
                                      X, TwabrPlant, set_initial_state, wheel_angles)
+from twabr_drake.model.sensors import WHEELS
 from twabr_drake.model.settings import DEFAULT_COUNTS_PER_REV, SENSOR_FRAMES_PER_PERIOD, check_range
 from twabr_drake.simulation.metrics import FELL_ANGLE
 
@@ -70,6 +80,12 @@ class EmulatorSettings:
     max_time: float = 3600.0  # s, the emulator stops by itself
     raise_flags: tuple = ()  # (flag name "fell" | "watchdog", robot time s) pairs: the flag is set from then on
     encoder_jump: float | None = None  # robot time s from which the right encoder reads 2^31 - 1
+    # wiring faults (hardware/wiring_faults.py), wheels named by the physical wheel
+    swap_wheels: bool = False  # motor and encoder cables of the two wheels exchanged
+    invert_encoder: tuple = ()  # "r", "l": that wheel's encoder counts backwards
+    invert_motor: tuple = ()  # "r", "l": that wheel's motor turns backwards
+    imu_rotation: float = 0.0  # deg, the IMU turned about the body's vertical axis (180: facing backwards)
+    on_stand: bool = False  # wheels off the ground, body held at theta0 (hardware/stand.py)
 
     def __post_init__(self):
         for name in ("drop", "corrupt"):
@@ -85,6 +101,11 @@ class EmulatorSettings:
         if not abs(self.theta0) < FELL_ANGLE:
             raise InputError(f"theta0 must be within (-pi/2, pi/2) rad, got {self.theta0!r}")
         check_range("emulator", "counts_per_rev", self.counts_per_rev, 1, 10**7, integer=True)
+        if not -360 <= self.imu_rotation <= 360:
+            raise InputError(f"--imu-rotation must be in [-360, 360] deg, got {self.imu_rotation!r}")
+        for flag, wheels in (("--invert-encoder", self.invert_encoder), ("--invert-motor", self.invert_motor)):
+            if isinstance(wheels, str) or any(w not in WHEELS for w in wheels):
+                raise InputError(f"{flag} takes wheels out of {list(WHEELS)}, got {wheels!r}")
         for name, at in self.raise_flags:
             if name not in RAISABLE_FLAGS or not at >= 0:
                 raise InputError(f"--raise-flag must be NAME:T with NAME in {sorted(RAISABLE_FLAGS)} and T >= 0 s, "
@@ -92,6 +113,13 @@ class EmulatorSettings:
 
 
 RAISABLE_FLAGS = {name.lower(): bit for bit, name in protocol.FLAG_NAMES.items()}  # fell, watchdog
+
+
+def wiring_of(settings: EmulatorSettings) -> Wiring:
+    """The emulator's wiring faults as a :class:`Wiring` (the fault direction)."""
+    return Wiring(swap_encoders=settings.swap_wheels, invert_encoder=tuple(dict.fromkeys(settings.invert_encoder)),
+                  swap_motors=settings.swap_wheels, invert_motor=tuple(dict.fromkeys(settings.invert_motor)),
+                  imu_rotation=wrap_degrees(settings.imu_rotation))
 
 
 class _SocketLink:
@@ -165,7 +193,8 @@ class RobotEmulator:
         self.sensor_rate = settings.sensor_rate or SENSOR_FRAMES_PER_PERIOD / params.sample_time  # Hz
         self.dt = 1.0 / self.sensor_rate
         self.rng = np.random.default_rng(settings.seed)
-        self.plant = TwabrPlant(params, rotor)
+        self.wiring = wiring_of(settings)
+        self.plant = self._make_plant(params, rotor)
         self._torque_in = self.plant.GetInputPort("torque")
         self.simulator = Simulator(self.plant)
         self.context = self.simulator.get_mutable_context()
@@ -198,6 +227,13 @@ class RobotEmulator:
                 raise InputError(f"--truth: cannot write {str(truth_path)!r}: {err.strerror}") from None
             self._truth = csv.writer(self._truth_file)
             self._truth.writerow(TRUTH_COLUMNS)
+
+    def _make_plant(self, params: RobotParams, rotor: str):
+        """The physics: the lab's plant, or the stand (``settings.on_stand``); input ``torque``
+        (N m on the wheels), output ``state`` (the lab's six states)."""
+        if self.settings.on_stand:
+            return StandPlant(params, self.settings.theta0)
+        return TwabrPlant(params, rotor)
 
     def _new_decoder(self):
         """A new connection: new replay tracking, and v1 until the host speaks v2."""
@@ -265,7 +301,7 @@ class RobotEmulator:
         falling behind it for good."""
         until = self.t + self.dt if until is None else max(until, self.t + self.dt)
         self._span = until - self.t
-        self.applied = np.array(self._applied_torque(now), dtype=float)
+        self.applied = self.wiring.wheel_torques(self._applied_torque(now))  # the wheels', through the wiring
         self._prev_v = self.state()[V]
         if self._raised(protocol.FLAG_FELL):
             self.fell = True
@@ -297,16 +333,19 @@ class RobotEmulator:
         s = self.state()
         st = self.settings
         beta_r, beta_l = wheel_angles(s[X], s[ALPHA], self.params)
-        counts = [int(round(b / (2 * math.pi) * st.counts_per_rev)) for b in (beta_r, beta_l)]
+        counts = self.wiring.raw_counts([round(b / (2 * math.pi) * st.counts_per_rev) for b in (beta_r, beta_l)])
         if st.encoder_jump is not None and self.t >= st.encoder_jump:
             counts[0] = 2**31 - 1
         v_dot = 0.0 if not self.ever_armed else (s[V] - self._prev_v) / self._span
+        if not getattr(self.plant, "body_moves", True):  # on the stand: the wheels turn, the body is still
+            v_dot, s = 0.0, np.where(np.isin(np.arange(NUM_STATES), (ALPHA_DOT, THETA_DOT)), 0.0, s)
         g, theta = self.params.g, s[THETA]
         noise = self.rng.normal(size=6)
         accel = np.array([v_dot * math.cos(theta) - g * math.sin(theta), 0.0,
                           v_dot * math.sin(theta) + g * math.cos(theta)]) + st.accel_noise * noise[:3]
         gyro = np.array([-s[ALPHA_DOT] * math.sin(theta), s[THETA_DOT] + st.gyro_bias,
                          s[ALPHA_DOT] * math.cos(theta)]) + st.gyro_noise * noise[3:]
+        accel, gyro = self.wiring.imu_reading(accel), self.wiring.imu_reading(gyro)  # the IMU's mounting
         a_raw = np.clip(np.round(accel * protocol.ACCEL_LSB_PER_MS2), -32768, 32767).astype(int)
         g_raw = np.clip(np.round(gyro * protocol.GYRO_LSB_PER_RADS), -32768, 32767).astype(int)
         return counts, [int(v) for v in a_raw], [int(v) for v in g_raw]

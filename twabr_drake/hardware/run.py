@@ -23,6 +23,7 @@ from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 
 from twabr_drake.hardware.driver import FAULT_LOG, LATENCY_HOLD, NO_FAULT, STATUS_NAMES, ArmRefused, HardwareDriver, LatencyLimits
 from twabr_drake.hardware.latency import delay_tolerance
+from twabr_drake.hardware.wiring_faults import Wiring
 from twabr_drake.model.params import RobotParams
 from twabr_drake.model.plant import INPUT_NAMES, MEASUREMENT_NAMES, STATE_NAMES
 from twabr_drake.model.settings import LinkSettings
@@ -249,7 +250,7 @@ def run_on_robot(url: str, params: RobotParams, controller: str = DEFAULT_CONTRO
                  lockstep: bool = False, restore_signals: bool = True, reference_rates=None, visualize=None,
                  options: LoopOptions | None = None, max_sensor_age: float | None = None,
                  max_command_latency: float | None = None, limits: LatencyLimits | None = None,
-                 excitation=None) -> RunResult:
+                 excitation=None, wiring: Wiring = Wiring()) -> RunResult:
     """Arm, run the diagram with the driver in place of the plant for ``duration``
     seconds (wall clock; robot periods in ``lockstep``), or until a fault or a stop
     signal, disarm, and report. Raises ConnectionError (``ArmRefused`` among them)
@@ -264,11 +265,13 @@ def run_on_robot(url: str, params: RobotParams, controller: str = DEFAULT_CONTRO
     (s) override the design's, ``limits`` replaces them all. A link whose delay,
     measured before ARM, already uses up the limit is refused (``ArmRefused``).
     ``excitation``: an identification experiment (``hardware.excitation.Excitation``): the reference
-    chirp about ``reference`` and the torque dither in front of the driver."""
+    chirp about ``reference`` and the torque dither in front of the driver.
+    ``wiring``: how the robot is wired (the robot file's ``sensors:`` and ``actuator:`` keys,
+    ``Wiring.from_robot``), undone by the driver on every frame."""
     if not np.isfinite(duration) or duration <= 0:
         raise InputError(f"duration must be > 0 s, got {duration!r}")
     options = options or run_options(controller, params, None, horizon, lockstep)
-    driver = HardwareDriver(url, params, link=link, lockstep=lockstep, limits=limits)
+    driver = HardwareDriver(url, params, link=link, lockstep=lockstep, limits=limits, wiring=wiring)
     run_log = None
     try:
         plant, loop_reference = driver, reference

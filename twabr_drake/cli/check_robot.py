@@ -1,0 +1,115 @@
+"""``twabr check-robot``: the bring-up sequence on a stand (hardware/check_robot.py).
+
+Exit code: 0 every check passed; 1 a check failed (the patch is printed; a failure with
+no patch says what to change by hand); 3 the sequence stopped early (not on a stand, a
+robot flag, the link; zero torque and DISARM sent); 2 bad input; 128 + the signal number
+when stopped by Ctrl-C (SIGINT), SIGTERM or SIGHUP (zero torque and DISARM sent).
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+
+import yaml
+
+from twabr_drake.cli.common import EXIT_FAULT, print_json
+from twabr_drake.errors import InputError
+from twabr_drake.hardware.check_robot import TruthWatcher, apply_patch, ask_person, check_robot
+from twabr_drake.hardware.driver import HardwareDriver
+from twabr_drake.hardware.wiring_faults import Wiring
+from twabr_drake.model.params import packaged_params_path
+from twabr_drake.model.robot_file import _resolve, load_robot
+from twabr_drake.model.yaml_input import read_yaml
+
+EXIT_CHECK_FAILED = 1
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
+
+
+class _Stop(BaseException):
+    def __init__(self, signum):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+def cmd_check_robot(args):
+    robot = load_robot(args.params)
+    params = robot.params
+    wiring = Wiring.from_robot(robot)
+    say = (lambda line: print(line, file=sys.stderr, flush=True)) if args.json else \
+        (lambda line: print(line, flush=True))
+    if args.watch_truth:
+        observe = TruthWatcher(args.watch_truth, params)
+    elif sys.stdin is None or sys.stdin.closed:
+        raise InputError("check-robot asks which wheel turned: it needs a terminal on stdin, or --watch-truth")
+    else:
+        observe = ask_person(lambda prompt: _ask(prompt, say), say)
+    path = _resolve(args.params)
+    if args.write_patched:
+        data = read_yaml(path, "parameter file")  # read before anything moves: a bad file is an error now
+    driver = HardwareDriver(args.port, params, link=robot.link, lockstep=args.lockstep, wiring=wiring)
+
+    def stop(signum, frame):
+        raise _Stop(signum)
+
+    previous = {s: signal.signal(s, stop) for s in STOP_SIGNALS}
+    say(f"check-robot: {robot.source} on {args.port} ({'lockstep' if args.lockstep else 'real time'}); "
+        f"wiring keys applied: {_describe(wiring)}; Ctrl-C stops (zero torque, DISARM)")
+    try:
+        report = check_robot(driver, params, wiring, robot.sensors.counts_per_rev, observe, say)
+    except (KeyboardInterrupt, _Stop) as err:
+        signum = err.signum if isinstance(err, _Stop) else signal.SIGINT
+        sys.stderr.write(f"check-robot: stopped by {signal.Signals(signum).name}; zero torque sent, robot disarmed\n")
+        return 128 + signum
+    finally:
+        for s, old in previous.items():
+            signal.signal(s, old)
+    if args.json:
+        print_json(report.as_json())
+    else:
+        for check in report.checks:
+            print(f"check-robot: {check.line()}")
+        if report.patch:
+            print("check-robot: robot-file patch (merge into " + robot.source + "):")
+            print(yaml.safe_dump(report.patch, default_flow_style=None, sort_keys=True).rstrip())
+        print(f"check-robot: faults: {', '.join(report.faults) if report.faults else 'none'}")
+    if args.write_patched:
+        if report.aborted:
+            say("check-robot: --write-patched: not written, the sequence stopped early")
+        else:
+            text = yaml.safe_dump(apply_patch(data, report.patch), default_flow_style=None, sort_keys=False)
+            with open(args.write_patched, "w") as f:
+                f.write(f"# {path.name} with the patch of twabr check-robot (comments of the original dropped)\n")
+                f.write(text)
+            say(f"check-robot: wrote the patched robot file {args.write_patched}")
+    if report.aborted:
+        return EXIT_FAULT
+    return 0 if report.passed else EXIT_CHECK_FAILED
+
+
+def _ask(prompt, say):
+    try:
+        return input(prompt)
+    except EOFError:
+        raise InputError("check-robot: stdin ended before the wheel question was answered (use --watch-truth with "
+                         "the emulator)") from None
+
+
+def _describe(wiring: Wiring) -> str:
+    given = {k: v for k, v in vars(wiring).items() if v != getattr(Wiring(), k)}
+    return ", ".join(f"{k} = {v}" for k, v in given.items()) or "none"
+
+
+def add_parser(sub, func):
+    p = sub.add_parser("check-robot", help="first power-on: the bring-up sequence on a stand (signs, wiring, IMU, "
+                       "deadband, link), PASS/FAIL and the robot-file patch")
+    p.add_argument("--port", required=True, metavar="URL", help="pyserial URL: /dev/ttyUSB0, socket://HOST:PORT")
+    p.add_argument("--params", metavar="FILE", help=f"robot file (default {packaged_params_path().name})")
+    p.add_argument("--json", action="store_true", help="print one JSON object: checks (name, passed, measured, "
+                   "expected, unit, note, fault, patch), patch, faults, passed, aborted")
+    p.add_argument("--lockstep", action="store_true",
+                   help="one control period per exchanged frame, no wall clock (with robot-emulator --lockstep)")
+    p.add_argument("--watch-truth", metavar="FILE.csv", help="see the wheels through an emulator's --truth file "
+                   "instead of asking which wheel turned (tests, demos)")
+    p.add_argument("--write-patched", metavar="FILE", help="write the robot file with the patch merged in")
+    p.set_defaults(func=func)
