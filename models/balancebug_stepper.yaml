@@ -30,7 +30,7 @@ actuator:
   steps_per_rev: 200        # 1.8 degree hybrid stepper (NEMA 17)
   microsteps: 16            # A4988 with MS1 = MS2 = MS3 high
   max_step_rate: 20000      # microsteps/s the ESP32's step timer issues (39 rad/s of wheel)
-  max_acceleration: 400     # rad/s^2, the command's limit (the step generator's ramp)
+  max_acceleration: 2000    # rad/s^2, the command's limit (the step generator's ramp); the pull-out curve binds first
   # Pull-out torque-speed curve, [wheel speed rad/s, torque N m], linearly interpolated.
   # An estimate, not a datasheet: it starts at the robot's 0.4 N m torque limit (the
   # table's "pancake stepper at low speed", balancebug.md), stays flat to 300 full
@@ -45,3 +45,8 @@ actuator:
     - [40.0, 0.15]
     - [80.0, 0.07]
     - [150.0, 0.0]
+
+# lqr, lqi and mpc weigh the command (rad/s^2) by Bryson's rule at 300 rad/s^2, about the
+# wheel acceleration the low-speed pull-out torque allows with the body upright.
+control:
+  R: [1.1e-5, 1.1e-5]

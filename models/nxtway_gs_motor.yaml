@@ -41,7 +41,11 @@ actuator:
 # torque limit. The two fast poles are the open loop's motor modes, left where they are.
 # lqi needs no weights of its own here (its default feedforward none puts no kick
 # at a step); lqr: design --auto its weights, or --shape-reference.
+# The voltage model has the torque model's A (the back-EMF is its damping) and B scaled
+# by n Kt / Rm, so these poles give the torque robot's closed loop; lqr, lqi and mpc weigh
+# the command by Bryson's rule at the battery voltage, R = 1 / V_max^2 (1/V^2).
 control:
+  R: [0.015625, 0.015625]
   poles: [-1.50606, -2.10850, -2.40977, -3.01222, -95.568367, -254.863376]
   observer_poles: [-40, -44, -48, -52, -56, -60]
   mpc:

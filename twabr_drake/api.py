@@ -24,7 +24,7 @@ def options_from_files(robot: RobotConfig | str | None, controller: str | None =
     gains : a gains file from ``twabr design --output`` (its ``control:`` section is
         put over the robot file's; refused for another robot or sample time).
     wiring : ``LoopOptions`` fields of the loop (``noise``, ``delay``, ``seed``,
-        ``use_observer``, ``estimator``, ``rotor``).
+        ``use_observer``, ``estimator``, ``rotor``; ``actuator``: default the robot file's).
     """
     if not isinstance(robot, RobotConfig):
         robot = load_robot(robot)
@@ -36,6 +36,8 @@ def options_from_files(robot: RobotConfig | str | None, controller: str | None =
         rotor = (made.designed_for or {}).get("rotor")
         if rotor is not None:
             wiring.setdefault("rotor", rotor)
+    if not robot.actuator.is_ideal_torque:  # designed on its command's model, its block in the loop
+        wiring.setdefault("actuator", robot.actuator)
     return loop_options(control, controller or DEFAULT_CONTROLLER, **wiring)
 
 

@@ -44,17 +44,24 @@ class LinearModel:
         return control.ss(self.A_d, self.B_d, C, np.zeros((C.shape[0], self.B_d.shape[1])), self.Ts)
 
 
-def linear_model(params: RobotParams, rotor: str = "lab", equilibrium: str = "upright") -> LinearModel:
+def linear_model(params: RobotParams, rotor: str = "lab", equilibrium: str = "upright",
+                 actuator=None) -> LinearModel:
     """Linearize (Drake's ``Linearize``) and discretize (zero-order hold) at the robot's sample time.
+
+    ``actuator`` (an ``ActuatorConfig``; None: the ideal torque source): the model's input
+    is the actuator's command (V for a DC motor, rad/s^2 for a stepper), see
+    :func:`twabr_drake.analysis.linearize.linearize`; every controller designs on it.
 
     Remembered per process for the last robots asked (``design --auto`` designs dozens of
     candidates on one robot); the arrays are read-only, as the model is shared."""
-    return _linear_model(params, rotor, equilibrium)
+    if actuator is not None and actuator.is_ideal_torque:
+        actuator = None  # one cache entry for the torque model
+    return _linear_model(params, rotor, equilibrium, actuator)
 
 
 @functools.lru_cache(maxsize=LINEAR_MODELS_KEPT)
-def _linear_model(params: RobotParams, rotor: str, equilibrium: str) -> LinearModel:
-    A, B = linearize(params, equilibrium, rotor)
+def _linear_model(params: RobotParams, rotor: str, equilibrium: str, actuator=None) -> LinearModel:
+    A, B = linearize(params, equilibrium, rotor, actuator)
     A_d, B_d = discretize(A, B, params.sample_time)
     arrays = (A_d, B_d, output_matrix(MEASURED), output_matrix(TRACKED), params.sample_time, A, B)
     for a in arrays:

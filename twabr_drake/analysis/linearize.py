@@ -11,8 +11,10 @@ from twabr_drake.errors import InputError
 import dataclasses
 
 import numpy as np
+from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import Linearize
 
+from twabr_drake.model.actuators.systems import actuator_system, connect_actuator
 from twabr_drake.model.params import RobotParams, load_params
 from twabr_drake.model.plant import MEASURED, NUM_CONTINUOUS_STATES, NUM_INPUTS, NUM_STATES, THETA, TwabrPlant
 
@@ -38,7 +40,8 @@ def output_matrix(indices=MEASURED) -> np.ndarray:
     return np.eye(NUM_STATES)[list(indices)]
 
 
-def linearize(params: RobotParams | None = None, equilibrium: str = "upright", rotor: str = "lab"):
+def linearize(params: RobotParams | None = None, equilibrium: str = "upright", rotor: str = "lab",
+              actuator=None):
     """Linearize the nonlinear plant with Drake's ``Linearize`` (AutoDiffXd).
 
     Parameters
@@ -48,20 +51,32 @@ def linearize(params: RobotParams | None = None, equilibrium: str = "upright", r
     equilibrium : {"upright", "downward"}
         theta = 0 or theta = pi, at rest, zero torque.
     rotor : {"lab", "relative"}
+    actuator : ActuatorConfig, optional
+        None or type ``torque``: the plant's torque input. Else the plant with the
+        actuator's design system in front of it (:func:`twabr_drake.model.actuators.systems.actuator_system`
+        with ``design=True``), linearized from the actuator's command: a DC motor's
+        voltage-input model (quasi-static current), a stepper's acceleration-input model.
 
     Returns
     -------
     A : (6, 6) ndarray, 1/s
-    B : (6, 2) ndarray, input in N m
+    B : (6, 2) ndarray, input in N m (or the actuator's command unit: V, rad/s^2)
     """
     params = params if params is not None else load_params()
     theta0 = check_equilibrium(equilibrium)
     plant = TwabrPlant(params, rotor)
+    motor = actuator_system(params, actuator, rotor, design=True)
+    if motor is not None:
+        builder = DiagramBuilder()
+        builder.AddNamedSystem("plant", plant)
+        builder.ExportInput(connect_actuator(builder, builder.AddNamedSystem("actuator", motor), plant), "command")
+        builder.ExportOutput(plant.GetOutputPort("state"), "state")
+        plant = builder.Build()
     context = plant.CreateDefaultContext()
     state = np.zeros(NUM_CONTINUOUS_STATES)
     state[THETA] = theta0
     context.SetContinuousState(state)
-    torque = plant.GetInputPort("torque")
+    torque = plant.get_input_port(0)
     torque.FixValue(context, np.zeros(NUM_INPUTS))
     linear = Linearize(plant, context, input_port_index=torque.get_index(),
                        output_port_index=plant.GetOutputPort("state").get_index())

@@ -357,6 +357,7 @@ def robot_control(args):
     flags, only = flag_control(args)
     check_flag_poles(flags, robot.design_params.sample_time)
     args.flag_settings = only
+    args.robot_actuator = None if robot.actuator.is_ideal_torque else robot.actuator  # command_options' actuator
     return robot, control.merged(flags)
 
 
@@ -372,6 +373,7 @@ def check_flag_poles(flags: ControlSettings, sample_time: float) -> None:
 def command_options(args, control, **wiring) -> LoopOptions:
     """The loop options of ``args.controller`` from ``control`` (``robot_control``'s) and the
     flag-only settings, with the loop's wiring."""
+    wiring.setdefault("actuator", getattr(args, "robot_actuator", None))  # the robot file's (robot_control)
     return loop_options(control, args.controller, settings=getattr(args, "flag_settings", None), **wiring)
 
 

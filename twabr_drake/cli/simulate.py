@@ -104,8 +104,13 @@ def cmd_simulate(args):
             print(f"  settling time: {m['settling_time']:.3f} s")
         error = np.array2string(np.array(m["final_error"]), precision=6)
         print(f"  final error [x - x_r, alpha - alpha_r, theta]: {error}")
-        print(f"  max |theta| {m['max_abs_theta']:.4f} rad, max |torque| {m['max_abs_torque']:.4f} N m "
-              f"(limit {params.torque_limit}), saturated {100 * m['saturated_fraction']:.1f} % of samples")
+        unit = out.get("command_unit", "N m")
+        print(f"  max |theta| {m['max_abs_theta']:.4f} rad, max |torque| {m['max_abs_torque']:.4f} {unit} "
+              f"(limit {options.command_limit(params):g}), saturated {100 * m['saturated_fraction']:.1f} % of samples")
+        if "actuator" in out:
+            print(f"  actuator {out['actuator']}: the command is in {unit}; max |wheel torque| "
+                  f"{out['max_abs_wheel_torque']:.4f} N m"
+                  + (f", {out['lost_steps']} full steps lost" if "lost_steps" in out else ""))
         for key in ("mpc_solve_time_median_s", "mpc_solve_time_max_s", "mpc_iterations_median", "mpc_fallbacks"):
             if key in out:
                 print(f"  {key}: {out[key]}")

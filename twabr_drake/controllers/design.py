@@ -40,7 +40,7 @@ class Design:
 def design(params: RobotParams, options) -> Design:
     """Discretize the upright model and compute the gains of ``options.controller``
     (and L when the loop is observed)."""
-    model = linear_model(params, options.rotor)
+    model = linear_model(params, options.rotor, actuator=options.actuator)
     gains = options.spec.design(model, options.settings, options)
     L = observer_gain(params, model, options) if options.observed else None
     return Design(model, gains["K"], gains["N"], L, gains.get("K_i"))

@@ -42,6 +42,10 @@ class LoopOptions:
     delay : one sample of actuation delay between controller and motors.
     seed : seed of the sensor noise.
     rotor : rotor convention of the plant and of the design model.
+    actuator : the robot's ``ActuatorConfig`` (``RobotConfig.actuator``; None: the ideal
+        torque source). The design model's input is its command (``linear_model``), the
+        loop puts its system between the controller's ``torque`` output (then in the
+        actuator's unit) and the plant, and the command is limited at its ``command_limit``.
 
     Shorthands (keywords, not fields): ``poles``, ``Q_i``, ``feedforward`` set
     the field of that name of the controller's settings, and ``mpc`` a dict of
@@ -57,6 +61,7 @@ class LoopOptions:
     delay: bool = False
     seed: int = 0
     rotor: str = "lab"
+    actuator: object = None
     poles: dataclasses.InitVar[tuple | None] = None
     mpc: dataclasses.InitVar[dict | None] = None
     Q_i: dataclasses.InitVar[object] = None
@@ -82,6 +87,11 @@ class LoopOptions:
     @property
     def observed(self) -> bool:
         return self.spec.observed or self.use_observer
+
+    def command_limit(self, params) -> float:
+        """The limit of the controller's command per wheel: ``params.torque_limit`` (N m), or the
+        actuator's (``V_max``, V; ``max_acceleration``, rad/s^2)."""
+        return params.torque_limit if self.actuator is None else self.actuator.command_limit(params)
 
 
 def loop_options(control: ControlSettings, controller: str, **wiring) -> LoopOptions:

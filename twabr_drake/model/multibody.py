@@ -139,6 +139,8 @@ class TwabrMultibody(Diagram):
         How far each tyre yields under half the robot's weight, m (sets its stiffness).
     """
 
+    takes_wheel_torque = True  # an actuator's model goes in front of it (simulation/wiring.py)
+
     def __init__(self, params: RobotParams | None = None, time_step: float = TIME_STEP, friction: float = FRICTION,
                  static_deflection: float = STATIC_DEFLECTION):
         super().__init__()

@@ -65,6 +65,7 @@ def TwabrPlant_(T):
                 raise InputError(f"rotor must be one of {ROTOR_CONVENTIONS}, got {rotor!r}")
             self.params = params if params is not None else load_params()
             self.rotor = rotor
+            self.takes_wheel_torque = True  # an actuator's model goes in front of it (simulation/wiring.py)
             self._float = T is float
             self._nu_dot = numeric_dynamics(rotor, "math" if self._float else "numpy")
             self._cos, self._sin = (math.cos, math.sin) if self._float else (np.cos, np.sin)

@@ -56,7 +56,7 @@ class TractionModel:
     normal_load: float
 
 
-def traction_model(params: RobotParams, A, B, rotor: str = "lab") -> TractionModel:
+def traction_model(params: RobotParams, A, B, rotor: str = "lab", torque_map=None) -> TractionModel:
     """The linear map from (x, u) to the wheels' ground forces (see the module docstring).
 
     Parameters
@@ -64,8 +64,11 @@ def traction_model(params: RobotParams, A, B, rotor: str = "lab") -> TractionMod
     params : RobotParams.
     A, B : the continuous linear model (``analysis.linearize.linearize``) of the same rotor convention.
     rotor : "lab" or "relative".
+    torque_map : (T_x (2, 6), T_u (2, 2)), optional: the wheel torque T = T_x x + T_u u when the
+        input u is an actuator's command (``model.actuators.linear.torque_map``); None: u is the torque.
     """
     check_rotor(rotor)
+    T_x, T_u = (np.zeros((NUM_INPUTS, NUM_STATES)), np.eye(NUM_INPUTS)) if torque_map is None else torque_map
     A, B = np.asarray(A, dtype=float), np.asarray(B, dtype=float)
     p = params
     J_rotor = p.Jra * p.gamma**2
@@ -78,9 +81,8 @@ def traction_model(params: RobotParams, A, B, rotor: str = "lab") -> TractionMod
         rate[V], rate[ALPHA_DOT], rate[THETA_DOT] = 1 / p.r, sign * p.b / p.r, -1.0
         accel_x = (A[V] + sign * p.b * A[ALPHA_DOT]) / p.r
         accel_u = (B[V] + sign * p.b * B[ALPHA_DOT]) / p.r
-        torque = np.eye(NUM_INPUTS)[i]
-        F_x[i] = (-c * rate - (p.Jwa + J_rotor) * accel_x + k * J_rotor * A[THETA_DOT]) / p.r
-        F_u[i] = (torque - (p.Jwa + J_rotor) * accel_u + k * J_rotor * B[THETA_DOT]) / p.r
+        F_x[i] = (T_x[i] - c * rate - (p.Jwa + J_rotor) * accel_x + k * J_rotor * A[THETA_DOT]) / p.r
+        F_u[i] = (T_u[i] - (p.Jwa + J_rotor) * accel_u + k * J_rotor * B[THETA_DOT]) / p.r
     return TractionModel(F_x, F_u, (p.M + 2 * p.m) * p.g / 2)
 
 
@@ -94,10 +96,11 @@ class TractionBound:
 
 
 def traction_bound(params: RobotParams, A, B, rotor: str = "lab", friction: float = DEFAULT_FRICTION,
-                   fraction: float = TRACTION_USABLE_FRACTION) -> TractionBound:
-    """The bound on each wheel's ground force: F_max = fraction * friction * N."""
+                   fraction: float = TRACTION_USABLE_FRACTION, torque_map=None) -> TractionBound:
+    """The bound on each wheel's ground force: F_max = fraction * friction * N
+    (``torque_map``: see :func:`traction_model`)."""
     for name, value, hi in (("friction", friction, 10.0), ("fraction", fraction, 1.0)):
         if not np.isfinite(value) or not 0 < value <= hi:
             raise InputError(f"{name} must be in (0, {hi:g}], got {value!r}")
-    model = traction_model(params, A, B, rotor)
+    model = traction_model(params, A, B, rotor, torque_map)
     return TractionBound(model.F_x, model.F_u, fraction * friction * model.normal_load)

@@ -29,6 +29,8 @@ from twabr_drake.controllers.options import LoopOptions
 from twabr_drake.controllers.reference_shaping import ReferenceShaper
 from twabr_drake.controllers.registry import controller_names
 from twabr_drake.estimation.observer import ESTIMATORS, PredictionObserver  # noqa: F401  (re-exported)
+from twabr_drake.model.actuators.stepper import lost_steps
+from twabr_drake.model.actuators.systems import actuator_system
 from twabr_drake.model.params import RobotParams, load_params
 from twabr_drake.model.plant import NUM_STATES, THETA, TwabrPlant, set_initial_state
 from twabr_drake.model.sensors import SensorModel
@@ -71,9 +73,13 @@ def loop_parts(params, options: LoopOptions, d: Design, plant=None) -> LoopParts
         noise = RandomSource(RandomDistribution.kGaussian, NUM_STATES, d.Ts)
     if options.observed:
         estimator = PredictionObserver(d.A_d, d.B_d, d.L, d.Ts)
+    # the actuator's model goes in front of a simulated plant (one that takes the wheel torque);
+    # a robot link's plant sends the command to the robot's own actuator
+    simulated = plant is None or getattr(plant, "takes_wheel_torque", False)
+    actuator = actuator_system(params, options.actuator, options.rotor) if simulated else None
     return LoopParts(plant if plant is not None else TwabrPlant(params, options.rotor),
-                     options.spec.make_system(params, d, options), d.Ts, params.torque_limit, sensors, noise,
-                     estimator, options.delay)
+                     options.spec.make_system(params, d, options), d.Ts, options.command_limit(params), sensors,
+                     noise, estimator, options.delay, actuator)
 
 
 def _closed_loop_system(params, options, d, plant, log, visualize):
@@ -102,6 +108,10 @@ def _closed_loop_system(params, options, d, plant, log, visualize):
         if plant.HasOutputPort(name):
             export(f"plant_{name}" if name == "status" else name, plant.GetOutputPort(name))
     export("torque", ports.torque)
+    if ports.wheel_torque is not ports.torque:
+        export("wheel_torque", ports.wheel_torque)
+    if ports.actuator is not None and ports.actuator.HasOutputPort("lost_steps"):
+        export("lost_steps", ports.actuator.GetOutputPort("lost_steps"))
     export("command", ports.command)
     export("measurement", ports.measurement)
     if ports.estimate is not None:
@@ -171,6 +181,18 @@ def reference_trajectory(path):
     if len(data) == 1:
         data = np.vstack([data, data + [1.0, 0.0, 0.0]])
     return PiecewisePolynomial.FirstOrderHold(data[:, 0], data[:, 1:].T)
+
+
+def actuator_figures(actuator, data) -> dict:
+    """The JSON keys of an actuator's run: its command unit, the peak wheel torque (N m) and,
+    for a stepper, the full steps lost (``twabr simulate`` prints them)."""
+    if actuator is None or "wheel_torque" not in data:
+        return {}
+    out = {"actuator": actuator.type, "command_unit": actuator.command_unit,
+           "max_abs_wheel_torque": float(np.max(np.abs(data["wheel_torque"])))}
+    if "lost_steps" in data:
+        out["lost_steps"] = lost_steps(data["lost_steps"])
+    return out
 
 
 @dataclasses.dataclass
@@ -246,9 +268,10 @@ def simulate_closed_loop(params: RobotParams | None = None, options: LoopOptions
     wall = time.perf_counter() - start
     data = {name: sink.FindLog(context).data() for name, sink in loop.logs.items()}
     t = loop.logs["state"].FindLog(context).sample_times()
-    metrics = step_metrics(t, data["state"], data["torque"], data["command"], reference, x0, params.torque_limit,
-                           fell=bool(fell))
+    metrics = step_metrics(t, data["state"], data["torque"], data["command"], reference, x0,
+                           options.command_limit(params), fell=bool(fell))
     extra = {"sim_wall_time_s": wall, "realtime_factor": metrics["t_final"] / wall}
+    extra.update(actuator_figures(options.actuator, data))
     if hasattr(loop.controller, "summary"):
         extra.update(loop.controller.summary())
     return SimulationResult(t, data, reference, metrics, loop.design, loop, extra)

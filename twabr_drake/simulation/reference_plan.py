@@ -13,6 +13,7 @@ from __future__ import annotations
 from twabr_drake.controllers.reference_shaping import DEFAULT_TILT_LIMIT, ReferencePlan, plan_reference
 from twabr_drake.model.params import RobotParams
 from twabr_drake.simulation.closed_loop import LoopOptions, design
+from twabr_drake.simulation.pullout_check import check_pullout
 
 
 def plan_loop_reference(params: RobotParams, options: LoopOptions, reference, tilt_limit: float = DEFAULT_TILT_LIMIT,
@@ -29,8 +30,11 @@ def plan_loop_reference(params: RobotParams, options: LoopOptions, reference, ti
     # a controller that keeps the torque limit itself is checked for the tilt only; it may
     # limit a shaped reference's rates (MPC: its speed bound)
     check_torque, max_rates = not spec.saturation_allowed, spec.reference_rates(options.settings)
-    return plan_reference(d, reference, params.torque_limit, tilt_limit, shape=shape, check_torque=check_torque,
-                          max_rates=max_rates)
+    # the command's limit: the torque limit, or an actuator's (V_max, a stepper's max_acceleration)
+    plan = plan_reference(d, reference, options.command_limit(params), tilt_limit, shape=shape,
+                          check_torque=check_torque, max_rates=max_rates)
+    # a stepper: the torque it must give against its pull-out curve (refused, or a slower ramp)
+    return check_pullout(plan, d, params, options.actuator, shape, options.rotor)
 
 
 def rates_of(plan: ReferencePlan):

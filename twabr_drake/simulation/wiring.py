@@ -41,6 +41,11 @@ class LoopParts:
         controller acts on the (sensed) state).
     delay : one sample of actuation delay: the command u(k) computed at t_k reaches the motors
         over [t_(k+1), t_(k+2)) (a ``ZeroOrderHold`` after the controller's own hold).
+    actuator : inputs ``command`` and ``state`` (the plant's), output ``torque`` (N m at the wheels):
+        a DC motor or a stepper (:func:`twabr_drake.model.actuators.systems.actuator_system`), after
+        the limit and the delay. The controller's ``torque`` output then carries the actuator's
+        command (V, rad/s^2) and ``torque_limit`` is the command's limit, in its unit. None: the
+        command is the wheel torque.
     """
 
     plant: object
@@ -51,6 +56,7 @@ class LoopParts:
     noise: object | None = None
     estimator: object | None = None
     delay: bool = False
+    actuator: object | None = None
 
 
 @dataclasses.dataclass
@@ -68,6 +74,8 @@ class LoopPorts:
     acted_on: object  # the state the controller acts on (sensed, or the estimate)
     reference: object  # the controller's reference input (unconnected)
     estimate: object | None = None
+    wheel_torque: object | None = None  # N m at the wheels: the actuator's output (``torque`` without one)
+    actuator: object | None = None  # the added actuator system (None: ideal torque)
 
 
 def wire_loop(builder, parts: LoopParts) -> LoopPorts:
@@ -90,7 +98,14 @@ def wire_loop(builder, parts: LoopParts) -> LoopPorts:
         delay = builder.AddNamedSystem("actuation_delay", ZeroOrderHold(parts.Ts, NUM_INPUTS))
         builder.Connect(torque, delay.get_input_port())
         torque = delay.get_output_port()
-    builder.Connect(torque, plant.GetInputPort("torque"))
+    wheel_torque = torque
+    actuator = None
+    if parts.actuator is not None:  # the command (V, rad/s^2) to the wheel torque
+        actuator = builder.AddNamedSystem("actuator", parts.actuator)
+        builder.Connect(torque, actuator.GetInputPort("command"))
+        builder.Connect(plant.GetOutputPort("state"), actuator.GetInputPort("state"))
+        wheel_torque = actuator.GetOutputPort("torque")
+    builder.Connect(wheel_torque, plant.GetInputPort("torque"))
 
     state, sensed, measurement = plant.GetOutputPort("state"), plant.GetOutputPort("state"), \
         plant.GetOutputPort("measurement")
@@ -109,4 +124,4 @@ def wire_loop(builder, parts: LoopParts) -> LoopPorts:
         estimate = acted_on = estimator.GetOutputPort("estimate")
     builder.Connect(acted_on, controller.GetInputPort("state"))
     return LoopPorts(plant, controller, estimator, state, sensed, measurement, torque, command, acted_on,
-                     controller.GetInputPort("reference"), estimate)
+                     controller.GetInputPort("reference"), estimate, wheel_torque, actuator)

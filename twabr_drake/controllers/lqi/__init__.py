@@ -27,7 +27,7 @@ def design_gains(model, settings, options):
 
 
 def make_system(params, design, options):
-    return LqiController(design.K, design.K_i, design.Ts, N=design.N, torque_limit=params.torque_limit)
+    return LqiController(design.K, design.K_i, design.Ts, N=design.N, torque_limit=options.command_limit(params))
 
 
 def candidates(params, options, fixed=()):

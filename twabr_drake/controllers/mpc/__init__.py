@@ -26,7 +26,7 @@ DEFAULT_ROBOT_HORIZON = 20  # samples, on the robot
 
 
 def make_system(params, design, options):
-    return make_mpc_controller(params, design, options.settings, options.rotor)
+    return make_mpc_controller(params, design, options.settings, options.rotor, actuator=options.actuator)
 
 
 def on_robot(options, params, lockstep):

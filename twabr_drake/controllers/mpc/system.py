@@ -72,17 +72,24 @@ class MpcController(LeafSystem):
         }
 
 
-def make_mpc_controller(params, design, settings: MpcSettings | None = None, rotor: str = "lab") -> MpcController:
+def make_mpc_controller(params, design, settings: MpcSettings | None = None, rotor: str = "lab",
+                        actuator=None) -> MpcController:
     """An MpcController for a loop design (A_d, B_d, Ts; A, B for the traction bound)
     and its MpcSettings: the backend's QP, with the wheels' traction bound unless
-    ``settings.friction`` is 0."""
+    ``settings.friction`` is 0. ``actuator`` (an ``ActuatorConfig``, None: ideal torque):
+    the input bound is its ``command_limit`` and the traction bound maps its command
+    to the wheel torque (:func:`twabr_drake.model.actuators.linear.torque_map`)."""
     settings = settings or MpcSettings()
     traction = None
     if settings.friction > 0:
+        from twabr_drake.model.actuators.linear import torque_map  # only with the traction bound
         from twabr_drake.model.traction import traction_bound  # start-up: only when an MPC controller is built
 
         model = getattr(design, "model", None)
-        A, B = (model.A, model.B) if model is not None and model.A is not None else linearize(params, rotor=rotor)
-        traction = traction_bound(params, A, B, rotor, friction=settings.friction)
-    problem = make_problem(design.A_d, design.B_d, params.torque_limit, settings, traction=traction)
+        A, B = (model.A, model.B) if model is not None and model.A is not None else linearize(params, rotor=rotor,
+                                                                                          actuator=actuator)
+        traction = traction_bound(params, A, B, rotor, friction=settings.friction,
+                                  torque_map=torque_map(params, actuator, rotor))
+    limit = params.torque_limit if actuator is None else actuator.command_limit(params)
+    problem = make_problem(design.A_d, design.B_d, limit, settings, traction=traction)
     return MpcController(problem, design.Ts)
