@@ -89,3 +89,223 @@ def test_section_in_a_robot_file(tmp_path):
         load_robot(path)
     path.write_text(text + "actuator:\n  type: dc_motor\n  R_m: 1\n  K_t: 0.1\n  K_b: 0.1\n  V_max: 12\n")
     assert load_robot(path).actuator.gear_ratio == 1.0  # the robot's gamma
+
+
+# --- Yamamoto's NXTway-GS: the voltage-input model and his LQR ---------------------------------
+# Y. Yamamoto, "NXTway-GS Model-Based Design" (2011), section 3: his parameters, as published
+# (../shared/reference/nxtway_gs.md), and his formulation written out here independently of the
+# package: E [theta_w; psi]'' + F [theta_w; psi]' + G [theta_w; psi] = H [v_l; v_r].
+YAMAMOTO = dict(g=9.81, m=0.03, R=0.04, M=0.6, W=0.14, D=0.04, H=0.144, Jm=1e-5, Rm=6.69, Kb=0.468, Kt=0.317,
+                n=1.0, fm=0.0022, fw=0.0)
+PUBLISHED_EIGENVALUES = [-241.19374, -95.56837, -6.51986, 0.0, 0.0, 7.43672]  # 1/s, torque model, relative rotor
+PUBLISHED_Q = np.diag([1, 6e5, 1, 1, 4e2])  # on [theta_w, psi, theta_w_dot, psi_dot, integral of theta_w]
+PUBLISHED_R = 1e3 * np.eye(2)
+PUBLISHED_K = np.array([-0.8351, -34.1896, -1.2935, -2.8141, -0.4472])
+
+
+def yamamoto_model(p=YAMAMOTO):
+    """(A1 (4, 4), B1 (4, 2), yaw (a, b)): his pitch model in x1 = [theta_w, psi, theta_w_dot, psi_dot],
+    u = [v_l, v_r] (V), and his yaw model phi'' = a phi' + b (v_r - v_l), from his E, F, G, H, I, J, K."""
+    L = p["H"] / 2
+    Jw, Jpsi = p["m"] * p["R"] ** 2 / 2, p["M"] * L ** 2 / 3
+    Jphi = p["M"] * (p["W"] ** 2 + p["D"] ** 2) / 12
+    n, Jm, R, M, m = p["n"], p["Jm"], p["R"], p["M"], p["m"]
+    alpha, beta = n * p["Kt"] / p["Rm"], n * p["Kt"] * p["Kb"] / p["Rm"] + p["fm"]
+    E = np.array([[(2 * m + M) * R ** 2 + 2 * Jw + 2 * n ** 2 * Jm, M * L * R - 2 * n ** 2 * Jm],
+                  [M * L * R - 2 * n ** 2 * Jm, M * L ** 2 + Jpsi + 2 * n ** 2 * Jm]])
+    F = 2 * np.array([[beta + p["fw"], -beta], [-beta, beta]])
+    G = np.array([[0.0, 0.0], [0.0, -M * p["g"] * L]])
+    H = np.array([[alpha, alpha], [-alpha, -alpha]])
+    A1 = np.zeros((4, 4))
+    A1[0, 2] = A1[1, 3] = 1.0
+    A1[2:, :2], A1[2:, 2:] = -np.linalg.solve(E, G), -np.linalg.solve(E, F)
+    B1 = np.zeros((4, 2))
+    B1[2:] = np.linalg.solve(E, H)
+    W = p["W"]
+    I = m * W ** 2 / 2 + Jphi + W ** 2 / (2 * R ** 2) * (Jw + n ** 2 * Jm)
+    J = W ** 2 / (2 * R ** 2) * (beta + p["fw"])
+    K = W / (2 * R) * alpha
+    return A1, B1, (-J / I, K / I)
+
+
+def yamamoto_lqr(A1, B1):
+    """His servo design: the pitch model with the integral of theta_w, continuous LQR, u = -K x."""
+    import scipy.linalg
+
+    A = np.zeros((5, 5))
+    A[:4, :4], A[4, 0] = A1, 1.0
+    B = np.vstack([B1, np.zeros((1, 2))])
+    P = scipy.linalg.solve_continuous_are(A, B, PUBLISHED_Q, PUBLISHED_R)
+    return np.linalg.solve(PUBLISHED_R, B.T @ P)
+
+
+def _pitch_in_yamamoto_coordinates(A, B, r):
+    """The lab model's pitch block in his coordinates: [x / r, theta, v / r, theta_dot], inputs [left, right]."""
+    from twabr_drake.model.plant import THETA, THETA_DOT, V, X
+
+    idx = [X, THETA, V, THETA_DOT]
+    T = np.diag([1 / r, 1.0, 1 / r, 1.0])
+    A1 = T @ A[np.ix_(idx, idx)] @ np.linalg.inv(T)
+    B1 = T @ B[idx][:, ::-1]
+    return A1, B1
+
+
+def test_yamamoto_formulation_gives_his_published_lqr():
+    # his own formulas, his Q and R: the published K (the check of the formulation written above)
+    A1, B1, _ = yamamoto_model()
+    K = yamamoto_lqr(A1, B1)
+    np.testing.assert_allclose(K[0], PUBLISHED_K, atol=1e-3)
+    np.testing.assert_allclose(K[1], PUBLISHED_K, atol=1e-3)
+
+
+def test_nxtway_voltage_model_is_yamamotos():
+    from twabr_drake.analysis.linearize import linearize
+    from twabr_drake.model.plant import ALPHA_DOT
+
+    robot = load_robot(MOTOR_FILE)
+    A, B = linearize(robot.params, rotor="relative", actuator=robot.actuator)
+    A1, B1 = _pitch_in_yamamoto_coordinates(A, B, robot.params.r)
+    A1_y, B1_y, (yaw_a, yaw_b) = yamamoto_model()
+    np.testing.assert_allclose(A1, A1_y, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(B1, B1_y, rtol=1e-9, atol=1e-9)
+    # yaw: alpha_ddot = a alpha_dot + b (V_r - V_l)
+    assert A[ALPHA_DOT, ALPHA_DOT] == pytest.approx(yaw_a, rel=1e-9)
+    assert B[ALPHA_DOT, 0] == pytest.approx(yaw_b, rel=1e-9) and B[ALPHA_DOT, 1] == pytest.approx(-yaw_b, rel=1e-9)
+    # his Q and R on the package's model: his published K
+    K = yamamoto_lqr(A1, B1)
+    np.testing.assert_allclose(K[0], PUBLISHED_K, atol=1e-3)
+
+
+def test_back_emf_folded_into_the_damping_gives_the_published_eigenvalues():
+    from twabr_drake.analysis.linearize import linearize
+
+    motor = load_robot(MOTOR_FILE)
+    A_V, B_V = linearize(motor.params, rotor="relative", actuator=motor.actuator)
+    torque = load_robot("nxtway_gs")  # c_r = c_l = n Kt Kb / Rm + fm
+    A_T, B_T = linearize(torque.params, rotor="relative")
+    np.testing.assert_allclose(np.sort(np.linalg.eigvals(A_V).real), PUBLISHED_EIGENVALUES, atol=1e-5)
+    np.testing.assert_allclose(A_V, A_T, rtol=1e-9, atol=1e-9)
+    # the voltage enters through the torque constant: B_V = B_T n Kt / Rm
+    np.testing.assert_allclose(B_V, B_T * 0.317 / 6.69, rtol=1e-9, atol=1e-12)
+
+
+def test_dc_motor_torque_and_current_closed_form():
+    from twabr_drake.model.actuators.dc_motor import DcMotor
+
+    robot = load_robot(MOTOR_FILE)
+    motor = DcMotor(robot.params, robot.actuator)
+    context = motor.CreateDefaultContext()
+    state = np.array([0.0, 0.2, 0.0, 1.0, 0.1, -0.5])  # v = 0.2 m/s, alpha_dot = 1, theta_dot = -0.5
+    motor.GetInputPort("command").FixValue(context, [6.0, -3.0])
+    motor.GetInputPort("state").FixValue(context, state)
+    r, b = robot.params.r, robot.params.b
+    omega = np.array([(0.2 + b) / r + 0.5, (0.2 - b) / r + 0.5])  # beta_dot - theta_dot
+    current = (np.array([6.0, -3.0]) - 0.468 * omega) / 6.69
+    np.testing.assert_allclose(motor.GetOutputPort("current").Eval(context), current, rtol=1e-12)
+    np.testing.assert_allclose(motor.GetOutputPort("torque").Eval(context), 0.317 * current - 0.0022 * omega,
+                               rtol=1e-12)
+
+
+def test_dc_motor_inductance_is_a_first_order_lag():
+    """With L_m > 0 the current rises as 1 - exp(-t R/L) to the quasi-static one (wheels held)."""
+    from pydrake.systems.analysis import Simulator
+
+    from twabr_drake.model.actuators.config import ActuatorConfig
+    from twabr_drake.model.actuators.dc_motor import DcMotor
+
+    robot = load_robot(MOTOR_FILE)
+    L_m = 0.05
+    actuator = ActuatorConfig(type="dc_motor", R_m=6.69, K_t=0.317, K_b=0.468, V_max=8.0, L_m=L_m)
+    motor = DcMotor(robot.params, actuator)
+    simulator = Simulator(motor)
+    context = simulator.get_mutable_context()
+    motor.GetInputPort("command").FixValue(context, [5.0, 5.0])
+    motor.GetInputPort("state").FixValue(context, np.zeros(6))
+    tau = L_m / 6.69
+    simulator.get_mutable_integrator().set_target_accuracy(1e-8)
+    simulator.AdvanceTo(tau)
+    i = motor.GetOutputPort("current").Eval(context)
+    np.testing.assert_allclose(i, 5.0 / 6.69 * (1 - math.exp(-1)), rtol=1e-5)
+
+
+# --- the stepper: the acceleration-input model and the servo ---------------------------------------
+
+def _constrained_model_from_the_mass_matrix(params):
+    """The acceleration-input model derived independently of Linearize and of AccelerationServo: the
+    derivation's reduced M_hat, V_hat, E_hat and the Jacobian of H_hat at upright rest, with the wheels'
+    relative accelerations G nu_dot = u imposed: [M_hat, -E_hat; G, 0] [nu_dot; tau] = [-V_hat nu - H; u]."""
+    import sympy as sp
+
+    from twabr_drake.model.derivation import SYMBOLS, derive, nu, q
+
+    d = derive("lab")
+    values = {SYMBOLS[k]: getattr(params, k) for k in SYMBOLS}
+    at_rest = {q[2]: 0, q[3]: 0, **{v: 0 for v in nu}}
+    M = np.array(d.M_hat.subs(values).subs(at_rest), dtype=float)
+    Vh = np.array(d.V_hat.subs(values).subs(at_rest), dtype=float)
+    dH_dtheta = np.array(d.H_hat.diff(q[3]).subs(values).subs(at_rest), dtype=float).ravel()
+    E = np.array(d.E_hat.subs(values), dtype=float)
+    r, b = params.r, params.b
+    G = np.array([[1 / r, b / r, -1.0], [1 / r, -b / r, -1.0]])
+    KKT = np.block([[M, -E], [G, np.zeros((2, 2))]])
+    # nu_dot as a function of (theta, nu, u): columns of the solution
+    solve = np.linalg.inv(KKT)[:3]
+    A = np.zeros((6, 6))
+    A[0, 1] = A[2, 3] = A[4, 5] = 1.0
+    rows = [1, 3, 5]
+    A[np.ix_(rows, [4])] = (solve[:, :3] @ -dH_dtheta)[:, None]
+    A[np.ix_(rows, [1, 3, 5])] = solve[:, :3] @ -Vh
+    B = np.zeros((6, 2))
+    B[rows] = solve[:, 3:]
+    return A, B, sp
+
+
+def test_stepper_acceleration_input_model_from_the_mass_matrix():
+    from twabr_drake.analysis.linearize import linearize
+
+    robot = load_robot(STEPPER_FILE)
+    A, B = linearize(robot.params, actuator=robot.actuator)
+    A_ref, B_ref, _ = _constrained_model_from_the_mass_matrix(robot.params)
+    np.testing.assert_allclose(A, A_ref, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(B, B_ref, rtol=1e-9, atol=1e-12)
+    # the yaw is pure kinematics: alpha_ddot = r / (2 b) (u_r - u_l)
+    assert B[3, 0] == pytest.approx(robot.params.r / (2 * robot.params.b), rel=1e-12)
+
+
+def test_required_torque_reproduces_the_commanded_acceleration():
+    """The inverse dynamics' torque, fed to the plant's own dynamics, gives the commanded wheel accelerations."""
+    from twabr_drake.model.actuators.inverse_dynamics import required_torque
+    from twabr_drake.model.conventions import DYNAMIC_PARAMS
+    from twabr_drake.model.dynamics import numeric_dynamics
+
+    params = load_robot(STEPPER_FILE).params
+    state = [0.1, 0.3, 0.2, -0.4, 0.15, 0.7]
+    accel = [12.0, -5.0]
+    tau = required_torque(state, accel, params, "lab", "math")
+    v_dot, a_ddot, th_ddot = numeric_dynamics("lab", "math")(state[2], state[4], state[1], state[3], state[5], *tau,
+                                                             *[getattr(params, k) for k in DYNAMIC_PARAMS])
+    r, b = params.r, params.b
+    assert (v_dot + b * a_ddot) / r - th_ddot == pytest.approx(12.0, rel=1e-10)
+    assert (v_dot - b * a_ddot) / r - th_ddot == pytest.approx(-5.0, rel=1e-10)
+
+
+def test_stepper_torque_and_lost_steps_closed_form():
+    from twabr_drake.model.actuators.stepper import Stepper
+
+    robot = load_robot(STEPPER_FILE)
+    stepper = Stepper(robot.params, robot.actuator)
+    context = stepper.CreateDefaultContext()
+    stepper.GetInputPort("command").FixValue(context, [0.0, 0.0])
+    stepper.GetInputPort("state").FixValue(context, np.zeros(6))  # wheels at rest: pull-out 0.40 N m
+    N = 50
+    e = np.array([0.2 * math.pi / N, 2 * math.pi / N + 0.01])  # right: within a cycle; left: slipped one cycle
+    context.SetContinuousState(np.concatenate([e, [0.0, 0.0]]))
+    np.testing.assert_allclose(stepper.GetOutputPort("torque").Eval(context), 0.40 * np.sin(N * e), rtol=1e-12)
+    # one electrical cycle (4 full steps) behind on the left wheel
+    np.testing.assert_array_equal(stepper.GetOutputPort("lost_steps").Eval(context), [0, 4])
+    # at speed the pull-out torque is the curve's: 30 rad/s relative, (0.26 + 0.15) / 2 N m, saturating
+    state = np.zeros(6)
+    state[1] = 30.0 * robot.params.r  # v: both wheels at 30 rad/s relative to the body
+    stepper.GetInputPort("state").FixValue(context, state)
+    context.SetContinuousState([math.pi / (2 * N), math.pi / (2 * N), 40.0, 30.0])
+    np.testing.assert_allclose(stepper.GetOutputPort("torque").Eval(context), [0.205, 0.205], rtol=1e-12)
