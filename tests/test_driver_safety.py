@@ -48,8 +48,9 @@ class LockstepRobot:
     flags of period k, or None for no frame) and then one SYNC. The host's own bytes are
     recorded in ``host``, not echoed."""
 
-    def __init__(self, driver, reading, sync=True, version=protocol.V1):
+    def __init__(self, driver, reading, sync=True, version=protocol.V1, stamp=None):
         self.driver, self.reading, self.sync, self.version = driver, reading, sync, version
+        self.stamp = stamp or (lambda k: int(round(k * self.Ts * 1e6)))  # t_us of period k
         self.port = driver.port
         self._write = self.port.write
         self.port.write = self.write
@@ -57,6 +58,12 @@ class LockstepRobot:
         self.k = 0
         self.seq = 0
         self.Ts = driver.Ts
+        self.acked = 0
+
+    def ack(self, frame):
+        """The ack_seq of period k's frame (v2): the host frame that advanced it."""
+        self.acked = frame.seq
+        return frame.seq
 
     def write(self, data):
         frames = host_frames(data)
@@ -64,14 +71,14 @@ class LockstepRobot:
         for frame in frames:
             if frame.type in ADVANCING:
                 self.k += 1
-                t_us = int(round(self.k * self.Ts * 1e6))
+                t_us = self.stamp(self.k)
                 answer = self.reading(self.k)
                 if answer is not None:
                     acc, gyro, flags = answer
                     self.seq += 1
                     payload = (t_us, 0, 0, *acc, *gyro, flags)
                     if self.version >= protocol.V2:  # acknowledges the frame it acted on: this one
-                        payload = (*payload[:-1], flags | protocol.FLAG_ACK_VALID, frame.seq)
+                        payload = (*payload[:-1], flags | protocol.FLAG_ACK_VALID, self.ack(frame))
                     self._write(protocol.encode(protocol.SENSOR, self.seq, payload, self.version))
                 if self.sync:
                     self.seq += 1
@@ -131,14 +138,15 @@ def test_calibration_without_frames_or_with_an_armed_robot_is_refused(lockstep, 
 def test_calibration_in_real_time_sends_a_heartbeat_each_period(params, monkeypatch):
     """Not lockstep: the host clock (here virtual: each 2 ms sleep of the loop advances it
     2 ms) decides; one HEARTBEAT per period Ts, the first right away."""
-    ticks = [0]
-    driver = HardwareDriver("loop://", params, clock=lambda: ticks[0] * 0.002, version=protocol.V1)
-    monkeypatch.setattr(driver_module.time, "sleep", lambda s: ticks.__setitem__(0, ticks[0] + 1))
-    sent = []
+    now = [0.0]
+    driver = HardwareDriver("loop://", params, clock=lambda: now[0], version=protocol.V1)
+    monkeypatch.setattr(driver_module.time, "sleep", lambda s: now.__setitem__(0, now[0] + s))
+    sent, times = [], []
     real_write = driver.port.write
 
     def write(data):
         sent.extend(host_frames(data))
+        times.append(now[0])
         if not hasattr(write, "fed"):  # the robot's frames: 1 per 10 ms, all buffered at once for simplicity
             write.fed = True
             real_write(protocol.encode(protocol.SENSOR, 1, (0, 0, 0, *raw_acc(0.1), 0, 330, 0, 0)))
@@ -149,6 +157,9 @@ def test_calibration_in_real_time_sends_a_heartbeat_each_period(params, monkeypa
         assert driver.calibrate(0.5) == 1
         assert [f.type for f in sent] == [protocol.HEARTBEAT] * int(round(0.5 / driver.Ts))
         assert [f.seq for f in sent] == list(range(len(sent)))
+        # the first at once, then one per period (to the 2 ms of the loop's poll)
+        assert times[0] == 0.0
+        assert np.all(np.abs(np.array(times) - driver.Ts * np.arange(len(times))) < 0.002 + 1e-9)
         assert driver.gyro_bias == pytest.approx(330 / GYRO_LSB_PER_RADS, rel=1e-12)
         assert driver.filter.theta == pytest.approx(0.1, abs=2e-4)  # accelerometer resolution
     finally:
@@ -160,7 +171,7 @@ def test_disarm_sends_zero_torque_then_disarm(lockstep):
     lockstep.sent = np.array([0.3, -0.2])
     lockstep.armed = True
     lockstep.disarm()
-    assert not lockstep.armed and lockstep.sent.tolist() == [0.0, 0.0]
+    assert lockstep.armed is False and lockstep.sent.tolist() == [0.0, 0.0]
     assert robot.types() == [protocol.TORQUE, protocol.DISARM]
     assert robot.host[0].payload == (0.0, 0.0) and robot.host[1].payload == ()
     assert [f.seq for f in robot.host] == [0, 1]
@@ -257,8 +268,10 @@ def test_lockstep_robot_without_sync_or_streaming_ends_the_run(lockstep, params,
     streaming.port.read = read
     try:
         streaming._write(protocol.HEARTBEAT)
-        with pytest.raises(serial.SerialException, match="no lockstep SYNC for 2.0 s"):
+        with pytest.raises(serial.SerialException) as err:
             streaming._receive()
+        assert str(err.value) == ("sensor frames but no lockstep SYNC for 2.0 s: the robot runs in real time; run "
+                                  "without --lockstep, or start robot-emulator --lockstep")
         # the first frame starts the wall clock; 2.0 s after it is not yet too long, 2.5 s is
         assert len(reads) == 6
     finally:
@@ -326,4 +339,171 @@ def test_the_timing_report_of_a_v2_link_before_arm(params):
 
 
 def test_a_v1_host_reports_version_1(lockstep):
-    assert lockstep.timing_report()["protocol_version"] == protocol.V1
+    report = lockstep.timing_report()
+    assert report["protocol_version"] == protocol.V1
+    assert report["link_delay_before_arm_s"] is None  # nothing measured before ARM
+    assert {"time_stamps_backwards", "time_stamps_jumped", "robot_clock_drift"} <= set(report)  # docs/protocol.md
+
+
+def test_calibration_rides_through_a_robot_restart(lockstep):
+    """Before ARM, 3 rejected time stamps in a row (the robot restarted: its clock from 0
+    again after period 20) make the next stamp a new time base (docs/protocol.md): of 50
+    periods, the 3 frames after the restart are dropped and the other 47 used."""
+    restart = 20
+    Ts_us = int(round(lockstep.Ts * 1e6))
+    LockstepRobot(lockstep, lambda k: (raw_acc(0.0), (0, 0, 0), 0),
+                  stamp=lambda k: k * Ts_us if k <= restart else (k - restart) * Ts_us)
+    assert lockstep.calibrate(0.5) == 50 - 3
+    assert lockstep.robot_clock.backwards == 3 and driver_module.TIME_REJECT_RUN == 3
+
+
+def test_a_link_failing_during_calibration_says_so(lockstep, monkeypatch):
+    def broken(size=1):
+        raise serial.SerialException("device reports readiness to read but returned no data")
+
+    monkeypatch.setattr(lockstep.port, "read", broken)
+    with pytest.raises(ConnectionError) as err:
+        lockstep.calibrate(0.5)
+    assert str(err.value) == ("robot link loop:// failed during calibration: device reports readiness to read but "
+                              "returned no data")
+
+
+def test_close_over_tcp_skips_pyserials_reconnect_pause(params, monkeypatch):
+    """The driver ends a TCP link itself (half-close, drain, close): pyserial's own close
+    would sleep 0.3 s "for quick reconnects" and reset a link with unread input."""
+    import socket
+    import threading
+
+    from serial.urlhandler import protocol_socket
+
+    server = socket.create_server(("127.0.0.1", 0))
+    received = bytearray()
+
+    def robot():
+        conn, _ = server.accept()
+        conn.sendall(b"\x00" * 100)
+        conn.settimeout(10)
+        while chunk := conn.recv(4096):
+            received.extend(chunk)
+        conn.close()
+
+    thread = threading.Thread(target=robot)
+    thread.start()
+    driver = HardwareDriver(f"socket://127.0.0.1:{server.getsockname()[1]}", params, version=protocol.V1)
+    pauses = []
+    monkeypatch.setattr(protocol_socket.time, "sleep", pauses.append)
+    driver.close()
+    thread.join(10)
+    server.close()
+    assert pauses == [] and not driver.port.is_open and driver.port._socket is None
+    assert [f.type for f in host_frames(bytes(received))] == [protocol.TORQUE, protocol.DISARM]
+
+
+# ---------------------------------------------------------------- v2: the loop's delay from ack_seq, armed
+
+from pydrake.systems.analysis import Simulator  # noqa: E402
+from pydrake.systems.framework import DiagramBuilder  # noqa: E402
+from pydrake.systems.primitives import ConstantVectorSource  # noqa: E402
+
+from twabr_drake.hardware.driver import FAULT_LATENCY, LatencyLimits  # noqa: E402
+
+
+class ArmedRobot(LockstepRobot):
+    """A v2 lockstep robot that obeys ARM and DISARM (ARMED flag) and acknowledges the host
+    frame that advanced each period, except in the periods ``frozen`` (it repeats its last
+    ack_seq) and sends no frame in the periods ``dropped``."""
+
+    def __init__(self, driver, frozen=(), dropped=()):
+        self.armed = False
+        self.frozen, self.dropped = set(frozen), set(dropped)
+        super().__init__(driver, self.answer, version=protocol.V2)
+
+    def answer(self, k):
+        if k in self.dropped:
+            return None
+        return raw_acc(0.0), (0, 0, 0), protocol.FLAG_ARMED if self.armed else 0
+
+    def write(self, data):
+        for frame in host_frames(data):
+            self.armed = {protocol.ARM: True, protocol.DISARM: False}.get(frame.type, self.armed)
+        return super().write(data)
+
+    def ack(self, frame):
+        return self.acked if self.k in self.frozen else super().ack(frame)
+
+
+def armed_v2_run(params, limits, periods, **robot):
+    """Calibrate (10 periods), ARM (the robot is then at period 10), run ``periods``."""
+    driver = HardwareDriver("loop://", params, lockstep=True, limits=limits)
+    robot = ArmedRobot(driver, **robot)
+    builder = DiagramBuilder()
+    system = builder.AddSystem(driver)
+    source = builder.AddSystem(ConstantVectorSource(np.zeros(2)))
+    builder.Connect(source.get_output_port(), system.get_input_port(0))
+    sim = Simulator(builder.Build())
+    driver.calibrate(10 * driver.Ts)
+    driver.arm()
+    assert robot.k == 10
+    faults = []
+    for k in range(periods):
+        sim.AdvanceTo((k + 1) * driver.Ts)
+        faults.append(driver.fault)
+    driver.port.close()
+    return driver, faults
+
+
+def test_the_loop_delay_in_lockstep_is_one_period(params):
+    """The robot acts on period k's TORQUE at period k + 1, whose frame acknowledges it: the
+    loop's delay is one period, before ARM (HEARTBEATs) and armed (TORQUEs); within a limit
+    of 15 ms nothing is at fault."""
+    driver, faults = armed_v2_run(params, LatencyLimits(0.1, 0.015, 0.1, "a test"), 20)
+    assert faults == [0] * 20 and driver.armed
+    assert driver.link_delay() == pytest.approx(driver.Ts, abs=1e-9)
+    assert driver.loop_delay == pytest.approx(driver.Ts, abs=1e-9)
+    assert driver.max_loop_delay == pytest.approx(driver.Ts, abs=1e-9)
+    report = driver.timing_report()
+    assert report["max_loop_delay_s"] == driver.max_loop_delay and report["protocol_version"] == protocol.V2
+
+
+def test_a_robot_that_stops_acknowledging_is_a_latency_fault(params):
+    """From period 14 on the robot repeats period 13's ack_seq: the TORQUE sent after frame
+    13 has gone unacknowledged for 2 periods (20 ms > 15 ms) at frame 15, a fault at once
+    (hold 0), saying it is not acknowledged."""
+    driver, faults = armed_v2_run(params, LatencyLimits(0.1, 0.015, 0.1, "a test"), 8, frozen=range(14, 30))
+    assert faults[:4] == [0] * 4 and faults[4] == FAULT_LATENCY  # the read after period 15
+    assert driver.fault_message() == ("the loop's delay (sensor sampled to command applied; not acknowledged) was "
+                                      "20.0 ms, beyond the 15.0 ms the run accepts (limit from a test)")
+
+
+def test_after_lost_frames_only_the_lower_bound_of_the_delay_is_judged(params):
+    """Periods 14 to 17 repeat period 13's ack; frames 18 and 19 are lost; frame 20
+    acknowledges everything. The robot acted somewhere between frame 17 and frame 20, so
+    the delays known are lower bounds, 17 - 13 = 4 periods for the oldest command, then 3,
+    2, 1: those beyond the 15 ms limit are judged (40 ms the largest, 20 ms the last);
+    afterwards exact one-period delays again, the largest still 40 ms (hold 1 s: no fault)."""
+    limits = LatencyLimits(0.1, 0.015, 0.1, "a test", hold=1.0)
+    at_20, faults = armed_v2_run(params, limits, 10, frozen=range(14, 18), dropped=(18, 19))
+    assert faults == [0] * 10  # the last read: frame 20's
+    assert at_20.max_loop_delay == pytest.approx(4 * at_20.Ts, abs=1e-9)
+    assert at_20.loop_delay == pytest.approx(2 * at_20.Ts, abs=1e-9)
+    at_22, faults = armed_v2_run(params, limits, 12, frozen=range(14, 18), dropped=(18, 19))
+    assert faults == [0] * 12
+    assert at_22.max_loop_delay == pytest.approx(4 * at_22.Ts, abs=1e-9)
+    assert at_22.loop_delay == pytest.approx(at_22.Ts, abs=1e-9)
+
+
+def test_the_sensor_age_limit_with_a_v2_robot(lockstep):
+    """With a v2 robot and a loop-delay limit the sensor age is judged only against the
+    hard limit (or the age limit, if larger); otherwise against max_sensor_age."""
+    lockstep.set_limits(LatencyLimits(0.02, 0.03, 0.1, hard_limit=0.1))
+    assert lockstep._age_limit() == 0.02  # no peer yet
+    lockstep.peer_version = protocol.V1
+    assert lockstep._age_limit() == 0.02
+    lockstep.peer_version = protocol.V2
+    assert lockstep._age_limit() == 0.1
+    lockstep.set_limits(LatencyLimits(0.2, 0.03, 0.1, hard_limit=0.1))
+    assert lockstep._age_limit() == 0.2
+    lockstep.set_limits(LatencyLimits(0.02, None, 0.1, hard_limit=0.1))
+    assert lockstep._age_limit() == 0.02
+    lockstep.set_limits(LatencyLimits(0.02, 0.03, 0.1, hard_limit=None))
+    assert lockstep._age_limit() == 0.02
