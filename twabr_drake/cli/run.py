@@ -19,6 +19,7 @@ from twabr_drake.model.settings import DEFAULT_TILT_LIMIT, MAX_TILT_LIMIT
 from twabr_drake.simulation.reference_plan import plan_loop_reference, rates_of
 from twabr_drake.cli.rerun_flags import add_rerun_args, close_recording, combine_views, rerun_view
 from twabr_drake.hardware.driver import STATUS_NAMES
+from twabr_drake.hardware.wiring_faults import Wiring
 
 
 def cmd_run(args):
@@ -50,6 +51,11 @@ def cmd_run(args):
     if args.realtime:
         print(f"twabr run: {request_realtime()}", file=say, flush=True)
     if args.onboard:
+        if not Wiring.from_robot(robot).is_identity:
+            raise InputError(f"--onboard: {robot.source} states a wiring fix (sensors: invert_encoder, swap_encoders, "
+                             "imu_rotation, gyro_bias; actuator: invert_motor, swap_motors, deadband), which only the "
+                             "host driver applies; the generated controller does not: rewire the robot, or run "
+                             "without --onboard")
         return run_onboard_command(args, params, link, options, plan)
     meshcat, visualize = meshcat_view(args, params)
     from twabr_drake.hardware.run_metrics import metric_lines, metrics_view  # start-up: only when a run starts
@@ -68,7 +74,7 @@ def cmd_run(args):
                               log_path, link=link, lockstep=args.lockstep, restore_signals=False,
                               reference_rates=rates_of(plan), visualize=visualize, options=options,
                               max_sensor_age=args.sensor_timeout, max_command_latency=args.max_lag,
-                              excitation=excitation)
+                              excitation=excitation, wiring=Wiring.from_robot(robot))
     except ConnectionError as err:
         sys.stderr.write(f"twabr run: {err}; robot not armed\n")
         if scratch:

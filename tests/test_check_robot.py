@@ -1,0 +1,247 @@
+"""``twabr check-robot`` against the mis-wired emulator (issue 19 items 3 and 4).
+
+For each single wiring fault the emulator offers, and for a correct robot, the bring-up
+sequence on the stand names exactly that fault, and with its patch merged into the robot
+file ``twabr run`` balances the same mis-wired emulator (on the floor) for 10 s. The
+references are the emulator's own settings (the fault put in, the bias, the counts per
+revolution, the deadband) and closed forms (a free wheel's speed), never the checker's
+earlier output. Lockstep (no wall clock) except one real-time run of the commands."""
+
+import csv
+import json
+import math
+import queue
+import re
+import subprocess
+import sys
+import threading
+
+import numpy as np
+import pytest
+import yaml
+
+from conftest import REPO
+from twabr_drake.hardware.check_robot import TruthWatcher, apply_patch, check_robot
+from twabr_drake.hardware.driver import NO_FAULT, HardwareDriver
+from twabr_drake.hardware.emulator import EmulatorSettings, RobotEmulator, serve_tcp
+from twabr_drake.hardware.run import run_on_robot
+from twabr_drake.hardware.stand import StandPlant
+from twabr_drake.hardware.wiring_faults import Wiring, encoder_keys, motor_keys
+from twabr_drake.model.params import packaged_params_path
+from twabr_drake.model.robot_file import load_robot
+
+TWABR = [sys.executable, "-m", "twabr_drake.cli"]
+STAND_LEAN = 0.1  # rad
+
+# fault name (as check-robot reports it) -> (emulator settings, the checks that must fail)
+SINGLE_FAULTS = {
+    "swap-wheels": ({"swap_wheels": True}, {"motor_assignment", "encoder_assignment"}),
+    "invert-encoder r": ({"invert_encoder": ("r",)}, {"encoder_sign_r"}),
+    "invert-encoder l": ({"invert_encoder": ("l",)}, {"encoder_sign_l"}),
+    "invert-motor r": ({"invert_motor": ("r",)}, {"motor_sign_r"}),
+    "invert-motor l": ({"invert_motor": ("l",)}, {"motor_sign_l"}),
+    "imu-rotation 180": ({"imu_rotation": 180.0}, {"imu_rotation"}),
+    "gyro-bias": ({"gyro_bias": 0.2}, {"gyro_bias"}),
+    "deadband": ({"deadband": 0.02}, {"deadband"}),
+}
+
+
+class Robot:
+    """The emulator in a thread of this process, serving one lockstep host on loopback."""
+
+    def __init__(self, params, truth_path, **settings):
+        self.truth_path = truth_path
+        self.emulator = RobotEmulator(params, EmulatorSettings(max_time=60.0, **settings), truth_path=truth_path)
+        lines = queue.Queue()
+        self.thread = threading.Thread(target=serve_tcp, args=(self.emulator, "127.0.0.1:0", lines.put, True),
+                                       daemon=True)
+        self.thread.start()
+        self.url = re.search(r"socket://\S+", lines.get(timeout=30)).group(0)
+
+    def truth(self):
+        self.thread.join(30)
+        with open(self.truth_path) as f:
+            return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def robot_file_with(tmp_path, patch, name="patched.yaml"):
+    data = yaml.safe_load(open(packaged_params_path()))
+    path = tmp_path / name
+    path.write_text(yaml.safe_dump(apply_patch(data, patch)))
+    return path
+
+
+def check_on_stand(params, tmp_path, settings, robot=None):
+    robot = robot or load_robot()
+    bot = Robot(params, tmp_path / "stand_truth.csv", on_stand=True, theta0=STAND_LEAN, **settings)
+    driver = HardwareDriver(bot.url, params, link=robot.link, lockstep=True, wiring=Wiring.from_robot(robot))
+    lines = []
+    report = check_robot(driver, params, Wiring.from_robot(robot), robot.sensors.counts_per_rev,
+                         TruthWatcher(bot.truth_path, params), say=lines.append)
+    bot.thread.join(30)
+    return report, lines
+
+
+def balances(params, tmp_path, settings, robot, duration=10.0):
+    bot = Robot(params, tmp_path / "floor_truth.csv", **settings)
+    result = run_on_robot(bot.url, params, "observer", duration=duration, lockstep=True,
+                          wiring=Wiring.from_robot(robot), link=robot.link)
+    truth = [r for r in bot.truth() if r["armed"] == 1]
+    theta = np.array([r["theta"] for r in truth])
+    return result, truth, theta
+
+
+def test_a_correct_robot_passes_every_check(params, tmp_path):
+    report, lines = check_on_stand(params, tmp_path, {})
+    assert report.aborted is None and report.passed, [c.line() for c in report.checks if not c.passed]
+    assert report.faults == [] and report.patch == {}
+    by = {c.name: c for c in report.checks}
+    # the emulator's own numbers: its default gyro bias 0.005 rad/s, the stand's lean, 3200 counts per turn
+    assert by["gyro_bias"].measured == pytest.approx(0.005, abs=0.001)
+    assert by["stand_lean"].measured == pytest.approx(STAND_LEAN, abs=0.005)
+    assert by["counts_per_rev"].measured == pytest.approx(3200, rel=0.005)
+    assert by["link"].measured["frame_rate_hz"] == pytest.approx(200.0, rel=1e-3)
+    # every step announced before it moved anything
+    assert any("step 1, rest" in line for line in lines) and any("step 3, drive" in line for line in lines)
+
+
+@pytest.mark.parametrize("fault", list(SINGLE_FAULTS))
+def test_each_single_fault_is_named_and_its_patch_balances(params, tmp_path, fault):
+    settings, failing = SINGLE_FAULTS[fault]
+    if not all(hasattr(EmulatorSettings, k) for k in settings):  # the emulator's --deadband (issue 19 item 2)
+        pytest.skip(f"the emulator has no {sorted(settings)} setting yet")
+    report, _ = check_on_stand(params, tmp_path, settings)
+    assert report.aborted is None, report.aborted
+    assert report.faults == [fault]
+    assert {c.name for c in report.checks if not c.passed} == failing
+    by = {c.name: c for c in report.checks}
+    if fault == "gyro-bias":
+        assert by["gyro_bias"].measured == pytest.approx(0.2, abs=0.002)
+    if fault == "imu-rotation 180":
+        assert report.patch == {"sensors": {"imu_rotation": 180.0}}
+    if fault == "deadband":  # the torque at which the wheel starts: the dead zone's width, to one ramp step
+        assert min(by["deadband"].measured) == pytest.approx(0.02, abs=0.002)
+    robot = load_robot(robot_file_with(tmp_path, report.patch))
+    assert Wiring.from_robot(robot) != Wiring()
+    result, truth, theta = balances(params, tmp_path, settings, robot)
+    assert result.fault == NO_FAULT, result.message
+    assert truth[-1]["t"] - truth[0]["t"] == pytest.approx(10.0, abs=0.02)
+    assert np.max(np.abs(theta)) < 0.1
+
+
+def test_without_the_patch_a_miswired_robot_falls(params, tmp_path):
+    """The faults are real: the inverted motor unpatched does not balance (tilt fault)."""
+    result, _, theta = balances(params, tmp_path, {"invert_motor": ("r",)}, load_robot(), duration=5.0)
+    assert result.fault != NO_FAULT
+
+
+@pytest.mark.parametrize("settings, faults", [
+    ({"swap_wheels": True, "invert_encoder": ("l",)}, ["swap-wheels", "invert-encoder l"]),
+    ({"invert_motor": ("r",), "imu_rotation": 180.0, "gyro_bias": -0.15},
+     ["gyro-bias", "imu-rotation 180", "invert-motor r"]),
+])
+def test_combined_faults(params, tmp_path, settings, faults):
+    report, _ = check_on_stand(params, tmp_path, settings)
+    assert report.aborted is None, report.aborted
+    assert sorted(report.faults) == sorted(faults)
+    robot = load_robot(robot_file_with(tmp_path, report.patch))
+    result, _, theta = balances(params, tmp_path, settings, robot)
+    assert result.fault == NO_FAULT, result.message
+    assert np.max(np.abs(theta)) < 0.1
+
+
+def test_a_patched_file_passes_and_a_partly_patched_one_is_completed(params, tmp_path):
+    """The checks run through the file's wiring keys: the full patch passes; a file that
+    fixes only the swap gets the inversion added, not the swap undone."""
+    settings = {"swap_wheels": True, "invert_motor": ("l",)}
+    full = {"sensors": {"swap_encoders": True}, "actuator": {"swap_motors": True, "invert_motor": ["l"]}}
+    report, _ = check_on_stand(params, tmp_path, settings, load_robot(robot_file_with(tmp_path, full)))
+    assert report.passed and report.faults == []
+    part = {"sensors": {"swap_encoders": True}, "actuator": {"swap_motors": True}}
+    report, _ = check_on_stand(params, tmp_path, settings, load_robot(robot_file_with(tmp_path, part, "part.yaml")))
+    assert report.faults == ["invert-motor l"] and report.patch == {"actuator": {"invert_motor": ["l"]}}
+
+
+def test_a_robot_on_the_floor_is_not_driven(params, tmp_path):
+    """Not on a stand: step 1 sees no lean (the robot upright), nothing is armed."""
+    bot = Robot(params, tmp_path / "t.csv", theta0=0.0)
+    driver = HardwareDriver(bot.url, params, lockstep=True)
+    report = check_robot(driver, params, Wiring(), 3200, TruthWatcher(bot.truth_path, params), say=lambda s: None)
+    truth = bot.truth()
+    assert report.aborted and "stand" in report.aborted
+    assert all(r["armed"] == 0 for r in truth)
+
+
+def test_wiring_fix_undoes_the_fault():
+    """Every combination: the fix of a wiring is the exact inverse of its fault, and the
+    keys read back from the matrices are the ones put in."""
+    rng = np.random.default_rng(1)
+    for swap_e in (False, True):
+        for swap_m in (False, True):
+            for inv_e in ((), ("r",), ("l",), ("r", "l")):
+                for inv_m in ((), ("r",), ("l",), ("r", "l")):
+                    w = Wiring(swap_e, inv_e, swap_m, inv_m, float(rng.choice([0.0, 90.0, 180.0, -37.0])))
+                    counts = [123, -456]
+                    assert list(w.fixed_counts(w.raw_counts(counts))) == counts
+                    u = np.array([0.1, -0.03])
+                    assert np.allclose(w.wheel_torques(w.sent_torques(u, 1.0)), u)
+                    v = np.array([1.0, 2.0, 3.0])
+                    assert np.allclose(w.fixed_imu(w.imu_reading(v)), v)
+                    assert encoder_keys(w.encoder_matrix()) == (swap_e, inv_e)
+                    assert motor_keys(w.motor_matrix()) == (swap_m, inv_m)
+    # the IMU turned by 180 deg reads the body's forward gravity component with the opposite sign
+    assert np.allclose(Wiring(imu_rotation=180.0).imu_reading([1.0, 0.5, 9.8]), [-1.0, -0.5, 9.8])
+    # deadband compensation: the dead zone's inverse, zero stays zero, clipped to the limit
+    w = Wiring(deadband=0.02)
+    assert w.sent_torques([0.05, -0.01], 1.0) == pytest.approx((0.07, -0.03))
+    assert w.sent_torques([0.0, 0.395], 0.4) == (0.0, 0.4)
+
+
+def test_stand_wheel_is_a_free_inertia_with_viscous_friction(params):
+    """omega(t) = T / c (1 - exp(-c t / J)), J = Jwa + gamma^2 Jra: the closed form."""
+    from pydrake.systems.analysis import Simulator
+
+    plant = StandPlant(params, STAND_LEAN)
+    simulator = Simulator(plant)
+    context = simulator.get_mutable_context()
+    T = 0.01
+    plant.get_input_port(0).FixValue(context, [T, 0.0])
+    J, c, t = params.Jwa + params.gamma ** 2 * params.Jra, params.c_r, 0.02
+    simulator.AdvanceTo(t)
+    s = context.get_continuous_state_vector().CopyToVector()
+    omega = plant.wheel_speeds(s)
+    assert omega[0] == pytest.approx(T / c * (1 - math.exp(-c * t / J)), rel=1e-4)
+    assert omega[1] == pytest.approx(0.0, abs=1e-9) and s[4] == STAND_LEAN
+
+
+def _serve(args, tmp_path):
+    proc = subprocess.Popen([*TWABR, "robot-emulator", "--listen", "127.0.0.1:0", "--max-time", "120", *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
+    url = re.search(r"socket://\S+", proc.stdout.readline()).group(0)
+    return proc, url
+
+
+@pytest.mark.parametrize("lockstep", [True, False], ids=["lockstep", "real_time"])
+def test_commands_find_the_fault_and_the_patched_file_balances(tmp_path, lockstep):
+    """The commands as a user runs them: check-robot --json --write-patched on the stand,
+    then twabr run with the patched file on the floor (real time: under load too)."""
+    step = ["--lockstep"] if lockstep else []
+    truth = tmp_path / "stand.csv"
+    emulator, url = _serve(["--on-stand", "--invert-motor", "r", "--truth", truth, *step], tmp_path)
+    patched = tmp_path / "patched.yaml"
+    proc = subprocess.run([*TWABR, "check-robot", "--port", url, "--json", "--watch-truth", truth,
+                           "--write-patched", patched, *step], capture_output=True, text=True, cwd=REPO,
+                          timeout=300)
+    emulator.wait(30)
+    assert proc.returncode == 1, proc.stderr
+    report = json.loads(proc.stdout)
+    assert report["faults"] == ["invert-motor r"] and report["patch"] == {"actuator": {"invert_motor": ["r"]}}
+    assert {c["name"] for c in report["checks"] if not c["passed"]} == {"motor_sign_r"}
+    assert {"name", "passed", "measured", "expected"} <= set(report["checks"][0])
+    assert load_robot(patched).actuator.invert_motor == ("r",)
+    emulator, url = _serve(["--invert-motor", "r", *step], tmp_path)
+    run = subprocess.run([*TWABR, "run", "--port", url, "--params", patched, "--duration", "10", "--json", *step],
+                         capture_output=True, text=True, cwd=REPO, timeout=300)
+    emulator.wait(30)
+    assert run.returncode == 0, run.stderr
+    assert json.loads(run.stdout)["fault"] == NO_FAULT
