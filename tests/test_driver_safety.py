@@ -112,8 +112,8 @@ def test_calibration_in_lockstep_is_the_mean_of_its_readings(lockstep):
         return raw_acc(tilts[k % 3], a_y=3.0), (900, gyro_y[k % 4], -900), 0
 
     robot = LockstepRobot(lockstep, reading)
-    periods = int(round(0.5 / lockstep.Ts))  # 50
-    assert lockstep.calibrate(0.5) == periods
+    periods = int(round(0.5 / lockstep.Ts))  # 50: 0.5 s at rest by default (docs/protocol.md)
+    assert lockstep.calibrate() == periods
     assert robot.types() == [protocol.HEARTBEAT] * periods
     samples = [reading(k) for k in range(1, periods + 1)]
     bias = np.mean([g[1] for _, g, _ in samples]) / GYRO_LSB_PER_RADS
@@ -507,3 +507,72 @@ def test_the_sensor_age_limit_with_a_v2_robot(lockstep):
     assert lockstep._age_limit() == 0.02
     lockstep.set_limits(LatencyLimits(0.02, 0.03, 0.1, hard_limit=None))
     assert lockstep._age_limit() == 0.02
+
+
+# ---------------------------------------------------------------- each fault: its time and its message
+
+from test_driver import Rig  # noqa: E402
+
+from twabr_drake.hardware.driver import (FAULT, FAULT_ARM, FAULT_CRC_BURST, FAULT_IMPLAUSIBLE,  # noqa: E402
+                                         FAULT_OVERRUN, FAULT_STALE)
+
+
+def _overrun(rig):
+    rig.lateness = 0.15
+    return rig.frame()
+
+
+def _crc(rig):
+    raw = bytearray(protocol.cobs_decode(rig.frame()[:-1]))
+    raw[10] ^= 0x55  # payload changed, CRC not
+    return rig.frame() + protocol.cobs_encode(bytes(raw)) + b"\x00"
+
+
+def _stale(rig):
+    rig.stale_us = getattr(rig, "stale_us", rig.t_us) + 1000  # robot time advances 1 ms per 10 ms
+    return rig.frame(t_us=rig.stale_us)
+
+
+FAULTS = {
+    "overrun": (_overrun, FAULT_OVERRUN, "this computer could not keep up: the control loop fell 0.150 s behind real "
+                                         "time (limit 0.1 s)"),
+    "crc burst": (_crc, FAULT_CRC_BURST, "CRC error burst (6 or more in 10 samples)"),
+    "implausible": (lambda rig: rig.frame(raw_gyro=32767), FAULT_IMPLAUSIBLE,
+                    "implausible sensor value: pitch rate reading 32767 at the end of the gyro's range (+-1000 deg/s)"),
+    "stale": (_stale, FAULT_STALE, None),
+    "arm not acknowledged": (lambda rig: rig.frame(flags=0), FAULT_ARM,
+                             "the robot did not acknowledge ARM (no ARMED flag) within 0.100 s (limit from link "
+                             "settings)"),
+}
+
+
+@pytest.mark.parametrize("name", FAULTS)
+def test_each_fault_records_the_tick_it_was_raised_at(params, name):
+    """The fault's time is the simulated time of the read that raised it: 2 ms
+    (read_lead) before a control sample (docs/protocol.md); its message is the one the
+    run prints."""
+    make, code, message = FAULTS[name]
+    rig = Rig(params)
+    try:
+        rig.sample(rig.frame())
+        rig.driver.arm()
+        if name != "arm not acknowledged":
+            rig.sample(rig.frame(flags=protocol.FLAG_ARMED))
+        for _ in range(40):
+            _, status = rig.sample(make(rig))
+            if status[FAULT] != NO_FAULT:
+                break
+        assert status[FAULT] == code, rig.driver.fault_message()
+        assert rig.driver.fault_time == pytest.approx(rig.k * params.sample_time - rig.driver.link.read_lead,
+                                                      abs=1e-12)
+        if message is not None:
+            assert rig.driver.fault_message() == message
+        else:  # how old, as the sensor age at the fault (0.1 s limit, caught at the first tick past it)
+            import re
+
+            old = float(re.search(r"the newest sensor frame was ([0-9.]+) s old when it arrived \(limit 0.1 s\): "
+                                  r"link latency or a flood \(limit from link settings\)$",
+                                  rig.driver.fault_message()).group(1))
+            assert 0.1 < old < 0.1 + 0.02
+    finally:
+        rig.driver.port.close()
