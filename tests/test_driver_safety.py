@@ -511,6 +511,8 @@ def test_the_sensor_age_limit_with_a_v2_robot(lockstep):
 
 # ---------------------------------------------------------------- each fault: its time and its message
 
+import re  # noqa: E402
+
 from test_driver import Rig  # noqa: E402
 
 from twabr_drake.hardware.driver import (FAULT, FAULT_ARM, FAULT_CRC_BURST, FAULT_IMPLAUSIBLE,  # noqa: E402
@@ -540,6 +542,13 @@ FAULTS = {
     "implausible": (lambda rig: rig.frame(raw_gyro=32767), FAULT_IMPLAUSIBLE,
                     "implausible sensor value: pitch rate reading 32767 at the end of the gyro's range (+-1000 deg/s)"),
     "stale": (_stale, FAULT_STALE, None),
+    "fell": (lambda rig: rig.frame(flags=protocol.FLAG_ARMED | protocol.FLAG_FELL), driver_module.FAULT_ROBOT_FLAG,
+             "the robot reports FELL"),
+    "fell and watchdog": (lambda rig: rig.frame(flags=protocol.FLAG_ARMED | protocol.FLAG_FELL | protocol.FLAG_WATCHDOG),
+                          driver_module.FAULT_ROBOT_FLAG, "the robot reports FELL and WATCHDOG"),
+    "disarmed itself": (lambda rig: rig.frame(flags=0), driver_module.FAULT_ROBOT_FLAG,
+                        "the robot reports it is disarmed"),
+    "tilt": (lambda rig: rig.frame(theta=0.15, gyro=10.0), driver_module.FAULT_TILT, "tilt"),
     "arm not acknowledged": (lambda rig: rig.frame(flags=0), FAULT_ARM,
                              "the robot did not acknowledge ARM (no ARMED flag) within 0.100 s (limit from link "
                              "settings)"),
@@ -565,11 +574,13 @@ def test_each_fault_records_the_tick_it_was_raised_at(params, name):
         assert status[FAULT] == code, rig.driver.fault_message()
         assert rig.driver.fault_time == pytest.approx(rig.k * params.sample_time - rig.driver.link.read_lead,
                                                       abs=1e-12)
-        if message is not None:
+        if message == "tilt":  # the gyro carries the filtered tilt past 0.8 rad at 10 rad/s: by at most 0.1 rad
+            theta = float(re.fullmatch(r"tilt ([0-9.]+) rad beyond the limit of 0.8 rad",
+                                       rig.driver.fault_message()).group(1))
+            assert 0.8 < theta < 0.9
+        elif message is not None:
             assert rig.driver.fault_message() == message
         else:  # how old, as the sensor age at the fault (0.1 s limit, caught at the first tick past it)
-            import re
-
             old = float(re.search(r"the newest sensor frame was ([0-9.]+) s old when it arrived \(limit 0.1 s\): "
                                   r"link latency or a flood \(limit from link settings\)$",
                                   rig.driver.fault_message()).group(1))
