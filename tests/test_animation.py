@@ -4,6 +4,7 @@ Chromium is Debian's ``chromium`` package (``.ci/run`` installs it). Meshcat
 picks a free port in these tests (fixed ones collide when two test runs share a machine).
 """
 
+import itertools
 import math
 import re
 import shutil
@@ -11,6 +12,7 @@ import subprocess
 import urllib.request
 
 import numpy as np
+import pytest
 from matplotlib.image import imread
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
@@ -18,7 +20,9 @@ from pydrake.systems.primitives import TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
 from conftest import run_cli
-from twabr_drake.reporting.animation import StatePose, floor_tiles, live_visualizer, start_meshcat
+from twabr_drake.model.params import load_params
+from twabr_drake.reporting.animation import (CAMERA_FOV, StatePose, floor_tiles, frame_run, live_visualizer, path_ribbon,
+                                            reference_marker, robot_extent, start_meshcat)
 from twabr_drake.simulation.closed_loop import LoopOptions, simulate_closed_loop
 
 # Chromium renders with SwiftShader (software GL): its time goes with the window's
@@ -66,12 +70,12 @@ def test_animation_is_standalone_and_the_robot_moves(tmp_path):
     assert early[..., :3].std() > 0.05  # not blank
     masks = body_mask(early), body_mask(late)
     assert masks[0].sum() > 300 and masks[1].sum() > 300  # the body is drawn in both
-    rows, cols = np.nonzero(masks[0] | masks[1])
-    region = (slice(rows.min(), rows.max() + 1), slice(cols.min(), cols.max() + 1))
-    # the robot moved: its pixels differ, by more than a tenth of the body's area
-    changed = masks[0][region] != masks[1][region]
-    assert changed.sum() > 0.1 * max(masks[0].sum(), masks[1].sum())
-    assert np.abs(early[region][..., :3] - late[region][..., :3]).mean() > 0.02
+    # the robot moved over the floor. The BalanceBug's 1 m is over three of its sizes, so the
+    # camera follows it (issue 22: it stays large in the frame) and the floor slides under it:
+    # the picture below the legend changes, and the body turned (its pixels differ)
+    scene = (slice(early.shape[0] // 4, None), slice(None))
+    assert np.abs(early[scene][..., :3] - late[scene][..., :3]).mean() > 0.02
+    assert (masks[0] != masks[1]).sum() > 0.03 * max(masks[0].sum(), masks[1].sum())
 
 
 def test_live_meshcat_shows_the_model(params):
@@ -123,3 +127,133 @@ def test_floor_covers_the_path():
     size = tiles[0][2]
     assert min(xs) - size / 2 <= 0.5 - 1.1 and max(xs) + size / 2 >= 0.5 + 1.1
     assert any(dark for *_, dark in tiles) and not all(dark for *_, dark in tiles)
+
+
+# ---------------------------------------------------------------- framing by the robot's size (issue 22)
+
+# Two robots unlike the BalanceBug, as their owners would write them: a body box
+# (depth, width, height, m) of mass M gives Jxx, Jyy, Jzz = M (w^2 + h^2, d^2 + h^2, d^2 + w^2) / 12.
+ROBOTS = {
+    # hoverboard-sized: an 18 kg body 0.8 m tall on 6.5" hub-motor wheels, 15 N m each
+    "heavy": dict(M=18.0, box=(0.2, 0.4, 0.8), m=1.5, r=0.0825, b=0.25, l=0.45, gamma=1.0, Jra=0.0,
+                  c=0.01, torque_limit=15.0),
+    # geared mini: a 0.3 kg body 8 cm tall on 40 mm wheels behind 30:1 gears
+    "light": dict(M=0.3, box=(0.03, 0.06, 0.08), m=0.01, r=0.02, b=0.045, l=0.045, gamma=30.0, Jra=1e-8,
+                  c=0.0005, torque_limit=0.15),
+}
+ROBOT_HEIGHT = {name: spec["r"] + spec["l"] + spec["box"][2] / 2 for name, spec in ROBOTS.items()}  # m, floor to top
+# The robot's share of the frame's height, as the issue asks: reasonable, neither a speck nor cut off
+MIN_HEIGHT_SHARE, MAX_HEIGHT_SHARE = 0.10, 0.90
+TYRE_DARK = 0.25  # the tyres are rgba 0.12 grey; the floor's darkest tile, lit, stays above 0.4
+
+
+def robot_file(path, name):
+    s = ROBOTS[name]
+    d, w, h = s["box"]
+    M, m, r = s["M"], s["m"], s["r"]
+    values = dict(M=M, m=m, r=r, b=s["b"], l=s["l"], g=9.81, Jxx=M * (w**2 + h**2) / 12,
+                  Jyy=M * (d**2 + h**2) / 12, Jzz=M * (d**2 + w**2) / 12, Jwa=m * r**2 / 2, Jwd=m * r**2 / 4,
+                  Jra=s["Jra"], Jrd=0.0, gamma=s["gamma"], c_r=s["c"], c_l=s["c"], torque_limit=s["torque_limit"],
+                  sample_time=0.01)
+    path.write_text("".join(f"{key}: {value!r}\n" for key, value in values.items()))
+    return path
+
+
+def robot_mask(image):
+    """The robot's pixels: the blue body, and the dark tyres near it (not the legend's black text)."""
+    body = body_mask(image)
+    rows, cols = np.nonzero(body)
+    tyres = np.all(image[..., :3] < TYRE_DARK, axis=-1)
+    near = np.zeros_like(body)
+    pad = max(rows.max() - rows.min(), cols.max() - cols.min()) // 2
+    near[max(rows.min() - pad, 0):rows.max() + pad + 1, max(cols.min() - pad, 0):cols.max() + pad + 1] = True
+    return body | (tyres & near)
+
+
+def test_robot_extent_is_read_from_the_robot_file(tmp_path):
+    for name, spec in ROBOTS.items():
+        extent = robot_extent(load_params(robot_file(tmp_path / f"{name}.yaml", name)))
+        tyre = min(spec["r"] / 2, spec["b"] / 2)
+        assert np.allclose(extent, [max(spec["box"][0], 2 * spec["r"]), 2 * spec["b"] + tyre, ROBOT_HEIGHT[name]])
+
+
+@pytest.mark.parametrize("name, follow", [("heavy", False), ("light", True)])
+def test_the_camera_sees_the_whole_robot_at_every_sample(tmp_path, name, follow):
+    """Pinhole geometry, independent of the code's sphere: every corner of the robot's
+    bounding box, at every sample of a 1 m drive with a quarter turn, lies within the
+    camera's half field of view of its line of sight (in the follow mode, relative to
+    the robot, since the scene moves under the camera)."""
+    params = load_params(robot_file(tmp_path / f"{name}.yaml", name))
+    s = np.linspace(0, 1, 200)
+    X_, Y_, alpha = s, 0.3 * s**2, np.pi / 2 * s
+    framing = frame_run(X_, Y_, params)
+    assert framing.follow is follow
+    depth, width, height = robot_extent(params)
+    sight = (framing.target - framing.camera) / np.linalg.norm(framing.target - framing.camera)
+    worst = 0.0
+    for x, y, a in zip(X_, Y_, alpha):
+        origin = np.zeros(2) if follow else np.array([x, y])
+        c, s_ = np.cos(a), np.sin(a)
+        for dx, dy, z in itertools.product((-depth / 2, depth / 2), (-width / 2, width / 2), (0.0, height)):
+            corner = np.array([*(origin + [c * dx - s_ * dy, s_ * dx + c * dy]), z])
+            ray = (corner - framing.camera) / np.linalg.norm(corner - framing.camera)
+            worst = max(worst, math.degrees(math.acos(np.clip(ray @ sight, -1, 1))))
+    assert worst < CAMERA_FOV / 2
+    # and the robot is not a speck: its height spans at least a tenth of the field of view
+    robot_angle = 2 * math.degrees(math.atan(height / 2 / framing.distance))
+    assert robot_angle > MIN_HEIGHT_SHARE * CAMERA_FOV
+
+
+def test_reference_marker_closed_form():
+    pose = np.zeros((6, 3))
+    pose[0, -1], pose[1, -1], pose[2, -1] = 2.0, 1.0, np.pi / 2  # at (2, 1), heading +Y
+    state = np.zeros((6, 3))
+    state[0, -1] = 0.75  # x = 0.75 m of x_r = 1 m: 0.25 m to go along +Y
+    X_r, Y_r, alpha_r = reference_marker(np.arange(3), pose, state, (1.0, 0.5))
+    assert (X_r, Y_r, alpha_r) == pytest.approx((2.0, 1.25, 0.5))
+
+
+def test_path_ribbon_has_the_width_asked():
+    X_, Y_ = np.linspace(0, 1, 50), np.zeros(50)
+    vertices, faces = path_ribbon(X_, Y_, 0.02, 0.001)
+    assert np.allclose(np.ptp(vertices[1]), 0.02) and np.allclose(vertices[2], 0.001)
+    assert faces.shape[0] == 3 and faces.max() < vertices.shape[1]
+    assert path_ribbon(np.zeros(5), np.zeros(5), 0.02, 0.001) is None  # turning on the spot: no path
+
+
+def test_heavy_and_light_robots_fill_the_frame(tmp_path):
+    """Issue 22: the hoverboard's body left the frame, the mini robot was a speck.
+    Screenshots of both robots' animations (1 m and a quarter turn) early and at the
+    end: the robot's pixels span 10-90 % of the frame's height and stay inside it;
+    the time in the corner changes; the path driven and the reference are drawn."""
+    shots, procs = {}, []
+    for name in ROBOTS:
+        html = tmp_path / f"{name}.html"
+        run_cli("simulate", "--params", robot_file(tmp_path / f"{name}.yaml", name), "--controller", "lqr",
+                "--ref-x", "1", "--ref-alpha", "1.5708", "--duration", "8", "--animate", html, check=True)
+        text = html.read_text()
+        assert 'id="twabr-time"' in text and "of 8.00 s" in text and "x_r = 1 m, alpha_r = 90 deg" in text
+        for budget in (EARLY, LATE):
+            shots[name, budget] = tmp_path / f"{name}_{budget}.png"
+            procs.append(subprocess.Popen(screenshot_command(html, shots[name, budget], budget,
+                                                             tmp_path / f"profile_{name}_{budget}"),
+                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+    for p in procs:
+        assert p.wait(timeout=240) == 0
+    for name in ROBOTS:
+        early, late = imread(shots[name, EARLY]), imread(shots[name, LATE])
+        height, width = early.shape[:2]
+        for image in (early, late):
+            rows, cols = np.nonzero(robot_mask(image))
+            assert rows.size > 300, name
+            share = (rows.max() - rows.min() + 1) / height
+            assert MIN_HEIGHT_SHARE <= share <= MAX_HEIGHT_SHARE, (name, share)
+            # fully inside: no robot pixel on the frame's border
+            assert rows.min() > 0 and rows.max() < height - 1 and cols.min() > 0 and cols.max() < width - 1, name
+        # the time in the top left corner moved on (the legend's first line)
+        corner = (slice(0, height // 12), slice(0, width // 3))
+        assert np.abs(early[corner][..., :3] - late[corner][..., :3]).max() > 0.3, name
+        rgb = late[..., :3]
+        path = (rgb[..., 0] - rgb[..., 1] > 0.45) & (rgb[..., 0] - rgb[..., 2] > 0.55)  # orange-red (0.85, 0.25, 0.1)
+        reference = (rgb[..., 1] - rgb[..., 0] > 0.25) & (rgb[..., 1] - rgb[..., 2] > 0.2)  # green (0.1, 0.7, 0.25)
+        assert path.sum() > 100 and reference.sum() > 100, (name, path.sum(), reference.sum())
