@@ -98,12 +98,15 @@ def test_a_step_at_the_tilt_limit_falls(params):
 
 
 def test_cli_simulate_five_metres():
-    proc = run_cli("simulate", "--controller", "observer", "--ref-x", 5)
+    """Shaped by default (as ``twabr run`` shapes it; ``--shape-reference`` says so, the older spelling),
+    refused with ``--no-shape-reference``."""
+    proc = run_cli("simulate", "--controller", "observer", "--ref-x", 5, "--no-shape-reference")
     assert proc.returncode == 2 and proc.stdout == "" and len(proc.stderr.strip().splitlines()) == 1
     assert "not feasible as a step" in proc.stderr and "--shape-reference" in proc.stderr
-    out = json.loads(run_cli("simulate", "--controller", "observer", "--ref-x", 5, "--shape-reference", "--json",
-                             check=True).stdout)
-    assert out["reference_mode"] == "shaped" and not out["fell"] and abs(out["final_error"][0]) < 1e-3
+    for given in ([], ["--shape-reference"]):
+        out = json.loads(run_cli("simulate", "--controller", "observer", "--ref-x", 5, *given, "--json",
+                                 check=True).stdout)
+        assert out["reference_mode"] == "shaped" and not out["fell"] and abs(out["final_error"][0]) < 1e-3
 
 
 def test_run_refuses_an_infeasible_step_before_opening_the_port():

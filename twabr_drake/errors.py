@@ -26,3 +26,33 @@ def short_repr(value, limit: int = SHORT_REPR_CHARS) -> str:
     text = _repr.repr(value)
     text = text.replace("\n", "\\n")
     return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+# How alike a misspelt name and a known one must be for a suggestion (difflib's ratio).
+SUGGESTION_CUTOFF = 0.6
+
+
+def closest(word, choices) -> str | None:
+    """The known name ``word`` most likely misspells (difflib, case-insensitive), or None."""
+    if not isinstance(word, str):
+        return None
+    choices = [c for c in choices if isinstance(c, str)]
+    by_lower = {c.lower(): c for c in choices}
+    if word.lower() in by_lower and by_lower[word.lower()] != word:
+        return by_lower[word.lower()]
+    import difflib  # start-up: only when a name is misspelt
+
+    match = difflib.get_close_matches(word.lower(), list(by_lower), n=1, cutoff=SUGGESTION_CUTOFF)
+    return by_lower[match[0]] if match else None
+
+
+def did_you_mean(words, choices) -> str:
+    """``"; did you mean 'Jyy' for 'Jyyy'?"`` for the misspelt ``words`` that have a close known
+    name among ``choices`` (:func:`closest`), else ``""``: the tail of an "unknown key" message."""
+    pairs = [(w, closest(w, choices)) for w in words]
+    pairs = [(w, c) for w, c in pairs if c is not None]
+    if not pairs:
+        return ""
+    if len(words) == 1:
+        return f"; did you mean {pairs[0][1]!r}?"
+    return "; did you mean " + ", ".join(f"{c!r} for {short_repr(w)}" for w, c in pairs) + "?"

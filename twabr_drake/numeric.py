@@ -167,3 +167,27 @@ def check_poles_nyquist(poles, sample_time: float, name: str = "poles") -> None:
             raise InputError(f"{name}[{i}] = {complex(p).real:g}{complex(p).imag:+g}j: |Im| = {imag:g} rad/s is not "
                              f"below the Nyquist frequency pi/Ts = {limit:.6g} rad/s (Ts = {sample_time:g} s), "
                              "so its discrete pole exp(s Ts) is also another pole's: give |Im| < pi/Ts")
+
+
+# Significant digits of a number compared with a limit in a message: at least this many,
+# more where needed (:func:`format_compare`), at most those of a float.
+COMPARE_DIGITS = 4
+MAX_FLOAT_DIGITS = 17
+
+
+def format_compare(value: float, limit: float, digits: int = COMPARE_DIGITS) -> tuple[str, str]:
+    """(value, limit) as text for a message that compares them ("peak 0.3802 N m > the limit 0.38 N m").
+
+    Both are printed with ``digits`` significant digits (``g`` format), or with the
+    fewest more that keep the printed numbers in the order of the numbers themselves:
+    ``15.0003 > 15`` prints as ``15.0003`` and ``15``, never ``15`` and ``15``. Equal
+    numbers print equal. The printed strings read back (``float``) compare as
+    ``value`` and ``limit`` do.
+    """
+    value, limit = float(value), float(limit)
+    order = (value > limit) - (value < limit)
+    for n in range(digits, MAX_FLOAT_DIGITS + 1):
+        a, b = f"{value:.{n}g}", f"{limit:.{n}g}"
+        if ((float(a) > float(b)) - (float(a) < float(b))) == order:
+            return a, b
+    return repr(value), repr(limit)

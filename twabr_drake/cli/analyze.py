@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from twabr_drake.cli.common import (MAX_REF, add_controller_arg, add_design_args, finite_float, command_options, print_json,
-                                    robot_control)
+from twabr_drake.cli.common import (add_controller_arg, add_design_args, add_reference_args, command_options,
+                                    finite_float, print_json, robot_control)
 from twabr_drake.controllers.registry import DEFAULT_CONTROLLER
 from twabr_drake.model.plant import INPUT_NAMES
 from twabr_drake.simulation.analyze import analyze_closed_loop
+
+ANALYZE_STEP = (1.0, 1.5708)  # m, rad: the default step of the step responses
 
 
 def _pole(p):
@@ -83,10 +85,8 @@ def add_parser(sub, func):
     p.add_argument("--estimator", choices=["luenberger", "kalman"], default="luenberger",
                    help="observer gain (default: luenberger)")
     p.add_argument("--observer", dest="use_observer", action="store_true", help="act on the observer's estimate (pole, lqr, mpc)")
-    p.add_argument("--ref-x", type=finite_float("--ref-x", lo=-MAX_REF, hi=MAX_REF), default=1.0, metavar="M",
-                   help="step of x for the step responses (default: 1)")
-    p.add_argument("--ref-alpha", type=finite_float("--ref-alpha", lo=-MAX_REF, hi=MAX_REF), default=1.5708, metavar="RAD",
-                   help="step of alpha (default: 1.5708)")
+    # the step responses need a step: the 1 m, pi/2 one of the lab (every other command's is 0, 0)
+    add_reference_args(p, what="of the step responses", default=ANALYZE_STEP)
     p.add_argument("--duration", type=finite_float("--duration", lo=0, lo_strict=True, hi=600), default=10.0,
                    metavar="S", help="length of the step responses (default: 10)")
     p.add_argument("--plot", metavar="FILE.png", help="write the one-page figure")

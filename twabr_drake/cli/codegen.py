@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import argparse
-
-from twabr_drake.cli.common import (MAX_REF, add_controller_arg, add_design_args, finite_float, print_json)
+from twabr_drake.cli.common import add_controller_arg, add_design_args, add_reference_args, add_shaping_arg, print_json
 from twabr_drake.controllers.registry import DEFAULT_CONTROLLER
 
 
@@ -22,11 +20,8 @@ def add_parser(sub, func):
     p.add_argument("--output", metavar="DIR", required=True, help="directory for twabr_controller.h and .c")
     p.add_argument("--precision", choices=["double", "single"], default="double",
                    help="twabr_real: double, or single for an FPU-only-single MCU such as the Cortex-M4F")
-    p.add_argument("--ref-x", type=finite_float("--ref-x", lo=-MAX_REF, hi=MAX_REF), default=0.0, metavar="M",
-                   help="the step the reference shaping is planned for (with --shape-reference)")
-    p.add_argument("--ref-alpha", type=finite_float("--ref-alpha", lo=-MAX_REF, hi=MAX_REF), default=0.0,
-                   metavar="RAD", help="the heading step the reference shaping is planned for")
-    p.add_argument("--shape-reference", action=argparse.BooleanOptionalAction, default=False,
-                   help="rate-limit the reference in the C as twabr run would for this step (default: a step)")
+    add_reference_args(p, what="the C's reference shaping is planned for")
+    add_shaping_arg(p, what="rate-limit the reference in the C as twabr run would for the step --ref-x/--ref-alpha, "
+                    "if that step is not feasible (a zero step: nothing to shape)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=func)

@@ -18,7 +18,7 @@ from twabr_drake.controllers.control_section import load_gains, load_robot
 from twabr_drake.controllers.options import EstimatorSettings, LoopOptions, loop_options
 from twabr_drake.controllers.registry import all_controllers, controller_names, get_controller
 from twabr_drake.controllers.settings import ControlSettings, field_specs
-from twabr_drake.errors import InputError
+from twabr_drake.errors import InputError, closest, did_you_mean
 from twabr_drake.numeric import COMPLEX, DECIMAL, parse_complex, parse_integer, parse_number
 from twabr_drake.model.robot_file import POLE_KEYS
 from twabr_drake.numeric import check_poles_nyquist
@@ -112,9 +112,44 @@ class Parser(argparse.ArgumentParser):
         # argparse's own pattern knows -1 and -0.5 only ("--theta0 -1e-1" was "expected one argument")
         self._negative_number_matcher = NEGATIVE_NUMBER
 
+    def parse_args(self, args=None, namespace=None):
+        """argparse's, with a "did you mean" for a misspelt flag (the sub-command's flags included)."""
+        parsed, extras = self.parse_known_args(args, namespace)
+        if extras:
+            self.error(f"unrecognized arguments: {' '.join(extras)}{_flag_suggestion(extras, self._flags(parsed))}")
+        return parsed
+
+    def _flags(self, parsed) -> list:
+        """The option strings of this parser and of the sub-command ``parsed`` chose."""
+        flags = [f for action in self._actions for f in action.option_strings]
+        for action in self._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                chosen = action.choices.get(getattr(parsed, action.dest, None) or "")
+                flags += chosen._flags(parsed) if isinstance(chosen, Parser) else []
+        return flags
+
     def error(self, message):
+        choice = _INVALID_CHOICE.search(message)
+        if choice and "did you mean" not in message:  # a misspelt sub-command or --controller name
+            message += did_you_mean([choice.group(1)], re.findall(r"'([^']*)'", choice.group(2)))
         sys.stderr.write(f"{self.prog}: error: {message}\n")
         raise SystemExit(EXIT_BAD_INPUT)
+
+
+_INVALID_CHOICE = re.compile(r"invalid choice: '([^']*)' \(choose from (.*)\)")
+
+
+def _flag_suggestion(extras, flags) -> str:
+    """"; did you mean '--ref-x'?" for the tokens of ``extras`` that look like misspelt flags."""
+    words = [t.split("=", 1)[0] for t in extras if t.startswith("-") and not NEGATIVE_NUMBER.match(t)]
+    by_name = {f.lstrip("-"): f for f in flags}  # compared without the dashes every flag shares
+    pairs = [(w, closest(w.lstrip("-"), list(by_name))) for w in words]
+    pairs = [(w, by_name[c]) for w, c in pairs if c is not None]
+    if not pairs:
+        return ""
+    if len(words) == 1:
+        return f"; did you mean {pairs[0][1]!r}?"
+    return "; did you mean " + ", ".join(f"{c!r} for {w!r}" for w, c in pairs) + "?"
 
 
 def finite_float(name, lo=None, lo_strict=False, hi=None):
@@ -219,20 +254,63 @@ def pair(name):
     return parse
 
 
+# ---------------------------------------------------------------- the concepts every command shares
+# One flag, one meaning, one default (tests/test_cli_consistency.py walks the parsers for it).
+
+MAX_THETA0 = 1.5707  # rad, the largest |--theta0|: short of pi/2, where the robot lies on the floor
+THETA0_DEFAULT = 0.0  # rad: every loop starts upright unless told
+# A step that is not feasible is shaped (rate limited) unless --no-shape-reference: what the robot
+# gets from `twabr run`, so `simulate` shows the same reference.
+SHAPE_REFERENCE_DEFAULT = True
+
+
+def add_theta0_arg(p, what="initial tilt of the run", default=THETA0_DEFAULT, lo=-MAX_THETA0, hi=MAX_THETA0):
+    """``--theta0 RAD``: one initial tilt, rad (a range of them is ``--theta0-range A,B``)."""
+    p.add_argument("--theta0", type=finite_float("--theta0", lo=lo, hi=hi), default=default, metavar="RAD",
+                   help=f"{what}, rad (default: {default:g})")
+
+
+def add_reference_args(p, what="", default=(0.0, 0.0)):
+    """``--ref-x M`` and ``--ref-alpha RAD``: the reference [x_r, alpha_r] (a step from rest at [0, 0])."""
+    tail = f" {what}" if what else ""
+    p.add_argument("--ref-x", type=finite_float("--ref-x", lo=-MAX_REF, hi=MAX_REF), default=default[0],
+                   metavar="M", help=f"distance reference x_r{tail}, m (default: {default[0]:g})")
+    p.add_argument("--ref-alpha", type=finite_float("--ref-alpha", lo=-MAX_REF, hi=MAX_REF), default=default[1],
+                   metavar="RAD", help=f"heading reference alpha_r{tail}, rad (default: {default[1]:g})")
+
+
+def add_shaping_arg(p, what="rate-limit a reference step that is not feasible instead of refusing it"):
+    """``--shape-reference`` / ``--no-shape-reference`` (default: on, :data:`SHAPE_REFERENCE_DEFAULT`)."""
+    p.add_argument("--shape-reference", action=argparse.BooleanOptionalAction, default=SHAPE_REFERENCE_DEFAULT,
+                   help=f"{what} (default: {'on' if SHAPE_REFERENCE_DEFAULT else 'off'}; "
+                   f"--{'no-' if SHAPE_REFERENCE_DEFAULT else ''}shape-reference to turn it "
+                   f"{'off' if SHAPE_REFERENCE_DEFAULT else 'on'})")
+
+
 def add_meshcat_args(p, what="the robot"):
     p.add_argument("--meshcat", action="store_true", help=f"show {what} live in Meshcat (in real time)")
     p.add_argument("--meshcat-port", type=int_in_range("--meshcat-port", 1024, 65535), metavar="PORT",
                    help="Meshcat's port (default: the first free one from 7000)")
 
 
-def tilt_pair(text):
+def tilt_pair(text, name="--theta0-range"):
+    """A range of initial tilts A,B (rad), -MAX_THETA0 <= A <= B <= MAX_THETA0."""
     items = text.split(",")
     if len(items) != 2 or not all(DECIMAL.match(v.strip()) or _NOT_FINITE_TEXT.match(v.strip()) for v in items):
-        raise argparse.ArgumentTypeError(f"--theta0 must be two numbers A,B (rad), got {text!r}")
+        raise argparse.ArgumentTypeError(f"{name} must be two numbers A,B (rad), got {text!r}")
     lo, hi = (float(v) for v in items)
-    if not (math.isfinite(lo) and math.isfinite(hi) and -1.5707 <= lo <= hi <= 1.5707):
-        raise argparse.ArgumentTypeError(f"--theta0 needs -1.5707 <= A <= B <= 1.5707 rad, got {text!r}")
+    if not (math.isfinite(lo) and math.isfinite(hi) and -MAX_THETA0 <= lo <= hi <= MAX_THETA0):
+        raise argparse.ArgumentTypeError(f"{name} needs {-MAX_THETA0:g} <= A <= B <= {MAX_THETA0:g} rad, "
+                                         f"got {text!r}")
     return lo, hi
+
+
+def tilt_value_or_pair(text):
+    """``--theta0`` of ``robustness``: one tilt V (the range V,V), or the older range A,B."""
+    if "," in text:
+        return tilt_pair(text, "--theta0")
+    value = finite_float("--theta0", lo=-MAX_THETA0, hi=MAX_THETA0)(text)
+    return value, value
 
 
 def controller_list(text):
@@ -302,6 +380,25 @@ def _flag_parser(field):
     return parse
 
 
+def _flag_form(value) -> str:
+    """A default as its flag takes it: numbers joined by commas (complex as -3+2j), a choice as it is."""
+    if isinstance(value, (list, tuple)):
+        return ",".join(_flag_form(v) for v in value)
+    if isinstance(value, complex):
+        return f"{value.real:g}{value.imag:+g}j"
+    if isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool):
+        return f"{value:g}"
+    return str(value)
+
+
+def setting_default_text(field) -> str:
+    """"default: the robot file's control: poles, else -2.5,-3.5,..." for a settings flag's help:
+    the field's ``default_help``, else its default value in the flag's form."""
+    value = field.default_help or _flag_form(field.dump(field.default))
+    return f"default: control: {field.key} of --gains or the robot file, else {value}" if field.key \
+        else f"default: {value}"
+
+
 def _number(text):
     if DECIMAL.match(text):
         return float(text)
@@ -317,8 +414,9 @@ def add_design_args(p, rotor=True):
     for flag, (field, owners) in setting_flags().items():
         unit = f" ({field.unit})" if field.unit and field.unit not in field.help else ""
         where = f" [{', '.join(owners)}]" if owners else ""
-        p.add_argument(flag, dest=f"setting_{field.name}", type=_flag_parser(field), metavar=field.metavar,
-                       default=None, help=f"{field.help}{unit}{where}")
+        metavar = field.metavar or ("{" + ",".join(field.choices) + "}" if field.choices else None)
+        p.add_argument(flag, dest=f"setting_{field.name}", type=_flag_parser(field), metavar=metavar,
+                       default=None, help=f"{field.help}{unit}{where} ({setting_default_text(field)})")
     if rotor:
         p.add_argument("--rotor", choices=["lab", "relative"], default="lab",
                        help="rotor convention of the plant and the design model (default: lab)")

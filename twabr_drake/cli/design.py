@@ -9,8 +9,8 @@ import numpy as np
 import yaml
 
 from twabr_drake.analysis.poles import as_pairs, sort_poles
-from twabr_drake.cli.common import (add_controller_arg, add_design_args, command_options, finite_float, pair,
-                                    print_json, robot_control)
+from twabr_drake.cli.common import (add_controller_arg, add_design_args, add_reference_args, add_theta0_arg,
+                                    command_options, finite_float, pair, print_json, robot_control)
 from twabr_drake.controllers.design import design
 from twabr_drake.controllers.options import control_section
 from twabr_drake.controllers.reference_shaping import loop_matrices
@@ -44,18 +44,42 @@ def check_gains_output(path, robot) -> None:
                          "give a new file name")
 
 
+def limit_sentence(auto) -> str:
+    """Why ``--auto`` stopped where it did, as a sentence: what the next faster candidate of the
+    winner's family did (``auto.limited_by``, a reason of studies/autotune.py), or that the faster
+    ones that pass settle later."""
+    if auto.limited_by.startswith("slower settling"):
+        return "the faster designs that pass settle later"
+    return f"the next faster design fails: {auto.limited_by}"
+
+
+def auto_step(args):
+    """The step ``--auto`` tunes for, (x_r m, alpha_r rad): ``--ref-x``/``--ref-alpha`` as in every
+    command, or ``--maneuver X_R,ALPHA_R`` (the older spelling, kept); None without ``--auto``."""
+    given = (args.ref_x, args.ref_alpha) != (0.0, 0.0)
+    if args.maneuver is not None and given:
+        raise InputError("--maneuver and --ref-x/--ref-alpha both give the step: give one of them")
+    step = tuple(args.maneuver) if args.maneuver is not None else (args.ref_x, args.ref_alpha)
+    if not args.auto:
+        if args.maneuver is not None:
+            raise InputError("--maneuver is the step --auto tunes for; add --auto (or drop --maneuver)")
+        if given:
+            raise InputError("--ref-x/--ref-alpha give the step --auto tunes for; add --auto (or drop them)")
+        return None
+    if step == (0.0, 0.0):
+        raise InputError("--auto needs a step: --ref-x X_R --ref-alpha ALPHA_R (m, rad; or --maneuver X_R,ALPHA_R)")
+    return step
+
+
 def run_design(args) -> int:
     robot, control = robot_control(args)
     params = robot.params
     if args.output:
         check_gains_output(args.output, robot)
-    if args.maneuver is not None and not args.auto:
-        raise InputError("--maneuver is the step --auto tunes for; add --auto (or drop --maneuver)")
+    args.maneuver = auto_step(args)
     options = command_options(args, control, rotor=args.rotor, use_observer=args.use_observer)
     auto = None
     if args.auto:
-        if args.maneuver is None:
-            raise InputError("--auto needs --maneuver X_R,ALPHA_R (m, rad)")
         # a setting the user chose (file or flag) is kept; --auto varies the others
         fixed = [f.name for f in field_specs(options.spec.settings) if f.key in control.values]
         auto = autotune(params, options, args.maneuver, args.theta0, args.duration, tilt_limit=robot.link.tilt_limit,
@@ -102,7 +126,7 @@ def run_design(args) -> int:
         b = auto.best
         print(f"--auto: scale {b.scale:.3g} settles the maneuver {list(args.maneuver)} in "
               f"{b.metrics['settling_time']:.2f} s (max |torque| {b.metrics['max_abs_torque']:.3f} N m, "
-              f"max |theta| {b.metrics['max_abs_theta']:.3f} rad); faster is limited by {auto.limited_by}")
+              f"max |theta| {b.metrics['max_abs_theta']:.3f} rad); {limit_sentence(auto)}")
     if args.output:
         print(f"wrote the control: section to {args.output}")
     return 0
@@ -115,10 +139,11 @@ def add_parser(sub, func):
     add_design_args(p)
     p.add_argument("--observer", dest="use_observer", action="store_true", help="also design the observer for a full-state controller")
     p.add_argument("--auto", action="store_true", help="tune the pole speed (pole, observer) or the weight scale "
-                   "(lqr, lqi, mpc) for the fastest settling of --maneuver on the nonlinear plant")
-    p.add_argument("--maneuver", type=pair("--maneuver"), metavar="X_R,ALPHA_R", help="step for --auto (m, rad)")
-    p.add_argument("--theta0", type=finite_float("--theta0", lo=-1.5707, hi=1.5707), default=0.0, metavar="RAD",
-                   help="initial tilt of the --auto runs (default 0)")
+                   "(lqr, lqi, mpc) for the fastest settling of the step --ref-x/--ref-alpha on the nonlinear plant")
+    add_reference_args(p, what="of the --auto runs (the step tuned for)")
+    p.add_argument("--maneuver", type=pair("--maneuver"), metavar="X_R,ALPHA_R",
+                   help="the same step as --ref-x X_R --ref-alpha ALPHA_R, in one flag (m, rad)")
+    add_theta0_arg(p, what="initial tilt of the --auto runs")
     p.add_argument("--duration", type=finite_float("--duration", lo=0, lo_strict=True, hi=600), default=10.0,
                    metavar="S", help="length of the --auto runs (default 10)")
     p.add_argument("--output", metavar="FILE.yaml", help="write the control: section (for --gains)")

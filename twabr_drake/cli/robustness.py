@@ -8,9 +8,11 @@ from pathlib import Path
 
 import numpy as np
 
-from twabr_drake.cli.common import (MAX_REF, add_controller_arg, add_design_args, controller_list, finite_float,
-                                    int_in_range, print_json, robot_control, command_options, tilt_pair)
+from twabr_drake.cli.common import (add_controller_arg, add_design_args, add_reference_args, controller_list,
+                                    finite_float, int_in_range, print_json, robot_control, command_options,
+                                    tilt_pair, tilt_value_or_pair)
 from twabr_drake.controllers.registry import DEFAULT_CONTROLLER, all_controllers
+from twabr_drake.errors import InputError
 from twabr_drake.studies import robustness as rb
 from twabr_drake.studies.executors import DASK_CONNECT_TIMEOUT, run_tasks
 from twabr_drake.studies.roa import roa_by_controller
@@ -20,10 +22,11 @@ def cmd_robustness(args) -> int:
     robot, control = robot_control(args)
     nominal = robot.params
     noise = robot.sensors if args.noise else None
-    options = command_options(args, control, estimator=args.estimator, use_observer=args.observer,
+    options = command_options(args, control, estimator=args.estimator, use_observer=args.use_observer,
                               noise=noise, delay=args.delay, rotor=args.rotor)
-    spec = (rb.load_spec(args.spec, args.theta0) if args.spec
-            else rb.uniform_spec(args.uncertainty, args.theta0 or rb.DEFAULT_THETA0))
+    tilts = theta0_range(args)
+    spec = (rb.load_spec(args.spec, tilts) if args.spec
+            else rb.uniform_spec(args.uncertainty, tilts or rb.DEFAULT_THETA0))
     args.roa = args.roa or args.roa_sos
     start = time.perf_counter()
     config = rb.make_config(nominal, options, (args.ref_x, args.ref_alpha), args.duration, roa=args.roa,
@@ -63,6 +66,15 @@ def cmd_robustness(args) -> int:
     else:
         _print_report(summary, args)
     return _stopped(rows, args)
+
+
+def theta0_range(args):
+    """The samples' initial tilts (A, B), rad: ``--theta0-range A,B``, or ``--theta0 V`` (every
+    sample at V), or the older ``--theta0 A,B`` (a range, kept); None: the spec file's, else
+    :data:`twabr_drake.studies.robustness.DEFAULT_THETA0`."""
+    if args.theta0 is not None and args.theta0_range is not None:
+        raise InputError("--theta0 and --theta0-range both give the initial tilt: give one of them")
+    return args.theta0_range if args.theta0_range is not None else args.theta0
 
 
 def _stopped(rows, args) -> int:
@@ -129,11 +141,13 @@ def add_parser(sub, func):
     p.add_argument("--noise", action="store_true", help="quantized encoders and a noisy IMU")
     p.add_argument("--delay", action="store_true", help="one sample of actuation delay")
     p.add_argument("--estimator", choices=["luenberger", "kalman"], default="luenberger")
-    p.add_argument("--observer", action="store_true", help="act on the observer's estimate (pole, lqr, mpc)")
-    p.add_argument("--theta0", type=tilt_pair, metavar="A,B", help="initial tilt range, rad (default -0.1,0.1)")
-    p.add_argument("--ref-x", type=finite_float("--ref-x", lo=-MAX_REF, hi=MAX_REF), default=0.0, metavar="M")
-    p.add_argument("--ref-alpha", type=finite_float("--ref-alpha", lo=-MAX_REF, hi=MAX_REF), default=0.0,
-                   metavar="RAD")
+    p.add_argument("--observer", dest="use_observer", action="store_true", help="act on the observer's estimate (pole, lqr, mpc)")
+    low, high = rb.DEFAULT_THETA0
+    p.add_argument("--theta0-range", type=tilt_pair, metavar="A,B", help="the samples' initial tilts, uniform "
+                   f"in [A, B], rad (default: the --spec file's theta0:, else {low:g},{high:g})")
+    p.add_argument("--theta0", type=tilt_value_or_pair, metavar="RAD", help="one initial tilt for every sample, "
+                   "rad (default: drawn from --theta0-range; the older --theta0 A,B is that range)")
+    add_reference_args(p, what="of every sample")
     p.add_argument("--duration", type=finite_float("--duration", lo=0, lo_strict=True, hi=3600), default=10.0,
                    metavar="S")
     p.add_argument("--seed", type=int_in_range("--seed", 0, 2**31 - 1), default=0)

@@ -2,16 +2,15 @@
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import os
 import signal
 import sys
 import tempfile
 
-from twabr_drake.cli.common import (EXIT_FAULT, MAX_REF, MAX_WALL_TIME, add_controller_arg, add_design_args,
-                                    add_meshcat_args, command_options, finite_float, keep_meshcat_open, meshcat_view,
-                                    print_json, robot_control, warn_late_arrival)
+from twabr_drake.cli.common import (EXIT_FAULT, MAX_WALL_TIME, add_controller_arg, add_design_args, add_meshcat_args,
+                                    add_reference_args, add_shaping_arg, command_options, finite_float,
+                                    keep_meshcat_open, meshcat_view, print_json, robot_control, warn_late_arrival)
 from twabr_drake.controllers.registry import DEFAULT_CONTROLLER
 from twabr_drake.errors import InputError
 from twabr_drake.hardware.run import request_realtime, run_on_robot, run_options, timing_summary
@@ -165,11 +164,8 @@ def add_parser(sub, func):
     add_design_args(p)
     p.add_argument("--duration", type=finite_float("--duration", lo=0, lo_strict=True, hi=MAX_WALL_TIME),
                    default=10.0, metavar="S")
-    p.add_argument("--ref-x", type=finite_float("--ref-x", lo=-MAX_REF, hi=MAX_REF), default=0.0, metavar="M")
-    p.add_argument("--ref-alpha", type=finite_float("--ref-alpha", lo=-MAX_REF, hi=MAX_REF), default=0.0,
-                   metavar="RAD")
-    p.add_argument("--shape-reference", action=argparse.BooleanOptionalAction, default=True,
-                   help="rate-limit a step that is not feasible instead of refusing it (default: on)")
+    add_reference_args(p)
+    add_shaping_arg(p)
     p.add_argument("--tilt-limit", type=finite_float("--tilt-limit", lo=0, lo_strict=True, hi=MAX_TILT_LIMIT),
                    metavar="RAD", help="fault beyond this tilt (default: the robot file's link: section, else "
                    f"{DEFAULT_TILT_LIMIT})")

@@ -2,17 +2,17 @@
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 
 import numpy as np
 
-from twabr_drake.cli.common import (EXIT_FELL, MAX_REF, add_controller_arg, add_design_args, add_meshcat_args,
-                                    command_options, finite_float, int_in_range, keep_meshcat_open, meshcat_view,
-                                    print_json, robot_control, warn_late_arrival)
+from twabr_drake.cli.common import (EXIT_FELL, add_controller_arg, add_design_args, add_meshcat_args,
+                                    add_reference_args, add_shaping_arg, add_theta0_arg, command_options,
+                                    finite_float, int_in_range, keep_meshcat_open, meshcat_view, print_json,
+                                    robot_control, warn_late_arrival)
 from twabr_drake.controllers.design import design
-from twabr_drake.controllers.registry import DEFAULT_FULL_STATE_CONTROLLER
+from twabr_drake.controllers.registry import DEFAULT_CONTROLLER
 from twabr_drake.errors import InputError
 from twabr_drake.simulation.closed_loop import reference_trajectory, simulate_closed_loop
 from twabr_drake.simulation.reference_plan import TrajectoryPlan, plan_loop_reference, rates_of
@@ -132,18 +132,13 @@ def cmd_simulate(args):
 def add_parser(sub, func):
     p = sub.add_parser("simulate", help="closed loop on the nonlinear plant (the main job)")
     p.add_argument("--params", metavar="FILE")
-    add_controller_arg(p, DEFAULT_FULL_STATE_CONTROLLER)
+    add_controller_arg(p, DEFAULT_CONTROLLER)
     add_design_args(p)
     p.add_argument("--trajectory", metavar="FILE.csv", help="reference trajectory, columns t, x_r, alpha_r "
                    "(s, m, rad), linearly interpolated and held at its ends (instead of --ref-x/--ref-alpha)")
-    p.add_argument("--theta0", type=finite_float("--theta0", lo=-1.5707, hi=1.5707), default=0.0, metavar="RAD",
-                   help="initial tilt (default 0)")
-    p.add_argument("--ref-x", type=finite_float("--ref-x", lo=-MAX_REF, hi=MAX_REF), default=0.0, metavar="M",
-                   help="distance reference")
-    p.add_argument("--ref-alpha", type=finite_float("--ref-alpha", lo=-MAX_REF, hi=MAX_REF), default=0.0,
-                   metavar="RAD", help="heading reference")
-    p.add_argument("--shape-reference", action=argparse.BooleanOptionalAction, default=False,
-                   help="rate-limit a step that is not feasible instead of refusing it (default: off)")
+    add_theta0_arg(p)
+    add_reference_args(p)
+    add_shaping_arg(p)
     p.add_argument("--duration", type=finite_float("--duration", lo=0, lo_strict=True, hi=3600), default=10.0,
                    metavar="S")
     p.add_argument("--noise", action="store_true", help="quantized encoders and a noisy IMU")

@@ -35,11 +35,15 @@ from twabr_drake.controllers.design import Design
 from twabr_drake.controllers.lqi.design import augmented_model
 from twabr_drake.model.plant import THETA
 from twabr_drake.model.settings import DEFAULT_TILT_LIMIT
+from twabr_drake.numeric import format_compare
 
 # A step's nominal peaks, and the shaped reference's bounds, stay within this
 # fraction of the limits, leaving the rest for disturbances, the initial tilt
 # and the nonlinearity (sin(theta), the saturation).
 SHAPING_MARGIN = 0.5
+# A step is feasible with its nominal peak torque up to the limit itself (no saturation: the
+# linear model holds), and its nominal tilt within ``margin`` of the tilt limit.
+STEP_TORQUE_MARGIN = 1.0
 # The step response is summed until the slowest closed-loop mode decays to this.
 RESPONSE_DECAY = 1e-9
 MAX_RESPONSE_SAMPLES = 200_000
@@ -131,19 +135,50 @@ class ReferencePlan:
     torque_limit: float
     tilt_limit: float
     margin: float
+    torque_checked: bool = True  # False: the controller keeps the torque limit itself (MPC), tilt checked only
 
     def describe(self) -> str:
-        """One line for the command's output."""
+        """One line for the command's output: the step, or the ramp and which nominal peak
+        was beyond its bound; every peak printed beside its bound so that the comparison reads true."""
         x_r, alpha_r = self.target
-        limits = (f"the torque limit {self.torque_limit:g} N m, {self.margin:g} of the tilt limit "
-                  f"{self.tilt_limit:g} rad")
-        peaks = f"{self.peaks.torque:.4g} N m, {self.peaks.tilt:.4g} rad"
+        torque, tilt = peak_clauses(self.peaks, self.torque_limit, self.tilt_limit, self.margin)
+        kept = (f"; the torque is the controller's own to limit: it keeps {self.torque_limit:g} N m, "
+                f"its unconstrained nominal peak {self.peaks.torque:.4g} N m")
         if self.mode == "step":
-            return (f"reference: step to x = {x_r:g} m, alpha = {alpha_r:g} rad (nominal peaks {peaks}, within "
-                    f"{limits})")
+            checked = f"{torque} and {tilt}" if self.torque_checked else tilt
+            return (f"reference: step to x = {x_r:g} m, alpha = {alpha_r:g} rad; nominal {checked}"
+                    f"{'' if self.torque_checked else kept}")
+        beyond = [c for c, ok in ((torque, self.torque_ok or not self.torque_checked), (tilt, self.tilt_ok))
+                  if not ok]
         return (f"reference: shaped, a ramp to x = {x_r:g} m, alpha = {alpha_r:g} rad in {self.ramp_time:.3g} s "
-                f"(at most {self.rates[0]:.3g} m/s, {self.rates[1]:.3g} rad/s; the step's nominal peaks {peaks} "
-                f"are not within {limits})")
+                f"(at most {self.rates[0]:.3g} m/s, {self.rates[1]:.3g} rad/s); as a step, nominal "
+                f"{' and '.join(beyond)}")
+
+    @property
+    def torque_ok(self) -> bool:
+        """The nominal step's peak torque within :data:`STEP_TORQUE_MARGIN` of the torque limit."""
+        return self.peaks.torque <= STEP_TORQUE_MARGIN * self.torque_limit
+
+    @property
+    def tilt_ok(self) -> bool:
+        """The nominal step's peak tilt within ``margin`` of the tilt limit."""
+        return self.peaks.tilt <= self.margin * self.tilt_limit
+
+
+def peak_clauses(peaks: StepPeaks, torque_limit: float, tilt_limit: float, margin: float) -> tuple[str, str]:
+    """("peak torque 0.3802 N m > the torque limit 0.38 N m", "peak tilt 0.2 rad <= 0.4 rad (0.5 of the
+    tilt limit 0.8 rad)"): each nominal peak against its bound, with the comparison that holds, printed
+    with the digits that make it read true (:func:`twabr_drake.numeric.format_compare`)."""
+    torque_bound = STEP_TORQUE_MARGIN * torque_limit
+    value, bound = format_compare(peaks.torque, torque_bound)
+    sign = ">" if peaks.torque > torque_bound else "<="
+    where = "the torque limit" if STEP_TORQUE_MARGIN == 1 else f"{STEP_TORQUE_MARGIN:g} of the torque limit"
+    torque = f"peak torque {value} N m {sign} {where} {bound} N m"
+    tilt_bound = margin * tilt_limit
+    value, bound = format_compare(peaks.tilt, tilt_bound)
+    sign = ">" if peaks.tilt > tilt_bound else "<="
+    tilt = f"peak tilt {value} rad {sign} {bound} rad ({margin:g} of the tilt limit {tilt_limit:g} rad)"
+    return torque, tilt
 
 
 class InfeasibleStep(InputError):
@@ -152,12 +187,7 @@ class InfeasibleStep(InputError):
     def __init__(self, reason: str, reference):
         self.reason = reason
         super().__init__(f"reference [{reference[0]:g} m, {reference[1]:g} rad] is not feasible as a step: {reason}; "
-                         "use a smaller step or --shape-reference")
-
-
-# A step is feasible with its nominal peak torque up to the limit itself (no saturation: the
-# linear model holds), and its nominal tilt within ``margin`` of the tilt limit.
-STEP_TORQUE_MARGIN = 1.0
+                         "use a smaller step, or shape it (--shape-reference, the default)")
 
 
 def plan_reference(design: Design, reference, torque_limit: float, tilt_limit: float = DEFAULT_TILT_LIMIT,
@@ -195,20 +225,17 @@ def plan_reference(design: Design, reference, torque_limit: float, tilt_limit: f
     torque_ok = not check_torque or peaks.torque <= STEP_TORQUE_MARGIN * torque_limit
     tilt_ok = peaks.tilt <= margin * tilt_limit
     if torque_ok and tilt_ok:
-        return ReferencePlan("step", reference, (math.inf, math.inf), 0.0, peaks, torque_limit, tilt_limit, margin)
+        return ReferencePlan("step", reference, (math.inf, math.inf), 0.0, peaks, torque_limit, tilt_limit, margin,
+                             check_torque)
     if not shape:
-        what = []
-        if not torque_ok:
-            what.append(f"peak torque {peaks.torque:.4g} N m > the torque limit {torque_limit:g} N m")
-        if not tilt_ok:
-            what.append(f"peak tilt {peaks.tilt:.4g} rad > {margin * tilt_limit:.4g} rad "
-                        f"({margin:g} of the tilt limit {tilt_limit:g} rad)")
+        torque, tilt = peak_clauses(peaks, torque_limit, tilt_limit, margin)
+        what = [c for c, ok in ((torque, torque_ok), (tilt, tilt_ok)) if not ok]
         raise InfeasibleStep(f"the nominal closed loop reaches {' and '.join(what)}", reference)
     # Ramp time T: bounds peaks.torque_l1 / T <= margin * torque_limit and the same for the tilt.
     T = max(peaks.tilt_l1 / (margin * tilt_limit), peaks.torque_l1 / (margin * torque_limit), Ts,
             *(abs(v) / cap for v, cap in zip(reference, max_rates)))
     rates = tuple(abs(v) / T for v in reference)
-    return ReferencePlan("shaped", reference, rates, T, peaks, torque_limit, tilt_limit, margin)
+    return ReferencePlan("shaped", reference, rates, T, peaks, torque_limit, tilt_limit, margin, check_torque)
 
 
 class ReferenceShaper(LeafSystem):

@@ -19,14 +19,14 @@ from typing import Callable
 import numpy as np
 
 from twabr_drake.controllers.registry import all_controllers
-from twabr_drake.errors import InputError, short_repr
+from twabr_drake.errors import InputError, did_you_mean, short_repr
 
 # ---------------------------------------------------------------- fields
 
 
 def setting(default=None, *, help: str, unit: str = "", key: str | None = None, flag: str | None = None,
             metavar: str | None = None, parse: Callable | None = None, dump: Callable | None = None,
-            choices=None, factory: Callable | None = None):
+            choices=None, factory: Callable | None = None, default_help: str | None = None):
     """A settings field.
 
     key : the ``control:`` key (dotted for a nested one, ``"mpc.horizon"``); None: not in files.
@@ -34,9 +34,11 @@ def setting(default=None, *, help: str, unit: str = "", key: str | None = None, 
     parse(where, value) : validated value from a file or flag value (``where`` names it in errors).
     dump(value) : the YAML form (default: lists of floats for arrays and tuples).
     choices : allowed values (for a flag's ``choices`` and the check).
+    default_help : how the default is found, for the flag's help, when it is not the value itself
+        ("Bryson's rule from the robot file"); None: the help shows the default value.
     """
     metadata = {"help": help, "unit": unit, "key": key, "flag": flag, "metavar": metavar, "parse": parse,
-                "dump": dump, "choices": choices}
+                "dump": dump, "choices": choices, "default_help": default_help}
     if factory is not None:
         return dataclasses.field(default_factory=factory, metadata=metadata)
     return dataclasses.field(default=default, metadata=metadata)
@@ -54,6 +56,8 @@ class FieldSpec:
     dump: Callable
     choices: tuple | None
     owner: type
+    default: object = None  # the field's default value (None: none)
+    default_help: str | None = None  # how the default is found, when the value alone does not say
 
 
 def field_specs(settings_type) -> list[FieldSpec]:
@@ -65,8 +69,10 @@ def field_specs(settings_type) -> list[FieldSpec]:
             continue
         choices = tuple(m["choices"]) if m["choices"] is not None else None
         parse = m["parse"] or (choice(choices) if choices else (lambda where, v: v))
+        default = f.default_factory() if f.default_factory is not dataclasses.MISSING else \
+            (None if f.default is dataclasses.MISSING else f.default)
         out.append(FieldSpec(f.name, m["key"], m["flag"], m["help"], m["unit"], m["metavar"], parse,
-                             m["dump"] or _dump, choices, settings_type))
+                             m["dump"] or _dump, choices, settings_type, default, m.get("default_help")))
     return out
 
 
@@ -263,7 +269,8 @@ class ControlSettings:
         unknown = [k for k in flat if k not in fields]
         if unknown:
             allowed = sorted({k.split(".")[0] for k in fields} | set(COMMON_KEYS))
-            raise InputError(f"{section}: unknown key(s) {unknown}; allowed keys are {allowed}"
+            raise InputError(f"{section}: unknown key(s) {unknown}{did_you_mean(unknown, [*fields, *allowed])}; "
+                             f"allowed keys are {allowed}"
                              + "".join(f"; {section}.{k.split('.')[0]} takes "
                                        f"{sorted(x.split('.')[1] for x in fields if x.startswith(k.split('.')[0] + '.'))}"
                                        for k in unknown[:1] if "." in k))

@@ -2,7 +2,7 @@
 
 :class:`StepMetrics` takes one control sample at a time and gives the keys of
 :func:`twabr_drake.simulation.metrics.step_metrics` (``settling_time``,
-``overshoot_x``, ``final_error``, ``max_abs_theta``, ``max_abs_torque``,
+``overshoot_x`` (a fraction of the x step) and ``overshoot_x_percent``, ``final_error``, ``max_abs_theta``, ``max_abs_torque``,
 ``saturated_fraction``, ``fell``, ``t_final``) with the same definitions, with
 no history kept (a run may last a day). :class:`RunMetrics` is the Drake
 system that feeds it on the robot: at each control sample it reads the state
@@ -21,9 +21,9 @@ from pydrake.systems.framework import LeafSystem
 
 from twabr_drake.model.plant import ALPHA, NUM_INPUTS, NUM_STATES, THETA, X
 from twabr_drake.simulation.metrics import (ALPHA_BAND_FLOOR, FELL_ANGLE, SETTLING_BAND, THETA_SETTLED,
-                                            X_BAND_FLOOR)
+                                            X_BAND_FLOOR, overshoot_percent)
 
-METRIC_KEYS = ("t_final", "settling_time", "overshoot_x", "final_error", "max_abs_theta", "max_abs_torque",
+METRIC_KEYS = ("t_final", "settling_time", "overshoot_x", "overshoot_x_percent", "final_error", "max_abs_theta", "max_abs_torque",
                "saturated_fraction", "fell")
 
 
@@ -77,6 +77,8 @@ class StepMetrics:
             "t_final": float(self.last_t),
             "settling_time": None if fell or not self.last_inside else float(self.settle_from),
             "overshoot_x": None if abs(self.step_x) < 1e-12 else float(max(0.0, self.peak_x) / abs(self.step_x)),
+            "overshoot_x_percent": None if abs(self.step_x) < 1e-12 else overshoot_percent(
+                float(max(0.0, self.peak_x) / abs(self.step_x))),
             "final_error": [float(s[X] - self.reference[0]), float(s[ALPHA] - self.reference[1]), float(s[THETA])],
             "max_abs_theta": self.max_theta,
             "max_abs_torque": self.max_torque,

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from twabr_drake.errors import InputError
+from twabr_drake.errors import InputError, did_you_mean
 from twabr_drake.model.conventions import DYNAMIC_PARAMS
 from twabr_drake.model.dynamics import numeric_dynamics
 from twabr_drake.model.yaml_input import read_yaml, short_path, short_repr
@@ -175,11 +175,14 @@ def check_physical(data, source: str = "parameters") -> dict:
         raise InputError(f"{source}: expected a mapping of parameter keys, got {short_repr(data)}")
     missing = [k for k in PARAM_SPECS if k not in data]
     unknown = [k for k in data if k not in PARAM_SPECS]
+    # a misspelt key is unknown and its key missing: the unknown one is named first, with its suggestion
+    suggestion = did_you_mean(unknown, [*PARAM_SPECS, *SECTIONS])
+    if unknown and (suggestion or not missing):
+        also = f"; missing parameter key(s) {missing}" if missing else ""
+        raise InputError(f"{source}: unknown parameter key(s) {short_repr(unknown, 120)}{suggestion}{also}; "
+                         f"allowed keys are {list(PARAM_SPECS)}")
     if missing:
         raise InputError(f"{source}: missing parameter key(s) {missing}; required keys are {list(PARAM_SPECS)}")
-    if unknown:
-        raise InputError(f"{source}: unknown parameter key(s) {short_repr(unknown, 120)}; "
-                         f"allowed keys are {list(PARAM_SPECS)}")
     try:
         return {k: check_value(k, data[k]) for k in PARAM_SPECS}
     except ValueError as err:

@@ -8,7 +8,7 @@ with its ``control:`` section checked, and gains files).
 
 from __future__ import annotations
 
-from twabr_drake.errors import InputError, short_repr
+from twabr_drake.errors import InputError, did_you_mean, short_repr
 
 import dataclasses
 import hashlib
@@ -69,7 +69,8 @@ def _sensors(data, source) -> tuple[SensorNoise, SensorWiring]:
     if isinstance(data, dict):
         unknown = [k for k in data if k not in WIRING_KEYS and k not in NOISE_KEYS]
         if unknown:
-            raise InputError(f"{source}: sensors: unknown key(s) {short_repr(unknown, 120)}; allowed keys are "
+            raise InputError(f"{source}: sensors: unknown key(s) {short_repr(unknown, 120)}"
+                             f"{did_you_mean(unknown, NOISE_KEYS + WIRING_KEYS)}; allowed keys are "
                              f"{list(NOISE_KEYS + WIRING_KEYS)}")
         wiring = {k: v for k, v in data.items() if k in WIRING_KEYS}
         data = {k: v for k, v in data.items() if k not in WIRING_KEYS}

@@ -7,7 +7,7 @@ only place the defaults are written.
 
 from __future__ import annotations
 
-from twabr_drake.errors import InputError, short_repr
+from twabr_drake.errors import InputError, did_you_mean, short_repr
 
 import dataclasses
 import math
@@ -85,7 +85,7 @@ def section_dict(data, cls, section) -> dict:
     names = [f.name for f in dataclasses.fields(cls)]
     unknown = [k for k in data if k not in names]
     if unknown:
-        raise InputError(f"{section}: unknown key(s) {unknown}; allowed keys are {names}")
+        raise InputError(f"{section}: unknown key(s) {unknown}{did_you_mean(unknown, names)}; allowed keys are {names}")
     return data
 
 

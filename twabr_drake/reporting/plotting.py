@@ -16,7 +16,8 @@ def _metrics_text(metrics, torque_limit):
         return "-" if value is None else f"{value * scale:.{digits}g}{unit}"
 
     lines = ["fell over" if metrics["fell"] else f"settling time: {fmt(metrics['settling_time'], ' s')}",
-             f"overshoot x: {fmt(metrics['overshoot_x'], ' %', 100)}",
+             # the JSON's overshoot_x_percent (overshoot_x is the same as a fraction of the step)
+             f"overshoot x: {fmt(metrics['overshoot_x'], ' % of the step', 100)}",
              "final error:",
              f"  x - x_r {metrics['final_error'][0]:+.2e} m",
              f"  alpha - alpha_r {metrics['final_error'][1]:+.2e} rad",

@@ -28,11 +28,17 @@ def settling_time(t, state, reference, initial):
 
 
 def overshoot(signal, initial, target):
-    """Peak beyond the target as a fraction of the step; None for a zero step."""
+    """Peak beyond the target as a fraction of the step (0.05: 5 %, JSON ``overshoot_x``); None for a zero step."""
     step = target - initial
     if abs(step) < 1e-12:
         return None
     return float(max(0.0, np.max((signal - target) * np.sign(step)) / abs(step)))
+
+
+def overshoot_percent(fraction):
+    """``overshoot_x_percent``: the overshoot ``overshoot_x`` (a fraction of the step) in percent, as the
+    figures print it; None for a zero step."""
+    return None if fraction is None else 100.0 * fraction
 
 
 def step_metrics(t, state, applied_torque, command, reference, initial, torque_limit, fell=False):
@@ -47,7 +53,8 @@ def step_metrics(t, state, applied_torque, command, reference, initial, torque_l
     return {
         "t_final": float(t[-1]),
         "settling_time": None if fell else settling_time(t, state, reference, initial),
-        "overshoot_x": overshoot(state[X], initial[X], reference[0]),
+        "overshoot_x": overshoot(state[X], initial[X], reference[0]),  # a fraction of the x step
+        "overshoot_x_percent": overshoot_percent(overshoot(state[X], initial[X], reference[0])),
         "final_error": [float(state[X, -1] - reference[0]), float(state[ALPHA, -1] - reference[1]),
                         float(state[THETA, -1])],
         "max_abs_theta": float(np.max(np.abs(state[THETA]))),

@@ -66,7 +66,7 @@ from twabr_drake.model import dynamics
 from twabr_drake.model.conventions import DYNAMIC_PARAMS, check_rotor
 from twabr_drake.model.plant import ALPHA, ALPHA_DOT, MEASURED, NUM_INPUTS, NUM_STATES, THETA, THETA_DOT, TRACKED, V, X
 from twabr_drake.simulation.metrics import (ALPHA_BAND_FLOOR, FELL_ANGLE, SETTLING_BAND, THETA_SETTLED, X_BAND_FLOOR,
-                                            step_metrics)
+                                            overshoot_percent, step_metrics)
 from twabr_drake.studies import robustness as rb
 from twabr_drake.studies.roa import MAX_TILT, RECOVERED_THETA, RECOVERY_TIME
 
@@ -361,6 +361,8 @@ class _Metrics:
                 "t_final": float(t[n - 1]),
                 "settling_time": settling,
                 "overshoot_x": None if abs(step) < 1e-12 else float(max(0.0, self.max_beyond[i] / abs(step))),
+                "overshoot_x_percent": None if abs(step) < 1e-12 else overshoot_percent(
+                    float(max(0.0, self.max_beyond[i] / abs(step)))),
                 "final_error": [float(final[X, i] - self.reference[0, i]), float(final[ALPHA, i] - self.reference[1, i]),
                                 float(final[THETA, i])],
                 "max_abs_theta": float(self.max_theta[i]),

@@ -34,7 +34,7 @@ import numpy as np
 import yaml
 
 from twabr_drake.controllers.options import control_section
-from twabr_drake.errors import InputError, short_repr
+from twabr_drake.errors import InputError, did_you_mean, short_repr
 from twabr_drake.io_paths import atomic_write, clear_study_files, write_text_atomic
 from twabr_drake.model.conventions import DYNAMIC_PARAMS
 from twabr_drake.model.params import PARAM_RANGES, RobotParams
@@ -72,7 +72,8 @@ class Factor:
 
     def __post_init__(self):
         if self.kind not in DISTRIBUTIONS:
-            raise InputError(f"distribution must be one of {DISTRIBUTIONS}, got {self.kind!r}")
+            raise InputError(f"distribution must be one of {DISTRIBUTIONS}, got {self.kind!r}"
+                             f"{did_you_mean([self.kind], DISTRIBUTIONS)}")
         if not (math.isfinite(self.a) and math.isfinite(self.b)):
             raise InputError(f"{self.kind} factor bounds must be finite, got [{self.a}, {self.b}]")
         if self.kind == "uniform" and not 0 < self.a <= self.b:
@@ -97,7 +98,8 @@ class StudySpec:
     def __post_init__(self):
         unknown = [k for k in self.factors if k not in DYNAMIC_PARAMS]
         if unknown:
-            raise InputError(f"cannot vary {unknown}; allowed parameters are {list(DYNAMIC_PARAMS)}")
+            raise InputError(f"cannot vary {unknown}{did_you_mean(unknown, DYNAMIC_PARAMS)}; "
+                             f"allowed parameters are {list(DYNAMIC_PARAMS)}")
         lo, hi = self.theta0
         if not (-FELL_ANGLE < lo <= hi < FELL_ANGLE):
             raise InputError(f"theta0 range must satisfy -pi/2 < A <= B < pi/2 rad, got {lo},{hi}")
@@ -127,7 +129,8 @@ def load_spec(path, theta0=None) -> StudySpec:
         raise InputError(f"{path}: expected a mapping with a 'parameters' mapping")
     unknown = [k for k in data if k not in ("parameters", "theta0")]
     if unknown:
-        raise InputError(f"{path}: unknown key(s) {unknown}; allowed keys are ['parameters', 'theta0']")
+        raise InputError(f"{path}: unknown key(s) {unknown}{did_you_mean(unknown, ['parameters', 'theta0'])}; "
+                         "allowed keys are ['parameters', 'theta0']")
     factors = {}
     for name, entry in data["parameters"].items():
         if not (isinstance(entry, dict) and len(entry) == 1):

@@ -25,13 +25,13 @@ class LqiSettings:
     Q: np.ndarray = weight_q()
     R: np.ndarray = weight_r()
     Q_i: np.ndarray = setting(help="diagonal weights of the integrals of the x and alpha errors of lqi "
-                              "(1/(m s)^2, 1/(rad s)^2; default: DEFAULT_Q_I)", unit="1/(m s)^2, 1/(rad s)^2",
+                              "(1/(m s)^2, 1/(rad s)^2)", unit="1/(m s)^2, 1/(rad s)^2",
                               key="Q_i", flag="--Q-i", metavar="qx,qa",
                               parse=diagonal_weights(2, *WEIGHT_RANGES["Q_i"]), dump=dump_diagonal,
                               factory=lambda: np.array(DEFAULT_Q_I, dtype=float))
     feedforward: str = setting("none", help="lqi's reference feedforward: none (the reference acts through the "
                                "integrator only: no torque kick) or lab (N of the lab's eq. 26: faster, the step's "
-                               "torque at once; default: the robot file's, else none)", key="feedforward",
+                               "torque at once)", key="feedforward",
                                flag="--feedforward", choices=FEEDFORWARDS, parse=choice(FEEDFORWARDS))
 
     def __post_init__(self):

@@ -13,16 +13,23 @@ from twabr_drake.controllers.settings import diagonal_weights, dump_diagonal, se
 WEIGHT_RANGES = {"Q": (0.0, 1e9), "R": (1e-9, 1e9), "Q_i": (0.0, 1e9)}
 
 
+def _diagonal(weights) -> str:
+    """A diagonal weight as its flag takes it: "100,4,100,1,400,1"."""
+    return ",".join(f"{v:g}" for v in np.diag(np.asarray(weights, dtype=float)))
+
+
 def weight_q(default=DEFAULT_Q):
-    return setting(help="diagonal state weights of lqr, lqi, mpc (SI units^-2; default: Bryson's rule, "
-                   "DEFAULT_Q)", unit="SI^-2", key="Q", flag="--Q", metavar="q1,..,q6",
+    return setting(help="diagonal state weights of lqr, lqi, mpc, in the order x, v, alpha, alpha_dot, theta, "
+                   "theta_dot", unit="SI^-2", key="Q", flag="--Q", metavar="q1,..,q6",
+                   default_help=f"Bryson's rule 1/s^2 of the BalanceBug's scales s: {_diagonal(default)}",
                    parse=diagonal_weights(6, *WEIGHT_RANGES["Q"]), dump=dump_diagonal,
                    factory=lambda: np.array(default, dtype=float))
 
 
 def weight_r(default=DEFAULT_R):
-    return setting(help="diagonal input weights of lqr, lqi, mpc (1/(N m)^2; default: DEFAULT_R)",
+    return setting(help="diagonal input weights of lqr, lqi, mpc, right and left wheel",
                    unit="1/(N m)^2", key="R", flag="--R", metavar="r1,r2",
+                   default_help=f"Bryson's rule 1/s^2 of the BalanceBug's torque limit s: {_diagonal(default)}",
                    parse=diagonal_weights(2, *WEIGHT_RANGES["R"]), dump=dump_diagonal,
                    factory=lambda: np.array(default, dtype=float))
 

@@ -33,7 +33,7 @@ warm-started with the previous primal and dual solution).
 
 from __future__ import annotations
 
-from twabr_drake.errors import InputError
+from twabr_drake.errors import InputError, did_you_mean
 
 import dataclasses
 import importlib.util
@@ -82,7 +82,7 @@ class MpcSettings:
         traction bound (the lab's MPC). Used by ``make_mpc_controller``.
     """
 
-    horizon: int = setting(20, help="MPC horizon (default: the robot file's, else 20)", unit="samples",
+    horizon: int = setting(20, help="MPC horizon", unit="samples",
                            key="mpc.horizon", flag="--horizon", metavar="N", parse=number(1, MAX_HORIZON, True))
     Q: np.ndarray = weight_q()
     R: np.ndarray = weight_r()
@@ -96,8 +96,8 @@ class MpcSettings:
     max_iter: int = 4000
     check_termination: int = 5
     time_limit: float = 0.0
-    backend: str = setting(DEFAULT_BACKEND, help="MPC QP backend (default: daqp when installed, else osqp)",
-                           flag="--backend", choices=BACKENDS)
+    backend: str = setting(DEFAULT_BACKEND, help="MPC QP backend", flag="--backend", choices=BACKENDS,
+                           default_help=f"daqp when installed, else osqp (here: {DEFAULT_BACKEND})")
     friction: float = setting(1.0, help="tyre-floor Coulomb coefficient of the MPC's traction bound (0: none)",
                               key="mpc.friction", parse=number(0.0, 10.0))
 
@@ -126,7 +126,7 @@ def settings_from_dict(options: dict | None) -> MpcSettings:
     known = {f.name for f in dataclasses.fields(MpcSettings)}
     unknown = sorted(set(options) - known)
     if unknown:
-        raise InputError(f"unknown MPC setting(s) {unknown}; allowed: {sorted(known)}")
+        raise InputError(f"unknown MPC setting(s) {unknown}{did_you_mean(unknown, known)}; allowed: {sorted(known)}")
     return MpcSettings(**options)
 
 

@@ -34,7 +34,7 @@ import math
 
 import numpy as np
 
-from twabr_drake.errors import InputError, short_repr
+from twabr_drake.errors import InputError, did_you_mean, short_repr
 from twabr_drake.model.settings import check_range
 
 SECTION = "actuator"
@@ -237,12 +237,14 @@ def actuator_from_dict(data, params=None, source: str | None = None) -> Actuator
         raise InputError(f"{SECTION}: expected a mapping of keys, got {short_repr(data)}")
     kind = data.get("type", TORQUE)
     if kind not in ACTUATOR_TYPES:
-        raise InputError(f"{SECTION}.type must be one of {list(ACTUATOR_TYPES)}, got {short_repr(kind)}")
+        raise InputError(f"{SECTION}.type must be one of {list(ACTUATOR_TYPES)}, got {short_repr(kind)}"
+                         f"{did_you_mean([kind], ACTUATOR_TYPES)}")
     allowed = COMMON_KEYS + TYPE_KEYS[kind]
     all_keys = COMMON_KEYS + DC_MOTOR_KEYS + STEPPER_KEYS
     unknown = [k for k in data if k not in all_keys]
     if unknown:
-        raise InputError(f"{SECTION}: unknown key(s) {short_repr(unknown, 120)}; allowed keys for type {kind} are "
+        raise InputError(f"{SECTION}: unknown key(s) {short_repr(unknown, 120)}{did_you_mean(unknown, all_keys)}; "
+                         f"allowed keys for type {kind} are "
                          f"{list(allowed)}")
     values = dict(data)
     if kind == DC_MOTOR and params is not None:
