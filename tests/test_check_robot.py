@@ -217,8 +217,12 @@ def test_stand_wheel_is_a_free_inertia_with_viscous_friction(params):
 def _serve(args, tmp_path):
     proc = subprocess.Popen([*TWABR, "robot-emulator", "--listen", "127.0.0.1:0", "--max-time", "120", *args],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
-    url = re.search(r"socket://\S+", proc.stdout.readline()).group(0)
-    return proc, url
+    line = proc.stdout.readline()
+    found = re.search(r"socket://\S+", line)
+    if not found:
+        proc.kill()
+        raise AssertionError(f"robot-emulator did not start: {line!r} {proc.stderr.read()}")
+    return proc, found.group(0)
 
 
 @pytest.mark.parametrize("lockstep", [True, False], ids=["lockstep", "real_time"])
@@ -236,7 +240,9 @@ def test_commands_find_the_fault_and_the_patched_file_balances(tmp_path, lockste
     assert proc.returncode == 1, proc.stderr
     report = json.loads(proc.stdout)
     assert report["faults"] == ["invert-motor r"] and report["patch"] == {"actuator": {"invert_motor": ["r"]}}
-    assert {c["name"] for c in report["checks"] if not c["passed"]} == {"motor_sign_r"}
+    failed = {c["name"] for c in report["checks"] if not c["passed"]}
+    # in real time the link check judges this machine's timing (under load its jitter may be beyond Ts/2)
+    assert failed == {"motor_sign_r"} if lockstep else failed - {"link"} == {"motor_sign_r"}
     assert {"name", "passed", "measured", "expected"} <= set(report["checks"][0])
     assert load_robot(patched).actuator.invert_motor == ("r",)
     emulator, url = _serve(["--invert-motor", "r", *step], tmp_path)
@@ -245,3 +251,22 @@ def test_commands_find_the_fault_and_the_patched_file_balances(tmp_path, lockste
     emulator.wait(30)
     assert run.returncode == 0, run.stderr
     assert json.loads(run.stdout)["fault"] == NO_FAULT
+
+
+def test_readme_transcript(tmp_path):
+    """Prints the README's check-robot transcript; every line the README shows is in it."""
+    truth = tmp_path / "stand.csv"
+    emulator, url = _serve(["--lockstep", "--on-stand", "--invert-motor", "r", "--imu-rotation", "180",
+                            "--truth", truth], tmp_path)
+    proc = subprocess.run([*TWABR, "check-robot", "--port", url, "--lockstep", "--watch-truth", truth,
+                           "--write-patched", tmp_path / "fixed.yaml"], capture_output=True, text=True, cwd=REPO,
+                          timeout=300)
+    emulator.wait(30)
+    out = proc.stdout.replace(str(packaged_params_path()), "models/balancebug.yaml")
+    print(out)
+    assert proc.returncode == 1
+    readme = (REPO / "README.md").read_text()
+    section = readme[readme.index("### First power-on: `twabr check-robot`"):]
+    shown = section[section.index("```text\n") + 8:section.index("\n```\n", section.index("```text\n"))]
+    missing = [line for line in shown.splitlines() if line not in out.splitlines()]
+    assert not missing, missing
