@@ -30,7 +30,7 @@ actuator:
   steps_per_rev: 200        # 1.8 degree hybrid stepper (NEMA 17)
   microsteps: 16            # A4988 with MS1 = MS2 = MS3 high
   max_step_rate: 20000      # microsteps/s the ESP32's step timer issues (39 rad/s of wheel)
-  max_acceleration: 2000    # rad/s^2, the command's limit (the step generator's ramp); the pull-out curve binds first
+  max_acceleration: 400     # rad/s^2, the command's limit (the step generator's ramp, 13 m/s^2 at the tyre)
   # Pull-out torque-speed curve, [wheel speed rad/s, torque N m], linearly interpolated.
   # An estimate, not a datasheet: it starts at the robot's 0.4 N m torque limit (the
   # table's "pancake stepper at low speed", balancebug.md), stays flat to 300 full

@@ -28,14 +28,15 @@ def cmd_robot_emulator(args):
                                 max_time=args.max_time, raise_flags=tuple(args.raise_flag),
                                 encoder_jump=args.encoder_jump, swap_wheels=args.swap_wheels,
                                 invert_encoder=tuple(args.invert_encoder), invert_motor=tuple(args.invert_motor),
-                                imu_rotation=args.imu_rotation, on_stand=args.on_stand)
+                                imu_rotation=args.imu_rotation, on_stand=args.on_stand,
+                                pullout_scale=args.pullout_scale)
     if args.firmware or args.controller_dir:
         from twabr_drake.hardware.firmware_emulator import make_emulator  # start-up: --firmware, --controller-dir only
 
         emulator = make_emulator(params, settings, truth_path=args.truth, firmware=True,
                                  controller_dir=args.controller_dir)
     else:
-        emulator = RobotEmulator(params, settings, truth_path=args.truth)
+        emulator = RobotEmulator(params, settings, truth_path=args.truth, actuator=robot.actuator)
     if args.lockstep:
         emulator.frames_per_period()  # refused here, not when a host connects
 
@@ -110,4 +111,8 @@ def add_parser(sub, func):
                         metavar="DEG", help="the IMU mounted turned by DEG about the body's vertical axis, "
                         "counter-clockwise seen from above (180: facing backwards); its accelerometer and gyro "
                         "axes turn with it")
+    p.add_argument("--pullout-scale", type=finite_float("--pullout-scale", lo=0, lo_strict=True, hi=10),
+                   default=1.0, metavar="F", help="a stepper robot (actuator: type stepper): its pull-out torque "
+                   "is F times the robot file's (a weaker supply): past it the robot loses steps and sets the "
+                   "STEPS_LOST flag (default 1)")
     p.set_defaults(func=func)

@@ -13,7 +13,7 @@ from twabr_drake.cli.common import (EXIT_FAULT, MAX_WALL_TIME, add_controller_ar
                                     keep_meshcat_open, meshcat_view, print_json, robot_control, warn_late_arrival)
 from twabr_drake.controllers.registry import DEFAULT_CONTROLLER
 from twabr_drake.errors import InputError
-from twabr_drake.hardware.run import request_realtime, run_on_robot, run_options, timing_summary
+from twabr_drake.hardware.run import request_realtime, run_on_robot, run_options, steps_lost_text, timing_summary
 from twabr_drake.model.settings import DEFAULT_TILT_LIMIT, MAX_TILT_LIMIT
 from twabr_drake.simulation.reference_plan import plan_loop_reference, rates_of
 from twabr_drake.cli.rerun_flags import add_rerun_args, close_recording, combine_views, rerun_view
@@ -97,6 +97,8 @@ def cmd_run(args):
         for line in metric_lines(figures, params.torque_limit) if figures.get("t_final") is not None else []:
             print(f"twabr run: {line}")
         print(f"twabr run: {timing_summary(result)}")
+        if result.steps_lost_time is not None:
+            print(f"twabr run: {steps_lost_text(result)}")
         if args.log:
             print(f"twabr run: logged {result.samples} samples to {args.log}")
         if args.plot:

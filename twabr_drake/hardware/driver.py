@@ -193,10 +193,15 @@ class HardwareDriver(LeafSystem):
 
     def __init__(self, url: str, params: RobotParams, link: LinkSettings = LinkSettings(),
                  lockstep: bool = False, clock=time.monotonic, baudrate: int = 115200,
-                 limits: LatencyLimits | None = None, version: int = protocol.V2, wiring: Wiring = Wiring()):
+                 limits: LatencyLimits | None = None, version: int = protocol.V2, wiring: Wiring = Wiring(),
+                 command_limit: float | None = None):
         super().__init__()
         self.wiring = wiring
         self.params = params
+        # the TORQUE frame's limit: the torque limit (N m), or a DC motor's V_max (V), a stepper's
+        # max_acceleration (rad/s^2): the command's unit is the robot's actuator's
+        self.command_limit = params.torque_limit if command_limit is None else float(command_limit)
+        self.steps_lost_time = None  # robot time, s, of the first SENSOR frame with STEPS_LOST
         self.link = link
         self.limits = limits or LatencyLimits.from_link(link)
         if version not in protocol.VERSIONS:
@@ -276,7 +281,7 @@ class HardwareDriver(LeafSystem):
         if msg_type == protocol.ARM and version >= protocol.V2:
             payload = (self.ARM_MODE,)
         if msg_type == protocol.TORQUE:  # the wheels' torques, through the robot's motor wiring
-            payload = self.wiring.sent_torques(payload, self.params.torque_limit)
+            payload = self.wiring.sent_torques(payload, self.command_limit)
         if self._first_write is None:
             self._first_write = self.clock()
         self._pending.append((seq, msg_type, self.clock(), self.robot_clock.time if self._arrival else None))
@@ -468,6 +473,8 @@ class HardwareDriver(LeafSystem):
         self.robot_clock.excess = max(0.0, now - self.robot_clock.time - self.offset_fit.offset(now))
         self._clock_fault = self._clock_fault or self.offset_fit.drift_fault()
         self._flags = flags
+        if flags & protocol.FLAG_STEPS_LOST and self.steps_lost_time is None:
+            self.steps_lost_time = self.robot_clock.time  # a stepper lost steps: reported, not a fault
         if previous is not None:
             self._steps_seen.append(dt)
         self._acknowledged(frame, now, previous)
@@ -726,7 +733,7 @@ class HardwareDriver(LeafSystem):
         if self.armed and not np.all(np.isfinite(u)):
             self._set_fault(FAULT_BAD_COMMAND, now, "non-finite torque command")
         if self.armed:
-            limit = self.params.torque_limit
+            limit = self.command_limit
             self.sent = np.clip(u, -limit, limit)
             if not self._write(protocol.TORQUE, tuple(self.sent), now):
                 self.sent = np.zeros(NUM_INPUTS)

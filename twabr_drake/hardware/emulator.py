@@ -58,6 +58,7 @@ from twabr_drake.hardware.wiring_faults import Wiring, wrap_degrees
 from twabr_drake.model.params import RobotParams
 from twabr_drake.model.plant import (ALPHA, ALPHA_DOT, NUM_INPUTS, NUM_STATES, STATE_NAMES, THETA, THETA_DOT, V,
                                      X, TwabrPlant, set_initial_state, wheel_angles)
+from twabr_drake.model.actuators.systems import ActuatedPlant, actuator_system
 from twabr_drake.model.sensors import WHEELS
 from twabr_drake.model.settings import DEFAULT_COUNTS_PER_REV, SENSOR_FRAMES_PER_PERIOD, check_range
 from twabr_drake.simulation.metrics import FELL_ANGLE
@@ -86,6 +87,9 @@ class EmulatorSettings:
     invert_motor: tuple = ()  # "r", "l": that wheel's motor turns backwards
     imu_rotation: float = 0.0  # deg, the IMU turned about the body's vertical axis (180: facing backwards)
     on_stand: bool = False  # wheels off the ground, body held at theta0 (hardware/stand.py)
+    # a stepper robot's pull-out torque is this times the robot file's (a weaker supply, a low battery):
+    # the host's reference check passes, the robot loses steps (flag STEPS_LOST)
+    pullout_scale: float = 1.0
 
     def __post_init__(self):
         for name in ("drop", "corrupt"):
@@ -101,6 +105,7 @@ class EmulatorSettings:
         if not abs(self.theta0) < FELL_ANGLE:
             raise InputError(f"theta0 must be within (-pi/2, pi/2) rad, got {self.theta0!r}")
         check_range("emulator", "counts_per_rev", self.counts_per_rev, 1, 10**7, integer=True)
+        check_range("emulator", "pullout_scale", self.pullout_scale, 0, 10, lo_open=True)
         if not -360 <= self.imu_rotation <= 360:
             raise InputError(f"--imu-rotation must be in [-360, 360] deg, got {self.imu_rotation!r}")
         for flag, wheels in (("--invert-encoder", self.invert_encoder), ("--invert-motor", self.invert_motor)):
@@ -187,15 +192,20 @@ class RobotEmulator:
     """
 
     def __init__(self, params: RobotParams, settings: EmulatorSettings = EmulatorSettings(), truth_path=None,
-                 rotor: str = "lab"):
+                 rotor: str = "lab", actuator=None):
         self.params = params
         self.settings = settings
+        # a DC motor or stepper robot: a TORQUE frame carries the actuator's command (V, rad/s^2)
+        self.actuator = None if actuator is None or actuator.is_ideal_torque else actuator
+        self.command_limit = params.torque_limit if self.actuator is None else self.actuator.command_limit(params)
+        self.lost_steps = 0  # full steps a stepper has lost (FLAG_STEPS_LOST from the first on)
         self.sensor_rate = settings.sensor_rate or SENSOR_FRAMES_PER_PERIOD / params.sample_time  # Hz
         self.dt = 1.0 / self.sensor_rate
         self.rng = np.random.default_rng(settings.seed)
         self.wiring = wiring_of(settings)
         self.plant = self._make_plant(params, rotor)
         self._torque_in = self.plant.GetInputPort("torque")
+        self._lost_out = self.plant.GetOutputPort("lost_steps") if self.plant.HasOutputPort("lost_steps") else None
         self.simulator = Simulator(self.plant)
         self.context = self.simulator.get_mutable_context()
         x0 = np.zeros(NUM_STATES)
@@ -230,10 +240,14 @@ class RobotEmulator:
 
     def _make_plant(self, params: RobotParams, rotor: str):
         """The physics: the lab's plant, or the stand (``settings.on_stand``); input ``torque``
-        (N m on the wheels), output ``state`` (the lab's six states)."""
-        if self.settings.on_stand:
-            return StandPlant(params, self.settings.theta0)
-        return TwabrPlant(params, rotor)
+        (N m on the wheels), output ``state`` (the lab's six states). A robot with a DC motor or
+        a stepper: its actuator in front (``ActuatedPlant``), input ``torque`` then the command
+        (V, rad/s^2), and a stepper's ``lost_steps``."""
+        plant = StandPlant(params, self.settings.theta0) if self.settings.on_stand else TwabrPlant(params, rotor)
+        if self.actuator is None:
+            return plant
+        return ActuatedPlant(plant, actuator_system(params, self.actuator, rotor,
+                                                    pullout_scale=self.settings.pullout_scale))
 
     def _new_decoder(self):
         """A new connection: new replay tracking, and v1 until the host speaks v2."""
@@ -270,7 +284,7 @@ class RobotEmulator:
             if self.armed:
                 u = np.array(frame.payload, dtype=float)
                 self.torque = np.clip(np.nan_to_num(u, nan=0.0, posinf=0.0, neginf=0.0),
-                                      -self.params.torque_limit, self.params.torque_limit)
+                                      -self.command_limit, self.command_limit)
         elif frame.type in (protocol.HEARTBEAT, protocol.REFERENCE):
             self.last_command_time = now
 
@@ -289,7 +303,8 @@ class RobotEmulator:
     def status_flags(self) -> int:
         return ((protocol.FLAG_ARMED if self.armed else 0) | (protocol.FLAG_FELL if self.fell else 0)
                 | (protocol.FLAG_WATCHDOG if self.watchdog_tripped else 0)
-                | (protocol.FLAG_ACK_VALID if self.version >= protocol.V2 and self.ack_seq is not None else 0))
+                | (protocol.FLAG_ACK_VALID if self.version >= protocol.V2 and self.ack_seq is not None else 0)
+                | (protocol.FLAG_STEPS_LOST if self.lost_steps else 0))
 
     def _raised(self, flag):
         return any(RAISABLE_FLAGS[name] == flag and self.t >= at for name, at in self.settings.raise_flags)
@@ -308,6 +323,9 @@ class RobotEmulator:
         if self.ever_armed and not self.fell:
             self._torque_in.FixValue(self.context, self.applied)
             self.simulator.AdvanceTo(self.context.get_time() + self._span)
+            if self._lost_out is not None:  # a stepper: steps lost past its pull-out torque
+                counts = np.abs(self._lost_out.Eval(self.context))
+                self.lost_steps = max(self.lost_steps, int(np.sum(counts)))
             if abs(self.state()[THETA]) > FELL_ANGLE:
                 self.fell = True  # lying on the floor: the emulation of this robot ends here
         self.t = until

@@ -55,6 +55,7 @@ class RunResult:
     signal: int | None = None  # the stop signal, if one ended the run
     fault_wall_time: float | None = None  # host clock (time.monotonic) when the fault was raised
     timing: dict = dataclasses.field(default_factory=dict)
+    steps_lost_time: float | None = None  # robot time, s, the robot first reported STEPS_LOST (a stepper)
 
     @property
     def exit_code(self) -> int:
@@ -68,7 +69,9 @@ class RunResult:
         return {"t_end": self.t_end, "fault": self.fault, "fault_time": self.fault_time, "message": self.message,
                 "fault_wall_time": self.fault_wall_time, "interrupted": self.interrupted,
                 "signal": None if self.signal is None else signal.Signals(self.signal).name,
-                "exit_code": self.exit_code, "samples": self.samples, **self.timing}
+                "exit_code": self.exit_code, "samples": self.samples,
+                "steps_lost": self.steps_lost_time is not None, "steps_lost_time": self.steps_lost_time,
+                **self.timing}
 
 
 def run_options(controller: str, params: RobotParams, options: LoopOptions | None = None, horizon: int | None = None,
@@ -271,7 +274,8 @@ def run_on_robot(url: str, params: RobotParams, controller: str = DEFAULT_CONTRO
     if not np.isfinite(duration) or duration <= 0:
         raise InputError(f"duration must be > 0 s, got {duration!r}")
     options = options or run_options(controller, params, None, horizon, lockstep)
-    driver = HardwareDriver(url, params, link=link, lockstep=lockstep, limits=limits, wiring=wiring)
+    driver = HardwareDriver(url, params, link=link, lockstep=lockstep, limits=limits, wiring=wiring,
+                            command_limit=options.command_limit(params))
     run_log = None
     try:
         plant, loop_reference = driver, reference
@@ -326,7 +330,14 @@ def run_on_robot(url: str, params: RobotParams, controller: str = DEFAULT_CONTRO
     message = "ok" if driver.fault == NO_FAULT else driver.fault_message()
     samples = run_log.rows if run_log is not None else driver.timing.ticks
     return RunResult(t_end, driver.fault, driver.fault_time, message, stopped is not None, samples, stopped,
-                     driver.fault_wall_time, driver.timing_report())
+                     driver.fault_wall_time, driver.timing_report(), driver.steps_lost_time)
+
+
+def steps_lost_text(result: RunResult) -> str:
+    """One line when a stepper robot reported STEPS_LOST (flag bit 5)."""
+    return (f"the robot reports STEPS_LOST from t = {result.steps_lost_time:.2f} s: a stepper's load passed its "
+            "pull-out torque and it fell behind its steps (its step count and the wheel no longer agree); "
+            "a gentler reference (--shape-reference) or a stronger supply")
 
 
 def timing_summary(result: RunResult) -> str:
