@@ -87,13 +87,15 @@ def check_designed_for(control: ControlSettings, robot: RobotConfig, source: str
     _check_designed_for_values(made, source)
     Ts = float(made["sample_time"])
     design_params = robot.design_params
-    same_robot = fingerprint(dataclasses.replace(design_params, sample_time=Ts)) == made.get("fingerprint")
+    same_robot = fingerprint(dataclasses.replace(design_params, sample_time=Ts), robot.actuator) == \
+        made.get("fingerprint")
     if Ts != design_params.sample_time and same_robot:  # Ts is in the fingerprint too: say what differs
         raise InputError(f"{source}: designed for sample time {Ts:g} s, not {design_params.sample_time:g} s: "
                          "design the gains for this sample time")
     if not same_robot:
         raise InputError(f"{source}: designed for robot {made.get('robot')!r} (fingerprint "
-                         f"{made.get('fingerprint')}), not for {robot.name!r} ({fingerprint(design_params)}): "
+                         f"{made.get('fingerprint')}), not for {robot.name!r} "
+                         f"({fingerprint(design_params, robot.actuator)}): "
                          "design the gains for this robot")
 
 

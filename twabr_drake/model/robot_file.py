@@ -15,7 +15,7 @@ import hashlib
 import re
 from pathlib import Path
 
-from twabr_drake.model.actuators.config import ActuatorConfig, actuator_from_dict
+from twabr_drake.model.actuators.config import DESIGN_KEYS, ActuatorConfig, actuator_from_dict
 from twabr_drake.model.conventions import DYNAMIC_PARAMS, ROTOR_CONVENTIONS
 from twabr_drake.model.params import (PACKAGED_ROBOTS, PARAM_SPECS, SECTIONS, RobotParams, check_value,
                                       packaged_params_path, params_from_dict)
@@ -48,7 +48,7 @@ class RobotConfig:
         return self.nominal if self.nominal is not None else self.params
 
     def fingerprint(self) -> str:
-        return fingerprint(self.params)
+        return fingerprint(self.params, self.actuator)
 
 
 # Keys a study never varies (it scales only the dynamic parameters): the nominal
@@ -58,9 +58,14 @@ FINGERPRINT = re.compile(r"^[0-9a-f]{12}$")
 POLE_KEYS = ("poles", "observer_poles")
 
 
-def fingerprint(params: RobotParams) -> str:
-    """12 hex digits of a sha256 of the physical values (what a design depends on)."""
+def fingerprint(params: RobotParams, actuator: ActuatorConfig | None = None) -> str:
+    """12 hex digits of a sha256 of the physical values (what a design depends on); with a DC motor
+    or a stepper also its type and the keys its design model and command limit depend on (gains
+    in volts or rad/s^2 are not for the torque robot of the same physics). The ideal torque
+    source adds nothing: its robots keep their fingerprints."""
     text = repr([(f.name, float(getattr(params, f.name))) for f in dataclasses.fields(params)])
+    if actuator is not None and not actuator.is_ideal_torque:
+        text += repr([(name, getattr(actuator, name)) for name in DESIGN_KEYS])
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 

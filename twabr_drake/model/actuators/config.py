@@ -52,6 +52,8 @@ STEPPER_KEYS = ("steps_per_rev", "microsteps", "pullout_torque", "max_accelerati
                 "servo_damping")
 COMMON_KEYS = ("type", "coulomb_friction", "deadband", "backlash", "invert_motor", "swap_motors")
 TYPE_KEYS = {TORQUE: (), DC_MOTOR: DC_MOTOR_KEYS, STEPPER: STEPPER_KEYS}
+# The keys a design depends on (its model's input matrix, the command's limit): a robot's fingerprint has them.
+DESIGN_KEYS = ("type", "R_m", "K_t", "K_b", "V_max", "gear_ratio", "friction", "max_acceleration")
 REQUIRED_KEYS = {TORQUE: (), DC_MOTOR: ("R_m", "K_t", "K_b", "V_max"),
                  STEPPER: ("pullout_torque", "max_acceleration")}
 
