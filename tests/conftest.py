@@ -38,3 +38,8 @@ from hypothesis import settings as _hypothesis_settings  # noqa: E402
 
 _hypothesis_settings.register_profile("twabr", deadline=None)
 _hypothesis_settings.load_profile("twabr")
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "slow: more than 30 s of wall time on the 2-core machine "
+                            "(deselect with -m 'not slow')")

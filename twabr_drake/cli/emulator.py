@@ -5,6 +5,7 @@ from __future__ import annotations
 import signal
 
 from twabr_drake.cli.common import MAX_WALL_TIME, finite_float, flag_at, int_in_range
+from twabr_drake.model.actuators.nonideal import MAX_BACKLASH, MAX_COULOMB_FRICTION, MAX_DEADBAND
 from twabr_drake.hardware.emulator import EmulatorSettings, RobotEmulator, serve_pty, serve_tcp
 from twabr_drake.model.robot_file import load_robot
 from twabr_drake.model.sensors import WHEELS
@@ -29,7 +30,8 @@ def cmd_robot_emulator(args):
                                 encoder_jump=args.encoder_jump, swap_wheels=args.swap_wheels,
                                 invert_encoder=tuple(args.invert_encoder), invert_motor=tuple(args.invert_motor),
                                 imu_rotation=args.imu_rotation, on_stand=args.on_stand,
-                                pullout_scale=args.pullout_scale)
+                                pullout_scale=args.pullout_scale, deadband=args.deadband, backlash=args.backlash,
+                                coulomb_friction=args.coulomb_friction)
     if args.firmware or args.controller_dir:
         from twabr_drake.hardware.firmware_emulator import make_emulator  # start-up: --firmware, --controller-dir only
 
@@ -115,4 +117,16 @@ def add_parser(sub, func):
                    default=1.0, metavar="F", help="a stepper robot (actuator: type stepper): its pull-out torque "
                    "is F times the robot file's (a weaker supply): past it the robot loses steps and sets the "
                    "STEPS_LOST flag (default 1)")
+    faults = p.add_argument_group("actuator nonidealities, on the physical wheels (model/actuators/nonideal.py; "
+                                  "flags only: the robot file's actuator: keys are what the host compensates)")
+    faults.add_argument("--deadband", type=finite_float("--deadband", lo=0, hi=MAX_DEADBAND), default=0.0,
+                        metavar="NM", help="motor deadband, N m: a torque command of at most NM gives none, a "
+                        "larger one the command minus NM (a dead zone; default 0)")
+    faults.add_argument("--backlash", type=finite_float("--backlash", lo=0, hi=MAX_BACKLASH), default=0.0,
+                        metavar="RAD", help="gear backlash, rad (radians, not degrees: 0.5 deg is 0.00873), the "
+                        "total play between the rotor and the wheel (default 0)")
+    faults.add_argument("--coulomb-friction", type=finite_float("--coulomb-friction", lo=0,
+                                                                hi=MAX_COULOMB_FRICTION),
+                        default=0.0, metavar="NM", help="Coulomb friction, N m, against each wheel's rotation "
+                        "relative to the body (default 0)")
     p.set_defaults(func=func)

@@ -34,7 +34,7 @@ MAX_COMPENSATION = 100.0  # N m
 def compensate(u, deadband: float, ramp: float):
     """``u + d sign(u)`` for ``|u| >= eps``, ``u + d u / eps`` inside (N m; floats or arrays)."""
     u = np.asarray(u, dtype=float)
-    return u + deadband * np.clip(u / ramp, -1.0, 1.0)
+    return u + deadband * np.minimum(np.maximum(u / ramp, -1.0), 1.0)  # np.clip costs 3x as much per sample
 
 
 def command_deadband(deadband: float, actuator=None) -> float:

@@ -58,6 +58,7 @@ from twabr_drake.hardware.wiring_faults import Wiring, wrap_degrees
 from twabr_drake.model.params import RobotParams
 from twabr_drake.model.plant import (ALPHA, ALPHA_DOT, NUM_INPUTS, NUM_STATES, STATE_NAMES, THETA, THETA_DOT, V,
                                      X, TwabrPlant, set_initial_state, wheel_angles)
+from twabr_drake.model.actuators.nonideal import Nonidealities, NonidealPlant
 from twabr_drake.model.actuators.systems import ActuatedPlant, actuator_system
 from twabr_drake.model.sensors import WHEELS
 from twabr_drake.model.settings import DEFAULT_COUNTS_PER_REV, SENSOR_FRAMES_PER_PERIOD, check_range
@@ -90,6 +91,11 @@ class EmulatorSettings:
     # a stepper robot's pull-out torque is this times the robot file's (a weaker supply, a low battery):
     # the host's reference check passes, the robot loses steps (flag STEPS_LOST)
     pullout_scale: float = 1.0
+    # actuator nonidealities on the physical wheels (model/actuators/nonideal.py), after the wiring:
+    # set by flags only (the robot file's actuator: keys are what the host driver knows and undoes)
+    deadband: float = 0.0  # N m: a command below it gives no torque, above it the command minus it
+    backlash: float = 0.0  # rad, total gear play
+    coulomb_friction: float = 0.0  # N m, against each wheel's rotation relative to the body
 
     def __post_init__(self):
         for name in ("drop", "corrupt"):
@@ -106,6 +112,14 @@ class EmulatorSettings:
             raise InputError(f"theta0 must be within (-pi/2, pi/2) rad, got {self.theta0!r}")
         check_range("emulator", "counts_per_rev", self.counts_per_rev, 1, 10**7, integer=True)
         check_range("emulator", "pullout_scale", self.pullout_scale, 0, 10, lo_open=True)
+        try:
+            self.nonideal  # noqa: B018  (validates deadband, backlash, coulomb_friction)
+        except InputError as err:
+            raise InputError(str(err).replace("actuator.", "--").replace("_", "-")) from None
+
+    @property
+    def nonideal(self) -> Nonidealities:
+        return Nonidealities(coulomb_friction=self.coulomb_friction, deadband=self.deadband, backlash=self.backlash)
         if not -360 <= self.imu_rotation <= 360:
             raise InputError(f"--imu-rotation must be in [-360, 360] deg, got {self.imu_rotation!r}")
         for flag, wheels in (("--invert-encoder", self.invert_encoder), ("--invert-motor", self.invert_motor)):
@@ -242,8 +256,11 @@ class RobotEmulator:
         """The physics: the lab's plant, or the stand (``settings.on_stand``); input ``torque``
         (N m on the wheels), output ``state`` (the lab's six states). A robot with a DC motor or
         a stepper: its actuator in front (``ActuatedPlant``), input ``torque`` then the command
-        (V, rad/s^2), and a stepper's ``lost_steps``."""
+        (V, rad/s^2), and a stepper's ``lost_steps``. The nonidealities of ``settings``
+        (``NonidealPlant``) sit between the actuator (or the torque) and the plant."""
         plant = StandPlant(params, self.settings.theta0) if self.settings.on_stand else TwabrPlant(params, rotor)
+        if self.settings.nonideal.any:  # deadband, backlash, Coulomb friction between motor and wheel
+            plant = NonidealPlant(plant, params, self.settings.nonideal)
         if self.actuator is None:
             return plant
         return ActuatedPlant(plant, actuator_system(params, self.actuator, rotor,

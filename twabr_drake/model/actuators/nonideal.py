@@ -51,7 +51,7 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, LeafSystem
 
 from twabr_drake.errors import InputError
-from twabr_drake.model.plant import ALPHA_DOT, NUM_INPUTS, NUM_STATES, THETA_DOT, V
+from twabr_drake.model.plant import ALPHA_DOT, NUM_INPUTS, NUM_STATES, THETA_DOT, V, set_initial_state
 
 BACKLASH_PERIOD = 1e-3  # s, the backlash's update period (see the module docstring for the choice)
 FRICTION_SMOOTHING_FLOOR = 1e-3  # rad/s, the least omega_s (the tanh's width)
@@ -311,3 +311,37 @@ class _Sink(LeafSystem):
     def __init__(self, size: int):
         super().__init__()
         self.DeclareVectorInputPort("u", size)
+
+
+class NonidealPlant(Diagram):
+    """A plant behind the nonidealities (the robot emulator's physics): input ``torque`` (N m, the
+    motor's) -> :func:`nonideal_chain` -> the plant; the plant's outputs exported under their
+    names. The plant's continuous state is the diagram's (the chain has none: its lab state is
+    ``[:6]`` of the whole).
+
+    Parameters
+    ----------
+    plant : a plant with input ``torque`` (N m) and output ``state`` (the lab state)
+    params : RobotParams
+    nonideal : Nonidealities, with at least one set
+    """
+
+    def __init__(self, plant, params, nonideal: Nonidealities):
+        super().__init__()
+        builder = DiagramBuilder()
+        self.inner_plant = builder.AddNamedSystem("plant", plant)
+        chain = builder.AddNamedSystem("nonidealities", nonideal_chain(params, nonideal))
+        builder.Connect(chain.GetOutputPort("torque"), self.inner_plant.GetInputPort("torque"))
+        builder.Connect(self.inner_plant.GetOutputPort("state"), chain.GetInputPort("state"))
+        builder.ExportInput(chain.GetInputPort("torque"), "torque")
+        for i in range(plant.num_output_ports()):
+            port = plant.get_output_port(i)
+            builder.ExportOutput(port, port.get_name())
+        builder.ExportOutput(chain.GetOutputPort("torque"), "nonideal_torque")
+        builder.BuildInto(self)
+        self.set_name("nonideal_" + (plant.get_name() or "plant"))
+        self.body_moves = getattr(plant, "body_moves", True)  # a stand's body is held
+
+    def set_initial_state(self, context, state):
+        """The lab's six states of the plant (the backlash starts mid-gap, at rest)."""
+        set_initial_state(self.inner_plant, self.inner_plant.GetMyMutableContextFromRoot(context), state)
