@@ -73,4 +73,9 @@ class StandPlant(LeafSystem):
         """The lab's six states; theta is the stand's, whatever ``state`` says, and the body is still."""
         s = np.array(state, dtype=float)
         s[THETA], s[THETA_DOT] = self.theta_stand, 0.0
-        self.GetMyMutableContextFromRoot(context).SetContinuousState(s)
+        try:  # this plant's own context (inside a diagram), or a root one
+            self.ValidateContext(context)
+            mine = context
+        except RuntimeError:
+            mine = self.GetMyMutableContextFromRoot(context)
+        mine.SetContinuousState(s)
