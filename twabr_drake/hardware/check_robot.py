@@ -62,6 +62,9 @@ COUNTS_TOLERANCE = 0.03  # relative: counts per revolution
 FRAME_RATE_TOLERANCE = 0.1  # relative
 JITTER_LIMIT_FRACTION = 0.5  # of Ts: p99 period jitter (the run's "late tick")
 ANNOUNCE_PAUSE = 1.0  # s between announcing a step and moving anything (real time only)
+# s without a sensor frame before the sequence stops: on the stand, with torques this small and the robot's
+# own 100 ms watchdog zeroing them, a host stall is ridden through (twabr run stops at link.sensor_timeout)
+STALL_RIDE = 0.5
 
 
 class Aborted(Exception):
@@ -222,7 +225,7 @@ class BringUp:
             names = [name for bit, name in protocol.FLAG_NAMES.items() if flags & bit]
             raise Aborted(f"the robot reports {' and '.join(names)}")
         since = d.clock() - d._arrival if d._arrival is not None else math.inf
-        if since > d.link.sensor_timeout:
+        if since > max(d.link.sensor_timeout, STALL_RIDE):
             raise Aborted(f"no valid sensor frame for {since:.3f} s")
 
     def run(self, seconds, torque=None):
