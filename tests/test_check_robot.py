@@ -270,3 +270,21 @@ def test_readme_transcript(tmp_path):
     shown = section[section.index("```text\n") + 8:section.index("\n```\n", section.index("```text\n"))]
     missing = [line for line in shown.splitlines() if line not in out.splitlines()]
     assert not missing, missing
+
+
+def test_the_firmware_core_takes_the_wiring_faults(params, tmp_path):
+    """robot-emulator --firmware: the C core samples the mis-wired readings; the check names them."""
+    from twabr_drake.hardware.firmware_emulator import make_emulator  # builds the C core: this test only
+
+    truth = tmp_path / "fw.csv"
+    emulator = make_emulator(params, EmulatorSettings(max_time=60.0, on_stand=True, theta0=STAND_LEAN,
+                                                      invert_encoder=("l",), imu_rotation=180.0),
+                             truth_path=truth, firmware=True)
+    lines = queue.Queue()
+    thread = threading.Thread(target=serve_tcp, args=(emulator, "127.0.0.1:0", lines.put, True), daemon=True)
+    thread.start()
+    url = re.search(r"socket://\S+", lines.get(timeout=60)).group(0)
+    report = check_robot(HardwareDriver(url, params, lockstep=True), params, Wiring(), 3200,
+                         TruthWatcher(truth, params), say=lambda line: None)
+    thread.join(30)
+    assert sorted(report.faults) == ["imu-rotation 180", "invert-encoder l"]
