@@ -158,7 +158,9 @@ def settling_time(run, reference):
     return float(run.t[0] if outside.size == 0 else run.t[outside[-1] + 1])
 
 
-def recovers(model, K, theta0, L=None, K_i=None, duration=6.0):
-    """The README's region-of-attraction criterion: never past pi/2, |theta| < 0.01 rad at 6 s."""
+def recovers(model, K, theta0, L=None, K_i=None, duration=15.0, hold=5.0):
+    """The README's region-of-attraction criterion: never past pi/2 in ``duration`` s, and
+    |theta| < 0.01 rad at every sample of its last ``hold`` s (settled upright)."""
     run = simulate(model, K, theta0=theta0, duration=duration, L=L, K_i=K_i, rtol=1e-8, atol=1e-10)
-    return not run.fell and abs(run.x[-1, THETA]) < 0.01
+    last = run.t >= duration - hold - 1e-9
+    return not run.fell and run.t[-1] >= duration - 1e-9 and bool(np.all(np.abs(run.x[last, THETA]) < 0.01))

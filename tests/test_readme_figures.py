@@ -10,6 +10,7 @@ loop; where they can be, they are re-derived (place_poles) and compared first.
 ``pytest -s tests/test_readme_figures.py`` prints every figure; docs/testing.md lists them.
 """
 
+import csv
 import functools
 import math
 import re
@@ -208,8 +209,8 @@ ROA = {"pole": r"pole placement \+-([\d.]+) rad", "observer": r"observer \+-([\d
 @pytest.mark.parametrize("controller", ["pole", "lqr", "observer", "lqi"])
 def test_readme_region_of_attraction_by_an_independent_loop(bb_model, controller):
     """'pole placement +-1.126 rad, observer +-0.979, LQR +-1.189, LQI +-1.096' (tolerance
-    1 mrad): the independent loop recovers (|theta| < 0.01 rad at 6 s, never past pi/2) from
-    1 mrad inside the bound, both signs, and not from 2 mrad outside it."""
+    1 mrad): the independent loop recovers (never past pi/2 in 15 s, |theta| < 0.01 rad over
+    its last 5 s) from 1 mrad inside the bound, both signs, and not from 2 mrad outside it."""
     stated = said(ROA[controller])
     d = design("--controller", controller)
     K, L = np.array(d["K"]), None if d.get("L") is None else np.array(d["L"])
@@ -220,20 +221,43 @@ def test_readme_region_of_attraction_by_an_independent_loop(bb_model, controller
     assert all(inside) and not any(outside)
 
 
-def test_readme_region_of_attraction_of_mpc():
-    """'MPC +-0.518 (with the 0.4 N m limit; from 0.52 rad it falls)': no independent MPC here;
-    the project's simulate (not the study's bisection) from just inside and outside, and the
-    fall from 0.52 rad. (The README said +-1.190 until issue 24: a bisection whose 6 s
-    criterion was met by a robot that fell later; from 0.8 rad the MPC falls within 15 s.)"""
+def _logged(tmp_path, theta0, duration):
+    """``twabr simulate --controller mpc --theta0 THETA0 --log``: (json, t, theta, x) from the log."""
+    log = tmp_path / f"mpc_{theta0:.4f}.csv"
+    out = cli_json("simulate", "--controller", "mpc", "--theta0", theta0, "--duration", duration, "--log", log)
+    with open(log) as f:
+        rows = list(csv.DictReader(f))
+    return out, *(np.array([float(r[k]) for r in rows]) for k in ("t", "theta", "x"))
+
+
+def _recovers(t, theta, duration=15.0, hold=5.0):
+    """The README's criterion from the log: never past pi/2 in 15 s, |theta| < 0.01 rad over the last 5 s."""
+    return t[-1] >= duration - 0.01 - 1e-9 and np.all(np.abs(theta) <= np.pi / 2) and np.all(  # last row: 15 s - Ts
+        np.abs(theta[t >= duration - hold - 1e-9]) < 0.01)
+
+
+def test_readme_region_of_attraction_of_mpc(tmp_path):
+    """'MPC +-0.510 (with the 0.4 N m limit; from 0.512 rad it swings in a limit cycle of
+    +-6.5 m, upright at 6 s and leaning 0.35 rad at 12 s; from 0.52 rad it falls)': no
+    independent MPC here; the project's simulate (not the study's bisection), the criterion
+    read from its log, from 1 mrad inside and 2 mrad outside. The limit cycle is the case
+    a 6 s snapshot (|theta| < 0.01 rad at 6 s, the criterion until issue 24) took for a
+    recovery: the README said +-0.518 then (and +-1.190 before, robots that fell later)."""
     stated = said(ROA["mpc"])
+    cycle_from = said(r"from ([\d.]+) rad it swings in a limit cycle")
+    amplitude = said(r"limit cycle of \+-([\d.]+) m")
+    lean = said(r"leaning ([\d.]+) rad at 12 s")
     falls_from = said(r"from ([\d.]+) rad it falls\)")
-    results = {}
-    for theta0 in (stated - 1e-3, stated + 2e-3):
-        out = cli_json("simulate", "--controller", "mpc", "--theta0", theta0, "--duration", 6)
-        results[theta0] = not out["fell"] and abs(out["final_error"][2]) < 0.01
+    results = {theta0: _recovers(*_logged(tmp_path, theta0, 15.0)[1:3]) for theta0 in (stated - 1e-3, stated + 2e-3)}
+    out, t, theta, x = _logged(tmp_path, cycle_from, 15.0)
+    at = {s: float(theta[np.argmin(np.abs(t - s))]) for s in (6.0, 12.0)}
     fell = cli_json("simulate", "--controller", "mpc", "--theta0", falls_from, "--duration", 6)["fell"]
-    print(f"mpc: README +-{stated} rad, recovers {results}; falls from {falls_from} rad: {fell}")
+    print(f"mpc: README +-{stated} rad, recovers {results}; from {cycle_from} rad theta {at}, "
+          f"max |x| {np.max(np.abs(x)):.3f} m; falls from {falls_from} rad: {fell}")
     assert list(results.values()) == [True, False] and fell
+    assert not out["fell"] and not _recovers(t, theta)
+    assert abs(at[6.0]) < 0.01  # what the 6 s snapshot saw
+    assert at[12.0] == pytest.approx(lean, abs=5e-3) and np.max(np.abs(x)) == pytest.approx(amplitude, abs=0.05)
 
 
 def test_readme_sums_of_squares_certificate():

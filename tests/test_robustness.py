@@ -14,9 +14,11 @@ import numpy as np
 import pytest
 from conftest import REPO, run_cli
 
+from twabr_drake.model.plant import THETA
 from twabr_drake.simulation.closed_loop import LoopOptions, simulate_closed_loop
+from twabr_drake.simulation.metrics import step_metrics
 from twabr_drake.studies import robustness as rb
-from twabr_drake.studies.roa import RECOVERED_THETA, RECOVERY_TIME, tilt_range
+from twabr_drake.studies.roa import RECOVERY_HOLD, RECOVERY_TIME, recovered, tilt_range
 
 DASK_PORTS = range(7400, 7500)  # the ports this project's tests may use
 # A study with failures: 50 % model error, noise and delay.
@@ -192,12 +194,52 @@ def test_roa_bound_against_direct_simulations(params):
     lo, hi = tilt_range(lambda th: rb.recovers(config, params, 0, th), tolerance)
     assert 0.2 < hi < 1.5 and lo == pytest.approx(-hi, abs=tolerance)  # the model is symmetric in theta
 
-    def python_recovers(theta0):
-        m = simulate_closed_loop(params, LoopOptions(controller="pole"), theta0, duration=RECOVERY_TIME).metrics
-        return not m["fell"] and abs(m["final_error"][2]) < RECOVERED_THETA
+    def python_recovers(theta0):  # from the logs: never past pi/2, |theta| < 0.01 rad over the last 5 s of 15 s
+        run = simulate_closed_loop(params, LoopOptions(controller="pole"), theta0, duration=RECOVERY_TIME)
+        theta = run.logs["state"][THETA]
+        last = run.t >= RECOVERY_TIME - RECOVERY_HOLD - 1e-9
+        return (not run.metrics["fell"] and run.t[-1] >= RECOVERY_TIME - 1e-9 and np.all(np.abs(theta) < np.pi / 2)
+                and bool(np.all(np.abs(theta[last]) < 0.01)))
 
     assert python_recovers(hi - 1e-4)
     assert not python_recovers(hi + tolerance + 1e-4)
+
+
+def _metrics(theta, Ts=0.01):
+    """step_metrics of a zero-reference run whose tilt is theta(t) on t = 0, Ts, .., 15 s."""
+    t = np.arange(0.0, RECOVERY_TIME + Ts / 2, Ts)
+    th = theta(t)
+    fell = np.abs(th) > np.pi / 2
+    if fell.any():  # a run stops at its first sample past the fall angle
+        t, th = t[:np.argmax(fell) + 1], th[:np.argmax(fell) + 1]
+    state = np.zeros((6, t.size))
+    state[THETA] = th
+    return step_metrics(t, state, np.zeros((2, t.size)), np.zeros((2, t.size)), np.zeros(2), np.zeros(6), 0.4)
+
+
+def test_recovery_is_settled_upright_at_the_end_not_a_snapshot():
+    """studies/roa.recovered: never past pi/2 in 15 s and |theta| < 0.01 rad over the last 5 s.
+    Cases by hand: a decaying tilt recovers; a robot upright at 6 s that falls at about 9 s
+    (the old criterion, |theta| < 0.01 rad at 6 s, passed it) does not, nor one that passes
+    upright at 6 s and at 15 s but swings to 0.02 rad at 12 s, nor one upright only from 11 s."""
+    assert RECOVERY_TIME >= 15.0 and RECOVERY_HOLD >= 5.0
+    decaying = _metrics(lambda t: 0.5 * np.exp(-2.0 * t))  # below 0.01 rad from t = ln(50) / 2 = 1.96 s
+    assert recovered(decaying) and decaying["upright_time"] == pytest.approx(1.96, abs=0.01)
+
+    def falls_late(t):  # 0.004 rad at 6 s, then diverging at 1.5 1/s: past pi/2 at 6 + ln(392.7) / 1.5 = 9.98 s
+        return 0.004 * np.exp(1.5 * (t - 6.0))
+
+    late = _metrics(falls_late)
+    assert abs(falls_late(6.0)) < 0.01  # what the 6 s snapshot saw
+    assert late["fell"] and not recovered(late)
+    swinging = _metrics(lambda t: 0.02 * np.exp(-((t - 12.0) / 0.5) ** 2))  # 0.02 rad at 12 s, ~0 at 6 s and 15 s
+    assert not swinging["fell"] and abs(swinging["final_error"][2]) < 0.01 and not recovered(swinging)
+    slow = _metrics(lambda t: 0.011 * (t < 11.0))
+    assert slow["upright_time"] == pytest.approx(11.0) and not recovered(slow)
+    just = _metrics(lambda t: 0.011 * (t < 9.995))  # upright from the 10.00 s sample: the last 5 s
+    assert recovered(just)
+    short = dict(decaying, t_final=6.0)
+    assert not recovered(short)  # a run shorter than the horizon is no recovery
 
 
 def test_roa_cli_reports_each_controller():

@@ -27,6 +27,17 @@ def settling_time(t, state, reference, initial):
     return float(t[0] if outside.size == 0 else t[outside[-1] + 1])
 
 
+def upright_time(t, theta):
+    """First time from which |theta| < 0.01 rad (``THETA_SETTLED``) until the end; None if
+    not upright at the end. A recovery from a tilt is upright for the last seconds of its
+    horizon (``twabr_drake.studies.roa.recovered``)."""
+    inside = np.abs(theta) < THETA_SETTLED
+    if not inside[-1]:
+        return None
+    outside = np.flatnonzero(~inside)
+    return float(t[0] if outside.size == 0 else t[outside[-1] + 1])
+
+
 def overshoot(signal, initial, target):
     """Peak beyond the target as a fraction of the step (0.05: 5 %, JSON ``overshoot_x``); None for a zero step."""
     step = target - initial
@@ -53,6 +64,7 @@ def step_metrics(t, state, applied_torque, command, reference, initial, torque_l
     return {
         "t_final": float(t[-1]),
         "settling_time": None if fell else settling_time(t, state, reference, initial),
+        "upright_time": None if fell else upright_time(t, state[THETA]),
         "overshoot_x": overshoot(state[X], initial[X], reference[0]),  # a fraction of the x step
         "overshoot_x_percent": overshoot_percent(overshoot(state[X], initial[X], reference[0])),
         "final_error": [float(state[X, -1] - reference[0]), float(state[ALPHA, -1] - reference[1]),

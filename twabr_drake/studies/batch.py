@@ -68,7 +68,7 @@ from twabr_drake.model.plant import ALPHA, ALPHA_DOT, MEASURED, NUM_INPUTS, NUM_
 from twabr_drake.simulation.metrics import (ALPHA_BAND_FLOOR, FELL_ANGLE, SETTLING_BAND, THETA_SETTLED, X_BAND_FLOOR,
                                             overshoot_percent, step_metrics)
 from twabr_drake.studies import robustness as rb
-from twabr_drake.studies.roa import MAX_TILT, RECOVERED_THETA, RECOVERY_TIME
+from twabr_drake.studies.roa import MAX_TILT, RECOVERY_TIME, recovered
 
 # RK4 steps per sample period (default): enough that h |lambda| <= RK4_STEP_RHO for the
 # fastest mode lambda of the linearized plant. At 0.06 the runs stay within 1e-6 (m, rad,
@@ -335,6 +335,8 @@ class _Metrics:
         self.saturated = np.zeros(S, dtype=np.int64)
         self.last_outside = np.full(S, -1)
         self.inside = np.zeros(S, dtype=bool)
+        self.last_tilted = np.full(S, -1)  # the last sample with |theta| >= THETA_SETTLED (upright_time)
+        self.upright = np.zeros(S, dtype=bool)
 
     def add(self, k: int, s, applied, held, alive):
         theta = np.abs(s[THETA])
@@ -342,6 +344,9 @@ class _Metrics:
                   & (np.abs(s[ALPHA] - self.reference[1]) <= self.a_band))
         self.inside = np.where(alive, inside, self.inside)
         self.last_outside = np.where(alive & ~inside, k, self.last_outside)
+        upright = theta < THETA_SETTLED
+        self.upright = np.where(alive, upright, self.upright)
+        self.last_tilted = np.where(alive & ~upright, k, self.last_tilted)
         self.max_theta = np.where(alive, np.maximum(self.max_theta, theta), self.max_theta)
         self.max_torque = np.where(alive, np.maximum(self.max_torque, np.abs(applied).max(axis=0)), self.max_torque)
         self.max_beyond = np.where(alive, np.maximum(self.max_beyond, (s[X] - self.reference[0]) * self.sign_x),
@@ -356,10 +361,14 @@ class _Metrics:
             settling = None
             if not fell and self.inside[i]:
                 settling = float(t[0] if self.last_outside[i] < 0 else t[self.last_outside[i] + 1])
+            upright = None
+            if not fell and self.upright[i]:
+                upright = float(t[0] if self.last_tilted[i] < 0 else t[self.last_tilted[i] + 1])
             step = self.step_x[i]
             out.append({
                 "t_final": float(t[n - 1]),
                 "settling_time": settling,
+                "upright_time": upright,
                 "overshoot_x": None if abs(step) < 1e-12 else float(max(0.0, self.max_beyond[i] / abs(step))),
                 "overshoot_x_percent": None if abs(step) < 1e-12 else overshoot_percent(
                     float(max(0.0, self.max_beyond[i] / abs(step)))),
@@ -583,8 +592,7 @@ def recoveries(config, params, seeds, theta0, theta_dot0: float = 0.0) -> np.nda
     states = np.zeros((len(params), NUM_STATES))
     states[:, THETA], states[:, THETA_DOT] = theta0, theta_dot0
     metrics = loop_metrics(config, params, seeds, states, (0.0, 0.0), RECOVERY_TIME)
-    return np.array([(not m["fell"]) and m["t_final"] >= RECOVERY_TIME - 1e-9
-                     and abs(m["final_error"][2]) < RECOVERED_THETA for m in metrics])
+    return np.array([recovered(m) for m in metrics])
 
 
 def tilt_ranges(config, params, seeds, tolerance: float, theta_dot0: float = 0.0) -> list[tuple]:

@@ -1,9 +1,10 @@
 """Region of attraction in the initial tilt: the largest |theta0| each controller recovers from.
 
 "Recovers" (zero reference, from rest or from an initial rate): the robot
-never tilts past the fall angle (pi/2) and |theta| < 0.01 rad at t = 6 s, on
-the nonlinear plant with the controller's saturation (and the study's noise
-and delay). The bound of each sign is found by bisection on [0, pi/2) to
+never tilts past the fall angle (pi/2) in a 15 s run and is upright, |theta| <
+0.01 rad, for its last 5 s (settled upright, not a snapshot: a robot passing
+upright at 6 s may fall at 10 s), on the nonlinear plant with the controller's
+saturation (and the study's noise and delay). The bound of each sign is found by bisection on [0, pi/2) to
 ``tolerance`` rad, assuming that recovery is monotone in |theta0| (a tilt
 beyond a failing one fails too); the reported bound recovers, the bound plus
 the tolerance does not.
@@ -26,12 +27,23 @@ from twabr_drake.errors import InputError
 from twabr_drake.model.conventions import DYNAMIC_PARAMS
 from twabr_drake.model.dynamics import numeric_dynamics
 from twabr_drake.model.plant import ALPHA, ALPHA_DOT, THETA, THETA_DOT, V, X
+from twabr_drake.simulation.metrics import THETA_SETTLED
 
-RECOVERY_TIME = 6.0  # s
-RECOVERED_THETA = 0.01  # rad
+RECOVERY_TIME = 15.0  # s, the horizon of a recovery run
+RECOVERY_HOLD = 5.0  # s upright at the end of it
+RECOVERED_THETA = THETA_SETTLED  # rad, upright: |theta| below this
 DEFAULT_TOLERANCE = 1e-3  # rad
 # The largest tilt tried: just inside the fall angle.
 MAX_TILT = 1.5  # rad, < FELL_ANGLE
+
+
+def recovered(metrics: dict, horizon: float = RECOVERY_TIME) -> bool:
+    """Whether a run's figures (``step_metrics``: ``fell``, ``t_final``, ``upright_time``)
+    say it recovered: it ran the whole ``horizon`` (s) without falling, and has been upright
+    (|theta| < ``RECOVERED_THETA``) from ``horizon - RECOVERY_HOLD`` on, to its end."""
+    upright = metrics["upright_time"]
+    return (not metrics["fell"] and metrics["t_final"] >= horizon - 1e-9 and upright is not None
+            and upright <= horizon - RECOVERY_HOLD + 1e-9)
 
 
 def largest_recovered(recovers, sign: float, tolerance: float = DEFAULT_TOLERANCE) -> float:

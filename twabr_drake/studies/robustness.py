@@ -43,7 +43,7 @@ from twabr_drake.model.yaml_input import read_yaml
 from twabr_drake.simulation.closed_loop import LoopOptions, design, simulate_closed_loop
 from twabr_drake.simulation.fast_loop import simulate_fast_loop
 from twabr_drake.simulation.metrics import FELL_ANGLE
-from twabr_drake.studies.roa import RECOVERED_THETA, RECOVERY_TIME, tilt_range
+from twabr_drake.studies.roa import RECOVERY_TIME, recovered, tilt_range
 
 # Scaled by --uncertainty: the masses, lengths, inertias and frictions (the
 # estimates); g and the gear ratio are known.
@@ -282,10 +282,11 @@ def sample_row(task: dict, params: RobotParams, m: dict) -> dict:
 
 
 def recovers(config: StudyConfig, params: RobotParams, seed: int, theta0: float, theta_dot0: float = 0.0) -> bool:
-    """Recovery from tilt ``theta0`` (rad) and rate ``theta_dot0`` (rad/s) with zero reference:
-    never past the fall angle and |theta| < 0.01 rad at the end of ``RECOVERY_TIME``."""
+    """Recovery from tilt ``theta0`` (rad) and rate ``theta_dot0`` (rad/s) with zero reference
+    (:func:`twabr_drake.studies.roa.recovered`: never past the fall angle, and upright,
+    |theta| < 0.01 rad, for the last ``RECOVERY_HOLD`` s of ``RECOVERY_TIME``)."""
     m = run_loop(config, params, seed, initial_state(theta0, theta_dot0), (0.0, 0.0), RECOVERY_TIME)
-    return (not m["fell"]) and m["t_final"] >= RECOVERY_TIME - 1e-9 and abs(m["final_error"][2]) < RECOVERED_THETA
+    return recovered(m)
 
 
 # ---------------------------------------------------------------- summary
