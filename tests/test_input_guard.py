@@ -225,6 +225,12 @@ def test_nominal_null_is_refused(tmp_path):
 def test_a_nominal_section_is_a_whole_robot(tmp_path):
     path = _failure_file(tmp_path)
     path.write_text(path.read_text().replace("  Jxx:", "  Jxx_: "))
+    # the misspelt key named first, with its suggestion, then the key it leaves missing
+    with pytest.raises(InputError, match=r"nominal: unknown parameter key\(s\) \['Jxx_'\]; did you mean 'Jxx'\?; "
+                       r"missing parameter key\(s\) \['Jxx'\]"):
+        load_robot(path)
+    path.write_text("".join(line for line in path.read_text().splitlines(keepends=True)
+                            if not line.startswith("  Jxx_: ")))
     with pytest.raises(InputError, match="nominal: missing parameter key"):
         load_robot(path)
 
