@@ -1,13 +1,15 @@
 """The analyze page (issue 22): both wheels' curves visible, the margins beside (not on)
 the phase plot, an s-plane scaled to its poles, units and a title on every panel."""
 
+import re
+
 import numpy as np
 import pytest
 
 from twabr_drake.analysis.linearize import linearize
 from twabr_drake.reporting.analysis_plots import plot_analysis, s_plane_limits
 from twabr_drake.simulation.analyze import analyze_closed_loop
-from twabr_drake.simulation.closed_loop import LoopOptions
+from twabr_drake.simulation.closed_loop import LoopOptions, simulate_closed_loop
 
 
 @pytest.fixture(scope="module")
@@ -73,3 +75,23 @@ def test_both_wheels_show_and_the_margins_cover_no_curve(page):
     for axis in fig.axes:
         if axis.axison:  # the box sits in its own, axis-less panel
             assert not extent.overlaps(axis.get_window_extent(renderer)), axis.get_title()
+
+
+@pytest.mark.parametrize("controller", ["observer", "mpc", "pole"])
+def test_closed_loop_page_has_units_and_titles(params, controller):
+    """The `simulate --plot` page: every panel titled, every y axis with its unit
+    (issue 22: the rates and the estimation error had none); MPC's solve time with Ts."""
+    from twabr_drake.reporting.plotting import plot_closed_loop  # matplotlib: with the figure
+    import matplotlib.pyplot as plt  # the figure's own module: only to close it
+    run = simulate_closed_loop(params, LoopOptions(controller), 0.05, (0.2, 0.0), 0.5)
+    fig = plot_closed_loop(run, torque_limit=params.torque_limit)
+    panels = [a for a in fig.axes if a.axison]
+    assert len(panels) == 7
+    for axis in panels:
+        assert axis.get_title(), axis
+        assert re.search(r"\[[^\]]+\]$", axis.get_ylabel()), (axis.get_title(), axis.get_ylabel())
+        assert re.search(r"\[[^\]]+\]$", axis.get_xlabel()), (axis.get_title(), axis.get_xlabel())
+    if controller == "mpc":
+        (solve,) = [a for a in panels if a.get_title().startswith("MPC solve time")]
+        assert any(line.get_label() == f"Ts = {params.sample_time * 1e3:g} ms" for line in solve.get_lines())
+    plt.close(fig)

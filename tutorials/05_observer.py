@@ -28,7 +28,7 @@ from twabr_drake.analysis.linearize import linearize, observability, output_matr
 from twabr_drake.controllers.pole import DEFAULT_OBSERVER_POLES
 from twabr_drake.estimation.observer import design_observer
 from twabr_drake.model.params import load_params
-from twabr_drake.model.plant import STATE_NAMES
+from twabr_drake.model.plant import STATE_NAMES, STATE_UNITS
 from twabr_drake.model.sensors import SensorNoise
 from twabr_drake.simulation.closed_loop import LoopOptions, simulate_closed_loop
 from twabr_drake.reporting.analysis_plots import plot_analysis
@@ -72,18 +72,25 @@ assert report["delay_margin_samples"] <= full_state["delay_margin_samples"]
 
 # %% [markdown]
 # ## Control on the estimate, nonlinear plant
-# The observer starts at zero while the robot starts at 0.15 rad.
+# The observer starts at zero while the robot starts at 0.15 rad. The errors of
+# the six states have different units and sizes (the tilt rate's is largest: the
+# observer learns theta_dot only through theta), so each has its own panel.
 
 # %%
 r = simulate_closed_loop(params, LoopOptions("observer"), theta0=0.15, duration=1.0)
 e = r.logs["state"] - r.logs["estimate"]
-fig, ax = plt.subplots(figsize=(8, 3.5))
-for i, name in enumerate(STATE_NAMES):
-    ax.plot(r.t, e[i], label=f"e_{name}")
-ax.set(xlabel="t [s]", ylabel="x - xi", title="estimation error on the nonlinear plant")
-ax.legend(ncol=3)
-ax.grid(True)
+fig, axes = plt.subplots(2, 3, figsize=(13, 6), sharex=True, constrained_layout=True)
+for i, ax in enumerate(axes.T.flat):  # columns: position, heading, tilt; rows: the value, its rate
+    ax.plot(r.t, e[i], color=f"C{i}")
+    ax.axhline(0, color="k", lw=0.6)
+    ax.set(title=f"error of {STATE_NAMES[i]}", ylabel=f"{STATE_NAMES[i]} - xi_{STATE_NAMES[i]} [{STATE_UNITS[i]}]")
+    ax.grid(True)
+for ax in axes[-1]:
+    ax.set_xlabel("t [s]")
+fig.suptitle("estimation error x - xi on the nonlinear plant (observer from zero, robot from 0.15 rad)")
 show(fig, "estimation_error", HERE)
+for i, name in enumerate(STATE_NAMES):
+    print(f"peak |e_{name}| = {np.max(np.abs(e[i])):.3g} {STATE_UNITS[i]}")
 assert np.max(np.abs(e[:, r.t > 0.6])) < 2e-3
 
 # %% [markdown]

@@ -63,7 +63,7 @@ def plot_closed_loop(result, path=None, title=None, torque_limit=None):
     rates = ax[0, 3]
     for i in (V, ALPHA_DOT, THETA_DOT):
         rates.plot(t, state[i], label=state_label(i))
-    rates.set(title="rates")
+    rates.set(ylabel="rate [m/s, rad/s]", title="rates")
     # torque logged at t_k is the one applied over (t_(k-1), t_k]
     ax[1, 0].step(t, torque[0], where="pre", label="T_r")
     ax[1, 0].step(t, torque[1], where="pre", label="T_l")
@@ -78,15 +78,18 @@ def plot_closed_loop(result, path=None, title=None, torque_limit=None):
     ax[1, 1].axis("equal")
     if "status" in logs:
         ax[1, 2].semilogy(t, np.maximum(logs["status"][2], 1e-6) * 1e3)
-        ax[1, 2].set(ylabel="solve time [ms]", title="MPC solve time")
+        design = getattr(result, "design", None)
+        if design is not None:  # a solve over the sample time would miss its deadline on the robot
+            ax[1, 2].axhline(design.Ts * 1e3, color="r", ls="--", lw=1, label=f"Ts = {design.Ts * 1e3:g} ms")
+        ax[1, 2].set(ylabel="solve time [ms]", title="MPC solve time (wall clock)")
     elif "estimate" in logs:
         for i in (X, ALPHA, THETA):
             ax[1, 2].plot(t, state[i] - logs["estimate"][i], label=state_label(i))
-        ax[1, 2].set(title="estimation error (true - estimate)")
+        ax[1, 2].set(ylabel="error [m, rad]", title="estimation error (true - estimate)")
     else:
         ax[1, 2].step(t, logs["command"][0] - torque[0], where="pre", label="T_r")
         ax[1, 2].step(t, logs["command"][1] - torque[1], where="pre", label="T_l")
-        ax[1, 2].set(ylabel="[N m]", title="command clipped by the limit")
+        ax[1, 2].set(ylabel="clipped torque [N m]", title="command clipped by the limit")
     box = ax[1, 3]
     box.axis("off")
     box.text(0.02, 0.98, _metrics_text(result.metrics, torque_limit), transform=box.transAxes, va="top",
