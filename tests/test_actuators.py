@@ -10,6 +10,7 @@ import pytest
 
 from twabr_drake.errors import InputError
 from twabr_drake.model.actuators.config import ActuatorConfig, actuator_from_dict
+from twabr_drake.controllers.control_section import load_robot as load_checked
 from twabr_drake.model.robot_file import load_robot
 
 STEPPER_FILE = "models/balancebug_stepper.yaml"
@@ -309,3 +310,137 @@ def test_stepper_torque_and_lost_steps_closed_form():
     stepper.GetInputPort("state").FixValue(context, state)
     context.SetContinuousState([math.pi / (2 * N), math.pi / (2 * N), 40.0, 30.0])
     np.testing.assert_allclose(stepper.GetOutputPort("torque").Eval(context), [0.205, 0.205], rtol=1e-12)
+
+
+# --- the reference check: the stepper's torque against its pull-out curve ----------------------------
+
+def _weak_stepper(tmp_path, scale=0.3):
+    """The BalanceBug stepper with its pull-out curve times ``scale`` (a weaker motor or supply)."""
+    import yaml
+
+    data = yaml.safe_load(open(STEPPER_FILE))
+    data["actuator"]["pullout_torque"] = [[w, scale * t] for w, t in data["actuator"]["pullout_torque"]]
+    path = tmp_path / "weak_stepper.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return load_checked(path)
+
+
+def test_ramp_response_is_the_loop_driven_by_the_ramp():
+    """The ramp's nominal response (the step response summed over the ramp's increments) against the
+    nominal loop z(k+1) = F z(k) + G r(k), u(k) = N r(k) - K z(k) driven by r(k) = target min(k / n, 1)."""
+    from twabr_drake.api import options_from_files
+    from twabr_drake.controllers.design import design
+    from twabr_drake.controllers.reference_shaping import loop_matrices
+    from twabr_drake.simulation.pullout_check import nominal_response
+
+    robot = load_checked(STEPPER_FILE)
+    d = design(robot.params, options_from_files(robot, "lqi"))
+    target, n, samples = np.array([1.0, 1.5708]), 37.5, 300
+    x, u = nominal_response(d, target, ramp_samples=n, n_samples=samples)
+    F, G, K_z = loop_matrices(d)
+    z = np.zeros(F.shape[0])
+    for k in range(samples):
+        r = target * min(k / n, 1.0)
+        np.testing.assert_allclose(x[:, k], z[:6], atol=1e-9)
+        np.testing.assert_allclose(u[:, k], d.N @ r - K_z @ z, atol=1e-7)
+        z = F @ z + G @ r
+
+
+def test_a_maneuver_beyond_the_pullout_torque_is_refused(tmp_path):
+    from twabr_drake.api import options_from_files
+    from twabr_drake.controllers.design import design
+    from twabr_drake.controllers.reference_shaping import InfeasibleStep
+    from twabr_drake.model.actuators.inverse_dynamics import required_torques
+    from twabr_drake.simulation.pullout_check import PULLOUT_MARGIN, nominal_response
+    from twabr_drake.simulation.reference_plan import plan_loop_reference
+
+    robot = _weak_stepper(tmp_path)  # 0.12 N m at rest
+    options = options_from_files(robot, "pole")
+    with pytest.raises(InfeasibleStep) as err:
+        plan_loop_reference(robot.params, options, (0.8, 0.0), shape=False)
+    text = str(err.value)
+    assert "pull-out torque" in text and "it would lose steps" in text
+    # the numbers, from the inverse dynamics along the nominal response, recomputed here
+    d = design(robot.params, options)
+    x, u = nominal_response(d, (0.8, 0.0))
+    torque = required_torques(x, u, robot.params)
+    r, b = robot.params.r, robot.params.b
+    speed = np.array([(x[1] + b * x[3]) / r - x[5], (x[1] - b * x[3]) / r - x[5]])  # beta_dot - theta_dot
+    ratio = np.abs(torque) / (PULLOUT_MARGIN * robot.actuator.pullout(speed))
+    wheel, k = np.unravel_index(int(np.argmax(ratio)), ratio.shape)
+    assert ratio.max() > 1
+    assert f"the {('right', 'left')[wheel]} stepper would need {abs(torque[wheel, k]):.3g} N m at " \
+        f"{abs(speed[wheel, k]):.3g} rad/s" in text
+    # shaped, it is a ramp the steppers can follow
+    plan = plan_loop_reference(robot.params, options, (0.8, 0.0), shape=True)
+    assert plan.mode == "shaped" and "lose steps" in plan.describe()
+    x, u = nominal_response(d, (0.8, 0.0), plan.ramp_time / d.Ts)
+    torque = required_torques(x, u, robot.params)
+    speed = np.array([(x[1] + b * x[3]) / r - x[5], (x[1] - b * x[3]) / r - x[5]])
+    assert np.all(np.abs(torque) <= PULLOUT_MARGIN * robot.actuator.pullout(speed) + 1e-12)
+    # the shipped robot takes the same step
+    shipped = load_checked(STEPPER_FILE)
+    assert plan_loop_reference(shipped.params, options_from_files(shipped, "pole"), (0.8, 0.0)).mode == "step"
+
+
+def test_past_the_pullout_torque_steps_are_lost_in_simulation(tmp_path):
+    """A step forced past a weak motor's curve (no reference check): the simulated stepper slips by
+    whole electrical cycles (multiples of 4 full steps)."""
+    from twabr_drake.api import options_from_files
+    from twabr_drake.simulation.closed_loop import simulate_closed_loop
+
+    robot = _weak_stepper(tmp_path, 0.15)
+    result = simulate_closed_loop(robot.params, options_from_files(robot, "pole"), reference=(0.8, 0.0),
+                                  duration=2.0)
+    lost = result.logs["lost_steps"]
+    assert result.extra["lost_steps"] > 0 and result.metrics["fell"]  # it slips, loses its footing and falls
+    assert np.all(lost % 4 == 0)
+    shipped = load_checked(STEPPER_FILE)
+    result = simulate_closed_loop(shipped.params, options_from_files(shipped, "pole"), reference=(0.8, 0.0),
+                                  duration=2.0)
+    assert result.extra["lost_steps"] == 0 and not result.metrics["fell"]
+
+
+# --- every controller on both actuator robots: the 1 m, pi/2 maneuver -------------------------------
+
+MANEUVER = (1.0, 1.5708)
+
+
+@pytest.mark.parametrize("robot_file", [STEPPER_FILE, MOTOR_FILE])
+@pytest.mark.parametrize("controller", ["pole", "observer", "lqr", "lqi", "mpc"])
+def test_actuator_robots_do_the_maneuver(robot_file, controller):
+    from twabr_drake.api import options_from_files
+    from twabr_drake.simulation.closed_loop import simulate_closed_loop
+    from twabr_drake.simulation.reference_plan import plan_loop_reference, rates_of
+
+    robot = load_checked(robot_file)
+    options = options_from_files(robot, controller)
+    plan = plan_loop_reference(robot.params, options, MANEUVER, shape=True)
+    result = simulate_closed_loop(robot.params, options, theta0=0.0, reference=MANEUVER, duration=12.0,
+                                  reference_rates=rates_of(plan))
+    m = result.metrics
+    print(f"{robot.name} {controller}: settling {m['settling_time']} s, max |theta| {m['max_abs_theta']:.3f} rad, "
+          f"max |command| {m['max_abs_torque']:.4g} {robot.actuator.command_unit}, "
+          f"max |wheel torque| {result.extra['max_abs_wheel_torque']:.3f} N m, lost {result.extra.get('lost_steps')}")
+    assert not m["fell"] and m["settling_time"] is not None
+    assert abs(m["final_error"][0]) < 0.02 and abs(m["final_error"][1]) < 0.0314  # 2 cm, 2 % of pi/2
+    assert result.extra.get("lost_steps", 0) == 0
+    assert m["max_abs_torque"] <= robot.actuator.command_limit(robot.params) * (1 + 1e-9)
+
+
+def test_simulate_cli_reports_the_actuator(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "twabr_drake.cli", "simulate", "--params", STEPPER_FILE,
+                          "--ref-x", "1", "--ref-alpha", "1.5708", "--duration", "6", "--json"],
+                         capture_output=True, text=True, check=True)
+    report = json.loads(out.stdout)
+    assert (report["actuator"], report["command_unit"], report["lost_steps"], report["fell"]) == \
+        ("stepper", "rad/s^2", 0, False)
+    weak = _weak_stepper(tmp_path)
+    out = subprocess.run([sys.executable, "-m", "twabr_drake.cli", "simulate", "--params", weak.source,
+                          "--controller", "pole", "--ref-x", "0.8", "--no-shape-reference"],
+                         capture_output=True, text=True)
+    assert out.returncode == 2 and "pull-out torque" in out.stderr and "lose steps" in out.stderr

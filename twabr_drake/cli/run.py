@@ -60,7 +60,8 @@ def cmd_run(args):
     from twabr_drake.hardware.run_metrics import metric_lines, metrics_view  # start-up: only when a run starts
 
     recording, telemetry = rerun_view(args, params, STATUS_NAMES)
-    metrics = metrics_view(params, (args.ref_x, args.ref_alpha))  # simulate's figures, from the sensed state
+    # simulate's figures, from the sensed state
+    metrics = metrics_view(params, (args.ref_x, args.ref_alpha), options.command_limit(params))
     visualize = combine_views(visualize, telemetry, metrics)
     log_path, scratch = args.log, None
     if args.plot and not log_path:  # the figure is drawn from the log: a scratch one beside the figure
@@ -94,7 +95,9 @@ def cmd_run(args):
     if args.json:
         print_json({**result.report(), **figures})
     else:
-        for line in metric_lines(figures, params.torque_limit) if figures.get("t_final") is not None else []:
+        unit = "N m" if options.actuator is None else options.actuator.command_unit
+        for line in metric_lines(figures, options.command_limit(params), unit) \
+                if figures.get("t_final") is not None else []:
             print(f"twabr run: {line}")
         print(f"twabr run: {timing_summary(result)}")
         if result.steps_lost_time is not None:

@@ -136,20 +136,22 @@ class ReferencePlan:
     tilt_limit: float
     margin: float
     torque_checked: bool = True  # False: the controller keeps the torque limit itself (MPC), tilt checked only
+    unit: str = "N m"  # of the command and its limit: an actuator's (V for a DC motor, rad/s^2 for a stepper)
+    reason: str = ""  # another check's reason the step was shaped (a stepper's pull-out torque)
 
     def describe(self) -> str:
         """One line for the command's output: the step, or the ramp and which nominal peak
         was beyond its bound; every peak printed beside its bound so that the comparison reads true."""
         x_r, alpha_r = self.target
-        torque, tilt = peak_clauses(self.peaks, self.torque_limit, self.tilt_limit, self.margin)
-        kept = (f"; the torque is the controller's own to limit: it keeps {self.torque_limit:g} N m, "
-                f"its unconstrained nominal peak {self.peaks.torque:.4g} N m")
+        torque, tilt = peak_clauses(self.peaks, self.torque_limit, self.tilt_limit, self.margin, self.unit)
+        kept = (f"; the {_command(self.unit)} is the controller's own to limit: it keeps {self.torque_limit:g} "
+                f"{self.unit}, its unconstrained nominal peak {self.peaks.torque:.4g} {self.unit}")
         if self.mode == "step":
             checked = f"{torque} and {tilt}" if self.torque_checked else tilt
             return (f"reference: step to x = {x_r:g} m, alpha = {alpha_r:g} rad; nominal {checked}"
                     f"{'' if self.torque_checked else kept}")
         beyond = [c for c, ok in ((torque, self.torque_ok or not self.torque_checked), (tilt, self.tilt_ok))
-                  if not ok]
+                  if not ok] + ([self.reason] if self.reason else [])
         return (f"reference: shaped, a ramp to x = {x_r:g} m, alpha = {alpha_r:g} rad in {self.ramp_time:.3g} s "
                 f"(at most {self.rates[0]:.3g} m/s, {self.rates[1]:.3g} rad/s); as a step, nominal "
                 f"{' and '.join(beyond)}")
@@ -165,15 +167,23 @@ class ReferencePlan:
         return self.peaks.tilt <= self.margin * self.tilt_limit
 
 
-def peak_clauses(peaks: StepPeaks, torque_limit: float, tilt_limit: float, margin: float) -> tuple[str, str]:
+def _command(unit: str) -> str:
+    """What the controller commands: "torque" (N m), else the actuator's "command" (V, rad/s^2)."""
+    return "torque" if unit == "N m" else "command"
+
+
+def peak_clauses(peaks: StepPeaks, torque_limit: float, tilt_limit: float, margin: float,
+                 unit: str = "N m") -> tuple[str, str]:
     """("peak torque 0.3802 N m > the torque limit 0.38 N m", "peak tilt 0.2 rad <= 0.4 rad (0.5 of the
     tilt limit 0.8 rad)"): each nominal peak against its bound, with the comparison that holds, printed
-    with the digits that make it read true (:func:`twabr_drake.numeric.format_compare`)."""
+    with the digits that make it read true (:func:`twabr_drake.numeric.format_compare`). ``unit``: the
+    command's (an actuator's V or rad/s^2: "peak command 7.9 V <= the command limit 8 V")."""
     torque_bound = STEP_TORQUE_MARGIN * torque_limit
     value, bound = format_compare(peaks.torque, torque_bound)
     sign = ">" if peaks.torque > torque_bound else "<="
-    where = "the torque limit" if STEP_TORQUE_MARGIN == 1 else f"{STEP_TORQUE_MARGIN:g} of the torque limit"
-    torque = f"peak torque {value} N m {sign} {where} {bound} N m"
+    what = _command(unit)
+    where = f"the {what} limit" if STEP_TORQUE_MARGIN == 1 else f"{STEP_TORQUE_MARGIN:g} of the {what} limit"
+    torque = f"peak {what} {value} {unit} {sign} {where} {bound} {unit}"
     tilt_bound = margin * tilt_limit
     value, bound = format_compare(peaks.tilt, tilt_bound)
     sign = ">" if peaks.tilt > tilt_bound else "<="
@@ -192,7 +202,7 @@ class InfeasibleStep(InputError):
 
 def plan_reference(design: Design, reference, torque_limit: float, tilt_limit: float = DEFAULT_TILT_LIMIT,
                    shape: bool = False, check_torque: bool = True, margin: float = SHAPING_MARGIN,
-                   max_rates=(math.inf, math.inf)) -> ReferencePlan:
+                   max_rates=(math.inf, math.inf), unit: str = "N m") -> ReferencePlan:
     """Check a step to ``reference`` against the limits; shape it or refuse it.
 
     Parameters
@@ -200,7 +210,7 @@ def plan_reference(design: Design, reference, torque_limit: float, tilt_limit: f
     design : the loop's ``Design`` (its model's A_d, B_d, Ts; K, N, and K_i for LQI,
         whose nominal loop then includes the integrator, :func:`loop_matrices`).
     reference : (2,) m, rad; the robot starts at rest at [0, 0].
-    torque_limit : N m per wheel. tilt_limit : rad.
+    torque_limit : N m per wheel (an actuator's command limit, in ``unit``). tilt_limit : rad.
     shape : if the step is not feasible, plan a rate-limited reference
         (``True``) or raise ``ValueError`` (``False``).
     check_torque : ``False`` for a controller that keeps the torque limit
@@ -226,16 +236,16 @@ def plan_reference(design: Design, reference, torque_limit: float, tilt_limit: f
     tilt_ok = peaks.tilt <= margin * tilt_limit
     if torque_ok and tilt_ok:
         return ReferencePlan("step", reference, (math.inf, math.inf), 0.0, peaks, torque_limit, tilt_limit, margin,
-                             check_torque)
+                             check_torque, unit)
     if not shape:
-        torque, tilt = peak_clauses(peaks, torque_limit, tilt_limit, margin)
+        torque, tilt = peak_clauses(peaks, torque_limit, tilt_limit, margin, unit)
         what = [c for c, ok in ((torque, torque_ok), (tilt, tilt_ok)) if not ok]
         raise InfeasibleStep(f"the nominal closed loop reaches {' and '.join(what)}", reference)
     # Ramp time T: bounds peaks.torque_l1 / T <= margin * torque_limit and the same for the tilt.
     T = max(peaks.tilt_l1 / (margin * tilt_limit), peaks.torque_l1 / (margin * torque_limit), Ts,
             *(abs(v) / cap for v, cap in zip(reference, max_rates)))
     rates = tuple(abs(v) / T for v in reference)
-    return ReferencePlan("shaped", reference, rates, T, peaks, torque_limit, tilt_limit, margin, check_torque)
+    return ReferencePlan("shaped", reference, rates, T, peaks, torque_limit, tilt_limit, margin, check_torque, unit)
 
 
 class ReferenceShaper(LeafSystem):

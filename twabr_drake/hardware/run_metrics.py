@@ -109,13 +109,14 @@ class RunMetrics(LeafSystem):
         return self.accumulator.metrics()
 
 
-def metrics_view(params, reference):
+def metrics_view(params, reference, command_limit: float | None = None):
     """A ``visualize`` callback (it asks for the loop's ports) adding a :class:`RunMetrics`;
-    the system is ``view.system`` once the loop is built."""
+    the system is ``view.system`` once the loop is built. ``command_limit``: the command's
+    (an actuator's V_max or max_acceleration; default the torque limit)."""
+    limit = params.torque_limit if command_limit is None else command_limit
 
     def view(builder, pose_port, state_port, ports=None):
-        system = builder.AddNamedSystem("run_metrics", RunMetrics(params.sample_time, reference,
-                                                                  params.torque_limit))
+        system = builder.AddNamedSystem("run_metrics", RunMetrics(params.sample_time, reference, limit))
         builder.Connect(ports.sensed, system.GetInputPort("state"))
         builder.Connect(ports.command, system.GetInputPort("command"))
         builder.Connect(ports.torque, system.GetInputPort("torque"))
@@ -126,8 +127,8 @@ def metrics_view(params, reference):
     return view
 
 
-def metric_lines(m: dict, torque_limit: float) -> list:
-    """The lines ``twabr simulate`` prints for its metrics."""
+def metric_lines(m: dict, torque_limit: float, unit: str = "N m") -> list:
+    """The lines ``twabr simulate`` prints for its metrics (``unit``: the command's, an actuator's V or rad/s^2)."""
     lines = []
     if m["fell"]:
         lines.append("fell over")
@@ -137,6 +138,6 @@ def metric_lines(m: dict, torque_limit: float) -> list:
         lines.append(f"settling time: {m['settling_time']:.3f} s")
     error = np.array2string(np.array(m["final_error"]), precision=6)
     lines.append(f"final error [x - x_r, alpha - alpha_r, theta]: {error}")
-    lines.append(f"max |theta| {m['max_abs_theta']:.4f} rad, max |torque| {m['max_abs_torque']:.4f} N m "
-                 f"(limit {torque_limit}), saturated {100 * m['saturated_fraction']:.1f} % of samples")
+    lines.append(f"max |theta| {m['max_abs_theta']:.4f} rad, max |torque| {m['max_abs_torque']:.4f} {unit} "
+                 f"(limit {torque_limit:g}), saturated {100 * m['saturated_fraction']:.1f} % of samples")
     return lines

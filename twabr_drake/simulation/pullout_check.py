@@ -20,6 +20,7 @@ import numpy as np
 
 from twabr_drake.controllers.reference_shaping import InfeasibleStep, loop_matrices
 from twabr_drake.errors import InputError
+from twabr_drake.model.actuators.config import STEPPER
 from twabr_drake.model.actuators.inverse_dynamics import required_torques
 from twabr_drake.model.actuators.kinematics import relative_speed_jacobian
 from twabr_drake.model.plant import NUM_STATES
@@ -47,12 +48,24 @@ class PulloutReport:
     max_speed: float  # rad/s, largest |speed| of the response
     speed_limit: float  # rad/s, the driver's largest step rate
 
+    @property
+    def torque_ok(self) -> bool:
+        return self.ratio <= 1
+
+    @property
+    def speed_ok(self) -> bool:
+        return self.max_speed <= self.speed_limit
+
     def describe(self) -> str:
-        return (f"the {self.wheel} stepper would need {self.torque:.3g} N m at {self.speed:.3g} rad/s "
-                f"(t = {self.time:.3g} s), its pull-out torque there is {self.pullout:.3g} N m "
-                f"(limit {PULLOUT_MARGIN:g} of it, {PULLOUT_MARGIN * self.pullout:.3g} N m)"
-                + (f"; the wheel would turn at {self.max_speed:.3g} rad/s > the driver's largest step rate "
-                   f"{self.speed_limit:.3g} rad/s" if self.max_speed > self.speed_limit else ""))
+        """What the steppers would need: beyond their curve or step rate, or within them."""
+        torque = (f"the {self.wheel} stepper would need {self.torque:.3g} N m at {abs(self.speed):.3g} rad/s "
+                  f"(t = {self.time:.3g} s) {'>' if not self.torque_ok else '<='} {PULLOUT_MARGIN:g} of its "
+                  f"pull-out torque there, {PULLOUT_MARGIN * self.pullout:.3g} N m of {self.pullout:.3g} N m")
+        speed = (f"the wheels would turn at up to {self.max_speed:.3g} rad/s relative to the body "
+                 f"{'>' if not self.speed_ok else '<='} the driver's largest step rate {self.speed_limit:.3g} rad/s")
+        if self.ok:
+            return f"{torque}; {speed}"
+        return "; ".join(c for c, ok in ((torque, self.torque_ok), (speed, self.speed_ok)) if not ok)
 
 
 def nominal_response(design, reference, ramp_samples: float = 0.0, n_samples: int | None = None):
@@ -102,9 +115,9 @@ def pullout_report(design, params, actuator, reference, ramp_time: float = 0.0, 
 def check_pullout(plan, design, params, actuator, shape: bool, rotor: str = "lab"):
     """``plan`` (a ReferencePlan) if its nominal response keeps the steppers within their
     pull-out curve; else a slower ramp (``shape``), or :class:`InfeasibleStep` with the numbers."""
-    if actuator is None or actuator.type != "stepper" or plan.mode not in ("step", "shaped"):
+    if actuator is None or actuator.type != STEPPER or plan.mode not in ("step", "shaped"):
         return plan
-    report = pullout_report(design, params, actuator, plan.target, plan.ramp_time, rotor)
+    report = first = pullout_report(design, params, actuator, plan.target, plan.ramp_time, rotor)
     if report.ok:
         return plan
     if not shape:
@@ -115,6 +128,8 @@ def check_pullout(plan, design, params, actuator, shape: bool, rotor: str = "lab
         report = pullout_report(design, params, actuator, plan.target, ramp, rotor)
         if report.ok:
             rates = tuple(abs(v) / ramp for v in plan.target)
-            return dataclasses.replace(plan, mode="shaped", rates=rates, ramp_time=ramp)
+            where = "" if plan.mode == "step" else f"on the ramp of {plan.ramp_time:.3g} s "
+            return dataclasses.replace(plan, mode="shaped", rates=rates, ramp_time=ramp,
+                                       reason=f"{where}{first.describe()}: it would lose steps")
     raise InputError(f"reference [{plan.target[0]:g} m, {plan.target[1]:g} rad]: even a ramp of {ramp:.3g} s "
                      f"needs more than the steppers give: {report.describe()}")

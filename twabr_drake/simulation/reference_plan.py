@@ -31,8 +31,9 @@ def plan_loop_reference(params: RobotParams, options: LoopOptions, reference, ti
     # limit a shaped reference's rates (MPC: its speed bound)
     check_torque, max_rates = not spec.saturation_allowed, spec.reference_rates(options.settings)
     # the command's limit: the torque limit, or an actuator's (V_max, a stepper's max_acceleration)
+    unit = "N m" if options.actuator is None else options.actuator.command_unit
     plan = plan_reference(d, reference, options.command_limit(params), tilt_limit, shape=shape,
-                          check_torque=check_torque, max_rates=max_rates)
+                          check_torque=check_torque, max_rates=max_rates, unit=unit)
     # a stepper: the torque it must give against its pull-out curve (refused, or a slower ramp)
     return check_pullout(plan, d, params, options.actuator, shape, options.rotor)
 
