@@ -51,7 +51,8 @@ PARAM_RANGES = {key: f"[{lo:g}, {hi:g}] {unit}".rstrip() for key, (lo, hi, unit,
 MAX_UNSTABLE_POLE_SAMPLE_PRODUCT = 0.5
 
 DEFAULT_ROBOT = "balancebug"
-PACKAGED_ROBOTS = ("balancebug", "nxtway_gs")
+# (the _stepper and _motor files: the same robots with their actuators, model/actuators/config.py)
+PACKAGED_ROBOTS = ("balancebug", "nxtway_gs", "balancebug_stepper", "nxtway_gs_motor")
 
 
 @dataclasses.dataclass(frozen=True)
