@@ -89,7 +89,9 @@ class ControllerSpec:
 
 _REGISTRY: dict[str, ControllerSpec] = {}
 
-# The default of every command that closes a loop (``simulate``'s is the full-state one).
+# The default of every command that closes a loop: the controller a robot runs from its own
+# sensors (tests/test_cli_consistency.py). The full-state one is the default of the library's
+# fast loop (simulation/fast_loop.py), whose callers give the state.
 DEFAULT_CONTROLLER = "observer"
 DEFAULT_FULL_STATE_CONTROLLER = "pole"
 
