@@ -444,3 +444,48 @@ def test_simulate_cli_reports_the_actuator(tmp_path):
                           "--controller", "pole", "--ref-x", "0.8", "--no-shape-reference"],
                          capture_output=True, text=True)
     assert out.returncode == 2 and "pull-out torque" in out.stderr and "lose steps" in out.stderr
+
+
+# --- the emulated robot: the command in the actuator's unit, STEPS_LOST past the pull-out torque ---------
+
+def _lockstep_run(tmp_path, *emulator_flags, duration=6.0):
+    """robot-emulator --lockstep with the stepper robot and ``twabr run --lockstep --json`` on it
+    (no wall clock: the same under load): (run's exit code, its JSON report, its stderr)."""
+    import json
+    import re
+    import subprocess
+    import sys
+    import time
+
+    cli = [sys.executable, "-m", "twabr_drake.cli"]
+    out = tmp_path / "emulator.log"
+    emulator = subprocess.Popen([*cli, "robot-emulator", "--listen", "127.0.0.1:0", "--lockstep", "--params",
+                                 STEPPER_FILE, "--max-time", "120", *emulator_flags],
+                                stdout=open(out, "w"), stderr=subprocess.STDOUT)
+    try:
+        for _ in range(1200):
+            found = re.search(r"socket://\S+", out.read_text())
+            if found or emulator.poll() is not None:
+                break
+            time.sleep(0.05)
+        assert found, out.read_text()
+        run = subprocess.run([*cli, "run", "--port", found.group(0), "--lockstep", "--params", STEPPER_FILE,
+                              "--controller", "observer", "--ref-x", "1", "--ref-alpha", "1.5708",
+                              "--duration", str(duration), "--json"], capture_output=True, text=True, timeout=300)
+    finally:
+        emulator.terminate()
+        emulator.wait(10)
+    return run.returncode, json.loads(run.stdout), run.stderr
+
+
+def test_emulated_stepper_robot_does_the_maneuver(tmp_path):
+    code, report, err = _lockstep_run(tmp_path)
+    assert code == 0, err
+    assert report["steps_lost"] is False and report["final_error"][0] == pytest.approx(0.0, abs=0.05)
+
+
+def test_emulated_stepper_past_its_pullout_torque_loses_steps_and_run_reports_it(tmp_path):
+    # the robot's motors give 0.3 of what its file says (a weak supply): the host's check passes, the robot slips
+    code, report, err = _lockstep_run(tmp_path, "--pullout-scale", "0.3")
+    assert report["steps_lost"] is True and report["steps_lost_time"] > 0
+    assert code != 0 and report["fault"] != 0  # it slipped, leaned past the tilt limit: zero torque, disarmed
