@@ -41,7 +41,7 @@ def cli_json(*args, cwd=None):
     """``twabr ARGS --json`` as a user runs it; the parsed output."""
     proc = subprocess.run([sys.executable, "-m", "twabr_drake.cli", *map(str, args), "--json"], capture_output=True,
                           text=True, timeout=900, cwd=cwd)
-    assert proc.returncode in (0, 4), proc.stderr
+    assert proc.returncode in (0, 4, 5), proc.stderr  # 4: fell, 5: did not settle (simulate)
     return json.loads(proc.stdout)
 
 

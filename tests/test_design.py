@@ -394,7 +394,8 @@ def test_flags_that_would_be_ignored_are_refused(args, message):
 def test_a_failed_auto_says_why_in_one_short_line():
     proc = run_cli("design", "--controller", "lqr", "--auto", "--maneuver", "50,0")
     assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
-    assert "peak torque" in proc.stderr and "of 78 candidates" in proc.stderr and len(proc.stderr) < 600
+    assert "peak torque" in proc.stderr and "none of 312 lqr candidates" in proc.stderr and len(proc.stderr) < 450
+    assert "Try a smaller step" in proc.stderr  # what to do about it (issue 22)
 
 
 @pytest.mark.parametrize("options", [

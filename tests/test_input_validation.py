@@ -183,7 +183,8 @@ def _cli(capsys, *args):
 ])
 def test_negative_numbers_in_any_form(capsys, args):
     code, out, err = _cli(capsys, *args)
-    assert code == 0, err
+    assert code in (0, 5), err  # parsed and run (5: a 0.05 s run does not settle)
+    assert '"settling_time"' in out
 
 
 @pytest.mark.parametrize("args, message", [

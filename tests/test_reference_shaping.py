@@ -104,8 +104,9 @@ def test_cli_simulate_five_metres():
     assert proc.returncode == 2 and proc.stdout == "" and len(proc.stderr.strip().splitlines()) == 1
     assert "not feasible as a step" in proc.stderr and "--shape-reference" in proc.stderr
     for given in ([], ["--shape-reference"]):
-        out = json.loads(run_cli("simulate", "--controller", "observer", "--ref-x", 5, *given, "--json",
-                                 check=True).stdout)
+        proc = run_cli("simulate", "--controller", "observer", "--ref-x", 5, *given, "--json")
+        assert proc.returncode in (0, 5), proc.stderr  # 5: the shaped 5 m may not settle within 10 s
+        out = json.loads(proc.stdout)
         assert out["reference_mode"] == "shaped" and not out["fell"] and abs(out["final_error"][0]) < 1e-3
 
 

@@ -18,7 +18,8 @@ def read(path):
 def test_log_columns_and_their_meaning(tmp_path, params):
     log, png = tmp_path / "run.csv", tmp_path / "run.png"
     proc = run_cli("simulate", "--controller", "observer", "--noise", "--ref-x", "0.5", "--duration", "2",
-                   "--log", log, "--plot", png, "--json", check=True)
+                   "--log", log, "--plot", png, "--json")
+    assert proc.returncode == 5, proc.stderr  # 2 s do not settle the step: exit 5, the log and figure written
     out = json.loads(proc.stdout)
     header, data = read(log)
     assert header == ["t", *STATES, "meas_x", "meas_alpha", "meas_theta", *(f"est_{s}" for s in STATES),
@@ -41,7 +42,8 @@ def test_log_columns_and_their_meaning(tmp_path, params):
 
 def test_mpc_log_has_the_solves(tmp_path):
     log = tmp_path / "mpc.csv"
-    run_cli("simulate", "--controller", "mpc", "--theta0", "0.1", "--duration", "0.5", "--log", log, check=True)
+    proc = run_cli("simulate", "--controller", "mpc", "--theta0", "0.1", "--duration", "0.5", "--log", log)
+    assert proc.returncode == 5, proc.stderr  # 0.5 s do not settle: exit 5, the log written
     header, data = read(log)
     assert header[-5:] == ["mpc_status", "mpc_iterations", "mpc_solve_time_s", "mpc_fallback", "mpc_max_slack"]
     assert "est_x" not in header and len(data) == 50

@@ -70,6 +70,14 @@ def _controller(d, C):
     return observer_feedback(d.A_d, d.B_d, d.K, d.L, C), d.B_d @ d.N, d.N
 
 
+def design_loop(d, C=None) -> Loop:
+    """The loop of a ``Design`` broken at the plant input (as :func:`analyze` breaks it);
+    ``C``: the observer's measured outputs (default [x, alpha, theta])."""
+    C = output_matrix() if C is None else np.asarray(C, dtype=float)
+    controller, _, _ = _controller(d, C)
+    return loop_at_plant_input(d.A_d, d.B_d, controller, d.Ts)
+
+
 def linear_reference_response(loop: Loop, B_ref, reference, samples: int) -> np.ndarray:
     """Closed-loop states s(k), k = 0..samples, from rest for the constant reference: (n, samples + 1)."""
     F = loop.closed_loop()

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 
+from twabr_drake.analysis.floors import Margins, floors_warning
 from twabr_drake.cli.common import (add_controller_arg, add_design_args, add_reference_args, command_options,
                                     finite_float, print_json, robot_control)
 from twabr_drake.controllers.registry import DEFAULT_CONTROLLER
@@ -29,6 +32,10 @@ def run_analyze(args) -> int:
                            rotor=args.rotor)
     analysis = analyze_closed_loop(params, options, (args.ref_x, args.ref_alpha), args.duration)
     r = analysis.report
+    warning = floors_warning("analyze", Margins(r["delay_margin_samples"], r["delay_margin_capped"],
+                                                r["disk_margin_gain_db"][1], r["disk_margin_phase_deg"]))
+    if warning:
+        sys.stderr.write(warning + "\n")
     if args.plot:
         from twabr_drake.reporting.analysis_plots import plot_analysis  # matplotlib: only when asked for
 

@@ -32,6 +32,8 @@ MAX_WALL_TIME = 86400.0  # s, the longest real-time run or emulator life
 
 # ``twabr simulate``: the robot fell over (|theta| > pi/2); the report is printed first.
 EXIT_FELL = 4
+# ``twabr simulate``: the loop did not settle within the run (the report first, then why on stderr).
+EXIT_NOT_SETTLED = 5
 
 # Arguments that are negative numbers, not options: -1, -.5, -1e-1, -2E+3, -inf, -nan, and
 # comma-separated lists of (complex) numbers that start with one: -2,-3+1j,-3-1j (--poles).
@@ -455,6 +457,7 @@ def robot_control(args):
     flags, only = flag_control(args)
     check_flag_poles(flags, robot.design_params.sample_time)
     args.flag_settings = only
+    args.defaults_robot = robot  # what the control: section leaves out is scaled to this robot (command_options)
     args.robot_actuator = None if robot.actuator.is_ideal_torque else robot.actuator  # command_options' actuator
     return robot, control.merged(flags)
 
@@ -472,7 +475,9 @@ def command_options(args, control, **wiring) -> LoopOptions:
     """The loop options of ``args.controller`` from ``control`` (``robot_control``'s) and the
     flag-only settings, with the loop's wiring."""
     wiring.setdefault("actuator", getattr(args, "robot_actuator", None))  # the robot file's (robot_control)
-    return loop_options(control, args.controller, settings=getattr(args, "flag_settings", None), **wiring)
+    robot = getattr(args, "defaults_robot", None)
+    scaled = {} if robot is None else {"robot_params": robot.design_params, "tilt_limit": robot.link.tilt_limit}
+    return loop_options(control, args.controller, settings=getattr(args, "flag_settings", None), **scaled, **wiring)
 
 
 def _resolve_controller(args, gains):

@@ -4,13 +4,17 @@
 from __future__ import annotations
 
 import os
+import sys
 
 import numpy as np
 import yaml
 
+from twabr_drake.analysis.floors import (DEFAULT_MAX_OVERSHOOT, DEFAULT_MIN_DELAY_MARGIN, DEFAULT_MIN_DISK_MARGIN_DB,
+                                        DELAY_REPORT_CAP, Floors, design_margins, floors_warning)
 from twabr_drake.analysis.poles import as_pairs, sort_poles
 from twabr_drake.cli.common import (add_controller_arg, add_design_args, add_reference_args, add_theta0_arg,
                                     command_options, finite_float, pair, print_json, robot_control)
+from twabr_drake.cli.common import int_in_range
 from twabr_drake.controllers.design import design
 from twabr_drake.controllers.options import control_section
 from twabr_drake.controllers.reference_shaping import loop_matrices
@@ -18,7 +22,7 @@ from twabr_drake.controllers.registry import DEFAULT_CONTROLLER
 from twabr_drake.controllers.settings import field_specs
 from twabr_drake.errors import InputError
 from twabr_drake.model.yaml_input import read_yaml, short_path
-from twabr_drake.studies.autotune import autotune
+from twabr_drake.studies.autotune import autotune, same_family
 from twabr_drake.io_paths import atomic_write
 
 
@@ -71,6 +75,29 @@ def auto_step(args):
     return step
 
 
+def floors_of(args) -> Floors:
+    """The robustness floors of ``--min-delay-margin``, ``--min-disk-margin``, ``--max-overshoot``."""
+    return Floors(args.min_delay_margin, args.min_disk_margin, args.max_overshoot)
+
+
+def candidate_json(t) -> dict:
+    """One ``--auto`` candidate in ``auto.tried``: its scale, result and margins."""
+    m = t.metrics or {}
+    margins = t.margins.to_json() if t.margins is not None else {k: None for k in (
+        "delay_margin_samples", "delay_margin_capped", "disk_margin_db", "disk_margin_phase_deg")}
+    overshoot = m.get("overshoot_x")
+    return {"scale": t.scale, "ok": t.ok, "reason": t.reason, "settling_time": m.get("settling_time"),
+            "tier": t.tier, **margins, "overshoot_percent": None if overshoot is None else 100.0 * overshoot}
+
+
+def candidate_line(t) -> str:
+    """One ``--auto`` candidate as a line of the text report."""
+    settling = "-" if not t.metrics or t.metrics.get("settling_time") is None else f"{t.metrics['settling_time']:.2f} s"
+    margins = t.margins.text() if t.margins is not None else "no margins"
+    tier = f"{t.tier}, " if t.tier else ""
+    return f"  {tier}scale {t.scale:<8.3g} settling {settling:>7}  {margins}: {'ok' if t.ok else t.reason}"
+
+
 def run_design(args) -> int:
     robot, control = robot_control(args)
     params = robot.params
@@ -83,7 +110,7 @@ def run_design(args) -> int:
         # a setting the user chose (file or flag) is kept; --auto varies the others
         fixed = [f.name for f in field_specs(options.spec.settings) if f.key in control.values]
         auto = autotune(params, options, args.maneuver, args.theta0, args.duration, tilt_limit=robot.link.tilt_limit,
-                        fixed=fixed)
+                        fixed=fixed, floors=floors_of(args))
         options = auto.best.options
     d = design(params, options)
     z = closed_loop_poles(d)
@@ -101,9 +128,20 @@ def run_design(args) -> int:
                        "max_abs_torque": b.metrics["max_abs_torque"], "max_abs_theta": b.metrics["max_abs_theta"],
                        "final_error": b.metrics["final_error"], "limited_by": auto.limited_by,
                        "maneuver": list(args.maneuver), "theta0": args.theta0,
-                       "tried": [{"scale": t.scale, "ok": t.ok, "reason": t.reason,
-                                  "settling_time": t.metrics["settling_time"] if t.metrics else None}
-                                 for t in auto.tried]}
+                       "tried": [candidate_json(t) for t in auto.tried],
+                       "margins": b.margins.to_json() if b.margins is not None else None,
+                       "overshoot_percent": None if b.metrics.get("overshoot_x") is None
+                       else 100.0 * b.metrics["overshoot_x"],
+                       "floors": {"min_delay_margin": auto.floors.min_delay_margin,
+                                  "min_disk_margin_db": auto.floors.min_disk_margin_db,
+                                  "max_overshoot_percent": auto.floors.max_overshoot},
+                       "tier": auto.tier, "tiers_skipped": [{"tier": label, "why": why}
+                                                            for label, why in auto.tiers_skipped]}
+    margins = design_margins(d)
+    out["margins"] = margins.to_json() if margins is not None else None
+    warning = None if auto is not None else floors_warning("design", margins)
+    if warning:
+        sys.stderr.write(warning + "\n")
     if args.output:
         with atomic_write(args.output) as f:  # an interrupted write leaves the old gains file
             f.write(f"# twabr design --controller {args.controller} for {robot.source}; "
@@ -127,6 +165,18 @@ def run_design(args) -> int:
         print(f"--auto: scale {b.scale:.3g} settles the maneuver {list(args.maneuver)} in "
               f"{b.metrics['settling_time']:.2f} s (max |torque| {b.metrics['max_abs_torque']:.3f} N m, "
               f"max |theta| {b.metrics['max_abs_theta']:.3f} rad); {limit_sentence(auto)}")
+    if margins is not None:
+        print(f"margins: {margins.text()}, phase +-{margins.disk_phase_deg:.1f} deg")
+    if auto is not None:
+        for label, why in auto.tiers_skipped:
+            print(f"--auto: tier {label} had no design within the floors ({why})")
+        print(f"--auto candidates (floors: delay margin >= {auto.floors.min_delay_margin} sample(s), disk margin >= "
+              f"{auto.floors.min_disk_margin_db:g} dB, overshoot <= {auto.floors.max_overshoot:g} %):")
+        family = [t for t in auto.tried if t.tier == auto.best.tier and same_family(t, auto.best)]
+        for t in family:
+            print(candidate_line(t))
+        if len(family) < len(auto.tried):
+            print(f"  ({len(auto.tried) - len(family)} candidates of other bases and tiers: design --json, auto.tried)")
     if args.output:
         print(f"wrote the control: section to {args.output}")
     return 0
@@ -146,6 +196,18 @@ def add_parser(sub, func):
     add_theta0_arg(p, what="initial tilt of the --auto runs")
     p.add_argument("--duration", type=finite_float("--duration", lo=0, lo_strict=True, hi=600), default=10.0,
                    metavar="S", help="length of the --auto runs (default 10)")
+    p.add_argument("--min-delay-margin", type=int_in_range("--min-delay-margin", 0, DELAY_REPORT_CAP),
+                   default=DEFAULT_MIN_DELAY_MARGIN, metavar="SAMPLES",
+                   help="--auto keeps designs that tolerate this many extra samples of delay on both wheels (one "
+                   "sample: the link and computation of a real loop, simulate --delay)")
+    p.add_argument("--min-disk-margin", type=finite_float("--min-disk-margin", lo=0, hi=40),
+                   default=DEFAULT_MIN_DISK_MARGIN_DB, metavar="DB",
+                   help="--auto keeps designs whose balanced disk margin is at least +-DB dB (3 dB: gains x0.71 to "
+                   "x1.41 with +-19 deg, at once on both wheels; the classical 6 dB gain margin's symmetric disk "
+                   "would also ask for half the gain, which an unstable balancer rarely survives)")
+    p.add_argument("--max-overshoot", type=finite_float("--max-overshoot", lo=0, hi=1000),
+                   default=DEFAULT_MAX_OVERSHOOT, metavar="PCT",
+                   help="--auto keeps designs whose distance overshoots the step by at most PCT percent")
     p.add_argument("--output", metavar="FILE.yaml", help="write the control: section (for --gains)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=func)

@@ -7,7 +7,7 @@ import time
 
 import numpy as np
 
-from twabr_drake.cli.common import (EXIT_FELL, add_controller_arg, add_design_args, add_meshcat_args,
+from twabr_drake.cli.common import (EXIT_FELL, EXIT_NOT_SETTLED, add_controller_arg, add_design_args, add_meshcat_args,
                                     add_reference_args, add_shaping_arg, add_theta0_arg, command_options,
                                     finite_float, int_in_range, keep_meshcat_open, meshcat_view, print_json,
                                     robot_control, warn_late_arrival)
@@ -15,6 +15,7 @@ from twabr_drake.controllers.design import design
 from twabr_drake.controllers.registry import DEFAULT_CONTROLLER
 from twabr_drake.errors import InputError
 from twabr_drake.simulation.closed_loop import reference_trajectory, simulate_closed_loop
+from twabr_drake.simulation.metrics import ALPHA_BAND_FLOOR, SETTLING_BAND, THETA_SETTLED, X_BAND_FLOOR
 from twabr_drake.simulation.reference_plan import TrajectoryPlan, plan_loop_reference, rates_of
 from twabr_drake.simulation.run_log import write_run_log
 from twabr_drake.cli.rerun_flags import add_rerun_args, close_recording, combine_views, rerun_view
@@ -126,7 +127,35 @@ def cmd_simulate(args):
         sys.stderr.write(f"twabr simulate: the robot fell over at t = {result.metrics['t_final']:.2f} s "
                          f"(exit code {EXIT_FELL})\n")
         return EXIT_FELL
+    if result.metrics["settling_time"] is None and not args.excite:
+        why = why_not_settled(result.metrics, result.reference, params.torque_limit)
+        sys.stderr.write(f"twabr simulate: the loop did not settle within {args.duration:g} s: {why} "
+                         f"(exit code {EXIT_NOT_SETTLED})\n")
+        return EXIT_NOT_SETTLED
     return 0
+
+
+def why_not_settled(m: dict, reference, torque_limit: float) -> str:
+    """Why a run that did not fall did not settle, from its metrics: what was outside its band at
+    the end (the settling bands of :mod:`twabr_drake.simulation.metrics`), and the saturation."""
+    x_error, alpha_error, theta = m["final_error"]
+    step = reference
+    parts = []
+    if abs(theta) >= THETA_SETTLED:
+        parts.append(f"|theta| {abs(theta):.3g} rad at the end (settled below {THETA_SETTLED:g})")
+    x_band = max(SETTLING_BAND * abs(step[0]), X_BAND_FLOOR)
+    alpha_band = max(SETTLING_BAND * abs(step[1]), ALPHA_BAND_FLOOR)
+    if abs(x_error) > x_band:
+        parts.append(f"x {1e3 * x_error:+.1f} mm off the reference (band +-{1e3 * x_band:.1f} mm)")
+    if abs(alpha_error) > alpha_band:
+        parts.append(f"alpha {1e3 * alpha_error:+.1f} mrad off (band +-{1e3 * alpha_band:.1f} mrad)")
+    if not parts:
+        parts.append("it left its settling bands late in the run (a longer --duration may settle)")
+    if m["saturated_fraction"] > 0:
+        parts.append(f"{100 * m['saturated_fraction']:.0f} % of samples at the {torque_limit:g} N m torque limit"
+                     + (" (a limit cycle: a design with a larger delay margin, or a gentler step)"
+                        if m["saturated_fraction"] > 0.1 else ""))
+    return "; ".join(parts)
 
 
 def add_parser(sub, func):
@@ -163,4 +192,7 @@ def add_parser(sub, func):
                    "compiler, on the plant's sensor frames, in place of the Python controller (precision "
                    "double unless given)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.description = (
+        "exit codes: 0 settled; 2 bad input; 4 the robot fell over (|theta| > pi/2); 5 the loop did not settle "
+        "within --duration (why on stderr; not with --excite or --codegen)")
     p.set_defaults(func=func)

@@ -11,6 +11,7 @@ from twabr_drake.controllers.settings import (ControlSettings, choice, control_o
 from twabr_drake.errors import InputError
 from twabr_drake.estimation.observer import DEFAULT_OBSERVER_POLES, ESTIMATORS
 from twabr_drake.model.sensors import SensorNoise
+from twabr_drake.model.settings import DEFAULT_TILT_LIMIT
 
 
 @dataclasses.dataclass(frozen=True)
@@ -94,17 +95,27 @@ class LoopOptions:
         return params.torque_limit if self.actuator is None else self.actuator.command_limit(params)
 
 
-def loop_options(control: ControlSettings, controller: str, **wiring) -> LoopOptions:
+def loop_options(control: ControlSettings, controller: str, robot_params=None, tilt_limit=None,
+                 **wiring) -> LoopOptions:
     """LoopOptions of ``controller`` with the design choices of ``control`` (a
     ControlSettings: a robot file's, a gains file's, flags') and the loop's wiring
     (noise, delay, seed, rotor, estimator, use_observer; ``settings``: a dict of
-    the controller's fields over what ``control`` sets)."""
+    the controller's fields over what ``control`` sets). ``robot_params`` (and the
+    file's ``tilt_limit``, rad): what ``control`` leaves out is scaled to this robot
+    (:mod:`twabr_drake.controllers.robot_defaults`) instead of the fixed defaults."""
     spec = get_controller(controller)
     overrides = wiring.pop("settings", None) or {}
-    settings = settings_from_control(spec.settings, control)
+    base = estimator_base = None
+    if robot_params is not None:
+        from twabr_drake.controllers import robot_defaults  # start-up: linearizes (Drake) only for a loop's options
+
+        limit = DEFAULT_TILT_LIMIT if tilt_limit is None else tilt_limit
+        base = spec.settings(**robot_defaults.robot_defaults(spec.settings, robot_params, limit))
+        estimator_base = EstimatorSettings(observer_poles=robot_defaults.default_observer_poles(robot_params))
+    settings = settings_from_control(spec.settings, control, base)
     if overrides:
         settings = dataclasses.replace(settings, **overrides)
-    estimator = settings_from_control(EstimatorSettings, control)
+    estimator = settings_from_control(EstimatorSettings, control, estimator_base)
     wiring.setdefault("observer_poles", estimator.observer_poles)
     return LoopOptions(controller=controller, settings=settings, **wiring)
 

@@ -52,6 +52,9 @@ class ControllerSpec:
     observed_on_robot : acts on the estimate on the robot (the driver's rates are differences).
     tune(options, scale) -> options: what ``design --auto`` scales (``tuning`` names it:
         "poles" or "weights"). candidates(options) -> the base options ``--auto`` tries.
+    tiers(options, fixed) -> [(label, options), ...]: ever more robust starting settings
+        ``--auto`` turns to, in order, while no candidate of the one before passes (the
+        robustness floors); None: the options alone.
     saturation_allowed : may hit the torque limit by design (it keeps the limit itself).
     reference_rates(settings) -> (x rate m/s, alpha rate rad/s): the largest rates a
         shaped reference may have for it.
@@ -78,6 +81,7 @@ class ControllerSpec:
     tune: Callable | None = None
     candidates: Callable | None = None
     family: Callable | None = None
+    tiers: Callable | None = None
     saturation_allowed: bool = False
     reference_rates: Callable = _no_limits
     fast_block: Callable | None = None

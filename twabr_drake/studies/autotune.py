@@ -10,9 +10,15 @@ the nonlinear plant: it must pass the reference check of ``twabr simulate``
 (nominal peak torque within the limit, tilt within half the tilt limit; a
 controller that keeps the limit itself: tilt only), not fall, settle, end within
 1 mm and 1 mrad, and never command beyond the torque limit (unless it keeps the
-limit itself). The scales are tried on a grid, then refined by bisection between
-the fastest that passed and the next; among those that pass, the one that settles
-first wins; the report says why the next faster candidate failed.
+limit itself). Robustness is part of a design (:mod:`twabr_drake.analysis.floors`):
+a candidate's delay margin and disk margin must reach the floors (checked before it
+is simulated) and its overshoot of the distance step stay within the limit. The
+scales are tried on a grid, then refined by bisection between the fastest that
+passed and the next; among those that pass, the one that settles first wins; the
+report says why the next faster candidate failed (a floor, say). A controller's
+``tiers`` (the weight-based ones: R at 1, 4, 16 and 64 times its default, unless
+fixed) are ever more robust starting points, tried in turn while no candidate of
+the one before passes.
 """
 
 from __future__ import annotations
@@ -22,6 +28,7 @@ import re
 
 import numpy as np
 
+from twabr_drake.analysis.floors import Floors, design_margins, margin_shortfalls, overshoot_shortfall
 from twabr_drake.controllers.design import design
 from twabr_drake.controllers.options import LoopOptions
 from twabr_drake.controllers.reference_shaping import InfeasibleStep
@@ -45,6 +52,8 @@ class Candidate:
     ok: bool
     reason: str  # why it failed ("" if it passed)
     metrics: dict | None
+    margins: object = None  # analysis.floors.Margins of its design (None: no design)
+    tier: str = ""  # the controller's tier it belongs to ("": none)
 
 
 @dataclasses.dataclass
@@ -52,6 +61,9 @@ class AutoResult:
     best: Candidate
     limited_by: str  # why the next faster candidate was not taken
     tried: list
+    floors: Floors = Floors()
+    tier: str = ""  # the tier the best belongs to ("": the options as given)
+    tiers_skipped: tuple = ()  # (label, why) of the tiers before it that had no passing candidate
 
 
 def scaled_options(options: LoopOptions, scale: float) -> LoopOptions:
@@ -59,22 +71,32 @@ def scaled_options(options: LoopOptions, scale: float) -> LoopOptions:
     return options.spec.tune(options, scale)
 
 
-def _prepare(params: RobotParams, options: LoopOptions, maneuver, tilt_limit):
-    """(gains, "") of a candidate that passes its design and the reference check, else (None, reason)."""
+def _prepare(params: RobotParams, options: LoopOptions, maneuver, tilt_limit, floors: Floors = Floors()):
+    """(gains, "", margins) of a candidate that passes its design, the margin floors and the
+    reference check, else (None, reason, margins)."""
     try:
         gains = design(params, options)
     except (ValueError, RuntimeError) as err:  # a pole placement the gains cannot reach
-        return None, f"no design ({err})"
+        return None, f"no design ({_first_line(err)})", None
+    margins = design_margins(gains)
+    short = margin_shortfalls(margins, floors)
+    if short:
+        return None, short[0], margins
     try:
         plan_loop_reference(params, options, maneuver, tilt_limit, gains=gains)
     except InfeasibleStep as err:
-        return None, f"the reference check: {err.reason}"
+        return None, f"the reference check: {err.reason}", margins
     except ValueError as err:  # e.g. a loop the nominal model says is unstable
-        return None, f"the reference check: {err}"
-    return gains, ""
+        return None, f"the reference check: {_first_line(err)}", margins
+    return gains, "", margins
 
 
-def _judge(options: LoopOptions, m: dict, duration: float):
+def _first_line(err, limit: int = 120) -> str:
+    text = str(err).splitlines()[0] if str(err) else type(err).__name__
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+def _judge(options: LoopOptions, m: dict, duration: float, floors: Floors = Floors()):
     """(ok, reason, metrics) of a candidate's run."""
     if m["fell"]:
         return False, f"the robot falls at t = {m['t_final']:.2f} s", m
@@ -85,17 +107,20 @@ def _judge(options: LoopOptions, m: dict, duration: float):
     error = np.abs(m["final_error"][:2])
     if np.any(error > FINAL_ERROR):
         return False, f"final error {error[0] * 1e3:.2f} mm, {error[1] * 1e3:.2f} mrad", m
+    overshoot = overshoot_shortfall(m.get("overshoot_x"), floors)
+    if overshoot:
+        return False, overshoot, m
     return True, "", m
 
 
 def evaluate(params: RobotParams, options: LoopOptions, maneuver, theta0: float, duration: float,
-             tilt_limit=DEFAULT_TILT_LIMIT):
-    """(ok, reason, metrics) of one candidate, simulated on the Python diagram."""
-    gains, reason = _prepare(params, options, maneuver, tilt_limit)
+             tilt_limit=DEFAULT_TILT_LIMIT, floors: Floors = Floors()):
+    """(ok, reason, metrics, margins) of one candidate, simulated on the Python diagram."""
+    gains, reason, margins = _prepare(params, options, maneuver, tilt_limit, floors)
     if gains is None:
-        return False, reason, None
+        return False, reason, None, margins
     run = simulate_closed_loop(params, options, theta0, maneuver, duration, gains=gains)
-    return _judge(options, run.metrics, duration)
+    return (*_judge(options, run.metrics, duration, floors), margins)
 
 
 def _batchable(options: LoopOptions, maneuver) -> bool:
@@ -105,17 +130,17 @@ def _batchable(options: LoopOptions, maneuver) -> bool:
 
 
 def evaluate_many(params: RobotParams, candidates, maneuver, theta0: float, duration: float,
-                  tilt_limit=DEFAULT_TILT_LIMIT) -> list:
+                  tilt_limit=DEFAULT_TILT_LIMIT, floors: Floors = Floors()) -> list:
     """:func:`evaluate` of each candidate (LoopOptions that differ in their settings only):
     the runs of a controller with a linear law together on the batch simulator
     (:mod:`twabr_drake.studies.batch`), the others one by one."""
     if not candidates or not _batchable(candidates[0], maneuver):
-        return [evaluate(params, c, maneuver, theta0, duration, tilt_limit) for c in candidates]
+        return [evaluate(params, c, maneuver, theta0, duration, tilt_limit, floors) for c in candidates]
     from twabr_drake.studies.batch import simulate_batch  # start-up: studies.batch loads only for batched runs
 
-    prepared = [_prepare(params, c, maneuver, tilt_limit) for c in candidates]
-    out = [(False, reason, None) for _, reason in prepared]
-    runnable = [i for i, (gains, _) in enumerate(prepared) if gains is not None]
+    prepared = [_prepare(params, c, maneuver, tilt_limit, floors) for c in candidates]
+    out = [(False, reason, None, margins) for _, reason, margins in prepared]
+    runnable = [i for i, (gains, _, _) in enumerate(prepared) if gains is not None]
     if runnable:
         first = candidates[runnable[0]]
         if not np.isfinite(theta0) or abs(theta0) >= np.pi / 2:
@@ -124,11 +149,11 @@ def evaluate_many(params: RobotParams, candidates, maneuver, theta0: float, dura
                              reference=maneuver, duration=duration, noise=first.noise, delay=first.delay,
                              seeds=first.seed, observed=first.observed, rotor=first.rotor, keep_logs=False)
         for i, m in zip(runnable, run.metrics):
-            out[i] = _judge(candidates[i], m, duration)
+            out[i] = (*_judge(candidates[i], m, duration, floors), prepared[i][2])
     return out
 
 
-def _search_all(params, bases, maneuver, theta0, duration, tilt_limit, scales):
+def _search_all(params, bases, maneuver, theta0, duration, tilt_limit, scales, floors=Floors(), tier=""):
     """Every base's grid of scales, then its refinement by bisection between the fastest
     scale that passed and the next. Returns the tried candidates, base by base: each grid,
     then the scales its bisection tried.
@@ -140,9 +165,9 @@ def _search_all(params, bases, maneuver, theta0, duration, tilt_limit, scales):
     by one, and only those are reported."""
     def evaluate_pairs(pairs):
         options = [scaled_options(bases[b], c) for b, c in pairs]
-        results = evaluate_many(params, options, maneuver, theta0, duration, tilt_limit)
-        return [Candidate(float(c), o, ok, reason, metrics)
-                for (b, c), o, (ok, reason, metrics) in zip(pairs, options, results)]
+        results = evaluate_many(params, options, maneuver, theta0, duration, tilt_limit, floors)
+        return [Candidate(float(c), o, ok, reason, metrics, margins, tier)
+                for (b, c), o, (ok, reason, metrics, margins) in zip(pairs, options, results)]
 
     tried = [[] for _ in bases]
     grid_pairs = [(b, c) for b in range(len(bases)) for c in sorted(scales)]
@@ -184,7 +209,7 @@ def _search_all(params, bases, maneuver, theta0, duration, tilt_limit, scales):
     return [t for per_base in tried for t in per_base]
 
 
-def _same_family(a: Candidate, b: Candidate) -> bool:
+def same_family(a: Candidate, b: Candidate) -> bool:
     """Candidates of the same base (the scale being the only difference)."""
     def family(c):
         spec = c.options.spec
@@ -193,31 +218,79 @@ def _same_family(a: Candidate, b: Candidate) -> bool:
     return family(a) == family(b)
 
 
-def failure_summary(tried) -> str:
-    """The candidates' reasons, one per kind (numbers aside), each as the gentlest
-    candidate (smallest scale) gave it, with how many failed so."""
+def failure_summary(tried, kinds_shown: int = 3, reason_chars: int = 110) -> str:
+    """The candidates' reasons, one per kind (numbers aside), the most frequent first, each
+    as the gentlest candidate (smallest scale) gave it (cut to ``reason_chars``), with how
+    many failed so: at most ``kinds_shown`` kinds."""
     kinds = {}
     for t in sorted(tried, key=lambda t: t.scale):
         kinds.setdefault(re.sub(r"[-+]?\d[\d.e+-]*", "#", t.reason), []).append(t)
-    return "; ".join(f"{group[0].reason} (scale {group[0].scale:.3g}; {len(group)} of {len(tried)} candidates)"
-                     for group in sorted(kinds.values(), key=len, reverse=True))
+    groups = sorted(kinds.values(), key=len, reverse=True)
+
+    def cut(text):
+        return text if len(text) <= reason_chars else text[:reason_chars - 3].rstrip() + "..."
+    text = "; ".join(f"{cut(group[0].reason)} (scale {group[0].scale:.3g}; {len(group)} of {len(tried)} candidates)"
+                     for group in groups[:kinds_shown])
+    return text + (f"; {len(groups) - kinds_shown} other reasons" if len(groups) > kinds_shown else "")
+
+
+def _kinds(tried) -> list:
+    """The candidates grouped by reason (numbers aside), the most frequent first."""
+    kinds = {}
+    for t in sorted(tried, key=lambda t: t.scale):
+        kinds.setdefault(re.sub(r"[-+]?\d[\d.e+-]*", "#", t.reason), []).append(t)
+    return sorted(kinds.values(), key=len, reverse=True)
+
+
+def _advice(reason: str) -> str:
+    """What to try when no candidate passes, from the most frequent reason."""
+    if "margin floor" in reason:
+        return ("Try a smaller step, larger --R weights (a gentler balance), or lower floors "
+                "(--min-delay-margin, --min-disk-margin)")
+    if "overshoot limit" in reason:
+        return "Try a smaller step or a higher --max-overshoot"
+    if "reference check" in reason or "torque limit" in reason:
+        return "Try a smaller step (simulate and run shape a large one: --shape-reference)"
+    return "Try a smaller step or a longer --duration"
+
+
+def no_design_message(controller: str, tried, maneuver, tiers) -> str:
+    """The one short line of a failed ``--auto``: the most frequent reason with its numbers, the
+    next ones by name, and what to try."""
+    groups = _kinds(tried)
+    first = groups[0][0].reason
+    first = first if len(first) <= 100 else first[:97].rstrip() + "..."
+    others = ", ".join(f"{g[0].reason.split(':')[0]} ({len(g)})" for g in groups[1:3])
+    scales = sorted(t.scale for t in tried)
+    where = f", {tiers[0][0]} to {tiers[-1][0]}" if len(tiers) > 1 else ""
+    return (f"design --auto: none of {len(tried)} {controller} candidates (scales {scales[0]:.3g}-{scales[-1]:.3g}"
+            f"{where}) performs the step {[float(v) for v in maneuver]} within the floors; most fail {first} "
+            f"({len(groups[0])}){f', then {others}' if others else ''}. {_advice(first)}")
 
 
 def autotune(params: RobotParams, options: LoopOptions, maneuver, theta0: float = 0.0, duration: float = 10.0,
-             scales=None, tilt_limit: float = DEFAULT_TILT_LIMIT, fixed=()) -> AutoResult:
+             scales=None, tilt_limit: float = DEFAULT_TILT_LIMIT, fixed=(), floors: Floors = Floors()) -> AutoResult:
     """Search the scales of each base the controller's ``candidates`` give;
     ``fixed``: settings fields the user fixed (not varied by the bases). The
-    passing candidate that settles first wins."""
+    passing candidate that settles first wins. ``floors``: the robustness floors
+    (:class:`twabr_drake.analysis.floors.Floors`). The controller's ``tiers`` are
+    searched in turn until one has a passing candidate."""
     spec = options.spec
-    bases, default_scales = spec.candidates(params, options, tuple(fixed))
-    scales = default_scales if scales is None else scales
-    tried = _search_all(params, bases, maneuver, theta0, duration, tilt_limit, scales)
-    passed = [t for t in tried if t.ok]
-    if not passed:
-        raise InputError(f"design --auto: no {options.controller} design of the scales {min(scales):.3g}-"
-                         f"{max(scales):.3g} performs the maneuver: {failure_summary(tried)}")
+    tiers = spec.tiers(options, tuple(fixed)) if spec.tiers else [("", options)]
+    tried, skipped = [], []
+    for label, tier_options in tiers:
+        bases, default_scales = spec.candidates(params, tier_options, tuple(fixed))
+        tier_scales = default_scales if scales is None else scales
+        these = _search_all(params, bases, maneuver, theta0, duration, tilt_limit, tier_scales, floors, label)
+        tried += these
+        passed = [t for t in these if t.ok]
+        if passed:
+            break
+        skipped.append((label, failure_summary(these, 1)))
+    else:
+        raise InputError(no_design_message(options.controller, tried, maneuver, tiers))
     best = min(passed, key=lambda t: (t.metrics["settling_time"], -t.scale))
-    same_base = [t for t in tried if _same_family(t, best)]
+    same_base = [t for t in these if same_family(t, best)]
     faster = sorted((t for t in same_base if t.scale > best.scale and not t.ok), key=lambda t: t.scale)
     limited_by = faster[0].reason if faster else "slower settling of the faster designs"
-    return AutoResult(best, limited_by, tried)
+    return AutoResult(best, limited_by, tried, floors, best.tier, tuple(skipped))

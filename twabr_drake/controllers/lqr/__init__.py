@@ -19,5 +19,5 @@ def design_gains(model, settings, options):
 
 SPEC = register(ControllerSpec(
     "lqr", "discrete LQR on the full state", LqrSettings, design_gains, make_system, tune=tuning.scaled,
-    candidates=tuning.candidates, family=tuning.family, fast_block=state_feedback_block,
+    candidates=tuning.candidates, family=tuning.family, tiers=tuning.tiers, fast_block=state_feedback_block,
     linear_law=True, emit_c=emit_law))

@@ -4,7 +4,10 @@ It scales the weights of the position and heading (x, alpha), and LQI's
 integral weights Q_i, by c, and those of their rates (v, alpha_dot) by
 sqrt(c), so the drive and turn modes keep their damping, with the balance
 weights and R fixed; LQR and LQI also try the heading's weights at 1, 0.3 and
-0.1 times the position's.
+0.1 times the position's. Its tiers (:func:`tiers`) are R at 1, 4, 16 and 64 times
+the given one: a larger R asks less torque of the balance, which slows its fast
+modes and raises the delay margin (the BalanceBug's default LQR: 0 samples at R x1,
+1 at R x4); each is searched only if no candidate of the one before passes.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ SCALES = tuple(np.geomspace(1e-4, 10.0, 26))  # candidates of c, a factor 1.58 a
 POSITION_STATES = [X, ALPHA]
 RATE_STATES = [V, ALPHA_DOT]
 HEADING_RATIOS = (1.0, 0.3, 0.1)  # heading-to-position weight ratios tried for lqr and lqi
+R_FACTORS = (1.0, 4.0, 16.0, 64.0)  # the tiers: R times these (acceptable torque 1, 1/2, 1/4, 1/8 of R's)
 
 
 def scaled(options, scale: float):
@@ -56,3 +60,12 @@ def candidates(params, options, fixed=()):
 def family(options) -> tuple:
     Q = np.asarray(options.settings.Q, dtype=float)
     return (round(float(Q[ALPHA, ALPHA] / Q[X, X]), 9),)
+
+
+def tiers(options, fixed=()):
+    """(label, options) with R times each of ``R_FACTORS``; R alone if the user fixed it."""
+    if "R" in fixed:
+        return [("", options)]
+    s = options.settings
+    return [(f"R x{k:g}", dataclasses.replace(options, settings=dataclasses.replace(
+        s, R=k * np.asarray(s.R, dtype=float)))) for k in R_FACTORS]

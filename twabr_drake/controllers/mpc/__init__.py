@@ -50,7 +50,7 @@ def candidates(params, options, fixed=()):
 
 SPEC = register(ControllerSpec(
     "mpc", "constrained linear MPC solved every sample (DAQP, or OSQP)", MpcSettings, lqr_gains, make_system,
-    on_robot=on_robot, tune=tuning.scaled, candidates=candidates, saturation_allowed=True,
+    on_robot=on_robot, tune=tuning.scaled, candidates=candidates, tiers=tuning.tiers, saturation_allowed=True,
     reference_rates=reference_rates,
     sos_reason="the MPC law is the solution of a constrained QP (piecewise affine), not a polynomial",
     emit_c=codegen.emit_law))
