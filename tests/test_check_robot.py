@@ -293,3 +293,31 @@ def test_the_firmware_core_takes_the_wiring_faults(params, tmp_path):
                          TruthWatcher(truth, params), say=lambda line: None)
     thread.join(30)
     assert sorted(report.faults) == ["imu-rotation 180", "invert-encoder l"]
+
+
+class _OneStall(RobotEmulator):
+    """A robot whose watchdog trips once, at robot time ``at`` (as after a stall of the host)."""
+
+    at = 2.0
+
+    def _applied_torque(self, now):
+        if self.armed and now >= self.at and not getattr(self, "_stalled", False):
+            self._stalled = True
+            self.last_command_time = now - 2 * self.settings.watchdog
+        return super()._applied_torque(now)
+
+
+def test_a_tripped_watchdog_repeats_the_step(params, tmp_path):
+    truth = tmp_path / "t.csv"
+    emulator = _OneStall(params, EmulatorSettings(max_time=60.0, on_stand=True, theta0=STAND_LEAN,
+                                                  invert_encoder=("r",)), truth_path=truth)
+    lines = queue.Queue()
+    thread = threading.Thread(target=serve_tcp, args=(emulator, "127.0.0.1:0", lines.put, True), daemon=True)
+    thread.start()
+    url = re.search(r"socket://\S+", lines.get(timeout=30)).group(0)
+    said = []
+    report = check_robot(HardwareDriver(url, params, lockstep=True), params, Wiring(), 3200,
+                         TruthWatcher(truth, params), say=said.append)
+    thread.join(30)
+    assert emulator._stalled and any("repeating the step" in line for line in said)
+    assert report.aborted is None and report.faults == ["invert-encoder r"]

@@ -71,6 +71,10 @@ class Aborted(Exception):
     """The sequence cannot go on (not on a stand, a robot flag, the link); zero torque and DISARM follow."""
 
 
+class WatchdogTripped(Aborted):
+    """The robot's own watchdog zeroed the torque and disarmed (this computer stalled past it)."""
+
+
 @dataclasses.dataclass
 class Check:
     """One check: ``measured`` and ``expected`` (numbers, strings or lists), ``unit``,
@@ -221,6 +225,8 @@ class BringUp:
     def _safety(self, got):
         d = self.driver
         flags = d._flags
+        if flags & protocol.FLAG_WATCHDOG and not flags & protocol.FLAG_FELL:
+            raise WatchdogTripped("the robot's watchdog tripped: no command from this computer for its watchdog time")
         if flags & (protocol.FLAG_FELL | protocol.FLAG_WATCHDOG):
             names = [name for bit, name in protocol.FLAG_NAMES.items() if flags & bit]
             raise Aborted(f"the robot reports {' and '.join(names)}")
@@ -349,6 +355,20 @@ def _drive(b: BringUp, channel: int, torque: float, counts_per_rev: int, observe
     return moved, seen
 
 
+def _retried(b: BringUp, step, *args):
+    """A ramp or drive step, repeated once after the robot's watchdog tripped (a stall of this
+    computer): the robot has zeroed its torque and disarmed; it is armed again, at rest."""
+    try:
+        return step(b, *args)
+    except WatchdogTripped as err:
+        b.say(f"check-robot: {err}; the robot zeroed its torque and disarmed: re-arming and repeating the step")
+        b.driver.disarm()  # zero torque and DISARM (which clears the robot's WATCHDOG flag)
+        b.run(SETTLE_TIME)
+        b.driver.arm()
+        b.run(0.1, np.zeros(2))
+        return step(b, *args)
+
+
 def _signed_unit(vector) -> np.ndarray:
     v = np.zeros(2)
     j = int(np.argmax(np.abs(vector)))
@@ -383,7 +403,7 @@ def check_robot(driver: HardwareDriver, params, wiring: Wiring, counts_per_rev: 
         b.announce("arming: the wheels may turn from now on; Ctrl-C stops (zero torque, DISARM)")
         driver.arm()
         b.run(0.1, np.zeros(2))
-        starts = [_ramp(b, k, limit) for k in (RIGHT, LEFT)]
+        starts = [_retried(b, _ramp, k, limit) for k in (RIGHT, LEFT)]
         if any(s is None for s in starts):
             raise Aborted(f"no encoder moved on the {' and '.join(WHEELS[k] for k, s in enumerate(starts) if s is None)} "
                           f"channel up to {RAMP_MAX_FRACTION * limit:.3g} N m: is the motor driver powered?")
@@ -393,7 +413,8 @@ def check_robot(driver: HardwareDriver, params, wiring: Wiring, counts_per_rev: 
         checks.append(Check("deadband", ok, [round(s, 4) for s in starts], f"<= {DEADBAND_LIMIT_FRACTION * limit:.3g}",
                             "N m", "the torque at which each channel's wheel starts to turn",
                             None if ok else "deadband", {} if ok else {"actuator": {"deadband": new}}))
-        motions = [_drive(b, k, starts[k] + DRIVE_FRACTION * limit, counts_per_rev, observe) for k in (RIGHT, LEFT)]
+        motions = [_retried(b, _drive, k, starts[k] + DRIVE_FRACTION * limit, counts_per_rev, observe)
+                   for k in (RIGHT, LEFT)]
     except Aborted as err:
         aborted = str(err)
     except ConnectionError as err:
