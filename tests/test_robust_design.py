@@ -199,6 +199,7 @@ def test_simulate_exit_codes_0_4_5():
     line = cycle.stderr.strip()
     assert len(line.splitlines()) == 1 and "did not settle within 10 s" in line and "exit code 5" in line
     assert "% of samples at the 0.4 N m torque limit" in line and "delay margin" in line
+    assert "|theta| 0.0365 rad at the end" in line and "19 % of samples" in line  # the README's example
     short = run_cli("simulate", "--controller", "pole", "--ref-x", 1, "--duration", 0.5)
     assert short.returncode == 5 and "mm off the reference" in short.stderr
     helptext = run_cli("simulate", "--help").stdout
@@ -283,6 +284,8 @@ def test_brysons_rule_from_the_robot_file(tmp_path, name):
     file = robot_file(tmp_path, name)
     params = load_params(file)
     p = independent_pitch_rate(params)
+    if name == "nxtway_gs":
+        assert p == pytest.approx(7.43, abs=0.005)  # the README's figure
     ratio = 9.815817593579771 / p  # the BalanceBug's pitch rate over this robot's
     tilt = 0.8 / 16
     excursions = [params.l, params.l / (0.2 * ratio), 0.1, 0.1 / (0.1 * ratio), tilt, tilt / (0.05 * ratio)]
