@@ -12,16 +12,19 @@ import json
 import math
 import queue
 import re
+import signal
 import subprocess
 import sys
 import threading
+import time
 
 import numpy as np
 import pytest
 import yaml
+from pydrake.systems.analysis import Simulator
 
 from conftest import REPO
-from twabr_drake.hardware.check_robot import TruthWatcher, apply_patch, check_robot
+from twabr_drake.hardware.check_robot import TruthWatcher, WheelMotion, apply_patch, ask_person, check_robot
 from twabr_drake.hardware.driver import NO_FAULT, HardwareDriver
 from twabr_drake.hardware.emulator import EmulatorSettings, RobotEmulator, serve_tcp
 from twabr_drake.hardware.run import run_on_robot
@@ -199,8 +202,6 @@ def test_wiring_fix_undoes_the_fault():
 
 def test_stand_wheel_is_a_free_inertia_with_viscous_friction(params):
     """omega(t) = T / c (1 - exp(-c t / J)), J = Jwa + gamma^2 Jra: the closed form."""
-    from pydrake.systems.analysis import Simulator
-
     plant = StandPlant(params, STAND_LEAN)
     simulator = Simulator(plant)
     context = simulator.get_mutable_context()
@@ -321,3 +322,35 @@ def test_a_tripped_watchdog_repeats_the_step(params, tmp_path):
     thread.join(30)
     assert emulator._stalled and any("repeating the step" in line for line in said)
     assert report.aborted is None and report.faults == ["invert-encoder r"]
+
+
+def test_a_person_answers_which_wheel_turned():
+    answers = iter(["", "xx", "lb 0.5", "rf", "none"])
+    said = []
+    observe = ask_person(lambda prompt: next(answers), said.append)
+    assert observe("the right wheel's command", 0.0, 1.0) == WheelMotion("l", -0.5)
+    assert len(said) == 2  # two answers it could not read, each with the help line
+    assert observe("q", 0.0, 1.0) == WheelMotion("r", 1.0)
+    assert observe("q", 0.0, 1.0) == WheelMotion(None, 0.0)
+
+
+def test_ctrl_c_zeroes_the_torque_and_disarms(tmp_path):
+    """SIGINT while a wheel is driven (real time): exit 130, the robot's last torque zero, disarmed."""
+    truth = tmp_path / "stand.csv"
+    emulator, url = _serve(["--on-stand", "--truth", truth], tmp_path)
+    proc = subprocess.Popen([*TWABR, "check-robot", "--port", url, "--watch-truth", truth], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, cwd=REPO)
+    for line in proc.stdout:
+        if "step 3, drive" in line:
+            break
+    time.sleep(1.5)  # the drive moves 1 s after its announcement
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    emulator.wait(30)
+    assert proc.returncode == 128 + signal.SIGINT, err
+    assert "zero torque sent, robot disarmed" in err
+    with open(truth) as f:
+        rows = list(csv.DictReader(f))
+    assert any(float(r["T_r"]) > 0 for r in rows)  # it was driving
+    last = rows[-1]
+    assert last["armed"] == "0" and float(last["T_r"]) == float(last["T_l"]) == 0.0
