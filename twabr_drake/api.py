@@ -6,6 +6,7 @@ from __future__ import annotations
 from twabr_drake.controllers.control_section import load_gains, load_robot
 from twabr_drake.controllers.options import LoopOptions, loop_options
 from twabr_drake.controllers.registry import DEFAULT_CONTROLLER
+from twabr_drake.model.actuators.nonideal import Nonidealities
 from twabr_drake.model.robot_file import RobotConfig
 from twabr_drake.studies import robustness as rb
 from twabr_drake.studies.executors import run_tasks
@@ -24,7 +25,8 @@ def options_from_files(robot: RobotConfig | str | None, controller: str | None =
     gains : a gains file from ``twabr design --output`` (its ``control:`` section is
         put over the robot file's; refused for another robot or sample time).
     wiring : ``LoopOptions`` fields of the loop (``noise``, ``delay``, ``seed``,
-        ``use_observer``, ``estimator``, ``rotor``; ``actuator``: default the robot file's).
+        ``use_observer``, ``estimator``, ``rotor``; ``actuator`` and ``nonideal``: default the
+        robot file's).
     """
     if not isinstance(robot, RobotConfig):
         robot = load_robot(robot)
@@ -38,6 +40,7 @@ def options_from_files(robot: RobotConfig | str | None, controller: str | None =
             wiring.setdefault("rotor", rotor)
     if not robot.actuator.is_ideal_torque:  # designed on its command's model, its block in the loop
         wiring.setdefault("actuator", robot.actuator)
+    wiring.setdefault("nonideal", Nonidealities.from_section(robot.actuator))  # deadband, backlash, friction
     return loop_options(control, controller or DEFAULT_CONTROLLER, **wiring)
 
 

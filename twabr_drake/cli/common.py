@@ -15,7 +15,7 @@ import sys
 import numpy as np
 
 from twabr_drake.controllers.control_section import load_gains, load_robot
-from twabr_drake.controllers.options import EstimatorSettings, LoopOptions, loop_options
+from twabr_drake.controllers.options import LOOP_SETTINGS, LoopOptions, loop_options
 from twabr_drake.controllers.registry import all_controllers, controller_names, get_controller
 from twabr_drake.controllers.settings import ControlSettings, field_specs
 from twabr_drake.errors import InputError, closest, did_you_mean
@@ -341,7 +341,8 @@ def setting_flags() -> dict:
     """Every settings field with a CLI flag, by flag (the controllers' and the estimator's
     observer poles), and the controllers whose settings have it."""
     flags = {}
-    for settings_type, owner in [(EstimatorSettings, None)] + [(s.settings, s.name) for s in all_controllers()]:
+    owned = [(t, None) for t in LOOP_SETTINGS] + [(s.settings, s.name) for s in all_controllers()]
+    for settings_type, owner in owned:
         for f in field_specs(settings_type):
             if f.flag is None or (owner is None and f.key is None):
                 continue

@@ -14,7 +14,9 @@ from twabr_drake.cli.common import (EXIT_FELL, EXIT_NOT_SETTLED, add_controller_
 from twabr_drake.controllers.design import design
 from twabr_drake.controllers.registry import DEFAULT_CONTROLLER
 from twabr_drake.errors import InputError
+from twabr_drake.model.actuators.nonideal import Nonidealities
 from twabr_drake.simulation.closed_loop import reference_trajectory, simulate_closed_loop
+from twabr_drake.simulation.limit_cycle import describe as describe_limit_cycle
 from twabr_drake.simulation.metrics import ALPHA_BAND_FLOOR, SETTLING_BAND, THETA_SETTLED, X_BAND_FLOOR
 from twabr_drake.simulation.reference_plan import TrajectoryPlan, plan_loop_reference, rates_of
 from twabr_drake.simulation.run_log import write_run_log
@@ -30,7 +32,7 @@ def cmd_simulate(args):
     params = robot.params
     options = command_options(args, control, estimator=args.estimator, use_observer=args.use_observer,
                               noise=robot.sensors if args.noise else None, delay=args.delay, seed=args.seed,
-                              rotor=args.rotor)
+                              rotor=args.rotor, nonideal=Nonidealities.from_section(robot.actuator))
     reference = (args.ref_x, args.ref_alpha)
     if args.trajectory and (args.ref_x, args.ref_alpha) != (0.0, 0.0):
         raise InputError("--trajectory gives the reference; drop --ref-x and --ref-alpha")
@@ -112,6 +114,11 @@ def cmd_simulate(args):
             print(f"  actuator {out['actuator']}: the command is in {unit}; max |wheel torque| "
                   f"{out['max_abs_wheel_torque']:.4f} N m"
                   + (f", {out['lost_steps']} full steps lost" if "lost_steps" in out else ""))
+        if options.nonideal.any or options.deadband_compensation:
+            ni = options.nonideal
+            print(f"  actuator nonidealities: deadband {ni.deadband:g} N m, backlash {ni.backlash:g} rad, Coulomb "
+                  f"friction {ni.coulomb_friction:g} N m; deadband compensation {options.deadband_compensation:g} N m")
+        print(f"  {describe_limit_cycle(out['limit_cycle'])}")
         for key in ("mpc_solve_time_median_s", "mpc_solve_time_max_s", "mpc_iterations_median", "mpc_fallbacks"):
             if key in out:
                 print(f"  {key}: {out[key]}")

@@ -6,10 +6,12 @@ from __future__ import annotations
 import dataclasses
 
 from twabr_drake.controllers.registry import get_controller
-from twabr_drake.controllers.settings import (ControlSettings, choice, control_of, convert_settings, poles,
+from twabr_drake.controllers.deadband_compensation import MAX_COMPENSATION
+from twabr_drake.controllers.settings import (ControlSettings, choice, control_of, convert_settings, number, poles,
                                               setting, settings_from_control, settings_with)
 from twabr_drake.errors import InputError
 from twabr_drake.estimation.observer import DEFAULT_OBSERVER_POLES, ESTIMATORS
+from twabr_drake.model.actuators.nonideal import Nonidealities
 from twabr_drake.model.sensors import SensorNoise
 from twabr_drake.model.settings import DEFAULT_TILT_LIMIT
 
@@ -30,6 +32,24 @@ class EstimatorSettings:
 
 
 @dataclasses.dataclass(frozen=True)
+class CompensationSettings:
+    """The actuator compensation's settings (any loop).
+
+    deadband_compensation : N m, the deadband the block after the controller undoes
+        (:mod:`twabr_drake.controllers.deadband_compensation`); 0: off.
+    """
+
+    deadband_compensation: float = setting(0.0, help="deadband compensation after the controller: the "
+                                           "actuator's deadband to add back, u + d sign(u) (0: off)", unit="N m",
+                                           key="deadband_compensation", flag="--deadband-compensation",
+                                           metavar="NM", parse=number(0.0, MAX_COMPENSATION))
+
+
+# The settings of every loop, whatever the controller: their keys and flags are the loop's.
+LOOP_SETTINGS = (EstimatorSettings, CompensationSettings)
+
+
+@dataclasses.dataclass(frozen=True)
 class LoopOptions:
     """How to close the loop.
 
@@ -47,6 +67,9 @@ class LoopOptions:
         torque source). The design model's input is its command (``linear_model``), the
         loop puts its system between the controller's ``torque`` output (then in the
         actuator's unit) and the plant, and the command is limited at its ``command_limit``.
+    deadband_compensation : N m, the deadband the block after the controller adds back (0: off).
+    nonideal : the plant's actuator nonidealities
+        (:class:`~twabr_drake.model.actuators.nonideal.Nonidealities`; None: an ideal actuator).
 
     Shorthands (keywords, not fields): ``poles``, ``Q_i``, ``feedforward`` set
     the field of that name of the controller's settings, and ``mpc`` a dict of
@@ -63,6 +86,8 @@ class LoopOptions:
     seed: int = 0
     rotor: str = "lab"
     actuator: object = None
+    deadband_compensation: float = 0.0
+    nonideal: Nonidealities | None = None
     poles: dataclasses.InitVar[tuple | None] = None
     mpc: dataclasses.InitVar[dict | None] = None
     Q_i: dataclasses.InitVar[object] = None
@@ -117,6 +142,8 @@ def loop_options(control: ControlSettings, controller: str, robot_params=None, t
         settings = dataclasses.replace(settings, **overrides)
     estimator = settings_from_control(EstimatorSettings, control, estimator_base)
     wiring.setdefault("observer_poles", estimator.observer_poles)
+    wiring.setdefault("deadband_compensation",
+                      settings_from_control(CompensationSettings, control).deadband_compensation)
     return LoopOptions(controller=controller, settings=settings, **wiring)
 
 

@@ -210,10 +210,10 @@ DESIGNED_FOR_KEYS = {"robot", "fingerprint", "sample_time"}
 
 def control_fields() -> dict[str, FieldSpec]:
     """Every ``control:`` key the registered controllers (and the estimator) declare, by key."""
-    from twabr_drake.controllers.options import EstimatorSettings  # cycle: controllers.options imports this module
+    from twabr_drake.controllers.options import LOOP_SETTINGS  # cycle: controllers.options imports this module
 
     out = {}
-    for settings_type in [EstimatorSettings] + [s.settings for s in all_controllers()]:
+    for settings_type in list(LOOP_SETTINGS) + [s.settings for s in all_controllers()]:
         for f in field_specs(settings_type):
             if f.key is not None:
                 out.setdefault(f.key, f)

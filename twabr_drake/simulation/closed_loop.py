@@ -24,16 +24,19 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from twabr_drake.analysis.linearize import equilibrium_state
 from twabr_drake.analysis.linear_design import NUM_REFERENCES
+from twabr_drake.controllers.deadband_compensation import DeadbandCompensation, command_deadband
 from twabr_drake.controllers.design import Design, design
 from twabr_drake.controllers.options import LoopOptions
 from twabr_drake.controllers.reference_shaping import ReferenceShaper
 from twabr_drake.controllers.registry import controller_names
 from twabr_drake.estimation.observer import ESTIMATORS, PredictionObserver  # noqa: F401  (re-exported)
+from twabr_drake.model.actuators.nonideal import nonideal_chain
 from twabr_drake.model.actuators.stepper import lost_steps
 from twabr_drake.model.actuators.systems import actuator_system
 from twabr_drake.model.params import RobotParams, load_params
 from twabr_drake.model.plant import NUM_STATES, THETA, TwabrPlant, set_initial_state
 from twabr_drake.model.sensors import SensorModel
+from twabr_drake.simulation.limit_cycle import detect_limit_cycle
 from twabr_drake.simulation.metrics import FELL_ANGLE, step_metrics
 from twabr_drake.simulation.wiring import LoopParts, wire_loop
 
@@ -66,20 +69,26 @@ class ClosedLoop:
 def loop_parts(params, options: LoopOptions, d: Design, plant=None) -> LoopParts:
     """The Python blocks of the loop: ``plant`` (default ``TwabrPlant``), the
     controller's system from its registry entry, ``SensorModel`` with a Gaussian
-    source when ``options.noise``, the ``PredictionObserver`` when observed."""
-    sensors = noise = estimator = None
+    source when ``options.noise``, the ``PredictionObserver`` when observed, the
+    ``DeadbandCompensation`` when ``options.deadband_compensation`` and the actuator's
+    nonidealities (``nonideal_chain``) when ``options.nonideal`` sets any."""
+    sensors = noise = estimator = compensation = nonideal = None
     if options.noise is not None:
         sensors = SensorModel(params, options.noise)
         noise = RandomSource(RandomDistribution.kGaussian, NUM_STATES, d.Ts)
     if options.observed:
         estimator = PredictionObserver(d.A_d, d.B_d, d.L, d.Ts)
+    if options.deadband_compensation:
+        compensation = DeadbandCompensation(command_deadband(options.deadband_compensation, options.actuator))
+    if options.nonideal is not None and options.nonideal.any:
+        nonideal = nonideal_chain(params, options.nonideal)
     # the actuator's model goes in front of a simulated plant (one that takes the wheel torque);
     # a robot link's plant sends the command to the robot's own actuator
     simulated = plant is None or getattr(plant, "takes_wheel_torque", False)
     actuator = actuator_system(params, options.actuator, options.rotor) if simulated else None
     return LoopParts(plant if plant is not None else TwabrPlant(params, options.rotor),
                      options.spec.make_system(params, d, options), d.Ts, options.command_limit(params), sensors,
-                     noise, estimator, options.delay, actuator)
+                     noise, estimator, options.delay, compensation, nonideal, actuator)
 
 
 def _closed_loop_system(params, options, d, plant, log, visualize):
@@ -272,6 +281,8 @@ def simulate_closed_loop(params: RobotParams | None = None, options: LoopOptions
                            options.command_limit(params), fell=bool(fell))
     extra = {"sim_wall_time_s": wall, "realtime_factor": metrics["t_final"] / wall}
     extra.update(actuator_figures(options.actuator, data))
+    # the tilt's sustained oscillation, if any (a deadband's, a backlash's): reported, not hidden
+    extra["limit_cycle"] = None if metrics["fell"] else detect_limit_cycle(t, data["state"][THETA])
     if hasattr(loop.controller, "summary"):
         extra.update(loop.controller.summary())
     return SimulationResult(t, data, reference, metrics, loop.design, loop, extra)

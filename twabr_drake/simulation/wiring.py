@@ -41,11 +41,17 @@ class LoopParts:
         controller acts on the (sensed) state).
     delay : one sample of actuation delay: the command u(k) computed at t_k reaches the motors
         over [t_(k+1), t_(k+2)) (a ``ZeroOrderHold`` after the controller's own hold).
+    compensation : input and output ``torque``: the controller side's deadband compensation,
+        after the limit (the estimator is fed the command before it;
+        :mod:`twabr_drake.controllers.deadband_compensation`). None: none.
+    nonideal : inputs ``torque`` and ``state`` (the plant's), output ``torque`` (at the wheels):
+        the actuator's deadband, backlash and Coulomb friction
+        (:func:`twabr_drake.model.actuators.nonideal.nonideal_chain`), before the plant. None: none.
     actuator : inputs ``command`` and ``state`` (the plant's), output ``torque`` (N m at the wheels):
         a DC motor or a stepper (:func:`twabr_drake.model.actuators.systems.actuator_system`), after
-        the limit and the delay. The controller's ``torque`` output then carries the actuator's
-        command (V, rad/s^2) and ``torque_limit`` is the command's limit, in its unit. None: the
-        command is the wheel torque.
+        the limit and the delay, before the nonidealities. The controller's ``torque`` output then
+        carries the actuator's command (V, rad/s^2) and ``torque_limit`` is the command's limit, in
+        its unit. None: the command is the wheel torque.
     """
 
     plant: object
@@ -56,6 +62,8 @@ class LoopParts:
     noise: object | None = None
     estimator: object | None = None
     delay: bool = False
+    compensation: object | None = None
+    nonideal: object | None = None
     actuator: object | None = None
 
 
@@ -74,7 +82,7 @@ class LoopPorts:
     acted_on: object  # the state the controller acts on (sensed, or the estimate)
     reference: object  # the controller's reference input (unconnected)
     estimate: object | None = None
-    wheel_torque: object | None = None  # N m at the wheels: the actuator's output (``torque`` without one)
+    wheel_torque: object | None = None  # at the wheels: after the actuator and the nonidealities (else ``torque``)
     actuator: object | None = None  # the added actuator system (None: ideal torque)
 
 
@@ -91,6 +99,10 @@ def wire_loop(builder, parts: LoopParts) -> LoopPorts:
     saturation = builder.AddNamedSystem("torque_limit", Saturation([-limit] * NUM_INPUTS, [limit] * NUM_INPUTS))
     builder.Connect(command, saturation.get_input_port())
     limited = torque = saturation.get_output_port()  # the command within the limit: what the estimator is fed
+    if parts.compensation is not None:
+        compensation = builder.AddNamedSystem("deadband_compensation", parts.compensation)
+        builder.Connect(limited, compensation.GetInputPort("torque"))
+        torque = compensation.GetOutputPort("torque")
     if parts.delay:
         # One sample: the hold samples the limited command at t_k before the controller's own update
         # (Drake's simultaneous discrete updates), so u(k-1) reaches the motors over [t_k, t_(k+1)).
@@ -105,6 +117,11 @@ def wire_loop(builder, parts: LoopParts) -> LoopPorts:
         builder.Connect(torque, actuator.GetInputPort("command"))
         builder.Connect(plant.GetOutputPort("state"), actuator.GetInputPort("state"))
         wheel_torque = actuator.GetOutputPort("torque")
+    if parts.nonideal is not None:
+        nonideal = builder.AddNamedSystem("actuator_nonidealities", parts.nonideal)
+        builder.Connect(wheel_torque, nonideal.GetInputPort("torque"))
+        builder.Connect(plant.GetOutputPort("state"), nonideal.GetInputPort("state"))
+        wheel_torque = nonideal.GetOutputPort("torque")
     builder.Connect(wheel_torque, plant.GetInputPort("torque"))
 
     state, sensed, measurement = plant.GetOutputPort("state"), plant.GetOutputPort("state"), \

@@ -36,6 +36,7 @@ import yaml
 from twabr_drake.controllers.options import control_section
 from twabr_drake.errors import InputError, did_you_mean, short_repr
 from twabr_drake.io_paths import atomic_write, clear_study_files, write_text_atomic
+from twabr_drake.model.actuators.nonideal import Nonidealities
 from twabr_drake.model.conventions import DYNAMIC_PARAMS
 from twabr_drake.model.params import PARAM_RANGES, RobotParams
 from twabr_drake.model.plant import NUM_STATES, THETA, THETA_DOT
@@ -54,6 +55,9 @@ DEFAULT_THETA0 = (-0.1, 0.1)  # rad
 Z95 = 1.959963984540054  # standard normal 97.5 % quantile
 NUM_WORST = 5
 SEED_LIMIT = 2**31 - 1
+# The actuator nonidealities a spec may vary (values, not factors) and the keys of a spec file.
+NONIDEAL_KEYS = tuple(f.name for f in dataclasses.fields(Nonidealities))
+SPEC_KEYS = ("parameters", "theta0", "nonidealities")
 DISTRIBUTION_METRICS = ("settling_time", "final_error_x", "final_error_alpha", "final_error_theta",
                         "max_abs_theta", "max_abs_torque", "saturated_fraction")
 
@@ -89,11 +93,53 @@ class Factor:
 
 
 @dataclasses.dataclass(frozen=True)
+class Spread:
+    """Distribution of one actuator nonideality's value itself (N m or rad; its nominal is 0,
+    so it is not a factor). ``uniform``: U(a, b), 0 <= a <= b. ``normal``: N(a, b^2) clipped
+    to [max(0, a - 3 b), a + 3 b]. Every value it can draw is within the key's range
+    (:class:`~twabr_drake.model.actuators.nonideal.Nonidealities`)."""
+
+    name: str
+    kind: str
+    a: float
+    b: float
+
+    def __post_init__(self):
+        if self.name not in NONIDEAL_KEYS:
+            raise InputError(f"cannot vary nonideality {self.name!r}{did_you_mean([self.name], NONIDEAL_KEYS)}; "
+                             f"allowed are {list(NONIDEAL_KEYS)}")
+        if self.kind not in DISTRIBUTIONS:
+            raise InputError(f"{self.name}: distribution must be one of {DISTRIBUTIONS}, got {self.kind!r}"
+                             f"{did_you_mean([self.kind], DISTRIBUTIONS)}")
+        if not (math.isfinite(self.a) and math.isfinite(self.b)):
+            raise InputError(f"{self.name}: bounds must be finite, got [{self.a}, {self.b}]")
+        if self.kind == "uniform" and not 0 <= self.a <= self.b:
+            raise InputError(f"{self.name}: uniform needs 0 <= low <= high, got [{self.a}, {self.b}]")
+        if self.kind == "normal" and not (self.b >= 0 and self.a >= 0):
+            raise InputError(f"{self.name}: normal needs mean >= 0 and std >= 0, got mean {self.a}, std {self.b}")
+        Nonidealities(**{self.name: self.bounds[1]})  # the largest value it can draw, in the key's range
+
+    @property
+    def bounds(self) -> tuple:
+        if self.kind == "uniform":
+            return self.a, self.b
+        return max(0.0, self.a - NORMAL_CLIP_SIGMAS * self.b), self.a + NORMAL_CLIP_SIGMAS * self.b
+
+    def draw(self, rng: np.random.Generator) -> float:
+        if self.kind == "uniform":
+            return float(rng.uniform(self.a, self.b))
+        return float(np.clip(rng.normal(self.a, self.b), *self.bounds))
+
+
+@dataclasses.dataclass(frozen=True)
 class StudySpec:
-    """What varies: parameter factors (name -> Factor) and the initial tilt range (rad)."""
+    """What varies: parameter factors (name -> Factor), the initial tilt range (rad) and the
+    actuator's nonidealities (name -> Spread: ``deadband`` N m, ``backlash`` rad,
+    ``coulomb_friction`` N m; a study with any runs sample by sample on the Python loop)."""
 
     factors: dict
     theta0: tuple = DEFAULT_THETA0
+    nonideal: dict = dataclasses.field(default_factory=dict)
 
     def __post_init__(self):
         unknown = [k for k in self.factors if k not in DYNAMIC_PARAMS]
@@ -119,6 +165,10 @@ def load_spec(path, theta0=None) -> StudySpec:
           M: {uniform: [0.8, 1.2]}
           l: {normal: [1.0, 0.05]}    # mean, std
         theta0: [-0.1, 0.1]     # rad, optional (``--theta0`` overrides it)
+        nonidealities:          # optional: the actuator's, as values (N m, rad), not factors
+          deadband: {uniform: [0.0, 0.03]}     # N m
+          backlash: {uniform: [0.0, 0.0175]}   # rad (1 deg)
+          coulomb_friction: {normal: [0.005, 0.001]}  # N m, clipped at 0 and mean + 3 std
 
     The file is read as a robot file is (:func:`twabr_drake.model.yaml_input.read_yaml`:
     a small regular UTF-8 file, bounded aliases and depth, no duplicate keys,
@@ -127,10 +177,10 @@ def load_spec(path, theta0=None) -> StudySpec:
     data = read_yaml(path, "spec file")
     if not isinstance(data, dict) or not isinstance(data.get("parameters"), dict):
         raise InputError(f"{path}: expected a mapping with a 'parameters' mapping")
-    unknown = [k for k in data if k not in ("parameters", "theta0")]
+    unknown = [k for k in data if k not in SPEC_KEYS]
     if unknown:
-        raise InputError(f"{path}: unknown key(s) {unknown}{did_you_mean(unknown, ['parameters', 'theta0'])}; "
-                         "allowed keys are ['parameters', 'theta0']")
+        raise InputError(f"{path}: unknown key(s) {unknown}{did_you_mean(unknown, list(SPEC_KEYS))}; "
+                         f"allowed keys are {list(SPEC_KEYS)}")
     factors = {}
     for name, entry in data["parameters"].items():
         if not (isinstance(entry, dict) and len(entry) == 1):
@@ -148,10 +198,32 @@ def load_spec(path, theta0=None) -> StudySpec:
         theta0 = data.get("theta0", DEFAULT_THETA0)
         if not (isinstance(theta0, list | tuple) and len(theta0) == 2 and all(_is_number(v) for v in theta0)):
             raise InputError(f"{path}: theta0 must be two numbers [A, B] (rad), got {short_repr(theta0)}")
+    nonideal = _spreads(path, data.get("nonidealities", {}))
     try:
-        return StudySpec(factors, (float(theta0[0]), float(theta0[1])))
+        return StudySpec(factors, (float(theta0[0]), float(theta0[1])), nonideal)
     except ValueError as err:
         raise InputError(f"{path}: {err}") from None
+
+
+def _spreads(path, section) -> dict:
+    """The ``nonidealities:`` mapping of a spec file: name -> Spread."""
+    if not isinstance(section, dict):
+        raise InputError(f"{path}: nonidealities must be a mapping of {list(NONIDEAL_KEYS)} to "
+                         f"{{uniform: [low, high]}} or {{normal: [mean, std]}}, got {short_repr(section)}")
+    spreads = {}
+    for name, entry in section.items():
+        if not (isinstance(entry, dict) and len(entry) == 1):
+            raise InputError(f"{path}: nonideality {short_repr(name)} needs one of {{uniform: [low, high]}}, "
+                             "{normal: [mean, std]} (values in N m or rad)")
+        (kind, bounds), = entry.items()
+        if not (isinstance(bounds, list) and len(bounds) == 2 and all(_is_number(v) for v in bounds)):
+            raise InputError(f"{path}: nonideality {short_repr(name)}: {short_repr(kind)} needs two numbers, "
+                             f"got {short_repr(bounds)}")
+        try:
+            spreads[name] = Spread(str(name), kind, float(bounds[0]), float(bounds[1]))
+        except ValueError as err:
+            raise InputError(f"{path}: nonidealities: {err}") from None
+    return spreads
 
 
 def _is_number(value):
@@ -183,7 +255,10 @@ def make_tasks(spec: StudySpec, samples: int, seed: int, nominal: RobotParams | 
         else:
             raise InputError(f"no physical robot in {MAX_REDRAWS} draws of sample {i}: the spread is too wide")
         theta0 = float(rng.uniform(*spec.theta0)) if spec.theta0[0] < spec.theta0[1] else float(spec.theta0[0])
-        tasks.append({"index": i, "factors": factors, "theta0": theta0, "seed": int(rng.integers(0, SEED_LIMIT))})
+        task = {"index": i, "factors": factors, "theta0": theta0, "seed": int(rng.integers(0, SEED_LIMIT))}
+        if spec.nonideal:  # drawn last: a study without them draws what it drew before
+            task["nonideal"] = {k: s.draw(rng) for k, s in spec.nonideal.items()}
+        tasks.append(task)
     return tasks
 
 
@@ -214,9 +289,17 @@ def sampled_params(nominal: RobotParams, factors: dict) -> RobotParams:
     return nominal.replace(**{k: getattr(nominal, k) * f for k, f in factors.items()})
 
 
-def run_loop(config: StudyConfig, params: RobotParams, seed: int, initial_state, reference, duration) -> dict:
-    """One closed-loop run of the nominal design on robot ``params``: the figures of ``step_metrics``."""
+def run_loop(config: StudyConfig, params: RobotParams, seed: int, initial_state, reference, duration,
+             nonideal: dict | None = None) -> dict:
+    """One closed-loop run of the nominal design on robot ``params``: the figures of ``step_metrics``
+    (and ``limit_cycle`` with ``nonideal``: {name: value} of the actuator's nonidealities, which run
+    on the Python loop: the C++ loop has none)."""
     options = config.options
+    if nonideal:
+        looped = dataclasses.replace(options, seed=seed, nonideal=Nonidealities(**nonideal))
+        result = simulate_closed_loop(params, looped, reference=reference, duration=duration,
+                                      initial_state=initial_state, gains=config.gains)
+        return {**result.metrics, "limit_cycle": result.extra["limit_cycle"]}
     if options.spec.fast_block is not None:  # the all-C++ loop where the controller has a C++ block
         run = simulate_fast_loop(params, config.gains, options.controller, reference=reference, duration=duration,
                                  noise=options.noise, delay=options.delay, seed=seed,
@@ -237,10 +320,12 @@ def initial_state(theta0, theta_dot0=0.0):
 def run_sample(config: StudyConfig, task: dict) -> dict:
     """One row: index, seed, theta0, the sampled parameter values, the metrics (and the sample's ROA)."""
     params = sampled_params(config.nominal, task["factors"])
-    m = run_loop(config, params, task["seed"], initial_state(task["theta0"]), config.reference, config.duration)
+    nonideal = task.get("nonideal")
+    m = run_loop(config, params, task["seed"], initial_state(task["theta0"]), config.reference, config.duration,
+                 nonideal)
     row = sample_row(task, params, m)
     if config.roa:
-        lo, hi = tilt_range(lambda th: recovers(config, params, task["seed"], th, config.roa_theta_dot0),
+        lo, hi = tilt_range(lambda th: recovers(config, params, task["seed"], th, config.roa_theta_dot0, nonideal),
                             config.roa_tolerance)
         row.update(roa_theta0_min=lo, roa_theta0_max=hi)
     return row
@@ -252,7 +337,7 @@ def run_samples(config: StudyConfig, tasks: list) -> list[dict]:
     controller has a linear law, else one by one. Batched (``executors.run_chunk``)."""
     from twabr_drake.studies import batch  # start-up: studies.batch loads only for batched runs
 
-    if batch.runs_on_batch(config.options):
+    if batch.runs_on_batch(config.options) and not any(task.get("nonideal") for task in tasks):
         return batch.sample_rows(config, tasks)
     return [run_sample(config, task) for task in tasks]
 
@@ -273,19 +358,24 @@ def sample_row(task: dict, params: RobotParams, m: dict) -> dict:
     settled = m["settling_time"] is not None
     row = {"index": task["index"], "seed": task["seed"], "theta0": task["theta0"]}
     row.update({k: getattr(params, k) for k in task["factors"]})
+    row.update(task.get("nonideal", {}))
     row.update(success=bool(settled and not m["fell"]), fell=m["fell"], settled=settled,
                settling_time=m["settling_time"], final_error_x=m["final_error"][0],
                final_error_alpha=m["final_error"][1], final_error_theta=m["final_error"][2],
                max_abs_theta=m["max_abs_theta"], max_abs_torque=m["max_abs_torque"],
                saturated_fraction=m["saturated_fraction"])
+    if "nonideal" in task:  # the tilt's limit cycle (rad; None: none), what a nonideality leaves
+        cycle = m.get("limit_cycle")
+        row["limit_cycle_amplitude_theta"] = None if cycle is None else cycle["amplitude_theta"]
     return row
 
 
-def recovers(config: StudyConfig, params: RobotParams, seed: int, theta0: float, theta_dot0: float = 0.0) -> bool:
+def recovers(config: StudyConfig, params: RobotParams, seed: int, theta0: float, theta_dot0: float = 0.0,
+             nonideal: dict | None = None) -> bool:
     """Recovery from tilt ``theta0`` (rad) and rate ``theta_dot0`` (rad/s) with zero reference
     (:func:`twabr_drake.studies.roa.recovered`: never past the fall angle, and upright,
     |theta| < 0.01 rad, for the last ``RECOVERY_HOLD`` s of ``RECOVERY_TIME``)."""
-    m = run_loop(config, params, seed, initial_state(theta0, theta_dot0), (0.0, 0.0), RECOVERY_TIME)
+    m = run_loop(config, params, seed, initial_state(theta0, theta_dot0), (0.0, 0.0), RECOVERY_TIME, nonideal)
     return recovered(m)
 
 
@@ -346,7 +436,7 @@ def summarize(rows: list[dict], spec: StudySpec) -> dict:
     lo, hi = wilson_interval(successes, n) if n else (None, None)
     failed = [r for r in rows if not r["success"]]
     worst = sorted(rows, key=lambda r: (r["success"], -r["max_abs_theta"]))[:NUM_WORST]
-    target, ranked = drivers(rows, list(spec.factors)) if n else ("failure", [])
+    target, ranked = drivers(rows, [*spec.factors, *spec.nonideal]) if n else ("failure", [])
     summary = {
         "samples": n, "successes": successes, "success_rate": successes / n if n else None,
         "success_rate_ci95": [lo, hi] if n else None, "ci_method": "wilson",
@@ -355,6 +445,11 @@ def summarize(rows: list[dict], spec: StudySpec) -> dict:
         "metrics": {k: _distribution(r[k] for r in rows) for k in DISTRIBUTION_METRICS},
         "varied": {k: dataclasses.asdict(f) for k, f in spec.factors.items()}, "theta0_range": list(spec.theta0),
     }
+    if spec.nonideal:  # values, not factors: N m (deadband, coulomb_friction), rad (backlash)
+        summary["varied_nonidealities"] = {k: {"kind": s.kind, "a": s.a, "b": s.b}
+                                           for k, s in spec.nonideal.items()}
+        summary["metrics"]["limit_cycle_amplitude_theta"] = _distribution(
+            r.get("limit_cycle_amplitude_theta") for r in rows)
     summary.update(interruption(rows))
     return summary
 
@@ -431,6 +526,9 @@ def write_outputs(directory, rows: list[dict], config: StudyConfig, nominal_sour
         body["control"] = control_section(o)
         if o.noise is not None:
             body["sensors"] = dataclasses.asdict(o.noise)
+        nonideal = {k: row[k] for k in NONIDEAL_KEYS if k in row}
+        if nonideal:  # the sample's nonidealities: simulate --params reads them from actuator:
+            body["actuator"] = nonideal
         write_text_atomic(path, header + "\n" + yaml.safe_dump(body, sort_keys=False))
         files.append(path)
     return files

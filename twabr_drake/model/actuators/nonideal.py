@@ -32,7 +32,11 @@ Models (and why these):
   that side the torque passes unchanged. It is discrete in time (period ``h``, default
   :data:`BACKLASH_PERIOD`): no stiff contact spring, so it is stiff-safe; the plant sees a
   torque held over each ``h``, and the motor side's free flight under a held torque is
-  integrated exactly. Neglected (all of order ``J_m``): the body's angular acceleration
+  integrated exactly. ``h`` = 1 ms: the BalanceBug's rotor (3.5e-6 kg m^2) crosses half of a
+  0.5 deg gap at 0.02 N m in 1.2 ms; measured once (not a test), the 0.02 N m + 0.5 deg
+  observer loop's tilt cycle over 10 s was 0.1855 / 0.1843 / 0.1841 rad at h = 1 / 0.25 /
+  0.1 ms (0.0089 / 0.0094 / 0.0094 rad compensated), at 1.1 / 6.7 / 15 s of wall time.
+  Neglected (all of order ``J_m``): the body's angular acceleration
   during free flight, the rotor's share of the plant's wheel inertia while disengaged
   (the plant keeps ``Jra gamma^2`` on the wheel), and the rotor's inertial load in the
   engaged side's release test (release when the motor torque no longer pushes into it).
