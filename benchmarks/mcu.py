@@ -46,7 +46,7 @@ def recorded_frames(controller: str, robot_name: str = "balancebug", duration: f
     mpc = {"horizon": 20} if controller == "mpc" else {}
     options = run_options(controller, robot.params, loop_options(robot.control, controller, mpc=mpc), lockstep=True)
     d = design(robot.params, options)
-    rates = rates_of(plan_loop_reference(robot.params, options, MANEUVER, shape=True, gains=d))
+    rates = rates_of(plan_loop_reference(robot.params, options, MANEUVER, shape=True, gains=d, on_robot=True))
     run = run_python_loop(robot.params, options, d, MANEUVER, rates, duration, 0.02,
                           FrameSettings(counts_per_rev=robot.sensors.counts_per_rev), robot.link)
     return (robot, options, d, rates), run.calibration, run.frame.T

@@ -360,6 +360,8 @@ def test_a_maneuver_beyond_the_pullout_torque_is_refused(tmp_path):
         plan_loop_reference(robot.params, options, (0.8, 0.0), shape=False)
     text = str(err.value)
     assert "pull-out torque" in text and "it would lose steps" in text
+    quoted = text[text.index("the right stepper"):text.index(": it would lose steps") + len(": it would lose steps")]
+    assert quoted in _readme()  # the README quotes this refusal
     # the numbers, from the inverse dynamics along the nominal response, recomputed here
     d = design(robot.params, options)
     x, u = nominal_response(d, (0.8, 0.0))
@@ -426,6 +428,10 @@ def test_actuator_robots_do_the_maneuver(robot_file, controller):
     assert abs(m["final_error"][0]) < 0.02 and abs(m["final_error"][1]) < 0.0314  # 2 cm, 2 % of pi/2
     assert result.extra.get("lost_steps", 0) == 0
     assert m["max_abs_torque"] <= robot.actuator.command_limit(robot.params) * (1 + 1e-9)
+    # the README's row: settling time, peak tilt, peak wheel torque at their printed precision
+    row = (f"| {robot.name} | {controller} | {m['settling_time']:.2f} | {m['max_abs_theta']:.3f} | "
+           f"{result.extra['max_abs_wheel_torque']:.3f} |")
+    assert row in _readme(), f"README row {row!r}"
 
 
 def test_simulate_cli_reports_the_actuator(tmp_path):
@@ -489,3 +495,70 @@ def test_emulated_stepper_past_its_pullout_torque_loses_steps_and_run_reports_it
     code, report, err = _lockstep_run(tmp_path, "--pullout-scale", "0.3")
     assert report["steps_lost"] is True and report["steps_lost_time"] > 0
     assert code != 0 and report["fault"] != 0  # it slipped, leaned past the tilt limit: zero torque, disarmed
+
+
+@pytest.mark.parametrize("robot_file", [STEPPER_FILE, MOTOR_FILE])
+def test_contact_plant_takes_the_actuator(robot_file):
+    """The actuator goes in front of the MultibodyPlant with wheel-floor contact too."""
+    from twabr_drake.api import options_from_files
+    from twabr_drake.model.multibody import TwabrMultibody
+    from twabr_drake.simulation.closed_loop import simulate_closed_loop
+    from twabr_drake.simulation.reference_plan import plan_loop_reference, rates_of
+
+    robot = load_checked(robot_file)
+    options = options_from_files(robot, "pole")
+    plan = plan_loop_reference(robot.params, options, MANEUVER, shape=True)
+    result = simulate_closed_loop(robot.params, options, reference=MANEUVER, duration=6.0,
+                                  reference_rates=rates_of(plan), plant=TwabrMultibody(robot.params))
+    assert "actuator" in result.loop.diagram.GetGraphvizString() or result.extra["actuator"] == robot.actuator.type
+    assert not result.metrics["fell"] and result.metrics["settling_time"] is not None
+    assert result.extra.get("lost_steps", 0) == 0
+
+
+# --- the README's actuator figures -------------------------------------------------------------------
+
+def _readme() -> str:
+    from conftest import REPO
+
+    return " ".join((REPO / "README.md").read_text().split())
+
+
+def test_readme_actuator_figures():
+    """The README's figures of its Actuators section, each recomputed here and printed."""
+    import re
+
+    from twabr_drake.analysis.linearize import linearize
+
+    text = _readme()
+    section = text[text.index("### Actuators: DC motors and steppers"):]
+    motor = load_robot(MOTOR_FILE)
+    A, B = linearize(motor.params, rotor="relative", actuator=motor.actuator)
+    eig = np.sort(np.linalg.eigvals(A).real)
+    print("NXTway-GS voltage model eigenvalues:", eig)
+    said = [float(v) for v in re.search(r"are the torque model's with the back-EMF folded into the damping, "
+                                        r"(\S+), (\S+), (\S+), 0, 0 and \+(\S+) 1/s", section).groups()]
+    np.testing.assert_allclose(said, [eig[0], eig[1], eig[2], eig[5]], atol=5e-6)
+    np.testing.assert_allclose(said, [v for v in PUBLISHED_EIGENVALUES if v != 0], atol=5e-6)
+    gain = float(re.search(r"times n K_t / R_m = (\S+) \(N m\)/V", section).group(1))
+    print("B_V / B_T:", 0.317 / 6.69)
+    assert gain == pytest.approx(0.317 / 6.69, abs=5e-7)
+    A1, B1 = _pitch_in_yamamoto_coordinates(A, B, motor.params.r)
+    K = yamamoto_lqr(A1, B1)[0]
+    print("K on this model:", K, "published:", PUBLISHED_K, "max difference:", np.max(np.abs(K - PUBLISHED_K)))
+    said_K = [float(v) for v in re.search(r"give, on this model, K = \[(\S+), (\S+), (\S+), (\S+), (\S+)\]",
+                                          section).groups()]
+    np.testing.assert_allclose(said_K, K, atol=5e-5)
+    np.testing.assert_allclose(said_K, PUBLISHED_K, atol=0)
+    diff = float(re.search(r"the published K to (\S+)\.", section).group(1))
+    assert diff == pytest.approx(np.max(np.abs(K - PUBLISHED_K)), rel=0.01)
+    stepper = load_robot(STEPPER_FILE)
+    A_a, B_a = linearize(stepper.params, actuator=stepper.actuator)
+    A_t, _ = linearize(stepper.params)
+    unstable_a, unstable_t = np.max(np.linalg.eigvals(A_a).real), np.max(np.linalg.eigvals(A_t).real)
+    print("BalanceBug unstable pole, acceleration input:", unstable_a, "torque input:", unstable_t)
+    m = re.search(r"acceleration-input model has the unstable pole (\S+) 1/s \(the torque model's: (\S+) 1/s\)",
+                  section)
+    assert float(m.group(1)) == pytest.approx(unstable_a, abs=5e-5)
+    assert float(m.group(2)) == pytest.approx(unstable_t, abs=5e-5)
+    yaw = float(re.search(r"with r / \(2 b\) = (\S+)\.", section).group(1))
+    assert yaw == pytest.approx(B_a[3, 0], abs=5e-6) == stepper.params.r / (2 * stepper.params.b)

@@ -24,6 +24,7 @@ import yaml
 from pydrake.systems.analysis import Simulator
 
 from conftest import REPO
+from twabr_drake.hardware import protocol
 from twabr_drake.hardware.check_robot import TruthWatcher, WheelMotion, apply_patch, ask_person, check_robot
 from twabr_drake.hardware.driver import NO_FAULT, HardwareDriver
 from twabr_drake.hardware.emulator import EmulatorSettings, RobotEmulator, serve_tcp
@@ -354,3 +355,19 @@ def test_ctrl_c_zeroes_the_torque_and_disarms(tmp_path):
     assert any(float(r["T_r"]) > 0 for r in rows)  # it was driving
     last = rows[-1]
     assert last["armed"] == "0" and float(last["T_r"]) == float(last["T_l"]) == 0.0
+
+
+@pytest.mark.parametrize("extra", [{}, {"deadband": 0.005}], ids=["bare", "behind_the_nonideal_chain"])
+def test_on_the_stand_the_imu_reads_gravity_while_the_wheels_spin(params, extra):
+    emulator = RobotEmulator(params, EmulatorSettings(on_stand=True, theta0=STAND_LEAN, accel_noise=0.0,
+                                                      gyro_noise=0.0, gyro_bias=0.0, **extra))
+    emulator.armed = emulator.ever_armed = True
+    emulator.torque = np.array([0.02, -0.01])
+    for k in range(100):  # 0.5 s
+        emulator.last_command_time = emulator.t
+        emulator.step(emulator.t)
+    counts, acc, gyro = emulator.sensor_readings()
+    assert abs(counts[0]) > 100 and abs(counts[1]) > 50  # the wheels turned
+    g = params.g * protocol.ACCEL_LSB_PER_MS2
+    assert acc == pytest.approx([-g * math.sin(STAND_LEAN), 0, g * math.cos(STAND_LEAN)], abs=1)
+    assert gyro == [0, 0, 0]

@@ -1,17 +1,20 @@
 """The generated C chain (issue 18): dependency-free C99, the same frames as the
 emulator's, the host's Python chain reproduced frame for frame, and in the
-closed loop (software in the loop) for every linear controller on both robots.
+closed loop (software in the loop) for every controller on both robots.
 
-Why the closed-loop comparison has a horizon: the sensors are quantized (encoder
-counts, int16 IMU readings) and the plant is open-loop unstable. Two loops whose
-torques differ in the last bit (numpy's BLAS sums a matrix product in another
-order than the C) see the same frames, so nothing corrects the difference, and
-the tilt mode grows it by e^(sqrt(g/l) t) until a reading falls on the other side
-of a quantization step (about 2.5 s on the BalanceBug in double precision). Up
-to that frame the torques agree to 1e-9 N m; after it both loops are two
-realizations of the same quantized loop, and they are compared by their
-settling times (to 1 %) and the size of their torque difference (one
-quantization step's effect).
+Why two loops stay on one trajectory: both apply their torque commands as the
+robot does, rounded to the float32 of a TORQUE frame (``TorqueFrameValues``), so
+commands that differ in the last bits of a double (numpy's BLAS sums a matrix
+product in another order than the C) give the same plant motion and the same
+quantized frames. The SIL loop then equals the Python loop for the whole run.
+
+Where they part: a chain whose controller-observer pair is unstable on its own
+(spectral radius rho > 1: NXTway-GS lqr and lqi, BalanceBug lqi), fed the same
+frames, grows its own last-bit differences by rho per sample (no loop closes
+around the difference between two implementations); once the torques differ by
+a float32 step the plants part, and a quantization step later the frames. Such a
+pair is compared to 1e-9 N m while rho^k stays below REPLAY_GROWTH, and then by
+its settling time (to 1 %) and the size of its torque difference.
 """
 
 from __future__ import annotations
@@ -25,18 +28,18 @@ import pytest
 from twabr_drake.codegen.frames import FrameSettings, sensor_values
 
 MANEUVER = (1.0, math.pi / 2)
-DURATION = 7.0  # s: every controller settles by 6.2 s
+# s, per robot: every controller settles by 6.2 s on the BalanceBug, by 8 s on the NXTway-GS (whose steps are
+# shaped on the robot: ramps of 3.6 to 3.7 s)
+DURATION = {"balancebug": 7.0, "nxtway_gs": 10.0}
 THETA0 = 0.02  # rad, held at rest before arming, as the emulator's default
 LINEAR = ("pole", "observer", "lqr", "lqi")
 ROBOTS = ("balancebug", "nxtway_gs")
-# (robot, controller): every linear controller on both robots; MPC on the BalanceBug (its N = 20). The
-# NXTway-GS's MPC (its file's N = 100: 600 QP variables with the slacks) runs about 1 s per step in the
-# generated cold-started solver on this machine, too slow for this file (see the module's report).
-CASES = [(r, c) for r in ROBOTS for c in LINEAR] + [("balancebug", "mpc")]
+# (robot, controller): every controller on both robots (the NXTway-GS's MPC with its file's N = 100)
+CASES = [(r, c) for r in ROBOTS for c in LINEAR + ("mpc",)]
 CONTROLLERS = LINEAR + ("mpc",)
 # Torque agreement with the Python loop: 1e-9 N m (MPC, whose Python QP is DAQP's to 1e-9: 1e-6)
 AGREE = {"mpc": 1e-6}
-QUANTIZATION_TORQUE = 2e-3  # N m: the effect of a flipped count or LSB (measured 1.3e-3 at most), 0.5 % of the limit
+SINGLE_TORQUE = 1e-3  # N m: loops apart (single precision, an unstable chain) agree to this, or to one count's step
 
 
 def _setup(robot_name, controller):
@@ -49,7 +52,7 @@ def _setup(robot_name, controller):
     robot = load_robot(robot_name)
     options = run_options(controller, robot.params, loop_options(robot.control, controller), lockstep=True)
     d = design(robot.params, options)
-    plan = plan_loop_reference(robot.params, options, MANEUVER, shape=True, gains=d)
+    plan = plan_loop_reference(robot.params, options, MANEUVER, shape=True, gains=d, on_robot=True)
     return robot, options, d, rates_of(plan)
 
 
@@ -65,7 +68,7 @@ def python_run(robot_name, controller):
 
         robot, options, d, rates = _setup(robot_name, controller)
         frames = FrameSettings(counts_per_rev=robot.sensors.counts_per_rev)
-        _PYTHON_RUNS[key] = run_python_loop(robot.params, options, d, MANEUVER, rates, DURATION, THETA0, frames,
+        _PYTHON_RUNS[key] = run_python_loop(robot.params, options, d, MANEUVER, rates, DURATION[robot_name], THETA0, frames,
                                             robot.link)
     return _PYTHON_RUNS[key]
 
@@ -216,13 +219,16 @@ def test_sil_loop_double_equals_the_python_loop(robot_name, controller):
 
     robot, options, d, rates = _setup(robot_name, controller)
     py = python_run(robot_name, controller)
-    sil = run_sil_loop(robot.params, library(robot_name, controller, "double"), MANEUVER, DURATION, THETA0,
+    sil = run_sil_loop(robot.params, library(robot_name, controller, "double"), MANEUVER, DURATION[robot_name], THETA0,
                        FrameSettings(counts_per_rev=robot.sensors.counts_per_rev), options.rotor)
     n = min(py.t.size, sil.t.size)
+    assert py.t.size == sil.t.size
     differs = np.flatnonzero(np.any(sil.frame[:, :n] != py.frame[:, :n], axis=0))
     first = differs[0] if differs.size else n
-    # compared until the first differing frame, and while the chain's own growth stays below REPLAY_GROWTH
     rho = chain_growth(d, options.observed)
+    if rho <= 1:  # a stable chain: the same frames and torques for the whole run
+        assert first == n
+    # an unstable chain: compared while its own growth stays below REPLAY_GROWTH, and until the frames part
     horizon = min(first, int(math.log(REPLAY_GROWTH["double"]) / math.log(rho)) if rho > 1 else n)
     before = np.max(np.abs(sil.torque[:, :horizon] - py.torque[:, :horizon]))
     after = np.max(np.abs(sil.torque[:, :n] - py.torque[:, :n]))
@@ -232,14 +238,34 @@ def test_sil_loop_double_equals_the_python_loop(robot_name, controller):
           f"{sil.metrics['fell']}")
     assert before <= AGREE.get(controller, 1e-9)
     assert horizon * d.Ts >= 0.5  # the quantization hides last bits for half a second at least
-    _same_outcome(py, sil, n)
+    _same_outcome(py, sil, n, robot, d, options.observed)
 
 
-def _same_outcome(py, sil, n):
+def count_torque(d, params, counts_per_rev, observed):
+    """N m: the largest torque step one encoder count on one wheel makes, through the
+    gains in one sample (a closed form of the design): on the sensed state
+    (x, v, alpha, alpha_dot by differences over Ts) K delta; on the estimate, the
+    observer's correction L delta_y then K."""
+    beta = 2 * math.pi / counts_per_rev  # rad, one count
+    dx, dalpha = params.r * beta / 2, params.r * beta / (2 * params.b)  # odometry's x and alpha per count
+    K = d.K if d.K_i is None else d.K[:, :6]
+    if observed:
+        return float(np.max(np.abs(K @ d.L @ np.array([dx, dalpha, 0.0]))))
+    return float(np.max(np.abs(K @ np.array([dx, dx / d.Ts, dalpha, dalpha / d.Ts, 0.0, 0.0]))))
+
+
+def _same_outcome(py, sil, n, robot, d, observed):
+    """The same outcome once the trajectories parted: neither falls, the same settling
+    time to 1 %, and torques apart by at most 1e-3 N m plus what the frames' encoder
+    difference explains: c counts apart on a wheel move x by c counts and v by up to 2 c
+    counts per Ts, so at most 2 c :func:`count_torque` on each of the two wheels."""
     assert py.metrics["fell"] == sil.metrics["fell"]
-    if py.metrics["fell"]:
-        return  # (NXTway-GS pole and observer fall in the frame-based host chain; both loops alike)
-    assert np.max(np.abs(sil.torque[:, :n] - py.torque[:, :n])) <= QUANTIZATION_TORQUE
+    assert not py.metrics["fell"]
+    apart = int(np.max(np.abs(sil.frame[1:3, :n] - py.frame[1:3, :n])))  # counts
+    step = count_torque(d, robot.params, robot.sensors.counts_per_rev, observed)
+    bound = SINGLE_TORQUE + 2 * 2 * apart * step
+    print(f"  frames apart by up to {apart} counts (one: {step:.3g} N m): torque bound {bound:.3g} N m")
+    assert np.max(np.abs(sil.torque[:, :n] - py.torque[:, :n])) <= bound
     a, b = py.metrics["settling_time"], sil.metrics["settling_time"]
     assert a is not None and b is not None and abs(a - b) <= 0.01 * a
 
@@ -250,12 +276,12 @@ def test_sil_loop_single_precision_settles_as_the_python_loop(robot_name, contro
 
     robot, options, d, rates = _setup(robot_name, controller)
     py = python_run(robot_name, controller)
-    sil = run_sil_loop(robot.params, library(robot_name, controller, "single"), MANEUVER, DURATION, THETA0,
+    sil = run_sil_loop(robot.params, library(robot_name, controller, "single"), MANEUVER, DURATION[robot_name], THETA0,
                        FrameSettings(counts_per_rev=robot.sensors.counts_per_rev), options.rotor)
     n = min(py.t.size, sil.t.size)
     print(f"{robot_name} {controller} single: max |dT| {np.max(np.abs(sil.torque[:, :n] - py.torque[:, :n])):.3g} "
-          f"N m; settling {py.metrics['settling_time']} / {sil.metrics['settling_time']} s")
-    _same_outcome(py, sil, n)
+          f"N m (one count: {count_torque(d, robot.params, robot.sensors.counts_per_rev, options.observed):.3g}); settling {py.metrics['settling_time']} / {sil.metrics['settling_time']} s")
+    _same_outcome(py, sil, n, robot, d, options.observed)
 
 
 # ---------------------------------------------------------------- on the emulated Cortex-M4F
@@ -332,3 +358,25 @@ def test_cli_codegen_and_simulate_codegen(tmp_path):
     assert abs(sim["settling_time"] - python_run("balancebug", "lqi").metrics["settling_time"]) <= 0.05
     refused = run_cli("simulate", "--codegen", "--noise")
     assert refused.returncode == 2 and "--noise does not apply with --codegen" in refused.stderr
+
+
+def test_a_step_near_the_torque_limit_falls_on_the_robot_chain_and_is_shaped_there():
+    """Why ``twabr run`` plans with ON_ROBOT_TORQUE_MARGIN: the NXTway-GS's observer step
+    (nominal peak 0.988 of the torque limit) and its MPC step (saturating; MPC keeps the
+    limit itself) balance in simulation but fall on the robot's chain, whose tilt comes
+    from the complementary filter; planned for the robot, both are shaped and balance
+    (test_sil_loop_*)."""
+    from twabr_drake.codegen.sil import run_python_loop
+    from twabr_drake.simulation.reference_plan import ON_ROBOT_TORQUE_MARGIN, plan_loop_reference
+
+    for controller in ("observer", "mpc"):
+        robot, options, d, rates = _setup("nxtway_gs", controller)
+        simulated = plan_loop_reference(robot.params, options, MANEUVER, shape=True, gains=d)
+        on_robot = plan_loop_reference(robot.params, options, MANEUVER, shape=True, gains=d, on_robot=True)
+        assert (simulated.mode, on_robot.mode) == ("step", "shaped")
+        assert on_robot.peaks.torque > ON_ROBOT_TORQUE_MARGIN * robot.params.torque_limit
+        assert f"{ON_ROBOT_TORQUE_MARGIN:g} of the torque limit" in on_robot.describe()
+        frames = FrameSettings(counts_per_rev=robot.sensors.counts_per_rev)
+        step = run_python_loop(robot.params, options, d, MANEUVER, None, 2.0, THETA0, frames, robot.link)
+        assert step.metrics["fell"]
+        assert not python_run("nxtway_gs", controller).metrics["fell"]

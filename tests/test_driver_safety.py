@@ -587,3 +587,127 @@ def test_each_fault_records_the_tick_it_was_raised_at(params, name):
             assert 0.1 < old < 0.1 + 0.02
     finally:
         rig.driver.port.close()
+
+
+# ---------------------------------------------------------------- boundaries, v1 delays, messages
+
+def test_the_limits_are_beyond_not_at(params):
+    """Each limit is a fault only beyond it (docs/protocol.md: 'for sensor_timeout',
+    'beyond tilt_limit', 'more than max_lag behind'), checked at values exact in binary: no
+    sensor frame for exactly 0.125 s, ARM unacknowledged for exactly 0.125 s, the loop
+    exactly 0.25 s behind, |theta| exactly 0.75 rad are no fault; a hair beyond each is."""
+    from twabr_drake.model.settings import LinkSettings
+
+    link = LinkSettings(sensor_timeout=0.125, max_lag=0.25, tilt_limit=0.75)
+    limits = LatencyLimits(0.5, None, 0.125)
+
+    def judged(**change):
+        driver = HardwareDriver("loop://", params, link=link, limits=limits, clock=lambda: 0.0, version=protocol.V1)
+        try:
+            driver.armed, driver._flags = True, protocol.FLAG_ARMED
+            driver._arrival, driver._arm_time, driver._robot_armed_seen = 0.875, 0.0, True
+            driver._sampled = lambda: 0.875  # a frame sampled as it arrived: no sensor age
+            state = dict(now=1.0, lag=0.0, theta=0.0)
+            for key in ("arrival", "arm_time"):
+                if key in change:
+                    setattr(driver, "_" + key, change.pop(key))
+            if change.pop("unacknowledged", False):
+                driver._robot_armed_seen, driver._flags = False, 0
+            state.update(change)
+            driver._check_safety(1.0, state["now"], state["lag"], state["theta"], None)
+            return driver.fault
+        finally:
+            driver.port.close()
+
+    hair = 1e-9
+    assert judged() == NO_FAULT
+    assert judged(arrival=0.875) == NO_FAULT and judged(arrival=0.875 - hair) == driver_module.FAULT_SENSOR_TIMEOUT
+    assert judged(unacknowledged=True, arm_time=0.875) == NO_FAULT
+    assert judged(unacknowledged=True, arm_time=0.875 - hair) == FAULT_ARM
+    assert judged(lag=0.25) == NO_FAULT and judged(lag=0.25 + hair) == FAULT_OVERRUN
+    assert judged(theta=-0.75) == NO_FAULT and judged(theta=-0.75 - hair) == driver_module.FAULT_TILT
+
+
+def test_a_value_at_the_hard_limit_is_not_beyond_it(lockstep):
+    lockstep.set_limits(LatencyLimits(0.03, hold=1.0, hard_limit=0.125))
+    assert not lockstep._held("_stale_since", 0.125, 0.03, 1.0, 0.0)
+    assert lockstep._held("_stale_since", 0.125 + 1e-9, 0.03, 1.0, 0.0)
+
+
+def test_calibration_refuses_a_robot_armed_before_any_arm_with_the_reason(lockstep):
+    LockstepRobot(lockstep, lambda k: (raw_acc(0.0), (0, 0, 0), protocol.FLAG_ARMED))
+    with pytest.raises(ArmRefused) as err:
+        lockstep.calibrate(0.2)
+    assert str(err.value) == "the robot reports ARMED before any ARM: it is not obeying this host"
+
+
+def test_close_returns_when_the_robot_keeps_the_link_open(params):
+    """The drain after the half-close is bounded: a robot that never closes its end (nor
+    sends) does not hang the host's close."""
+    import socket
+    import threading
+
+    server = socket.create_server(("127.0.0.1", 0))
+    accepted = []
+    thread = threading.Thread(target=lambda: accepted.append(server.accept()[0]))
+    thread.start()
+    driver = HardwareDriver(f"socket://127.0.0.1:{server.getsockname()[1]}", params, version=protocol.V1)
+    thread.join(10)
+    closing = threading.Thread(target=driver.close, daemon=True)
+    closing.start()
+    closing.join(20)  # the drain's bound is 0.5 s; 20 s is a loaded machine's margin
+    try:
+        assert not closing.is_alive()
+        assert not driver.port.is_open
+    finally:
+        for conn in accepted:
+            conn.close()
+        server.close()
+
+
+class V1ArmedRobot(ArmedRobot):
+    """ArmedRobot speaking version 1 (no ack_seq)."""
+
+    def __init__(self, driver, **kw):
+        super().__init__(driver, **kw)
+        self.version = protocol.V1
+
+
+def test_a_v1_robots_loop_delay_is_the_sensor_age_at_the_send(params):
+    """v1 (no ack_seq): the loop's delay is the sensor age at the send, with the ARM round
+    trip: judged every tick, recorded within the limit too; beyond it, the fault says how it
+    was measured."""
+    def run(limit, periods):
+        driver = HardwareDriver("loop://", params, lockstep=True, version=protocol.V1,
+                                limits=LatencyLimits(0.1, limit, 0.1, "a test"))
+        robot = V1ArmedRobot(driver)
+        builder = DiagramBuilder()
+        system = builder.AddSystem(driver)
+        source = builder.AddSystem(ConstantVectorSource(np.zeros(2)))
+        builder.Connect(source.get_output_port(), system.get_input_port(0))
+        sim = Simulator(builder.Build())
+        driver.calibrate(10 * driver.Ts)
+        driver.arm()
+        for k in range(periods):
+            sim.AdvanceTo((k + 1) * driver.Ts)
+        driver.port.close()
+        return driver, robot
+
+    within, _ = run(0.05, 10)
+    assert within.fault == NO_FAULT and within.peer_version is None
+    assert within.max_loop_delay is not None and 0 < within.max_loop_delay <= 0.05
+    assert within.loop_delay is not None
+    beyond, _ = run(1e-4, 10)
+    assert beyond.fault == FAULT_LATENCY
+    assert re.fullmatch(r"the loop's delay \(sensor sampled to command applied; sensor age at the send, with the ARM "
+                        r"round trip\) was [0-9.]+ ms, beyond the 0.1 ms the run accepts \(limit from a test\)",
+                        beyond.fault_message()), beyond.fault_message()
+
+
+def test_an_acknowledged_delay_beyond_the_limit_says_acknowledged(params):
+    """v2 in lockstep: every command is acknowledged one period (10 ms) after it was
+    computed; with a 5 ms limit that is a fault at once, and it was acknowledged."""
+    driver, faults = armed_v2_run(params, LatencyLimits(0.1, 0.005, 0.1, "a test"), 3)
+    assert FAULT_LATENCY in faults
+    assert driver.fault_message() == ("the loop's delay (sensor sampled to command applied; acknowledged) was 10.0 ms, "
+                                      "beyond the 5.0 ms the run accepts (limit from a test)")

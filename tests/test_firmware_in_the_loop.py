@@ -192,7 +192,7 @@ def _generated_controller(robot_name, controller, out_dir, reference, precision=
     robot = load_robot(robot_name)
     options = run_options(controller, robot.params, loop_options(robot.control, controller), lockstep=True)
     d = design(robot.params, options)
-    rates = rates_of(plan_loop_reference(robot.params, options, reference, shape=True, gains=d))
+    rates = rates_of(plan_loop_reference(robot.params, options, reference, shape=True, gains=d, on_robot=True))
     out_dir.mkdir(parents=True, exist_ok=True)
     for name, text in emit(d, robot.params, options, precision, rates, robot.link, robot_name).items():
         (out_dir / name).write_text(text)

@@ -59,7 +59,8 @@ def loop_of(robot_file, reference):
     from twabr_drake.simulation.reference_plan import plan_loop_reference, rates_of
 
     options = run_options(CONTROLLER, robot_file.params, loop_options(robot_file.control, CONTROLLER), lockstep=True)
-    plan = plan_loop_reference(robot_file.params, options, reference, robot_file.link.tilt_limit, shape=True)
+    plan = plan_loop_reference(robot_file.params, options, reference, robot_file.link.tilt_limit, shape=True,
+                               on_robot=True)
     return options, rates_of(plan)
 
 

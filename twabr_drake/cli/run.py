@@ -40,7 +40,7 @@ def cmd_run(args):
         plan = ExcitationPlan(excitation)
     else:
         plan = plan_loop_reference(params, options, (args.ref_x, args.ref_alpha), link.tilt_limit,
-                                   shape=args.shape_reference)
+                                   shape=args.shape_reference, on_robot=True)
     warn_late_arrival("run", plan, args.duration)
     mode = "lockstep" if args.lockstep else "real time"
     if not args.json:

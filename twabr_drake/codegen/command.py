@@ -64,7 +64,7 @@ def codegen_loop(args):
     d = design(robot.design_params, options)
     reference = (getattr(args, "ref_x", 0.0), getattr(args, "ref_alpha", 0.0))
     plan = plan_loop_reference(robot.design_params, options, reference, robot.link.tilt_limit,
-                               shape=getattr(args, "shape_reference", False), gains=d)
+                               shape=getattr(args, "shape_reference", False), gains=d, on_robot=True)
     return robot, options, d, rates_of(plan), plan
 
 

@@ -203,13 +203,38 @@ class LoopRun:
 STEPS_PER_PERIOD = 4
 
 
+class TorqueFrameValues(LeafSystem):
+    """The torque the robot applies: input ``torque`` (N m) rounded to the float32 of a
+    TORQUE frame's payload (docs/protocol.md), output ``applied``.
+
+    Both loops apply their commands through it, as the emulator (and a robot) applies
+    what the frame carries. It also keeps the two loops on one trajectory: commands
+    that differ in the last bits of a double (numpy's BLAS sums in another order than
+    the C) become the same float32, so the plant, and every frame after, stay the same
+    (without it the unstable tilt mode grows the last-bit difference until an encoder
+    count flips, about 2.5 s into a run).
+    """
+
+    def __init__(self):
+        super().__init__()
+        self._torque = self.DeclareVectorInputPort("torque", 2)
+        self.DeclareVectorOutputPort("applied", 2, self._calc)
+
+    def _calc(self, context, output):
+        output.SetFromVector(self._torque.Eval(context).astype(np.float32).astype(float))
+
+
 def _plant_and_frames(builder, params, frames: FrameSettings, duration, theta0, rotor, Ts):
+    """The plant behind its sensor frames and the float32 torque of the link; returns
+    (plant, sensors, the torque input port, x0)."""
     x0 = np.zeros(6)
     x0[4] = theta0
     plant = builder.AddNamedSystem("plant", TwabrPlant(params, rotor))
     sensors = builder.AddNamedSystem("sensor_frames", SensorFrames(params, frames, Ts, duration, x0))
+    applied = builder.AddNamedSystem("torque_frame", TorqueFrameValues())
+    builder.Connect(applied.GetOutputPort("applied"), plant.GetInputPort("torque"))
     builder.Connect(plant.GetOutputPort("state"), sensors.GetInputPort("state"))
-    return plant, sensors, x0
+    return plant, sensors, applied.GetInputPort("torque"), x0
 
 
 def _simulate(diagram, plant, x0, Ts, duration, logs, before=None):
@@ -248,12 +273,12 @@ def run_sil_loop(params, library: ChainLibrary, reference=(0.0, 0.0), duration: 
     """
     Ts = params.sample_time
     builder = DiagramBuilder()
-    plant, sensors, x0 = _plant_and_frames(builder, params, frames, duration, theta0, rotor, Ts)
+    plant, sensors, torque_in, x0 = _plant_and_frames(builder, params, frames, duration, theta0, rotor, Ts)
     chain = builder.AddNamedSystem("generated_chain", GeneratedChain(library, Ts))
     target = builder.AddNamedSystem("reference", ConstantVectorSource(np.asarray(reference, dtype=float)))
     builder.Connect(sensors.GetOutputPort("frame"), chain.GetInputPort("frame"))
     builder.Connect(target.get_output_port(), chain.GetInputPort("reference"))
-    builder.Connect(chain.GetOutputPort("torque"), plant.GetInputPort("torque"))
+    builder.Connect(chain.GetOutputPort("torque"), torque_in)
     logs = {"state": LogVectorOutput(plant.GetOutputPort("state"), builder, Ts),
             "torque": LogVectorOutput(chain.GetOutputPort("torque"), builder, Ts),
             "frame": LogVectorOutput(sensors.GetOutputPort("frame"), builder, Ts),
@@ -276,13 +301,13 @@ def run_python_loop(params, options, design=None, reference=(0.0, 0.0), referenc
     d = design if design is not None else make_design(params, options)
     Ts = d.Ts
     inner = DiagramBuilder()
-    plant, sensors, x0 = _plant_and_frames(inner, params, frames, duration, theta0, options.rotor, Ts)
+    plant, sensors, torque_in, x0 = _plant_and_frames(inner, params, frames, duration, theta0, options.rotor, Ts)
     cal = calibrate(sensors.calibration_frames())
     sensing = inner.AddNamedSystem("host_sensing", HostSensing(params, link, cal, Ts))
     inner.Connect(sensors.GetOutputPort("frame"), sensing.GetInputPort("frame"))
     logs = {"state": LogVectorOutput(plant.GetOutputPort("state"), inner, Ts),
             "frame": LogVectorOutput(sensors.GetOutputPort("frame"), inner, Ts)}
-    inner.ExportInput(plant.GetInputPort("torque"), "torque")
+    inner.ExportInput(torque_in, "torque")
     inner.ExportOutput(sensing.GetOutputPort("state"), "state")
     inner.ExportOutput(sensing.GetOutputPort("measurement"), "measurement")
     robot = inner.Build()

@@ -138,12 +138,14 @@ class ReferencePlan:
     torque_checked: bool = True  # False: the controller keeps the torque limit itself (MPC), tilt checked only
     unit: str = "N m"  # of the command and its limit: an actuator's (V for a DC motor, rad/s^2 for a stepper)
     reason: str = ""  # another check's reason the step was shaped (a stepper's pull-out torque)
+    step_torque_margin: float = STEP_TORQUE_MARGIN  # the fraction of the limit a step's nominal peak may use
 
     def describe(self) -> str:
         """One line for the command's output: the step, or the ramp and which nominal peak
         was beyond its bound; every peak printed beside its bound so that the comparison reads true."""
         x_r, alpha_r = self.target
-        torque, tilt = peak_clauses(self.peaks, self.torque_limit, self.tilt_limit, self.margin, self.unit)
+        torque, tilt = peak_clauses(self.peaks, self.torque_limit, self.tilt_limit, self.margin, self.unit,
+                                    self.step_torque_margin)
         kept = (f"; the {_command(self.unit)} is the controller's own to limit: it keeps {self.torque_limit:g} "
                 f"{self.unit}, its unconstrained nominal peak {self.peaks.torque:.4g} {self.unit}")
         if self.mode == "step":
@@ -158,8 +160,8 @@ class ReferencePlan:
 
     @property
     def torque_ok(self) -> bool:
-        """The nominal step's peak torque within :data:`STEP_TORQUE_MARGIN` of the torque limit."""
-        return self.peaks.torque <= STEP_TORQUE_MARGIN * self.torque_limit
+        """The nominal step's peak torque within ``step_torque_margin`` of the torque limit."""
+        return self.peaks.torque <= self.step_torque_margin * self.torque_limit
 
     @property
     def tilt_ok(self) -> bool:
@@ -173,16 +175,17 @@ def _command(unit: str) -> str:
 
 
 def peak_clauses(peaks: StepPeaks, torque_limit: float, tilt_limit: float, margin: float,
-                 unit: str = "N m") -> tuple[str, str]:
+                 unit: str = "N m", step_torque_margin: float = STEP_TORQUE_MARGIN) -> tuple[str, str]:
     """("peak torque 0.3802 N m > the torque limit 0.38 N m", "peak tilt 0.2 rad <= 0.4 rad (0.5 of the
     tilt limit 0.8 rad)"): each nominal peak against its bound, with the comparison that holds, printed
     with the digits that make it read true (:func:`twabr_drake.numeric.format_compare`). ``unit``: the
-    command's (an actuator's V or rad/s^2: "peak command 7.9 V <= the command limit 8 V")."""
-    torque_bound = STEP_TORQUE_MARGIN * torque_limit
+    command's (an actuator's V or rad/s^2: "peak command 7.9 V <= the command limit 8 V");
+    ``step_torque_margin``: the fraction of the limit the peak may use ("0.9 of the torque limit")."""
+    torque_bound = step_torque_margin * torque_limit
     value, bound = format_compare(peaks.torque, torque_bound)
     sign = ">" if peaks.torque > torque_bound else "<="
     what = _command(unit)
-    where = f"the {what} limit" if STEP_TORQUE_MARGIN == 1 else f"{STEP_TORQUE_MARGIN:g} of the {what} limit"
+    where = f"the {what} limit" if step_torque_margin == 1 else f"{step_torque_margin:g} of the {what} limit"
     torque = f"peak {what} {value} {unit} {sign} {where} {bound} {unit}"
     tilt_bound = margin * tilt_limit
     value, bound = format_compare(peaks.tilt, tilt_bound)
@@ -202,7 +205,8 @@ class InfeasibleStep(InputError):
 
 def plan_reference(design: Design, reference, torque_limit: float, tilt_limit: float = DEFAULT_TILT_LIMIT,
                    shape: bool = False, check_torque: bool = True, margin: float = SHAPING_MARGIN,
-                   max_rates=(math.inf, math.inf), unit: str = "N m") -> ReferencePlan:
+                   max_rates=(math.inf, math.inf), unit: str = "N m",
+                   step_torque_margin: float = STEP_TORQUE_MARGIN) -> ReferencePlan:
     """Check a step to ``reference`` against the limits; shape it or refuse it.
 
     Parameters
@@ -218,6 +222,9 @@ def plan_reference(design: Design, reference, torque_limit: float, tilt_limit: f
         reference still keeps the unconstrained loop's torque bound).
     max_rates : (2,) m/s, rad/s; upper bounds on the shaped reference's rates
         (e.g. ``margin`` times the MPC's speed bound ``v_max``).
+    step_torque_margin : fraction of the torque limit a step's nominal peak torque may
+        use (1: up to the limit, where the linear model still holds; ``twabr run``
+        leaves headroom for the robot's sensing errors).
     margin : fraction of the limits a step's nominal peaks, and the shaped
         reference's bounds, may use. A step that uses more leaves the linear
         model's range: a 2.2 m step of the BalanceBug under the observer, peak
@@ -227,25 +234,27 @@ def plan_reference(design: Design, reference, torque_limit: float, tilt_limit: f
     for name, value in (("torque_limit", torque_limit), ("tilt_limit", tilt_limit)):
         if not (math.isfinite(value) and value > 0):
             raise InputError(f"{name} must be a finite number > 0, got {value!r}")
-    if not 0 < margin <= 1:
-        raise InputError(f"margin must be in (0, 1], got {margin!r}")
+    for name, value in (("margin", margin), ("step_torque_margin", step_torque_margin)):
+        if not 0 < value <= 1:
+            raise InputError(f"{name} must be in (0, 1], got {value!r}")
     peaks = step_peaks(design, reference)
     Ts = design.Ts
     # The torque is linear up to the limit; the tilt is where the model's nonlinearity bites.
-    torque_ok = not check_torque or peaks.torque <= STEP_TORQUE_MARGIN * torque_limit
+    torque_ok = not check_torque or peaks.torque <= step_torque_margin * torque_limit
     tilt_ok = peaks.tilt <= margin * tilt_limit
     if torque_ok and tilt_ok:
         return ReferencePlan("step", reference, (math.inf, math.inf), 0.0, peaks, torque_limit, tilt_limit, margin,
-                             check_torque, unit)
+                             check_torque, unit, step_torque_margin=step_torque_margin)
     if not shape:
-        torque, tilt = peak_clauses(peaks, torque_limit, tilt_limit, margin, unit)
+        torque, tilt = peak_clauses(peaks, torque_limit, tilt_limit, margin, unit, step_torque_margin)
         what = [c for c, ok in ((torque, torque_ok), (tilt, tilt_ok)) if not ok]
         raise InfeasibleStep(f"the nominal closed loop reaches {' and '.join(what)}", reference)
     # Ramp time T: bounds peaks.torque_l1 / T <= margin * torque_limit and the same for the tilt.
     T = max(peaks.tilt_l1 / (margin * tilt_limit), peaks.torque_l1 / (margin * torque_limit), Ts,
             *(abs(v) / cap for v, cap in zip(reference, max_rates)))
     rates = tuple(abs(v) / T for v in reference)
-    return ReferencePlan("shaped", reference, rates, T, peaks, torque_limit, tilt_limit, margin, check_torque, unit)
+    return ReferencePlan("shaped", reference, rates, T, peaks, torque_limit, tilt_limit, margin, check_torque, unit,
+                         step_torque_margin=step_torque_margin)
 
 
 class ReferenceShaper(LeafSystem):

@@ -372,7 +372,7 @@ class RobotEmulator:
         if st.encoder_jump is not None and self.t >= st.encoder_jump:
             counts[0] = 2**31 - 1
         v_dot = 0.0 if not self.ever_armed else (s[V] - self._prev_v) / self._span
-        if not getattr(self.plant, "body_moves", True):  # on the stand: the wheels turn, the body is still
+        if st.on_stand:  # the wheels turn, the body is still (StandPlant): the IMU sees gravity only
             v_dot, s = 0.0, np.where(np.isin(np.arange(NUM_STATES), (ALPHA_DOT, THETA_DOT)), 0.0, s)
         g, theta = self.params.g, s[THETA]
         noise = self.rng.normal(size=6)

@@ -14,8 +14,8 @@ does not move) and any Coulomb friction beyond the actuator's own (an emulator
 The state keeps the plant's lab layout [x, v, alpha, alpha_dot, theta, theta_dot] so the
 emulator's encoders (``wheel_angles(x, alpha)``) read the wheels as on the ground: x and
 alpha are the odometry of the wheel angles, theta is ``theta_stand`` and theta_dot 0.
-The body does not move: the IMU of a robot on the stand reads gravity only (the emulator
-asks :attr:`StandPlant.body_moves`).
+The body does not move: the IMU of a robot on the stand reads gravity only (the emulator's
+sensor model knows it from ``EmulatorSettings.on_stand``).
 """
 
 from __future__ import annotations
@@ -34,8 +34,6 @@ class StandPlant(LeafSystem):
 
     Input ``torque`` [T_r, T_l] (N m, on the wheels); output ``state`` (the lab's six
     states, continuous)."""
-
-    body_moves = False  # the IMU sees no motion of the body, only gravity
 
     def __init__(self, params: RobotParams, theta_stand: float = 0.0):
         super().__init__()
