@@ -325,3 +325,9 @@ def test_simulate_reports_the_nonidealities_and_the_limit_cycle(tmp_path):
     text = run_cli("simulate", "--params", robot, "--controller", "observer", "--theta0", "0.05", "--duration", "2",
                    "--deadband-compensation", "0.02").stdout
     assert "deadband 0.02 N m" in text and "deadband compensation 0.02 N m" in text and "limit cycle: none" in text
+
+
+def test_the_robustness_page_labels_the_nonidealities_with_their_units():
+    from twabr_drake.reporting.robustness_plot import unit_of  # noqa: I001  (matplotlib's module: this test only)
+
+    assert [unit_of(k) for k in rb.NONIDEAL_KEYS] == ["N m", "N m", "rad"]  # coulomb_friction, deadband, backlash

@@ -11,7 +11,8 @@ MAX_DRIVERS = 8  # bars in the drivers panel (the strongest by |rho|)
 MAX_TICKS = 5  # numeric ticks on the top driver's axis (its values can be long: 1.234e-05)
 TICK_ROTATION = 30  # deg, the top driver's tick labels
 NO_SETTLED = "no sample settled"
-EXTRA_UNITS = {"theta0": "rad"}  # study factors that are not robot-file keys
+# study factors that are not robot-file keys (theta0, the actuator's nonidealities of --spec)
+EXTRA_UNITS = {"theta0": "rad", "deadband": "N m", "backlash": "rad", "coulomb_friction": "N m"}
 
 
 def unit_of(name: str) -> str:
