@@ -1,8 +1,9 @@
 """The generated controller on an emulated Cortex-M4F (QEMU mps2-an386): size and cost per step.
 
 For each controller and precision: the chain generated for the packaged
-BalanceBug (its 1 m, pi/2 maneuver's reference shaping) runs over the sensor
-frames of that maneuver recorded from the Python host chain in the loop
+BalanceBug (its 1 m, pi/2 maneuver planned as ``twabr run`` plans it, or with
+``--step`` as a plain step) runs over the sensor frames of that maneuver
+recorded from the Python host chain in the loop
 (``twabr_drake.codegen.sil.run_python_loop``: 0.5 s of calibration frames at
 rest, then one frame per 10 ms period), on QEMU under ``-icount shift=0``
 (H1's runner, ``twabr_drake/hardware/mcu.py``). Prints ``flash_bytes`` and
@@ -13,7 +14,7 @@ whether the issue's targets are met: linear controllers under 3,000
 instructions per step and 16 KiB of flash in single precision; MPC (N = 20)
 under 168,000 instructions per step and 256 KiB of flash.
 
-    python benchmarks/mcu.py [--json] [--controllers pole,observer,lqr,lqi,mpc] [--duration S]
+    python benchmarks/mcu.py [--json] [--controllers pole,observer,lqr,lqi,mpc] [--duration S] [--step]
 """
 
 from __future__ import annotations
@@ -32,8 +33,10 @@ MPC_TARGET = {"instructions_per_step": 168_000, "flash_bytes": 256 * 1024}  # N 
 MANEUVER = (1.0, math.pi / 2)
 
 
-def recorded_frames(controller: str, robot_name: str = "balancebug", duration: float = 7.0):
-    """(setup, calibration frames, step frames) of the maneuver through the Python host chain."""
+def recorded_frames(controller: str, robot_name: str = "balancebug", duration: float = 7.0, step: bool = False):
+    """(setup, calibration frames, step frames) of the maneuver through the Python host chain:
+    planned as ``twabr run`` plans it (``step``: as a plain step, the simulation's plan: for
+    MPC the worst case, its torque box and soft bounds active over the first samples)."""
     from twabr_drake.controllers.options import loop_options
     from twabr_drake.codegen.frames import FrameSettings
     from twabr_drake.codegen.sil import run_python_loop
@@ -46,7 +49,8 @@ def recorded_frames(controller: str, robot_name: str = "balancebug", duration: f
     mpc = {"horizon": 20} if controller == "mpc" else {}
     options = run_options(controller, robot.params, loop_options(robot.control, controller, mpc=mpc), lockstep=True)
     d = design(robot.params, options)
-    rates = rates_of(plan_loop_reference(robot.params, options, MANEUVER, shape=True, gains=d, on_robot=True))
+    rates = None if step else rates_of(plan_loop_reference(robot.params, options, MANEUVER, shape=True, gains=d,
+                                                           on_robot=True))
     run = run_python_loop(robot.params, options, d, MANEUVER, rates, duration, 0.02,
                           FrameSettings(counts_per_rev=robot.sensors.counts_per_rev), robot.link)
     return (robot, options, d, rates), run.calibration, run.frame.T
@@ -98,7 +102,10 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--controllers", default="pole,observer,lqr,lqi,mpc")
-    parser.add_argument("--duration", type=float, default=7.0, help="s of the maneuver recorded")
+    parser.add_argument("--duration", type=float, default=7.0, help="s of the maneuver recorded (default 7)")
+    parser.add_argument("--step", action="store_true",
+                        help="record the maneuver as a plain step (simulate's plan) instead of run's plan (shaped "
+                             "where its nominal peak torque passes 0.9 of the limit): MPC's worst case")
     args = parser.parse_args(argv)
     missing = mcu.toolchain_missing()
     if missing:
@@ -106,7 +113,7 @@ def main(argv=None) -> int:
         return 1
     rows = []
     for controller in args.controllers.split(","):
-        setup, calibration, frames = recorded_frames(controller, duration=args.duration)
+        setup, calibration, frames = recorded_frames(controller, duration=args.duration, step=args.step)
         for precision in ("single", "double"):
             row = measure(controller, precision, setup, calibration, frames)
             row.pop("torque"), row.pop("files")
