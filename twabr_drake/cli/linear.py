@@ -7,7 +7,7 @@ import numpy as np
 from twabr_drake.analysis.discretize import discretize
 from twabr_drake.analysis.linearize import controllability, linearize, observability, output_matrix
 from twabr_drake.cli.common import finite_float, format_matrix, print_json
-from twabr_drake.model.params import load_params
+from twabr_drake.model.robot_file import load_robot
 from twabr_drake.model.plant import INPUT_NAMES, MEASUREMENT_NAMES, STATE_NAMES
 
 
@@ -19,14 +19,16 @@ def add_model_args(p):
 
 
 def _linear_report(args, discrete):
-    params = load_params(args.params)
-    A, B = linearize(params, args.equilibrium, args.rotor)
+    robot = load_robot(args.params)  # its actuator: the model's input is the actuator's command
+    params, actuator = robot.params, robot.actuator
+    A, B = linearize(params, args.equilibrium, args.rotor, actuator)
     C = output_matrix()
     eig = np.linalg.eigvals(A)
     eig = eig[np.lexsort((eig.imag, eig.real))]
     ctrb, obsv = controllability(A, B), observability(A, C)
     result = {
-        "equilibrium": args.equilibrium, "rotor": args.rotor,
+        "equilibrium": args.equilibrium, "rotor": args.rotor, "actuator": actuator.type,
+        "input_unit": actuator.command_unit,
         "state_names": list(STATE_NAMES), "input_names": list(INPUT_NAMES),
         "output_names": list(MEASUREMENT_NAMES),
         "A": A, "B": B, "C": C, "D": np.zeros((C.shape[0], B.shape[1])), "dt": 0.0,
@@ -48,7 +50,9 @@ def _linear_report(args, discrete):
         print_json(result)
         return 0
     title = "Discretized" if discrete else "Linearized"
-    print(f"{title} TWABR about {args.equilibrium} (rotor: {args.rotor}), x_dot = A x + B u")
+    print(f"{title} TWABR about {args.equilibrium} (rotor: {args.rotor}), x_dot = A x + B u"
+          + ("" if actuator.is_ideal_torque else f", u the {actuator.type}'s {actuator.command_meaning} "
+             f"({actuator.command_unit})"))
     print(format_matrix("A", A, STATE_NAMES, STATE_NAMES))
     print(format_matrix("B", B, STATE_NAMES, INPUT_NAMES))
     print(format_matrix("C", C, MEASUREMENT_NAMES, STATE_NAMES))
