@@ -331,3 +331,12 @@ def test_the_robustness_page_labels_the_nonidealities_with_their_units():
     from twabr_drake.reporting.robustness_plot import unit_of  # noqa: I001  (matplotlib's module: this test only)
 
     assert [unit_of(k) for k in rb.NONIDEAL_KEYS] == ["N m", "N m", "rad"]  # coulomb_friction, deadband, backlash
+
+
+def test_simulate_codegen_refuses_the_nonidealities_it_cannot_model(tmp_path):
+    robot = tmp_path / "bb_backlash.yaml"
+    robot.write_text((REPO / "models" / "balancebug.yaml").read_text() + "actuator:\n  backlash: 0.01\n")
+    proc = run_cli("simulate", "--codegen", "--params", robot, "--duration", "1")
+    assert proc.returncode == 2 and "does not apply with --codegen" in proc.stderr
+    proc = run_cli("simulate", "--codegen", "--deadband-compensation", "0.02", "--duration", "1")
+    assert proc.returncode == 2 and "deadband_compensation" in proc.stderr

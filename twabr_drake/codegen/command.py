@@ -20,6 +20,7 @@ from pathlib import Path
 
 from twabr_drake.errors import InputError
 from twabr_drake.cli.common import command_options, robot_control
+from twabr_drake.model.actuators.nonideal import Nonidealities
 from twabr_drake.hardware.run import run_options
 from twabr_drake.simulation.closed_loop import design
 from twabr_drake.simulation.reference_plan import plan_loop_reference, rates_of
@@ -139,6 +140,10 @@ def simulate_codegen(args, precision: str = "double", duration=None, theta0=None
     from twabr_drake.codegen.sil import ChainLibrary, compile_library, run_sil_loop  # only for twabr simulate --codegen
 
     robot, options, d, rates, plan = codegen_loop(args)
+    if Nonidealities.from_section(robot.actuator).any or options.deadband_compensation:
+        raise InputError(f"{robot.source}: actuator deadband, backlash or coulomb_friction (or "
+                         "deadband_compensation) does not apply with --codegen: the SIL loop's plant is the ideal "
+                         "torque source and the generated chain has no compensation; simulate without --codegen")
     files, report = generate(robot, options, d, rates, precision)
     library = ChainLibrary(compile_library(files), precision)
     frames = FrameSettings(counts_per_rev=robot.sensors.counts_per_rev, seed=getattr(args, "seed", 0))
