@@ -371,3 +371,26 @@ def test_on_the_stand_the_imu_reads_gravity_while_the_wheels_spin(params, extra)
     g = params.g * protocol.ACCEL_LSB_PER_MS2
     assert acc == pytest.approx([-g * math.sin(STAND_LEAN), 0, g * math.cos(STAND_LEAN)], abs=1)
     assert gyro == [0, 0, 0]
+
+
+def test_a_stepper_robot_is_checked_in_its_command_unit(tmp_path):
+    """The BalanceBug's steppers take an acceleration: zero holds the speed, so each step brakes
+    what it built up; no deadband check (not a torque); the fault is still named exactly."""
+    stepper = REPO / "models" / "balancebug_stepper.yaml"
+    robot = load_robot(stepper)
+    truth = tmp_path / "stand.csv"
+    bot = RobotEmulator(robot.params, EmulatorSettings(max_time=60.0, on_stand=True, theta0=STAND_LEAN,
+                                                       invert_encoder=("l",)), truth_path=truth,
+                        actuator=robot.actuator)
+    lines = queue.Queue()
+    thread = threading.Thread(target=serve_tcp, args=(bot, "127.0.0.1:0", lines.put, True), daemon=True)
+    thread.start()
+    url = re.search(r"socket://\S+", lines.get(timeout=30)).group(0)
+    driver = HardwareDriver(url, robot.params, lockstep=True, command_limit=robot.actuator.command_limit(robot.params))
+    said = []
+    report = check_robot(driver, robot.params, Wiring(), robot.sensors.counts_per_rev, TruthWatcher(truth, robot.params),
+                         say=said.append, actuator=robot.actuator)
+    thread.join(30)
+    assert report.aborted is None and report.faults == ["invert-encoder l"]
+    assert "deadband" not in {c.name for c in report.checks}
+    assert any("rad/s^2" in line for line in said)

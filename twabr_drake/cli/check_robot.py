@@ -47,7 +47,8 @@ def cmd_check_robot(args):
     path = _resolve(args.params)
     if args.write_patched:
         data = read_yaml(path, "parameter file")  # read before anything moves: a bad file is an error now
-    driver = HardwareDriver(args.port, params, link=robot.link, lockstep=args.lockstep, wiring=wiring)
+    driver = HardwareDriver(args.port, params, link=robot.link, lockstep=args.lockstep, wiring=wiring,
+                            command_limit=robot.actuator.command_limit(params))
 
     def stop(signum, frame):
         raise _Stop(signum)
@@ -56,7 +57,7 @@ def cmd_check_robot(args):
     say(f"check-robot: {robot.source} on {args.port} ({'lockstep' if args.lockstep else 'real time'}); "
         f"wiring keys applied: {_describe(wiring)}; Ctrl-C stops (zero torque, DISARM)")
     try:
-        report = check_robot(driver, params, wiring, robot.sensors.counts_per_rev, observe, say)
+        report = check_robot(driver, params, wiring, robot.sensors.counts_per_rev, observe, say, robot.actuator)
     except (KeyboardInterrupt, _Stop) as err:
         signum = err.signum if isinstance(err, _Stop) else signal.SIGINT
         sys.stderr.write(f"check-robot: stopped by {signal.Signals(signum).name}; zero torque sent, robot disarmed\n")

@@ -41,6 +41,7 @@ from twabr_drake.hardware import protocol
 from twabr_drake.hardware.driver import HardwareDriver
 from twabr_drake.hardware.sensing import accel_tilt
 from twabr_drake.hardware.wiring_faults import LEFT, RIGHT, Wiring, encoder_keys, motor_keys, wrap_degrees
+from twabr_drake.model.actuators.config import COMMAND_UNITS, STEPPER
 from twabr_drake.model.plant import wheel_angles
 from twabr_drake.model.sensors import WHEELS
 from twabr_drake.model.settings import SENSOR_FRAMES_PER_PERIOD
@@ -61,6 +62,7 @@ SETTLE_TIME = 0.5  # s of zero torque after a ramp or drive (the wheel coasts to
 COUNTS_TOLERANCE = 0.03  # relative: counts per revolution
 FRAME_RATE_TOLERANCE = 0.1  # relative
 JITTER_LIMIT_FRACTION = 0.5  # of Ts: p99 period jitter (the run's "late tick")
+ACCELERATION_UNIT = COMMAND_UNITS[STEPPER]  # a command the wheel's speed integrates (rad/s^2)
 ANNOUNCE_PAUSE = 1.0  # s between announcing a step and moving anything (real time only)
 # s without a sensor frame before the sequence stops: on the stand, with torques this small and the robot's
 # own 100 ms watchdog zeroing them, a host stall is ridden through (twabr run stops at link.sensor_timeout)
@@ -188,8 +190,11 @@ class BringUp:
     """The link for the sequence: a HardwareDriver (the robot file's wiring undone), one
     command per period, in real time or lockstep."""
 
-    def __init__(self, driver: HardwareDriver, say=print, pause: bool = True):
+    def __init__(self, driver: HardwareDriver, say=print, pause: bool = True, integrating: bool = False):
         self.driver, self.say = driver, say
+        # an acceleration command (a stepper): zero holds the wheel's speed; settle() brakes it first
+        self.integrating = integrating
+        self.command_speed = np.zeros(2)  # rad/s, the integral of the commands sent (integrating only)
         self.Ts = driver.Ts
         self.pause = pause and not driver.lockstep
         self.samples = []  # (robot time, fields) of every accepted frame
@@ -202,8 +207,9 @@ class BringUp:
         if torque is None:
             d._write(protocol.HEARTBEAT)
         else:
-            d.sent = np.clip(np.asarray(torque, dtype=float), -d.params.torque_limit, d.params.torque_limit)
+            d.sent = np.clip(np.asarray(torque, dtype=float), -d.command_limit, d.command_limit)
             d._write(protocol.TORQUE, tuple(d.sent))
+            self.command_speed += d.sent * self.Ts
         if not d.lockstep:
             self._next += self.Ts
             delay = self._next - time.monotonic()
@@ -239,6 +245,17 @@ class BringUp:
         for _ in range(max(1, round(seconds / self.Ts))):
             self.period(torque)
         return self.samples[start:]
+
+    def settle(self):
+        """The wheels to rest: a torque or voltage command set to zero (they coast down); an
+        acceleration command first brakes the speed it has built up. Then SETTLE_TIME s at zero."""
+        if self.integrating:
+            brake = RAMP_MAX_FRACTION * self.driver.command_limit
+            for _ in range(round(DRIVE_TIME / self.Ts)):
+                if not np.any(np.abs(self.command_speed) > 1e-9):
+                    break
+                self.period(-np.clip(self.command_speed / self.Ts, -brake, brake))
+        self.run(SETTLE_TIME, np.zeros(2))
 
     def announce(self, text):
         self.say(f"check-robot: {text}")
@@ -315,11 +332,12 @@ def _link_check(b: BringUp, t, start_wall, expected_rate) -> Check:
     return Check("link", ok_rate and ok_jitter, measured, expected, "", note)
 
 
-def _ramp(b: BringUp, channel: int, limit: float):
-    """A slow torque ramp on one channel: (the torque at which an encoder moved, or None)."""
+def _ramp(b: BringUp, channel: int, limit: float, unit: str = "N m"):
+    """A slow ramp of the command (a torque, N m, for a ``type: torque`` actuator) on one channel:
+    (the command at which an encoder moved, or None)."""
     rate, top = RAMP_RATE_FRACTION * limit, RAMP_MAX_FRACTION * limit
-    b.announce(f"step 2, ramp: the {'right' if channel == RIGHT else 'left'} wheel's torque rises slowly "
-               f"({rate:.3g} N m/s, at most {top:.3g} N m) until it turns")
+    b.announce(f"step 2, ramp: the {'right' if channel == RIGHT else 'left'} wheel's command rises slowly "
+               f"({rate:.3g} {unit}/s, at most {top:.3g} {unit}) until it turns")
     start = b.counts()
     torque = 0.0
     while torque < top:
@@ -328,16 +346,16 @@ def _ramp(b: BringUp, channel: int, limit: float):
         u[channel] = torque
         b.period(u)
         if np.max(np.abs(b.counts() - start)) >= MOVE_COUNTS:
-            b.run(SETTLE_TIME, np.zeros(2))
+            b.settle()
             return torque
-    b.run(SETTLE_TIME, np.zeros(2))
+    b.settle()
     return None
 
 
-def _drive(b: BringUp, channel: int, torque: float, counts_per_rev: int, observe):
+def _drive(b: BringUp, channel: int, torque: float, counts_per_rev: int, observe, unit: str = "N m"):
     """Drive one channel forward (up to one revolution or DRIVE_TIME); (encoder counts moved, seen motion)."""
     name = "right" if channel == RIGHT else "left"
-    b.announce(f"step 3, drive: the {name} wheel forward at {torque:.3g} N m for up to {DRIVE_TIME:g} s "
+    b.announce(f"step 3, drive: the {name} wheel forward at {torque:.3g} {unit} for up to {DRIVE_TIME:g} s "
                "(one revolution)")
     start, t0, tilt0 = b.counts(), b.robot_time, b.tilt()
     u = np.zeros(2)
@@ -349,7 +367,7 @@ def _drive(b: BringUp, channel: int, torque: float, counts_per_rev: int, observe
                           "a stand")
         if np.max(np.abs(b.counts() - start)) >= counts_per_rev:
             break
-    b.run(SETTLE_TIME, np.zeros(2))
+    b.settle()
     moved = b.counts() - start
     seen = observe(f"the {name} wheel's command", t0, b.robot_time)
     return moved, seen
@@ -388,12 +406,18 @@ def _assignment_checks(kind, matrix, present: Wiring) -> list:
     return checks
 
 
-def check_robot(driver: HardwareDriver, params, wiring: Wiring, counts_per_rev: int, observe, say=print) -> Report:
+def check_robot(driver: HardwareDriver, params, wiring: Wiring, counts_per_rev: int, observe, say=print,
+                actuator=None) -> Report:
     """The whole sequence (see the module docstring) on an open ``driver`` whose wiring is
     ``wiring`` (the robot file's); ``observe(prompt, t0, t1) -> WheelMotion`` sees the
-    wheels. Zero torque and DISARM at the end, whatever happens."""
-    b = BringUp(driver, say)
-    limit = params.torque_limit
+    wheels. ``actuator`` (the robot file's ActuatorConfig; None: a torque source): the
+    command's unit; the steps scale with the driver's ``command_limit``, and the deadband
+    check (a torque) is made for a ``type: torque`` robot only. Zero torque and DISARM at
+    the end, whatever happens."""
+    b = BringUp(driver, say, integrating=actuator is not None and actuator.command_unit == ACCELERATION_UNIT)
+    limit = driver.command_limit
+    unit = "N m" if actuator is None else actuator.command_unit
+    torque_type = actuator is None or actuator.is_ideal_torque
     checks, aborted = [], None
     expected_rate = SENSOR_FRAMES_PER_PERIOD / params.sample_time
     try:
@@ -403,17 +427,19 @@ def check_robot(driver: HardwareDriver, params, wiring: Wiring, counts_per_rev: 
         b.announce("arming: the wheels may turn from now on; Ctrl-C stops (zero torque, DISARM)")
         driver.arm()
         b.run(0.1, np.zeros(2))
-        starts = [_retried(b, _ramp, k, limit) for k in (RIGHT, LEFT)]
+        starts = [_retried(b, _ramp, k, limit, unit) for k in (RIGHT, LEFT)]
         if any(s is None for s in starts):
             raise Aborted(f"no encoder moved on the {' and '.join(WHEELS[k] for k, s in enumerate(starts) if s is None)} "
                           f"channel up to {RAMP_MAX_FRACTION * limit:.3g} N m: is the motor driver powered?")
         measured = min(starts)
-        ok = measured <= DEADBAND_LIMIT_FRACTION * limit
-        new = round(wiring.deadband + measured, 3)
-        checks.append(Check("deadband", ok, [round(s, 4) for s in starts], f"<= {DEADBAND_LIMIT_FRACTION * limit:.3g}",
-                            "N m", "the torque at which each channel's wheel starts to turn",
-                            None if ok else "deadband", {} if ok else {"actuator": {"deadband": new}}))
-        motions = [_retried(b, _drive, k, starts[k] + DRIVE_FRACTION * limit, counts_per_rev, observe)
+        if torque_type:
+            ok = measured <= DEADBAND_LIMIT_FRACTION * limit
+            new = round(wiring.deadband + measured, 3)
+            checks.append(Check("deadband", ok, [round(s, 4) for s in starts],
+                                f"<= {DEADBAND_LIMIT_FRACTION * limit:.3g}", "N m",
+                                "the torque at which each channel's wheel starts to turn",
+                                None if ok else "deadband", {} if ok else {"actuator": {"deadband": new}}))
+        motions = [_retried(b, _drive, k, starts[k] + DRIVE_FRACTION * limit, counts_per_rev, observe, unit)
                    for k in (RIGHT, LEFT)]
     except Aborted as err:
         aborted = str(err)
