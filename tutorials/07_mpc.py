@@ -19,7 +19,8 @@
 # 4. applies only the first input.
 #
 # The quadratic program is built once with Drake's `MathematicalProgram` and
-# solved by OSQP; each sample only changes the initial state and the reference.
+# solved by DAQP (OSQP when DAQP is not installed: `settings.backend`); each sample only
+# changes the initial state and the reference.
 
 # %%
 import matplotlib.pyplot as plt
@@ -51,7 +52,7 @@ print("decision variables:", mpc.prog.num_vars(), " constraints:", len(mpc.prog.
 K, P = design_lqr(A_d, B_d, DEFAULT_Q, DEFAULT_R)
 x0 = np.array([0.0, 0.0, 0.0, 0.0, 0.03, 0.0])
 sol = mpc.solve(x0, (0.0, 0.0))
-print("MPC u0 =", sol.u, " LQR u =", -K @ x0, " OSQP iterations:", sol.iterations)
+print("MPC u0 =", sol.u, " LQR u =", -K @ x0, f" {settings.backend} iterations:", sol.iterations)
 assert np.allclose(sol.u, -K @ x0, atol=1e-5)
 
 # %% [markdown]
