@@ -11,9 +11,11 @@
 
 import argparse
 import json
+import re
 
 import numpy as np
 import pytest
+import yaml
 
 from twabr_drake.cli import build_parser, main
 from twabr_drake.cli.common import SHAPE_REFERENCE_DEFAULT, THETA0_DEFAULT
@@ -168,3 +170,57 @@ def test_an_infeasible_step_is_shaped_by_default_and_refused_without(capsys):
     assert code in (0, 5) and json.loads(capsys.readouterr().out)["reference_mode"] == "shaped"
     code = main(["simulate", "--ref-x", "5", "--no-shape-reference", "--duration", "0.05"])
     assert code == 2 and "not feasible as a step" in capsys.readouterr().err
+
+
+def _numbers_after(text, marker):
+    """The comma-separated numbers after ``marker`` in a help text (its wrapping undone)."""
+    flat = " ".join(text.split())
+    match = re.search(re.escape(marker) + r" ?([-+\d.e,]+)", flat)
+    assert match, (marker, flat)
+    return [float(v) for v in match.group(1).rstrip(",.").split(",")]
+
+
+def _cli_settings(controller, params=None):
+    from twabr_drake.cli.common import command_options, robot_control
+
+    args = PARSER.parse_args(["simulate", "--controller", controller] + (["--params", str(params)] if params else []))
+    robot, control = robot_control(args)
+    return command_options(args, control)
+
+
+def test_the_help_states_the_defaults_a_command_uses(tmp_path):
+    """The BalanceBug's numbers in the help of --Q, --R, --Q-i, --poles, --observer-poles are the
+    settings simulate builds for it, and the help's rule gives those of another robot (the BalanceBug
+    with its centre of mass twice as high: l doubled, a slower pitch eigenvalue p)."""
+    from twabr_drake.analysis.linearize import linearize
+    from twabr_drake.model.params import load_params, packaged_params_path
+
+    sub = COMMANDS["simulate"]
+    text = {a.option_strings[0]: _help_text(sub, a) for a in _options(sub)}
+    lqi, observer = _cli_settings("lqi"), _cli_settings("observer")
+    np.testing.assert_allclose(_numbers_after(text["--Q"], "the BalanceBug's"), np.diag(lqi.settings.Q))
+    np.testing.assert_allclose(_numbers_after(text["--R"], "the BalanceBug's"), np.diag(lqi.settings.R))
+    np.testing.assert_allclose(_numbers_after(text["--Q-i"], "the BalanceBug's"), np.diag(lqi.settings.Q_i))
+    np.testing.assert_allclose(_numbers_after(text["--poles"], "the BalanceBug's"), observer.settings.poles)
+    np.testing.assert_allclose(_numbers_after(text["--observer-poles"], "the BalanceBug's"), observer.observer_poles)
+    assert "9.816/p" in " ".join(text["--Q"].split())
+
+    data = yaml.safe_load(packaged_params_path().read_text())
+    data.pop("control", None)
+    data["l"] *= 2
+    path = tmp_path / "tall.yaml"
+    path.write_text(yaml.safe_dump(data))
+    tall = load_params(path)
+    lqi, observer = _cli_settings("lqi", path), _cli_settings("observer", path)
+    A, _ = linearize(tall, "upright", "lab")
+    p = float(np.max(np.linalg.eigvals(A).real))
+    p_bug = float(np.max(np.linalg.eigvals(linearize(load_params(), "upright", "lab")[0]).real))
+    assert p_bug == pytest.approx(9.816, abs=5e-4) and p < p_bug
+    k = p_bug / p  # the help's k = 9.816/p
+    l, tilt = tall.l, 0.8  # the default tilt limit (no link: section)
+    excursions = np.array([l, l / (0.2 * k), 0.1, 0.1 / (0.1 * k), tilt / 16, tilt / 16 / (0.05 * k)])
+    np.testing.assert_allclose(np.diag(lqi.settings.Q), 1 / excursions ** 2, rtol=1e-3)
+    np.testing.assert_allclose(np.diag(lqi.settings.R), [1 / tall.torque_limit ** 2] * 2, rtol=1e-12)
+    np.testing.assert_allclose(np.diag(lqi.settings.Q_i), 1 / (np.array([l, 0.1]) * k) ** 2, rtol=1e-3)
+    bug_poles = _numbers_after(text["--poles"], "the BalanceBug's")
+    np.testing.assert_allclose(observer.settings.poles, np.array(bug_poles) * p / 9.816, rtol=1e-3)

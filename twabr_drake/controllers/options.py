@@ -26,6 +26,9 @@ class EstimatorSettings:
 
     observer_poles: tuple = setting(DEFAULT_OBSERVER_POLES, help="continuous observer poles", unit="1/s",
                                     key="observer_poles", flag="--observer-poles", metavar="P1,..,P6",
+                                    default_help="the BalanceBug's " + ",".join(f"{p:g}" for p in
+                                                                               DEFAULT_OBSERVER_POLES)
+                                    + " times p/9.816 with p (1/s) the robot's unstable pitch eigenvalue",
                                     parse=poles(6))
     estimator: str = setting("luenberger", help="observer gain: luenberger (pole placement) or kalman "
                              "(steady state)", flag="--estimator", choices=ESTIMATORS, parse=choice(ESTIMATORS))

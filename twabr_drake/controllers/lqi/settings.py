@@ -27,6 +27,9 @@ class LqiSettings:
     Q_i: np.ndarray = setting(help="diagonal weights of the integrals of the x and alpha errors of lqi "
                               "(1/(m s)^2, 1/(rad s)^2)", unit="1/(m s)^2, 1/(rad s)^2",
                               key="Q_i", flag="--Q-i", metavar="qx,qa",
+                              default_help="Bryson's rule from the robot file: 1/s^2 of l and 0.1 rad held for 1 s k "
+                              "(k as for --Q); the BalanceBug's "
+                              + ",".join(f"{v:g}" for v in np.diag(DEFAULT_Q_I)),
                               parse=diagonal_weights(2, *WEIGHT_RANGES["Q_i"]), dump=dump_diagonal,
                               factory=lambda: np.array(DEFAULT_Q_I, dtype=float))
     feedforward: str = setting("none", help="lqi's reference feedforward: none (the reference acts through the "

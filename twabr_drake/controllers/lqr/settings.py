@@ -21,7 +21,10 @@ def _diagonal(weights) -> str:
 def weight_q(default=DEFAULT_Q):
     return setting(help="diagonal state weights of lqr, lqi, mpc, in the order x, v, alpha, alpha_dot, theta, "
                    "theta_dot", unit="SI^-2", key="Q", flag="--Q", metavar="q1,..,q6",
-                   default_help=f"Bryson's rule 1/s^2 of the BalanceBug's scales s: {_diagonal(default)}",
+                   default_help="Bryson's rule from the robot file, 1/s^2 of the excursions s = l, l/(0.2 s k), "
+                   "0.1 rad, 0.1 rad/(0.1 s k), tilt_limit/16, tilt_limit/16/(0.05 s k), k = 9.816/p with p (1/s) "
+                   f"the robot's unstable pitch eigenvalue (controllers/robot_defaults.py); the BalanceBug's "
+                   f"{_diagonal(default)}",
                    parse=diagonal_weights(6, *WEIGHT_RANGES["Q"]), dump=dump_diagonal,
                    factory=lambda: np.array(default, dtype=float))
 
@@ -29,7 +32,7 @@ def weight_q(default=DEFAULT_Q):
 def weight_r(default=DEFAULT_R):
     return setting(help="diagonal input weights of lqr, lqi, mpc, right and left wheel",
                    unit="1/(N m)^2", key="R", flag="--R", metavar="r1,r2",
-                   default_help=f"Bryson's rule 1/s^2 of the BalanceBug's torque limit s: {_diagonal(default)}",
+                   default_help=f"Bryson's rule 1/torque_limit^2 of the robot file; the BalanceBug's {_diagonal(default)}",
                    parse=diagonal_weights(2, *WEIGHT_RANGES["R"]), dump=dump_diagonal,
                    factory=lambda: np.array(default, dtype=float))
 

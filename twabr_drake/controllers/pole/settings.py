@@ -16,5 +16,8 @@ DEFAULT_POLES = (-2.5, -3.5, -4.0, -5.0, -10.0, -14.0)
 class PoleSettings:
     """poles : 6 continuous closed-loop poles, 1/s (complex ones in conjugate pairs)."""
 
-    poles: tuple = setting(DEFAULT_POLES, help="continuous state-feedback poles (complex as -3+2j)", unit="1/s", key="poles", flag="--poles",
+    poles: tuple = setting(DEFAULT_POLES, help="continuous state-feedback poles (complex as -3+2j)", unit="1/s",
+                           key="poles", flag="--poles",
+                           default_help="the BalanceBug's " + ",".join(f"{p:g}" for p in DEFAULT_POLES)
+                           + " times p/9.816 with p (1/s) the robot's unstable pitch eigenvalue",
                            metavar="P1,..,P6", parse=poles(6))
