@@ -166,7 +166,8 @@ def robot_mask(image):
     tyres = np.all(image[..., :3] < TYRE_DARK, axis=-1)
     near = np.zeros_like(body)
     pad = max(rows.max() - rows.min(), cols.max() - cols.min()) // 2
-    near[max(rows.min() - pad, 0):rows.max() + pad + 1, max(cols.min() - pad, 0):cols.max() + pad + 1] = True
+    # the tyres are below the body's top (the legend's text, top left, may be above it)
+    near[rows.min():rows.max() + pad + 1, max(cols.min() - pad, 0):cols.max() + pad + 1] = True
     return body | (tyres & near)
 
 
