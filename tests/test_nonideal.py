@@ -340,3 +340,13 @@ def test_simulate_codegen_refuses_the_nonidealities_it_cannot_model(tmp_path):
     assert proc.returncode == 2 and "does not apply with --codegen" in proc.stderr
     proc = run_cli("simulate", "--codegen", "--deadband-compensation", "0.02", "--duration", "1")
     assert proc.returncode == 2 and "deadband_compensation" in proc.stderr
+
+
+def test_run_refuses_a_second_or_an_onboard_deadband_compensation(tmp_path):
+    robot = tmp_path / "bb_deadband.yaml"
+    robot.write_text((REPO / "models" / "balancebug.yaml").read_text() + "actuator:\n  deadband: 0.02\n")
+    # the host driver compensates the robot file's actuator: deadband itself (hardware/wiring_faults.py)
+    proc = run_cli("run", "--port", "socket://127.0.0.1:1", "--params", robot, "--deadband-compensation", "0.02")
+    assert proc.returncode == 2 and "compensated twice" in proc.stderr
+    proc = run_cli("run", "--port", "socket://127.0.0.1:1", "--onboard", "--deadband-compensation", "0.02")
+    assert proc.returncode == 2 and "generated controller has none" in proc.stderr

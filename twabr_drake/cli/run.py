@@ -31,6 +31,13 @@ def cmd_run(args):
     link = dataclasses.replace(robot.link, **given)
     options = run_options(args.controller, params, command_options(args, control, rotor=args.rotor),
                           lockstep=args.lockstep)
+    if options.deadband_compensation and args.onboard:
+        raise InputError("--onboard: deadband_compensation does not apply (the generated controller has none; the "
+                         "robot file's actuator: deadband is compensated by the host driver only)")
+    if options.deadband_compensation and robot.actuator.deadband:
+        raise InputError(f"deadband_compensation {options.deadband_compensation:g} N m and {robot.source}'s actuator: "
+                         f"deadband {robot.actuator.deadband:g} N m: the host driver already compensates the latter; "
+                         "give one of them, not both (it would be compensated twice)")
     say = sys.stderr if args.json else sys.stdout  # with --json, stdout holds only the JSON object
     excitation = None
     if args.excite:  # an identification experiment: reference chirp and torque dither about the reference
