@@ -248,6 +248,7 @@ def test_heavy_and_light_robots_fill_the_frame(tmp_path):
             rows, cols = np.nonzero(robot_mask(image))
             assert rows.size > 300, name
             share = (rows.max() - rows.min() + 1) / height
+            print(f"{name} robot: {share:.0%} of the frame's height, rows {rows.min()}-{rows.max()} of {height}")
             assert MIN_HEIGHT_SHARE <= share <= MAX_HEIGHT_SHARE, (name, share)
             # fully inside: no robot pixel on the frame's border
             assert rows.min() > 0 and rows.max() < height - 1 and cols.min() > 0 and cols.max() < width - 1, name
