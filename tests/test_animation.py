@@ -21,8 +21,8 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from conftest import run_cli
 from twabr_drake.model.params import load_params
-from twabr_drake.reporting.animation import (CAMERA_FOV, StatePose, floor_tiles, frame_run, live_visualizer, path_ribbon,
-                                            reference_marker, robot_extent, start_meshcat)
+from twabr_drake.reporting.animation import (CAMERA_FOV, MAP_PX, StatePose, floor_tiles, frame_run, live_visualizer,
+                                            map_svg, path_ribbon, reference_marker, robot_extent, start_meshcat)
 from twabr_drake.simulation.closed_loop import LoopOptions, simulate_closed_loop
 
 # Chromium renders with SwiftShader (software GL): its time goes with the window's
@@ -234,6 +234,8 @@ def test_heavy_and_light_robots_fill_the_frame(tmp_path):
                 "--ref-x", "1", "--ref-alpha", "1.5708", "--duration", "8", "--animate", html, check=True)
         text = html.read_text()
         assert 'id="twabr-time"' in text and "of 8.00 s" in text and "x_r = 1 m, alpha_r = 90 deg" in text
+        # the light robot's path is over three of its sizes: the camera follows it, and a map shows the path
+        assert ('id="twabr-map"' in text) is (name == "light")
         for budget in (EARLY, LATE):
             shots[name, budget] = tmp_path / f"{name}_{budget}.png"
             procs.append(subprocess.Popen(screenshot_command(html, shots[name, budget], budget,
@@ -259,3 +261,22 @@ def test_heavy_and_light_robots_fill_the_frame(tmp_path):
         path = (rgb[..., 0] - rgb[..., 1] > 0.45) & (rgb[..., 0] - rgb[..., 2] > 0.55)  # orange-red (0.85, 0.25, 0.1)
         reference = (rgb[..., 1] - rgb[..., 0] > 0.25) & (rgb[..., 1] - rgb[..., 2] > 0.2)  # green (0.1, 0.7, 0.25)
         assert path.sum() > 100 and reference.sum() > 100, (name, path.sum(), reference.sum())
+        if name == "light":  # the map, bottom left: the whole path, and the robot's dot moved along it
+            corner = (slice(height - 150, height), slice(0, 130))
+            assert path[corner].sum() > 50
+            assert np.abs(early[corner][..., :3] - late[corner][..., :3]).max() > 0.5
+
+
+def test_map_keeps_the_floor_square():
+    """An L: 1 m along X, then 0.5 m along Y. On the map the legs keep that 2:1 ratio
+    (one scale for both axes), Y points up, and every point is inside the map."""
+    t = np.arange(151.0)
+    X_ = np.concatenate([np.linspace(0, 1, 101), np.ones(50)])
+    Y_ = np.concatenate([np.zeros(101), np.linspace(0, 0.5, 51)[1:]])
+    svg, script = map_svg(t, X_, Y_)
+    points = np.array([p.split(",") for p in re.search(r'points="([^"]+)"', svg).group(1).split()], dtype=float)
+    assert points.min() >= 0 and points.max() <= MAP_PX
+    start, corner, end = points[0], points[100], points[-1]
+    assert np.linalg.norm(corner - start) == pytest.approx(2 * np.linalg.norm(end - corner), rel=0.01)
+    assert end[1] < corner[1]  # +Y is up the page
+    assert "moveDot" in script and script.count(",") > 3 * 100

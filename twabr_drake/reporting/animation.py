@@ -64,6 +64,8 @@ PATH_LIFT_SIZES = 0.002  # its height above the floor, in robot sizes
 MAX_PATH_POINTS = 400
 REFERENCE_RGBA = (0.1, 0.7, 0.25, 0.85)  # the reference: a green disc with an arrow along alpha_r
 REFERENCE_RADIUS_SIZES = 0.35  # in robot sizes
+MAP_PX = 100  # the follow mode's top view of the whole path, pixels square
+MAP_MARGIN = 0.08  # its margin about the path, a fraction of the path's size
 OVERLAY = "/drake/overlay"  # Meshcat path of the path and the reference marker
 SCENE = "/drake"  # moved under the camera when it follows the robot
 MODEL_NAME = "twabr"
@@ -284,20 +286,74 @@ def _visualizer_params(publish_period=PUBLISH_PERIOD):
     return MeshcatVisualizerParams(publish_period=publish_period, prefix=MODEL_NAME)
 
 
-def hud_html(t0: float, t1: float, lines) -> str:
-    """A fixed box, top left: the animation's time (s, the run's clock) and ``lines`` of legend."""
+def map_svg(t, X_, Y_, marker=None) -> tuple[str, str]:
+    """A top view of the whole path (X right, Y up) for the bottom left corner, and the
+    script lines that move the robot's dot (black; the reference green) along it: (svg, script). At most
+    MAX_PATH_POINTS samples, MAP_PX square, the path's box kept square."""
+    t, X_, Y_ = (np.asarray(v, dtype=float) for v in (t, X_, Y_))
+    keep = np.unique(np.linspace(0, t.size - 1, min(t.size, MAX_PATH_POINTS)).round().astype(int))
+    xs, ys = [X_[keep]], [Y_[keep]]
+    if marker is not None:
+        xs.append([marker[0]])
+        ys.append([marker[1]])
+    xs, ys = np.concatenate(xs), np.concatenate(ys)
+    centre = np.array([(xs.min() + xs.max()) / 2, (ys.min() + ys.max()) / 2])
+    half = max(np.ptp(xs), np.ptp(ys), 1e-6) / 2 * (1 + 2 * MAP_MARGIN)
+
+    def px(x, y):  # floor (m) -> SVG pixels, Y up
+        return (MAP_PX / 2 * (1 + (np.asarray(x) - centre[0]) / half),
+                MAP_PX / 2 * (1 - (np.asarray(y) - centre[1]) / half))
+
+    u, v = px(X_[keep], Y_[keep])
+    points = " ".join(f"{a:.1f},{b:.1f}" for a, b in zip(u, v))
+    reference = ""
+    if marker is not None:
+        mu, mv = px(marker[0], marker[1])
+        reference = f'<circle cx="{float(mu):.1f}" cy="{float(mv):.1f}" r="6" fill="rgb(26,179,64)"/>'
+    r, g, b = (int(255 * c) for c in PATH_RGBA[:3])
+    scale = 2 * half / MAP_PX  # m per pixel
+    svg = f"""
+<div id="twabr-map" style="position:fixed;left:10px;bottom:10px;z-index:10;padding:4px;border-radius:4px;
+     width:{MAP_PX}px;background:rgba(255,255,255,0.85);font:11px sans-serif;color:#111;pointer-events:none">
+  <div>top view (X right, Y up)<br>{MAP_PX * scale:.2g} m across</div>
+  <svg width="{MAP_PX}" height="{MAP_PX}" viewBox="0 0 {MAP_PX} {MAP_PX}">
+    <rect width="{MAP_PX}" height="{MAP_PX}" fill="rgb(236,236,230)"/>
+    {reference}
+    <polyline points="{points}" fill="none" stroke="rgb({r},{g},{b})" stroke-width="3"/>
+    <circle id="twabr-map-robot" cx="{u[0]:.1f}" cy="{v[0]:.1f}" r="5" fill="rgb(20,20,20)"/>
+  </svg>
+</div>"""
+    times = ",".join(f"{x:.4f}" for x in t[keep] - t[0])
+    us, vs = ",".join(f"{x:.1f}" for x in u), ",".join(f"{x:.1f}" for x in v)
+    script = f"""
+  var mapT = [{times}], mapU = [{us}], mapV = [{vs}], dot = document.getElementById("twabr-map-robot");
+  function moveDot(time) {{
+    var k = 0;
+    while (k + 1 < mapT.length && mapT[k + 1] <= time) k++;
+    dot.setAttribute("cx", mapU[k]);
+    dot.setAttribute("cy", mapV[k]);
+  }}"""
+    return svg, script
+
+
+def hud_html(t0: float, t1: float, lines, minimap=None) -> str:
+    """A fixed box, top left: the animation's time (s, the run's clock) and ``lines``
+    of legend; ``minimap``: the (svg, script) of :func:`map_svg`, bottom left."""
     legend = "".join(f"<div>{html.escape(line)}</div>" for line in lines)
+    svg, script = minimap if minimap is not None else ("", "")
+    move = "moveDot(viewer.animator.time);" if minimap is not None else ""
     return f"""
 <div id="twabr-hud" style="position:fixed;left:10px;top:10px;z-index:10;padding:6px 10px;border-radius:4px;
      background:rgba(255,255,255,0.85);font:15px sans-serif;color:#111;pointer-events:none">
   <div id="twabr-time" style="font-weight:bold">t = {t0:.2f} s of {t1:.2f} s</div>{legend}
-</div>
+</div>{svg}
 <script>
 (function () {{
-  var label = document.getElementById("twabr-time");
+  var label = document.getElementById("twabr-time");{script}
   function tick() {{
     if (typeof viewer !== "undefined" && viewer.animator) {{
       label.textContent = "t = " + ({t0!r} + viewer.animator.time).toFixed(2) + " s of {t1:.2f} s";
+      {move}
     }}
     requestAnimationFrame(tick);
   }}
@@ -352,10 +408,12 @@ def animation_html(t, pose, params: RobotParams, meshcat: Meshcat | None = None,
         what = "the reference" if reference is None else \
             f"the reference x_r = {reference[0]:.3g} m, alpha_r = {math.degrees(reference[1]):.3g} deg"
         lines.append(f"green disc and arrow: {what}")
-    if framing.follow:
-        lines.append("the camera follows the robot")
+    minimap = None
+    if framing.follow:  # the whole path is not in the view: a top view of it, bottom left
+        lines.append("the camera follows the robot; the map shows the whole path")
+        minimap = map_svg(t, pose[0], pose[1], marker)
     page = meshcat.StaticHtml()
-    hud = hud_html(float(t[0]), float(t[-1]), lines)
+    hud = hud_html(float(t[0]), float(t[-1]), lines, minimap)
     return page.replace("</body>", hud + "</body>", 1) if "</body>" in page else page + hud
 
 
