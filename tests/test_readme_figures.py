@@ -682,7 +682,7 @@ def auto_table_row(robot, controller):
     raise AssertionError(f"the README's --auto table has no row for {robot} {controller}")
 
 
-def check_auto_table_row(robot, controller, auto, simulated, gains):
+def check_auto_table_row(robot, controller, auto, simulated, gains, step=(1.0, 1.5708)):
     """The README's row against this run of --auto and of simulate --gains, and (except MPC)
     the independent loop with the gains file's K, N, L, K_i: settling (the README's criterion)
     and peak torque."""
@@ -705,7 +705,6 @@ def check_auto_table_row(robot, controller, auto, simulated, gains):
     d = cli_json("design", "--params", robot, "--gains", gains, "--controller", controller)
     L = None if d.get("L") is None else np.array(d["L"])
     K_i = None if d.get("K_i") is None else np.array(d["K_i"])
-    step = (1.0, 1.5708)
     run = simulate(Model(p), np.array(d["K"]), np.array(d["N"]), reference=step, theta0=0.05, duration=10.0, L=L,
                    K_i=K_i)
     mine_settling, mine_torque = settling_time(run, step), float(np.max(np.abs(run.u)))

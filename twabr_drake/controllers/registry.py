@@ -53,8 +53,8 @@ class ControllerSpec:
     tune(options, scale) -> options: what ``design --auto`` scales (``tuning`` names it:
         "poles" or "weights"). candidates(options) -> the base options ``--auto`` tries.
     tiers(options, fixed) -> [(label, options), ...]: ever more robust starting settings
-        ``--auto`` turns to, in order, while no candidate of the one before passes (the
-        robustness floors); None: the options alone.
+        ``--auto`` also searches (the robustness floors; the fastest passing candidate of
+        any tier wins); None: the options alone.
     saturation_allowed : may hit the torque limit by design (it keeps the limit itself).
     reference_rates(settings) -> (x rate m/s, alpha rate rad/s): the largest rates a
         shaped reference may have for it.

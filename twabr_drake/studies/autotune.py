@@ -14,11 +14,12 @@ limit itself). Robustness is part of a design (:mod:`twabr_drake.analysis.floors
 a candidate's delay margin and disk margin must reach the floors (checked before it
 is simulated) and its overshoot of the distance step stay within the limit. The
 scales are tried on a grid, then refined by bisection between the fastest that
-passed and the next; among those that pass, the one that settles first wins; the
+passed and the next (if none passed: between two neighbours of which one failed a
+floor and the other for another reason, a window the grid may have stepped over); among those that pass, the one that settles first wins; the
 report says why the next faster candidate failed (a floor, say). A controller's
 ``tiers`` (the weight-based ones: R at 1, 4, 16 and 64 times its default, unless
-fixed) are ever more robust starting points, tried in turn while no candidate of
-the one before passes.
+fixed) are ever more robust starting points, each searched so; the passing
+candidate that settles first, of any tier, wins.
 """
 
 from __future__ import annotations
@@ -173,11 +174,21 @@ def _search_all(params, bases, maneuver, theta0, duration, tilt_limit, scales, f
     grid_pairs = [(b, c) for b in range(len(bases)) for c in sorted(scales)]
     for (b, _), t in zip(grid_pairs, evaluate_pairs(grid_pairs)):
         tried[b].append(t)
-    brackets = {}
+    brackets, lower_kind = {}, {}
     for b in range(len(bases)):
         passed = [i for i, t in enumerate(tried[b]) if t.ok]
         if passed and passed[-1] + 1 < len(tried[b]):
             brackets[b] = (tried[b][passed[-1]].scale, tried[b][passed[-1] + 1].scale)
+        elif not passed:  # none passed: between a floor and another reason, a window the grid stepped over
+            for lo_t, hi_t in zip(tried[b], tried[b][1:]):
+                kinds = (_kind(lo_t), _kind(hi_t))
+                if kinds[0] != kinds[1] and any("margin floor" in k for k in kinds):
+                    brackets[b], lower_kind[b] = (lo_t.scale, hi_t.scale), kinds[0]
+                    break
+
+    def move(b, t, lo, hi):
+        """The bracket after trying t: up if it passed or failed as the lower end did, else down."""
+        return (t.scale, hi) if t.ok or (b in lower_kind and _kind(t) == lower_kind[b]) else (lo, t.scale)
     if not brackets:
         return [t for per_base in tried for t in per_base]
     if _batchable(bases[0], maneuver):
@@ -198,15 +209,20 @@ def _search_all(params, bases, maneuver, theta0, duration, tilt_limit, scales, f
             for _ in range(REFINEMENTS):
                 t = results[(b, lo, hi)]
                 tried[b].append(t)
-                lo, hi = (t.scale, hi) if t.ok else (lo, t.scale)
+                lo, hi = move(b, t, lo, hi)
         return [t for per_base in tried for t in per_base]
     for b, (lo, hi) in brackets.items():  # one by one
         for _ in range(REFINEMENTS):
             mid = float(np.sqrt(lo * hi))
             t = evaluate_pairs([(b, mid)])[0]
             tried[b].append(t)
-            lo, hi = (mid, hi) if t.ok else (lo, mid)
+            lo, hi = move(b, t, lo, hi)
     return [t for per_base in tried for t in per_base]
+
+
+def _kind(t: Candidate) -> str:
+    """A failure's kind: its reason up to the first colon, numbers aside ("ok" if it passed)."""
+    return "ok" if t.ok else re.sub(r"[-+]?\d[\d.e+-]*", "#", t.reason.split(":")[0])
 
 
 def same_family(a: Candidate, b: Candidate) -> bool:
@@ -260,7 +276,11 @@ def no_design_message(controller: str, tried, maneuver, tiers) -> str:
     groups = _kinds(tried)
     first = groups[0][0].reason
     first = first if len(first) <= 100 else first[:97].rstrip() + "..."
-    others = ", ".join(f"{g[0].reason.split(':')[0]} ({len(g)})" for g in groups[1:3])
+    labels = {}
+    for g in groups[1:]:
+        label = g[0].reason.split(":")[0]
+        labels[label] = labels.get(label, 0) + len(g)
+    others = ", ".join(f"{label} ({n})" for label, n in sorted(labels.items(), key=lambda kv: -kv[1])[:2])
     scales = sorted(t.scale for t in tried)
     where = f", {tiers[0][0]} to {tiers[-1][0]}" if len(tiers) > 1 else ""
     return (f"design --auto: none of {len(tried)} {controller} candidates (scales {scales[0]:.3g}-{scales[-1]:.3g}"
@@ -273,8 +293,8 @@ def autotune(params: RobotParams, options: LoopOptions, maneuver, theta0: float 
     """Search the scales of each base the controller's ``candidates`` give;
     ``fixed``: settings fields the user fixed (not varied by the bases). The
     passing candidate that settles first wins. ``floors``: the robustness floors
-    (:class:`twabr_drake.analysis.floors.Floors`). The controller's ``tiers`` are
-    searched in turn until one has a passing candidate."""
+    (:class:`twabr_drake.analysis.floors.Floors`). Every tier of the controller's
+    ``tiers`` is searched."""
     spec = options.spec
     tiers = spec.tiers(options, tuple(fixed)) if spec.tiers else [("", options)]
     tried, skipped = [], []
@@ -283,14 +303,13 @@ def autotune(params: RobotParams, options: LoopOptions, maneuver, theta0: float 
         tier_scales = default_scales if scales is None else scales
         these = _search_all(params, bases, maneuver, theta0, duration, tilt_limit, tier_scales, floors, label)
         tried += these
-        passed = [t for t in these if t.ok]
-        if passed:
-            break
-        skipped.append((label, failure_summary(these, 1)))
-    else:
+        if not any(t.ok for t in these):
+            skipped.append((label, failure_summary(these, 1)))
+    passed = [t for t in tried if t.ok]
+    if not passed:
         raise InputError(no_design_message(options.controller, tried, maneuver, tiers))
     best = min(passed, key=lambda t: (t.metrics["settling_time"], -t.scale))
-    same_base = [t for t in these if same_family(t, best)]
+    same_base = [t for t in tried if t.tier == best.tier and same_family(t, best)]
     faster = sorted((t for t in same_base if t.scale > best.scale and not t.ok), key=lambda t: t.scale)
     limited_by = faster[0].reason if faster else "slower settling of the faster designs"
     return AutoResult(best, limited_by, tried, floors, best.tier, tuple(skipped))

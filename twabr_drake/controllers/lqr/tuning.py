@@ -7,7 +7,8 @@ weights and R fixed; LQR and LQI also try the heading's weights at 1, 0.3 and
 0.1 times the position's. Its tiers (:func:`tiers`) are R at 1, 4, 16 and 64 times
 the given one: a larger R asks less torque of the balance, which slows its fast
 modes and raises the delay margin (the BalanceBug's default LQR: 0 samples at R x1,
-1 at R x4); each is searched only if no candidate of the one before passes.
+1 at R x4); ``design --auto`` searches each, the fastest passing design of any wins
+(a larger R also leaves the position weights room before the torque limit).
 """
 
 from __future__ import annotations
