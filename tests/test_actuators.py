@@ -562,3 +562,21 @@ def test_readme_actuator_figures():
     assert float(m.group(2)) == pytest.approx(unstable_t, abs=5e-5)
     yaw = float(re.search(r"with r / \(2 b\) = (\S+)\.", section).group(1))
     assert yaw == pytest.approx(B_a[3, 0], abs=5e-6) == stepper.params.r / (2 * stepper.params.b)
+
+
+@pytest.mark.parametrize("args", [
+    ["codegen", "--params", STEPPER_FILE, "--output", "GEN"],
+    ["simulate", "--params", MOTOR_FILE, "--codegen"],
+    ["run", "--port", "socket://127.0.0.1:9", "--onboard", "--params", MOTOR_FILE],
+    ["robot-emulator", "--listen", "127.0.0.1:0", "--firmware", "--params", STEPPER_FILE],
+])
+def test_generated_chain_refuses_actuator_robots(args, tmp_path):
+    """The generated C and the firmware core limit and apply N m: a DC-motor or stepper robot is refused
+    (exit 2, one line naming the actuator), not run in the wrong unit."""
+    import subprocess
+    import sys
+
+    args = [str(tmp_path / "gen") if a == "GEN" else a for a in args]
+    out = subprocess.run([sys.executable, "-m", "twabr_drake.cli", *args], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2, out.stderr
+    assert "actuator type" in out.stderr and "made for type torque (N m) only" in out.stderr

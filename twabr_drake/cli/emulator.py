@@ -7,6 +7,7 @@ import signal
 from twabr_drake.cli.common import MAX_WALL_TIME, finite_float, flag_at, int_in_range
 from twabr_drake.model.actuators.nonideal import MAX_BACKLASH, MAX_COULOMB_FRICTION, MAX_DEADBAND
 from twabr_drake.hardware.emulator import EmulatorSettings, RobotEmulator, serve_pty, serve_tcp
+from twabr_drake.model.actuators.config import require_torque_actuator
 from twabr_drake.model.robot_file import load_robot
 from twabr_drake.model.sensors import WHEELS
 from twabr_drake.model.settings import DEFAULT_COUNTS_PER_REV, SENSOR_FRAMES_PER_PERIOD
@@ -33,6 +34,7 @@ def cmd_robot_emulator(args):
                                 pullout_scale=args.pullout_scale, deadband=args.deadband, backlash=args.backlash,
                                 coulomb_friction=args.coulomb_friction)
     if args.firmware or args.controller_dir:
+        require_torque_actuator(robot.actuator, "--firmware", robot.source)
         from twabr_drake.hardware.firmware_emulator import make_emulator  # start-up: --firmware, --controller-dir only
 
         emulator = make_emulator(params, settings, truth_path=args.truth, firmware=True,

@@ -20,6 +20,7 @@ from pathlib import Path
 
 from twabr_drake.errors import InputError
 from twabr_drake.cli.common import command_options, robot_control
+from twabr_drake.model.actuators.config import require_torque_actuator
 from twabr_drake.model.actuators.nonideal import Nonidealities
 from twabr_drake.hardware.run import run_options
 from twabr_drake.simulation.closed_loop import design
@@ -59,6 +60,7 @@ def cross_size(files: dict):
 def codegen_loop(args):
     """(robot, options, design, rates, plan) of the codegen/simulate flags: the loop ``twabr run`` runs."""
     robot, control = robot_control(args)
+    require_torque_actuator(robot.actuator, "codegen", robot.source)
     params = robot.params
     options = run_options(args.controller, params, command_options(args, control, rotor=getattr(args, "rotor", "lab")),
                           lockstep=True)
