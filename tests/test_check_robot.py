@@ -216,6 +216,15 @@ def test_stand_wheel_is_a_free_inertia_with_viscous_friction(params):
     assert omega[1] == pytest.approx(0.0, abs=1e-9) and s[4] == STAND_LEAN
 
 
+def _stop(proc):
+    """The emulator ends by itself once its host left; if the host never came, end it."""
+    try:
+        proc.wait(30)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
 def _serve(args, tmp_path):
     proc = subprocess.Popen([*TWABR, "robot-emulator", "--listen", "127.0.0.1:0", "--max-time", "120", *args],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
@@ -238,7 +247,7 @@ def test_commands_find_the_fault_and_the_patched_file_balances(tmp_path, lockste
     proc = subprocess.run([*TWABR, "check-robot", "--port", url, "--json", "--watch-truth", truth,
                            "--write-patched", patched, *step], capture_output=True, text=True, cwd=REPO,
                           timeout=300)
-    emulator.wait(30)
+    _stop(emulator)
     assert proc.returncode == 1, proc.stderr
     report = json.loads(proc.stdout)
     assert report["faults"] == ["invert-motor r"] and report["patch"] == {"actuator": {"invert_motor": ["r"]}}
@@ -394,3 +403,17 @@ def test_a_stepper_robot_is_checked_in_its_command_unit(tmp_path):
     assert report.aborted is None and report.faults == ["invert-encoder l"]
     assert "deadband" not in {c.name for c in report.checks}
     assert any("rad/s^2" in line for line in said)
+
+
+def test_the_link_check_measures_the_loop_delay_against_the_design(params, tmp_path):
+    """An emulator that delays its frames by 30 ms: the loop delay (v2 acknowledgements) is one
+    sensor period (5 ms) plus those 30 ms, beyond the observer design's 20 ms: link FAILs, with
+    no wiring fault."""
+    bot = Robot(params, tmp_path / "t.csv", on_stand=True, theta0=STAND_LEAN, latency=0.03)
+    driver = HardwareDriver(bot.url, params, lockstep=True)
+    report = check_robot(driver, params, Wiring(), 3200, TruthWatcher(bot.truth_path, params), say=lambda s: None,
+                         delay_limit=(0.02, "the observer design tolerates 20 ms"))
+    bot.thread.join(30)
+    link = {c.name: c for c in report.checks}["link"]
+    assert not link.passed and link.measured["loop_delay_s"] == pytest.approx(0.035, abs=0.0051)
+    assert report.faults == [] and report.patch == {}

@@ -14,7 +14,12 @@ import sys
 import yaml
 
 from twabr_drake.cli.common import EXIT_FAULT, print_json
+from twabr_drake.controllers.design import design
+from twabr_drake.controllers.options import LoopOptions
+from twabr_drake.controllers.registry import DEFAULT_CONTROLLER
 from twabr_drake.errors import InputError
+from twabr_drake.hardware.latency import delay_tolerance
+from twabr_drake.hardware.run import run_options
 from twabr_drake.hardware.check_robot import TruthWatcher, apply_patch, ask_person, check_robot
 from twabr_drake.hardware.driver import HardwareDriver
 from twabr_drake.hardware.wiring_faults import Wiring
@@ -47,6 +52,7 @@ def cmd_check_robot(args):
     path = _resolve(args.params)
     if args.write_patched:
         data = read_yaml(path, "parameter file")  # read before anything moves: a bad file is an error now
+    delay_limit = _delay_limit(robot)
     driver = HardwareDriver(args.port, params, link=robot.link, lockstep=args.lockstep, wiring=wiring,
                             command_limit=robot.actuator.command_limit(params))
 
@@ -57,7 +63,8 @@ def cmd_check_robot(args):
     say(f"check-robot: {robot.source} on {args.port} ({'lockstep' if args.lockstep else 'real time'}); "
         f"wiring keys applied: {_describe(wiring)}; Ctrl-C stops (zero torque, DISARM)")
     try:
-        report = check_robot(driver, params, wiring, robot.sensors.counts_per_rev, observe, say, robot.actuator)
+        report = check_robot(driver, params, wiring, robot.sensors.counts_per_rev, observe, say, robot.actuator,
+                             delay_limit)
     except (KeyboardInterrupt, _Stop) as err:
         signum = err.signum if isinstance(err, _Stop) else signal.SIGINT
         sys.stderr.write(f"check-robot: stopped by {signal.Signals(signum).name}; zero torque sent, robot disarmed\n")
@@ -86,6 +93,14 @@ def cmd_check_robot(args):
     if report.aborted:
         return EXIT_FAULT
     return 0 if report.passed else EXIT_CHECK_FAILED
+
+
+def _delay_limit(robot):
+    """(s, why): the loop delay the default controller's design tolerates (what twabr run accepts by default;
+    it judges the controller it runs)."""
+    options = run_options(DEFAULT_CONTROLLER, robot.params, LoopOptions(DEFAULT_CONTROLLER, actuator=robot.actuator))
+    tolerance = delay_tolerance(design(robot.params, options))
+    return tolerance.limit_s, tolerance.describe(DEFAULT_CONTROLLER)
 
 
 def _ask(prompt, say):

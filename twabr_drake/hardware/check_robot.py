@@ -273,7 +273,7 @@ class BringUp:
         return self.driver.filter.theta
 
 
-def _rest(b: BringUp, params, wiring: Wiring, expected_rate):
+def _rest(b: BringUp, params, wiring: Wiring, expected_rate, delay_limit=None):
     b.announce(f"step 1, rest: {REST_TIME:g} s, nothing moves. The robot must be on its stand, wheels free, body "
                "still and leaning FORWARD (nose down) by 3 to 11 degrees")
     start_wall = len(b.wall)
@@ -307,13 +307,15 @@ def _rest(b: BringUp, params, wiring: Wiring, expected_rate):
         checks.append(Check("imu_rotation", ok, round(heading, 2), 0.0, "deg",
                             "the IMU's heading about the vertical axis, from gravity's forward part",
                             None if ok else f"imu-rotation {new:g}", {} if ok else {"sensors": {"imu_rotation": new}}))
-    checks.append(_link_check(b, t, start_wall, expected_rate))
+    checks.append(_link_check(b, t, start_wall, expected_rate, delay_limit))
     b.driver.gyro_bias = bias  # as the run's calibration: the tilt filter from here on
     b.driver.filter.theta = accel_tilt(acc[0], acc[2])
     return checks
 
 
-def _link_check(b: BringUp, t, start_wall, expected_rate) -> Check:
+def _link_check(b: BringUp, t, start_wall, expected_rate, delay_limit=None) -> Check:
+    """Frame rate, the loop delay (v2 acknowledgements) against ``delay_limit`` ((s, why) or
+    None: not judged), the period jitter (real time)."""
     d = b.driver
     span = t[-1] - t[0]
     rate = float((len(t) - 1) / span) if span > 0 else 0.0
@@ -322,14 +324,19 @@ def _link_check(b: BringUp, t, start_wall, expected_rate) -> Check:
     jitter = float(np.percentile(np.abs(wall - b.Ts), 99)) if len(wall) and not d.lockstep else 0.0
     ok_rate = abs(rate - expected_rate) <= FRAME_RATE_TOLERANCE * expected_rate
     ok_jitter = jitter <= JITTER_LIMIT_FRACTION * b.Ts
+    ok_delay = delay_limit is None or delay is None or delay <= delay_limit[0]
     measured = {"frame_rate_hz": round(rate, 2), "loop_delay_s": None if delay is None else round(delay, 5),
                 "period_jitter_p99_s": round(jitter, 5)}
     expected = {"frame_rate_hz": expected_rate, "period_jitter_p99_s": f"<= {JITTER_LIMIT_FRACTION * b.Ts:g}"}
-    note = "loop delay: v2 acknowledgements of the HEARTBEATs (twabr run judges it against the design)" \
-        if delay is not None else "a v1 robot: the loop delay is measured from the ARM round trip by twabr run"
+    if delay_limit is not None:
+        expected["loop_delay_s"] = f"<= {delay_limit[0]:g}"
+    note = "loop delay: v2 acknowledgements of the HEARTBEATs" if delay is not None else \
+        "a v1 robot: the loop delay is measured from the ARM round trip by twabr run"
+    if delay_limit is not None:
+        note += f"; {delay_limit[1]}"
     if d.lockstep:
         note += "; lockstep: no wall clock, jitter not measured"
-    return Check("link", ok_rate and ok_jitter, measured, expected, "", note)
+    return Check("link", ok_rate and ok_jitter and ok_delay, measured, expected, "", note)
 
 
 def _ramp(b: BringUp, channel: int, limit: float, unit: str = "N m"):
@@ -407,13 +414,14 @@ def _assignment_checks(kind, matrix, present: Wiring) -> list:
 
 
 def check_robot(driver: HardwareDriver, params, wiring: Wiring, counts_per_rev: int, observe, say=print,
-                actuator=None) -> Report:
+                actuator=None, delay_limit=None) -> Report:
     """The whole sequence (see the module docstring) on an open ``driver`` whose wiring is
     ``wiring`` (the robot file's); ``observe(prompt, t0, t1) -> WheelMotion`` sees the
     wheels. ``actuator`` (the robot file's ActuatorConfig; None: a torque source): the
     command's unit; the steps scale with the driver's ``command_limit``, and the deadband
     check (a torque) is made for a ``type: torque`` robot only. Zero torque and DISARM at
-    the end, whatever happens."""
+    the end, whatever happens. ``delay_limit``: (s, why) the loop delay the link check accepts
+    (the CLI: what the default controller's design tolerates, ``latency.delay_tolerance``)."""
     b = BringUp(driver, say, integrating=actuator is not None and actuator.command_unit == ACCELERATION_UNIT)
     limit = driver.command_limit
     unit = "N m" if actuator is None else actuator.command_unit
@@ -421,7 +429,7 @@ def check_robot(driver: HardwareDriver, params, wiring: Wiring, counts_per_rev: 
     checks, aborted = [], None
     expected_rate = SENSOR_FRAMES_PER_PERIOD / params.sample_time
     try:
-        checks += _rest(b, params, wiring, expected_rate)
+        checks += _rest(b, params, wiring, expected_rate, delay_limit)
         if not all(c.passed for c in checks if c.name in ("stand_lean", "imu_z_up")):
             raise Aborted("the robot is not on its stand as step 1 asks (see stand_lean, imu_z_up)")
         b.announce("arming: the wheels may turn from now on; Ctrl-C stops (zero torque, DISARM)")
