@@ -264,7 +264,7 @@ def test_commands_find_the_fault_and_the_patched_file_balances(tmp_path, lockste
     run = subprocess.run([*TWABR, "run", "--port", url, "--params", patched, "--duration", "10", "--json",
                           "--lockstep"],
                          capture_output=True, text=True, cwd=REPO, timeout=300)
-    emulator.wait(30)
+    _stop(emulator)
     assert run.returncode == 0, run.stderr
     assert json.loads(run.stdout)["fault"] == NO_FAULT
 
@@ -277,7 +277,7 @@ def test_readme_transcript(tmp_path):
     proc = subprocess.run([*TWABR, "check-robot", "--port", url, "--lockstep", "--watch-truth", truth,
                            "--write-patched", tmp_path / "fixed.yaml"], capture_output=True, text=True, cwd=REPO,
                           timeout=300)
-    emulator.wait(30)
+    _stop(emulator)
     out = proc.stdout.replace(str(packaged_params_path()), "models/balancebug.yaml")
     print(out)
     assert proc.returncode == 1
@@ -356,7 +356,7 @@ def test_ctrl_c_zeroes_the_torque_and_disarms(tmp_path):
     time.sleep(1.5)  # the drive moves 1 s after its announcement
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
-    emulator.wait(30)
+    _stop(emulator)
     assert proc.returncode == 128 + signal.SIGINT, err
     assert "zero torque sent, robot disarmed" in err
     with open(truth) as f:
