@@ -315,7 +315,7 @@ def map_svg(t, X_, Y_, marker=None) -> tuple[str, str]:
     svg = f"""
 <div id="twabr-map" style="position:fixed;left:10px;bottom:10px;z-index:10;padding:4px;border-radius:4px;
      width:{MAP_PX}px;background:rgba(255,255,255,0.85);font:11px sans-serif;color:#111;pointer-events:none">
-  <div>top view (X right, Y up)<br>{MAP_PX * scale:.2g} m across</div>
+  <div>top view, Y up<br>{MAP_PX * scale:.2g} m across</div>
   <svg width="{MAP_PX}" height="{MAP_PX}" viewBox="0 0 {MAP_PX} {MAP_PX}">
     <rect width="{MAP_PX}" height="{MAP_PX}" fill="rgb(236,236,230)"/>
     {reference}
