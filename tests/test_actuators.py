@@ -580,3 +580,27 @@ def test_generated_chain_refuses_actuator_robots(args, tmp_path):
     out = subprocess.run([sys.executable, "-m", "twabr_drake.cli", *args], capture_output=True, text=True, timeout=120)
     assert out.returncode == 2, out.stderr
     assert "actuator type" in out.stderr and "made for type torque (N m) only" in out.stderr
+
+
+def test_motor_inductance_in_the_loop(tmp_path):
+    """The electrical time constant L_m / R_m is the simulated motor's (the design model's current follows the
+    voltage at once): with L_m / R_m = 1.5 ms, 0.37 of the 4 ms period, the NXTway-GS still balances the
+    maneuver."""
+    import yaml
+
+    from twabr_drake.api import options_from_files
+    from twabr_drake.simulation.closed_loop import simulate_closed_loop
+    from twabr_drake.simulation.reference_plan import plan_loop_reference, rates_of
+
+    data = yaml.safe_load(open(MOTOR_FILE))
+    data["actuator"]["L_m"] = 0.01
+    path = tmp_path / "nxtway_inductive.yaml"
+    path.write_text(yaml.safe_dump(data))
+    robot = load_checked(path)
+    options = options_from_files(robot, "pole")
+    plan = plan_loop_reference(robot.params, options, MANEUVER)
+    result = simulate_closed_loop(robot.params, options, reference=MANEUVER, duration=8.0,
+                                  reference_rates=rates_of(plan))
+    motor = result.loop.diagram.GetSubsystemByName("closed_loop").GetSubsystemByName("actuator")
+    assert motor.num_continuous_states() == 2  # the currents
+    assert not result.metrics["fell"] and result.metrics["settling_time"] is not None
