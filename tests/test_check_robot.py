@@ -143,6 +143,7 @@ def test_without_the_patch_a_miswired_robot_falls(params, tmp_path):
     ({"swap_wheels": True, "invert_encoder": ("l",)}, ["swap-wheels", "invert-encoder l"]),
     ({"invert_motor": ("r",), "imu_rotation": 180.0, "gyro_bias": -0.15},
      ["gyro-bias", "imu-rotation 180", "invert-motor r"]),
+    ({"deadband": 0.03, "swap_wheels": True, "imu_rotation": 90.0}, ["deadband", "imu-rotation 90", "swap-wheels"]),
 ])
 def test_combined_faults(params, tmp_path, settings, faults):
     report, _ = check_on_stand(params, tmp_path, settings)
