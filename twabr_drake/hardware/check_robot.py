@@ -401,15 +401,19 @@ def _signed_unit(vector) -> np.ndarray:
     return v
 
 
-def _assignment_checks(kind, matrix, present: Wiring) -> list:
-    """Checks of a 2x2 signed permutation that should be the identity: its swap and each wheel's sign."""
+SIGN_NOTES = {"encoder": "+1: it counts up when the {} wheel turns forward",
+              "motor": "+1: a positive command turns the {} wheel forward"}
+
+
+def _assignment_checks(kind, matrix) -> list:
+    """Checks of a 2x2 signed permutation that should be the identity: its swap and each wheel's
+    sign (``kind`` "encoder": wheel -> field, a column per wheel; "motor": command -> wheel, a row)."""
     swapped = abs(matrix[0, 0]) < 0.5
     checks = [Check(f"{kind}_assignment", not swapped, "swapped" if swapped else "straight", "straight", "",
                     f"which {kind} is which wheel's")]
     for j, wheel in enumerate(WHEELS):
         sign = int(np.sum(matrix[:, j]) if kind == "encoder" else np.sum(matrix[j, :]))
-        checks.append(Check(f"{kind}_sign_{wheel}", sign > 0, sign, 1, "", f"the {wheel} wheel's {kind}: "
-                            "+1 counts up / turns forward"))
+        checks.append(Check(f"{kind}_sign_{wheel}", sign > 0, sign, 1, "", SIGN_NOTES[kind].format(wheel)))
     return checks
 
 
@@ -479,7 +483,7 @@ def _wheel_checks(motions, wiring: Wiring, counts_per_rev: int) -> list:
         column = moved / m.turns
         S[:, j] = _signed_unit(column)
         per_turn.append(float(np.max(np.abs(column))))
-    checks = _assignment_checks("motor", A, wiring) + _assignment_checks("encoder", S, wiring)
+    checks = _assignment_checks("motor", A) + _assignment_checks("encoder", S)
     new_motor = A @ wiring.motor_matrix()  # the robot's motor wiring: wheel = M_true sent
     new_encoder = wiring.encoder_matrix() @ S  # raw = E_true wheel
     swap_m, inv_m = motor_keys(new_motor)
