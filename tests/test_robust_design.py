@@ -343,7 +343,7 @@ def _check_margins_independently(file, out, controller):
 @pytest.mark.slow
 @pytest.mark.parametrize("robot", [*PACKAGED, *ROBOTS])
 @pytest.mark.parametrize("controller", CONTROLLERS)
-def test_auto_designs_keep_the_floors_and_survive_the_delay(tmp_path, robot, controller):
+def test_done_when_auto_designs_keep_the_floors_and_survive_the_delay(tmp_path, robot, controller):
     """Issue 22's done-when: design --auto succeeds; the chosen design has a delay margin of at
     least 1 sample (independent eigenvalues) and the disk-margin floor; simulate --delay with
     it settles (exit 0); robustness --delay --samples 50 with it succeeds at least 95 %."""
@@ -367,7 +367,7 @@ def test_auto_designs_keep_the_floors_and_survive_the_delay(tmp_path, robot, con
     assert rate >= MIN_SUCCESS
 
 
-def test_auto_on_the_light_robot_quick(tmp_path):
+def test_done_when_quick_light_robot_lqi(tmp_path):
     """The unmarked share of the done-when: the mini robot's LQI (the issue's fragile one:
     0 samples of delay margin, 0 of 100 in robustness --delay) now keeps the floors, settles
     with --delay and passes a small robustness --delay study."""

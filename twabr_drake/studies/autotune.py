@@ -19,7 +19,9 @@ floor and the other for another reason, a window the grid may have stepped over)
 report says why the next faster candidate failed (a floor, say). A controller's
 ``tiers`` (the weight-based ones: R at 1, 4, 16 and 64 times its default, unless
 fixed) are ever more robust starting points, each searched so; the passing
-candidate that settles first, of any tier, wins.
+candidate that settles first, of any tier, wins (a controller that keeps the torque
+limit itself, MPC, stops at the first tier with a passing candidate: a larger R buys
+it no room before the limit).
 """
 
 from __future__ import annotations
@@ -305,6 +307,8 @@ def autotune(params: RobotParams, options: LoopOptions, maneuver, theta0: float 
         tried += these
         if not any(t.ok for t in these):
             skipped.append((label, failure_summary(these, 1)))
+        elif spec.saturation_allowed:
+            break  # it keeps the torque limit itself: a larger R buys it no room, only a slower balance
     passed = [t for t in tried if t.ok]
     if not passed:
         raise InputError(no_design_message(options.controller, tried, maneuver, tiers))
