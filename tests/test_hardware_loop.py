@@ -95,9 +95,28 @@ def run(url, tmp_path, *args, duration=5):
     return proc.returncode, json.loads(out), err, rows, exited
 
 
+HOST_STALL = re.compile(r"this computer (stalled|could not keep up)")
+
+
+def skip_if_the_host_stalled(code, err, emu):
+    """A machine too loaded for a real-time loop (the host fell behind beyond max_lag, or a stall
+    held a limit exceeded): the run must then end safely and say why (exit 3, zero torque and
+    DISARM sent, the robot disarmed at the end), which is checked; what the test is about
+    (balance, the link's faults) cannot be seen, so it is skipped, not passed (issue 24: these
+    wall-clock runs are the mechanics; the rules are tested in lockstep and virtual time)."""
+    if code == 3 and HOST_STALL.search(err):
+        assert "zero torque sent, robot disarmed" in err and len(err.strip().splitlines()) == 1, err
+        emu.proc.wait(10)
+        with open(emu.truth) as f:
+            last = list(csv.DictReader(f))[-1]
+        assert last["armed"] == "0" and float(last["T_r"]) == float(last["T_l"]) == 0
+        pytest.skip(f"the host could not keep up in real time on this machine: {err.strip()}")
+
+
 def test_balances_on_the_emulator(emulator, tmp_path):
     emu = emulator("--listen", "127.0.0.1:0")
     code, report, err, rows, _ = run(emu.where, tmp_path)
+    skip_if_the_host_stalled(code, err, emu)
     assert code == 0, err
     print("timing:", {k: v for k, v in report.items() if "jitter" in k or "late" in k or "age" in k})
     truth = emu.armed_truth()
@@ -112,6 +131,7 @@ def test_balances_on_the_emulator(emulator, tmp_path):
 def test_balances_despite_dropped_and_corrupted_frames(emulator, tmp_path):
     emu = emulator("--listen", "127.0.0.1:0", "--drop", 0.1, "--corrupt", 0.05, "--seed", 3)
     code, _, err, rows, _ = run(emu.where, tmp_path)
+    skip_if_the_host_stalled(code, err, emu)
     assert code == 0, err
     truth = emu.armed_truth()
     assert np.max(np.abs(truth[:, 2])) < 0.05
@@ -122,6 +142,8 @@ def test_balances_despite_dropped_and_corrupted_frames(emulator, tmp_path):
 def test_link_cut_ends_in_zero_torque_and_a_clear_exit(emulator, tmp_path):
     emu = emulator("--listen", "127.0.0.1:0", "--disconnect-after", 2)
     code, report, err, rows, exited = run(emu.where, tmp_path)
+    if "link lost" not in report.get("message", ""):
+        skip_if_the_host_stalled(code, err, emu)
     assert code == 3 and "link lost" in report["message"]
     assert "fault" in err and "zero torque sent, robot disarmed" in err and len(err.strip().splitlines()) == 1
     cut = re.search(r"link cut .* at unix time ([0-9.]+), monotonic time ([0-9.]+)", emu.text())
@@ -139,6 +161,7 @@ def test_pty_link(emulator, tmp_path):
     emu = emulator("--pty")
     assert os.path.exists(emu.where)
     code, _, err, rows, _ = run(emu.where, tmp_path, "--controller", "pole", duration=2)
+    skip_if_the_host_stalled(code, err, emu)
     assert code == 0, err
     assert np.max(np.abs(emu.armed_truth()[:, 2])) < 0.05
 
@@ -172,6 +195,8 @@ def test_a_stop_signal_disarms_and_keeps_the_log(emulator, tmp_path, signum):
     finally:
         if proc.poll() is None:
             proc.kill()
+    if proc.returncode == 3:  # a fault before the signal came
+        skip_if_the_host_stalled(proc.returncode, err, emu)
     assert proc.returncode == 128 + signum, err
     assert f"stopped by {signal.Signals(signum).name}" in err and "robot disarmed" in err
     assert "Traceback" not in err
@@ -201,6 +226,8 @@ def test_a_silent_robot_is_caught_within_the_sensor_timeout(emulator, tmp_path):
         if proc.poll() is None:
             proc.kill()
     report = json.loads(out)
+    if "no valid sensor frame" not in report["message"]:
+        skip_if_the_host_stalled(proc.returncode, err, emu)
     assert proc.returncode == 3 and "no valid sensor frame" in report["message"], err
     detected = report["fault_wall_time"] - stopped
     print(f"silence detected {detected:.3f} s after the stop")
@@ -239,6 +266,7 @@ def test_hardware_cli_bad_input(args, message):
 def test_mpc_drives_the_emulated_robot(emulator, tmp_path):
     emu = emulator("--listen", "127.0.0.1:0")
     code, _, err, rows, _ = run(emu.where, tmp_path, "--controller", "mpc", "--ref-x", 0.2, duration=4)
+    skip_if_the_host_stalled(code, err, emu)
     assert code == 0, err
     truth = emu.armed_truth()
     assert np.max(np.abs(truth[:, 2])) < 0.2  # it leans to drive ...
