@@ -604,3 +604,20 @@ def test_motor_inductance_in_the_loop(tmp_path):
     motor = result.loop.diagram.GetSubsystemByName("closed_loop").GetSubsystemByName("actuator")
     assert motor.num_continuous_states() == 2  # the currents
     assert not result.metrics["fell"] and result.metrics["settling_time"] is not None
+
+
+def test_studies_run_an_actuator_robot_on_the_python_loop():
+    """The all-C++ and batch loops model the ideal torque source: an actuator robot's analyze and robustness
+    runs take the Python loop with its actuator (the C++ loop would apply rad/s^2 as N m and fall)."""
+    from twabr_drake.api import options_from_files
+    from twabr_drake.simulation.analyze import analyze_closed_loop
+    from twabr_drake.studies.batch import runs_on_batch
+
+    robot = load_checked(STEPPER_FILE)
+    options = options_from_files(robot, "observer")
+    assert not runs_on_batch(options) and runs_on_batch(options_from_files(load_checked("balancebug"), "observer"))
+    analysis = analyze_closed_loop(robot.params, options, duration=4.0)
+    steps = analysis.report["step_info"]
+    assert steps["nonlinear_fell"] is False
+    # the nonlinear step settles within 0.3 s of the linear model's (the C++ torque loop fell on it)
+    assert steps["nonlinear"]["x"]["SettlingTime"] == pytest.approx(steps["linear"]["x"]["SettlingTime"], abs=0.3)

@@ -23,10 +23,11 @@ def analyze_closed_loop(params: RobotParams | None = None, options: LoopOptions 
     MPC) is simulated from rest for ``reference`` over ``duration`` seconds.
     """
     params = params if params is not None else load_params()
-    A, _ = linearize(params, "upright", options.rotor)
+    A, _ = linearize(params, "upright", options.rotor, options.actuator)
     gains = design(params, options)
     response = None
-    if nonlinear and options.spec.fast_block is not None:  # the all-C++ loop: the same run, 10x sooner
+    # the all-C++ loop: the same run, 10x sooner (its plant takes the torque: not with an actuator's command)
+    if nonlinear and options.spec.fast_block is not None and options.actuator is None:
         run = simulate_fast_loop(params, gains, options.controller, 0.0, reference, duration, options.noise,
                                  options.delay, options.seed, options.use_observer, rotor=options.rotor)
         response = (run.t, run.state, run.metrics["fell"])
