@@ -711,3 +711,35 @@ def test_an_acknowledged_delay_beyond_the_limit_says_acknowledged(params):
     assert FAULT_LATENCY in faults
     assert driver.fault_message() == ("the loop's delay (sensor sampled to command applied; acknowledged) was 10.0 ms, "
                                       "beyond the 5.0 ms the run accepts (limit from a test)")
+
+
+def test_held_and_stall_texts_in_whole_milliseconds(lockstep):
+    """The texts' numbers are milliseconds: 1 s held is 1000 ms, a 1 s stall 1000 ms."""
+    lockstep.set_limits(LatencyLimits(0.03, hold=5.0))
+    lockstep._held("_stale_since", 0.05, 0.03, 1.0, 1.0)
+    assert lockstep._held_for("_stale_since", 2.0) == ", for 1000 ms"
+    assert lockstep._stall_text() == ("; meanwhile the host loop fell up to 1000 ms behind real time: this computer "
+                                      "stalled")
+
+
+def test_the_arming_refusals_say_why(lockstep, params):
+    """ArmRefused's texts, whole: too tilted (hold it upright), a robot ARMED before any ARM."""
+    LockstepRobot(lockstep, lambda k: (raw_acc(0.5), (0, 0, 0), 0))
+    lockstep._write(protocol.HEARTBEAT)
+    for frame in lockstep._receive():
+        lockstep._accept_sensor(frame)
+    lockstep.filter.theta = 0.5
+    with pytest.raises(ArmRefused) as err:
+        lockstep.arm()
+    assert str(err.value) == "tilt 0.500 rad is beyond the arming limit of 0.2 rad: hold the robot upright"
+    armed = HardwareDriver("loop://", params, lockstep=True, version=protocol.V1)
+    try:
+        LockstepRobot(armed, lambda k: (raw_acc(0.0), (0, 0, 0), protocol.FLAG_ARMED))
+        armed._write(protocol.HEARTBEAT)
+        for frame in armed._receive():
+            armed._accept_sensor(frame)
+        with pytest.raises(ArmRefused) as err:
+            armed.arm()
+        assert str(err.value) == "the robot reports ARMED before any ARM: it is not obeying this host"
+    finally:
+        armed.port.close()
