@@ -621,3 +621,22 @@ def test_studies_run_an_actuator_robot_on_the_python_loop():
     assert steps["nonlinear_fell"] is False
     # the nonlinear step settles within 0.3 s of the linear model's (the C++ torque loop fell on it)
     assert steps["nonlinear"]["x"]["SettlingTime"] == pytest.approx(steps["linear"]["x"]["SettlingTime"], abs=0.3)
+
+
+def test_stepper_quantized_to_the_microstep_grid():
+    """quantize=True: the rotor is pulled to the commanded position rounded to the microstep grid
+    (2 pi / 3200 rad at 1/16), the driver's resolution."""
+    from twabr_drake.model.actuators.stepper import Stepper
+
+    robot = load_robot(STEPPER_FILE)
+    stepper = Stepper(robot.params, robot.actuator, quantize=True)
+    context = stepper.CreateDefaultContext()
+    stepper.GetInputPort("command").FixValue(context, [0.0, 0.0])
+    step = 2 * math.pi / 3200
+    state = np.zeros(6)
+    state[0] = 0.3 * step * robot.params.r  # both wheels 0.3 microstep ahead of the body's zero (phi = 0.3 step)
+    stepper.GetInputPort("state").FixValue(context, state)
+    e = np.array([0.1 * step, 0.3 * step])  # commanded: 0.4 and 0.6 microstep -> the grid's 0 and 1
+    context.SetContinuousState(np.concatenate([e, [0.0, 0.0]]))
+    error = np.array([0.0, step]) - 0.3 * step
+    np.testing.assert_allclose(stepper.GetOutputPort("torque").Eval(context), 0.40 * np.sin(50 * error), rtol=1e-9)
