@@ -712,3 +712,24 @@ def check_auto_table_row(robot, controller, auto, simulated, gains, step=(1.0, 1
     assert mine_settling == pytest.approx(simulated["settling_time"], abs=2 * p.sample_time + 1e-9)
     assert mine_torque == pytest.approx(simulated["max_abs_torque"], abs=1e-3)
     assert mine_settling == pytest.approx(float(settling), abs=_half_unit(settling) + 2 * p.sample_time)
+
+
+def test_readme_three_db_disk_floor_in_gain_and_phase():
+    """'3 dB is x0.71 to x1.41 with +-19.4 deg at once': the balanced disk of +-3 dB, by hand
+    from the disk's definition (Seiler, Packard and Gahinet, 'An introduction to disk
+    margins', 2020, skew 0: gains (2 - a) / (2 + a) to (2 + a) / (2 - a), phases +-2 atan(a / 2)):
+    a / 2 = (k - 1) / (k + 1) with k = 10^(3/20); and the project's disk_from_alpha agrees."""
+    from twabr_drake.analysis.margins import disk_from_alpha
+
+    low_said, high_said, phase_said = (said(r"3 dB is x([\d.]+) to x[\d.]+ with", 1),
+                                       said(r"3 dB is x[\d.]+ to x([\d.]+) with", 1),
+                                       said(r"3 dB is x[\d.]+ to x[\d.]+ with \+-([\d.]+) deg at once", 1))
+    k = 10 ** (3 / 20)
+    half_alpha = (k - 1) / (k + 1)
+    phase = math.degrees(2 * math.atan(half_alpha))
+    print(f"3 dB disk: x{1 / k:.4f} to x{k:.4f}, +-{phase:.3f} deg (README x{low_said} to x{high_said}, "
+          f"+-{phase_said} deg)")
+    assert low_said == pytest.approx(1 / k, abs=0.005) and high_said == pytest.approx(k, abs=0.005)
+    assert phase_said == pytest.approx(phase, abs=0.05)
+    disk = disk_from_alpha(2 * half_alpha)
+    assert disk.gain_range == pytest.approx((1 / k, k), rel=1e-12) and disk.phase_deg == pytest.approx(phase, rel=1e-12)
