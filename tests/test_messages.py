@@ -184,3 +184,17 @@ def test_closest_against_difflib_ratio():
         ratios = {c: difflib.SequenceMatcher(None, word.lower(), c.lower()).ratio() for c in choices}
         best = max(ratios, key=ratios.get)
         assert closest(word, choices) == (best if ratios[best] >= SUGGESTION_CUTOFF else None), word
+
+
+def test_the_floors_reasons_read_true():
+    """design --auto's reasons: a disk margin a hair under its floor, an overshoot a hair over its limit."""
+    from twabr_drake.analysis.floors import Floors, Margins, margin_shortfalls, overshoot_shortfall
+
+    floors = Floors(1, 3.0, 10.0)
+    (reason,) = margin_shortfalls(Margins(2, False, 2.9996, 20.0), floors)
+    value, floor = re.search(rf"\+-({_NUMBER}) dB < --min-disk-margin ({_NUMBER}) dB", reason).groups()
+    assert float(value) < float(floor) == 3.0, reason
+    reason = overshoot_shortfall(0.100004, floors)
+    value, limit = re.search(rf"({_NUMBER}) % > --max-overshoot ({_NUMBER}) %", reason).groups()
+    assert float(value) > float(limit) == 10.0, reason
+    assert overshoot_shortfall(0.1, floors) == "" and margin_shortfalls(Margins(1, False, 3.0, 20.0), floors) == []

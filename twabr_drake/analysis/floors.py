@@ -30,6 +30,12 @@ import math
 from twabr_drake.analysis.margins import delay_margin_samples, disk_margin, is_stable
 from twabr_drake.analysis.report import design_loop
 from twabr_drake.errors import InputError
+from twabr_drake.numeric import format_compare
+
+# Significant digits of a margin or overshoot compared with its floor in a reason, at least
+# (more where needed for the comparison to read true: numeric.format_compare).
+DISK_DIGITS = 3
+OVERSHOOT_DIGITS = 3
 
 DEFAULT_MIN_DELAY_MARGIN = 1  # samples
 DEFAULT_MIN_DISK_MARGIN_DB = 3.0  # dB, of the balanced disk (gains 10^(+-3/20), phase +-19.4 deg)
@@ -108,8 +114,8 @@ def margin_shortfalls(margins: Margins | None, floors: Floors) -> list[str]:
         out.append(f"the delay-margin floor: {margins.delay_samples} samples < --min-delay-margin "
                    f"{floors.min_delay_margin}")
     if margins.disk_db < floors.min_disk_margin_db:
-        out.append(f"the disk-margin floor: +-{margins.disk_db:.2f} dB < --min-disk-margin "
-                   f"{floors.min_disk_margin_db:g} dB")
+        value, floor = format_compare(margins.disk_db, floors.min_disk_margin_db, DISK_DIGITS)
+        out.append(f"the disk-margin floor: +-{value} dB < --min-disk-margin {floor} dB")
     return out
 
 
@@ -119,7 +125,8 @@ def overshoot_shortfall(overshoot_fraction, floors: Floors) -> str:
         return ""
     percent = 100.0 * overshoot_fraction
     if percent > floors.max_overshoot:
-        return f"the overshoot limit: {percent:.1f} % > --max-overshoot {floors.max_overshoot:g} %"
+        value, limit = format_compare(percent, floors.max_overshoot, OVERSHOOT_DIGITS)
+        return f"the overshoot limit: {value} % > --max-overshoot {limit} %"
     return ""
 
 
