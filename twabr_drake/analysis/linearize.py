@@ -71,20 +71,15 @@ def linearize(params: RobotParams | None = None, equilibrium: str = "upright", r
         builder.AddNamedSystem("plant", plant)
         builder.ExportInput(connect_actuator(builder, builder.AddNamedSystem("actuator", motor), plant), "command")
         builder.ExportOutput(plant.GetOutputPort("state"), "state")
-        with np.errstate(invalid="ignore"):  # (see Linearize below: Build checks the feedthrough the same way)
-            plant = builder.Build()
+        plant = builder.Build()
     context = plant.CreateDefaultContext()
     state = np.zeros(NUM_CONTINUOUS_STATES)
     state[THETA] = theta0
     context.SetContinuousState(state)
     torque = plant.get_input_port(0)
     torque.FixValue(context, np.zeros(NUM_INPUTS))
-    # (with an actuator, Eigen's AutoDiffXd arithmetic inside numpy's object arrays sets the floating-point
-    # flags on derivative entries it does not use: numpy warns, the result is exact; tests/test_actuators.py
-    # checks it against Yamamoto's closed form)
-    with np.errstate(invalid="ignore"):
-        linear = Linearize(plant, context, input_port_index=torque.get_index(),
-                           output_port_index=plant.GetOutputPort("state").get_index())
+    linear = Linearize(plant, context, input_port_index=torque.get_index(),
+                       output_port_index=plant.GetOutputPort("state").get_index())
     # The floor position (X, Y) only integrates the lab's states: the lab's
     # 6x6 block is exact and the coupling block is zero.
     A_full, B_full = linear.A(), linear.B()

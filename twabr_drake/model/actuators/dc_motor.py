@@ -14,6 +14,7 @@ and gives the input matrix B_V = B_T n K_t / R_m: the back-EMF folded into the d
 from __future__ import annotations
 
 import numpy as np
+from pydrake.autodiffutils import AutoDiffXd
 from pydrake.systems.framework import LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
@@ -28,7 +29,9 @@ def _check(actuator: ActuatorConfig) -> ActuatorConfig:
     return actuator
 
 
-@TemplateSystem.define("DcMotor_")
+# float and AutoDiffXd (Linearize); no symbolic Expression: Drake's feedthrough inspection would evaluate the
+# motor on NaN-filled symbolic stand-ins (numpy warnings) and the conservative answer (feedthrough) is right
+@TemplateSystem.define("DcMotor_", T_list=[float, AutoDiffXd])
 def DcMotor_(T):
     class Impl(LeafSystem_[T]):
         """Two DC motors (right, left) between the voltage command and the plant's torque input.

@@ -15,6 +15,7 @@ function (exact, as it is affine in tau), on floats and AutoDiffXd alike.
 from __future__ import annotations
 
 import numpy as np
+from pydrake.autodiffutils import AutoDiffXd
 from pydrake.systems.framework import LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
@@ -56,7 +57,7 @@ def required_torques(states, accels, params, rotor: str = "lab") -> np.ndarray:
     return out
 
 
-@TemplateSystem.define("AccelerationServo_")
+@TemplateSystem.define("AccelerationServo_", T_list=[float, AutoDiffXd])  # (no Expression: see dc_motor.py)
 def AccelerationServo_(T):
     class Impl(LeafSystem_[T]):
         """An ideal stepper: whatever torque the commanded wheel accelerations need.
