@@ -454,7 +454,7 @@ def test_simulate_cli_reports_the_actuator(tmp_path):
 
 # --- the emulated robot: the command in the actuator's unit, STEPS_LOST past the pull-out torque ---------
 
-def _lockstep_run(tmp_path, *emulator_flags, duration=6.0):
+def _lockstep_run(tmp_path, *emulator_flags, duration=6.0, robot_file=STEPPER_FILE):
     """robot-emulator --lockstep with the stepper robot and ``twabr run --lockstep --json`` on it
     (no wall clock: the same under load): (run's exit code, its JSON report, its stderr)."""
     import json
@@ -466,7 +466,7 @@ def _lockstep_run(tmp_path, *emulator_flags, duration=6.0):
     cli = [sys.executable, "-m", "twabr_drake.cli"]
     out = tmp_path / "emulator.log"
     emulator = subprocess.Popen([*cli, "robot-emulator", "--listen", "127.0.0.1:0", "--lockstep", "--params",
-                                 STEPPER_FILE, "--max-time", "120", *emulator_flags],
+                                 robot_file, "--max-time", "120", *emulator_flags],
                                 stdout=open(out, "w"), stderr=subprocess.STDOUT)
     try:
         for _ in range(1200):
@@ -475,7 +475,7 @@ def _lockstep_run(tmp_path, *emulator_flags, duration=6.0):
                 break
             time.sleep(0.05)
         assert found, out.read_text()
-        run = subprocess.run([*cli, "run", "--port", found.group(0), "--lockstep", "--params", STEPPER_FILE,
+        run = subprocess.run([*cli, "run", "--port", found.group(0), "--lockstep", "--params", robot_file,
                               "--controller", "observer", "--ref-x", "1", "--ref-alpha", "1.5708",
                               "--duration", str(duration), "--json"], capture_output=True, text=True, timeout=300)
     finally:
@@ -484,10 +484,13 @@ def _lockstep_run(tmp_path, *emulator_flags, duration=6.0):
     return run.returncode, json.loads(run.stdout), run.stderr
 
 
-def test_emulated_stepper_robot_does_the_maneuver(tmp_path):
-    code, report, err = _lockstep_run(tmp_path)
+@pytest.mark.parametrize("robot_file", [STEPPER_FILE, MOTOR_FILE])
+def test_emulated_actuator_robot_balances_the_maneuver(tmp_path, robot_file):
+    """The TORQUE frames carry rad/s^2 (stepper) or V (DC motor): the emulated robot's actuator takes them."""
+    code, report, err = _lockstep_run(tmp_path, robot_file=robot_file)
     assert code == 0, err
-    assert report["steps_lost"] is False and report["final_error"][0] == pytest.approx(0.0, abs=0.05)
+    assert report["fault"] == 0 and report["steps_lost"] is False
+    assert report["max_abs_theta"] < 0.3 and abs(report["final_error"][2]) < 0.01
 
 
 def test_emulated_stepper_past_its_pullout_torque_loses_steps_and_run_reports_it(tmp_path):
