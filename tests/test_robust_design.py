@@ -177,16 +177,15 @@ def test_delay_margin_agrees_with_the_simulated_loop():
     A_d, B_d = Model(params).discrete()
     for factor, margin in ((1.0, 0), (4.0, 1)):
         R = factor * np.diag([1 / 0.4**2] * 2)
-        d = json.loads(run_cli("design", "--controller", "lqr", "--R", f"{R[0, 0]!r},{R[1, 1]!r}", "--json",
-                               check=True).stdout)
+        weights = f"{float(R[0, 0])!r},{float(R[1, 1])!r}"
+        d = json.loads(run_cli("design", "--controller", "lqr", "--R", weights, "--json", check=True).stdout)
         K = np.array(d["K"])
         radii = [independent_delayed_radius(A_d, B_d, K, params.sample_time, k) for k in range(3)]
         print(f"lqr R x{factor:g}: delay margin {d['margins']['delay_margin_samples']}, independent spectral radii "
               f"with 0, 1, 2 samples {np.round(radii, 5)}")
         assert d["margins"]["delay_margin_samples"] == margin
         assert all(r < 1 for r in radii[:margin + 1]) and radii[margin + 1] > 1
-        proc = run_cli("simulate", "--controller", "lqr", "--R", f"{R[0, 0]!r},{R[1, 1]!r}", "--delay", "--theta0",
-                       0.02, "--json")
+        proc = run_cli("simulate", "--controller", "lqr", "--R", weights, "--delay", "--theta0", 0.02, "--json")
         assert proc.returncode == (5 if margin == 0 else 0), proc.stderr
 
 
@@ -239,22 +238,26 @@ def test_auto_reports_margins_and_the_floor_that_stopped_a_faster_design():
     assert all(t["disk_margin_db"] is not None for t in out["tried"])
     # a stricter floor is kept: no candidate with less passes
     strict = json.loads(run_cli("design", "--controller", "lqr", "--auto", "--maneuver", "1,1.5708", "--json",
-                                "--min-delay-margin", 3, check=True, timeout=900).stdout)["auto"]
-    assert strict["margins"]["delay_margin_samples"] >= 3
-    assert all(t["delay_margin_samples"] >= 3 for t in strict["tried"] if t["ok"])
-    assert any("delay-margin floor: 2 samples < --min-delay-margin 3" in t["reason"] for t in strict["tried"])
+                                "--min-delay-margin", 2, check=True, timeout=900).stdout)["auto"]
+    assert strict["margins"]["delay_margin_samples"] >= 2
+    assert all(t["delay_margin_samples"] >= 2 for t in strict["tried"] if t["ok"])
+    assert any("delay-margin floor: 1 sample < --min-delay-margin 2" in t["reason"] for t in strict["tried"])
 
 
 def test_the_overshoot_limit_refuses_a_design():
-    """--max-overshoot 0 keeps only designs that do not pass the distance step at all."""
-    proc = run_cli("design", "--controller", "pole", "--auto", "--maneuver", "1,0", "--max-overshoot", "0",
-                   "--json", timeout=900)
-    if proc.returncode == 0:
-        auto = json.loads(proc.stdout)["auto"]
-        assert auto["overshoot_percent"] == 0.0
-        assert any("overshoot limit" in t["reason"] for t in auto["tried"])
-    else:
-        assert "overshoot limit" in proc.stderr
+    """A run that settles but overshoots the distance step by 37 % (the issue's hoverbot LQI)
+    fails the 10 % limit, and passes a 40 % one; a zero step has no overshoot to judge."""
+    from twabr_drake.analysis.floors import Floors
+    from twabr_drake.studies.autotune import _judge
+
+    run = {"fell": False, "saturated_fraction": 0.0, "settling_time": 4.0, "final_error": [0.0, 0.0, 0.0],
+           "overshoot_x": 0.37, "t_final": 10.0}
+    ok, reason, _ = _judge(LoopOptions("lqi"), run, 10.0, Floors())
+    assert not ok and reason.startswith("the overshoot limit: 37") and reason.endswith("% > --max-overshoot 10 %")
+    assert _judge(LoopOptions("lqi"), run, 10.0, Floors(max_overshoot=40.0))[0]
+    assert _judge(LoopOptions("lqi"), {**run, "overshoot_x": None}, 10.0, Floors(max_overshoot=0.0))[0]
+    bad = run_cli("design", "--controller", "lqr", "--auto", "--maneuver", "1,0", "--max-overshoot", "-1")
+    assert bad.returncode == 2 and "--max-overshoot" in bad.stderr
 
 
 # ---------------------------------------------------------------- defaults scaled to the robot

@@ -111,7 +111,8 @@ def margin_shortfalls(margins: Margins | None, floors: Floors) -> list[str]:
         return []
     out = []
     if margins.delay_samples < floors.min_delay_margin:
-        out.append(f"the delay-margin floor: {margins.delay_samples} samples < --min-delay-margin "
+        unit = "sample" if margins.delay_samples == 1 else "samples"
+        out.append(f"the delay-margin floor: {margins.delay_samples} {unit} < --min-delay-margin "
                    f"{floors.min_delay_margin}")
     if margins.disk_db < floors.min_disk_margin_db:
         value, floor = format_compare(margins.disk_db, floors.min_disk_margin_db, DISK_DIGITS)
