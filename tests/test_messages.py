@@ -162,6 +162,8 @@ def test_a_missing_key_alone_is_still_named_missing(tmp_path):
     (["simulat"], "invalid choice: 'simulat'"),
     (["simulat"], "did you mean 'simulate'?"),
     (["simulate", "--controller", "obsrver"], "did you mean 'observer'?"),
+    (["simulate", "--controller", "lqi", "--feedforward", "lb"], "did you mean 'lab'?"),
+    (["simulate", "--estimator", "kalmann"], "did you mean 'kalman'?"),
 ])
 def test_a_misspelt_flag_or_choice_gets_a_suggestion(capsys, argv, says):
     code, _, err = _cli(capsys, *argv)

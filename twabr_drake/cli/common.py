@@ -358,7 +358,8 @@ def _flag_parser(field):
             raise argparse.ArgumentTypeError(f"{field.flag} must be a number, got {text!r}")
         if field.choices:
             if text not in field.choices:
-                raise argparse.ArgumentTypeError(f"{field.flag}: one of {list(field.choices)}, got {text!r}")
+                raise argparse.ArgumentTypeError(f"{field.flag}: one of {list(field.choices)}, got {text!r}"
+                                                 f"{did_you_mean([text], field.choices)}")
             return text
         if field.metavar and "," in field.metavar:
             items = [t.strip() for t in text.split(",") if t.strip()]
