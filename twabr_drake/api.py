@@ -41,6 +41,9 @@ def options_from_files(robot: RobotConfig | str | None, controller: str | None =
     if not robot.actuator.is_ideal_torque:  # designed on its command's model, its block in the loop
         wiring.setdefault("actuator", robot.actuator)
     wiring.setdefault("nonideal", Nonidealities.from_section(robot.actuator))  # deadband, backlash, friction
+    # what the control: section leaves out is scaled to the robot (controllers/robot_defaults.py)
+    wiring.setdefault("robot_params", robot.design_params)
+    wiring.setdefault("tilt_limit", robot.link.tilt_limit)
     return loop_options(control, controller or DEFAULT_CONTROLLER, **wiring)
 
 
