@@ -69,8 +69,9 @@ def copy_tree(dest: Path, keep: bool = False, rev: str | None = None):
             shutil.copy2(src, dest / name)
 
 
-def setup_cfg(file: str, tests: list[str], deselect: list[str] = ()) -> str:
+def setup_cfg(file: str, tests: list[str], deselect: list[str] = (), timeout_multiplier: float = 15.0) -> str:
     lines = ["[mutmut]", "source_paths = twabr_drake", f"only_mutate = {file}",
+             f"timeout_multiplier = {timeout_multiplier:g}",
              "pytest_add_cli_args_test_selection =", *(f"    {t}" for t in tests),
              "pytest_add_cli_args =", "    -p", "    no:cacheprovider", "    -q",
              *(line for test in deselect for line in ("    --deselect", f"    {test}")),
@@ -85,7 +86,7 @@ def mutmut(workdir: Path, *args, capture=False):
 
 
 def run_section(name: str, section, jobs: int, workdir: Path, report: Path, report_only: bool = False,
-                incremental: bool = False, rev: str | None = None) -> dict:
+                incremental: bool = False, rev: str | None = None, timeout_multiplier: float = 15.0) -> dict:
     file = section["file"]
     tests = section["tests"].split()
     deselect = section.get("deselect", "").split()
@@ -93,7 +94,7 @@ def run_section(name: str, section, jobs: int, workdir: Path, report: Path, repo
     start = time.monotonic()
     if not report_only:
         copy_tree(workdir, keep=incremental and (workdir / "mutants").is_dir(), rev=rev)
-        (workdir / "setup.cfg").write_text(setup_cfg(file, tests, deselect))
+        (workdir / "setup.cfg").write_text(setup_cfg(file, tests, deselect, timeout_multiplier))
         mutmut(workdir, "run", "--max-children", str(jobs), *patterns)
     elapsed = time.monotonic() - start
     listing = mutmut(workdir, "results", "--all", "true", capture=True).stdout
@@ -146,6 +147,9 @@ def main(argv=None):
                         help="keep the earlier results in --workdir: retest only what changed since (new tests, "
                              "edited code)")
     parser.add_argument("--rev", help="mutate this commit's tree (e.g. HEAD) instead of the working tree")
+    parser.add_argument("--timeout-multiplier", type=float, default=15.0,
+                        help="a mutant times out after this many times its tests' usual CPU time (x2), default 15 "
+                             "(mutmut's); on a loaded machine survivors time out spuriously: use 200")
     args = parser.parse_args(argv)
     config = configparser.ConfigParser()
     config.read(CONFIG, encoding="utf-8")
@@ -155,7 +159,7 @@ def main(argv=None):
         parser.error(f"unknown sections {unknown}; tools/mutation.cfg has {config.sections()}")
     ensure_mutmut()
     results = [run_section(n, config[n], args.jobs, args.workdir / n, args.report, args.report_only, args.incremental,
-                           args.rev)
+                           args.rev, args.timeout_multiplier)
                for n in names]
     print(json.dumps([{k: r[k] for k in ("section", "score", "killed", "survived")} for r in results]))
 
