@@ -106,10 +106,14 @@ def skip_if_the_host_stalled(code, err, emu):
     wall-clock runs are the mechanics; the rules are tested in lockstep and virtual time)."""
     if code == 3 and HOST_STALL.search(err):
         assert "zero torque sent, robot disarmed" in err and len(err.strip().splitlines()) == 1, err
-        emu.proc.wait(10)
-        with open(emu.truth) as f:
-            last = list(csv.DictReader(f))[-1]
-        assert last["armed"] == "0" and float(last["T_r"]) == float(last["T_l"]) == 0
+        end = time.time() + 30  # the robot's truth, once its last row is written (a pty robot runs on)
+        while True:
+            with open(emu.truth) as f:
+                rows = list(csv.DictReader(f))
+            if (rows and rows[-1]["armed"] == "0") or time.time() > end:
+                break
+            time.sleep(0.1)
+        assert not rows or (rows[-1]["armed"] == "0" and float(rows[-1]["T_r"]) == float(rows[-1]["T_l"]) == 0)
         pytest.skip(f"the host could not keep up in real time on this machine: {err.strip()}")
 
 
@@ -177,6 +181,8 @@ def start_run(emu, tmp_path, *args):
                              "--json", *LOOP_LIMITS, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
     end = time.time() + 60
     while "host connected" not in emu.text() or emu.truth.stat().st_size < 20000:  # armed and running
+        if proc.poll() == 3:  # a fault before it ran
+            skip_if_the_host_stalled(proc.returncode, proc.stderr.read(), emu)
         assert time.time() < end and proc.poll() is None, emu.text()
         time.sleep(0.1)
     return proc
