@@ -8,6 +8,7 @@ when stopped by Ctrl-C (SIGINT), SIGTERM or SIGHUP (zero torque and DISARM sent)
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 
@@ -23,6 +24,7 @@ from twabr_drake.hardware.run import run_options
 from twabr_drake.hardware.check_robot import TruthWatcher, apply_patch, ask_person, check_robot
 from twabr_drake.hardware.driver import HardwareDriver
 from twabr_drake.hardware.wiring_faults import Wiring
+from twabr_drake.io_paths import check_output_path
 from twabr_drake.model.params import packaged_params_path
 from twabr_drake.model.robot_file import _resolve, load_robot
 from twabr_drake.model.yaml_input import read_yaml
@@ -43,7 +45,12 @@ def cmd_check_robot(args):
     wiring = Wiring.from_robot(robot)
     say = (lambda line: print(line, file=sys.stderr, flush=True)) if args.json else \
         (lambda line: print(line, flush=True))
+    if args.write_patched:
+        check_output_path(args.write_patched, "--write-patched")  # before anything moves
     if args.watch_truth:
+        if not os.path.isfile(args.watch_truth):
+            raise InputError(f"--watch-truth {args.watch_truth!r} is not a file: give the robot-emulator's --truth "
+                             "file (it writes it when it starts)")
         observe = TruthWatcher(args.watch_truth, params)
     elif sys.stdin is None or sys.stdin.closed:
         raise InputError("check-robot asks which wheel turned: it needs a terminal on stdin, or --watch-truth")

@@ -50,7 +50,8 @@ class _HelpFormatter(argparse.RawDescriptionHelpFormatter):
         if "default" in text or action.default is None or action.default is False \
                 or action.default == argparse.SUPPRESS or not action.option_strings:
             return text
-        default = ",".join(map(str, action.default)) if isinstance(action.default, (list, tuple)) else action.default
+        default = (",".join(map(str, action.default)) or "none") if isinstance(action.default, (list, tuple)) \
+            else action.default
         return f"{text} (default: {default})".strip()
 
 

@@ -139,7 +139,7 @@ def run_design(args) -> int:
                                                             for label, why in auto.tiers_skipped]}
     margins = design_margins(d)
     out["margins"] = margins.to_json() if margins is not None else None
-    warning = None if auto is not None else floors_warning("design", margins)
+    warning = None if auto is not None else floors_warning("design", margins, floors_of(args))
     if warning:
         sys.stderr.write(warning + "\n")
     if args.output:

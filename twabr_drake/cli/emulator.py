@@ -7,7 +7,8 @@ import signal
 from twabr_drake.cli.common import MAX_WALL_TIME, finite_float, flag_at, int_in_range
 from twabr_drake.model.actuators.nonideal import MAX_BACKLASH, MAX_COULOMB_FRICTION, MAX_DEADBAND
 from twabr_drake.hardware.emulator import EmulatorSettings, RobotEmulator, serve_pty, serve_tcp
-from twabr_drake.model.actuators.config import require_torque_actuator
+from twabr_drake.errors import InputError
+from twabr_drake.model.actuators.config import STEPPER, require_torque_actuator
 from twabr_drake.model.robot_file import load_robot
 from twabr_drake.model.sensors import WHEELS
 from twabr_drake.model.settings import DEFAULT_COUNTS_PER_REV, SENSOR_FRAMES_PER_PERIOD
@@ -20,6 +21,9 @@ STAND_TILT = 0.1  # rad, the body's lean on a bring-up stand (forward; check-rob
 def cmd_robot_emulator(args):
     robot = load_robot(args.params)
     params = robot.params
+    if args.pullout_scale != 1.0 and robot.actuator.type != STEPPER:
+        raise InputError(f"--pullout-scale {args.pullout_scale:g} is for a stepper robot (actuator: type stepper); "
+                         f"{robot.source} has actuator type {robot.actuator.type}")
     # by default the robot file's encoders (and the emulator's rate per control period)
     counts = robot.sensors.counts_per_rev if args.counts_per_rev is None else args.counts_per_rev
     theta0 = args.theta0 if args.theta0 is not None else STAND_TILT if args.on_stand else DEFAULT_THETA0

@@ -261,7 +261,11 @@ def actuator_from_dict(data, params=None, source: str | None = None) -> Actuator
         values["invert_motor"] = tuple(values["invert_motor"])
     if "pullout_torque" in values and isinstance(values["pullout_torque"], list):
         values["pullout_torque"] = tuple(tuple(p) if isinstance(p, list) else p for p in values["pullout_torque"])
-    return ActuatorConfig(**values)
+    actuator = ActuatorConfig(**values)
+    if params is not None and actuator.deadband >= params.torque_limit:  # the wheels could never get a torque
+        raise InputError(f"{SECTION}.deadband must be below torque_limit = {params.torque_limit:g} N m, "
+                         f"got {actuator.deadband:g}")
+    return actuator
 
 
 def to_dict(actuator: ActuatorConfig) -> dict:

@@ -1,0 +1,113 @@
+"""Bad input on what landed with issues 19 and 22 (actuators, nonidealities, check-robot, the
+mis-wired emulator, design's floors): each case here was found wrong by a newcomer's attack
+(a traceback, an error only after the wheels had moved, or a flag silently ignored).
+
+Expected, by the project's rule for bad input: one line naming the flag or key, the bad value
+and what is allowed, exit code 2, before anything moves on the robot link.
+"""
+
+import socket
+
+import pytest
+import yaml
+
+from conftest import REPO, run_cli
+from twabr_drake.errors import InputError
+from twabr_drake.model.robot_file import load_robot
+
+EXIT_BAD_INPUT = 2
+HELP_COMMANDS = ("check-robot", "robot-emulator", "simulate", "design")
+
+
+def _closed_port() -> int:
+    """A local TCP port where nothing listens (bound, then released)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _one_line_error(proc, *words):
+    assert proc.returncode == EXIT_BAD_INPUT, (proc.returncode, proc.stderr)
+    assert "Traceback" not in proc.stderr
+    line = proc.stderr.strip()
+    assert len(line.splitlines()) == 1, line
+    for word in words:
+        assert word in line, (word, line)
+
+
+def test_check_robot_write_patched_into_a_missing_folder_is_refused_before_the_link(tmp_path):
+    # before: the link opened, every check ran (wheels driven), and only then the write failed
+    target = tmp_path / "no_such_dir" / "fixed.yaml"
+    proc = run_cli("check-robot", "--port", f"socket://127.0.0.1:{_closed_port()}", "--write-patched", target,
+                   timeout=60)
+    _one_line_error(proc, "--write-patched", "does not exist")
+    assert "robot link" not in proc.stderr  # refused before the link is opened
+
+
+def test_check_robot_write_patched_onto_a_directory_is_refused(tmp_path):
+    proc = run_cli("check-robot", "--port", f"socket://127.0.0.1:{_closed_port()}", "--write-patched", tmp_path,
+                   timeout=60)
+    _one_line_error(proc, "--write-patched", "directory")
+
+
+def test_check_robot_watch_truth_missing_file_is_refused_before_the_link(tmp_path):
+    # before: a FileNotFoundError traceback (exit 1) at the first wheel question, after arming
+    missing = tmp_path / "stand.csv"
+    proc = run_cli("check-robot", "--port", f"socket://127.0.0.1:{_closed_port()}", "--watch-truth", missing,
+                   timeout=60)
+    _one_line_error(proc, "--watch-truth", str(missing))
+    assert "robot link" not in proc.stderr
+
+
+def test_emulator_pullout_scale_on_a_torque_robot_is_refused():
+    # before: accepted and ignored (only a stepper has a pull-out curve to scale)
+    proc = run_cli("robot-emulator", "--listen", "127.0.0.1:0", "--max-time", 1, "--pullout-scale", 0.5, timeout=60)
+    _one_line_error(proc, "--pullout-scale", "0.5", "stepper", "torque")
+
+
+def test_emulator_pullout_scale_default_on_a_torque_robot_still_starts():
+    proc = run_cli("robot-emulator", "--listen", "127.0.0.1:0", "--max-time", 0.5, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+
+
+def _robot_with(tmp_path, **actuator):
+    data = yaml.safe_load((REPO / "models" / "balancebug.yaml").read_text())
+    data["actuator"] = actuator
+    path = tmp_path / "robot.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path, data["torque_limit"]
+
+
+@pytest.mark.parametrize("deadband_of_limit", [1.0, 1.25])
+def test_a_deadband_at_or_beyond_the_torque_limit_is_refused(tmp_path, deadband_of_limit):
+    # before: accepted; no command within the limit ever reaches the wheels (dead_zone(u) = 0 for |u| <= d)
+    path, limit = _robot_with(tmp_path, deadband=deadband_of_limit * 0.4)
+    assert limit == 0.4
+    with pytest.raises(InputError, match=r"actuator\.deadband must be below torque_limit = 0\.4 N m"):
+        load_robot(path)
+    proc = run_cli("simulate", "--params", path, "--duration", 0.05, timeout=120)
+    _one_line_error(proc, "actuator.deadband", f"{deadband_of_limit * 0.4:g}", "0.4 N m")
+
+
+def test_a_deadband_below_the_torque_limit_is_kept(tmp_path):
+    path, _ = _robot_with(tmp_path, deadband=0.39)
+    assert load_robot(path).actuator.deadband == 0.39
+
+
+def test_design_floor_flags_without_auto_set_the_warning_floor():
+    # before: design (no --auto) warned against the default floors only; --min-disk-margin 10 was
+    # silently ignored. The default observer design's balanced disk margin is +-3.16 dB (README's
+    # 3 dB floor passes), below a 10 dB floor.
+    quiet = run_cli("design", timeout=120)
+    assert quiet.returncode == 0 and "warning" not in quiet.stderr, quiet.stderr
+    proc = run_cli("design", "--min-disk-margin", 10, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "below the disk-margin floor" in proc.stderr and "--min-disk-margin 10 dB" in proc.stderr
+
+
+@pytest.mark.parametrize("command", HELP_COMMANDS)
+def test_help_never_shows_an_empty_default(command):
+    # before: robot-emulator's --raise-flag, --invert-encoder, --invert-motor read "(default: )"
+    proc = run_cli(command, "--help", timeout=60)
+    assert proc.returncode == 0
+    assert "(default: )" not in proc.stdout
