@@ -6,7 +6,10 @@ Expected, by the project's rule for bad input: one line naming the flag or key, 
 and what is allowed, exit code 2, before anything moves on the robot link.
 """
 
+import re
 import socket
+import subprocess
+import sys
 
 import pytest
 import yaml
@@ -111,3 +114,33 @@ def test_help_never_shows_an_empty_default(command):
     proc = run_cli(command, "--help", timeout=60)
     assert proc.returncode == 0
     assert "(default: )" not in proc.stdout
+
+
+def _emulator(*args):
+    """A robot-emulator on a free port (its --max-time ends it if the host never comes)."""
+    proc = subprocess.Popen([sys.executable, "-m", "twabr_drake.cli", "robot-emulator", "--listen", "127.0.0.1:0",
+                             "--max-time", "30", *map(str, args)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, cwd=REPO)
+    found = re.search(r"socket://\S+", proc.stdout.readline())
+    if not found:
+        proc.kill()
+        raise AssertionError(f"robot-emulator did not start: {proc.stderr.read()}")
+    return proc, found.group(0)
+
+
+@pytest.mark.parametrize("robot_lockstep", [False, True], ids=["host_lockstep_only", "robot_lockstep_only"])
+def test_check_robot_with_lockstep_on_one_side_only_stops_with_exit_3(tmp_path, robot_lockstep):
+    # before: a serial.SerialException traceback, exit 1 (check_robot caught ConnectionError only)
+    truth = tmp_path / "stand.csv"
+    emulator, url = _emulator("--on-stand", "--truth", truth, *(["--lockstep"] if robot_lockstep else []))
+    try:
+        proc = subprocess.run([sys.executable, "-m", "twabr_drake.cli", "check-robot", "--port", url,
+                               "--watch-truth", truth, *([] if robot_lockstep else ["--lockstep"])],
+                              capture_output=True, text=True, cwd=REPO, timeout=120)
+    finally:
+        emulator.kill()
+        emulator.wait()
+    assert proc.returncode == 3, proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert "check-robot: stopped: robot link:" in proc.stdout and "lockstep" in proc.stdout
+    assert "zero torque sent, robot disarmed" in proc.stdout

@@ -455,7 +455,7 @@ def check_robot(driver: HardwareDriver, params, wiring: Wiring, counts_per_rev: 
                    for k in (RIGHT, LEFT)]
     except Aborted as err:
         aborted = str(err)
-    except ConnectionError as err:
+    except OSError as err:  # ConnectionError, and serial.SerialException (a lost link, lockstep on one side only)
         aborted = f"robot link: {err}"
     finally:
         driver.close()
