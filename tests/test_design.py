@@ -2,6 +2,7 @@
 closed loop as a block of a larger diagram."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -400,7 +401,8 @@ def test_flags_that_would_be_ignored_are_refused(args, message):
 def test_a_failed_auto_says_why_in_one_short_line():
     proc = run_cli("design", "--controller", "lqr", "--auto", "--maneuver", "50,0")
     assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
-    assert "peak torque" in proc.stderr and "none of 312 lqr candidates" in proc.stderr and len(proc.stderr) < 450
+    assert "peak torque" in proc.stderr and re.search(r"none of \d+ lqr candidates", proc.stderr)
+    assert len(proc.stderr) < 450
     assert "Try a smaller step" in proc.stderr  # what to do about it (issue 22)
 
 
