@@ -743,3 +743,63 @@ def test_the_arming_refusals_say_why(lockstep, params):
         assert str(err.value) == "the robot reports ARMED before any ARM: it is not obeying this host"
     finally:
         armed.port.close()
+
+
+def test_a_v1_loop_delay_is_the_sensor_age_plus_the_read_to_send_time(params):
+    """v1's loop delay, by its definition (docs/protocol.md): the sensor age at the send, i.e.
+    the age at the read plus read_lead + send_lag (the read comes 2 ms before the sample,
+    the command 1 ms after it), at every tick."""
+    driver = HardwareDriver("loop://", params, lockstep=True, version=protocol.V1,
+                            limits=LatencyLimits(0.1, 0.05, 0.1, "a test"))
+    V1ArmedRobot(driver)
+    seen = []
+    real = driver._command_delay
+
+    def spy(now, lag):
+        out = real(now, lag)
+        seen.append((driver.loop_delay, driver.sensor_age(now)))
+        return out
+
+    driver._command_delay = spy
+    builder = DiagramBuilder()
+    system = builder.AddSystem(driver)
+    source = builder.AddSystem(ConstantVectorSource(np.zeros(2)))
+    builder.Connect(source.get_output_port(), system.get_input_port(0))
+    sim = Simulator(builder.Build())
+    driver.calibrate(10 * driver.Ts)
+    driver.arm()
+    for k in range(8):
+        sim.AdvanceTo((k + 1) * driver.Ts)
+    driver.port.close()
+    ticks = [(delay, age) for delay, age in seen if delay is not None]
+    assert len(ticks) >= 6 and driver.fault == NO_FAULT
+    for delay, age in ticks:
+        assert delay == pytest.approx(age + 0.002 + 0.001, abs=1e-12)
+
+
+def test_a_long_unacknowledged_delay_in_the_message_in_ms(params):
+    """Unacknowledged from period 14 on, limit 105 ms: at frame 24 the TORQUE sent after frame
+    13 has waited 11 periods, 110 ms: the message gives both in ms to 0.1 ms."""
+    driver, faults = armed_v2_run(params, LatencyLimits(0.2, 0.105, 0.1, "a test"), 20, frozen=range(14, 60))
+    assert FAULT_LATENCY in faults
+    assert driver.fault_message() == ("the loop's delay (sensor sampled to command applied; not acknowledged) was "
+                                      "110.0 ms, beyond the 105.0 ms the run accepts (limit from a test)")
+
+
+def test_arming_at_exactly_the_sensor_timeout_and_without_a_tilt(params):
+    """Arming needs a sensor frame no older than sensor_timeout: exactly 0.125 s old (exact in
+    binary) is fresh enough; and a tilt estimate ("no tilt estimate yet", whole)."""
+    from twabr_drake.model.settings import LinkSettings
+
+    driver = HardwareDriver("loop://", params, link=LinkSettings(sensor_timeout=0.125), clock=lambda: 1.0,
+                            version=protocol.V1)
+    try:
+        driver._arrival = 0.875
+        with pytest.raises(ArmRefused) as err:
+            driver.arm()
+        assert str(err.value) == "no tilt estimate yet"
+        driver.filter.theta = 0.0
+        driver.arm()
+        assert driver.armed
+    finally:
+        driver.port.close()
