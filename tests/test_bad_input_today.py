@@ -144,3 +144,66 @@ def test_check_robot_with_lockstep_on_one_side_only_stops_with_exit_3(tmp_path, 
     assert "Traceback" not in proc.stderr
     assert "check-robot: stopped: robot link:" in proc.stdout and "lockstep" in proc.stdout
     assert "zero torque sent, robot disarmed" in proc.stdout
+
+
+# ---------------------------------------------------------------- --deadband-compensation on every loop
+
+COMPENSATION = 0.02  # N m, the README's deadband
+STUDY_TILT = 0.05  # rad
+STUDY_DURATION = 3.0  # s
+
+
+def _compensated():
+    from twabr_drake.controllers.options import LoopOptions
+    from twabr_drake.controllers.registry import DEFAULT_CONTROLLER
+    return LoopOptions(controller=DEFAULT_CONTROLLER, deadband_compensation=COMPENSATION)
+
+
+def test_a_study_runs_the_deadband_compensation_it_was_given():
+    # before: robustness ran the default controller on the batch / all-C++ loop, which have no
+    # compensation: --deadband-compensation 0.39 gave the very figures of 0 (silently ignored)
+    import dataclasses
+    from twabr_drake.model.params import load_params
+    from twabr_drake.simulation.closed_loop import simulate_closed_loop
+    from twabr_drake.studies import robustness as rb
+    from twabr_drake.studies.batch import runs_on_batch
+
+    params, options = load_params(), _compensated()
+    assert not runs_on_batch(options)
+    config = rb.make_config(params, options, duration=STUDY_DURATION)
+    x0 = rb.initial_state(STUDY_TILT)
+    study = rb.run_loop(config, params, options.seed, x0, (0.0, 0.0), STUDY_DURATION)
+    compensated, plain = (simulate_closed_loop(params, o, initial_state=x0, duration=STUDY_DURATION,
+                                               gains=config.gains).metrics
+                          for o in (options, dataclasses.replace(options, deadband_compensation=0.0)))
+    # the compensation adds d sign(u) beyond its ramp: the peak command grows by about d
+    assert compensated["max_abs_torque"] - plain["max_abs_torque"] == pytest.approx(COMPENSATION, abs=0.005)
+    assert study["max_abs_torque"] == pytest.approx(compensated["max_abs_torque"], rel=1e-9)
+
+
+def test_analyze_steps_the_loop_with_its_deadband_compensation():
+    # before: analyze's nonlinear step ran on the all-C++ loop without the compensation
+    import dataclasses
+    from twabr_drake.model.params import load_params
+    from twabr_drake.simulation.analyze import analyze_closed_loop
+    from twabr_drake.simulation.closed_loop import simulate_closed_loop
+    from twabr_drake.analysis.report import DEFAULT_REFERENCE
+
+    params, options = load_params(), _compensated()
+    analysis = analyze_closed_loop(params, options, duration=STUDY_DURATION)
+    run = simulate_closed_loop(params, options, reference=DEFAULT_REFERENCE, duration=STUDY_DURATION)
+    plain = analyze_closed_loop(params, dataclasses.replace(options, deadband_compensation=0.0),
+                                duration=STUDY_DURATION)
+    from twabr_drake.model.plant import ALPHA, X
+    final = run.logs["state"][[X, ALPHA], -1]  # the step's x and alpha at its end
+    got, other = analysis.nonlinear_step[:, -1], plain.nonlinear_step[:, -1]
+    assert got == pytest.approx(final, abs=1e-9)
+    assert max(abs(got - other)) > 1e-4  # the compensation changes the step (this test can fail)
+
+
+@pytest.mark.parametrize("command", ["simulate", "analyze", "robustness"])
+def test_a_deadband_compensation_at_or_beyond_the_torque_limit_is_refused(command):
+    # before: accepted; u + d sign(u) then leaves the 0.4 N m limit at every command beyond the ramp
+    proc = run_cli(command, "--deadband-compensation", 0.4, "--duration", 0.5,
+                   *(["--samples", 1] if command == "robustness" else []), timeout=120)
+    _one_line_error(proc, "deadband_compensation", "0.4 N m", "got 0.4")

@@ -37,6 +37,14 @@ def compensate(u, deadband: float, ramp: float):
     return u + deadband * np.minimum(np.maximum(u / ramp, -1.0), 1.0)  # np.clip costs 3x as much per sample
 
 
+def check_below_limit(deadband: float, torque_limit: float) -> None:
+    """A compensation of ``deadband`` N m must be below the robot's ``torque_limit`` (N m): at or
+    beyond it, u + d sign(u) leaves the limit at every command beyond the ramp (InputError)."""
+    if deadband >= torque_limit:
+        raise InputError(f"deadband_compensation must be below torque_limit = {torque_limit:g} N m, "
+                         f"got {deadband:g}")
+
+
 def command_deadband(deadband: float, actuator=None) -> float:
     """The deadband ``d`` (N m at the wheel) in the controller's command unit: N m for the ideal
     torque source; V for a DC motor, ``d R_m / (n K_t)`` (the torque per volt at rest; with

@@ -24,7 +24,7 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from twabr_drake.analysis.linearize import equilibrium_state
 from twabr_drake.analysis.linear_design import NUM_REFERENCES
-from twabr_drake.controllers.deadband_compensation import DeadbandCompensation, command_deadband
+from twabr_drake.controllers.deadband_compensation import DeadbandCompensation, check_below_limit, command_deadband
 from twabr_drake.controllers.design import Design, design
 from twabr_drake.controllers.options import LoopOptions
 from twabr_drake.controllers.reference_shaping import ReferenceShaper
@@ -78,6 +78,7 @@ def loop_parts(params, options: LoopOptions, d: Design, plant=None) -> LoopParts
         noise = RandomSource(RandomDistribution.kGaussian, NUM_STATES, d.Ts)
     if options.observed:
         estimator = PredictionObserver(d.A_d, d.B_d, d.L, d.Ts)
+    check_below_limit(options.deadband_compensation, params.torque_limit)
     if options.deadband_compensation:
         compensation = DeadbandCompensation(command_deadband(options.deadband_compensation, options.actuator))
     if options.nonideal is not None and options.nonideal.any:

@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from twabr_drake.controllers.deadband_compensation import check_below_limit
 from twabr_drake.controllers.options import control_section
 from twabr_drake.errors import InputError, did_you_mean, short_repr
 from twabr_drake.io_paths import atomic_write, clear_study_files, write_text_atomic
@@ -281,6 +282,7 @@ def make_config(nominal: RobotParams, options: LoopOptions, reference=(0.0, 0.0)
     """Design the controller on the nominal robot, once."""
     if not (math.isfinite(duration) and duration > 0):
         raise InputError(f"duration must be > 0 s, got {duration!r}")
+    check_below_limit(options.deadband_compensation, nominal.torque_limit)  # before any sample runs
     return StudyConfig(nominal, design(nominal, options), options, tuple(float(v) for v in reference),
                        float(duration), roa, roa_tolerance, roa_theta_dot0)
 
@@ -300,8 +302,9 @@ def run_loop(config: StudyConfig, params: RobotParams, seed: int, initial_state,
         result = simulate_closed_loop(params, looped, reference=reference, duration=duration,
                                       initial_state=initial_state, gains=config.gains)
         return {**result.metrics, "limit_cycle": result.extra["limit_cycle"]}
-    # the all-C++ loop where the controller has a C++ block (its plant takes the torque: not an actuator's command)
-    if options.spec.fast_block is not None and options.actuator is None:
+    # the all-C++ loop where the controller has a C++ block (its plant takes the torque: not an actuator's command;
+    # it has no deadband compensation)
+    if options.spec.fast_block is not None and options.actuator is None and not options.deadband_compensation:
         run = simulate_fast_loop(params, config.gains, options.controller, reference=reference, duration=duration,
                                  noise=options.noise, delay=options.delay, seed=seed,
                                  use_observer=options.use_observer, initial_state=initial_state,
