@@ -207,3 +207,35 @@ def test_a_deadband_compensation_at_or_beyond_the_torque_limit_is_refused(comman
     proc = run_cli(command, "--deadband-compensation", 0.4, "--duration", 0.5,
                    *(["--samples", 1] if command == "robustness" else []), timeout=120)
     _one_line_error(proc, "deadband_compensation", "0.4 N m", "got 0.4")
+
+
+# ---------------------------------------------------------------- the robot file's actuator nonidealities
+
+def _study_final_errors(params_path):
+    import json
+    proc = run_cli("robustness", "--params", params_path, "--samples", 2, "--duration", STUDY_DURATION,
+                   "--workers", 1, "--json", timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(proc.stdout)["metrics"]["final_error_x"]
+
+
+def test_robustness_and_analyze_run_the_robot_files_nonidealities(tmp_path):
+    # before: only simulate (and the API) took the actuator: section's deadband, backlash and Coulomb
+    # friction; robustness and analyze ran the ideal actuator and gave the ideal robot's figures
+    from twabr_drake.controllers.options import LoopOptions
+    from twabr_drake.model.actuators.nonideal import Nonidealities
+    from twabr_drake.model.params import load_params
+    from twabr_drake.simulation.analyze import analyze_closed_loop
+    from twabr_drake.simulation.closed_loop import simulate_closed_loop
+    from twabr_drake.analysis.report import DEFAULT_REFERENCE
+    from twabr_drake.model.plant import ALPHA, X
+
+    nonideal = Nonidealities(deadband=0.03, backlash=0.01)
+    assert LoopOptions(nonideal=nonideal).python_loop_only and not LoopOptions().python_loop_only
+    params = load_params()
+    options = LoopOptions(nonideal=nonideal)
+    analysis = analyze_closed_loop(params, options, duration=STUDY_DURATION)
+    run = simulate_closed_loop(params, options, reference=DEFAULT_REFERENCE, duration=STUDY_DURATION)
+    assert analysis.nonlinear_step[:, -1] == pytest.approx(run.logs["state"][[X, ALPHA], -1], abs=1e-9)
+    path, _ = _robot_with(tmp_path, deadband=0.03, backlash=0.01)
+    assert _study_final_errors(path) != _study_final_errors(REPO / "models" / "balancebug.yaml")

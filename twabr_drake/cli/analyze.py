@@ -10,6 +10,7 @@ from twabr_drake.analysis.floors import Margins, floors_warning
 from twabr_drake.cli.common import (add_controller_arg, add_design_args, add_reference_args, command_options,
                                     finite_float, print_json, robot_control)
 from twabr_drake.controllers.registry import DEFAULT_CONTROLLER
+from twabr_drake.model.actuators.nonideal import Nonidealities
 from twabr_drake.model.plant import INPUT_NAMES
 from twabr_drake.simulation.analyze import analyze_closed_loop
 
@@ -29,7 +30,7 @@ def run_analyze(args) -> int:
     robot, control = robot_control(args)
     params = robot.params
     options = command_options(args, control, estimator=args.estimator, use_observer=args.use_observer,
-                           rotor=args.rotor)
+                              rotor=args.rotor, nonideal=Nonidealities.from_section(robot.actuator))
     analysis = analyze_closed_loop(params, options, (args.ref_x, args.ref_alpha), args.duration)
     r = analysis.report
     warning = floors_warning("analyze", Margins(r["delay_margin_samples"], r["delay_margin_capped"],

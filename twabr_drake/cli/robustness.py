@@ -13,6 +13,7 @@ from twabr_drake.cli.common import (add_controller_arg, add_design_args, add_ref
                                     tilt_pair, tilt_value_or_pair)
 from twabr_drake.controllers.registry import DEFAULT_CONTROLLER, all_controllers
 from twabr_drake.errors import InputError
+from twabr_drake.model.actuators.nonideal import Nonidealities
 from twabr_drake.studies import robustness as rb
 from twabr_drake.studies.executors import DASK_CONNECT_TIMEOUT, run_tasks
 from twabr_drake.studies.roa import roa_by_controller
@@ -23,7 +24,8 @@ def cmd_robustness(args) -> int:
     nominal = robot.params
     noise = robot.sensors if args.noise else None
     options = command_options(args, control, estimator=args.estimator, use_observer=args.use_observer,
-                              noise=noise, delay=args.delay, rotor=args.rotor)
+                              noise=noise, delay=args.delay, rotor=args.rotor,
+                              nonideal=Nonidealities.from_section(robot.actuator))
     tilts = theta0_range(args)
     spec = (rb.load_spec(args.spec, tilts) if args.spec
             else rb.uniform_spec(args.uncertainty, tilts or rb.DEFAULT_THETA0))

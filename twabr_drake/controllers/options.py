@@ -117,6 +117,14 @@ class LoopOptions:
     def observed(self) -> bool:
         return self.spec.observed or self.use_observer
 
+    @property
+    def python_loop_only(self) -> bool:
+        """Whether the loop has a block only the Python (Drake) loop runs: an actuator's command
+        (a DC motor, a stepper), the actuator's nonidealities or a deadband compensation; the
+        all-C++ and batch loops take the torque into the ideal plant."""
+        return self.actuator is not None or bool(self.deadband_compensation) or \
+            (self.nonideal is not None and self.nonideal.any)
+
     def command_limit(self, params) -> float:
         """The limit of the controller's command per wheel: ``params.torque_limit`` (N m), or the
         actuator's (``V_max``, V; ``max_acceleration``, rad/s^2)."""

@@ -26,10 +26,9 @@ def analyze_closed_loop(params: RobotParams | None = None, options: LoopOptions 
     A, _ = linearize(params, "upright", options.rotor, options.actuator)
     gains = design(params, options)
     response = None
-    # the all-C++ loop: the same run, 10x sooner (its plant takes the torque: not with an actuator's command;
-    # it has no deadband compensation)
-    if nonlinear and options.spec.fast_block is not None and options.actuator is None \
-            and not options.deadband_compensation:
+    # the all-C++ loop: the same run, 10x sooner (its plant takes the torque: not with an actuator's command,
+    # nonidealities or a deadband compensation)
+    if nonlinear and options.spec.fast_block is not None and not options.python_loop_only:
         run = simulate_fast_loop(params, gains, options.controller, 0.0, reference, duration, options.noise,
                                  options.delay, options.seed, options.use_observer, rotor=options.rotor)
         response = (run.t, run.state, run.metrics["fell"])

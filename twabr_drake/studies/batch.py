@@ -567,9 +567,9 @@ def simulate_batch(plant_params, design, initial_states=None, theta0=0.0, refere
 def runs_on_batch(options) -> bool:
     """Whether the controller of ``options`` has a law the batch simulator runs
     (its registry entry's ``linear_law``) on a robot it models: the ideal torque source (a DC
-    motor or a stepper, ``options.actuator``, runs on the Python loop, as does a deadband compensation)."""
-    return bool(getattr(options.spec, "linear_law", False)) and getattr(options, "actuator", None) is None \
-        and not getattr(options, "deadband_compensation", 0.0)
+    motor or a stepper, nonidealities, a deadband compensation: ``options.python_loop_only``, run on
+    the Python loop)."""
+    return bool(getattr(options.spec, "linear_law", False)) and not options.python_loop_only
 
 
 def loop_metrics(config, params, seeds, initial_states, reference, duration: float,

@@ -302,9 +302,9 @@ def run_loop(config: StudyConfig, params: RobotParams, seed: int, initial_state,
         result = simulate_closed_loop(params, looped, reference=reference, duration=duration,
                                       initial_state=initial_state, gains=config.gains)
         return {**result.metrics, "limit_cycle": result.extra["limit_cycle"]}
-    # the all-C++ loop where the controller has a C++ block (its plant takes the torque: not an actuator's command;
-    # it has no deadband compensation)
-    if options.spec.fast_block is not None and options.actuator is None and not options.deadband_compensation:
+    # the all-C++ loop where the controller has a C++ block (its plant takes the torque: not an actuator's command,
+    # nonidealities or a deadband compensation)
+    if options.spec.fast_block is not None and not options.python_loop_only:
         run = simulate_fast_loop(params, config.gains, options.controller, reference=reference, duration=duration,
                                  noise=options.noise, delay=options.delay, seed=seed,
                                  use_observer=options.use_observer, initial_state=initial_state,
