@@ -803,3 +803,129 @@ def test_arming_at_exactly_the_sensor_timeout_and_without_a_tilt(params):
         assert driver.armed
     finally:
         driver.port.close()
+
+
+# ---------------------------------------------------------------- the torque path after a fault, failed writes
+
+from twabr_drake.hardware.driver import FAULT_BAD_COMMAND, MISSED  # noqa: E402
+
+
+def _armed_lockstep(params, torque=(0.1, -0.1)):
+    driver = HardwareDriver("loop://", params, lockstep=True, limits=LatencyLimits(0.1, None, 0.1))
+    robot = ArmedRobot(driver)
+    builder = DiagramBuilder()
+    system = builder.AddSystem(driver)
+    source = builder.AddSystem(ConstantVectorSource(np.asarray(torque, dtype=float)))
+    builder.Connect(source.get_output_port(), system.get_input_port(0))
+    sim = Simulator(builder.Build())
+    driver.calibrate(10 * driver.Ts)
+    driver.arm()
+    return driver, robot, sim
+
+
+def test_after_a_fault_every_command_period_sends_zero_torque_and_disarm(params):
+    """Not one DISARM: every period after the fault, TORQUE(0, 0) then DISARM (never a
+    HEARTBEAT), whether or not a torque was being sent when the fault came."""
+    driver, robot, sim = _armed_lockstep(params, torque=(0.0, 0.0))
+    sim.AdvanceTo(3 * driver.Ts)
+    assert driver.armed and driver.sent.tolist() == [0.0, 0.0]
+    driver.set_fault(FAULT_LOG, "the log could not be written")
+    robot.host.clear()
+    sim.AdvanceTo(6 * driver.Ts)
+    driver.port.close()
+    types = robot.types()
+    assert types == [protocol.TORQUE, protocol.DISARM] * 3, types
+    assert all(f.payload == (0.0, 0.0) for f in robot.host if f.type == protocol.TORQUE)
+
+
+def test_a_failed_write_is_a_lost_link_at_the_send_with_zero_torque(params, monkeypatch):
+    """The TORQUE write fails while armed: FAULT_LINK_LOST at the send's time (1 ms after the
+    sample), the torque recorded as sent is zero, then and at every later period."""
+    driver, robot, sim = _armed_lockstep(params)
+    sim.AdvanceTo(3 * driver.Ts)
+    assert driver.sent.tolist() == pytest.approx([0.1, -0.1])
+
+    def broken(data):
+        raise serial.SerialException("write failed")
+
+    monkeypatch.setattr(driver.port, "write", broken)
+    sim.AdvanceTo(4 * driver.Ts + 0.0015)
+    assert driver.fault == FAULT_LINK_LOST and driver.fault_message() == "link lost (write failed)"
+    assert driver.fault_time == pytest.approx(3 * driver.Ts + driver.link.send_lag, abs=1e-12)  # the first send after
+    assert driver.sent.tolist() == [0.0, 0.0] and not driver.armed
+    sim.AdvanceTo(6 * driver.Ts + 0.0015)
+    assert driver.sent.tolist() == [0.0, 0.0]
+    monkeypatch.undo()
+    driver.port.close()
+
+
+def test_a_failed_heartbeat_is_a_lost_link_at_its_send(params, monkeypatch):
+    """Disarmed, the HEARTBEAT's write fails: FAULT_LINK_LOST at that send's time."""
+    driver = HardwareDriver("loop://", params, lockstep=True, version=protocol.V1)
+    LockstepRobot(driver, lambda k: (raw_acc(0.0), (0, 0, 0), 0))
+    builder = DiagramBuilder()
+    system = builder.AddSystem(driver)
+    source = builder.AddSystem(ConstantVectorSource(np.zeros(2)))
+    builder.Connect(source.get_output_port(), system.get_input_port(0))
+    sim = Simulator(builder.Build())
+    sim.AdvanceTo(2 * driver.Ts)
+
+    def broken(data):
+        raise serial.SerialException("gone")
+
+    monkeypatch.setattr(driver.port, "write", broken)
+    sim.AdvanceTo(3 * driver.Ts + 0.0015)
+    assert driver.fault == FAULT_LINK_LOST and driver.fault_time == pytest.approx(2 * driver.Ts + 0.001, abs=1e-12)
+    monkeypatch.undo()
+    driver.port.close()
+
+
+def test_a_non_finite_command_is_a_fault_at_its_send_with_its_reason(params):
+    driver, robot, sim = _armed_lockstep(params, torque=(float("nan"), 0.0))
+    sim.AdvanceTo(2 * driver.Ts + 0.0015)
+    driver.port.close()
+    assert driver.fault == FAULT_BAD_COMMAND and driver.fault_message() == "non-finite torque command"
+    assert driver.fault_time == pytest.approx(driver.link.send_lag, abs=1e-12)  # the first send after ARM
+    assert driver.sent.tolist() == [0.0, 0.0]
+
+
+def test_rearming_clears_the_fault_text_and_the_missed_count(params):
+    """ARM after a fault: no fault ("none", as before any) and the missed-sample count from 0:
+    a period without a frame right after it counts one."""
+    driver, robot, sim = _armed_lockstep(params)
+    fresh = HardwareDriver("loop://", params)
+    assert fresh.fault_message() == "none"
+    fresh.port.close()
+    driver.set_fault(FAULT_LOG, "a fault")
+    sim.AdvanceTo(2 * driver.Ts)
+    driver._missed = 5
+    driver.filter.theta = 0.0
+    driver.arm()
+    assert driver.fault == NO_FAULT and driver.fault_message() == "none" and driver._missed == 0
+    robot.dropped = {robot.k + 1}
+    sim.AdvanceTo(3 * driver.Ts)
+    status = driver.GetOutputPort("status").Eval(driver.GetMyContextFromRoot(sim.get_context()))
+    driver.port.close()
+    assert status[MISSED] == 1
+
+
+@pytest.mark.parametrize("previous, step, side", [((2000, 0), (10, 0), None), ((0, 2000), (0, 10), None),
+                                                  ((100, 0), (2000, 0), "right"), ((0, -100), (0, -2000), "left")])
+def test_each_encoder_step_is_judged_against_its_own_wheel(params, previous, step, side):
+    """The wheels' counts differ (2000 and 0): a 10-count step on either is plausible; a
+    2000-count step in one period is not, and the message gives that wheel's own step."""
+    from test_driver import Rig
+
+    rig = Rig(params)
+    try:
+        rig.armed_sample(counts=previous)
+        new = (previous[0] + step[0], previous[1] + step[1])
+        _, status = rig.sample(rig.frame(counts=new))
+        if side is None:
+            assert status[driver_module.FAULT] == NO_FAULT, rig.driver.fault_message()
+        else:
+            assert status[driver_module.FAULT] == driver_module.FAULT_IMPLAUSIBLE
+            moved = step[0] if side == "right" else step[1]
+            assert rig.driver.fault_message().startswith(f"implausible sensor value: {side} encoder step of {moved} counts")
+    finally:
+        rig.driver.port.close()
