@@ -125,7 +125,10 @@ def _describe(wiring: Wiring) -> str:
 
 def add_parser(sub, func):
     p = sub.add_parser("check-robot", help="first power-on: the bring-up sequence on a stand (signs, wiring, IMU, "
-                       "deadband, link), PASS/FAIL and the robot-file patch")
+                       "deadband, link), PASS/FAIL and the robot-file patch",
+                       description="exit codes: 0 every check passed, 1 a check failed (the patch is printed),\n"
+                       "2 bad input, 3 stopped early (not on a stand, a robot flag, the link; zero torque\n"
+                       "and DISARM sent), 130 Ctrl-C (143 SIGTERM, 129 SIGHUP)")
     p.add_argument("--port", required=True, metavar="URL", help="pyserial URL: /dev/ttyUSB0, socket://HOST:PORT")
     p.add_argument("--params", metavar="FILE", help=f"robot file (default {packaged_params_path().name})")
     p.add_argument("--json", action="store_true", help="print one JSON object: checks (name, passed, measured, "

@@ -94,6 +94,10 @@ EXAMPLES = {
                    "twabr robustness --samples 1 --controller lqr --roa"],
     "identify": ["twabr identify --log excite.csv --params balancebug --output my_robot.yaml --plot identify.png",
                  "twabr identify --log a.csv --log b.csv --json"],
+    "check-robot": ["twabr check-robot --port /dev/ttyUSB0 --write-patched fixed.yaml",
+                    "twabr robot-emulator --listen 127.0.0.1:5555 --lockstep --on-stand --invert-motor r "
+                    "--truth stand.csv &",
+                    "twabr check-robot --port socket://127.0.0.1:5555 --lockstep --watch-truth stand.csv --json"],
     "plot": ["twabr plot run.csv --output run.png", "twabr plot run.csv --compare sim.csv --output run_vs_sim.png"],
 }
 
