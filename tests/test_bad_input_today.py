@@ -239,3 +239,13 @@ def test_robustness_and_analyze_run_the_robot_files_nonidealities(tmp_path):
     assert analysis.nonlinear_step[:, -1] == pytest.approx(run.logs["state"][[X, ALPHA], -1], abs=1e-9)
     path, _ = _robot_with(tmp_path, deadband=0.03, backlash=0.01)
     assert _study_final_errors(path) != _study_final_errors(REPO / "models" / "balancebug.yaml")
+
+
+@pytest.mark.parametrize("robot, flag", [("balancebug_stepper", "--deadband"), ("nxtway_gs_motor", "--backlash")])
+def test_emulator_runs_an_actuator_robot_with_nonidealities(robot, flag):
+    # before: RuntimeError "GetMyContextFromRoot(): given context must be a root context" at start-up
+    # (ActuatedPlant handed its inner NonidealPlant a subsystem context where it expected the root)
+    proc = run_cli("robot-emulator", "--listen", "127.0.0.1:0", "--max-time", 0.5, "--params", robot, flag, 0.01,
+                   timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert "Traceback" not in proc.stderr and "listening on socket://" in proc.stdout

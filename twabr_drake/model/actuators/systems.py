@@ -75,4 +75,9 @@ class ActuatedPlant(Diagram):
 
     def set_initial_state(self, context, state):
         """The lab's six states of the plant (the actuator's state stays: in step, at rest)."""
-        set_initial_state(self.inner_plant, self.inner_plant.GetMyMutableContextFromRoot(context), state)
+        try:  # this diagram's own context (inside another: an actuator around the nonidealities), or a root one
+            self.ValidateContext(context)
+            mine = context
+        except RuntimeError:
+            mine = self.GetMyMutableContextFromRoot(context)
+        set_initial_state(self.inner_plant, self.GetMutableSubsystemContext(self.inner_plant, mine), state)
