@@ -355,7 +355,8 @@ def run_onboard(url: str, params: RobotParams, options, duration: float = 10.0, 
     samples = run_log.rows if run_log is not None else driver.timing.ticks
     figures = metrics.accumulator.metrics()
     return OnboardResult(t_end, driver.fault, driver.fault_time, message, stopped is not None, samples, stopped,
-                         driver.fault_wall_time, {**driver.timing_report(), **driver.onboard_report()}, figures)
+                         driver.fault_wall_time, {**driver.timing_report(), **driver.onboard_report()},
+                         figures=figures)
 
 
 def onboard_summary(result: RunResult) -> str:
