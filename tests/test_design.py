@@ -240,6 +240,8 @@ def test_a_new_controller_is_one_registry_entry(params):
 
 LIMITS = {"nxtway_gs": 0.379, "balancebug": 0.4}  # N m, the files' torque_limit
 AUTO_STEPS = {("nxtway_gs", "pole"): (0.5, 1.5708)}  # (m, rad), else 1 m and a quarter turn
+# s, else 10: the NXTway-GS's LQR settles in 5.1 s but creeps to within 1 mm only after 10 s
+AUTO_DURATIONS = {("nxtway_gs", "lqr"): 20.0}
 
 
 @pytest.mark.parametrize("robot", LIMITS)
@@ -252,14 +254,15 @@ def test_auto_design_performs_the_maneuver(tmp_path, robot, controller):
     limit = LIMITS[robot]
     gains = tmp_path / "g.yaml"
     step = AUTO_STEPS.get((robot, controller), (1.0, 1.5708))
+    duration = AUTO_DURATIONS.get((robot, controller), 10.0)
     design = run_cli("design", "--params", robot, "--controller", controller, "--auto", "--maneuver",
-                     f"{step[0]:g},{step[1]:g}", "--theta0", 0.05, "--output", gains, "--json", check=True,
-                     timeout=1800)
+                     f"{step[0]:g},{step[1]:g}", "--theta0", 0.05, "--duration", duration, "--output", gains,
+                     "--json", check=True, timeout=1800)
     auto = json.loads(design.stdout)["auto"]
     assert auto["limited_by"]
     out = json.loads(run_cli("simulate", "--params", robot, "--gains", gains, "--controller", controller,
-                             "--theta0", 0.05, "--ref-x", step[0], "--ref-alpha", step[1], "--json",
-                             check=True, timeout=900).stdout)
+                             "--theta0", 0.05, "--ref-x", step[0], "--ref-alpha", step[1], "--duration",
+                             duration, "--json", check=True, timeout=900).stdout)
     assert not out["fell"]
     assert abs(out["final_error"][0]) < 1e-3 and abs(out["final_error"][1]) < 1e-3
     assert out["max_abs_torque"] <= limit + 1e-9
