@@ -108,7 +108,8 @@ def cmd_simulate(args):
         error = np.array2string(np.array(m["final_error"]), precision=6)
         print(f"  final error [x - x_r, alpha - alpha_r, theta]: {error}")
         unit = out.get("command_unit", "N m")
-        print(f"  max |theta| {m['max_abs_theta']:.4f} rad, max |torque| {m['max_abs_torque']:.4f} {unit} "
+        what = "torque" if unit == "N m" else "command"  # an actuator's command: V or rad/s^2
+        print(f"  max |theta| {m['max_abs_theta']:.4f} rad, max |{what}| {m['max_abs_torque']:.4f} {unit} "
               f"(limit {options.command_limit(params):g}), saturated {100 * m['saturated_fraction']:.1f} % of samples")
         if "actuator" in out:
             print(f"  actuator {out['actuator']}: the command is in {unit}; max |wheel torque| "

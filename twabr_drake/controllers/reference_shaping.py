@@ -152,11 +152,12 @@ class ReferencePlan:
             checked = f"{torque} and {tilt}" if self.torque_checked else tilt
             return (f"reference: step to x = {x_r:g} m, alpha = {alpha_r:g} rad; nominal {checked}"
                     f"{'' if self.torque_checked else kept}")
-        beyond = [c for c, ok in ((torque, self.torque_ok or not self.torque_checked), (tilt, self.tilt_ok))
-                  if not ok] + ([self.reason] if self.reason else [])
+        peaks = [c for c, ok in ((torque, self.torque_ok or not self.torque_checked), (tilt, self.tilt_ok))
+                 if not ok]
+        beyond = ([f"nominal {' and '.join(peaks)}"] if peaks else []) + ([self.reason] if self.reason else [])
         return (f"reference: shaped, a ramp to x = {x_r:g} m, alpha = {alpha_r:g} rad in {self.ramp_time:.3g} s "
-                f"(at most {self.rates[0]:.3g} m/s, {self.rates[1]:.3g} rad/s); as a step, nominal "
-                f"{' and '.join(beyond)}")
+                f"(at most {self.rates[0]:.3g} m/s, {self.rates[1]:.3g} rad/s); as a step, "
+                f"{'; and '.join(beyond)}")
 
     @property
     def torque_ok(self) -> bool:

@@ -138,6 +138,7 @@ def metric_lines(m: dict, torque_limit: float, unit: str = "N m") -> list:
         lines.append(f"settling time: {m['settling_time']:.3f} s")
     error = np.array2string(np.array(m["final_error"]), precision=6)
     lines.append(f"final error [x - x_r, alpha - alpha_r, theta]: {error}")
-    lines.append(f"max |theta| {m['max_abs_theta']:.4f} rad, max |torque| {m['max_abs_torque']:.4f} {unit} "
+    what = "torque" if unit == "N m" else "command"  # an actuator's command: V or rad/s^2
+    lines.append(f"max |theta| {m['max_abs_theta']:.4f} rad, max |{what}| {m['max_abs_torque']:.4f} {unit} "
                  f"(limit {torque_limit:g}), saturated {100 * m['saturated_fraction']:.1f} % of samples")
     return lines
