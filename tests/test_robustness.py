@@ -181,7 +181,10 @@ def test_a_failure_file_replays_from_the_command_line(study_runs):
     path = directory / f"fail_{index:04d}.yaml"
     command = next(line for line in path.read_text().splitlines() if line.startswith("# replay: "))
     args = shlex.split(command.removeprefix("# replay: "))[2:]  # after "twabr simulate"
-    out = json.loads(run_cli("simulate", *args, "--json", check=True).stdout)
+    proc = run_cli("simulate", *args, "--json")
+    out = json.loads(proc.stdout)
+    # a failed sample replays as a failure: exit 4 if it fell, 5 if it did not settle
+    assert proc.returncode == (4 if rows[index]["fell"] == "True" else 5), proc.stderr
     assert out["designed_on"] == "nominal"
     assert str(out["fell"]) == rows[index]["fell"]
     assert out["max_abs_theta"] == pytest.approx(float(rows[index]["max_abs_theta"]), abs=1e-6)

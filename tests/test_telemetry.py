@@ -80,8 +80,10 @@ def test_a_10_s_run_records_every_channel_at_every_sample(tmp_path):
 def test_simulate_rerun_save(tmp_path):
     path = tmp_path / "sim.rrd"
     out = run_cli("simulate", "--controller", "observer", "--duration", "2", "--ref-x", "0.1",
-                  "--rerun-save", str(path), check=True)
-    assert out.returncode == 0
+                  "--rerun-save", str(path))
+    # 2 s of a 0.1 m step: still on its way (exit 5, did not settle), which is all a recording needs
+    assert out.returncode == 5, out.stderr
+    assert "did not settle within 2 s" in out.stderr
     data = read_recording(path)
     for entity, size in CHANNELS.items():
         if entity == "/link":
