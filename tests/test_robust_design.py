@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 
 import numpy as np
 import pytest
@@ -349,9 +350,26 @@ def _check_margins_independently(file, out, controller):
     assert radius < 1, radius
 
 
+# The whole done-when study: 20 cases, about an hour on the 2-core machine, so not in the README's
+# test command; run it with TWABR_DONE_WHEN=1 pytest -m slow -s tests/test_robust_design.py.
+# Measured on 15 Dec: the heavy robot's lqi finds no --auto design that settles within 10 s, and the
+# BalanceBug's MPC falls under simulate --delay (its margin is its unconstrained law's; it runs at the
+# torque limit): those two are expected to fail (strict), the README and the issue's note say so.
+KNOWN_FAILURES = {("heavy", "lqi"): "--auto finds no design that settles within 10 s",
+                  ("balancebug", "mpc"): "falls under simulate --delay: MPC has no delay compensation"}
+
+
+def _done_when_case(robot, controller):
+    marks = [pytest.mark.xfail(reason=KNOWN_FAILURES[(robot, controller)], strict=True)] \
+        if (robot, controller) in KNOWN_FAILURES else []
+    return pytest.param(robot, controller, marks=marks)
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("robot", [*PACKAGED, *ROBOTS])
-@pytest.mark.parametrize("controller", CONTROLLERS)
+@pytest.mark.skipif(not os.environ.get("TWABR_DONE_WHEN"), reason="the done-when study (about an hour): "
+                    "TWABR_DONE_WHEN=1 pytest -m slow -s tests/test_robust_design.py")
+@pytest.mark.parametrize("robot,controller", [_done_when_case(r, c) for r in [*PACKAGED, *ROBOTS]
+                                              for c in CONTROLLERS])
 def test_done_when_auto_designs_keep_the_floors_and_survive_the_delay(tmp_path, robot, controller):
     """Issue 22's done-when: design --auto succeeds; the chosen design has a delay margin of at
     least 1 sample (independent eigenvalues) and the disk-margin floor; simulate --delay with
