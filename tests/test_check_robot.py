@@ -279,7 +279,9 @@ def test_readme_transcript(tmp_path):
                            "--write-patched", tmp_path / "fixed.yaml"], capture_output=True, text=True, cwd=REPO,
                           timeout=300)
     _stop(emulator)
-    out = proc.stdout.replace(str(packaged_params_path()), "models/balancebug.yaml")
+    # the packaged robot file as the command names it (wherever the package is installed: the repository's
+    # models/, or a copy under a venv) reads as the README's models/balancebug.yaml
+    out = re.sub(r"merge into \S*balancebug\.yaml\)", "merge into models/balancebug.yaml)", proc.stdout)
     print(out)
     assert proc.returncode == 1
     readme = (REPO / "README.md").read_text()
