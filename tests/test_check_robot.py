@@ -112,8 +112,6 @@ def test_a_correct_robot_passes_every_check(params, tmp_path):
 @pytest.mark.parametrize("fault", list(SINGLE_FAULTS))
 def test_each_single_fault_is_named_and_its_patch_balances(params, tmp_path, fault):
     settings, failing = SINGLE_FAULTS[fault]
-    if not all(hasattr(EmulatorSettings, k) for k in settings):  # the emulator's --deadband (issue 19 item 2)
-        pytest.skip(f"the emulator has no {sorted(settings)} setting yet")
     report, _ = check_on_stand(params, tmp_path, settings)
     assert report.aborted is None, report.aborted
     assert report.faults == [fault]
