@@ -87,14 +87,23 @@ def step_response(design: Design, reference, n_samples=None):
         n_samples = int(min(MAX_RESPONSE_SAMPLES, max(10, math.ceil(math.log(RESPONSE_DECAY) / math.log(radius)))))
     r = np.asarray(reference, dtype=float)
     f, g = G @ r, N @ r
-    z = np.zeros(F.shape[0])
-    u = np.empty((n_samples, K_z.shape[0]))
-    theta = np.empty(n_samples)
-    for k in range(n_samples):
-        u[k] = g - K_z @ z
-        theta[k] = z[THETA]
-        z = F @ z + f
-    return u, theta
+    z = np.zeros((n_samples, F.shape[0]))  # z(0) = 0, z(k) = sum_{j<k} F^j f
+    z[1:] = np.cumsum(_powers_times(F, f, n_samples - 1), axis=0)
+    return g - z @ K_z.T, z[:, THETA].copy()
+
+
+def _powers_times(F, f, n):
+    """Rows F^0 f, F^1 f, ..., F^(n-1) f, by doubling: log2(n) products, not n (this is
+    ``design --auto``'s hot path: a slow loop needs up to ``MAX_RESPONSE_SAMPLES``)."""
+    out = np.empty((max(n, 1), f.size))
+    out[0] = f
+    filled, power = 1, F
+    while filled < n:
+        more = min(filled, n - filled)
+        out[filled:filled + more] = out[:more] @ power.T
+        filled += more
+        power = power @ power
+    return out[:n]
 
 
 @dataclasses.dataclass(frozen=True)
