@@ -352,24 +352,15 @@ def _check_margins_independently(file, out, controller):
 
 # The whole done-when study: 20 cases, about an hour on the 2-core machine, so not in the README's
 # test command; run it with TWABR_DONE_WHEN=1 pytest -m slow -s tests/test_robust_design.py.
-# Measured on 15 Dec: the heavy robot's lqi finds no --auto design that settles within 10 s, and the
-# BalanceBug's MPC falls under simulate --delay (its margin is its unconstrained law's; it runs at the
-# torque limit): those two are expected to fail (strict), the README and the issue's note say so.
-KNOWN_FAILURES = {("heavy", "lqi"): "--auto finds no design that settles within 10 s",
-                  ("balancebug", "mpc"): "falls under simulate --delay: MPC has no delay compensation"}
-
-
-def _done_when_case(robot, controller):
-    marks = [pytest.mark.xfail(reason=KNOWN_FAILURES[(robot, controller)], strict=True)] \
-        if (robot, controller) in KNOWN_FAILURES else []
-    return pytest.param(robot, controller, marks=marks)
+# Its two failures of 15 Dec (the heavy robot's lqi found no design settling within 10 s; the
+# BalanceBug's MPC fell under simulate --delay) are fixed by LQI's fallback tiers (a ten times
+# faster integrator) and --auto's delay check; the quick tests below keep both.
 
 
 @pytest.mark.slow
 @pytest.mark.skipif(not os.environ.get("TWABR_DONE_WHEN"), reason="the done-when study (about an hour): "
                     "TWABR_DONE_WHEN=1 pytest -m slow -s tests/test_robust_design.py")
-@pytest.mark.parametrize("robot,controller", [_done_when_case(r, c) for r in [*PACKAGED, *ROBOTS]
-                                              for c in CONTROLLERS])
+@pytest.mark.parametrize("robot,controller", [(r, c) for r in [*PACKAGED, *ROBOTS] for c in CONTROLLERS])
 def test_done_when_auto_designs_keep_the_floors_and_survive_the_delay(tmp_path, robot, controller):
     """Issue 22's done-when: design --auto succeeds; the chosen design has a delay margin of at
     least 1 sample (independent eigenvalues) and the disk-margin floor; simulate --delay with
@@ -409,3 +400,44 @@ def test_done_when_quick_light_robot_lqi(tmp_path):
     rob = json.loads(run_cli("robustness", "--params", file, "--gains", gains, "--controller", "lqi", "--delay",
                              "--samples", 10, "--workers", 1, "--json", check=True, timeout=900).stdout)
     assert rob["success_rate"] == 1.0
+
+
+def _simulate_delayed(file, gains, controller, step):
+    x, a = step
+    return run_cli("simulate", "--params", file, "--gains", gains, "--controller", controller, "--delay",
+                   "--theta0", THETA0, "--ref-x", x, "--ref-alpha", a, "--json")
+
+
+def test_auto_keeps_only_designs_that_settle_with_the_delay(tmp_path):
+    """The BalanceBug's MPC at the torque limit: its R x4 tier's fastest candidates have a delay
+    margin of 1 sample (the unconstrained law's) yet fall with one sample of delay; --auto's delay
+    check refuses them (the reason says so) and the design it keeps settles under simulate --delay."""
+    file, gains, out = _auto(tmp_path, "balancebug", "mpc")
+    auto = out["auto"]
+    refused = [t for t in auto["tried"] if t["reason"].startswith("the delay check: with one sample of delay")]
+    print(f"balancebug mpc: {auto['tier']} scale {auto['scale']:.3g}, settling {auto['settling_time']:.2f} s; "
+          f"{len(refused)} candidates refused by the delay check, e.g. {refused[0]['reason'] if refused else '-'}")
+    assert refused and all(not t["ok"] for t in refused)
+    sim = _simulate_delayed(file, gains, "mpc", STEPS["balancebug"])
+    assert sim.returncode == 0, sim.stderr
+
+
+def test_lqi_falls_back_to_a_faster_integrator(tmp_path):
+    """The 18 kg robot's LQI: no candidate of the R tiers settles the 1 m step within 10 s at
+    2 samples of delay margin (its integrator, scaled by the robot's time scale, is too slow);
+    the fallback tiers (Q_i x10) do, and the design keeps the floors and settles with the delay."""
+    file, gains, out = _auto(tmp_path, "heavy", "lqi", DONE_WHEN_FLOORS)
+    auto = out["auto"]
+    print(f"heavy lqi: {auto['tier']} scale {auto['scale']:.3g}, settling {auto['settling_time']:.2f} s, delay margin "
+          f"{auto['margins']['delay_margin_samples']}, skipped {[t['tier'] for t in auto['tiers_skipped']]}")
+    assert auto["tier"].endswith("Q_i x10")
+    assert [t["tier"] for t in auto["tiers_skipped"]][:4] == ["R x1", "R x4", "R x16", "R x64"]
+    assert auto["margins"]["delay_margin_samples"] >= 2 and auto["overshoot_percent"] <= 10.0
+    _check_margins_independently(file, out, "lqi")
+    default_q_i = json.loads(run_cli("design", "--params", file, "--controller", "lqi", "--json",
+                                     check=True).stdout)["control"]["Q_i"]
+    factor = np.array(out["control"]["Q_i"]) / (auto["scale"] * np.array(default_q_i))
+    assert factor[0] == pytest.approx(10.0, rel=1e-9)  # the heading's is 10 times a heading ratio (1, 0.3, 0.1)
+    assert min(abs(factor[1] - 10 * r) for r in (1.0, 0.3, 0.1)) < 1e-9
+    sim = _simulate_delayed(file, gains, "lqi", STEPS["heavy"])
+    assert sim.returncode == 0, sim.stderr

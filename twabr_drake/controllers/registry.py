@@ -55,6 +55,8 @@ class ControllerSpec:
     tiers(options, fixed) -> [(label, options), ...]: ever more robust starting settings
         ``--auto`` also searches (the robustness floors; the fastest passing candidate of
         any tier wins); None: the options alone.
+    fallback_tiers(options, fixed) -> [(label, options), ...]: searched only when no candidate
+        of ``tiers`` passes (None: none).
     saturation_allowed : may hit the torque limit by design (it keeps the limit itself).
     reference_rates(settings) -> (x rate m/s, alpha rate rad/s): the largest rates a
         shaped reference may have for it.
@@ -82,6 +84,7 @@ class ControllerSpec:
     candidates: Callable | None = None
     family: Callable | None = None
     tiers: Callable | None = None
+    fallback_tiers: Callable | None = None
     saturation_allowed: bool = False
     reference_rates: Callable = _no_limits
     fast_block: Callable | None = None

@@ -21,7 +21,14 @@ report says why the next faster candidate failed (a floor, say). A controller's
 fixed) are ever more robust starting points, each searched so; the passing
 candidate that settles first, of any tier, wins (a controller that keeps the torque
 limit itself, MPC, stops at the first tier with a passing candidate: a larger R buys
-it no room before the limit).
+it no room before the limit). A controller's ``fallback_tiers`` (LQI: the R tiers with a
+ten times faster integrator) are searched only when no candidate of its tiers passes.
+
+With a delay-margin floor of at least one sample, a passing candidate must also pass
+the delay check: the same maneuver with one sample of actuation delay (the loop
+``simulate --delay`` runs) must settle, within the final error, without a fall. The
+margins are the linear law's; this is the nonlinear, saturating loop (MPC at its
+torque limit) with the delay the floor promises to tolerate.
 """
 
 from __future__ import annotations
@@ -154,6 +161,41 @@ def evaluate_many(params: RobotParams, candidates, maneuver, theta0: float, dura
         for i, m in zip(runnable, run.metrics):
             out[i] = (*_judge(candidates[i], m, duration, floors), prepared[i][2])
     return out
+
+
+def _delay_check(params, passed, maneuver, theta0, duration, tilt_limit, floors: Floors):
+    """Fail (in place) the ``passed`` candidates whose maneuver with one sample of actuation
+    delay does not settle; the fastest first. Candidates on the batch simulator are checked
+    together; the others one by one until one survives (the slower ones are not needed:
+    the fastest survivor wins)."""
+    if floors.min_delay_margin < 1 or not passed:
+        return
+    order = sorted(passed, key=lambda t: (t.metrics["settling_time"], -t.scale))
+    delayed = [dataclasses.replace(t.options, delay=True) for t in order]
+    batch = _batchable(delayed[0], maneuver)
+    for start in range(0, len(order), len(order) if batch else 1):
+        chunk = range(start, len(order) if batch else start + 1)
+        results = evaluate_many(params, [delayed[i] for i in chunk], maneuver, theta0, duration, tilt_limit, Floors())
+        for i, (_, reason, m, _) in zip(chunk, results):
+            why = _delayed_failure(m, reason, duration)
+            if why:
+                order[i].ok, order[i].reason = False, f"the delay check: with one sample of delay {why}"
+        if not batch and order[start].ok:
+            return
+
+
+def _delayed_failure(m, reason, duration) -> str:
+    """Why a run with the delay does not count as settled ("" if it does): saturation is allowed."""
+    if m is None:
+        return reason
+    if m["fell"]:
+        return f"the robot falls at t = {m['t_final']:.2f} s"
+    if m["settling_time"] is None:
+        return f"it does not settle within {duration:g} s"
+    error = np.abs(m["final_error"][:2])
+    if np.any(error > FINAL_ERROR):
+        return f"it ends {error[0] * 1e3:.2f} mm, {error[1] * 1e3:.2f} mrad off"
+    return ""
 
 
 def _search_all(params, bases, maneuver, theta0, duration, tilt_limit, scales, floors=Floors(), tier=""):
@@ -300,15 +342,23 @@ def autotune(params: RobotParams, options: LoopOptions, maneuver, theta0: float 
     spec = options.spec
     tiers = spec.tiers(options, tuple(fixed)) if spec.tiers else [("", options)]
     tried, skipped = [], []
-    for label, tier_options in tiers:
-        bases, default_scales = spec.candidates(params, tier_options, tuple(fixed))
-        tier_scales = default_scales if scales is None else scales
-        these = _search_all(params, bases, maneuver, theta0, duration, tilt_limit, tier_scales, floors, label)
-        tried += these
-        if not any(t.ok for t in these):
-            skipped.append((label, failure_summary(these, 1)))
-        elif spec.saturation_allowed:
-            break  # it keeps the torque limit itself: a larger R buys it no room, only a slower balance
+
+    def search(tiers):
+        for label, tier_options in tiers:
+            bases, default_scales = spec.candidates(params, tier_options, tuple(fixed))
+            tier_scales = default_scales if scales is None else scales
+            these = _search_all(params, bases, maneuver, theta0, duration, tilt_limit, tier_scales, floors, label)
+            _delay_check(params, [t for t in these if t.ok], maneuver, theta0, duration, tilt_limit, floors)
+            tried.extend(these)
+            if not any(t.ok for t in these):
+                skipped.append((label, failure_summary(these, 1)))
+            elif spec.saturation_allowed:
+                break  # it keeps the torque limit itself: a larger R buys it no room, only a slower balance
+    search(tiers)
+    if spec.fallback_tiers and not any(t.ok for t in tried):
+        more = spec.fallback_tiers(options, tuple(fixed))
+        search(more)
+        tiers = [*tiers, *more]
     passed = [t for t in tried if t.ok]
     if not passed:
         raise InputError(no_design_message(options.controller, tried, maneuver, tiers))

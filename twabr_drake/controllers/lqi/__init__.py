@@ -45,5 +45,5 @@ def family(options) -> tuple:
 SPEC = register(ControllerSpec(
     "lqi", "LQR servo with integral action on [x, alpha]: no steady error under a constant disturbance",
     LqiSettings, design_gains, make_system, tune=tuning.scaled, candidates=candidates, family=family,
-    tiers=tuning.tiers,
+    tiers=tuning.tiers, fallback_tiers=tuning.integral_tiers,
     linear_law=True, emit_c=emit_law))

@@ -24,6 +24,9 @@ POSITION_STATES = [X, ALPHA]
 RATE_STATES = [V, ALPHA_DOT]
 HEADING_RATIOS = (1.0, 0.3, 0.1)  # heading-to-position weight ratios tried for lqr and lqi
 R_FACTORS = (1.0, 4.0, 16.0, 64.0)  # the tiers: R times these (acceptable torque 1, 1/2, 1/4, 1/8 of R's)
+# LQI's fallback tiers' integral weights (only when no candidate of the R tiers passes): the
+# 18 kg robot's 1 m step settles in 3.3 s with it and in none of 10 s without (tests/test_robust_design.py)
+INTEGRAL_FACTOR = 10.0
 
 
 def scaled(options, scale: float):
@@ -61,6 +64,19 @@ def candidates(params, options, fixed=()):
 def family(options) -> tuple:
     Q = np.asarray(options.settings.Q, dtype=float)
     return (round(float(Q[ALPHA, ALPHA] / Q[X, X]), 9),)
+
+
+def integral_tiers(options, fixed=()):
+    """LQI's fallback tiers: the R tiers with Q_i times ``INTEGRAL_FACTOR`` (none if the user
+    fixed Q_i): a faster integrator for a robot whose default one is too slow for the step
+    (the integral carries the whole step with ``feedforward: none``)."""
+    if "Q_i" in fixed:
+        return []
+    s = options.settings
+    faster = dataclasses.replace(options, settings=dataclasses.replace(
+        s, Q_i=INTEGRAL_FACTOR * np.asarray(s.Q_i, dtype=float)))
+    return [(f"{label}, Q_i x{INTEGRAL_FACTOR:g}" if label else f"Q_i x{INTEGRAL_FACTOR:g}", o)
+            for label, o in tiers(faster, fixed)]
 
 
 def tiers(options, fixed=()):
