@@ -441,3 +441,17 @@ def test_lqi_falls_back_to_a_faster_integrator(tmp_path):
     assert min(abs(factor[1] - 10 * r) for r in (1.0, 0.3, 0.1)) < 1e-9
     sim = _simulate_delayed(file, gains, "lqi", STEPS["heavy"])
     assert sim.returncode == 0, sim.stderr
+
+
+def test_robustness_delay_says_when_the_delay_takes_the_whole_margin():
+    """R x4's LQR has a delay margin of exactly 1 sample (independent eigenvalues in
+    test_delay_margin_agrees_with_the_simulated_loop): robustness --delay reports it and notes that
+    nothing is left for the model error; without --delay no such key or note."""
+    weights = f"{4 / 0.4**2!r},{4 / 0.4**2!r}"
+    args = ("robustness", "--controller", "lqr", "--R", weights, "--samples", 2, "--workers", 1)
+    text = run_cli(*args, "--delay", check=True).stdout
+    assert "note: the design's delay margin is 1 sample and --delay takes one" in text
+    assert "--min-delay-margin 2" in text
+    assert json.loads(run_cli(*args, "--delay", "--json", check=True).stdout)["delay_margin_samples"] == 1
+    plain = run_cli(*args, "--json", check=True).stdout
+    assert "delay_margin_samples" not in json.loads(plain)

@@ -56,6 +56,8 @@ def cmd_robustness(args) -> int:
                      "theta0_min_rad_median": float(np.median(lows)),
                      "theta0_max_rad_median": float(np.median(highs)), "samples": len(rows)})
         summary["roa"] = roa
+    if args.delay:
+        summary["delay_margin_samples"] = _delay_left(config.gains)
     summary["wall_time_s"] = time.perf_counter() - start
     if args.output:
         rb.write_summary(args.output, summary)
@@ -68,6 +70,14 @@ def cmd_robustness(args) -> int:
     else:
         _print_report(summary, args)
     return _stopped(rows, args)
+
+
+def _delay_left(gains):
+    """The design's delay margin, samples (None: not known), which ``--delay`` takes one of."""
+    from twabr_drake.analysis.floors import design_margins  # python-control's margins: only with --delay
+
+    margins = design_margins(gains)
+    return None if margins is None else margins.delay_samples
 
 
 def theta0_range(args):
@@ -124,6 +134,10 @@ def _print_report(s, args):
             q = r["sampled"]
             print(f"  ROA {name} over the samples (worst): [{q['theta0_min_rad_worst']:.4f}, "
                   f"{q['theta0_max_rad_worst']:.4f}] rad")
+    left = s.get("delay_margin_samples")
+    if left is not None and left <= 1:
+        print(f"  note: the design's delay margin is {left} sample{'' if left == 1 else 's'} and --delay takes one, "
+              f"leaving nothing for the model error; design --auto --min-delay-margin 2 keeps one in reserve")
     if "output" in s:
         print(f"  rows: {s['output']['samples_csv']}; {len(s['output']['failure_files'])} failure file(s)")
     if args.plot:
