@@ -326,12 +326,22 @@ def _step(robot, controller):
     return STEP_OF.get((robot, controller), STEPS[robot])
 
 
+# s, else 10 (tests/test_design.py's AUTO_DURATIONS): the NXTway-GS's LQR settles in about 5 s
+# but creeps to within --auto's 1 mm only after 10 s
+DURATION_OF = {("nxtway_gs", "lqr"): 20.0}
+
+
+def _duration(robot, controller):
+    return ("--duration", DURATION_OF[(robot, controller)]) if (robot, controller) in DURATION_OF else ()
+
+
 def _auto(tmp_path, robot, controller, floors=()):
     file = robot_file(tmp_path, robot)
     x, a = _step(robot, controller)
     gains = tmp_path / f"{robot}_{controller}.yaml"
     proc = run_cli("design", "--params", file, "--controller", controller, "--auto", "--maneuver", f"{x},{a}",
-                   "--theta0", THETA0, "--output", gains, "--json", *floors, timeout=3600)
+                   "--theta0", THETA0, "--output", gains, "--json", *floors, *_duration(robot, controller),
+                   timeout=3600)
     assert proc.returncode == 0, proc.stderr
     assert len(proc.stderr) < 450  # a failure would be one short line
     return file, gains, json.loads(proc.stdout)
@@ -372,10 +382,12 @@ def test_done_when_auto_designs_keep_the_floors_and_survive_the_delay(tmp_path, 
     _check_margins_independently(file, out, controller)
     x, a = _step(robot, controller)
     sim = run_cli("simulate", "--params", file, "--gains", gains, "--controller", controller, "--delay",
-                  "--theta0", THETA0, "--ref-x", x, "--ref-alpha", a, "--json", timeout=1800)
+                  "--theta0", THETA0, "--ref-x", x, "--ref-alpha", a, "--json", *_duration(robot, controller),
+                  timeout=1800)
     assert sim.returncode == 0, sim.stderr
     rob = run_cli("robustness", "--params", file, "--gains", gains, "--controller", controller, "--delay",
-                  "--samples", ROBUSTNESS_SAMPLES, "--workers", 1, "--json", timeout=3600)
+                  "--samples", ROBUSTNESS_SAMPLES, "--workers", 1, "--json", *_duration(robot, controller),
+                  timeout=3600)
     assert rob.returncode == 0, rob.stderr[-2000:]
     rate = json.loads(rob.stdout)["success_rate"]
     settled = json.loads(sim.stdout)["settling_time"]
