@@ -88,12 +88,17 @@ class Run:
     u: np.ndarray  # (n, 2) torque applied over [t_k, t_k+1)
     command: np.ndarray  # (n, 2) before the limit
     fell: bool
+    wheel_torque: np.ndarray | None = None  # (n, 2) N m at t_k, u(k-1) held (an actuator model's; else None)
 
 
 def simulate(model, K, N=None, reference=(0.0, 0.0), theta0=0.0, duration=10.0, L=None, K_i=None,
-             disturbance=(0.0, 0.0), A_d=None, B_d=None, limit=True, rtol=1e-9, atol=1e-11, delay=False):
+             disturbance=(0.0, 0.0), A_d=None, B_d=None, limit=True, rtol=1e-9, atol=1e-11, delay=False,
+             substeps=None):
     """The discrete loop of the module docstring on the nonlinear model; stops when |theta| > pi/2.
-    ``delay``: one sample of actuation delay (the plant gets sat(command(k-1)) over [t_k, t_k+1))."""
+    ``delay``: one sample of actuation delay (the plant gets sat(command(k-1)) over [t_k, t_k+1)).
+    A model with more than the lab's six states (``model.num_states``: an actuator's) starts them at
+    zero; the loop feeds back and measures the first six. ``substeps``: integrate each sample by
+    that many classical RK4 steps instead of ``solve_ivp`` (faster; see :func:`rk4`)."""
     Ts = model.Ts
     K = np.asarray(K, dtype=float)
     N = np.zeros((2, 2)) if N is None else np.asarray(N, dtype=float)
@@ -102,7 +107,7 @@ def simulate(model, K, N=None, reference=(0.0, 0.0), theta0=0.0, duration=10.0, 
     if L is not None and (A_d is None or B_d is None):
         A_d, B_d = model.discrete()
     n = int(round(duration / Ts)) + 1
-    x = np.zeros(6)
+    x = np.zeros(getattr(model, "num_states", 6))
     x[THETA] = theta0
     xi = np.zeros(6)  # observer estimate
     q = np.zeros(2)  # LQI integrator
@@ -117,12 +122,12 @@ def simulate(model, K, N=None, reference=(0.0, 0.0), theta0=0.0, duration=10.0, 
                 xi = A_d @ xi_prev + B_d @ u_prev + np.asarray(L) @ (y_prev - C_MEAS @ xi_prev)
             feedback = xi
         else:
-            feedback = x
+            feedback = x[:6]
         command = -K @ feedback + N @ r
         if K_i is not None:
             command = command - np.asarray(K_i) @ q
             if np.all(np.abs(command) <= lim):
-                q = q + Ts * (r - C_TRACK @ x)
+                q = q + Ts * (r - C_TRACK @ x[:6])
         u = np.clip(command, -lim, lim)
         if delay:
             u, held = (np.zeros(2) if k == 0 else held), u
@@ -130,19 +135,38 @@ def simulate(model, K, N=None, reference=(0.0, 0.0), theta0=0.0, duration=10.0, 
         cs.append(command)
         if L is not None:
             # the observer is fed the command within the limit (before the delay), as the robot's
-            xi_prev, u_prev, y_prev = xi.copy(), np.clip(command, -lim, lim), C_MEAS @ x
+            xi_prev, u_prev, y_prev = xi.copy(), np.clip(command, -lim, lim), C_MEAS @ x[:6]
         if k == n - 1:
             break
-        sol = scipy.integrate.solve_ivp(lambda t, s: model.f(s, u + d), (0.0, Ts), x, method="DOP853",
-                                        rtol=rtol, atol=atol)
-        x = sol.y[:, -1]
+        if substeps:
+            x = rk4(lambda s, _u=u + d: model.f(s, _u), x, Ts, substeps)
+        else:
+            sol = scipy.integrate.solve_ivp(lambda t, s: model.f(s, u + d), (0.0, Ts), x, method="DOP853",
+                                            rtol=rtol, atol=atol)
+            x = sol.y[:, -1]
         if abs(x[THETA]) > FELL:
             fell = True
             xs.append(x.copy())
             us.append(u)
             cs.append(command)
             break
-    return Run(np.arange(len(xs)) * Ts, np.array(xs), np.array(us), np.array(cs), fell)
+    xs, us = np.array(xs), np.array(us)
+    wheel = None
+    if hasattr(model, "wheel_torque"):  # sampled as the project's log: at t_k, the command of (t_k-1, t_k] held
+        wheel = np.array([model.wheel_torque(s, u) for s, u in zip(xs, np.vstack([np.zeros((1, 2)), us[:-1]]))])
+    return Run(np.arange(len(xs)) * Ts, xs, us, np.array(cs), fell, wheel)
+
+
+def rk4(f, x, h_total, substeps):
+    """x(t + h_total) of x_dot = f(x) by ``substeps`` classical Runge-Kutta steps."""
+    h = h_total / substeps
+    for _ in range(substeps):
+        k1 = f(x)
+        k2 = f(x + 0.5 * h * k1)
+        k3 = f(x + 0.5 * h * k2)
+        k4 = f(x + h * k3)
+        x = x + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return x
 
 
 def settling_time(run, reference):
@@ -164,3 +188,116 @@ def recovers(model, K, theta0, L=None, K_i=None, duration=15.0, hold=5.0):
     run = simulate(model, K, theta0=theta0, duration=duration, L=L, K_i=K_i, rtol=1e-8, atol=1e-10)
     last = run.t >= duration - hold - 1e-9
     return not run.fell and run.t[-1] >= duration - 1e-9 and bool(np.all(np.abs(run.x[last, THETA]) < 0.01))
+
+
+# --- actuators (issue 24): a DC motor's voltage and a stepper's acceleration command ---------------
+#
+# Written from the README's "Actuators" section and the robot files' comments, not from
+# twabr_drake/model/actuators/: the parameters are read from the file's ``actuator:`` section with
+# yaml here. Per wheel, omega = (v +- b alpha_dot) / r - theta_dot is the wheel's speed relative to
+# the body (the motor is mounted on the body; + right, - left).
+
+def actuator_section(path):
+    """The robot file's ``actuator:`` mapping, read with yaml (not the project's parser)."""
+    import yaml
+
+    with open(path) as f:
+        return yaml.safe_load(f)["actuator"]
+
+
+def wheel_speeds(s, params):
+    """(2,) rad/s: [omega_r, omega_l], the wheels' speeds relative to the body."""
+    r, b = params.r, params.b
+    return np.array([(s[V] + b * s[ALPHA_DOT]) / r - s[THETA_DOT], (s[V] - b * s[ALPHA_DOT]) / r - s[THETA_DOT]])
+
+
+class DcMotorModel(Model):
+    """The robot driven by two DC motors; input the voltages [V_r, V_l] (V), limit ``V_max``.
+
+    T = n K_t i - friction omega at the wheel, with i = (V - n K_b omega) / R_m (L_m = 0, or
+    ``quasi_static``: the design model) or L_m di/dt = V - R_m i - n K_b omega (the currents
+    are then states 6 and 7, starting at zero)."""
+
+    def __init__(self, params, actuator, rotor="lab", quasi_static=False):
+        super().__init__(params, rotor)
+        self.n = float(actuator.get("gear_ratio", 1.0))
+        self.K_t, self.K_b, self.R_m = float(actuator["K_t"]), float(actuator["K_b"]), float(actuator["R_m"])
+        self.friction = float(actuator.get("friction", 0.0))
+        self.L_m = 0.0 if quasi_static else float(actuator.get("L_m", 0.0))
+        self.limit = float(actuator["V_max"])
+        self.num_states = 6 if self.L_m == 0 else 8
+
+    def current(self, s, V):
+        if self.L_m == 0:
+            return (np.asarray(V) - self.n * self.K_b * wheel_speeds(s, self.params)) / self.R_m
+        return s[6:8]
+
+    def wheel_torque(self, s, V):
+        """(2,) N m at the wheels."""
+        return self.n * self.K_t * self.current(s, V) - self.friction * wheel_speeds(s, self.params)
+
+    def f(self, s, V):
+        plant = super().f(s, self.wheel_torque(s, V))
+        if self.L_m == 0:
+            return plant
+        di = (np.asarray(V) - self.R_m * s[6:8] - self.n * self.K_b * wheel_speeds(s, self.params)) / self.L_m
+        return np.concatenate([plant, di])
+
+
+class AccelerationModel(Model):
+    """The stepper robot's design model: input the wheels' accelerations relative to the body
+    u = [phi_ddot_r, phi_ddot_l] (rad/s^2), the motors giving whatever torque that takes.
+
+    The plant is affine in the torque, nu_dot = a + B tau with nu = [v, alpha_dot, theta_dot]
+    (a = nu_dot at tau = 0, B's columns from unit torques), and phi_ddot = G nu_dot with
+    G = d omega / d nu = [[1/r, b/r, -1], [1/r, -b/r, -1]]; so tau = (G B)^-1 (u - G a)."""
+
+    def __init__(self, params, actuator, rotor="lab"):
+        super().__init__(params, rotor)
+        r, b = params.r, params.b
+        self.G = np.array([[1 / r, b / r, -1.0], [1 / r, -b / r, -1.0]])
+        self.limit = float(actuator["max_acceleration"])
+
+    def required_torque(self, s, u):
+        nu = [V, ALPHA_DOT, THETA_DOT]
+        a = Model.f(self, s, np.zeros(2))[nu]
+        B = np.column_stack([Model.f(self, s, e)[nu] - a for e in np.eye(2)])
+        return np.linalg.solve(self.G @ B, np.asarray(u) - self.G @ a)
+
+    def f(self, s, u):
+        return Model.f(self, s, self.required_torque(s, u))
+
+
+class StepperModel(Model):
+    """The stepper robot as simulated: input the commanded accelerations u (rad/s^2), limit
+    ``max_acceleration``. States 6, 7: the rotors' following errors e (rad); 8, 9: the step
+    rates w (rad/s), all zero at the start (in step, at rest).
+
+    w_dot = u (held at zero while w is at +-max_step_rate and u pushes further), e_dot = w - omega,
+    T = clip(T_po(|omega|) sin(N e) + D (w - omega), -T_po, T_po), N = steps_per_rev / 4 (the
+    README's stiff servo), T_po the pull-out curve interpolated linearly, D the driver's damping
+    (``servo_damping``; the file leaves it out: the project's documented default 0.02 N m s/rad)."""
+
+    DEFAULT_SERVO_DAMPING = 0.02  # N m s/rad (twabr_drake/model/actuators/config.py's DEFAULT_SERVO_DAMPING)
+
+    def __init__(self, params, actuator, rotor="lab"):
+        super().__init__(params, rotor)
+        self.teeth = int(actuator.get("steps_per_rev", 200)) // 4
+        microstep = 2 * np.pi / (int(actuator.get("steps_per_rev", 200)) * int(actuator.get("microsteps", 16)))
+        self.max_rate = float(actuator.get("max_step_rate", 20000)) * microstep  # rad/s
+        self.damping = float(actuator.get("servo_damping", self.DEFAULT_SERVO_DAMPING))
+        curve = np.asarray(actuator["pullout_torque"], dtype=float)
+        self.speeds, self.torques = curve[:, 0], curve[:, 1]
+        self.limit = float(actuator["max_acceleration"])
+        self.num_states = 10
+
+    def wheel_torque(self, s, u=None):
+        """(2,) N m at the wheels (a function of the state alone)."""
+        omega = wheel_speeds(s, self.params)
+        pullout = np.interp(np.abs(omega), self.speeds, self.torques)
+        return np.clip(pullout * np.sin(self.teeth * s[6:8]) + self.damping * (s[8:10] - omega), -pullout, pullout)
+
+    def f(self, s, u):
+        omega, w = wheel_speeds(s, self.params), s[8:10]
+        u = np.where((w >= self.max_rate) & (u > 0) | (w <= -self.max_rate) & (u < 0), 0.0, u)
+        return np.concatenate([Model.f(self, s, self.wheel_torque(s)), w - omega, u])

@@ -3,6 +3,7 @@ the designs on the actuator's input model, Yamamoto's NXTway-GS voltage model.""
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -406,11 +407,13 @@ def test_past_the_pullout_torque_steps_are_lost_in_simulation(tmp_path):
 # --- every controller on both actuator robots: the 1 m, pi/2 maneuver -------------------------------
 
 MANEUVER = (1.0, 1.5708)
+MANEUVER_DURATION = 12.0  # s
 
 
-@pytest.mark.parametrize("robot_file", [STEPPER_FILE, MOTOR_FILE])
-@pytest.mark.parametrize("controller", ["pole", "observer", "lqr", "lqi", "mpc"])
-def test_actuator_robots_do_the_maneuver(robot_file, controller):
+@functools.lru_cache(maxsize=None)
+def _maneuver_run(robot_file, controller):
+    """The project's run of the maneuver (shaped where a step is not feasible): (robot, options,
+    plan, SimulationResult); cached, the README rows' test and their independent check share it."""
     from twabr_drake.api import options_from_files
     from twabr_drake.simulation.closed_loop import simulate_closed_loop
     from twabr_drake.simulation.reference_plan import plan_loop_reference, rates_of
@@ -418,8 +421,15 @@ def test_actuator_robots_do_the_maneuver(robot_file, controller):
     robot = load_checked(robot_file)
     options = options_from_files(robot, controller)
     plan = plan_loop_reference(robot.params, options, MANEUVER, shape=True)
-    result = simulate_closed_loop(robot.params, options, theta0=0.0, reference=MANEUVER, duration=12.0,
-                                  reference_rates=rates_of(plan))
+    result = simulate_closed_loop(robot.params, options, theta0=0.0, reference=MANEUVER,
+                                  duration=MANEUVER_DURATION, reference_rates=rates_of(plan))
+    return robot, options, plan, result
+
+
+@pytest.mark.parametrize("robot_file", [STEPPER_FILE, MOTOR_FILE])
+@pytest.mark.parametrize("controller", ["pole", "observer", "lqr", "lqi", "mpc"])
+def test_actuator_robots_do_the_maneuver(robot_file, controller):
+    robot, options, plan, result = _maneuver_run(robot_file, controller)
     m = result.metrics
     print(f"{robot.name} {controller}: settling {m['settling_time']} s, max |theta| {m['max_abs_theta']:.3f} rad, "
           f"max |command| {m['max_abs_torque']:.4g} {robot.actuator.command_unit}, "
@@ -432,6 +442,76 @@ def test_actuator_robots_do_the_maneuver(robot_file, controller):
     row = (f"| {robot.name} | {controller} | {m['settling_time']:.2f} | {m['max_abs_theta']:.3f} | "
            f"{result.extra['max_abs_wheel_torque']:.3f} |")
     assert row in _readme(), f"README row {row!r}"
+
+
+# The rows of the linear controllers with the full state or the prediction observer, checked against an
+# independent simulation (issue 24): tests/independent.py's own equations of the DC motor (T = n K_t (V - n K_b
+# omega) / R_m - friction omega) and of the stepper (the step rate integrating the acceleration command, the
+# rotor a stiff servo T_po(|omega|) sin(N e) + D (w - omega) within +-T_po), the parameters read from the file's
+# actuator: section with yaml, its own discrete loop, shaped reference and settling criterion, integrated by
+# classical RK4 at Ts / 4. Taken from the project: the gains (K, N, L, K_i: checked against scipy elsewhere) and
+# the shaped reference's rates. MPC has no independent implementation here (its row is not covered).
+#
+# Tolerances. Measured over these 8 rows, the independent loop and the project's (Drake's RK3 at accuracy 1e-5,
+# steps of at most Ts) settle at the same sample, and the peaks of tilt and wheel torque agree to 5e-5 (the
+# independent loop with DOP853 at rtol 1e-9 instead of RK4 differs from the project's by the same 4e-5: the
+# project's integrator's error). So: settling within one sample, peaks within 1e-3 of each other (20 x the
+# largest measured difference); against the README's row the same, plus half its last printed digit.
+INDEPENDENT_PEAK_RTOL = 1e-3
+INDEPENDENT_SUBSTEPS = 4  # RK4 steps per sample
+README_HALF_DIGIT = (0.005, 0.0005, 0.0005)  # s, rad, N m: the row prints 2, 3 and 3 decimals
+
+
+def _readme_row(name, controller):
+    """(settling s, peak tilt rad, peak wheel torque N m) of the README's maneuver table row."""
+    import re
+
+    found = re.search(rf"\| {name} \| {controller} \| ([0-9.]+) \| ([0-9.]+) \| ([0-9.]+) \|", _readme())
+    assert found, f"no README row for {name} {controller}"
+    return tuple(float(v) for v in found.groups())
+
+
+@pytest.mark.parametrize("robot_file", [STEPPER_FILE, MOTOR_FILE])
+@pytest.mark.parametrize("controller", ["pole", "observer", "lqr", "lqi"])
+def test_actuator_maneuver_rows_against_an_independent_simulation(robot_file, controller):
+    from independent import (THETA, AccelerationModel, DcMotorModel, StepperModel, actuator_section, settling_time,
+                             simulate)
+
+    robot, options, plan, result = _maneuver_run(robot_file, controller)
+    d = result.design
+    section = actuator_section(robot_file)
+    if section["type"] == "dc_motor":
+        model, design_model = DcMotorModel(robot.params, section), DcMotorModel(robot.params, section, quasi_static=True)
+    else:
+        model, design_model = StepperModel(robot.params, section), AccelerationModel(robot.params, section)
+    # the design model (the command's input: V, rad/s^2), linearized and discretized here, is the project's
+    A_d, B_d = design_model.discrete()
+    assert np.max(np.abs(A_d - d.A_d)) < 1e-9 and np.max(np.abs(B_d - d.B_d)) < 1e-9 * np.max(np.abs(d.B_d))
+    Ts = model.Ts
+    if plan.mode == "step":
+        reference = MANEUVER
+    else:  # the shaper's ramp from zero: r(k) = min(k rate Ts, target), as README's "shaped" describes
+        def reference(k):
+            return tuple(math.copysign(min(k * rate * Ts, abs(v)), v) for v, rate in zip(MANEUVER, plan.rates))
+    run = simulate(model, d.K, d.N, reference=reference, duration=MANEUVER_DURATION, L=d.L if options.observed else None,
+                   K_i=d.K_i, A_d=A_d, B_d=B_d, substeps=INDEPENDENT_SUBSTEPS)
+    mine = (settling_time(run, MANEUVER), float(np.max(np.abs(run.x[:, THETA]))),
+            float(np.max(np.abs(run.wheel_torque))))
+    m = result.metrics
+    project = (m["settling_time"], m["max_abs_theta"], result.extra["max_abs_wheel_torque"])
+    row = _readme_row(robot.name, controller)
+    print(f"{robot.name} {controller} ({plan.mode}): settling {mine[0]:.3f} s (project {project[0]:.3f}, README "
+          f"{row[0]}), max |theta| {mine[1]:.6f} rad (project {project[1]:.6f}, README {row[1]}), max |wheel torque| "
+          f"{mine[2]:.6f} N m (project {project[2]:.6f}, README {row[2]}); peaks differ by "
+          f"{abs(mine[1] / project[1] - 1):.1e}, {abs(mine[2] / project[2] - 1):.1e}")
+    assert not run.fell and mine[0] is not None
+    if d.K_i is not None:  # these LQI rows never saturate: the anti-windup (a different rule here) never acts
+        assert np.max(np.abs(run.command)) < model.limit
+    assert abs(mine[0] - project[0]) <= Ts + 1e-9
+    assert mine[1:] == pytest.approx(project[1:], rel=INDEPENDENT_PEAK_RTOL)
+    assert abs(mine[0] - row[0]) <= README_HALF_DIGIT[0] + Ts + 1e-9
+    for value, printed, half in zip(mine[1:], row[1:], README_HALF_DIGIT[1:]):
+        assert abs(value - printed) <= half + INDEPENDENT_PEAK_RTOL * value, (value, printed)
 
 
 def test_simulate_cli_reports_the_actuator(tmp_path):
