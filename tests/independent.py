@@ -216,7 +216,8 @@ class DcMotorModel(Model):
 
     T = n K_t i - friction omega at the wheel, with i = (V - n K_b omega) / R_m (L_m = 0, or
     ``quasi_static``: the design model) or L_m di/dt = V - R_m i - n K_b omega (the currents
-    are then states 6 and 7, starting at zero)."""
+    are then states 6 and 7, starting at zero; their time constant L_m / R_m then bounds ``simulate``'s
+    RK4 ``substeps``, or integrate with ``substeps=None``)."""
 
     def __init__(self, params, actuator, rotor="lab", quasi_static=False):
         super().__init__(params, rotor)

@@ -455,8 +455,11 @@ def test_actuator_robots_do_the_maneuver(robot_file, controller):
 # Tolerances. Measured over these 8 rows, the independent loop and the project's (Drake's RK3 at accuracy 1e-5,
 # steps of at most Ts) settle at the same sample, and the peaks of tilt and wheel torque agree to 5e-5 (the
 # independent loop with DOP853 at rtol 1e-9 instead of RK4 differs from the project's by the same 4e-5: the
-# project's integrator's error). So: settling within one sample, peaks within 1e-3 of each other (20 x the
-# largest measured difference); against the README's row the same, plus half its last printed digit.
+# project's integrator's error); RK4 at Ts / 8 instead of Ts / 4 moves them by 4e-5 at most (the stepper's servo
+# modes, |lambda| about 300 1/s, are at |lambda| Ts / 4 = 0.76). So: settling within one sample, peaks within
+# 1e-3 of each other (20 x the largest measured difference; the stepper's servo damping left out moves its peak
+# torque by 3e-3, the DC motor's friction by 5 %); against the README's row the same, plus half its last
+# printed digit.
 INDEPENDENT_PEAK_RTOL = 1e-3
 INDEPENDENT_SUBSTEPS = 4  # RK4 steps per sample
 README_HALF_DIGIT = (0.005, 0.0005, 0.0005)  # s, rad, N m: the row prints 2, 3 and 3 decimals
