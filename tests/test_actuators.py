@@ -648,6 +648,14 @@ def test_readme_actuator_figures():
     assert float(m.group(2)) == pytest.approx(unstable_t, abs=5e-5)
     yaw = float(re.search(r"with r / \(2 b\) = (\S+)\.", section).group(1))
     assert yaw == pytest.approx(B_a[3, 0], abs=5e-6) == stepper.params.r / (2 * stepper.params.b)
+    # the same from tests/independent.py's acceleration-input model (its own inverse dynamics, central differences)
+    from independent import AccelerationModel, Model, actuator_section
+
+    A_i, B_i = AccelerationModel(stepper.params, actuator_section(STEPPER_FILE)).linearized()
+    assert np.max(np.linalg.eigvals(A_i).real) == pytest.approx(float(m.group(1)), abs=5e-5)
+    assert np.max(np.linalg.eigvals(Model(stepper.params).linearized()[0]).real) == \
+        pytest.approx(float(m.group(2)), abs=5e-5)
+    assert B_i[3, 0] == pytest.approx(yaw, abs=5e-6)
 
 
 @pytest.mark.parametrize("args", [
