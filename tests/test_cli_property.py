@@ -91,7 +91,10 @@ def test_cli_exits_0_or_2_without_traceback(tmp_path_factory, capsys, robot, arg
     elapsed = time.perf_counter() - start
     out, err = capsys.readouterr()
     event(f"{argv[0]} exit {code}")
-    assert code in ((0, 2, 5) if argv[0] == "simulate" else (0, 2)), (argv, code, err)  # 5: did not settle
+    # simulate: 4 the robot fell over (a tilt of 1.5 rad with 0.4 N m), 5 did not settle
+    assert code in ((0, 2, 4, 5) if argv[0] == "simulate" else (0, 2)), (argv, code, err)
+    if code == 4:
+        assert "fell over" in err
     assert "Traceback" not in err
     if code == 2:
         assert len(err.strip().splitlines()) == 1 and len(err) < 600, err

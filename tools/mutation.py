@@ -73,7 +73,7 @@ def setup_cfg(file: str, tests: list[str], deselect: list[str] = (), timeout_mul
     lines = ["[mutmut]", "source_paths = twabr_drake", f"only_mutate = {file}",
              f"timeout_multiplier = {timeout_multiplier:g}",
              "pytest_add_cli_args_test_selection =", *(f"    {t}" for t in tests),
-             "pytest_add_cli_args =", "    -p", "    no:cacheprovider", "    -q",
+             "pytest_add_cli_args =", "    -p", "    no:cacheprovider", "    -o", "    addopts=", "    -q",
              *(line for test in deselect for line in ("    --deselect", f"    {test}")),
              "also_copy =", "    models/", "    docs/", "    README.md", "    benchmarks/", ""]
     return "\n".join(lines)
