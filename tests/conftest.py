@@ -43,3 +43,11 @@ _hypothesis_settings.load_profile("twabr")
 def pytest_configure(config):
     config.addinivalue_line("markers", "slow: more than 30 s of wall time on the 2-core machine "
                             "(deselect with -m 'not slow')")
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_cmdline_main(config):
+    """``pytest -s TEST`` prints the figures a test prints: run it in this process (the
+    pyproject's ``-n auto`` would hand it to pytest-xdist's workers, which capture output)."""
+    if config.getoption("capture", None) == "no" and getattr(config.option, "numprocesses", None):
+        config.option.numprocesses = 0
