@@ -199,15 +199,15 @@ class Host:
         self.seq = 0
         self.t_us = 1_000_000
 
-    def feed(self, version=protocol.V1, ack=None, at=None, dt_us=10_000):
+    def feed(self, version=protocol.V1, ack=None, at=None, dt_us=10_000, flags=0):
         """One SENSOR frame (level, at rest) stamped dt_us after the last, arriving at host time ``at``."""
         if at is not None:
             self.now = at
         self.seq = (self.seq + 1) % 65536
         self.t_us += dt_us
-        payload = (self.t_us, 0, 0, 0, 0, 8192, 0, 0, 0, 0)
+        payload = (self.t_us, 0, 0, 0, 0, 8192, 0, 0, 0, flags)
         if version >= protocol.V2:
-            flags = protocol.FLAG_ACK_VALID if ack is not None else 0
+            flags |= protocol.FLAG_ACK_VALID if ack is not None else 0
             payload = (*payload[:-1], flags, 0 if ack is None else ack)
         self._inject(protocol.encode(protocol.SENSOR, self.seq, payload, version))
         for frame in self.driver._receive():
@@ -607,3 +607,44 @@ def test_memory_is_bounded_however_long_the_robot_does_not_acknowledge(host):
         host.send()
     assert len(host.driver._pending) == driver_module.PENDING
     assert len(host.driver._steps_seen) <= 20
+
+
+def _v2_link_before_arm(host, frames=5):
+    """Frames every 10 ms (robot time 0, 10 ms, ...) arriving at 0.5 s + their robot time,
+    a HEARTBEAT right after each, acknowledged by the next frame: the smallest command
+    latency acknowledged is 10 ms. Returns the host time of the last frame."""
+    ack = None
+    for k in range(frames):
+        host.feed(version=protocol.V2, ack=ack, at=0.5 + 0.01 * k)
+        ack = host.send()
+    return 0.5 + 0.01 * (frames - 1), ack
+
+
+@pytest.mark.parametrize("after, acknowledged", [(32767, True), (32768, False)])
+def test_the_arm_handshake_compares_seqs_modulo_65536(host, after, acknowledged):
+    """ARMED with an ack_seq at or after the ARM's seq ((ack - seq) mod 65536 < 32768,
+    docs/protocol.md) is the handshake; 32768 after is before it: armed without
+    acknowledging the ARM. ARM seq 40000 (ack 7231 = 40000 + 32767 mod 65536)."""
+    last, _ = _v2_link_before_arm(host)
+    host.driver._seq = 40000
+    host.driver.arm()
+    assert host.driver.armed
+    host.feed(version=protocol.V2, ack=(40000 + after) % 65536, at=last + 0.01, flags=protocol.FLAG_ARMED)
+    assert host.driver._robot_armed_seen is acknowledged
+    assert (host.driver._arm_fault is None) is acknowledged
+
+
+def test_a_late_arm_acknowledgement_does_not_age_every_frame(host):
+    """The ARM acknowledged 5 frames (50 ms) after it was sent: the round trip measured at
+    ARM is 50 ms, but the smallest command latency acknowledged is 10 ms, and a frame's
+    sampling instant is estimated with the smaller: a frame just arrived is 10 ms old."""
+    last, ack = _v2_link_before_arm(host)
+    host.now = last
+    host.driver.arm()
+    arm_seq = host.driver._seq - 1
+    for k in range(1, 5):
+        host.feed(version=protocol.V2, ack=ack, at=last + 0.01 * k)
+    host.feed(version=protocol.V2, ack=arm_seq, at=last + 0.05, flags=protocol.FLAG_ARMED)
+    assert host.driver._robot_armed_seen
+    assert host.driver.timing_report()["round_trip_s"] == pytest.approx(0.05, abs=1e-9)
+    assert host.driver.sensor_age(last + 0.05) == pytest.approx(0.01, abs=1e-9)
