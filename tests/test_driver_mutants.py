@@ -7,7 +7,6 @@ docs/protocol.md and the driver's documented rules, never taken from the code's 
 
 import math
 import re
-from pathlib import Path
 
 import pytest
 import serial
@@ -15,14 +14,15 @@ import serial
 from test_driver import Rig
 from test_driver_safety import GYRO_LSB_PER_RADS, LockstepRobot, armed_v2_run, host_frames, raw_acc
 
+from twabr_drake.errors import InputError
 from twabr_drake.hardware import driver as driver_module
 from twabr_drake.hardware import protocol
 from twabr_drake.hardware.driver import (FAULT_CLOCK, FAULT_LATENCY, FAULT_LINK_LOST, MALFORMED, MISSED, NO_FAULT,
                                          HardwareDriver, LatencyLimits, TickTiming)
-from twabr_drake.errors import InputError
+from twabr_drake.hardware.firmware_core import firmware_dir
 from twabr_drake.hardware.wiring_faults import Wiring
-from twabr_drake.model.settings import LinkSettings
 from twabr_drake.model.plant import ALPHA_DOT, THETA, THETA_DOT, V
+from twabr_drake.model.settings import LinkSettings
 
 @pytest.fixture
 def rig(params):
@@ -547,8 +547,7 @@ def test_bad_settings_are_refused_with_their_reason(params):
 def test_the_default_baud_rate_is_the_firmware_examples(params):
     """The host opens the link at the rate the firmware example's Serial.begin uses
     (115200), or at the one it is given."""
-    ino = (Path(__file__).resolve().parents[1] / "firmware" / "examples" / "balancebug_esp32"
-           / "balancebug_esp32.ino").read_text()
+    ino = (firmware_dir() / "examples" / "balancebug_esp32" / "balancebug_esp32.ino").read_text()
     firmware_baud = int(re.search(r"Serial\.begin\((\d+)\)", ino).group(1))
     for kw, baud in (({}, firmware_baud), ({"baudrate": 57600}, 57600)):
         driver = HardwareDriver("loop://", params, **kw)

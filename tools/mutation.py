@@ -75,7 +75,7 @@ def setup_cfg(file: str, tests: list[str], deselect: list[str] = (), timeout_mul
              "pytest_add_cli_args_test_selection =", *(f"    {t}" for t in tests),
              "pytest_add_cli_args =", "    -p", "    no:cacheprovider", "    -o", "    addopts=", "    -q",
              *(line for test in deselect for line in ("    --deselect", f"    {test}")),
-             "also_copy =", "    models/", "    docs/", "    README.md", "    benchmarks/", ""]
+             "also_copy =", "    models/", "    docs/", "    README.md", "    benchmarks/", "    firmware/", ""]
     return "\n".join(lines)
 
 
