@@ -12,7 +12,7 @@ import pytest
 import serial
 
 from test_driver import Rig
-from test_driver_safety import GYRO_LSB_PER_RADS, LockstepRobot, armed_v2_run, host_frames, raw_acc
+from test_driver_safety import GYRO_LSB_PER_RADS, ArmedRobot, LockstepRobot, armed_v2_run, host_frames, raw_acc
 
 from twabr_drake.errors import InputError
 from twabr_drake.hardware import driver as driver_module
@@ -306,6 +306,19 @@ def test_calibration_measures_one_delay_per_heartbeat_after_the_first_frame(para
     assert driver.loop_delays == [pytest.approx(driver.Ts, abs=1e-9)] * 9
     assert driver.max_command_latency == pytest.approx(driver.Ts, abs=1e-9)
     assert driver.timing_report()["max_command_latency_s"] == driver.max_command_latency
+
+
+def test_the_loop_delay_before_arm_is_the_newest_heartbeats(params):
+    """Calibration in lockstep (v2): each HEARTBEAT is acknowledged by the next period's
+    frame, so the newest loop delay measured before ARM is one period."""
+    driver = HardwareDriver("loop://", params, lockstep=True)
+    ArmedRobot(driver)
+    try:
+        driver.calibrate(10 * driver.Ts)
+        assert not driver.armed
+        assert driver.loop_delay == pytest.approx(driver.Ts, abs=1e-9)
+    finally:
+        driver.port.close()
 
 
 def test_a_late_ack_gives_the_largest_command_latency(params):
