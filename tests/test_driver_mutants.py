@@ -24,6 +24,7 @@ from twabr_drake.hardware.wiring_faults import Wiring
 from twabr_drake.model.plant import ALPHA_DOT, THETA, THETA_DOT, V
 from twabr_drake.model.settings import LinkSettings
 
+
 @pytest.fixture
 def rig(params):
     r = Rig(params)
