@@ -302,3 +302,118 @@ class StepperModel(Model):
         omega, w = wheel_speeds(s, self.params), s[8:10]
         u = np.where((w >= self.max_rate) & (u > 0) | (w <= -self.max_rate) & (u < 0), 0.0, u)
         return np.concatenate([Model.f(self, s, self.wheel_torque(s)), w - omega, u])
+
+
+# --- actuator nonidealities (issue 24): dead zone, deadband compensation, gear backlash ---------
+#
+# Written from the README's "Deadband, backlash and Coulomb friction" section and the models as
+# twabr_drake/model/actuators/nonideal.py's docstrings define them, not from its code: per wheel,
+# torque limit -> (compensation) -> dead zone -> backlash -> plant.
+
+def dead_zone(u, d):
+    """N m: nothing for a command of at most ``d``, else the command less ``d`` on its side."""
+    u = np.asarray(u, dtype=float)
+    return np.where(np.abs(u) > d, u - np.copysign(d, u), 0.0)
+
+
+def deadband_inverse(u, d, ramp):
+    """N m: the dead zone's inverse u + d sign(u), linear (u (1 + d / ramp)) for |u| < ramp."""
+    u = np.asarray(u, dtype=float)
+    return np.where(np.abs(u) >= ramp, u + np.copysign(d, u), u * (1.0 + d / ramp))
+
+
+class GearPlay:
+    """Two wheels' gear play: a motor side of inertia ``J`` (kg m^2) free in a gap of ``gap`` rad
+    (total), updated every ``h`` s with the motor torque and the wheel's speed relative to the body
+    at the update, the wheel torque it returns held over the next ``h``.
+
+    Free (inside the gap, or at a side with the torque pulling away): the motor side accelerates
+    at tau / J, the wheel gets nothing. Reaching a side: a plastic impact, the motor side's momentum
+    relative to the wheel, J (omega - w), handed to the wheel over the next h, the motor side then
+    moving with the wheel. At a side with the torque pushing into it: the torque passes. The motor
+    sides start mid-gap at rest."""
+
+    def __init__(self, gap, J, h):
+        self.half, self.J, self.h = gap / 2.0, J, h
+        self.offset = np.zeros(2)  # rad, motor side less wheel, in [-gap/2, gap/2]
+        self.speed = np.zeros(2)  # rad/s, the motor side's, relative to the body
+
+    def update(self, tau, w):
+        out = np.zeros(2)
+        for i in range(2):
+            at = np.sign(self.offset[i]) if abs(self.offset[i]) >= self.half else 0.0
+            if at != 0.0 and at * tau[i] > 0.0:  # engaged, pushing
+                self.speed[i], out[i] = w[i], tau[i]
+                continue
+            speed = self.speed[i] + tau[i] * self.h / self.J  # uniform acceleration over h, exactly
+            offset = self.offset[i] + (self.speed[i] - w[i]) * self.h + 0.5 * tau[i] * self.h**2 / self.J
+            if abs(offset) >= self.half:  # the impact
+                self.offset[i], self.speed[i], out[i] = np.copysign(self.half, offset), w[i], \
+                    self.J * (speed - w[i]) / self.h
+            else:
+                self.offset[i], self.speed[i] = offset, speed
+        return out
+
+
+def simulate_nonideal(model, K, L, theta0=0.05, duration=60.0, deadband=0.0, backlash=0.0, compensation=0.0,
+                      motor_inertia=None, period=1e-3, ramp_fraction=0.1, substeps=1):
+    """The prediction-observer loop of the module docstring (y_r = 0) with the nonidealities between
+    the limit and the plant: sat(command) -> (``compensation`` > 0: :func:`deadband_inverse` with a
+    ramp of ``ramp_fraction`` of it) -> :func:`dead_zone` -> (``backlash`` > 0: :class:`GearPlay`,
+    J = ``motor_inertia``, default the rotor reflected to the wheel Jra gamma^2, every ``period`` s)
+    -> the plant, integrated by ``substeps`` classical RK4 steps per ``period``. The observer is fed the command
+    within the limit. The backlash's update at t_k reads the command held before the controller's
+    own update at t_k (simultaneous discrete updates, as in the project's Drake diagram): u(k-1)
+    over [t_k, t_k + period), u(k) after. Returns a :class:`Run` (no fall check beyond pi/2)."""
+    p = model.params
+    Ts, lim = model.Ts, model.limit
+    m = int(round(Ts / period))
+    A_d, B_d = model.discrete()
+    K, L = np.asarray(K, dtype=float), np.asarray(L, dtype=float)
+    J = p.Jra * p.gamma**2 if motor_inertia is None else motor_inertia
+    play = GearPlay(backlash, J, period) if backlash else None
+    n = int(round(duration / Ts)) + 1
+    x = np.zeros(6)
+    x[THETA] = theta0
+    xi, motor_prev = np.zeros(6), np.zeros(2)
+    xs, us, cs = [], [], []
+    fell = False
+    for k in range(n):
+        xs.append(x.copy())
+        if k > 0:
+            xi = A_d @ xi + B_d @ u_prev + L @ (y_prev - C_MEAS @ xi)
+        command = -K @ xi
+        u = np.clip(command, -lim, lim)
+        u_prev, y_prev = u, C_MEAS @ x
+        motor = dead_zone(deadband_inverse(u, compensation, ramp_fraction * compensation) if compensation else u,
+                          deadband)
+        us.append(u)
+        cs.append(command)
+        if k == n - 1:
+            break
+        for j in range(m):
+            if play is None:
+                torque = motor
+            else:
+                torque = play.update(motor_prev if j == 0 else motor, wheel_speeds(x, p))
+            x = rk4(lambda s, _u=torque: model.f(s, _u), x, period, substeps)
+        motor_prev = motor
+        if abs(x[THETA]) > FELL:
+            fell = True
+            break
+    return Run(np.arange(len(xs)) * Ts, np.array(xs), np.array(us), np.array(cs), fell)
+
+
+def cycle_by_crossings(t, theta, start):
+    """The sustained oscillation of ``theta`` after ``start`` (s), measured cycle by cycle: cut at
+    its upward crossings of its mean (linear interpolation), each whole cycle's (max - min) / 2.
+    Returns (amplitude: the cycles' mean, rad; their spread max - min, rad; period: the mean
+    crossing interval, s; number of whole cycles); None with fewer than 2 cycles."""
+    keep = t >= start
+    t, y = t[keep], theta[keep] - np.mean(theta[keep])
+    up = np.flatnonzero((y[:-1] < 0) & (y[1:] >= 0))
+    if up.size < 3:
+        return None
+    crossings = t[up] - y[up] * (t[up + 1] - t[up]) / (y[up + 1] - y[up])
+    halves = [np.ptp(y[a:b + 1]) / 2 for a, b in zip(up[:-1], up[1:])]
+    return float(np.mean(halves)), float(np.ptp(halves)), float(np.mean(np.diff(crossings))), len(halves)
