@@ -6,8 +6,15 @@ dead zone, deadband inverse and gear play, written from the README and the model
 definitions (model/actuators/nonideal.py's docstrings, not its code), the prediction observer
 of the module docstring there, RK4 steps of 1 ms (the backlash's update period). Measured (not
 a test): on the README's case the project's loop and this one give the same cycle to 6e-8 rad
-and 1e-6 s without compensation; with compensation the cycle is irregular and its figures move
-with the integration step, in both codes alike (see ``test_readme_compensated_...``).
+and 1e-6 s without compensation (the tilt within 3.4e-6 rad over the 60 s); with compensation
+the cycle is irregular and its figures move with the integration step, in both codes alike (see
+``test_readme_compensated_...``). Both loops update the backlash every 1 ms, as documented; at
+0.25 ms (not a test) the independent cycle is 0.1844 rad / 3.852 s, compensated 0.00947 rad /
+2.87 s: the README's figures are the 1 ms model's. A describing function of the dead zone is no
+second reference here: the cycle is a relaxation one (the command rests at the dead zone's edge
+for about 1.5 s of each half period, then the tilt swings in 0.4 s), and harmonic balance on the
+linear loop gives a period of 1.47 s and a command amplitude of 0.069 N m against 3.88 s and
+0.079 N m.
 The amplitude is the README's definition computed here (half the peak-to-peak of the run's
 last half); the period is the mean interval of the tilt's upward mean crossings (linear
 interpolation), except where stated. ``pytest -s`` prints every row.
