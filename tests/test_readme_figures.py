@@ -697,7 +697,7 @@ def check_auto_table_row(robot, controller, auto, simulated, gains, step=(1.0, 1
     assert auto["settling_time"] == pytest.approx(float(settling), abs=_half_unit(settling) + 1e-9)
     assert simulated["max_abs_torque"] == pytest.approx(float(torque), abs=_half_unit(torque) + 1e-9)
     for word in ("reference check", "torque", "tilt", "final error", "settling", "delay-margin floor",
-                 "disk-margin floor", "overshoot limit"):
+                 "disk-margin floor", "overshoot limit", "delay check"):
         if word in limited:
             assert word in auto["limited_by"] or (word == "settling" and "slower" in auto["limited_by"]), word
     if controller == "mpc":

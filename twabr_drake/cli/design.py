@@ -36,7 +36,7 @@ def check_gains_output(path, robot) -> None:
     """``--output`` may replace a gains file, never a robot file (the --params one or another)."""
     if not os.path.isfile(path):
         return
-    if robot.source and os.path.isfile(robot.source) and os.path.samefile(path, robot.source):
+    if robot.path is not None and os.path.isfile(robot.path) and os.path.samefile(path, robot.path):
         raise InputError(f"--output {short_path(path)}: is the robot file of --params; write the gains to another "
                          "file (use it with --gains, or paste its control: section)")
     try:

@@ -42,6 +42,7 @@ class RobotConfig:
     actuator: ActuatorConfig = ActuatorConfig()
     # the sensors: section's wiring keys (model/sensors.py SensorWiring; the host driver applies them)
     sensor_wiring: SensorWiring = SensorWiring()
+    path: Path | None = None  # the file itself (``source`` is its name as messages show it)
 
     @property
     def design_params(self) -> RobotParams:
@@ -125,7 +126,7 @@ def load_robot(path=None) -> RobotConfig:
         raise InputError(text if text.startswith(source) else f"{source}: {text}") from None
     nominal = _nominal(data, params, source)
     return RobotConfig(params, control or {}, sensors, link, path.stem, source, nominal, actuator,
-                       sensor_wiring)
+                       sensor_wiring, path)
 
 
 def _nominal(data: dict, params: RobotParams, source: str) -> RobotParams | None:

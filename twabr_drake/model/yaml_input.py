@@ -43,7 +43,7 @@ _FLOAT_PLAIN = re.compile(r"^(?:[-+]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][-+]
                           r"|[-+]?\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN))$")
 
 
-def short_path(path, limit: int = 80) -> str:
+def short_path(path, limit: int = 240) -> str:
     """A path as text, cut in the middle to about ``limit`` characters (the file name stays)."""
     text = str(path).replace("\n", "\\n")
     if len(text) <= limit:
