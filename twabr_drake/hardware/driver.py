@@ -284,7 +284,8 @@ class HardwareDriver(LeafSystem):
             payload = self.wiring.sent_torques(payload, self.command_limit)
         if self._first_write is None:
             self._first_write = self.clock()
-        self._pending.append((seq, msg_type, self.clock(), self.robot_clock.time if self._arrival else None))
+        robot_time = self.robot_clock.time if self._arrival is not None else None  # a frame at host time 0.0 counts
+        self._pending.append((seq, msg_type, self.clock(), robot_time))
         try:
             self.port.write(protocol.encode(msg_type, seq, payload, version))
         except (serial.SerialException, OSError) as err:
