@@ -26,6 +26,12 @@ with atomic_write(sys.argv[1]) as f:
 '''
 
 
+def _terminal_signals():
+    """In the child, before exec: SIGINT as a terminal gives it (a CI job started in the
+    background inherits it ignored, and Python then keeps it ignored)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _leftovers(folder, name):
     return [p for p in os.listdir(folder) if p != name]
 
@@ -82,11 +88,11 @@ def test_a_signal_while_writing_leaves_the_old_file(tmp_path, signum, code):
     script = tmp_path / "writer.py"
     script.write_text(SLOW_WRITER)
     proc = subprocess.Popen([sys.executable, str(script), str(target)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, cwd=REPO)
+                            text=True, cwd=REPO, preexec_fn=_terminal_signals)
     assert proc.stdout.readline().strip() == "writing"
     assert len(_leftovers(tmp_path, "anim.html")) == 2  # writer.py and the temporary file
     proc.send_signal(signum)
-    proc.communicate(timeout=30)
+    proc.communicate(timeout=180)  # a hang guard beyond the writer's 60 s: the exit code says what happened
     assert proc.returncode == code  # SIGINT: an uncaught KeyboardInterrupt ends Python by SIGINT again
     assert target.read_text() == "old animation"
     assert _leftovers(tmp_path, "anim.html") == ["writer.py"]
@@ -166,13 +172,13 @@ def test_sigterm_mid_write_leaves_the_old_output(tmp_path, patch, flag, name, ar
     script = tmp_path / "half_writer.py"
     script.write_text(HALF_WRITER)
     proc = subprocess.Popen([sys.executable, str(script), patch, *args, flag, str(target)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, cwd=REPO)
+                            stderr=subprocess.PIPE, text=True, cwd=REPO, preexec_fn=_terminal_signals)
     line = proc.stdout.readline()
     while line and line.strip() != "writing":
         line = proc.stdout.readline()
     assert line.strip() == "writing", proc.stderr.read()[-2000:]
     proc.send_signal(signal.SIGTERM)
-    proc.communicate(timeout=60)
-    assert proc.returncode == 128 + signal.SIGTERM
+    _, err = proc.communicate(timeout=180)  # a hang guard beyond the stall's 60 s: the exit code says what happened
+    assert proc.returncode == 128 + signal.SIGTERM, err[-2000:]
     assert target.read_text() == old
     assert sorted(os.listdir(tmp_path)) == sorted([name, "half_writer.py"])

@@ -345,20 +345,34 @@ def test_a_person_answers_which_wheel_turned():
     assert observe("q", 0.0, 1.0) == WheelMotion(None, 0.0)
 
 
+def _driving(truth) -> bool:
+    """A row of the emulator's truth file with a torque on the right wheel."""
+    try:
+        with open(truth) as f:
+            return any(float(r["T_r"]) > 0 for r in csv.DictReader(f) if r.get("T_r"))
+    except (OSError, ValueError):
+        return False
+
+
 def test_ctrl_c_zeroes_the_torque_and_disarms(tmp_path):
     """SIGINT while a wheel is driven (real time): exit 130, the robot's last torque zero, disarmed."""
     truth = tmp_path / "stand.csv"
     emulator, url = _serve(["--on-stand", "--truth", truth], tmp_path)
     proc = subprocess.Popen([*TWABR, "check-robot", "--port", url, "--watch-truth", truth], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, cwd=REPO)
+    seen = []
     for line in proc.stdout:
+        seen.append(line)
         if "step 3, drive" in line:
             break
-    time.sleep(1.5)  # the drive moves 1 s after its announcement
+    deadline = time.monotonic() + 60  # the drive moves 1 s after its announcement: wait until the robot turns a wheel
+    while time.monotonic() < deadline and proc.poll() is None and not _driving(truth):
+        time.sleep(0.05)
+    assert proc.poll() is None, "check-robot ended before the signal: " + "".join(seen) + proc.stdout.read()
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
+    out, err = proc.communicate(timeout=60)
     _stop(emulator)
-    assert proc.returncode == 128 + signal.SIGINT, err
+    assert proc.returncode == 128 + signal.SIGINT, "".join(seen) + out + err
     assert "zero torque sent, robot disarmed" in err
     with open(truth) as f:
         rows = list(csv.DictReader(f))
