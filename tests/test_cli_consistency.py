@@ -127,8 +127,7 @@ def test_one_reference():
     assert auto_step(by_ref) == auto_step(by_maneuver) == (1.0, 1.5708)
     with pytest.raises(InputError, match="give one of them"):
         auto_step(design.parse_args(["--auto", "--maneuver", "1,0", "--ref-x", "2"]))
-    with pytest.raises(InputError, match="--auto needs a step"):
-        auto_step(design.parse_args(["--auto"]))
+    assert auto_step(design.parse_args(["--auto"])) == (1.0, 1.5708)  # the main job's step (firmware README step 2)
     with pytest.raises(InputError, match="add --auto"):
         auto_step(design.parse_args(["--ref-x", "1"]))
     assert auto_step(design.parse_args([])) is None

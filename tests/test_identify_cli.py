@@ -42,9 +42,12 @@ def test_identify_from_a_simulated_excite_log(heavier):
     assert report["parameters"]["M"]["identified"] is False
     fit = report["validation_fit"]
     assert fit["theta"] > 90 and fit["theta"] > fit["prior"]["theta"]
-    # identify does not replace a robot file
+    # identify replaces its own earlier result (a rerun), never another robot file unless --overwrite
     again = run_cli("identify", "--log", heavier / "excite.csv", "--output", heavier / "identified.yaml")
-    assert again.returncode == 2 and "does not replace" in again.stderr
+    assert again.returncode == 0, again.stderr
+    assert load_robot(heavier / "identified.yaml").params == identified
+    refused = run_cli("identify", "--log", heavier / "excite.csv", "--output", heavier / "heavier.yaml")
+    assert refused.returncode == 2 and "does not replace" in refused.stderr and "--overwrite" in refused.stderr
 
 
 @pytest.mark.parametrize("content, message", [

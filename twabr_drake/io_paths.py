@@ -38,6 +38,9 @@ OUTPUT_PATH_FLAGS = {
 }
 # Commands whose flag names a folder to write files into (made if missing, its parent must exist).
 OUTPUT_DIR_FLAGS = {("robustness", "output")}
+# Commands whose flag names a folder for their own files: checked here as a folder, its contents
+# by the command (which knows its files: :func:`check_own_files_dir`).
+OWN_FILES_DIR_FLAGS = {("codegen", "output")}
 
 
 def figure_suffixes() -> tuple:
@@ -112,11 +115,28 @@ def check_output_paths(args) -> None:
         value = getattr(args, dest, None)
         if value is None:
             continue
-        if (getattr(args, "command", None), dest) in OUTPUT_DIR_FLAGS:
+        if (getattr(args, "command", None), dest) in OWN_FILES_DIR_FLAGS:
+            check_output_dir(value, flag)
+        elif (getattr(args, "command", None), dest) in OUTPUT_DIR_FLAGS:
             # probed by writing; a folder with files in it only with --overwrite (where the command has it)
             prepare_output_dir(value, flag, overwrite=getattr(args, "overwrite", True))
         else:
             check_output_path(value, flag, figure_suffixes() if dest == "plot" else None)
+
+
+def check_own_files_dir(path, own, flag: str = "--output", overwrite: bool = False) -> Path:
+    """A folder for a command's own files ``own`` (names): new (its parent must exist), or
+    existing and holding no other files, unless ``overwrite``. Run twice into one folder, a
+    command replaces its own files; it never mixes them with somebody else's."""
+    p = check_output_dir(path, flag)
+    if p.is_dir() and not overwrite:
+        others = sorted(e for e in os.listdir(p) if e not in set(own))
+        if others:
+            shown = ", ".join(short_path(e, 40) for e in others[:3]) + (", ..." if len(others) > 3 else "")
+            raise InputError(f"{flag} {short_path(str(path))}: the folder holds other files ({len(others)}: {shown}); "
+                             f"it may hold only {', '.join(own)}: give --overwrite to write there anyway, "
+                             "or another folder")
+    return p
 
 
 # ---------------------------------------------------------------- a study's output folder

@@ -235,24 +235,17 @@ class ChannelMargins:
     phase_crossover: tuple
 
 
-def _crossings(w, f_of_w, values):
-    """Roots of a real function f of w Ts located on the grid ``w``: at each sign change of
-    ``values`` (= f on the grid), and at each local extremum of |f| where a refined
-    search finds a pair of close roots the grid steps over (Brent's methods, as scipy.optimize's,
-    from :mod:`twabr_drake.analysis.scalar_search`)."""
-    from twabr_drake.analysis.scalar_search import brentq, minimize_bounded  # start-up: only to search crossings
+# A grid value within this of zero (relative to the loop's scale) is zero: see grid_roots's rules.
+# Im L(e^{j pi}) is exactly 0 (z = -1 is real); on the grid it is the rounding of a sum, of either sign.
+ZERO_RTOL = 1e-12
 
-    roots = [brentq(f_of_w, w[k], w[k + 1], xtol=1e-14)
-             for k in np.flatnonzero(np.sign(values[:-1]) * np.sign(values[1:]) < 0)]
-    a = np.abs(values)
-    for k in np.flatnonzero((a[1:-1] < a[:-2]) & (a[1:-1] < a[2:])) + 1:
-        if np.sign(values[k - 1]) != np.sign(values[k + 1]) or np.sign(values[k]) != np.sign(values[k - 1]):
-            continue  # a sign change already found
-        sign = np.sign(values[k])
-        x, fx = minimize_bounded(lambda x: sign * f_of_w(x), w[k - 1], w[k + 1], xatol=1e-14)
-        if sign * fx < 0:
-            roots += [brentq(f_of_w, w[k - 1], x, xtol=1e-14), brentq(f_of_w, x, w[k + 1], xtol=1e-14)]
-    return sorted(roots)
+
+def _crossings(w, f_of_w, values, scale: float = 1.0):
+    """Roots of a real function f of w Ts on the grid ``w`` (``values`` = f on the grid), by
+    :func:`twabr_drake.analysis.scalar_search.grid_roots`'s rules, |f| <= ZERO_RTOL * scale being zero."""
+    from twabr_drake.analysis.scalar_search import grid_roots  # start-up: only to search crossings
+
+    return grid_roots(f_of_w, w, values, atol=ZERO_RTOL * scale, xtol=1e-14)
 
 
 def channel_margins(loop: Loop) -> ChannelMargins:
@@ -267,8 +260,11 @@ def channel_margins(loop: Loop) -> ChannelMargins:
 
     w = _grid()
     Lw = L_of(w)
-    # Critical gains: -1/L where L is real (imaginary part changes sign, or w Ts = pi), and 0.
-    phase_w = _crossings(w, lambda x: L_of(x)[0].imag, Lw.imag) + [np.pi]
+    # Critical gains: -1/L where L is real (imaginary part changes sign or touches 0, and always
+    # at w Ts = pi, where a root of the search is the same point), and 0.
+    scale = float(np.max(np.abs(Lw)))
+    phase_w = [x for x in _crossings(w, lambda x: L_of(x)[0].imag, Lw.imag, scale) if x < np.pi * (1 - 1e-12)]
+    phase_w.append(np.pi)
     critical = [0.0] + [float(-1 / L_of(x)[0].real) for x in phase_w if abs(L_of(x)[0].real) > 0]
     low = max((k for k in critical if k < 1), default=-math.inf)
     high = min((k for k in critical if k > 1), default=math.inf)

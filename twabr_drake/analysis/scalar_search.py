@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from twabr_drake.errors import InputError
 
 RTOL = 4 * 2.220446049250313e-16  # scipy's brentq default rtol
@@ -21,17 +23,26 @@ SQRT_EPS = math.sqrt(2.2e-16)  # as scipy's fminbound
 GOLDEN_MEAN = 0.5 * (3.0 - math.sqrt(5.0))
 
 
-def brentq(f, a: float, b: float, xtol: float = 2e-12, rtol: float = RTOL, maxiter: int = MAX_ITERATIONS) -> float:
-    """A root of ``f`` in [a, b], where f(a) and f(b) have opposite signs (scipy's ``brentq``)."""
+class NumericalError(RuntimeError):
+    """An internal numerical failure: a bug of this package, never the user's input."""
+
+
+def brentq(f, a: float, b: float, xtol: float = 2e-12, rtol: float = RTOL, maxiter: int = MAX_ITERATIONS,
+           fa: float | None = None, fb: float | None = None) -> float:
+    """A root of ``f`` in [a, b], where f(a) and f(b) have opposite signs (scipy's ``brentq``).
+
+    ``fa``, ``fb``: f(a) and f(b) when the caller has them already (a grid's values), so the
+    bracket is the one the caller saw, not a second evaluation that may differ in the last bit."""
     xpre, xcur = float(a), float(b)
     xblk = fblk = spre = scur = 0.0
-    fpre, fcur = float(f(xpre)), float(f(xcur))
+    fpre = float(f(xpre)) if fa is None else float(fa)
+    fcur = float(f(xcur)) if fb is None else float(fb)
     if fpre == 0:
         return xpre
     if fcur == 0:
         return xcur
     if math.copysign(1, fpre) == math.copysign(1, fcur):
-        raise InputError(f"brentq: f({a}) and f({b}) must have opposite signs")
+        raise NumericalError(f"brentq: f({a}) = {fpre} and f({b}) = {fcur} must have opposite signs")
     for _ in range(maxiter):
         if fpre != 0 and fcur != 0 and math.copysign(1, fpre) != math.copysign(1, fcur):
             xblk, fblk = xpre, fpre
@@ -126,6 +137,53 @@ def minimize_bounded(f, lo: float, hi: float, xatol: float = 1e-5, maxiter: int 
         if num >= maxiter:
             break
     return xf, fx
+
+
+def grid_roots(f, grid, values, atol: float = 0.0, xtol: float = 1e-14) -> list[float]:
+    """Roots of the real function ``f`` located on an increasing ``grid``, where ``values`` = f(grid).
+
+    The rules, so that no answer depends on the last bit of a grid value:
+
+    * a grid value with ``|f| <= atol`` is zero; each run of zeros is one root, at its middle
+      grid point (a crossing if the neighbours' signs differ, a touch if not: both are roots;
+      at an end of the grid, the end point is the root);
+    * between neighbours of opposite sign, one root, refined by :func:`brentq` on the bracket
+      the grid gives (its end values passed in, never re-evaluated);
+    * at a local minimum of ``|f|`` between neighbours of its own sign, the minimum is refined
+      (:func:`minimize_bounded`): if f changes sign there, two roots (a close pair the grid steps
+      over); if it reaches ``|f| <= atol``, one (a tangent touch).
+    """
+    w = np.asarray(grid, dtype=float)
+    v = np.asarray(values, dtype=float)
+    if w.shape != v.shape or w.ndim != 1:
+        raise NumericalError(f"grid_roots: grid {w.shape} and values {v.shape} must be equal 1-D shapes")
+    s = np.where(np.abs(v) <= atol, 0, np.sign(v)).astype(int)
+    roots = []
+    k = 0
+    while k < s.size:  # runs of zeros
+        if s[k] != 0:
+            k += 1
+            continue
+        end = k
+        while end + 1 < s.size and s[end + 1] == 0:
+            end += 1
+        roots.append(float(w[k] if k == 0 else w[end] if end == s.size - 1 else w[(k + end) // 2]))
+        k = end + 1
+    for k in np.flatnonzero(s[:-1] * s[1:] < 0):
+        roots.append(brentq(f, w[k], w[k + 1], xtol=xtol, fa=v[k], fb=v[k + 1]))
+    a = np.abs(v)
+    inner = np.arange(1, s.size - 1)
+    minima = inner[(a[1:-1] < a[:-2]) & (a[1:-1] < a[2:]) & (s[:-2] == s[1:-1]) & (s[1:-1] == s[2:]) & (s[1:-1] != 0)]
+    for k in minima:
+        sign = s[k]
+        x, fx = minimize_bounded(lambda x: sign * f(x), w[k - 1], w[k + 1], xatol=xtol)
+        fx = sign * fx
+        if abs(fx) <= atol:
+            roots.append(float(x))
+        elif np.sign(fx) != sign:
+            roots += [brentq(f, w[k - 1], x, xtol=xtol, fa=v[k - 1], fb=fx),
+                      brentq(f, x, w[k + 1], xtol=xtol, fa=fx, fb=v[k + 1])]
+    return sorted(roots)
 
 
 def _sign(v: float) -> float:

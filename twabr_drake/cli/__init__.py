@@ -69,6 +69,10 @@ def main(argv=None):
     except BrokenPipeError:  # the reader left (| head): no traceback, and none at exit either
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 1
+    except Exception:  # a bug: say so, then the traceback (raised on: a test sees it, Python exits 1)
+        sys.stderr.write(f"twabr {args.command}: internal error: this is a bug of twabr-drake, not in your input; "
+                         "please report it with the command line and the traceback below\n")
+        raise
 
 
 if __name__ == "__main__":

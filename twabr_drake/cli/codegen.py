@@ -17,7 +17,9 @@ def add_parser(sub, func):
     p.add_argument("--params", metavar="FILE")
     add_controller_arg(p, DEFAULT_CONTROLLER, hardware=True)
     add_design_args(p)
-    p.add_argument("--output", metavar="DIR", required=True, help="directory for twabr_controller.h and .c")
+    p.add_argument("--output", metavar="DIR", required=True,
+                   help="folder for twabr_controller.h and .c, new or holding only those (replaced)")
+    p.add_argument("--overwrite", action="store_true", help="write into an --output folder that holds other files too")
     p.add_argument("--precision", choices=["double", "single"], default="double",
                    help="twabr_real: double, or single for an FPU-only-single MCU such as the Cortex-M4F")
     add_reference_args(p, what="the C's reference shaping is planned for")

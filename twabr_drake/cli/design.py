@@ -25,6 +25,8 @@ from twabr_drake.model.yaml_input import read_yaml, short_path
 from twabr_drake.studies.autotune import autotune, same_family
 from twabr_drake.io_paths import atomic_write
 
+AUTO_DEFAULT_STEP = (1.0, 1.5708)  # m, rad: --auto's step when none is given (the main job's)
+
 
 def closed_loop_poles(d):
     """eig of the sampled state feedback (with the integrator for LQI), z."""
@@ -70,8 +72,10 @@ def auto_step(args):
         if given:
             raise InputError("--ref-x/--ref-alpha give the step --auto tunes for; add --auto (or drop them)")
         return None
-    if step == (0.0, 0.0):
-        raise InputError("--auto needs a step: --ref-x X_R --ref-alpha ALPHA_R (m, rad; or --maneuver X_R,ALPHA_R)")
+    if step == (0.0, 0.0):  # the main job's maneuver (firmware/README.md step 2 gives no step)
+        step = AUTO_DEFAULT_STEP
+        sys.stderr.write(f"design --auto: tuning for the default step {step[0]:g} m, {step[1]:g} rad "
+                         "(--ref-x X_R --ref-alpha ALPHA_R for another)\n")
     return step
 
 
@@ -189,7 +193,8 @@ def add_parser(sub, func):
     add_design_args(p)
     p.add_argument("--observer", dest="use_observer", action="store_true", help="also design the observer for a full-state controller")
     p.add_argument("--auto", action="store_true", help="tune the pole speed (pole, observer) or the weight scale "
-                   "(lqr, lqi, mpc) for the fastest settling of the step --ref-x/--ref-alpha on the nonlinear plant")
+                   "(lqr, lqi, mpc) for the fastest settling of the step --ref-x/--ref-alpha on the nonlinear plant "
+                   f"(default step {AUTO_DEFAULT_STEP[0]:g} m, {AUTO_DEFAULT_STEP[1]:g} rad)")
     add_reference_args(p, what="of the --auto runs (the step tuned for)")
     p.add_argument("--maneuver", type=pair("--maneuver"), metavar="X_R,ALPHA_R",
                    help="the same step as --ref-x X_R --ref-alpha ALPHA_R, in one flag (m, rad)")

@@ -19,7 +19,9 @@ def add_parser(sub, func):
                    "record them with --excite)")
     p.add_argument("--params", metavar="FILE", help="the prior robot file: kept for what the data cannot tell "
                    "(default: the packaged BalanceBug)")
-    p.add_argument("--output", metavar="ROBOT.yaml", help="write the identified robot file (not replacing one)")
+    p.add_argument("--output", metavar="ROBOT.yaml",
+                   help="write the identified robot file (replacing only an earlier result of identify)")
+    p.add_argument("--overwrite", action="store_true", help="replace an --output file that identify did not write")
     p.add_argument("--rotor", choices=["lab", "relative"], default="lab", help="rotor inertia convention")
     p.add_argument("--plot", metavar="FILE.png", help="measured vs identified on the held-out data")
     p.add_argument("--json", action="store_true", help="print one JSON object")

@@ -25,7 +25,10 @@ from twabr_drake.model.actuators.nonideal import Nonidealities
 from twabr_drake.hardware.run import run_options
 from twabr_drake.simulation.closed_loop import design
 from twabr_drake.simulation.reference_plan import plan_loop_reference, rates_of
-from twabr_drake.codegen.chain import emit
+from twabr_drake.codegen.chain import HEADER, SOURCE, emit
+from twabr_drake.io_paths import check_own_files_dir, write_text_atomic
+
+CODEGEN_FILES = (HEADER, SOURCE)  # what --output holds after twabr codegen
 
 # The Cortex-M4F build of the MCU runner (H1's twabr_drake/hardware/mcu.py uses the same).
 ARM_CC = "arm-none-eabi-gcc"
@@ -82,7 +85,7 @@ def generate(robot, options, d, rates, precision: str, output=None) -> dict:
         try:
             out.mkdir(parents=True, exist_ok=True)
             for name, text in files.items():
-                (out / name).write_text(text)
+                write_text_atomic(out / name, text)  # a second run replaces its own files whole
         except OSError as err:
             raise InputError(f"--output {output}: cannot write: {err.strerror}") from None
         written = [str(out / name) for name in files]
@@ -94,6 +97,8 @@ def generate(robot, options, d, rates, precision: str, output=None) -> dict:
 def run_codegen(args, print_json) -> int:
     """``twabr codegen``: args.controller, args.output, args.precision, args.json and the design flags
     (``add_design_args``), ``--params``, ``--ref-x``, ``--ref-alpha``, ``--shape-reference``, ``--horizon``."""
+    if args.output is not None:  # before the design: a folder of somebody else's files is refused at once
+        check_own_files_dir(args.output, CODEGEN_FILES, overwrite=getattr(args, "overwrite", False))
     robot, options, d, rates, plan = codegen_loop(args)
     _, report = generate(robot, options, d, rates, args.precision, args.output)
     if args.json:

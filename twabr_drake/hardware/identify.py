@@ -744,7 +744,7 @@ def write_robot_file(result: Identification, prior_path, output) -> None:
             section_data = dict(data[section])
             section_data.pop("designed_for", None)
             out[section] = section_data
-    lines = [f"# Identified by twabr identify from {', '.join(result.sources)}",
+    lines = [f"{IDENTIFIED_HEADER}{', '.join(result.sources)}",
              f"# prior: {prior_path}; rotor convention {result.rotor}",
              "# identified (95 % interval): " + ", ".join(
                  f"{k} = {getattr(result.params, k):.6g} +- {result.ci95[k]:.2g}" if result.ci95.get(k) else k
@@ -792,6 +792,18 @@ def summary_lines(result: Identification) -> list:
     return lines
 
 
+IDENTIFIED_HEADER = "# Identified by twabr identify from "  # the first line of what identify writes
+
+
+def _written_by_identify(path) -> bool:
+    """Whether ``path`` is an earlier result of identify (its first line), which a rerun replaces."""
+    try:
+        with open(path, encoding="utf-8", errors="replace") as f:
+            return f.readline(len(IDENTIFIED_HEADER)) == IDENTIFIED_HEADER
+    except OSError:
+        return False
+
+
 def identify_command(args, print_json=None) -> int:
     """``twabr identify --log RUN.csv [--log ...] [--params PRIOR] --output ROBOT.yaml [--rotor] [--json]
     [--plot FILE.png]``. ``args.log``: a list of paths."""
@@ -800,8 +812,9 @@ def identify_command(args, print_json=None) -> int:
     if not logs or any(p is None for p in logs):
         raise InputError("identify: give at least one --log FILE.csv")
     output = getattr(args, "output", None)
-    if output and Path(output).exists() and not getattr(args, "force", False):
-        raise InputError(f"--output {output} exists: identify does not replace a robot file")
+    if output and Path(output).exists() and not getattr(args, "overwrite", False) and not _written_by_identify(output):
+        raise InputError(f"--output {output} exists and was not written by twabr identify: identify does not "
+                         "replace a robot file (give another name, or --overwrite)")
     result = identify(logs, getattr(args, "params", None), getattr(args, "rotor", None) or "lab")
     if output:
         write_robot_file(result, getattr(args, "params", None), output)
