@@ -39,6 +39,8 @@ extern "C" {
 #define TWABR_FLAG_ACK_VALID  (1u << 3) /* v2: ack_seq holds a real seq */
 #define TWABR_FLAG_ONBOARD    (1u << 4) /* armed in onboard mode */
 #define TWABR_FLAG_STEPS_LOST (1u << 5) /* reserved for stepper robots */
+#define TWABR_FLAG_HOLD       (1u << 6) /* v2: the host was lost; the robot's controller holds it in place */
+#define TWABR_FLAG_CAN_HOLD   (1u << 7) /* v2: built with a controller: a lost host is a HOLD, not a stop */
 
 /* Payload sizes. */
 #define TWABR_SENSOR_V1_SIZE 26u

@@ -1,5 +1,10 @@
 /* twabr_robot.c - the robot side of the TWABR link: sessions, arming, the watchdog, FELL,
- * host mode and onboard mode (docs/protocol.md, versions 1 and 2). Static state, no heap. */
+ * host mode and onboard mode, and HOLD (docs/protocol.md, versions 1 and 2). Static state, no heap.
+ *
+ * A lost host (no accepted frame for watchdog_us while armed): a robot built with a controller
+ * holds (its controller runs on, the reference frozen where the robot is, HOLD set), in onboard
+ * mode and in host mode alike (host mode keeps the controller's estimate tracking the robot,
+ * so the handover is immediate); without one it zeroes the torque and disarms (WATCHDOG). */
 #include "twabr_robot.h"
 
 #include <math.h>
@@ -29,6 +34,9 @@ static struct {
     uint8_t onboard;          /* armed in onboard mode */
     uint8_t fell;             /* latched until an ARM finds the robot upright */
     uint8_t watchdog;         /* tripped; cleared by ARM, DISARM or a new session */
+    uint8_t hold;             /* the host was lost: the controller holds the robot where it was */
+    uint8_t tracking;         /* host mode with a controller: its estimate follows the robot */
+    uint32_t hold_since_us;
     uint8_t ack_valid;
     uint16_t ack_seq;
     uint16_t seq;             /* robot -> host, one counter for every frame type */
@@ -56,6 +64,7 @@ void twabr_robot_default_config(twabr_robot_config_t *cfg)
     cfg->samples_per_control = 2u;
     cfg->calib_samples = 100u;
     cfg->watchdog_us = 100000u;
+    cfg->hold_timeout_us = 0u;
     cfg->session_us = 1000000u;
     cfg->torque_limit = 0.0f;
     cfg->fell_angle = 1.2f;
@@ -126,6 +135,8 @@ static void disarm(void)
 {
     R.armed = 0;
     R.onboard = 0;
+    R.hold = 0;
+    R.tracking = 0;
     R.command[0] = R.command[1] = 0.0f;
     R.onboard_torque[0] = R.onboard_torque[1] = 0.0f;
 }
@@ -142,6 +153,21 @@ static int upright_now(void)
     return R.cfg.fell_samples == 0u || fabsf(tilt) <= R.cfg.fell_angle;
 }
 
+#if TWABR_WITH_CONTROLLER
+/* The controller from the rest samples kept before ARM (gyro bias, tilt, encoder origin). */
+static void controller_start(void)
+{
+    uint16_t n = R.calib_count, i;
+    uint16_t first = (uint16_t)((R.calib_next + TWABR_CALIB_MAX - n) % TWABR_CALIB_MAX);
+    for (i = 0; i < n; i++) {
+        twabr_controller_calibrate(&R.calib[(first + i) % TWABR_CALIB_MAX]);
+    }
+    twabr_controller_arm();
+    twabr_controller_set_reference((twabr_real)R.reference[0], (twabr_real)R.reference[1]);
+    R.samples_since_arm = 0;
+}
+#endif
+
 static void arm(const twabr_frame_t *f, uint32_t now_us)
 {
     uint8_t mode = f->version == TWABR_V2 ? f->payload[0] : TWABR_MODE_HOST;
@@ -153,8 +179,8 @@ static void arm(const twabr_frame_t *f, uint32_t now_us)
         return;                                   /* no controller built in */
     }
 #endif
-    if (R.armed && R.onboard != (mode == TWABR_MODE_ONBOARD)) {
-        return;                                   /* a mode change needs a DISARM first */
+    if (R.armed && !R.hold && R.onboard != (mode == TWABR_MODE_ONBOARD)) {
+        return;                                   /* a mode change needs a DISARM first (or a HOLD) */
     }
     if ((twabr_hal_faults() & TWABR_FLAG_FELL) || !upright_now()) {
         return;                                   /* lying on the floor: stays disarmed */
@@ -165,27 +191,29 @@ static void arm(const twabr_frame_t *f, uint32_t now_us)
     R.tilted = 0;
     ack(f->seq);
     if (mode == TWABR_MODE_HOST) {
+#if TWABR_WITH_CONTROLLER
+        if (!R.armed) {
+            controller_start();                   /* tracking: ready to take over a lost host */
+        }
+        R.tracking = 1;
+#endif
         R.armed = 1;
+        R.onboard = 0;
+        R.hold = 0;                               /* a HOLD ends: the host drives again */
         R.command[0] = R.command[1] = 0.0f;       /* only a TORQUE received from now on moves the wheels */
         return;
     }
 #if TWABR_WITH_CONTROLLER
     if (R.armed) {
-        return;                                   /* already armed onboard: a keep-alive */
+        R.onboard = 1;                            /* already armed onboard (a keep-alive), or holding */
+        R.hold = 0;
+        R.tracking = 0;
+        return;
     }
-    {
-        uint16_t n = R.calib_count, i;
-        uint16_t first = (uint16_t)((R.calib_next + TWABR_CALIB_MAX - n) % TWABR_CALIB_MAX);
-        for (i = 0; i < n; i++) {
-            twabr_controller_calibrate(&R.calib[(first + i) % TWABR_CALIB_MAX]);
-        }
-    }
-    twabr_controller_arm();
-    twabr_controller_set_reference((twabr_real)R.reference[0], (twabr_real)R.reference[1]);
+    controller_start();
     R.armed = 1;
     R.onboard = 1;
     R.onboard_torque[0] = R.onboard_torque[1] = 0.0f;
-    R.samples_since_arm = 0;
 #endif
 }
 
@@ -239,6 +267,7 @@ static void handle(const twabr_frame_t *f, uint32_t now_us)
 #if TWABR_WITH_CONTROLLER
             if (R.onboard) {
                 twabr_controller_set_reference((twabr_real)x_r, (twabr_real)alpha_r);
+                R.hold = 0;                       /* the host is back: its reference again */
             }
 #endif
             ack(f->seq);
@@ -271,8 +300,20 @@ void twabr_robot_update(uint32_t now_us)
     if (hw & TWABR_FLAG_FELL) {
         R.fell = 1;
     }
+    if (R.armed && !R.fell && !(hw & TWABR_FLAG_WATCHDOG) && !R.hold &&
+        elapsed(now_us, R.last_cmd_us) > (int32_t)R.cfg.watchdog_us && (R.onboard || R.tracking)) {
+#if TWABR_WITH_CONTROLLER
+        R.hold = 1;                               /* the host is lost: hold where the robot is */
+        R.hold_since_us = now_us;
+        R.onboard = 1;
+        R.tracking = 0;
+        twabr_controller_hold();
+#endif
+    }
     if (R.armed && (R.fell || (hw & TWABR_FLAG_WATCHDOG) ||
-                    elapsed(now_us, R.last_cmd_us) > (int32_t)R.cfg.watchdog_us)) {
+                    (!R.hold && elapsed(now_us, R.last_cmd_us) > (int32_t)R.cfg.watchdog_us) ||
+                    (R.hold && R.cfg.hold_timeout_us > 0u &&
+                     elapsed(now_us, R.hold_since_us) > (int32_t)R.cfg.hold_timeout_us))) {
         if (!R.fell) {
             R.watchdog = 1;
         }
@@ -306,6 +347,12 @@ uint16_t twabr_robot_flags(void)
     if (hw & TWABR_FLAG_STEPS_LOST) {
         flags |= TWABR_FLAG_STEPS_LOST;
     }
+    if (R.armed && R.hold) {
+        flags |= TWABR_FLAG_HOLD;
+    }
+#if TWABR_WITH_CONTROLLER
+    flags |= TWABR_FLAG_CAN_HOLD;
+#endif
     return flags;
 }
 
@@ -404,7 +451,7 @@ void twabr_robot_sample(uint32_t now_us)
         }
     }
     twabr_robot_update(now_us);
-    if (R.armed && R.onboard) {
+    if (R.armed && (R.onboard || R.tracking)) {
         run_control = R.samples_since_arm % R.cfg.samples_per_control == 0u;
         R.samples_since_arm++;
     }
@@ -420,8 +467,15 @@ void twabr_robot_sample(uint32_t now_us)
 #endif
     send_sensor(&s);
 #if TWABR_WITH_CONTROLLER
-    if (run_control) {
+    if (run_control && R.onboard) {
         control(&s);
+    } else if (run_control) {                     /* host mode: the estimate follows the host's torque */
+        twabr_sensor_t in;
+        twabr_real applied[2];
+        to_sensor(&s, &in);
+        applied[0] = (twabr_real)R.applied[0];
+        applied[1] = (twabr_real)R.applied[1];
+        twabr_controller_track(&in, applied);
     }
 #else
     (void)run_control;

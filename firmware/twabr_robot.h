@@ -39,14 +39,17 @@ typedef struct {
     uint32_t sensor_period_us;   /* SENSOR period in twabr_robot_step; 0: the application calls twabr_robot_sample() */
     uint16_t samples_per_control; /* onboard: the controller runs every n-th sample (TWABR_TS / sensor period) */
     uint16_t calib_samples;      /* onboard: the last n samples before ARM calibrate the controller (0.5 s) */
-    uint32_t watchdog_us;        /* armed, no accepted host frame for this long: zero torque, WATCHDOG, disarm */
+    uint32_t watchdog_us;        /* armed, no accepted host frame for this long: HOLD (built with a controller),
+                                  * else zero torque, WATCHDOG, disarm */
+    uint32_t hold_timeout_us;    /* holding for this long: zero torque, WATCHDOG, disarm (0: hold until a fall,
+                                  * a DISARM or a sensor fault) */
     uint32_t session_us;         /* disarmed, no valid host frame for this long: a new session (0: never) */
     float torque_limit;          /* N m, |T| is clipped to it */
     float fell_angle;            /* rad: |atan2(-acc_x, acc_z)| beyond it ... */
     uint16_t fell_samples;       /* ... for this many samples in a row latches FELL (0: off) */
 } twabr_robot_config_t;
 
-/* 200 Hz SENSOR, 2 samples per control period, 0.5 s of calibration, 100 ms watchdog, 1 s session,
+/* 200 Hz SENSOR, 2 samples per control period, 0.5 s of calibration, 100 ms watchdog, no hold timeout, 1 s session,
  * torque limit 0 (set it!), FELL beyond 1.2 rad for 20 samples (0.1 s). */
 void twabr_robot_default_config(twabr_robot_config_t *cfg);
 

@@ -73,8 +73,10 @@ def test_animation_is_standalone_and_the_robot_moves(tmp_path):
     # the robot moved over the floor. The BalanceBug's 1 m is over three of its sizes, so the
     # camera follows it (issue 22: it stays large in the frame) and the floor slides under it:
     # the picture below the legend changes, and the body turned (its pixels differ)
+    # (how far the playback got by the late shot follows the renderer's speed under load: 0.0124 on a
+    # busy machine, 0.03 on a quiet one; two shots of one frame differ by 0, software GL being exact)
     scene = (slice(early.shape[0] // 4, None), slice(None))
-    assert np.abs(early[scene][..., :3] - late[scene][..., :3]).mean() > 0.02
+    assert np.abs(early[scene][..., :3] - late[scene][..., :3]).mean() > 0.005
     assert (masks[0] != masks[1]).sum() > 0.03 * max(masks[0].sum(), masks[1].sum())
 
 

@@ -404,7 +404,7 @@ def test_onboard_calibrates_on_the_last_samples_before_arm_and_steps_every_perio
     assert fw.torque.tolist() == pytest.approx([telemetry[-1][2], telemetry[-1][3]])
 
 
-def test_onboard_ignores_torque_tracks_reference_and_stops_on_disarm_or_silence(onboard):
+def test_onboard_ignores_torque_tracks_reference_holds_on_silence_and_stops_on_disarm(onboard):
     fw = onboard
     host = Host(fw, protocol.V2)
     host.send(protocol.ARM, (protocol.MODE_ONBOARD,))
@@ -418,11 +418,11 @@ def test_onboard_ignores_torque_tracks_reference_and_stops_on_disarm_or_silence(
     assert fw.torque.tolist() == before
     fw.sample(10_000)  # ... this one
     assert fw.torque.tolist() == pytest.approx([REF_GAIN * 0.3 if REF_GAIN * 0.3 < LIMIT else LIMIT, 0.0])
-    fw.poll(102_001)  # 100 ms since the REFERENCE: the watchdog
-    assert not fw.armed and fw.watchdog_tripped and fw.torque.tolist() == [0.0, 0.0]
-    host.send(protocol.ARM, (protocol.MODE_ONBOARD,), now_us=110_000)
+    fw.poll(102_001)  # 100 ms since the REFERENCE: the watchdog, and a HOLD (issue 31), not a stop
+    assert fw.armed and fw.onboard and fw.holding and not fw.watchdog_tripped
+    host.send(protocol.ARM, (protocol.MODE_ONBOARD,), now_us=110_000)  # the host is back: a new ARM resumes
     fw.sample(110_000)
-    assert fw.armed and fw.onboard and fw.torque.tolist() != [0.0, 0.0]
+    assert fw.armed and fw.onboard and not fw.holding and fw.torque.tolist() != [0.0, 0.0]
     host.send(protocol.DISARM, now_us=111_000)
     fw.poll(111_000)
     assert not fw.armed and fw.torque.tolist() == [0.0, 0.0]

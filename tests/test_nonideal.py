@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -206,17 +207,37 @@ def test_done_when_observer_balancebug_deadband_backlash_60s():
     # with it the dead zone is undone outside the ramp |u| < 0.1 d: what is left (the ramp's, and
     # the backlash's) is at least 10x smaller, or gone
     assert compensated is None or compensated["amplitude_theta"] < plain["amplitude_theta"] / 10
-    # the README's figures (section "Deadband, backlash and Coulomb friction"), to their printed digits
+    # the README's figures (section "Deadband, backlash and Coulomb friction"), to tolerances from their
+    # physics, not from one quiet run: a cycle through a dead zone is a relaxation cycle whose events
+    # (the command crossing +-d) shift with rounding; independent integrators give periods 0.17 s
+    # and amplitudes 1.3 % apart (docs/testing.md), another machine's numpy 0.09 s (issue 29).
+    stated = readme_cycle_figures()
+    theta_max = np.max(np.abs(runs[DEADBAND].logs["state"][4]))
+    print(f"README: {stated}")
+    assert plain["amplitude_theta"] == pytest.approx(stated["plain_amplitude"], rel=CYCLE_AMPLITUDE_RTOL)
+    assert plain["period"] == pytest.approx(stated["plain_period"], abs=CYCLE_PERIOD_ATOL)
+    assert compensated["amplitude_theta"] == pytest.approx(stated["compensated_amplitude"], rel=CYCLE_AMPLITUDE_RTOL)
+    assert compensated["period"] == pytest.approx(stated["compensated_period"], abs=CYCLE_PERIOD_ATOL)
+    assert theta_max == pytest.approx(stated["peak_tilt"], abs=5e-5)  # the initial tilt: the printed digit
+
+
+CYCLE_AMPLITUDE_RTOL = 0.05
+CYCLE_PERIOD_ATOL = 0.25  # s
+
+
+def readme_cycle_figures() -> dict:
+    """The limit-cycle figures the README states (section "Deadband, backlash and Coulomb friction")."""
     readme = " ".join((REPO / "README.md").read_text().split())
     section = readme[readme.index("### Deadband, backlash and Coulomb friction"):]
     section = section[:section.index("### ", 4)]
-    theta_max = np.max(np.abs(runs[DEADBAND].logs["state"][4]))
-    for figure in (f"amplitude {plain['amplitude_theta']:.3f} rad "
-                   f"({math.degrees(plain['amplitude_theta']):.1f} deg)", f"period {plain['period']:.2f} s",
-                   f"amplitude {compensated['amplitude_theta']:.2g} rad "
-                   f"({math.degrees(compensated['amplitude_theta']):.2f} deg)",
-                   f"period {compensated['period']:.2f} s", f"peak tilt {theta_max:.4f} rad"):
-        assert figure in section, figure
+    m = re.search(r"amplitude ([\d.]+) rad \([\d.]+ deg\) and period ([\d.]+) s; with `--deadband-compensation "
+                  r"[\d.]+` the cycle that is left has amplitude ([\d.]+) rad \([\d.]+ deg\) and period ([\d.]+) s "
+                  r"\(peak tilt ([\d.]+) rad.*?The backlash alone leaves a cycle of amplitude ([\d.e+-]+) rad and "
+                  r"period ([\d.]+) s", section)
+    assert m, "the README's limit-cycle sentence changed its form"
+    keys = ("plain_amplitude", "plain_period", "compensated_amplitude", "compensated_period", "peak_tilt",
+            "backlash_amplitude", "backlash_period")
+    return dict(zip(keys, map(float, m.groups())))
 
 
 def test_backlash_alone_leaves_a_limit_cycle_of_microradians():
@@ -226,8 +247,11 @@ def test_backlash_alone_leaves_a_limit_cycle_of_microradians():
     cycle = detect_limit_cycle(result.t, result.logs["state"][4])
     print(f"backlash {math.degrees(BACKLASH):.1f} deg alone: limit cycle {cycle}")
     assert cycle is not None and 1e-5 < cycle["amplitude_theta"] < 1e-4
-    readme = " ".join((REPO / "README.md").read_text().split())
-    assert f"amplitude {cycle['amplitude_theta']:.2g} rad and period {cycle['period']:.3f} s" in readme
+    stated = readme_cycle_figures()
+    # the impacts' cycle: its period is set by the 1 ms update and the play (to a few updates), its
+    # amplitude by the impacts' momentum, a fraction of it
+    assert cycle["period"] == pytest.approx(stated["backlash_period"], abs=0.005)
+    assert cycle["amplitude_theta"] == pytest.approx(stated["backlash_amplitude"], rel=0.1)
 
 
 # ---------------------------------------------------------------- the emulator

@@ -95,7 +95,8 @@ static void record(const twabr_frame_t *f)
 int shim_has_controller(void) { return TWABR_WITH_CONTROLLER; }
 
 void shim_init(uint32_t sensor_period_us, uint16_t samples_per_control, uint16_t calib_samples, uint32_t watchdog_us,
-               uint32_t session_us, float torque_limit, float fell_angle, uint16_t fell_samples)
+               uint32_t session_us, float torque_limit, float fell_angle, uint16_t fell_samples,
+               uint32_t hold_timeout_us)
 {
     twabr_robot_config_t cfg;
     memset(&S, 0, sizeof S);
@@ -108,6 +109,7 @@ void shim_init(uint32_t sensor_period_us, uint16_t samples_per_control, uint16_t
     cfg.torque_limit = torque_limit;
     cfg.fell_angle = fell_angle;
     cfg.fell_samples = fell_samples;
+    cfg.hold_timeout_us = hold_timeout_us;
     twabr_robot_init(&cfg);
     twabr_robot_set_frame_hook(record);
 }

@@ -54,6 +54,20 @@ void twabr_controller_step(const twabr_sensor_t *s, twabr_real torque[2])
     C.est[5] = (twabr_real)s->t_us;
 }
 
+/* Host mode: counts the periods it was handed the applied torque (est[1] after the first). */
+void twabr_controller_track(const twabr_sensor_t *s, const twabr_real applied[2])
+{
+    (void)s;
+    C.steps++;
+    C.est[1] = applied[0];
+}
+
+/* HOLD: the double's reference goes to 0 (its torque then shows the rate term only). */
+void twabr_controller_hold(void)
+{
+    C.x_r = C.alpha_r = 0;
+}
+
 const twabr_real *twabr_controller_estimate(void)
 {
     return C.est;

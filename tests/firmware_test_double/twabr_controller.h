@@ -36,6 +36,8 @@ void twabr_controller_calibrate(const twabr_sensor_t *s);
 void twabr_controller_arm(void);
 void twabr_controller_set_reference(twabr_real x_r, twabr_real alpha_r);
 void twabr_controller_step(const twabr_sensor_t *s, twabr_real torque[2]);
+void twabr_controller_track(const twabr_sensor_t *s, const twabr_real applied[2]);
+void twabr_controller_hold(void);
 const twabr_real *twabr_controller_estimate(void);
 
 #endif

@@ -166,6 +166,10 @@ void twabr_controller_arm(void);                           /* at ARM: zero integ
 void twabr_controller_set_reference(twabr_real x_r, twabr_real alpha_r);  /* m, rad */
 void twabr_controller_step(const twabr_sensor_t *s, twabr_real torque[2]); /* once per period; N m */
 const twabr_real *twabr_controller_estimate(void);        /* x_hat[6] */
+/* Host mode on a robot that can take over: once per period, the estimate follows the robot under
+ * the torque applied (the host's), so that a lost host hands over to twabr_controller_step at once. */
+void twabr_controller_track(const twabr_sensor_t *s, const twabr_real applied[2]);
+void twabr_controller_hold(void);  /* the reference (target and shaped) := the estimate's x, alpha: hold here */
 uint32_t twabr_controller_status(void);                    /* TWABR_STATUS_* bits of the last step */
 
 #endif /* TWABR_CONTROLLER_H */
@@ -330,6 +334,28 @@ static void sense(const twabr_sensor_t *s)
     g.sensed[5] = omega;
 }
 
+/* The prediction observer's update with the torque u applied this period (nothing without one). */
+static void observe(const twabr_real u[2])
+{
+#if OBSERVED
+    int i, j;
+    twabr_real e[3], next[6];
+    e[0] = g.sensed[0] - g.xhat[0];
+    e[1] = g.sensed[2] - g.xhat[2];
+    e[2] = g.sensed[4] - g.xhat[4];
+    for (i = 0; i < 6; ++i) {
+        twabr_real a = 0, b = 0, c = 0;
+        for (j = 0; j < 6; ++j) a += OBS_A[i][j] * g.xhat[j];
+        for (j = 0; j < 2; ++j) b += OBS_B[i][j] * u[j];
+        for (j = 0; j < 3; ++j) c += OBS_L[i][j] * e[j];
+        next[i] = a + b + c;
+    }
+    for (i = 0; i < 6; ++i) g.xhat[i] = next[i];
+#else
+    (void)u;
+#endif
+}
+
 void twabr_controller_step(const twabr_sensor_t *s, twabr_real torque[2])
 {
     int i;
@@ -362,25 +388,23 @@ void twabr_controller_step(const twabr_sensor_t *s, twabr_real torque[2])
         twabr_real v = u[i] < -TORQUE_LIMIT ? -TORQUE_LIMIT : u[i];
         u[i] = v > TORQUE_LIMIT ? TORQUE_LIMIT : v;
     }
-#if OBSERVED
-    {
-        int j;
-        twabr_real e[3], next[6];
-        e[0] = g.sensed[0] - g.xhat[0];
-        e[1] = g.sensed[2] - g.xhat[2];
-        e[2] = g.sensed[4] - g.xhat[4];
-        for (i = 0; i < 6; ++i) {
-            twabr_real a = 0, b = 0, c = 0;
-            for (j = 0; j < 6; ++j) a += OBS_A[i][j] * g.xhat[j];
-            for (j = 0; j < 2; ++j) b += OBS_B[i][j] * u[j];
-            for (j = 0; j < 3; ++j) c += OBS_L[i][j] * e[j];
-            next[i] = a + b + c;
-        }
-        for (i = 0; i < 6; ++i) g.xhat[i] = next[i];
-    }
-#endif
+    observe(u);
     torque[0] = u[0];
     torque[1] = u[1];
+}
+
+void twabr_controller_track(const twabr_sensor_t *s, const twabr_real applied[2])
+{
+    int i;
+    sense(s);
+    for (i = 0; i < 6; ++i) g.used[i] = OBSERVED ? g.xhat[i] : g.sensed[i];
+    observe(applied);
+}
+
+void twabr_controller_hold(void)
+{
+    g.target[0] = g.ref[0] = g.used[0];
+    g.target[1] = g.ref[1] = g.used[2];
 }
 
 const twabr_real *twabr_controller_estimate(void) { return g.used; }

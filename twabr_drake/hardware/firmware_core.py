@@ -140,7 +140,7 @@ def _load(path: Path) -> ctypes.CDLL:
     f32p, u32p = ctypes.POINTER(ctypes.c_float), ctypes.POINTER(ctypes.c_uint32)
     sig = {
         "shim_init": (None, [ctypes.c_uint32, ctypes.c_uint16, ctypes.c_uint16, ctypes.c_uint32, ctypes.c_uint32,
-                             ctypes.c_float, ctypes.c_float, ctypes.c_uint16]),
+                             ctypes.c_float, ctypes.c_float, ctypes.c_uint16, ctypes.c_uint32]),
         "shim_new_connection": (None, []),
         "shim_receive": (ctypes.c_int, [ctypes.c_char_p, ctypes.c_size_t, ctypes.c_uint32, u8p, u16p, u8p,
                                         ctypes.c_int]),
@@ -211,25 +211,30 @@ class FirmwareCore:
         fell_samples samples in a row (0: only the HAL's fault flag sets FELL).
     controller_dir : a directory with a generated ``twabr_controller.h`` and ``*.c`` (onboard mode);
         None builds the core without one (ARM with mode 1 is then ignored).
+    hold_timeout_s : built with a controller, a lost host is a HOLD (the controller holds the robot
+        where it is); after this long holding, zero torque, WATCHDOG, disarm (0: hold until a fall,
+        a DISARM or a sensor fault).
     """
 
     def __init__(self, torque_limit: float, samples_per_control: int = 2, watchdog_s: float = WATCHDOG_S,
                  calib_samples: int = 100, session_s: float = SESSION_S, fell_angle: float = FELL_ANGLE,
-                 fell_samples: int = FELL_SAMPLES, controller_dir=None, sensor_period_s: float = 0.0):
+                 fell_samples: int = FELL_SAMPLES, controller_dir=None, sensor_period_s: float = 0.0,
+                 hold_timeout_s: float = 0.0):
         if not 0 <= torque_limit < 1e6:
             raise InputError(f"torque_limit must be in [0, 1e6) N m, got {torque_limit!r}")
         for name, value, hi in (("samples_per_control", samples_per_control, 65535),
                                 ("calib_samples", calib_samples, 65535), ("fell_samples", fell_samples, 65535)):
             if not (isinstance(value, (int, np.integer)) and 0 <= value <= hi):
                 raise InputError(f"{name} must be an integer in [0, {hi}], got {value!r}")
-        for name, value in (("watchdog_s", watchdog_s), ("session_s", session_s), ("sensor_period_s", sensor_period_s)):
+        for name, value in (("watchdog_s", watchdog_s), ("session_s", session_s), ("sensor_period_s", sensor_period_s),
+                            ("hold_timeout_s", hold_timeout_s)):
             if not 0 <= value <= 2000:
                 raise InputError(f"{name} must be in [0, 2000] s, got {value!r}")
         self.lib = _load(build(controller_dir))
         self.link = Link(self.lib)
         self.has_controller = bool(self.lib.shim_has_controller())
         self.lib.shim_init(round(sensor_period_s * 1e6), samples_per_control, calib_samples, round(watchdog_s * 1e6),
-                           round(session_s * 1e6), torque_limit, fell_angle, fell_samples)
+                           round(session_s * 1e6), torque_limit, fell_angle, fell_samples, round(hold_timeout_s * 1e6))
         self._types = (ctypes.c_uint8 * MAX_ACCEPTED)()
         self._seqs = (ctypes.c_uint16 * MAX_ACCEPTED)()
         self._versions = (ctypes.c_uint8 * MAX_ACCEPTED)()
@@ -326,6 +331,11 @@ class FirmwareCore:
     @property
     def onboard(self) -> bool:
         return bool(self.flags & protocol.FLAG_ONBOARD)
+
+    @property
+    def holding(self) -> bool:
+        """The host was lost and the robot's controller holds it in place (HOLD)."""
+        return bool(self.flags & protocol.FLAG_HOLD)
 
     @property
     def version(self) -> int:
