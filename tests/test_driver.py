@@ -30,6 +30,7 @@ class Rig:
     def __init__(self, params, torque=(0.1, -0.1), **driver_args):
         self.params = params
         self.lateness = 0.0  # s the host runs behind its schedule
+        driver_args.setdefault("allow_v1", True)  # the hand-fed frames are v1 ones (twabr run --allow-v1)
         self.driver = HardwareDriver("loop://", params, clock=self.clock, **driver_args)
         builder = DiagramBuilder()
         driver = builder.AddSystem(self.driver)

@@ -284,16 +284,24 @@ def test_an_ack_covering_frames_sent_before_any_sensor_frame(host, params):
 
 
 def test_acks_compare_seqs_modulo_65536_as_the_protocol_says(host):
-    """An ack is at or after a host frame when (ack - seq) mod 65536 < 32768: host seq
-    40000's HEARTBEAT is acknowledged by ack 7231 (= 40000 + 32767 mod 65536), and not by
-    ack 7232 (32768 after, i.e. before it)."""
+    """An ack is at or after a host frame when (ack - seq) mod 65536 < 32768, across the
+    wrap: HEARTBEATs 65534, 65535 and 0 are acknowledged by ack 65535 (the first two) and
+    ack 0 (the third); ack 65533, one before the first sent, acknowledges none. An ack of a
+    seq never sent (issue 31: 32767 after the newest, which the modulo rule alone would take
+    for a later frame) acknowledges nothing and is named."""
     host.feed(version=protocol.V2, at=0.5)  # a measurement to act on
-    host.driver._seq = 40000
-    host.send(at=0.501)
-    host.feed(version=protocol.V2, ack=(40000 + 32768) % 65536, at=0.51)
+    host.driver._seq = 65534
+    assert [host.send(at=0.501) for _ in range(3)] == [65534, 65535, 0]
+    host.feed(version=protocol.V2, ack=65533, at=0.51)
     assert host.driver.loop_delays == []
-    host.feed(version=protocol.V2, ack=(40000 + 32767) % 65536, at=0.52)
-    assert host.driver.loop_delays == [pytest.approx(0.02, abs=1e-12)]
+    host.feed(version=protocol.V2, ack=65535, at=0.52)
+    assert host.driver.loop_delays == [pytest.approx(0.02, abs=1e-12)] * 2
+    host.feed(version=protocol.V2, ack=0, at=0.53)
+    assert host.driver.loop_delays[2:] == [pytest.approx(0.03, abs=1e-12)]
+    assert host.driver.ack_problem() is None
+    host.feed(version=protocol.V2, ack=32767, at=0.54)
+    assert len(host.driver.loop_delays) == 3
+    assert "seq 32767, which this host never sent (newest sent: seq 0" in host.driver.ack_problem()
 
 
 # ---------------------------------------------------------------- v2 acknowledgements in lockstep

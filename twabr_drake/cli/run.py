@@ -18,7 +18,7 @@ from twabr_drake.hardware.run import request_realtime, run_on_robot, run_options
 from twabr_drake.model.settings import DEFAULT_TILT_LIMIT, MAX_TILT_LIMIT
 from twabr_drake.simulation.reference_plan import plan_loop_reference, rates_of
 from twabr_drake.cli.rerun_flags import add_rerun_args, close_recording, combine_views, rerun_view
-from twabr_drake.hardware.driver import STATUS_NAMES
+from twabr_drake.hardware.driver import STATUS_NAMES, V1_LATENCY_TEXT, V1_TEXT
 from twabr_drake.hardware.wiring_faults import Wiring
 
 
@@ -84,7 +84,7 @@ def cmd_run(args):
                               log_path, link=link, lockstep=args.lockstep, restore_signals=False,
                               reference_rates=rates_of(plan), visualize=visualize, options=options,
                               max_sensor_age=args.sensor_timeout, max_command_latency=args.max_lag,
-                              excitation=excitation, wiring=Wiring.from_robot(robot))
+                              excitation=excitation, wiring=Wiring.from_robot(robot), allow_v1=args.allow_v1)
     except ConnectionError as err:
         sys.stderr.write(f"twabr run: {err}; robot not armed\n")
         if scratch:
@@ -92,6 +92,8 @@ def cmd_run(args):
         return EXIT_FAULT
     finally:
         close_recording(recording)
+    if result.timing.get("protocol_version") == 1 and result.timing.get("ticks"):  # armed with --allow-v1
+        print(f"twabr run: {V1_TEXT} (--allow-v1): {V1_LATENCY_TEXT}", file=say, flush=True)
     figures = metrics.system.metrics() if metrics.system is not None else {}
     if args.plot:
         from twabr_drake.reporting.identify_plot import plot_logs  # matplotlib: only when asked for
@@ -204,6 +206,9 @@ def add_parser(sub, func):
                    "checks the robot's TELEMETRY; give the --controller, --params and design flags the C was "
                    "generated with")
     p.add_argument("--realtime", action="store_true", help="ask for SCHED_FIFO and locked memory")
+    p.add_argument("--allow-v1", action="store_true", help="arm a robot that speaks protocol version 1 only (no ack "
+                   "echo: its loop latency cannot be measured, only bounded from the ARM round trip); without it "
+                   "such a robot is not armed (exit 3)")
     p.add_argument("--json", action="store_true", help="print the run's report as one JSON object")
     add_meshcat_args(p, what="the estimated pose")
     add_rerun_args(p)

@@ -73,6 +73,8 @@ FAULT_CLOCK = 10  # the robot's time stamps: a run of rejected ones, or a clock 
 FAULT_LATENCY = 11  # the loop's delay (sensor sampled -> command applied) beyond what the design tolerates
 FAULT_ARM = 12  # the robot did not acknowledge ARM in time
 FAULT_LOG = 13  # the --log file could not be written
+FAULT_PROTOCOL = 14  # the robot broke the protocol: an ack of a seq never sent, a version change mid-session
+FAULT_DISARM = 15  # the robot still reports ARMED after DISARM_TRIES DISARMs (see confirm_disarm)
 
 READ_CHUNK = 65536
 MAX_READ_PER_TICK = 1 << 20  # bytes; more in one period is a flood, not a robot
@@ -84,6 +86,9 @@ LATENCY_HOLD = 0.5  # s, LatencyLimits.hold of a run: a stall is ridden through,
 VERSION_FALLBACK_FRAMES = 10  # v1 sensor frames, and VERSION_FALLBACK_TIME s, after the host's first frame and
 VERSION_FALLBACK_TIME = 0.25  # no v2 one: a v1 robot (a v2 frame later switches back to v2)
 PENDING = 256  # host frames remembered until the robot acknowledges them (v2)
+DISARM_TRIES = 3  # DISARMs sent at the end of a run until a sensor frame sampled after one says disarmed
+DISARM_CONFIRM_WAIT = 0.25  # s of wall time per try (lockstep: DISARM_CONFIRM_PERIODS periods)
+DISARM_CONFIRM_PERIODS = 20
 
 
 @dataclasses.dataclass(frozen=True)
@@ -119,6 +124,11 @@ class LatencyLimits:
     @classmethod
     def from_link(cls, link: LinkSettings) -> LatencyLimits:
         return cls(link.sensor_timeout, None, link.sensor_timeout, "link settings")
+
+
+V1_TEXT = "the robot speaks protocol version 1"
+V1_LATENCY_TEXT = ("its loop latency cannot be measured (v1 has no ack echo: a latency that creeps is taken for "
+                   "clock drift), only bounded from the ARM round trip")
 
 
 class ArmRefused(ConnectionError):
@@ -186,6 +196,9 @@ class HardwareDriver(LeafSystem):
     wiring : how the robot is wired (:class:`~twabr_drake.hardware.wiring_faults.Wiring`,
         from the robot file's ``sensors:`` and ``actuator:`` keys): undone on every SENSOR
         frame as it arrives and on every TORQUE sent (default: wired as the protocol says).
+    allow_v1 : arm a robot that speaks protocol v1 only (no ack echo: the loop's latency
+        cannot be measured, only bounded from the ARM round trip); default: only when the
+        host was told to speak v1 (``version=1``). The CLI's ``--allow-v1``.
     """
 
     ARM_MODE = protocol.MODE_HOST  # the mode a v2 ARM asks for (onboard.OnboardDriver: MODE_ONBOARD)
@@ -194,8 +207,9 @@ class HardwareDriver(LeafSystem):
     def __init__(self, url: str, params: RobotParams, link: LinkSettings = LinkSettings(),
                  lockstep: bool = False, clock=time.monotonic, baudrate: int = 115200,
                  limits: LatencyLimits | None = None, version: int = protocol.V2, wiring: Wiring = Wiring(),
-                 command_limit: float | None = None):
+                 command_limit: float | None = None, allow_v1: bool | None = None):
         super().__init__()
+        self.allow_v1 = version == protocol.V1 if allow_v1 is None else bool(allow_v1)
         self.wiring = wiring
         self.params = params
         # the TORQUE frame's limit: the torque limit (N m), or a DC motor's V_max (V), a stepper's
@@ -248,6 +262,14 @@ class HardwareDriver(LeafSystem):
         self._first_write = None  # host time of the host's first frame
         self._v1_frames = 0  # v1 sensor frames since the host's first frame
         self._pending = collections.deque(maxlen=PENDING)  # (seq, type, host time, robot time acted on) sent
+        self._written = 0  # host frames sent (seqs used)
+        self._ack_synced = False  # v2: the robot acknowledged a seq this host sent (older acks: a past session's)
+        self._unsynced_ack = None  # v2: the newest ack of a seq never sent, before the robot acknowledged one of ours
+        self._bad_ack = None  # why an acknowledgement cannot be this host's (a seq never sent), or None
+        self._downgrade = None  # why the robot's newest frame is v1 after v2 ones (a version change), or None
+        self.robot_disarmed = None  # after confirm_disarm: True, False (still ARMED), None (no frame said)
+        self.disarm_tries = 0  # DISARMs confirm_disarm sent
+        self.arm_attempted = False  # an ARM was sent (the end of a run confirms the DISARM)
         self.loop_delays = []  # s, loop delays measured before ARM (calibration)
         self._steps_seen = collections.deque(maxlen=16)  # s, the latest robot-time steps between accepted frames
         self._delay_since = None  # host time the loop's delay went beyond the limit
@@ -277,6 +299,7 @@ class HardwareDriver(LeafSystem):
     # ------------------------------------------------------------ link
     def _write(self, msg_type, payload=(), time=None):
         seq, self._seq = self._seq, (self._seq + 1) & 0xFFFF  # used once, whatever the write does
+        self._written += 1
         version = self.version
         if msg_type == protocol.ARM and version >= protocol.V2:
             payload = (self.ARM_MODE,)
@@ -375,6 +398,11 @@ class HardwareDriver(LeafSystem):
                              "hold the robot upright")
         if self._flags & protocol.FLAG_ARMED:
             raise ArmRefused("the robot reports ARMED before any ARM: it is not obeying this host")
+        if self._downgrade or self.ack_problem():
+            raise ArmRefused(self._downgrade or self.ack_problem())
+        if self.peer_version != protocol.V2 and not self.allow_v1:
+            raise ArmRefused(f"{V1_TEXT} (no v2 frame from it): {V1_LATENCY_TEXT}; arm it only "
+                             "if you accept that (twabr run --allow-v1)")
         self.fault, self.fault_time, self.fault_wall_time, self._fault_text = NO_FAULT, None, None, "none"
         self._missed = 0
         self._crc_history.clear()
@@ -382,6 +410,7 @@ class HardwareDriver(LeafSystem):
         self._delay_since = self._stale_since = None
         self._clock_fault = self._arm_fault = None
         self._arm_time = now
+        self.arm_attempted = True
         self._arm_seq = self._seq
         self.armed = self._write(protocol.ARM)
 
@@ -391,6 +420,55 @@ class HardwareDriver(LeafSystem):
         self.sent = np.zeros(NUM_INPUTS)
         self._write(protocol.TORQUE, (0.0, 0.0))
         self._write(protocol.DISARM)
+
+    def confirm_disarm(self, tries: int = DISARM_TRIES) -> bool | None:
+        """Zero torque and DISARM, then read until a SENSOR frame sampled after the robot got it
+        (v2: acknowledging it; v1: arriving more than two periods and the ARM round trip after it)
+        says whether it disarmed; DISARM again while it still reports ARMED, ``tries`` DISARMs in
+        all, each given ``DISARM_CONFIRM_WAIT`` s (lockstep: up to ``DISARM_CONFIRM_PERIODS``
+        periods, each asked for by a HEARTBEAT). Returns and sets ``robot_disarmed``: True, False
+        (still ARMED after every try: the run makes it a fault), None (no such frame: the link is gone)."""
+        self.armed = False
+        self.robot_disarmed = None
+        if not self.port.is_open or self.fault == FAULT_LINK_LOST:
+            return None
+        for _ in range(tries):
+            self.sent = np.zeros(NUM_INPUTS)
+            self._write(protocol.TORQUE, (0.0, 0.0))
+            seq, sent = self._seq, time.monotonic()
+            if not self._write(protocol.DISARM):
+                return self.robot_disarmed
+            self.disarm_tries += 1
+            settle = 2 * self.Ts + self._round_trip
+            end = sent + (LOCKSTEP_WAIT if self.lockstep else DISARM_CONFIRM_WAIT)
+            periods, answer = 0, None
+            while answer is None and time.monotonic() < end:
+                if self.lockstep:
+                    if periods >= DISARM_CONFIRM_PERIODS or not self._write(protocol.HEARTBEAT):
+                        break
+                    periods += 1
+                try:
+                    frames = self._receive()
+                except (serial.SerialException, OSError):
+                    return self.robot_disarmed
+                for frame in frames:
+                    if frame.type != protocol.SENSOR:
+                        continue
+                    if frame.version >= protocol.V2:
+                        ack = frame.ack_seq  # acknowledges the DISARM or a later frame of this host
+                        after = ack is not None and (ack - seq) % 65536 < 32768 and \
+                            (self._seq - 1 - ack) % 65536 < 32768
+                    else:
+                        after = periods > 2 if self.lockstep else time.monotonic() - sent > settle
+                    if after:
+                        answer = not frame.sensor[-1] & (protocol.FLAG_ARMED | protocol.FLAG_ONBOARD)
+                if answer is None and not self.lockstep:
+                    time.sleep(0.002)
+            if answer is not None:
+                self.robot_disarmed = answer
+            if answer:
+                break
+        return self.robot_disarmed
 
     def calibrate(self, duration: float = 0.5):
         """With the robot held still (before arming): the gyro's pitch bias is its
@@ -500,6 +578,13 @@ class HardwareDriver(LeafSystem):
         if frame.version >= protocol.V2:
             self.peer_version = protocol.V2
             self.version = self._initial_version
+            if not self.armed:  # before ARM, a robot back on v2 may be armed again; while armed it stays a fault
+                self._downgrade = None
+        elif self.peer_version == protocol.V2:
+            self._downgrade = self._downgrade or (
+                f"the robot changed protocol version mid-session: v2 frames, then a v1 frame at robot time "
+                f"{self.robot_clock.time:.3f} s (another firmware answering, or a reset into an old one): "
+                "a version change, not a latency")
         elif self.peer_version is None and self._first_write is not None and self.version >= protocol.V2:
             self._v1_frames += 1
             if self._v1_frames >= VERSION_FALLBACK_FRAMES and \
@@ -515,7 +600,7 @@ class HardwareDriver(LeafSystem):
         two: only the lower bound, from ``previous``, is judged. The command
         latency: this frame's sampling instant on the host clock minus the send."""
         ack = frame.ack_seq
-        if ack is None:
+        if ack is None or not self._ack_is_ours(ack):
             return
         robot_now = self.robot_clock.time
         period = float(np.median(self._steps_seen)) if self._steps_seen else math.inf
@@ -537,6 +622,40 @@ class HardwareDriver(LeafSystem):
                 self.loop_delay = delay
                 if len(self.loop_delays) < 10000:
                     self.loop_delays.append(delay)
+
+    def _ack_is_ours(self, ack) -> bool:
+        """v2: whether ``ack`` is a seq this host sent. Until the robot first acknowledges one
+        (a seq still pending), its acks may be a past session's: ignored (so no delay is measured;
+        :func:`run.check_link_delay` refuses ARM, naming the seq). After that, an ack of a seq
+        never sent (ahead of the newest sent, or older than the first) is a protocol fault."""
+        last = (self._seq - 1) % 65536
+        behind = (last - ack) % 65536
+        ours = self._written > 0 and behind < min(self._written, 32768)
+        if not self._ack_synced:
+            if ours and any(seq == ack for seq, *_ in self._pending):
+                self._ack_synced = True
+                self._bad_ack = None
+                return True
+            if self._written > 0 and not ours:
+                self._unsynced_ack = ack
+            return False
+        if not ours:
+            self._bad_ack = self._bad_ack or (
+                f"the robot acknowledged host frame seq {ack}, which this host never sent (newest sent: seq {last}, "
+                f"{(ack - last) % 65536 if (ack - last) % 65536 < 32768 else -behind:+d} from it): its "
+                "acknowledgements cannot measure the loop's delay")
+        return ours
+
+    def ack_problem(self) -> str | None:
+        """Why the robot's acknowledgements cannot be trusted, or None (before ARM: for the refusal)."""
+        if self._bad_ack:
+            return self._bad_ack
+        ack = self._unsynced_ack
+        if not self._ack_synced and ack is not None:
+            last = (self._seq - 1) % 65536
+            return (f"the robot acknowledges host frame seq {ack}, which this host never sent (newest sent: seq "
+                    f"{last}): its acknowledgements cannot measure the loop's delay")
+        return None
 
     def _judge_delay(self, delay, exact=True):
         """One loop delay (``exact``: an upper bound; else a lower bound, judged only when beyond the limit)."""
@@ -646,6 +765,11 @@ class HardwareDriver(LeafSystem):
             self._set_fault(FAULT_CLOCK, t, self._clock_fault)
         elif self._arm_fault:
             self._set_fault(FAULT_ARM, t, self._arm_fault)
+        elif self._bad_ack or self._downgrade:
+            self._set_fault(FAULT_PROTOCOL, t, self._bad_ack or self._downgrade)
+        elif self.ARM_MODE == protocol.MODE_HOST and self._robot_armed_seen and flags & protocol.FLAG_ONBOARD:
+            self._set_fault(FAULT_ARM, t, "the robot reports ARMED and ONBOARD after a host-mode ARM: it runs its "
+                            "own controller and ignores TORQUE")
         elif not self._robot_armed_seen and now - self._arm_time > limits.arm_ack_timeout:
             self._set_fault(FAULT_ARM, t, f"the robot did not acknowledge ARM (no ARMED flag) within "
                             f"{limits.arm_ack_timeout:.3f} s (limit from {limits.source})")
@@ -771,6 +895,7 @@ class HardwareDriver(LeafSystem):
             "link_delay_before_arm_s": self.link_delay(),
             "time_stamps_backwards": self.robot_clock.backwards, "time_stamps_jumped": self.robot_clock.jumps,
             "robot_clock_drift": self.offset_fit.slope,
+            "robot_disarmed": self.robot_disarmed, "disarm_tries": self.disarm_tries,
             "limits": {"max_sensor_age_s": self.limits.max_sensor_age,
                        "max_command_latency_s": self.limits.max_command_latency,
                        "arm_ack_timeout_s": self.limits.arm_ack_timeout, "source": self.limits.source},

@@ -21,7 +21,7 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 
-from twabr_drake.hardware.driver import FAULT_LOG, LATENCY_HOLD, NO_FAULT, STATUS_NAMES, ArmRefused, HardwareDriver, LatencyLimits
+from twabr_drake.hardware.driver import FAULT_DISARM, FAULT_LOG, LATENCY_HOLD, NO_FAULT, STATUS_NAMES, ArmRefused, HardwareDriver, LatencyLimits
 from twabr_drake.hardware.latency import delay_tolerance
 from twabr_drake.hardware.wiring_faults import Wiring
 from twabr_drake.model.params import RobotParams
@@ -181,7 +181,9 @@ def request_realtime(priority: int = 50) -> str:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
         parts.append(f"SCHED_FIFO priority {priority} granted")
     except (AttributeError, OSError) as err:
-        parts.append(f"SCHED_FIFO refused ({getattr(err, 'strerror', None) or err})")
+        parts.append(f"SCHED_FIFO refused ({getattr(err, 'strerror', None) or err}; it needs root, CAP_SYS_NICE "
+                     f"(sudo setcap cap_sys_nice+ep on the python binary) or a start under `chrt -f {priority}`): "
+                     "normal priority, so a busy computer may starve the loop")
     try:
         libc = ctypes.CDLL(None, use_errno=True)
         MCL_CURRENT, MCL_FUTURE = 1, 2
@@ -236,6 +238,8 @@ def check_link_delay(driver: HardwareDriver) -> None:
     """Before ARM: refuse a link whose delay, measured by the robot's acknowledgements
     of the calibration's HEARTBEATs (protocol v2), already uses up what the run accepts."""
     limits = driver.limits
+    if driver.peer_version == 2 and driver.ack_problem():  # acks of seqs never sent: no delay measured by them
+        raise ArmRefused(driver.ack_problem())
     if limits.max_command_latency is None or driver.peer_version != 2:
         return  # a v1 robot: judged from the ARM round trip once armed
     measured = driver.link_delay()
@@ -253,7 +257,7 @@ def run_on_robot(url: str, params: RobotParams, controller: str = DEFAULT_CONTRO
                  lockstep: bool = False, restore_signals: bool = True, reference_rates=None, visualize=None,
                  options: LoopOptions | None = None, max_sensor_age: float | None = None,
                  max_command_latency: float | None = None, limits: LatencyLimits | None = None,
-                 excitation=None, wiring: Wiring = Wiring()) -> RunResult:
+                 excitation=None, wiring: Wiring = Wiring(), allow_v1: bool = False) -> RunResult:
     """Arm, run the diagram with the driver in place of the plant for ``duration``
     seconds (wall clock; robot periods in ``lockstep``), or until a fault or a stop
     signal, disarm, and report. Raises ConnectionError (``ArmRefused`` among them)
@@ -270,12 +274,15 @@ def run_on_robot(url: str, params: RobotParams, controller: str = DEFAULT_CONTRO
     ``excitation``: an identification experiment (``hardware.excitation.Excitation``): the reference
     chirp about ``reference`` and the torque dither in front of the driver.
     ``wiring``: how the robot is wired (the robot file's ``sensors:`` and ``actuator:`` keys,
-    ``Wiring.from_robot``), undone by the driver on every frame."""
+    ``Wiring.from_robot``), undone by the driver on every frame. ``allow_v1``: arm a robot that
+    speaks protocol v1 only (its latency cannot be measured); else it is refused (``ArmRefused``).
+    At the end, DISARM is confirmed by the robot's flags and retried (``confirm_disarm``): a robot
+    still ARMED after it is a fault (``FAULT_DISARM``), ``timing["robot_disarmed"]`` says which."""
     if not np.isfinite(duration) or duration <= 0:
         raise InputError(f"duration must be > 0 s, got {duration!r}")
     options = options or run_options(controller, params, None, horizon, lockstep)
     driver = HardwareDriver(url, params, link=link, lockstep=lockstep, limits=limits, wiring=wiring,
-                            command_limit=options.command_limit(params))
+                            command_limit=options.command_limit(params), allow_v1=allow_v1)
     run_log = None
     try:
         plant, loop_reference = driver, reference
@@ -320,6 +327,8 @@ def run_on_robot(url: str, params: RobotParams, controller: str = DEFAULT_CONTRO
                 pass
             finally:
                 signals.shutting_down = True
+                if driver.arm_attempted:
+                    driver.confirm_disarm()  # zero torque and DISARM, retried until the robot's flags say so
                 driver.close()  # zero torque and DISARM, whatever happened; no signal can interrupt it
         stopped = signals.received[0] if signals.received else None
         t_end = simulator.get_context().get_time()
@@ -328,6 +337,14 @@ def run_on_robot(url: str, params: RobotParams, controller: str = DEFAULT_CONTRO
             run_log.close()
         driver.close()
     message = "ok" if driver.fault == NO_FAULT else driver.fault_message()
+    if driver.robot_disarmed is False:  # an unconfirmed DISARM: a fault, whatever ended the run
+        text = (f"the robot still reports ARMED after {driver.disarm_tries} DISARMs: it ignores DISARM; "
+                "switch it off")
+        if driver.fault == NO_FAULT:
+            driver.set_fault(FAULT_DISARM, text, t_end)
+            message = text
+        else:
+            message = f"{message}; and {text}"
     samples = run_log.rows if run_log is not None else driver.timing.ticks
     return RunResult(t_end, driver.fault, driver.fault_time, message, stopped is not None, samples, stopped,
                      driver.fault_wall_time, driver.timing_report(), driver.steps_lost_time)
