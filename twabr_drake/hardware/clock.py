@@ -27,6 +27,11 @@ import numpy as np
 US = 1e-6
 WRAP = 2**32
 DRIFT_TOLERANCE = 0.05  # a robot clock within 5 % of the host's (crystals: < 0.01 %; RC oscillators: a few %)
+# The drift is judged symmetrically, |robot rate - 1| (= |fitted slope|) against DRIFT_TOLERANCE, fast or slow,
+# with this much slack for the fit's own error: arrivals are quantized to the host's reads, which biases the
+# envelope's slope by up to 0.03 % (measured: 5 % slow read 5.025 %, 5 % fast 4.989 %). Without it a clock 5 %
+# slow faulted and one 5 % fast passed (issue 31); now both pass, and 5.5 % either way is a fault.
+DRIFT_FIT_SLACK = 0.005
 
 
 class RobotClock:
@@ -138,7 +143,9 @@ class OffsetFit:
         return self._intercept + self.slope * (at - self._origin)
 
     def drift_fault(self) -> str | None:
-        if self.span >= self.DRIFT_SPAN and abs(self.fitted_slope) > DRIFT_TOLERANCE:
+        """Why the robot's clock drifts beyond DRIFT_TOLERANCE (fast or slow alike, with
+        DRIFT_FIT_SLACK for the fit), judged once the fit spans DRIFT_SPAN s; else None."""
+        if self.span >= self.DRIFT_SPAN and abs(self.fitted_slope) > DRIFT_TOLERANCE + DRIFT_FIT_SLACK:
             way = "slow" if self.fitted_slope > 0 else "fast"
             return (f"the robot's clock runs {100 * abs(self.fitted_slope):.1f} % {way} against the host's "
                     f"(at most {100 * DRIFT_TOLERANCE:g} %)")
