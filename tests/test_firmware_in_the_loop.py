@@ -135,7 +135,7 @@ def test_onboard_mode_telemetry_link_cut_and_disarm(params):
     """Onboard mode with the controller test double (not a controller: the robot is not expected
     to balance), driven period by period in robot time: TELEMETRY once per control period after
     its SENSOR frame, the torque applied is the double's, a silent host stops it within 100 ms
-    (zero torque, WATCHDOG, disarmed), DISARM disarms it."""
+    (issue 31: HOLD, armed, not a stop), a REFERENCE resumes, DISARM disarms it."""
     emu = FirmwareEmulator(params, EmulatorSettings(), controller_dir=TEST_DOUBLE)
     per_period = emu.frames_per_period()
     decoder = protocol.FrameDecoder(accept=(protocol.SENSOR, protocol.TELEMETRY))
@@ -167,14 +167,15 @@ def test_onboard_mode_telemetry_link_cut_and_disarm(params):
         assert telemetry[1][1] == 0.5 / emu.dt  # the double saw the last 0.5 s of samples before ARM
         assert emu.core.torque.tolist() == pytest.approx(telemetry[2:4], abs=1e-7)
     assert np.any(emu.core.torque != 0)  # the double's torque reaches the plant
-    t_cut = emu.t  # the host goes quiet: the robot's clock runs on
-    while emu.armed:
-        period()
-        assert emu.t - t_cut <= 0.1 + emu.dt + 1e-9
-    assert emu.watchdog_tripped and emu.core.torque.tolist() == [0.0, 0.0]
-    send(protocol.ARM, (protocol.MODE_ONBOARD,))
+    t_cut = emu.t  # the host goes quiet: the robot's clock runs on; after the watchdog time it holds (issue 31)
+    while not emu.core.holding:
+        frames = period()
+        assert emu.armed and emu.t - t_cut <= 0.1 + emu.dt + 1e-9
+    assert not emu.watchdog_tripped and emu.core.onboard
+    assert [f for f in period() if f.type == protocol.TELEMETRY][0].payload[7] & protocol.FLAG_HOLD
+    send(protocol.REFERENCE, (0.0, 0.0))  # the host is back (the double lets the robot lean: no new ARM)
     period()
-    assert emu.armed and emu.core.onboard
+    assert emu.armed and emu.core.onboard and not emu.core.holding
     send(protocol.DISARM)
     period()
     assert not emu.armed and emu.core.torque.tolist() == [0.0, 0.0]
@@ -258,11 +259,15 @@ def test_onboard_mode_with_the_generated_controller_balances_and_tracks(params, 
         period()
         assert emu.applied.tolist() == [0.0, 0.0] and not emu.watchdog_tripped
         return
-    t_cut = emu.t  # the host goes quiet
-    while emu.armed:
+    t_cut = emu.t  # the host goes quiet: after the watchdog time the robot holds where it is (issue 31)
+    while not emu.core.holding:
         period()
-        assert emu.t - t_cut <= 0.1 + emu.dt + 1e-9
-    assert emu.core.torque.tolist() == [0.0, 0.0] and emu.watchdog_tripped
+        assert emu.armed and emu.t - t_cut <= 0.1 + emu.dt + 1e-9
+    held_at = emu.state().copy()
+    for _ in range(round(5.0 / robot.params.sample_time)):  # 5 s on its own
+        period()
+    assert emu.armed and emu.core.holding and not emu.watchdog_tripped
+    assert abs(emu.state()[4]) < 0.05 and abs(emu.state()[0] - held_at[0]) < 0.1, (emu.state(), held_at)
 
 
 def test_cli_firmware_in_the_loop_runs_twice_the_same(tmp_path):

@@ -156,22 +156,23 @@ def test_onboard_run_balances_tracks_and_disarms_at_the_end(tmp_path, gen, robot
                                                                        abs=1e-6)
 
 
-def test_a_link_cut_stops_the_robot_within_100_ms_and_is_a_fault(tmp_path, gen, robot_file):
+def test_a_link_cut_is_a_fault_of_the_run_and_the_robot_holds_its_position(tmp_path, gen, robot_file):
+    """Issue 31: the robot with its controller built in does not drop itself when the link goes: its
+    watchdog hands it to HOLD (the reference frozen where it is), and the emulator's physics run on
+    after the cut (10 s, ``run_out``), so the truth shows it balancing in place."""
     bot = firmware_robot(robot_file, gen, tmp_path, disconnect_after=3.0)
     result = onboard(robot_file, bot, 6.0, REFERENCE, log_path=tmp_path / "run.csv")
     assert result.fault in (FAULT_LINK_LOST, FAULT_SENSOR_TIMEOUT) and result.exit_code == 3, result.message
     truth = bot.truth()
     t_cut = 3.0  # robot time: 3 s after the host's first frame, at robot time 0
-    dt = robot_file.params.sample_time / 2
-    moving = [r["t"] for r in truth if r["T_r"] != 0 or r["T_l"] != 0]
-    assert t_cut - dt < moving[-1] < t_cut + 0.1, moving[-1]  # it ran onboard until the cut, then < 100 ms more
-    # the emulator runs the robot on after the cut until it stops (its last row): zero torque, disarmed,
-    # by its own watchdog (no host frame reached it)
-    stopped = truth[-1]
-    assert stopped["t"] <= t_cut + 0.1 + 1e-9 and stopped["armed"] == 0 and stopped["T_r"] == stopped["T_l"] == 0
-    assert stopped["watchdog"] == 1
+    after = [r for r in truth if r["t"] > t_cut + 0.2]
+    assert after and after[-1]["t"] >= t_cut + 10.0 - 0.05  # the physics ran on for run_out after the cut
+    assert all(r["armed"] == 1 and r["watchdog"] == 0 for r in after)  # holding: armed, never stopped
+    at_cut = min(truth, key=lambda r: abs(r["t"] - t_cut))
+    assert max(abs(r["theta"]) for r in after) < 0.2
+    assert max(abs(r["x"] - at_cut["x"]) for r in after) < 0.2 and any(r["T_r"] != 0 for r in after)
     rows = read_csv(tmp_path / "run.csv")
-    assert rows[-1]["armed"] == 0 and rows[-1]["fault"] != 0
+    assert rows[-1]["fault"] != 0
     assert result.timing["robot_disarmed"] is None  # no frame could acknowledge the DISARM
 
 

@@ -36,7 +36,8 @@ def cmd_robot_emulator(args):
                                 invert_encoder=tuple(args.invert_encoder), invert_motor=tuple(args.invert_motor),
                                 imu_rotation=args.imu_rotation, on_stand=args.on_stand,
                                 pullout_scale=args.pullout_scale, deadband=args.deadband, backlash=args.backlash,
-                                coulomb_friction=args.coulomb_friction)
+                                coulomb_friction=args.coulomb_friction, hold_timeout=args.hold_timeout,
+                                run_out=args.run_out)
     if args.firmware or args.controller_dir:
         require_torque_actuator(robot.actuator, "--firmware", robot.source)
         from twabr_drake.hardware.firmware_emulator import make_emulator  # start-up: --firmware, --controller-dir only
@@ -47,6 +48,10 @@ def cmd_robot_emulator(args):
         emulator = RobotEmulator(params, settings, truth_path=args.truth, actuator=robot.actuator)
     if args.lockstep:
         emulator.frames_per_period()  # refused here, not when a host connects
+    if args.realtime:  # a robot's MCU has a CPU of its own: the emulated one asks for the same
+        from twabr_drake.hardware.run import request_realtime  # start-up: --realtime only
+
+        print(f"robot-emulator: {request_realtime()}", flush=True)
 
     def log(line):
         print(line, flush=True)
@@ -102,6 +107,14 @@ def add_parser(sub, func):
     p.add_argument("--firmware", action="store_true",
                    help="run the reference firmware (firmware/, C, compiled with gcc) as the robot's logic; "
                    "the physics stays the plant's")
+    p.add_argument("--hold-timeout", type=finite_float("--hold-timeout", lo=0, hi=86400), default=0.0, metavar="S",
+                   help="with --controller-dir: a robot that lost its host holds in place (HOLD); after S s of "
+                   "holding it stops (zero torque, disarmed; default 0: it holds until a fall or a DISARM)")
+    p.add_argument("--run-out", type=finite_float("--run-out", lo=0, hi=3600), default=10.0, metavar="S",
+                   help="after the host left: emulate a robot that still balances (HOLD) this long; one that "
+                   "stopped is emulated until it lies on the floor or 5 s (default 10)")
+    p.add_argument("--realtime", action="store_true", help="ask for SCHED_FIFO and locked memory, as a robot's "
+                   "own CPU would run (root, CAP_SYS_NICE or chrt)")
     p.add_argument("--controller-dir", metavar="DIR",
                    help="with --firmware: build in this twabr codegen output, so the robot also accepts ARM "
                    "in onboard mode (protocol v2)")

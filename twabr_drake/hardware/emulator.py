@@ -76,7 +76,9 @@ class EmulatorSettings:
     corrupt: float = 0.0  # probability one byte of a frame is changed
     latency: float = 0.0  # s, added to every sensor frame
     disconnect_after: float | None = None  # s after the host's first frame (its ARM, usually)
-    watchdog: float = 0.1  # s without a command: zero torque
+    watchdog: float = 0.1  # s without a command: zero torque (a robot with a controller: HOLD)
+    hold_timeout: float = 0.0  # s, --firmware with a controller: a HOLD this long stops the robot (0: never)
+    run_out: float = 10.0  # s, after the host left: how long a robot that still balances (HOLD) is emulated
     theta0: float = 0.02  # rad, initial tilt
     seed: int = 0
     max_time: float = 3600.0  # s, the emulator stops by itself
@@ -106,6 +108,8 @@ class EmulatorSettings:
             check_range("emulator", "sensor_rate", self.sensor_rate, 0, 1e4, lo_open=True)
         if self.latency < 0:
             raise InputError(f"--latency must be >= 0 s, got {self.latency!r}")
+        check_range("emulator", "hold_timeout", self.hold_timeout, 0, 86400)
+        check_range("emulator", "run_out", self.run_out, 0, 3600)
         if self.disconnect_after is not None and self.disconnect_after < 0:
             raise InputError(f"--disconnect-after must be >= 0 s, got {self.disconnect_after!r}")
         if not abs(self.theta0) < FELL_ANGLE:
@@ -230,6 +234,8 @@ class RobotEmulator:
         self.armed = False
         self.ever_armed = False
         self.fell = False
+        self.fell_at = None  # robot time s at which it came to lie on the floor (or FELL was raised)
+        self.stopped_at = None  # robot time s at which it last disarmed (its torque zero)
         self.watchdog_tripped = False
         self.torque = np.zeros(NUM_INPUTS)
         self.applied = np.zeros(NUM_INPUTS)  # the torque of the last physics step
@@ -336,7 +342,11 @@ class RobotEmulator:
         self.applied = self.wiring.wheel_torques(self._applied_torque(now))  # the wheels', through the wiring
         self._prev_v = self.state()[V]
         if self._raised(protocol.FLAG_FELL):
-            self.fell = True
+            self._fall(self.t)
+        if self.ever_armed and not self.armed and self.stopped_at is None:
+            self.stopped_at = self.t
+        elif self.armed:
+            self.stopped_at = None
         if self.ever_armed and not self.fell:
             self._torque_in.FixValue(self.context, self.applied)
             self.simulator.AdvanceTo(self.context.get_time() + self._span)
@@ -344,8 +354,23 @@ class RobotEmulator:
                 counts = np.abs(self._lost_out.Eval(self.context))
                 self.lost_steps = max(self.lost_steps, int(np.sum(counts)))
             if abs(self.state()[THETA]) > FELL_ANGLE:
-                self.fell = True  # lying on the floor: the emulation of this robot ends here
+                self._fall(until)  # lying on the floor: the emulation of this robot ends here
         self.t = until
+
+    def _fall(self, t):
+        if not self.fell:
+            self.fell, self.fell_at = True, t
+
+    def summary(self) -> str:
+        """One line for the end: where the robot ended up (the truth's last word)."""
+        s = self.state()
+        if self.fell:
+            after = "" if self.stopped_at is None or self.stopped_at > self.fell_at else \
+                f", {self.fell_at - self.stopped_at:.2f} s after it stopped"
+            return f"fell at t = {self.fell_at:.2f} s{after}"
+        what = "holding (HOLD)" if self.armed and self.status_flags() & protocol.FLAG_HOLD else \
+            "armed" if self.armed else "stopped" if self.ever_armed else "never armed"
+        return (f"upright at t = {self.t:.2f} s, {what}: theta {s[THETA]:+.3f} rad, x {s[X]:+.3f} m")
 
     def sensor_frame(self) -> bytes:
         """The next SENSOR frame (this connection's version; v2 with ack_seq)."""
@@ -434,10 +459,18 @@ class RobotEmulator:
             self._truth_file.close()
 
     def run_out(self, now, clock=None):
-        """The host is gone: run on (physics and truth, no link) until the watchdog
-        has zeroed the torque and disarmed the robot, and write that row.
-        ``clock()`` gives robot time in real time (None: lockstep, one sensor period a step)."""
-        while self.armed and self.t < self.settings.max_time:
+        """The host is gone: run on (physics and truth, no link), so the truth tells what a floor
+        would: while the robot is armed (its watchdog stops it, or a robot with a controller holds:
+        then for ``settings.run_out`` s), and once it stopped, until it lies on the floor or
+        RUN_OUT_AFTER_STOP s have passed. ``clock()`` gives robot time in real time (None:
+        lockstep, one sensor period a step)."""
+        start = self.t
+        while self.t < self.settings.max_time and self.ever_armed:
+            if self.armed and self.t - start >= self.settings.run_out - 1e-9:
+                break
+            if not self.armed and (self.fell or (self.stopped_at is not None
+                                                 and self.t - self.stopped_at >= RUN_OUT_AFTER_STOP - 1e-9)):
+                break
             if clock is not None:
                 delay = self.t - clock()
                 if delay > 0:
@@ -448,6 +481,7 @@ class RobotEmulator:
                 now = self.t
                 self.step(now)
             self._write_truth()
+            self.sensor_frame()  # the robot samples on (its own controller runs there), nobody listening
 
     # ------------------------------------------------------------ serving
     def serve(self, link, log=print):
@@ -491,6 +525,7 @@ class RobotEmulator:
             link.close()
             self.close()
         log(f"robot-emulator: stopped: {reason}; decoder {dataclasses.asdict(self.decoder.stats)}")
+        log(f"robot-emulator: the robot {self.summary()}")
         return reason
 
     def frames_per_period(self) -> int:
@@ -539,10 +574,12 @@ class RobotEmulator:
             link.close()
             self.close()
         log(f"robot-emulator: stopped: {reason}; decoder {dataclasses.asdict(self.decoder.stats)}")
+        log(f"robot-emulator: the robot {self.summary()}")
         return reason
 
 
 LOCKSTEP_IDLE = 30.0  # s of wall time without a host frame before a lockstep emulator gives up
+RUN_OUT_AFTER_STOP = 5.0  # s of physics after the robot stopped, unless it lies on the floor sooner
 
 
 def parse_listen(text: str):

@@ -89,7 +89,7 @@ class FirmwareEmulator(RobotEmulator):
         self.core = FirmwareCore(torque_limit=params.torque_limit,
                                  samples_per_control=max(1, round(params.sample_time / dt)),
                                  watchdog_s=settings.watchdog, calib_samples=max(1, round(CALIBRATION_S / dt)),
-                                 controller_dir=controller_dir)
+                                 controller_dir=controller_dir, hold_timeout_s=settings.hold_timeout)
         super().__init__(params, settings, truth_path, rotor)
         if abs(self.dt - dt) > 1e-12:  # the emulator's own rule for its sensor rate changed: follow it
             raise AssertionError(f"sensor period {self.dt} s, core configured for {dt} s")

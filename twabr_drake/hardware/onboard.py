@@ -19,9 +19,13 @@ robot disarms at the DISARM that follows):
   the newest SENSOR frame's, finite) for ``sensor_timeout``;
 - the TELEMETRY's FELL or WATCHDOG flag, or its estimate's |theta| beyond ``tilt_limit``.
 
-The loop's delay measured by the acknowledgements of REFERENCE frames is judged against the
-design's limits as host mode judges TORQUE's (``run.run_limits``): here it bounds how late the
-host's view of the robot and its setpoint are, not the robot's own loop.
+A stall of the link or of this computer is not a fault here (issue 31): the design's latency
+limits bound a loop through the computer, which onboard mode does not have, and a robot whose
+host falls silent holds its position itself (HOLD, docs/protocol.md). So the timing rules of
+host mode (no sensor frame or TELEMETRY for ``sensor_timeout``, a stale frame, the loop's delay
+beyond the design's limit, the loop behind real time) are reported as stalls, each once, with
+its start and length ("the link stalled 0.53 s at t = 12.1 s; the robot held its position"),
+and the run goes on; the stall list is ``stalls`` in the report.
 
 :func:`run_onboard` runs it in a small diagram (reference source, the host's reference shaper,
 the driver, the ``--log`` writer, the step figures) in real time or in lockstep.
@@ -30,6 +34,7 @@ the driver, the ``--log`` writer, the step figures) in real time or in lockstep.
 from __future__ import annotations
 
 import dataclasses
+import sys
 import time
 
 import numpy as np
@@ -41,8 +46,10 @@ from pydrake.systems.primitives import ConstantVectorSource
 from twabr_drake.controllers.reference_shaping import ReferenceShaper
 from twabr_drake.errors import InputError
 from twabr_drake.hardware import protocol
-from twabr_drake.hardware.driver import (FAULT_ARM, FAULT_BAD_COMMAND, FAULT_IMPLAUSIBLE, FAULT_LINK_LOST, FAULT_LOG,
-                                         FAULT_ROBOT_FLAG, FAULT_SENSOR_TIMEOUT, FAULT_TILT, LOCKSTEP_WAIT, NO_FAULT,
+from twabr_drake.hardware.clock import OffsetFit
+from twabr_drake.hardware.driver import (FAULT_ARM, FAULT_BAD_COMMAND, FAULT_CLOCK, FAULT_IMPLAUSIBLE, FAULT_LATENCY,
+                                         FAULT_LINK_LOST, FAULT_LOG, FAULT_OVERRUN, FAULT_ROBOT_FLAG,
+                                         FAULT_SENSOR_TIMEOUT, FAULT_STALE, FAULT_TILT, LOCKSTEP_WAIT, NO_FAULT,
                                          READ_CHUNK, STATUS_NAMES, ArmRefused, HardwareDriver, LatencyLimits)
 from twabr_drake.hardware.run import (CALIBRATION_TIME, SAMPLES_AFTER_FAULT, RunLog, RunResult, Stopped, _StopSignals,
                                       check_link_delay, run_limits)
@@ -60,6 +67,24 @@ TELEMETRY_NAMES = ("robot_t", "ref_x_r", "ref_alpha_r", "step_cycles", "robot_fl
 ROBOT_T, REF_X, REF_ALPHA, STEP_CYCLES, ROBOT_FLAGS, SENT_X, SENT_ALPHA, TELEMETRY_FRAMES = range(len(TELEMETRY_NAMES))
 DISARM_CONFIRM_WAIT = 0.25  # s of wall time for a SENSOR frame acknowledging the final DISARM
 DISARM_CONFIRM_PERIODS = 20  # lockstep: periods for the same (within LOCKSTEP_WAIT s of wall time)
+# Host mode's timing faults: in onboard mode a stall, reported, not a stop (the robot holds itself).
+STALL_FAULTS = frozenset({FAULT_SENSOR_TIMEOUT, FAULT_STALE, FAULT_LATENCY, FAULT_OVERRUN})
+
+
+@dataclasses.dataclass
+class Stall:
+    """A stretch of the run during which host mode's timing rules failed (s, run time)."""
+
+    start: float
+    end: float | None = None
+    cause: str = ""
+    held: bool = False  # the robot reported HOLD during it
+    last_cause: str = ""  # the rule that failed last (the one that held the stall open longest)
+
+    def text(self) -> str:
+        length = "" if self.end is None else f" {self.end - self.start:.2f} s"
+        what = "; the robot held its position (HOLD)" if self.held else "; the robot's controller ran on"
+        return f"the link stalled{length} at t = {self.start:.2f} s ({self.cause}){what}"
 
 
 class OnboardDriver(HardwareDriver):
@@ -84,6 +109,9 @@ class OnboardDriver(HardwareDriver):
         self._tel_flags = 0  # flags of the newest valid TELEMETRY
         self._tel_time = None  # s, its t_us unwrapped
         self._tel = (np.zeros(NUM_STATES), np.zeros(NUM_INPUTS), np.zeros(len(TELEMETRY_NAMES)))
+        self.stalls: list[Stall] = []
+        self._stall_seen = False  # a timing rule failed in this check
+        self._last_check = None  # host time of the previous safety check
         self._reference_port = self.DeclareVectorInputPort("reference", NUM_REFERENCES)
         self._estimate = self.DeclareDiscreteState(BasicVector(np.zeros(NUM_STATES)))
         self._applied = self.DeclareDiscreteState(BasicVector(np.zeros(NUM_INPUTS)))
@@ -119,6 +147,8 @@ class OnboardDriver(HardwareDriver):
             self._tel_time + ((t_us - self._tel_stamp) % 2**32) * 1e-6
         self._tel_stamp, self._tel_arrival = t_us, now
         self.telemetry_frames += 1
+        if flags & protocol.FLAG_HOLD and self.stalls and self.stalls[-1].end is None:
+            self.stalls[-1].held = True
         self.max_step_cycles = cycles if self.max_step_cycles is None else max(self.max_step_cycles, cycles)
         extra = np.zeros(len(TELEMETRY_NAMES))
         extra[ROBOT_T] = self._tel_time
@@ -151,7 +181,47 @@ class OnboardDriver(HardwareDriver):
         self._tel_stamp = self._tel_arrival = self._tel_bad = self._tel_time = None
         super().arm()
 
+    def _set_fault(self, code, time, text):
+        """Host mode's timing faults, while the robot runs armed: a stall (see the module docstring)."""
+        stalled = code in STALL_FAULTS or (code == FAULT_CLOCK and self._stall_open())
+        if stalled and self.armed and self._robot_armed_seen and self.fault == NO_FAULT:
+            self._note_stall(time, text.split(":")[0])
+            return
+        super()._set_fault(code, time, text)
+
+    def _restart_clock_fit(self):
+        """A stall's gap and its backlog of frames are no clock drift: the fit starts afresh (as after ARM)."""
+        self.offset_fit, self._clock_fault = OffsetFit(), None
+
+    def _stall_open(self) -> bool:
+        return bool(self.stalls) and self.stalls[-1].end is None
+
+    def _note_stall(self, time, cause: str):
+        self._stall_seen = True
+        if not self._stall_open():
+            self.stalls.append(Stall(time if time is not None else 0.0, cause=cause))
+            self._restart_clock_fit()
+        self.stalls[-1].last_cause = cause
+        if self.flags_hold():
+            self.stalls[-1].held = True
+
+    def flags_hold(self) -> bool:
+        return bool((self._flags | self._tel_flags) & protocol.FLAG_HOLD)
+
     def _check_safety(self, t, now, lag, theta, implausible):
+        self._stall_seen = False
+        gap = 0.0 if self._last_check is None else now - self._last_check
+        self._last_check = now
+        if self.armed and self._robot_armed_seen and self.fault == NO_FAULT and \
+                (lag > self.link.max_lag or gap > self.link.sensor_timeout):
+            self._note_stall(t, f"this computer ran {max(lag, gap):.2f} s late")
+        self._check_rules(t, now, lag, theta, implausible)
+        if not self._stall_seen and self._stall_open():
+            self.stalls[-1].end = t  # every rule holds again: the stall is over
+            self._restart_clock_fit()
+            print(f"twabr run: {self.stalls[-1].text()}", file=sys.stderr, flush=True)
+
+    def _check_rules(self, t, now, lag, theta, implausible):
         flags, limits = self._flags, self.limits
         if self._robot_armed_seen and flags & protocol.FLAG_ARMED and not flags & protocol.FLAG_ONBOARD:
             self._set_fault(FAULT_ARM, t, "the robot armed in host mode, not onboard (no ONBOARD flag after ARM "
@@ -255,7 +325,9 @@ class OnboardDriver(HardwareDriver):
                 "telemetry_rejected": self.telemetry_rejected, "max_step_cycles": self.max_step_cycles,
                 "robot_disarmed": self.robot_disarmed,
                 "final_estimate": estimate.tolist() if self.telemetry_frames else None,
-                "final_robot_reference": [extra[REF_X], extra[REF_ALPHA]] if self.telemetry_frames else None}
+                "final_robot_reference": [extra[REF_X], extra[REF_ALPHA]] if self.telemetry_frames else None,
+                "stalls": [{"t": s.start, "duration": None if s.end is None else s.end - s.start, "cause": s.cause,
+                            "last_cause": s.last_cause, "held": s.held} for s in self.stalls]}
 
 
 @dataclasses.dataclass
