@@ -122,8 +122,8 @@ def cmd_run(args):
         sys.stderr.write(f"twabr run: stopped by {signal.Signals(result.signal).name} at t = {result.t_end:.2f} s; "
                          "zero torque sent, robot disarmed\n")
     elif result.fault:
-        sys.stderr.write(f"twabr run: fault at t = {result.fault_time:.2f} s: {result.message}; "
-                         "zero torque sent, robot disarmed\n")
+        tail = "" if result.timing.get("left_holding") else "; zero torque sent, robot disarmed"
+        sys.stderr.write(f"twabr run: fault at t = {result.fault_time:.2f} s: {result.message}{tail}\n")
     elif not args.json:
         print(f"twabr run: done at t = {result.t_end:.2f} s, disarmed")
     keep_meshcat_open(args, meshcat)
@@ -167,7 +167,8 @@ def run_onboard_command(args, params, link, options, plan):
         sys.stderr.write(f"twabr run: stopped by {signal.Signals(result.signal).name} at t = {result.t_end:.2f} s; "
                          "DISARM sent\n")
     elif result.fault:
-        sys.stderr.write(f"twabr run: fault at t = {result.fault_time:.2f} s: {result.message}; DISARM sent\n")
+        tail = "" if result.timing.get("left_holding") else "; DISARM sent"
+        sys.stderr.write(f"twabr run: fault at t = {result.fault_time:.2f} s: {result.message}{tail}\n")
     elif not args.json:
         print(f"twabr run: done at t = {result.t_end:.2f} s, DISARM sent")
     return result.exit_code

@@ -86,6 +86,13 @@ LATENCY_HOLD = 0.5  # s, LatencyLimits.hold of a run: a stall is ridden through,
 VERSION_FALLBACK_FRAMES = 10  # v1 sensor frames, and VERSION_FALLBACK_TIME s, after the host's first frame and
 VERSION_FALLBACK_TIME = 0.25  # no v2 one: a v1 robot (a v2 frame later switches back to v2)
 PENDING = 256  # host frames remembered until the robot acknowledges them (v2)
+# Faults of the link or of this computer's timing. A robot that can hold (CAN_HOLD: a controller
+# built into its firmware) is then left to hold its position, not disarmed: the host stops sending,
+# the robot's watchdog hands it to its own controller (HOLD), and it balances in place. Every other
+# fault (a fall, the tilt, the robot's flags, a bad command, a protocol breach) disarms it.
+HOLD_ON_FAULTS = frozenset({FAULT_SENSOR_TIMEOUT, FAULT_LINK_LOST, FAULT_OVERRUN, FAULT_STALE, FAULT_CLOCK,
+                            FAULT_LATENCY, FAULT_CRC_BURST, FAULT_LOG})
+HOLD_CONFIRM_WAIT = 0.5  # s beyond the robot's watchdog for a SENSOR frame that says HOLD
 DISARM_TRIES = 3  # DISARMs sent at the end of a run until a sensor frame sampled after one says disarmed
 DISARM_CONFIRM_WAIT = 0.25  # s of wall time per try (lockstep: DISARM_CONFIRM_PERIODS periods)
 DISARM_CONFIRM_PERIODS = 20
@@ -268,6 +275,7 @@ class HardwareDriver(LeafSystem):
         self._bad_ack = None  # why an acknowledgement cannot be this host's (a seq never sent), or None
         self._downgrade = None  # why the robot's newest frame is v1 after v2 ones (a version change), or None
         self.robot_disarmed = None  # after confirm_disarm: True, False (still ARMED), None (no frame said)
+        self.robot_holding = None  # after confirm_hold: True (HOLD seen), False, None (no frame said)
         self.disarm_tries = 0  # DISARMs confirm_disarm sent
         self.arm_attempted = False  # an ARM was sent (the end of a run confirms the DISARM)
         self.loop_delays = []  # s, loop delays measured before ARM (calibration)
@@ -414,8 +422,39 @@ class HardwareDriver(LeafSystem):
         self._arm_seq = self._seq
         self.armed = self._write(protocol.ARM)
 
+    @property
+    def leaves_robot_holding(self) -> bool:
+        """The run ended on a fault of the link or of this computer, and the robot can hold: it is
+        left holding its position (HOLD_ON_FAULTS), not disarmed."""
+        return self.fault in HOLD_ON_FAULTS and bool(self._flags & protocol.FLAG_CAN_HOLD)
+
+    def confirm_hold(self, watchdog: float = 0.1) -> bool | None:
+        """Silent (no frame sent: the robot's watchdog must run out), read until a SENSOR frame
+        says HOLD: True, False (a frame without it after ``watchdog`` + HOLD_CONFIRM_WAIT s), None
+        (no frame: the link is gone). Sets ``robot_holding``."""
+        self.armed = False
+        self.robot_holding = None
+        if not self.port.is_open or self.fault == FAULT_LINK_LOST or self.lockstep:
+            return None  # lockstep: the robot's time stands still without the host's frames
+        end = time.monotonic() + watchdog + HOLD_CONFIRM_WAIT
+        while time.monotonic() < end:
+            try:
+                frames = self._receive()
+            except (serial.SerialException, OSError):
+                return self.robot_holding
+            for frame in frames:
+                if frame.type == protocol.SENSOR:
+                    self.robot_holding = bool(frame.sensor[-1] & protocol.FLAG_HOLD)
+                    if self.robot_holding:
+                        return True
+            time.sleep(0.005)
+        return self.robot_holding
+
     def disarm(self):
-        """Zero torque, then DISARM."""
+        """Zero torque, then DISARM (nothing, when the robot is left holding: ``leaves_robot_holding``)."""
+        if self.leaves_robot_holding:
+            self.armed = False
+            return
         self.armed = False
         self.sent = np.zeros(NUM_INPUTS)
         self._write(protocol.TORQUE, (0.0, 0.0))
@@ -430,7 +469,7 @@ class HardwareDriver(LeafSystem):
         (still ARMED after every try: the run makes it a fault), None (no such frame: the link is gone)."""
         self.armed = False
         self.robot_disarmed = None
-        if not self.port.is_open or self.fault == FAULT_LINK_LOST:
+        if not self.port.is_open or self.fault == FAULT_LINK_LOST or self.leaves_robot_holding:
             return None
         for _ in range(tries):
             self.sent = np.zeros(NUM_INPUTS)
@@ -761,6 +800,9 @@ class HardwareDriver(LeafSystem):
         if since > link.sensor_timeout:
             self._set_fault(FAULT_SENSOR_TIMEOUT, t, f"no valid sensor frame for {since:.3f} s "
                             f"(limit {link.sensor_timeout} s)")
+        elif lag > link.max_lag:  # before the clock: a stall of this computer looks like a slow robot clock
+            self._set_fault(FAULT_OVERRUN, t, f"this computer could not keep up: the control loop fell {lag:.3f} s "
+                            f"behind real time (limit {link.max_lag} s)")
         elif self._clock_fault:
             self._set_fault(FAULT_CLOCK, t, self._clock_fault)
         elif self._arm_fault:
@@ -779,9 +821,6 @@ class HardwareDriver(LeafSystem):
                             f": link latency or a flood{self._stall_text()} (limit from {limits.source})")
         elif delay is not None:
             self._set_fault(FAULT_LATENCY, t, delay)
-        elif lag > link.max_lag:
-            self._set_fault(FAULT_OVERRUN, t, f"this computer could not keep up: the control loop fell {lag:.3f} s "
-                            f"behind real time (limit {link.max_lag} s)")
         elif sum(self._crc_history) >= link.crc_burst:
             self._set_fault(FAULT_CRC_BURST, t, f"CRC error burst ({link.crc_burst} or more in {link.crc_window} "
                             "samples)")
@@ -864,6 +903,8 @@ class HardwareDriver(LeafSystem):
                 self.sent = np.zeros(NUM_INPUTS)
         elif not self.port.is_open or self.fault == FAULT_LINK_LOST:
             self.sent = np.zeros(NUM_INPUTS)
+        elif self.leaves_robot_holding:
+            self.sent = np.zeros(NUM_INPUTS)  # silent: the robot's watchdog hands it to its own controller
         elif np.any(self.sent != 0) or self.fault != NO_FAULT:
             self.sent = np.zeros(NUM_INPUTS)
             self._write(protocol.TORQUE, (0.0, 0.0), now)
@@ -896,6 +937,8 @@ class HardwareDriver(LeafSystem):
             "time_stamps_backwards": self.robot_clock.backwards, "time_stamps_jumped": self.robot_clock.jumps,
             "robot_clock_drift": self.offset_fit.slope,
             "robot_disarmed": self.robot_disarmed, "disarm_tries": self.disarm_tries,
+            "robot_holding": self.robot_holding if self.leaves_robot_holding else None,
+            "left_holding": bool(self.arm_attempted and self.leaves_robot_holding),
             "limits": {"max_sensor_age_s": self.limits.max_sensor_age,
                        "max_command_latency_s": self.limits.max_command_latency,
                        "arm_ack_timeout_s": self.limits.arm_ack_timeout, "source": self.limits.source},

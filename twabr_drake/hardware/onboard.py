@@ -51,7 +51,7 @@ from twabr_drake.hardware.driver import (FAULT_ARM, FAULT_BAD_COMMAND, FAULT_CLO
                                          FAULT_LINK_LOST, FAULT_LOG, FAULT_OVERRUN, FAULT_ROBOT_FLAG,
                                          FAULT_SENSOR_TIMEOUT, FAULT_STALE, FAULT_TILT, LOCKSTEP_WAIT, NO_FAULT,
                                          READ_CHUNK, STATUS_NAMES, ArmRefused, HardwareDriver, LatencyLimits)
-from twabr_drake.hardware.run import (CALIBRATION_TIME, SAMPLES_AFTER_FAULT, RunLog, RunResult, Stopped, _StopSignals,
+from twabr_drake.hardware.run import (CALIBRATION_TIME, holding_text, SAMPLES_AFTER_FAULT, RunLog, RunResult, Stopped, _StopSignals,
                                       check_link_delay, run_limits)
 from twabr_drake.hardware.run_metrics import RunMetrics
 from twabr_drake.model.params import RobotParams
@@ -271,6 +271,8 @@ class OnboardDriver(HardwareDriver):
         if self.armed:
             if self._write(protocol.REFERENCE, tuple(r), t):
                 self.reference_sent = r
+        elif self.leaves_robot_holding:
+            pass  # silent: the robot holds on its own (HOLD_ON_FAULTS)
         elif self.port.is_open and self.fault != FAULT_LINK_LOST:
             if self.fault != NO_FAULT:
                 self._write(protocol.DISARM, (), t)
@@ -283,7 +285,7 @@ class OnboardDriver(HardwareDriver):
         frame came (the link is gone, say). Sets ``robot_disarmed``. It reads on its own, not
         through the run's SYNC accounting, which a stop signal may have cut short mid-read."""
         self.armed = False
-        if not self.port.is_open or self.fault == FAULT_LINK_LOST:
+        if not self.port.is_open or self.fault == FAULT_LINK_LOST or self.leaves_robot_holding:
             return None
         seq = self._seq
         if not self._write(protocol.DISARM):
@@ -414,7 +416,9 @@ def run_onboard(url: str, params: RobotParams, options, duration: float = 10.0, 
                 pass
             finally:
                 signals.shutting_down = True
-                if armed:
+                if armed and driver.leaves_robot_holding:
+                    driver.confirm_hold()
+                elif armed:
                     driver.confirm_disarm()
                 driver.close()  # zero torque and DISARM, whatever happened; no signal can interrupt it
         stopped = signals.received[0] if signals.received else None
@@ -424,6 +428,8 @@ def run_onboard(url: str, params: RobotParams, options, duration: float = 10.0, 
             run_log.close()
         driver.close()
     message = "ok" if driver.fault == NO_FAULT else driver.fault_message()
+    if armed and driver.leaves_robot_holding:
+        message += "; " + holding_text(driver.robot_holding)
     samples = run_log.rows if run_log is not None else driver.timing.ticks
     figures = metrics.accumulator.metrics()
     return OnboardResult(t_end, driver.fault, driver.fault_time, message, stopped is not None, samples, stopped,

@@ -327,9 +327,11 @@ def run_on_robot(url: str, params: RobotParams, controller: str = DEFAULT_CONTRO
                 pass
             finally:
                 signals.shutting_down = True
-                if driver.arm_attempted:
+                if driver.arm_attempted and driver.leaves_robot_holding:
+                    driver.confirm_hold()  # silent: the robot's watchdog hands it to its own controller
+                elif driver.arm_attempted:
                     driver.confirm_disarm()  # zero torque and DISARM, retried until the robot's flags say so
-                driver.close()  # zero torque and DISARM, whatever happened; no signal can interrupt it
+                driver.close()  # zero torque and DISARM (unless left holding), whatever happened
         stopped = signals.received[0] if signals.received else None
         t_end = simulator.get_context().get_time()
     finally:
@@ -337,6 +339,8 @@ def run_on_robot(url: str, params: RobotParams, controller: str = DEFAULT_CONTRO
             run_log.close()
         driver.close()
     message = "ok" if driver.fault == NO_FAULT else driver.fault_message()
+    if driver.arm_attempted and driver.leaves_robot_holding:
+        message += "; " + holding_text(driver.robot_holding)
     if driver.robot_disarmed is False:  # an unconfirmed DISARM: a fault, whatever ended the run
         text = (f"the robot still reports ARMED after {driver.disarm_tries} DISARMs: it ignores DISARM; "
                 "switch it off")
@@ -348,6 +352,15 @@ def run_on_robot(url: str, params: RobotParams, controller: str = DEFAULT_CONTRO
     samples = run_log.rows if run_log is not None else driver.timing.ticks
     return RunResult(t_end, driver.fault, driver.fault_time, message, stopped is not None, samples, stopped,
                      driver.fault_wall_time, driver.timing_report(), driver.steps_lost_time)
+
+
+def holding_text(holding: bool | None) -> str:
+    """What became of a robot that can hold, after a fault of the link or of this computer."""
+    return {True: "no DISARM sent: the robot holds its position on its own controller (HOLD); DISARM it with a "
+                  "new run, or by hand",
+            False: "no DISARM sent, but the robot does not report HOLD: check it",
+            None: "no DISARM sent: the robot has a controller built in and holds its position on its own "
+                  "(no frame confirmed HOLD: the link is gone)"}[holding]
 
 
 def steps_lost_text(result: RunResult) -> str:
