@@ -21,7 +21,9 @@ def test_tutorial_runs(path, tmp_path):
     text = path.read_text()
     assert "# %%" in text and "jupytext" in text  # a percent-format notebook
     figures = tmp_path / "figures"
-    env = dict(os.environ, MPLBACKEND="Agg", TWABR_FIGURES_DIR=str(figures))
+    # one hash seed: sympy's term order (and so the time of its factor/solve) follows it; a run that
+    # took 600 s once in a suite is then the same run everywhere
+    env = dict(os.environ, MPLBACKEND="Agg", TWABR_FIGURES_DIR=str(figures), PYTHONHASHSEED="0")
     proc = subprocess.run([sys.executable, str(path)], cwd=tmp_path, env=env, capture_output=True, text=True,
                           timeout=600)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-4000:]
