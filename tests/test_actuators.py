@@ -49,7 +49,7 @@ def test_shipped_actuator_files():
 @pytest.mark.parametrize("section, message", [
     ({"type": "hydraulic"}, "actuator.type must be one of ['torque', 'dc_motor', 'stepper'], got 'hydraulic'"),
     ({"type": "dc_motor", "R_m": 1, "K_t": 1, "K_b": 1}, "type dc_motor needs the key(s) ['V_max']"),
-    ({"type": "dc_motor", "R_m": 0, "K_t": 1, "K_b": 1, "V_max": 8}, "actuator.R_m must be in (0, 1000.0]"),
+    ({"type": "dc_motor", "R_m": 0, "K_t": 1, "K_b": 1, "V_max": 8}, "actuator.R_m must be in [0.001, 1000.0] ohm, got 0"),
     ({"type": "dc_motor", "R_m": 1, "K_t": 1, "K_b": 1, "V_max": "8"}, "actuator.V_max must be a number"),
     ({"type": "dc_motor", "R_m": 1, "K_t": 1, "K_b": 1, "V_max": 8, "microsteps": 16},
      "actuator.microsteps is a key of type stepper, not of type dc_motor"),

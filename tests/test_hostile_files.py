@@ -30,3 +30,148 @@ def test_the_clock_drift_tolerance_is_the_same_fast_or_slow(params, rate, faults
             assert rig.driver.timing_report()["robot_clock_drift"] == pytest.approx(1 - rate, abs=1e-3)
     finally:
         rig.driver.port.close()
+
+
+# ---------------------------------------------------------------- 4. a gains file cut short
+
+def _gains_text(robot, sample_time=None):
+    """What `twabr design --controller observer --output` writes for ``robot``."""
+    return (f"# twabr design --controller observer for {robot.source}\n"
+            "control:\n"
+            "  controller: observer\n"
+            "  designed_for:\n"
+            f"    robot: {robot.name}\n"
+            f"    fingerprint: {robot.fingerprint()}\n"
+            f"    sample_time: {robot.params.sample_time if sample_time is None else sample_time}\n"
+            "    rotor: lab\n"
+            "  poles:\n" + "".join(f"  - {p}\n" for p in (-2.5, -3.5, -4.0, -5.0, -10.0, -14.0)) +
+            "  observer_poles:\n" + "".join(f"  - {p}\n" for p in (-20.0, -22.0, -24.0, -26.0, -28.0, -30.0)))
+
+
+def test_a_gains_file_cut_at_any_line_is_refused(tmp_path):
+    """The tester's file was cut after `designed_for:` and ran with the default poles, exit 0.
+    Cut after any line (but the last), the file is refused, naming what is missing."""
+    from twabr_drake.controllers.control_section import load_gains
+    from twabr_drake.errors import InputError
+    from twabr_drake.model.robot_file import load_robot
+
+    robot = load_robot()
+    lines = _gains_text(robot).splitlines(keepends=True)
+    path = tmp_path / "g.yaml"
+    path.write_text("".join(lines))
+    assert load_gains(path, robot).values["poles"]  # the whole file loads
+    for n in range(1, len(lines)):
+        path.write_text("".join(lines[:n]))
+        with pytest.raises(InputError) as err:
+            load_gains(path, robot)
+        assert "g.yaml" in str(err.value) and "\n" not in str(err.value), n
+    path.write_text("".join(lines[:4]))  # the tester's: cut after "designed_for:"
+    with pytest.raises(InputError, match=r"control.designed_for is empty: .*cut short"):
+        load_gains(path, robot)
+    path.write_text("".join(lines[:8]))  # designed_for whole, no gain
+    with pytest.raises(InputError, match=r"control: holds no gains .*cut short"):
+        load_gains(path, robot)
+    path.write_text("".join(lines[:9]))  # cut after "poles:"
+    with pytest.raises(InputError, match=r"control.poles is empty .*cut short"):
+        load_gains(path, robot)
+    path.write_text("".join(lines[:15]))  # cut between the poles and the observer poles
+    with pytest.raises(InputError, match=r"control: has no observer_poles, which twabr design --output writes for "
+                       r"controller 'observer' \(the file is cut short\?\)"):
+        load_gains(path, robot)
+
+
+def test_twabr_simulate_with_a_cut_gains_file_exits_2_in_one_line(tmp_path):
+    from conftest import run_cli
+    from twabr_drake.model.robot_file import load_robot
+
+    path = tmp_path / "g.yaml"
+    path.write_text("".join(_gains_text(load_robot()).splitlines(keepends=True)[:4]))
+    run = run_cli("simulate", "--controller", "observer", "--gains", str(path), "--duration", "0.5")
+    assert run.returncode == 2 and len(run.stderr.strip().splitlines()) == 1, run.stderr
+    assert "designed_for is empty" in run.stderr
+
+
+# ---------------------------------------------------------------- 13. the sample-time mismatch message
+
+def test_gains_for_another_version_of_the_same_robot_name_it_once_and_say_what_differs(tmp_path):
+    """A copy of balancebug.yaml with another sample time and mass: the message named
+    'balancebug' twice ("designed for robot 'balancebug' ..., not for 'balancebug'")."""
+    from twabr_drake.controllers.control_section import load_gains
+    from twabr_drake.errors import InputError
+    from twabr_drake.model.params import packaged_params_path
+    from twabr_drake.model.robot_file import load_robot
+
+    original = load_robot()
+    text = packaged_params_path().read_text()
+    import re
+
+    text = re.sub(r"(?m)^sample_time:.*$", "sample_time: 0.005", text)
+    text = re.sub(r"(?m)^m: 0\.05 ", "m: 0.06 ", text)
+    (tmp_path / "copy").mkdir()
+    robot_path = tmp_path / "copy" / packaged_params_path().name
+    robot_path.write_text(text)
+    copy = load_robot(robot_path)
+    assert copy.name == original.name and copy.params.sample_time == 0.005 and copy.params.m == 0.06
+    gains = tmp_path / "g.yaml"
+    gains.write_text(_gains_text(original))
+    with pytest.raises(InputError) as err:
+        load_gains(gains, copy)
+    message = str(err.value)
+    assert message.count(repr(original.name)) == 1, message
+    assert f"whose parameters are not those of {copy.source}" in message
+    assert f"fingerprint {original.fingerprint()}, not {copy.fingerprint()}" in message
+    assert "and for sample time 0.01 s, not 0.005 s" in message
+
+
+# ---------------------------------------------------------------- 6. ranges that mean something physically
+
+MOTOR = {"type": "dc_motor", "R_m": 6.69, "K_t": 0.317, "K_b": 0.468, "V_max": 8.0}
+
+
+@pytest.mark.parametrize("name, value, message", [
+    ("K_t", 1e-300, "actuator.K_t must be in [0.0001, 100] N m/A, got 1e-300"),
+    ("K_t", 1e3, "actuator.K_t must be in [0.0001, 100] N m/A, got 1000.0"),
+    ("K_b", 1e-300, "actuator.K_b must be in [0.0001, 100] V s/rad, got 1e-300"),
+    ("R_m", 1e-300, "actuator.R_m must be in [0.001, 1000.0] ohm, got 1e-300"),
+    ("R_m", 1e300, "actuator.R_m must be in [0.001, 1000.0] ohm, got 1e+300"),
+    ("V_max", 1e-300, "actuator.V_max must be in [0.1, 1000.0] V, got 1e-300"),
+])
+def test_a_motor_constant_no_motor_has_is_refused_naming_field_value_and_range(name, value, message):
+    from twabr_drake.errors import InputError
+    from twabr_drake.model.actuators.config import actuator_from_dict
+
+    assert actuator_from_dict(MOTOR).K_t == 0.317  # the NXT motor is one
+    with pytest.raises(InputError) as err:
+        actuator_from_dict({**MOTOR, name: value})
+    assert str(err.value) == message
+
+
+@pytest.mark.parametrize("name, value, message", [
+    ("max_acceleration", 1e-300, "actuator.max_acceleration must be in [0.1, 100000.0] rad/s^2, got 1e-300"),
+    ("max_step_rate", 1e-300, "actuator.max_step_rate must be in [1, 10000000.0] microsteps/s, got 1e-300"),
+])
+def test_a_stepper_limit_no_stepper_has_is_refused(name, value, message):
+    from twabr_drake.errors import InputError
+    from twabr_drake.model.actuators.config import actuator_from_dict
+
+    stepper = {"type": "stepper", "pullout_torque": [[0, 0.4], [40, 0.0]], "max_acceleration": 400}
+    assert actuator_from_dict(stepper).max_acceleration == 400
+    with pytest.raises(InputError) as err:
+        actuator_from_dict({**stepper, name: value})
+    assert str(err.value) == message
+
+
+def test_twabr_design_with_k_t_1e_300_exits_2_in_one_line_not_a_slycot_traceback(tmp_path):
+    """The tester's case: `design` died in slycot (exit 1, a traceback)."""
+    import re
+
+    from conftest import run_cli
+    from twabr_drake.model.params import packaged_params_path
+
+    text = (packaged_params_path().parent / "nxtway_gs_motor.yaml").read_text()
+    path = tmp_path / "motor.yaml"
+    path.write_text(re.sub(r"(?m)^(\s*K_t:)\s*[0-9.]+", r"\1 1e-300", text))
+    run = run_cli("design", "--params", str(path), "--controller", "observer")
+    assert run.returncode == 2, run.stderr[-2000:]
+    assert len(run.stderr.strip().splitlines()) == 1 and "Traceback" not in run.stderr
+    assert "actuator.K_t must be in [0.0001, 100] N m/A, got 1e-300" in run.stderr

@@ -148,7 +148,9 @@ def _gains(tmp_path, **designed_for):
     made = {"robot": robot.name, "fingerprint": robot.fingerprint(), "sample_time": robot.params.sample_time,
             **designed_for}
     path = tmp_path / "g.yaml"
-    path.write_text(yaml.safe_dump({"control": {"controller": "pole", "designed_for": made}}))
+    # a gains file holds gains (issue 31: one cut short after designed_for: is refused)
+    path.write_text(yaml.safe_dump({"control": {"controller": "pole", "designed_for": made,
+                                                "poles": [-2.5, -3.5, -4.0, -5.0, -10.0, -14.0]}}))
     return path, robot
 
 

@@ -67,14 +67,54 @@ def load_gains(path, robot: RobotConfig) -> ControlSettings:
     data = read_yaml(path, "gains file")
     if not isinstance(data, dict) or set(data) - {"control"} or "control" not in data:
         raise InputError(f"{source}: a gains file holds one 'control:' section (from twabr design --output)")
+    if data["control"] is None:
+        raise InputError(f"{source}: control is empty (the file is cut short?): write the gains again with "
+                         "twabr design --output")
     try:
         check_pole_spelling(data["control"])
         control = ControlSettings.from_dict(data["control"])
     except ValueError as err:
         raise InputError(f"{source}: {err}") from None
     check_designed_for(control, robot, source)
+    empty = _empty_key(data["control"], "control")
+    if empty is not None:  # a key with no value: the file cut after it (designed_for: is refused by from_dict)
+        raise InputError(f"{source}: {empty} is empty (the file is cut short?): write the gains again with "
+                         "twabr design --output")
+    if not control.values:  # controller: and designed_for: but no gain: the defaults would run, unsaid
+        raise InputError(f"{source}: control: holds no gains (poles, weights, ...; the file is cut short?): write "
+                         "the gains again with twabr design --output")
+    missing = _missing_keys(control)
+    if missing:  # a file cut between two keys: the missing ones would run with their defaults, unsaid
+        raise InputError(f"{source}: control: has no {', '.join(missing)}, which twabr design --output writes for "
+                         f"controller {control.controller!r} (the file is cut short?): write the gains again")
     check_control_poles(control, robot.design_params.sample_time, f"{source}: control")
     return control
+
+
+def _missing_keys(control: ControlSettings) -> list:
+    """The keys ``twabr design --output`` writes for the gains' controller (its settings, and the
+    observer poles of an observed loop) that ``control`` lacks; none for a section naming no
+    controller, or one this project does not know (the registry refuses it later)."""
+    from twabr_drake.controllers.options import LoopOptions, control_section
+    from twabr_drake.controllers.registry import controller_names
+
+    if control.controller not in controller_names():
+        return []
+    written = ControlSettings.from_dict(control_section(LoopOptions(control.controller))).values
+    return [key for key in written if key not in control.values]
+
+
+def _empty_key(value, where: str) -> str | None:
+    """The first key of a gains file's section with no value (``key:`` and nothing, as in a file
+    cut after it), or None; twabr design writes none."""
+    if value is None:
+        return where
+    if isinstance(value, dict):
+        for key, item in value.items():
+            found = _empty_key(item, f"{where}.{key}")
+            if found is not None:
+                return found
+    return None
 
 
 def check_designed_for(control: ControlSettings, robot: RobotConfig, source: str) -> None:
@@ -93,9 +133,15 @@ def check_designed_for(control: ControlSettings, robot: RobotConfig, source: str
         raise InputError(f"{source}: designed for sample time {Ts:g} s, not {design_params.sample_time:g} s: "
                          "design the gains for this sample time")
     if not same_robot:
+        also = "" if Ts == design_params.sample_time else \
+            f", and for sample time {Ts:g} s, not {design_params.sample_time:g} s"
+        here = fingerprint(design_params, robot.actuator)
+        if made.get("robot") == robot.name:  # one name, two robots: say what differs, not the name twice
+            raise InputError(f"{source}: designed for a robot named {robot.name!r} whose parameters are not those of "
+                             f"{robot.source} (fingerprint {made.get('fingerprint')}, not {here}){also}: "
+                             "design the gains for this robot")
         raise InputError(f"{source}: designed for robot {made.get('robot')!r} (fingerprint "
-                         f"{made.get('fingerprint')}), not for {robot.name!r} "
-                         f"({fingerprint(design_params, robot.actuator)}): "
+                         f"{made.get('fingerprint')}), not for {robot.name!r} ({here}){also}: "
                          "design the gains for this robot")
 
 

@@ -277,6 +277,9 @@ class ControlSettings:
         values = {k: fields[k].parse(f"{section}.{k}", v) for k, v in flat.items() if v is not None}
         controller = data.get("controller")
         designed_for = data.get("designed_for")
+        if "designed_for" in data and designed_for is None:  # "designed_for:" and nothing: a file cut short
+            raise InputError(f"{section}.designed_for is empty: it needs robot, fingerprint and sample_time (a file "
+                             "cut short? write it again with twabr design --output)")
         if designed_for is not None:
             if not isinstance(designed_for, dict) or not DESIGNED_FOR_KEYS <= set(designed_for) \
                     <= DESIGNED_FOR_KEYS | {"rotor"}:

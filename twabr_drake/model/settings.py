@@ -20,9 +20,9 @@ MAX_TILT_LIMIT = 1.5  # rad, the largest tilt limit: short of lying flat (pi/2)
 SENSOR_FRAMES_PER_PERIOD = 2  # a robot's sensor rate by default: one lost frame does not starve a sample
 
 
-def check_range(section, name, value, lo, hi, lo_open=False, integer=False):
+def check_range(section, name, value, lo, hi, lo_open=False, integer=False, unit=""):
     kind = "an integer" if integer else "a number"
-    bounds = f"{'(' if lo_open else '['}{lo}, {hi}]"
+    bounds = f"{'(' if lo_open else '['}{lo}, {hi}]{' ' + unit if unit else ''}"
     if isinstance(value, bool) or not isinstance(value, int if integer else (int, float)):
         raise InputError(f"{section}.{name} must be {kind} in {bounds}, got {value!r}")
     if not math.isfinite(value) or value < lo or (lo_open and value == lo) or value > hi:

@@ -162,13 +162,18 @@ def _validate(a: ActuatorConfig) -> None:
         for name, value in defaults.items():
             if getattr(a, name) is None:
                 object.__setattr__(a, name, value)
-        check("R_m", 0, 1e3, lo_open=True)
-        check("K_t", 0, 100, lo_open=True)
-        check("K_b", 0, 100, lo_open=True)
-        check("V_max", 0, 1e3, lo_open=True)
+        # Physical ranges (issue 31: K_t = 1e-300 passed "> 0" and the design died in slycot). K_t and K_b
+        # (equal in SI units for an ideal motor): 1e-4 is ten times below a 6 mm coreless pager motor's
+        # ~1e-3 N m/A, 100 far above an industrial servo's few N m/A. R_m: 1 mohm (a large motor's winding)
+        # to 1 kohm (ten times a micro motor's ~100 ohm). V_max: 0.1 V (below any one cell) to 1 kV.
+        # L_m: 0 (neglected) to 10 H (an electrical time constant far beyond any motor's).
+        check("R_m", 1e-3, 1e3, unit="ohm")
+        check("K_t", 1e-4, 100, unit="N m/A")
+        check("K_b", 1e-4, 100, unit="V s/rad")
+        check("V_max", 0.1, 1e3, unit="V")
         check("gear_ratio", 0.01, 1000)
-        check("friction", 0, 100)
-        check("L_m", 0, 10)
+        check("friction", 0, 100, unit="N m s/rad")
+        check("L_m", 0, 10, unit="H")
         for name in ("R_m", "K_t", "K_b", "V_max", "gear_ratio", "friction", "L_m"):
             object.__setattr__(a, name, float(getattr(a, name)))
     if a.type == STEPPER:
@@ -182,8 +187,11 @@ def _validate(a: ActuatorConfig) -> None:
             raise InputError(f"{SECTION}.steps_per_rev must be a multiple of {TEETH_PER_FULL_STEPS} (a hybrid "
                              f"stepper's electrical cycle is 4 full steps), got {a.steps_per_rev}")
         check("microsteps", 1, 256, integer=True)
-        check("max_acceleration", 0, 1e5, lo_open=True)
-        check("max_step_rate", 0, 1e7, lo_open=True)
+        # Physical ranges: a wheel acceleration limit below 0.1 rad/s^2 (3 mm/s^2 at a 3 cm tyre) cannot
+        # balance anything; 1e5 rad/s^2 is far beyond a stepper's rotor. A step rate below 1 microstep/s
+        # is no motion; 1e7/s is beyond any step/direction driver (A4988: 500 kHz).
+        check("max_acceleration", 0.1, 1e5, unit="rad/s^2")
+        check("max_step_rate", 1, 1e7, unit="microsteps/s")
         check("servo_damping", 0, 100)
         for name in ("max_acceleration", "max_step_rate", "servo_damping"):
             object.__setattr__(a, name, float(getattr(a, name)))
