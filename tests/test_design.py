@@ -270,6 +270,10 @@ def test_auto_design_performs_the_maneuver(tmp_path, robot, controller):
     from test_readme_figures import check_auto_table_row  # the README's table row, independently (issue 24)
 
     check_auto_table_row(robot, controller, auto, out, gains, step)
+    # the margins of what --auto wrote: analyze exits 0 (issue 29: its margin search crashed on a bit)
+    analyzed = run_cli("analyze", "--params", robot, "--gains", gains, "--controller", controller, "--json")
+    assert analyzed.returncode == 0, analyzed.stderr
+    assert json.loads(analyzed.stdout)["delay_margin_samples"] >= 0
 
 
 @pytest.mark.parametrize("controller", ["pole", "observer", "lqi", "mpc"])

@@ -148,3 +148,37 @@ def test_an_internal_error_says_it_is_a_bug(monkeypatch, capsys):
         cli.main(["linearize"])
     err = capsys.readouterr().err
     assert "internal error" in err and "bug" in err and "not in your input" in err
+
+
+# ------------------------------------------------------------------ the README's margins table
+
+@pytest.mark.parametrize("controller", ["pole", "observer", "lqr"])
+def test_readme_margins_do_not_jump_under_a_1e_12_perturbation(controller):
+    """The README's margins table (tests/test_readme_figures.py checks its digits independently):
+    each row's loop, its matrices perturbed by 1e-12 relative (4 draws), gives the same disk,
+    per-wheel and delay margins to 1e-7: no figure there depends on the last bit."""
+    from independent import C_MEAS, Model, cli_json
+    from twabr_drake.model.params import load_params
+
+    params = load_params()
+    d = cli_json("design", "--controller", controller)
+    A_d, B_d = Model(params).discrete()
+    K = np.array(d["K"])
+    L = None if d["L"] is None else np.array(d["L"])
+
+    def margins(A_d, B_d, K, L):
+        ctrl = mg.state_feedback(K, 6) if L is None else mg.observer_feedback(A_d, B_d, K, L, C_MEAS)
+        loop = mg.loop_at_plant_input(A_d, B_d, ctrl, params.sample_time)
+        channels = [mg.channel_margins(loop.channel(i)) for i in range(2)]
+        return (mg.disk_margin(loop).alpha, [c.gain_range for c in channels], [c.phase_deg for c in channels],
+                mg.delay_margin_samples(loop))
+
+    nominal = margins(A_d, B_d, K, L)
+    rng = np.random.default_rng(7)
+    for _ in range(4):
+        moved = margins(*(None if M is None else M * (1 + 1e-12 * rng.standard_normal(M.shape))
+                          for M in (A_d, B_d, K, L)))
+        assert moved[0] == pytest.approx(nominal[0], rel=1e-7)
+        np.testing.assert_allclose(moved[1], nominal[1], rtol=1e-7)
+        np.testing.assert_allclose(moved[2], nominal[2], rtol=1e-7, atol=1e-7)
+        assert moved[3] == nominal[3]
