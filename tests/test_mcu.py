@@ -209,7 +209,9 @@ def test_the_firmware_core_on_the_cortex_m4_sends_what_the_host_build_sends(tmp_
     np.testing.assert_array_equal(run.torque, torque)
     frames = protocol.FrameDecoder(accept=(protocol.SENSOR, protocol.TELEMETRY)).feed(out)
     flags = [f.payload[9] for f in frames if f.type == protocol.SENSOR]
-    assert any(f & protocol.FLAG_ARMED for f in flags) and any(f & protocol.FLAG_WATCHDOG for f in flags)
+    # the script's silences: a stop (WATCHDOG) without a controller, a HOLD with one (issue 31)
+    lost_host = protocol.FLAG_HOLD if onboard else protocol.FLAG_WATCHDOG
+    assert any(f & protocol.FLAG_ARMED for f in flags) and any(f & lost_host for f in flags)
     assert any(f & protocol.FLAG_FELL for f in flags) and any(f & protocol.FLAG_STEPS_LOST for f in flags)
     assert np.any(torque != 0) and np.all(np.abs(torque) <= np.float32(0.4))
     assert (protocol.TELEMETRY in {f.type for f in frames}) == onboard
