@@ -175,3 +175,124 @@ def test_twabr_design_with_k_t_1e_300_exits_2_in_one_line_not_a_slycot_traceback
     assert run.returncode == 2, run.stderr[-2000:]
     assert len(run.stderr.strip().splitlines()) == 1 and "Traceback" not in run.stderr
     assert "actuator.K_t must be in [0.0001, 100] N m/A, got 1e-300" in run.stderr
+
+
+# ---------------------------------------------------------------- 5. a log from another robot, or several
+
+def _log(path, robot=None, rows=3, columns=("t", "meas_x", "meas_alpha", "meas_theta", "torque_T_r", "torque_T_l")):
+    """A small log in simulate --log's layout, with ``robot``'s fingerprint column (None: without)."""
+    header = list(columns) + ([] if robot is None else ["robot_fingerprint"])
+    lines = [",".join(header)]
+    for k in range(rows):
+        values = [k * 0.01] + [0.0] * (len(columns) - 1) + ([] if robot is None else [int(robot.fingerprint(), 16)])
+        lines.append(",".join(repr(v) for v in values))
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_a_log_says_which_robot_it_is_from_and_identify_refuses_another_one(tmp_path):
+    from twabr_drake.errors import InputError
+    from twabr_drake.hardware.identify import check_log_robots, log_robots, read_log
+    from twabr_drake.model.params import packaged_params_path
+    from twabr_drake.model.robot_file import load_robot
+
+    bug = load_robot()
+    nxt = load_robot(packaged_params_path().parent / "nxtway_gs.yaml")
+    assert bug.fingerprint() != nxt.fingerprint()
+    logs = {str(p): read_log(p) for p in (_log(tmp_path / "bug.csv", bug), _log(tmp_path / "nxt.csv", nxt),
+                                          _log(tmp_path / "old.csv"))}
+    assert log_robots(logs[str(tmp_path / "bug.csv")], "bug") == {bug.fingerprint()}  # exact through a float
+    assert log_robots(logs[str(tmp_path / "old.csv")], "old") == set()
+    bug_log, nxt_log, old_log = logs.values()
+    check_log_robots({"bug.csv": bug_log, "old.csv": old_log}, bug)  # its own robot, and a log of no robot said
+    with pytest.raises(InputError, match=rf"--log nxt.csv: from robot fingerprint {nxt.fingerprint()}, not from the "
+                       rf"--params robot 'balancebug' \(.*fingerprint {bug.fingerprint()}\): .*--allow-other-robot"):
+        check_log_robots({"nxt.csv": nxt_log}, bug)
+    with pytest.raises(InputError, match=r"the logs are from 2 robots .*identify one robot at a time, or give "
+                       r"--allow-other-robot"):
+        check_log_robots({"bug.csv": bug_log, "nxt.csv": nxt_log}, bug)
+    with pytest.raises(InputError, match="the logs are from 2 robots"):  # even when one of them is --params'
+        check_log_robots({"bug.csv": bug_log, "nxt.csv": nxt_log}, nxt)
+    check_log_robots({"bug.csv": bug_log, "nxt.csv": nxt_log}, bug, allow_other_robot=True)  # told
+
+
+def test_twabr_identify_on_a_nxtway_log_with_the_balancebug_prior_exits_2_unless_told(tmp_path):
+    """The tester's case, end to end: simulate --log on the NXTway-GS (its fingerprint in the log),
+    identify with the packaged BalanceBug prior: exit 2, one line; --allow-other-robot: it runs."""
+    from conftest import run_cli
+    from twabr_drake.model.params import packaged_params_path
+
+    log = tmp_path / "nxt.csv"
+    sim = run_cli("simulate", "--params", str(packaged_params_path().parent / "nxtway_gs.yaml"), "--controller",
+                  "observer", "--excite", "--duration", "12", "--log", str(log))
+    assert log.exists(), sim.stderr
+    run = run_cli("identify", "--log", str(log))
+    assert run.returncode == 2 and len(run.stderr.strip().splitlines()) == 1, run.stderr
+    assert "not from the --params robot 'balancebug'" in run.stderr and "--allow-other-robot" in run.stderr
+    both = run_cli("identify", "--log", str(log), "--log", str(log), "--params",
+                   str(packaged_params_path().parent / "nxtway_gs.yaml"))
+    assert both.returncode == 0, both.stderr  # the same robot twice, and its own prior
+    told = run_cli("identify", "--log", str(log), "--allow-other-robot")
+    assert told.returncode == 0, told.stderr
+
+
+# ---------------------------------------------------------------- 8. a log larger than the job could need
+
+def test_a_1_gib_log_is_refused_by_its_size_before_it_is_read(tmp_path):
+    """The tester's file: a valid header, then NUL bytes to 1 GiB (it ran past 60 s at 818 MB).
+    A sparse file: the test costs no disk. Refused by size (fstat), before a row is read."""
+    import resource
+    import time
+
+    from conftest import run_cli
+    from twabr_drake.errors import InputError
+    from twabr_drake.hardware.identify import MAX_LOG_SECONDS, max_log_bytes, read_log
+
+    path = tmp_path / "big.csv"
+    header = "t,x,v,alpha,alpha_dot,theta,theta_dot,meas_x,meas_alpha,meas_theta,command_T_r,command_T_l," \
+             "torque_T_r,torque_T_l\n"
+    with open(path, "w") as f:
+        f.write(header)
+        f.truncate(2**30)
+    assert path.stat().st_size == 2**30
+    assert max_log_bytes(14, 0.01) < 2**30 and MAX_LOG_SECONDS == 3600  # an hour at 100 Hz of 14 columns
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    start = time.process_time()
+    with pytest.raises(InputError, match=r"big.csv: 1073741824 bytes, more than an identification could need: at "
+                       r"most \d+ bytes \(1 h of 14 columns at 10 ms\)"):
+        read_log(path, 0.01)
+    assert time.process_time() - start < 1.0
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 50_000  # kB: nothing of it was read
+    run = run_cli("identify", "--log", str(path), timeout=60)
+    assert run.returncode == 2 and len(run.stderr.strip().splitlines()) == 1, run.stderr[-2000:]
+    assert "more than an identification could need" in run.stderr
+
+
+def test_a_log_within_the_size_bound_but_with_no_line_end_is_refused_in_bounded_memory(tmp_path):
+    """Below the size bound (with the default 1 kHz assumption, 1 GiB passes it), the rows are
+    read line by line: a 'row' of 200 MB of NUL bytes is refused after one line's worth."""
+    import resource
+
+    from twabr_drake.errors import InputError
+    from twabr_drake.hardware.identify import max_log_bytes, read_log
+
+    path = tmp_path / "nul.csv"
+    with open(path, "w") as f:
+        f.write("t,meas_x,meas_alpha,meas_theta,torque_T_r,torque_T_l\n")
+        f.truncate(200 * 2**20)
+    assert path.stat().st_size < max_log_bytes(6)
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    with pytest.raises(InputError, match=r"nul.csv: row 1 is longer than 152 characters"):
+        read_log(path)
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 50_000  # kB
+
+
+def test_a_fifo_as_a_log_is_refused_without_waiting(tmp_path):
+    import os
+
+    from twabr_drake.errors import InputError
+    from twabr_drake.hardware.identify import read_log
+
+    os.mkfifo(tmp_path / "pipe.csv")
+    with pytest.raises(InputError, match="not a regular file"):
+        read_log(tmp_path / "pipe.csv")

@@ -26,8 +26,9 @@ def heavier(tmp_path_factory):
 
 
 def test_identify_from_a_simulated_excite_log(heavier):
+    # the log is of the heavier robot's file (its fingerprint), the prior the packaged one: told (issue 31)
     out = run_cli("identify", "--log", heavier / "excite.csv", "--output", heavier / "identified.yaml", "--plot",
-                  heavier / "identify.png", "--json", check=True)
+                  heavier / "identify.png", "--json", "--allow-other-robot", check=True)
     report = json.loads(out.stdout)
     truth = load_params(heavier / "heavier.yaml")
     true_pi, size = lumped_values(truth), lumped_sizes(truth)
@@ -43,7 +44,8 @@ def test_identify_from_a_simulated_excite_log(heavier):
     fit = report["validation_fit"]
     assert fit["theta"] > 90 and fit["theta"] > fit["prior"]["theta"]
     # identify replaces its own earlier result (a rerun), never another robot file unless --overwrite
-    again = run_cli("identify", "--log", heavier / "excite.csv", "--output", heavier / "identified.yaml")
+    again = run_cli("identify", "--log", heavier / "excite.csv", "--output", heavier / "identified.yaml",
+                    "--allow-other-robot")
     assert again.returncode == 0, again.stderr
     assert load_robot(heavier / "identified.yaml").params == identified
     refused = run_cli("identify", "--log", heavier / "excite.csv", "--output", heavier / "heavier.yaml")

@@ -23,8 +23,12 @@ def test_log_columns_and_their_meaning(tmp_path, params):
     out = json.loads(proc.stdout)
     header, data = read(log)
     assert header == ["t", *STATES, "meas_x", "meas_alpha", "meas_theta", *(f"est_{s}" for s in STATES),
-                      "command_T_r", "command_T_l", "torque_T_r", "torque_T_l"]
+                      "command_T_r", "command_T_l", "torque_T_r", "torque_T_l", "robot_fingerprint"]
     col = {name: data[:, i] for i, name in enumerate(header)}
+    from twabr_drake.model.robot_file import load_robot
+
+    # the robot's fingerprint, the integer its 12 hex digits spell, on every row (issue 31: identify checks it)
+    assert np.all(col["robot_fingerprint"] == int(load_robot().fingerprint(), 16))
     assert len(data) == 200 == out["log_rows"] and np.allclose(np.diff(col["t"]), params.sample_time)
     # row k: the command computed at t_k from the estimate at t_k, u = -K xi + N r
     K, N = np.array(out["K"]), np.array(out["N"])
@@ -45,7 +49,8 @@ def test_mpc_log_has_the_solves(tmp_path):
     proc = run_cli("simulate", "--controller", "mpc", "--theta0", "0.1", "--duration", "0.5", "--log", log)
     assert proc.returncode == 5, proc.stderr  # 0.5 s do not settle: exit 5, the log written
     header, data = read(log)
-    assert header[-5:] == ["mpc_status", "mpc_iterations", "mpc_solve_time_s", "mpc_fallback", "mpc_max_slack"]
+    assert header[-6:] == ["mpc_status", "mpc_iterations", "mpc_solve_time_s", "mpc_fallback", "mpc_max_slack",
+                           "robot_fingerprint"]
     assert "est_x" not in header and len(data) == 50
     assert np.all(data[:, header.index("mpc_status")] == 1) and np.all(data[:, header.index("mpc_solve_time_s")] > 0)
 

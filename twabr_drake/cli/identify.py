@@ -21,6 +21,9 @@ def add_parser(sub, func):
                    "(default: the packaged BalanceBug)")
     p.add_argument("--output", metavar="ROBOT.yaml",
                    help="write the identified robot file (replacing only an earlier result of identify)")
+    p.add_argument("--allow-other-robot", action="store_true", help="take logs from another robot than --params, "
+                   "or from several robots at once (each log's robot_fingerprint column says which robot it is from; "
+                   "without this flag such logs are refused)")
     p.add_argument("--overwrite", action="store_true", help="replace an --output file that identify did not write")
     p.add_argument("--rotor", choices=["lab", "relative"], default="lab", help="rotor inertia convention")
     p.add_argument("--plot", metavar="FILE.png", help="measured vs identified on the held-out data")

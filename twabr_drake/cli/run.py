@@ -84,7 +84,8 @@ def cmd_run(args):
                               log_path, link=link, lockstep=args.lockstep, restore_signals=False,
                               reference_rates=rates_of(plan), visualize=visualize, options=options,
                               max_sensor_age=args.sensor_timeout, max_command_latency=args.max_lag,
-                              excitation=excitation, wiring=Wiring.from_robot(robot), allow_v1=args.allow_v1)
+                              excitation=excitation, wiring=Wiring.from_robot(robot), allow_v1=args.allow_v1,
+                              log_fingerprint=robot.fingerprint())
     except ConnectionError as err:
         sys.stderr.write(f"twabr run: {err}; robot not armed\n")
         if scratch:

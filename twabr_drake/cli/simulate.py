@@ -78,7 +78,7 @@ def cmd_simulate(args):
     out.update(reference_mode=plan.mode, reference_ramp_time_s=plan.ramp_time,
                reference_rates=list(rates_of(plan) or [None, None]))
     if args.log:
-        out["log_rows"] = write_run_log(result, args.log)
+        out["log_rows"] = write_run_log(result, args.log, robot.fingerprint())
     if args.animate:
         from twabr_drake.reporting.animation import write_animation  # Meshcat: only when asked for
 

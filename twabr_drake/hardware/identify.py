@@ -65,11 +65,14 @@ measured output.
 
 from __future__ import annotations
 
+import array
 import csv
 import dataclasses
 import functools
 import json
 import math
+import os
+import stat
 from pathlib import Path
 
 import numpy as np
@@ -82,6 +85,7 @@ from twabr_drake.model.params import PACKAGED_ROBOTS, PARAM_SPECS, RobotParams, 
 from twabr_drake.model.robot_file import load_robot
 from twabr_drake.model.settings import SENSOR_FRAMES_PER_PERIOD
 from twabr_drake.model.yaml_input import read_yaml
+from twabr_drake.simulation.run_log import FINGERPRINT_COLUMN  # a log's robot: its fingerprint as an integer
 
 # Parameters the data are asked about; the rest (r, b, g, gamma) are measured with a ruler or known.
 UNKNOWN_PARAMS = ("M", "m", "l", "Jxx", "Jyy", "Jzz", "Jwa", "Jwd", "Jra", "Jrd", "c_r", "c_l")
@@ -100,6 +104,15 @@ VALIDATION_FRACTION = 0.25  # the last quarter of every log is held out
 VALIDATION_WINDOW = 0.3  # s, open-loop simulation windows of the validation
 RK4_SUBSTEPS = 4  # per control period, in the validation's simulation
 Z95 = 1.959963984540054  # two-sided 95 % quantile of the normal distribution
+# The largest log identify reads, refused by its size before a byte is read (issue 31: a 1 GiB file ran past
+# 60 s at 818 MB). An identification experiment is 60 s (`twabr run --excite`); an hour is sixty of them, more
+# than any fit needs, and its regressor (3 x 7 x 360000 values at 100 Hz, 60 MB) still fits in memory. The
+# bound in bytes: an hour of rows at the robot's sample time, each of the header's columns at most
+# MAX_VALUE_CHARS (a float's repr, "-1.2345678901234567e-05", and its comma), plus the header.
+MAX_LOG_SECONDS = 3600.0
+MAX_VALUE_CHARS = 25
+MAX_HEADER_BYTES = 65536
+LOG_SAMPLE_TIME = 0.001  # s, the sample time the bound assumes when none is given (1 kHz: faster than any robot here)
 
 
 # ------------------------------------------------------------------ the regressor
@@ -214,24 +227,72 @@ class Segment:
     theta_dot: np.ndarray | None = None  # (n,) the gyro's pitch rate (rad/s), if the log has it
 
 
-def read_log(path) -> dict:
-    """A ``twabr run --log`` or ``twabr simulate --log`` CSV as a dict of float arrays."""
+def max_log_bytes(columns: int, sample_time: float | None = None) -> int:
+    """The size of the largest log identify reads: MAX_LOG_SECONDS of rows at ``sample_time``
+    (default LOG_SAMPLE_TIME), each of ``columns`` values at most MAX_VALUE_CHARS, and the header."""
+    rows = MAX_LOG_SECONDS / (sample_time or LOG_SAMPLE_TIME)
+    return int(MAX_HEADER_BYTES + rows * (columns * MAX_VALUE_CHARS + 2))
+
+
+def read_log(path, sample_time: float | None = None) -> dict:
+    """A ``twabr run --log`` or ``twabr simulate --log`` CSV as a dict of float arrays, read in
+    bounded memory: a regular file (no FIFO or device), refused by its size before its rows are
+    read when larger than :func:`max_log_bytes` (``sample_time``: the robot's, s), and line by line,
+    a line longer than any row twabr writes refused as it is read."""
     try:
-        with open(path, newline="") as f:
-            rows = list(csv.reader(f))
+        # O_NONBLOCK: opening a FIFO must not wait for a writer; fstat then refuses it
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0))
     except OSError as err:
         raise InputError(f"--log: cannot read {str(path)!r}: {err.strerror}") from None
-    except (UnicodeDecodeError, csv.Error) as err:
-        raise InputError(f"--log {path}: not a CSV file ({err})") from None
-    if len(rows) < 2:
-        raise InputError(f"--log {path}: needs a header and rows")
-    header = rows[0]
     try:
-        data = np.array([[float(v) for v in row] for row in rows[1:] if row], dtype=float)
-    except ValueError:
-        raise InputError(f"--log {path}: every value must be a number") from None
-    if data.ndim != 2 or data.shape[1] != len(header):
-        raise InputError(f"--log {path}: every row needs {len(header)} values")
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            raise InputError(f"--log {path}: not a regular file (a FIFO, a device or a folder)")
+        f = os.fdopen(fd, "r", newline="", encoding="utf-8")
+    except BaseException:
+        os.close(fd)
+        raise
+    with f:
+        try:
+            head = f.readline(MAX_HEADER_BYTES + 1)
+            if len(head) > MAX_HEADER_BYTES:
+                raise InputError(f"--log {path}: its first line (the header) is longer than {MAX_HEADER_BYTES} "
+                                 "characters: not a log of twabr run --log or simulate --log")
+            header = next(csv.reader([head]), [])
+            if not header:
+                raise InputError(f"--log {path}: needs a header and rows")
+            limit = max_log_bytes(len(header), sample_time)
+            if info.st_size > limit:
+                raise InputError(f"--log {path}: {info.st_size} bytes, more than an identification could need: at "
+                                 f"most {limit} bytes ({MAX_LOG_SECONDS / 3600:g} h of {len(header)} columns at "
+                                 f"{1e3 * (sample_time or LOG_SAMPLE_TIME):g} ms)")
+            line_limit = len(header) * MAX_VALUE_CHARS + 2
+            values = array.array("d")
+            rows = 0
+            while True:
+                line = f.readline(line_limit + 1)
+                if not line:
+                    break
+                if len(line) > line_limit:
+                    raise InputError(f"--log {path}: row {rows + 1} is longer than {line_limit} characters, more "
+                                     f"than {len(header)} numbers take: not a log row")
+                row = next(csv.reader([line]), [])
+                if not row:
+                    continue
+                if len(row) != len(header):
+                    raise InputError(f"--log {path}: every row needs {len(header)} values")
+                try:
+                    values.extend(float(v) for v in row)
+                except ValueError:
+                    raise InputError(f"--log {path}: every value must be a number") from None
+                rows += 1
+        except OSError as err:
+            raise InputError(f"--log: cannot read {str(path)!r}: {err.strerror}") from None
+        except (UnicodeDecodeError, csv.Error) as err:
+            raise InputError(f"--log {path}: not a CSV file ({err})") from None
+    if rows == 0:
+        raise InputError(f"--log {path}: needs a header and rows")
+    data = np.frombuffer(values, dtype=float).reshape(rows, len(header))
     return {name: data[:, i] for i, name in enumerate(header)}
 
 
@@ -687,8 +748,44 @@ class Identification:
                 "logs": self.sources, "samples": self.samples}
 
 
-def identify(paths, prior_robot=None, rotor: str = "lab", validation_fraction: float = VALIDATION_FRACTION):
-    """Identify from one or more log files (see the module docstring); returns :class:`Identification`."""
+def log_robots(log: dict, path) -> set:
+    """The fingerprints (12 hex digits) of the robots a log says it is from (its ``robot_fingerprint``
+    column, written by ``twabr run --log`` and ``simulate --log``); empty for a log without it."""
+    column = log.get(FINGERPRINT_COLUMN)
+    if column is None:
+        return set()
+    values = set(np.unique(column[np.isfinite(column)]).tolist())
+    if any(not (v == int(v) and 0 <= v < 16**12) for v in values):
+        raise InputError(f"--log {path}: {FINGERPRINT_COLUMN} must hold a robot's fingerprint (12 hex digits as an "
+                         "integer, as twabr writes it)")
+    return {f"{int(v):012x}" for v in values}
+
+
+def check_log_robots(logs: dict, robot, allow_other_robot: bool = False) -> None:
+    """Refuse logs ({path: log}) from another robot than ``robot`` (the prior, ``--params``), or from
+    several robots at once, unless ``allow_other_robot``: a fit mixing robots, or one started from
+    another robot's prior, is no robot's. Logs without a fingerprint column (older ones) are not judged."""
+    if allow_other_robot:
+        return
+    found = {path: log_robots(log, path) for path, log in logs.items()}
+    every = set().union(*found.values()) if found else set()
+    if len(every) > 1:
+        which = "; ".join(f"{path}: {', '.join(sorted(fps))}" for path, fps in found.items() if fps)
+        raise InputError(f"--log: the logs are from {len(every)} robots (fingerprints {which}): identify one robot "
+                         "at a time, or give --allow-other-robot")
+    mine = robot.fingerprint()
+    for path, fps in found.items():
+        if fps and fps != {mine}:
+            raise InputError(f"--log {path}: from robot fingerprint {next(iter(fps))}, not from the --params robot "
+                             f"{robot.name!r} ({robot.source}, fingerprint {mine}): give that robot's file as "
+                             "--params, or --allow-other-robot")
+
+
+def identify(paths, prior_robot=None, rotor: str = "lab", validation_fraction: float = VALIDATION_FRACTION,
+             allow_other_robot: bool = False):
+    """Identify from one or more log files (see the module docstring); returns :class:`Identification`.
+    Logs from another robot than ``prior_robot``, or from several, are refused unless ``allow_other_robot``
+    (:func:`check_log_robots`)."""
     robot = prior_robot if prior_robot is not None and not isinstance(prior_robot, (str, Path)) \
         else load_robot(prior_robot)
     prior = robot.params
@@ -697,8 +794,10 @@ def identify(paths, prior_robot=None, rotor: str = "lab", validation_fraction: f
     if not 0 < validation_fraction < 1:
         raise InputError(f"validation fraction must be in (0, 1), got {validation_fraction!r}")
     As, bs, held_out, sources, samples = [], [], [], [], 0
+    logs = {str(path): read_log(path, prior.sample_time) for path in paths}
+    check_log_robots(logs, robot, allow_other_robot)
     for path in paths:
-        seg = segment_from_log(read_log(path), str(path))
+        seg = segment_from_log(logs[str(path)], str(path))
         signals, tau = filtered_signals(seg, prior, filter_tau)
         n = seg.t.size
         split = int(round(n * (1 - validation_fraction)))
@@ -815,7 +914,8 @@ def identify_command(args, print_json=None) -> int:
     if output and Path(output).exists() and not getattr(args, "overwrite", False) and not _written_by_identify(output):
         raise InputError(f"--output {output} exists and was not written by twabr identify: identify does not "
                          "replace a robot file (give another name, or --overwrite)")
-    result = identify(logs, getattr(args, "params", None), getattr(args, "rotor", None) or "lab")
+    result = identify(logs, getattr(args, "params", None), getattr(args, "rotor", None) or "lab",
+                      allow_other_robot=getattr(args, "allow_other_robot", False))
     if output:
         write_robot_file(result, getattr(args, "params", None), output)
     if getattr(args, "plot", None):

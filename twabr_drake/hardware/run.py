@@ -23,6 +23,7 @@ from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 
 from twabr_drake.hardware.driver import FAULT_DISARM, FAULT_LOG, LATENCY_HOLD, NO_FAULT, STATUS_NAMES, ArmRefused, HardwareDriver, LatencyLimits
 from twabr_drake.hardware.latency import delay_tolerance
+from twabr_drake.simulation.run_log import FINGERPRINT_COLUMN, fingerprint_value
 from twabr_drake.hardware.wiring_faults import Wiring
 from twabr_drake.model.params import RobotParams
 from twabr_drake.model.plant import INPUT_NAMES, MEASUREMENT_NAMES, STATE_NAMES
@@ -103,8 +104,10 @@ class RunLog(LeafSystem):
     ``on_error(message)`` (the run makes it a fault: zero torque, DISARM).
     """
 
-    def __init__(self, path, Ts: float, columns: dict, on_error=None):
+    def __init__(self, path, Ts: float, columns: dict, on_error=None, fingerprint: str | None = None):
         super().__init__()
+        # the robot's fingerprint, a last column robot_fingerprint (run_log.fingerprint_value): twabr identify checks it
+        self._fingerprint = None if fingerprint is None else [fingerprint_value(fingerprint)]
         self.path = str(path)
         self.on_error = on_error
         self.error = None
@@ -113,7 +116,8 @@ class RunLog(LeafSystem):
         except OSError as err:
             raise InputError(f"--log: cannot write {str(path)!r}: {err.strerror}") from None
         self._writer = csv.writer(self._file)
-        self._writer.writerow(["t", *(label for labels in columns.values() for label in labels)])
+        self._writer.writerow(["t", *(label for labels in columns.values() for label in labels),
+                               *([FINGERPRINT_COLUMN] if fingerprint is not None else [])])
         self._ports = [self.DeclareVectorInputPort(name, len(labels)) for name, labels in columns.items()]
         self.rows = 0
         self.DeclarePeriodicPublishEvent(Ts, Ts / 2, self.WriteRow)
@@ -124,6 +128,8 @@ class RunLog(LeafSystem):
         values = [context.get_time()]
         for port in self._ports:
             values += port.Eval(context).tolist()
+        if self._fingerprint is not None:
+            values += self._fingerprint
         try:
             self._writer.writerow(values)
         except OSError as err:
@@ -257,7 +263,8 @@ def run_on_robot(url: str, params: RobotParams, controller: str = DEFAULT_CONTRO
                  lockstep: bool = False, restore_signals: bool = True, reference_rates=None, visualize=None,
                  options: LoopOptions | None = None, max_sensor_age: float | None = None,
                  max_command_latency: float | None = None, limits: LatencyLimits | None = None,
-                 excitation=None, wiring: Wiring = Wiring(), allow_v1: bool = False) -> RunResult:
+                 excitation=None, wiring: Wiring = Wiring(), allow_v1: bool = False,
+                 log_fingerprint: str | None = None) -> RunResult:
     """Arm, run the diagram with the driver in place of the plant for ``duration``
     seconds (wall clock; robot periods in ``lockstep``), or until a fault or a stop
     signal, disarm, and report. Raises ConnectionError (``ArmRefused`` among them)
@@ -276,6 +283,7 @@ def run_on_robot(url: str, params: RobotParams, controller: str = DEFAULT_CONTRO
     ``wiring``: how the robot is wired (the robot file's ``sensors:`` and ``actuator:`` keys,
     ``Wiring.from_robot``), undone by the driver on every frame. ``allow_v1``: arm a robot that
     speaks protocol v1 only (its latency cannot be measured); else it is refused (``ArmRefused``).
+    ``log_fingerprint``: the robot's (``RobotConfig.fingerprint()``), a last column of the log.
     At the end, DISARM is confirmed by the robot's flags and retried (``confirm_disarm``): a robot
     still ARMED after it is a fault (``FAULT_DISARM``), ``timing["robot_disarmed"]`` says which."""
     if not np.isfinite(duration) or duration <= 0:
@@ -301,7 +309,8 @@ def run_on_robot(url: str, params: RobotParams, controller: str = DEFAULT_CONTRO
             columns = _log_columns(loop)
             run_log = builder.AddNamedSystem("run_log", RunLog(log_path, params.sample_time,
                                                                {name: labels for name, (_, labels) in columns.items()},
-                                                               on_error=lambda text, t: driver.set_fault(FAULT_LOG, text, t)))
+                                                               on_error=lambda text, t: driver.set_fault(FAULT_LOG, text, t),
+                                                               fingerprint=log_fingerprint))
             for name, (port, _) in columns.items():
                 builder.Connect(closed_loop.GetOutputPort(port), run_log.GetInputPort(name))
         diagram = builder.Build()

@@ -35,8 +35,19 @@ def log_columns(logs) -> list:
     return columns
 
 
-def write_run_log(result, path) -> int:
-    """Write ``result`` (a SimulationResult) to ``path`` as CSV; returns the number of rows."""
+FINGERPRINT_COLUMN = "robot_fingerprint"  # the last column, when the robot is known (twabr identify checks it)
+
+
+def fingerprint_value(fingerprint: str) -> int:
+    """A robot's fingerprint (12 hex digits, ``RobotConfig.fingerprint()``) as the log's number: the
+    integer it spells (48 bits: exact as a float, so every CSV reader keeps it)."""
+    return int(fingerprint, 16)
+
+
+def write_run_log(result, path, fingerprint: str | None = None) -> int:
+    """Write ``result`` (a SimulationResult) to ``path`` as CSV; returns the number of rows.
+    ``fingerprint``: the simulated robot's (``RobotConfig.fingerprint()``), written in a last
+    column ``robot_fingerprint`` (see :func:`fingerprint_value`)."""
     logs, n = result.logs, len(result.t) - 1
     blocks = [result.t[None, :n], logs["state"][:, :n], logs["measurement"][:, :n]]
     if "estimate" in logs:
@@ -51,6 +62,11 @@ def write_run_log(result, path) -> int:
     rows = np.vstack(blocks).T
     with open(path, "w", newline="") as f:
         writer = csv.writer(f)
-        writer.writerow(log_columns(logs))
-        writer.writerows(rows.tolist())
+        if fingerprint is None:
+            writer.writerow(log_columns(logs))
+            writer.writerows(rows.tolist())
+        else:
+            value = fingerprint_value(fingerprint)
+            writer.writerow([*log_columns(logs), FINGERPRINT_COLUMN])
+            writer.writerows(row + [value] for row in rows.tolist())
     return n
