@@ -1,9 +1,11 @@
-"""The ``twabr`` command line: one module per command, the shared flags in
-:mod:`twabr_drake.cli.common`.
+"""The ``twabr`` command line behind :func:`twabr_drake.cli.main` (which imports this module
+with a Ctrl-C during the imports made an exit 130 of one line): the parser of every command
+(one module per command, the shared flags in :mod:`twabr_drake.cli.common`) and the exit codes.
 
 Every sub-command takes ``--params FILE`` (default: the packaged BalanceBug) and
 prints a readable report, or one JSON object on stdout with ``--json``. Bad
-input is one line on stderr and exit code 2.
+input is one line on stderr and exit code 2; Ctrl-C at any moment exit code 130
+and one line.
 """
 
 from __future__ import annotations
@@ -37,8 +39,8 @@ def build_parser():
     parser = Parser(prog="twabr", description="Two-wheeled auto-balancing robot with Drake")
     parser.add_argument("--version", action="version", version=f"twabr-drake {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
-    # the module's names are looked up here, at build time (so a test may replace one)
-    module = sys.modules[__name__]
+    # the package's names are looked up here, at build time (so a test may replace one: twabr_drake.cli.cmd_run)
+    module = sys.modules["twabr_drake.cli"]
     linear.add_parsers(sub, module.cmd_linearize, module.cmd_discretize)
     simulate.add_parser(sub, module.cmd_simulate)
     design.add_parser(sub, module.cmd_design)
@@ -54,26 +56,43 @@ def build_parser():
     return parser
 
 
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports a program Ctrl-C ended
+
+
+def interrupted(err: BaseException) -> bool:
+    """Whether ``err`` is, or was caused by, a KeyboardInterrupt: a Ctrl-C inside an extension
+    module's import surfaces as its ``ImportError: initialization failed`` (pybind11), the
+    KeyboardInterrupt as its cause."""
+    seen = set()
+    while err is not None and id(err) not in seen:
+        if isinstance(err, KeyboardInterrupt):
+            return True
+        seen.add(id(err))
+        err = err.__cause__ or err.__context__
+    return False
+
+
 def main(argv=None):
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    command = "twabr"
     try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        command = f"twabr {args.command}"
         check_output_paths(args)  # before any work: a bad --plot/--log/--truth fails at once
         return args.func(args)
     except InputError as err:  # any other exception is a bug: its traceback shows
-        sys.stderr.write(f"twabr {args.command}: error: {err}\n")
+        sys.stderr.write(f"{command}: error: {err}\n")
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
-        sys.stderr.write(f"twabr {args.command}: interrupted\n")
-        return 130
+        sys.stderr.write(f"{command}: interrupted\n")
+        return EXIT_INTERRUPTED
     except BrokenPipeError:  # the reader left (| head): no traceback, and none at exit either
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 1
-    except Exception:  # a bug: say so, then the traceback (raised on: a test sees it, Python exits 1)
-        sys.stderr.write(f"twabr {args.command}: internal error: this is a bug of twabr-drake, not in your input; "
+    except Exception as err:  # a bug: say so, then the traceback (raised on: a test sees it, Python exits 1)
+        if interrupted(err):  # Ctrl-C inside a lazy import (design --auto, identify, codegen load more on demand)
+            sys.stderr.write(f"{command}: interrupted\n")
+            return EXIT_INTERRUPTED
+        sys.stderr.write(f"{command}: internal error: this is a bug of twabr-drake, not in your input; "
                          "please report it with the command line and the traceback below\n")
         raise
-
-
-if __name__ == "__main__":
-    sys.exit(main())
