@@ -89,11 +89,18 @@ def soak(mode: str, duration: float, folder: Path) -> dict:
         memory["run"].append((now, rss_mb(host.pid)))
         time.sleep(1.0)
     out, err = host.communicate()
-    emu_out, _ = emu.communicate(timeout=120)
+    try:  # the emulator ends with its session (a holding robot after --run-out)
+        emu_out, _ = emu.communicate(timeout=120)
+    except subprocess.TimeoutExpired:
+        emu.kill()
+        emu_out, _ = emu.communicate()
     emu_lines += emu_out.splitlines()
     report = json.loads(out) if out.strip() else {}
-    with open(folder / "truth.csv") as f:
-        rows = list(csv.DictReader(f))
+    try:
+        with open(folder / "truth.csv") as f:
+            rows = list(csv.DictReader(f))
+    except OSError:
+        rows = []
     armed = [abs(float(r["theta"])) for r in rows if r["armed"] == "1"]
     return {
         "mode": mode, "duration_s": duration, "exit_code": host.returncode, "message": report.get("message"),
@@ -102,6 +109,7 @@ def soak(mode: str, duration: float, folder: Path) -> dict:
         "realtime": [line for line in err.splitlines() + emu_lines if "real-time" in line],
         "memory": {name: memory_summary(samples) for name, samples in memory.items()},
         "emulator_summary": next((line for line in emu_lines if "the robot " in line), None),
+        "run_stderr_tail": err[-2000:],
     }
 
 

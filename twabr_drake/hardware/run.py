@@ -13,6 +13,7 @@ from twabr_drake.errors import InputError
 
 import csv
 import ctypes
+import gc
 import dataclasses
 import os
 import signal
@@ -199,6 +200,11 @@ def request_realtime(priority: int = 50) -> str:
             parts.append(f"memory not locked ({os.strerror(ctypes.get_errno())})")
     except (OSError, AttributeError) as err:
         parts.append(f"memory not locked ({err})")
+    # the imports' objects (Drake, NumPy, SciPy: most of the heap) out of the cyclic collector's reach,
+    # so a full collection in the loop does not walk them (a pause of its own, 100 ms at 350 MB)
+    gc.collect()
+    gc.freeze()
+    parts.append(f"{gc.get_freeze_count()} objects frozen for the garbage collector")
     return "real-time: " + "; ".join(parts)
 
 
