@@ -59,6 +59,9 @@ def cmd_run(args):
         print(f"twabr run: {where} on {args.port}, {args.duration} s ({mode}); Ctrl-C disarms", flush=True)
     if args.realtime:
         print(f"twabr run: {request_realtime()}", file=say, flush=True)
+    elif not args.lockstep:
+        print("twabr run: normal priority: a busy computer may starve the loop (--realtime asks for SCHED_FIFO: "
+              "root, CAP_SYS_NICE or `chrt -f 50 twabr run ...`)", file=say, flush=True)
     if args.onboard:
         if not Wiring.from_robot(robot).is_identity:
             raise InputError(f"--onboard: {robot.source} states a wiring fix (sensors: invert_encoder, swap_encoders, "
