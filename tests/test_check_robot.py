@@ -255,6 +255,11 @@ def test_commands_find_the_fault_and_the_patched_file_balances(tmp_path, lockste
     assert failed == {"motor_sign_r"} if lockstep else failed - {"link"} == {"motor_sign_r"}
     assert {"name", "passed", "measured", "expected"} <= set(report["checks"][0])
     assert load_robot(patched).actuator.invert_motor == ("r",)
+    # the robot file's comments and layout are kept (issue 31: a round trip, not a dump of the data)
+    from twabr_drake.model.params import packaged_params_path
+
+    kept = patched.read_text().splitlines()
+    assert [line for line in packaged_params_path().read_text().splitlines() if line not in kept] == []
     # The patched run in lockstep either way: whether the patch balances is the wiring's doing, not the clock's.
     # In real time on the shared 2-core development machine a 10 s run overran twabr run's own 0.1 s lag limit
     # even without under-load (max lag 133 ms, the balance itself within 0.021 rad): that is the run's real-time

@@ -272,3 +272,16 @@ def test_twabr_run_a_v1_robot_needs_allow_v1_and_says_its_latency_is_not_measure
     assert run.returncode == 0, run.stderr + run.stdout
     lines = [line for line in run.stdout.splitlines() if "latency cannot be measured" in line]
     assert len(lines) == 1 and "protocol version 1 (--allow-v1)" in lines[0]
+
+
+def test_check_robot_arms_a_v1_robot_only_with_allow_v1_and_says_its_latency_is_not_measured():
+    """check-robot arms the robot (after its stand checks) through the same driver: without
+    --allow-v1 a v1 robot's ARM is refused (the driver's test above), with it one line says so."""
+    from twabr_drake.cli import build_parser
+    from twabr_drake.cli.check_robot import driver_v1_note
+
+    parser = build_parser()
+    told = parser.parse_args(["check-robot", "--port", "loop://", "--allow-v1"])
+    assert told.allow_v1 is True and parser.parse_args(["check-robot", "--port", "loop://"]).allow_v1 is False
+    assert "latency cannot be measured" in driver_v1_note(told)
+    assert driver_v1_note(parser.parse_args(["check-robot", "--port", "loop://"])) is None

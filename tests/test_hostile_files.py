@@ -296,3 +296,32 @@ def test_a_fifo_as_a_log_is_refused_without_waiting(tmp_path):
     os.mkfifo(tmp_path / "pipe.csv")
     with pytest.raises(InputError, match="not a regular file"):
         read_log(tmp_path / "pipe.csv")
+
+
+# ---------------------------------------------------------------- 9. --write-patched keeps comments and layout
+
+def test_the_patched_robot_file_keeps_every_comment_and_line_it_does_not_patch():
+    """check-robot --write-patched dropped every comment (a yaml.safe_dump of the data). Now the
+    robot file's text goes through a round-trip YAML library: only the patched lines change."""
+    import yaml
+
+    from twabr_drake.cli.check_robot import PATCHED_HEADER, patched_text
+    from twabr_drake.hardware.check_robot import apply_patch
+    from twabr_drake.model.params import packaged_params_path
+
+    original = (packaged_params_path().parent / "nxtway_gs_motor.yaml").read_text()
+    assert "actuator:" in original and "sensors:" not in original
+    patch = {"actuator": {"invert_motor": ["r"], "deadband": 0.012}, "sensors": {"imu_rotation": [1, 2, 3]}}
+    text = patched_text(original, patch, "nxtway_gs_motor.yaml")
+    assert yaml.safe_load(text) == apply_patch(yaml.safe_load(original), patch)  # the same data as before
+    assert text.startswith(PATCHED_HEADER.format(name="nxtway_gs_motor.yaml"))
+    kept = text.splitlines()
+    patched_keys = ("invert_motor:", "deadband:")
+    for line in original.splitlines():
+        if not line.strip().startswith(patched_keys):
+            assert line in kept, line  # every comment, blank line and unpatched key as it was
+    assert "  invert_motor: [r]" in kept and "sensors:" in kept and "  imu_rotation: [1, 2, 3]" in kept
+    # patched again: one header, not two
+    again = patched_text(text, {"actuator": {"deadband": 0.02}}, "nxtway_gs_motor.yaml")
+    assert again.count("with the patch of twabr check-robot") == 1 and yaml.safe_load(again)["actuator"][
+        "deadband"] == 0.02

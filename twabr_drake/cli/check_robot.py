@@ -8,6 +8,7 @@ when stopped by Ctrl-C (SIGINT), SIGTERM or SIGHUP (zero torque and DISARM sent)
 
 from __future__ import annotations
 
+import io
 import os
 import signal
 import sys
@@ -21,13 +22,13 @@ from twabr_drake.controllers.registry import DEFAULT_CONTROLLER
 from twabr_drake.errors import InputError
 from twabr_drake.hardware.latency import delay_tolerance
 from twabr_drake.hardware.run import run_options
-from twabr_drake.hardware.check_robot import TruthWatcher, apply_patch, ask_person, check_robot
-from twabr_drake.hardware.driver import HardwareDriver
+from twabr_drake.hardware.check_robot import TruthWatcher, ask_person, check_robot
+from twabr_drake.hardware.driver import V1_LATENCY_TEXT, HardwareDriver
 from twabr_drake.hardware.wiring_faults import Wiring
 from twabr_drake.io_paths import check_output_path
 from twabr_drake.model.params import packaged_params_path
 from twabr_drake.model.robot_file import _resolve, load_robot
-from twabr_drake.model.yaml_input import read_yaml
+from twabr_drake.model.yaml_input import read_text, read_yaml
 
 EXIT_CHECK_FAILED = 1
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
@@ -58,10 +59,13 @@ def cmd_check_robot(args):
         observe = ask_person(lambda prompt: _ask(prompt, say), say)
     path = _resolve(args.params)
     if args.write_patched:
-        data = read_yaml(path, "parameter file")  # read before anything moves: a bad file is an error now
+        read_yaml(path, "parameter file")  # read before anything moves: a bad file is an error now
+        original = read_text(path, "parameter file")
     delay_limit = _delay_limit(robot)
+    if driver_v1_note(args):
+        say(f"check-robot: {driver_v1_note(args)}")
     driver = HardwareDriver(args.port, params, link=robot.link, lockstep=args.lockstep, wiring=wiring,
-                            command_limit=robot.actuator.command_limit(params))
+                            command_limit=robot.actuator.command_limit(params), allow_v1=args.allow_v1)
 
     def stop(signum, frame):
         raise _Stop(signum)
@@ -92,14 +96,58 @@ def cmd_check_robot(args):
         if report.aborted:
             say("check-robot: --write-patched: not written, the sequence stopped early")
         else:
-            text = yaml.safe_dump(apply_patch(data, report.patch), default_flow_style=None, sort_keys=False)
+            text = patched_text(original, report.patch, path.name)
             with open(args.write_patched, "w") as f:
-                f.write(f"# {path.name} with the patch of twabr check-robot (comments of the original dropped)\n")
                 f.write(text)
             say(f"check-robot: wrote the patched robot file {args.write_patched}")
     if report.aborted:
         return EXIT_FAULT
     return 0 if report.passed else EXIT_CHECK_FAILED
+
+
+def driver_v1_note(args) -> str | None:
+    """The one line --allow-v1 gives (said before the robot is known to speak v1 or v2)."""
+    if not args.allow_v1:
+        return None
+    return f"--allow-v1: a robot that speaks protocol version 1 is armed; {V1_LATENCY_TEXT}"
+
+
+PATCHED_HEADER = "# {name} with the patch of twabr check-robot (its comments and layout kept)\n"
+
+
+def patched_text(original: str, patch: dict, name: str) -> str:
+    """The robot file's text with the patch's keys set, by a round-trip YAML library (ruamel.yaml):
+    every comment, the key order, the quoting and the flow style of the original are kept; a new
+    list is written in flow style ([a, b, c]), as a robot file writes its vectors."""
+    from ruamel.yaml import YAML  # start-up: --write-patched only
+    from ruamel.yaml.comments import CommentedMap, CommentedSeq
+
+    rt = YAML()  # round trip
+    rt.preserve_quotes = True
+    rt.width = 4096  # no new line breaks in long lines
+    doc = rt.load(original)
+
+    def node(value):
+        if isinstance(value, (list, tuple)):
+            seq = CommentedSeq(node(v) for v in value)
+            seq.fa.set_flow_style()
+            return seq
+        if isinstance(value, dict):
+            out = CommentedMap()
+            for k, v in value.items():
+                out[k] = node(v)
+            return out
+        return value
+
+    for section, keys in patch.items():
+        if not isinstance(doc.get(section), dict):
+            doc[section] = CommentedMap()
+        for key, value in keys.items():
+            doc[section][key] = node(value)
+    stream = io.StringIO()
+    rt.dump(doc, stream)
+    header = PATCHED_HEADER.format(name=name)
+    return stream.getvalue() if original.startswith(header) else header + stream.getvalue()
 
 
 def _delay_limit(robot):
@@ -137,5 +185,8 @@ def add_parser(sub, func):
                    help="one control period per exchanged frame, no wall clock (with robot-emulator --lockstep)")
     p.add_argument("--watch-truth", metavar="FILE.csv", help="see the wheels through an emulator's --truth file "
                    "instead of asking which wheel turned (tests, demos)")
-    p.add_argument("--write-patched", metavar="FILE", help="write the robot file with the patch merged in")
+    p.add_argument("--write-patched", metavar="FILE", help="write the robot file with the patch merged in (its "
+                   "comments and layout kept)")
+    p.add_argument("--allow-v1", action="store_true", help="arm a robot that speaks protocol version 1 only (no "
+                   "ack echo: its latency cannot be measured); without it such a robot is not armed")
     p.set_defaults(func=func)
