@@ -51,3 +51,29 @@ def pytest_cmdline_main(config):
     pyproject's ``-n auto`` would hand it to pytest-xdist's workers, which capture output)."""
     if config.getoption("capture", None) == "no" and getattr(config.option, "numprocesses", None):
         config.option.numprocesses = 0
+
+
+def shared_design(*args, output, timeout=1800):
+    """``twabr design ARGS --output OUTPUT --json``, computed once per test run and shared by
+    every test and worker that asks for the same ARGS (an --auto design is minutes of CPU): the
+    first caller runs it under a file lock in the session's cache, the others wait and copy its
+    gains file to their ``output``. Returns the CompletedProcess-like (returncode, stdout, stderr)."""
+    import fcntl
+    import hashlib
+    import json as _json
+
+    key = hashlib.sha256("\0".join(map(str, args)).encode()).hexdigest()[:24]
+    folder = Path(os.environ["TWABR_CACHE_DIR"]) / "shared-designs"
+    folder.mkdir(parents=True, exist_ok=True)
+    result, gains = folder / f"{key}.json", folder / f"{key}.yaml"
+    with open(folder / f"{key}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # a second worker waits for the first's answer
+        if not result.exists():
+            proc = run_cli("design", *args, "--output", gains, "--json", timeout=timeout)
+            result.write_text(_json.dumps({"returncode": proc.returncode, "stdout": proc.stdout,
+                                           "stderr": proc.stderr}))
+    done = _json.loads(result.read_text())
+    if gains.exists():
+        shutil.copy(gains, output)
+    return subprocess.CompletedProcess(["twabr", "design", *map(str, args)], done["returncode"], done["stdout"],
+                                       done["stderr"])

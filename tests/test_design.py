@@ -10,7 +10,7 @@ import scipy.linalg
 import scipy.signal
 import yaml
 
-from conftest import run_cli
+from conftest import run_cli, shared_design
 from twabr_drake.analysis.linear_model import linear_model
 from twabr_drake.controllers.options import LoopOptions
 from twabr_drake.controllers.registry import ControllerSpec, controller_names, register, unregister
@@ -255,9 +255,9 @@ def test_auto_design_performs_the_maneuver(tmp_path, robot, controller):
     gains = tmp_path / "g.yaml"
     step = AUTO_STEPS.get((robot, controller), (1.0, 1.5708))
     duration = AUTO_DURATIONS.get((robot, controller), 10.0)
-    design = run_cli("design", "--params", robot, "--controller", controller, "--auto", "--maneuver",
-                     f"{step[0]:g},{step[1]:g}", "--theta0", 0.05, "--duration", duration, "--output", gains,
-                     "--json", check=True, timeout=1800)
+    design = shared_design("--params", robot, "--controller", controller, "--auto", "--maneuver",
+                           f"{step[0]:g},{step[1]:g}", "--theta0", 0.05, "--duration", duration, output=gains)
+    assert design.returncode == 0, design.stderr
     auto = json.loads(design.stdout)["auto"]
     assert auto["limited_by"]
     out = json.loads(run_cli("simulate", "--params", robot, "--gains", gains, "--controller", controller,

@@ -11,6 +11,7 @@ loop; where they can be, they are re-derived (place_poles) and compared first.
 """
 
 import csv
+import json
 import functools
 import math
 import re
@@ -19,7 +20,7 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from conftest import REPO
+from conftest import REPO, shared_design
 from independent import (ALPHA, C_MEAS, C_TRACK, THETA, X, Model, cli_json, place, recovers, settling_time,
                          simulate)
 from twabr_drake.model.params import load_params
@@ -113,9 +114,11 @@ def test_readme_pole_and_lqi_agree_with_the_project_loop(balancebug):
 @pytest.fixture(scope="module")
 def nxt_auto(tmp_path_factory):
     gains = tmp_path_factory.mktemp("auto") / "g.yaml"
-    design = cli_json("design", "--params", "nxtway_gs", "--controller", "observer", "--auto", "--maneuver",
-                      "1,1.5708", "--theta0", 0.05, "--output", gains)
-    return design, gains
+    # test_design's --auto of the NXTway-GS observer, the same flags: computed once per test run
+    proc = shared_design("--params", "nxtway_gs", "--controller", "observer", "--auto", "--maneuver", "1,1.5708",
+                         "--theta0", 0.05, "--duration", 10.0, output=gains)
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(proc.stdout), gains
 
 
 def test_readme_nxtway_observer_auto_design(nxt_auto):
