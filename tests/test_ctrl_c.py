@@ -70,8 +70,10 @@ def test_ctrl_c_at_any_moment_of_the_start_exits_130_in_one_line(tmp_path, name)
     for delay in DELAYS:
         code, out, err = _interrupt([sys.executable, "-c", LAUNCH, *args], delay)
         lines = err.strip().splitlines()
-        assert code == 130 and len(lines) == 1, (name, delay, code, err[-3000:])
-        assert lines[0] in ("twabr: interrupted", f"twabr {name.split()[0]}: interrupted"), (name, delay, err)
+        # one line, after what the command said before it (design --auto's progress line, once imported)
+        said = [line for line in lines[:-1] if not (name == "design --auto" and line.startswith("design --auto: "))]
+        assert code == 130 and lines and not said, (name, delay, code, err[-3000:])
+        assert lines[-1] in ("twabr: interrupted", f"twabr {name.split()[0]}: interrupted"), (name, delay, err)
         assert "Traceback" not in err and "ImportError" not in err
 
 
@@ -85,7 +87,11 @@ def test_the_entry_points_exit_130_in_one_line(tmp_path):
         for delay in (0.3, 4.0):
             code, _, err = _interrupt([*entry, "design", "--auto"], delay, wait_for_up=False)
             lines = err.strip().splitlines()
-            assert code == 130 and len(lines) == 1 and "interrupted" in lines[0], (entry, delay, code, err[-3000:])
+            # the interrupt's one line, after what the command said before it (design --auto's progress)
+            assert code == 130 and lines[-1] in ("twabr: interrupted", "twabr design: interrupted"), \
+                (entry, delay, code, err[-3000:])
+            assert all(line.startswith("design --auto: ") for line in lines[:-1]), (entry, delay, err[-3000:])
+            assert "Traceback" not in err
 
 
 def test_a_caller_of_main_keeps_its_own_sigint(tmp_path):

@@ -120,7 +120,7 @@ def patched_text(original: str, patch: dict, name: str) -> str:
     every comment, the key order, the quoting and the flow style of the original are kept; a new
     list is written in flow style ([a, b, c]), as a robot file writes its vectors."""
     from ruamel.yaml import YAML  # start-up: --write-patched only
-    from ruamel.yaml.comments import CommentedMap, CommentedSeq
+    from ruamel.yaml.comments import CommentedMap, CommentedSeq  # start-up: --write-patched only
 
     rt = YAML()  # round trip
     rt.preserve_quotes = True

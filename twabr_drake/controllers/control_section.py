@@ -95,8 +95,10 @@ def _missing_keys(control: ControlSettings) -> list:
     """The keys ``twabr design --output`` writes for the gains' controller (its settings, and the
     observer poles of an observed loop) that ``control`` lacks; none for a section naming no
     controller, or one this project does not know (the registry refuses it later)."""
+    # start-up: reading a robot file needs neither (options pulls in the estimation layer and Drake);
+    # only a gains file's completeness check does
     from twabr_drake.controllers.options import LoopOptions, control_section
-    from twabr_drake.controllers.registry import controller_names
+    from twabr_drake.controllers.registry import controller_names  # the same: a gains file only
 
     if control.controller not in controller_names():
         return []
