@@ -39,9 +39,12 @@ def test_any_latency_balances_or_ends_in_a_latency_fault(params, tmp_path, laten
         truth = list(csv.DictReader(f))
     theta = np.array([float(r["theta"]) for r in truth])
     armed = np.array([r["armed"] == "1" for r in truth])
+    # while the loop ran: the emulator's physics run on after the robot stops (zero torque, and a robot
+    # without a controller falls: issue 31's honest truth), which is not the loop's doing
+    ran = theta[:np.flatnonzero(armed)[-1] + 1] if armed.any() else theta
     print(f"latency {latency}: {'refused: ' + refused if refused else result.message}, "
-          f"max |theta| {np.max(np.abs(theta)):.3f} rad")
-    assert np.max(np.abs(theta)) < 0.2
+          f"max |theta| {np.max(np.abs(ran)):.3f} rad while armed")
+    assert np.max(np.abs(ran)) < 0.2
     if refused is not None:
         assert "measured delay" in refused and not armed.any()
     elif result.fault == NO_FAULT:
