@@ -59,7 +59,7 @@ def cmd_run(args):
         print(f"twabr run: {where} on {args.port}, {args.duration} s ({mode}); Ctrl-C disarms", flush=True)
     if args.realtime:
         print(f"twabr run: {request_realtime()}", file=say, flush=True)
-    elif not args.lockstep:
+    elif not args.lockstep and not args.json:  # (with --json, stderr keeps to the run's one outcome line)
         print("twabr run: normal priority: a busy computer may starve the loop (--realtime asks for SCHED_FIFO: "
               "root, CAP_SYS_NICE or `chrt -f 50 twabr run ...`)", file=say, flush=True)
     if args.onboard:
