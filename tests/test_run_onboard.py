@@ -309,3 +309,25 @@ def test_onboard_refuses_the_hosts_views():
     run = run_cli("run", "--port", "loop://", "--onboard", "--meshcat")
     assert run.returncode == 2 and "--onboard does not take --meshcat" in run.stderr
     assert len(run.stderr.strip().splitlines()) == 1
+
+
+def test_a_robot_that_ignores_disarm_is_retried_and_a_fault(tmp_path, gen, robot_file):
+    """Issue 31: an onboard robot still ARMED after the final DISARM is sent it again (3 in all) and
+    the run is a fault (exit 3), not "ok"."""
+    bot_emulator = FirmwareEmulator(robot_file.params, EmulatorSettings(
+        counts_per_rev=robot_file.sensors.counts_per_rev, max_time=60.0), truth_path=tmp_path / "truth.csv",
+        controller_dir=gen)
+    decoder = protocol.FrameDecoder(accept=(protocol.DISARM,), versions=protocol.VERSIONS)
+    handle = bot_emulator.handle
+
+    def deaf_to_disarm(piece, now):
+        if any(f.type == protocol.DISARM for f in decoder.feed(piece.data)):
+            return  # this robot never hears a DISARM
+        handle(piece, now)
+
+    bot_emulator.handle = deaf_to_disarm
+    bot = Robot(bot_emulator, tmp_path / "truth.csv")
+    result = onboard(robot_file, bot, 2.0)
+    assert result.timing["robot_disarmed"] is False and result.timing["disarm_tries"] == 3, result.timing
+    assert result.exit_code == 3 and "still reports ARMED after 3 DISARMs" in result.message, result.message
+    assert bot.truth()[-1]["armed"] == 1  # (the emulator's thread ends: it held on for its run-out)

@@ -47,7 +47,7 @@ from twabr_drake.controllers.reference_shaping import ReferenceShaper
 from twabr_drake.errors import InputError
 from twabr_drake.hardware import protocol
 from twabr_drake.hardware.clock import OffsetFit
-from twabr_drake.hardware.driver import (FAULT_ARM, FAULT_BAD_COMMAND, FAULT_CLOCK, FAULT_IMPLAUSIBLE, FAULT_LATENCY,
+from twabr_drake.hardware.driver import (DISARM_TRIES, FAULT_ARM, FAULT_DISARM, FAULT_BAD_COMMAND, FAULT_CLOCK, FAULT_IMPLAUSIBLE, FAULT_LATENCY,
                                          FAULT_LINK_LOST, FAULT_LOG, FAULT_OVERRUN, FAULT_ROBOT_FLAG,
                                          FAULT_SENSOR_TIMEOUT, FAULT_STALE, FAULT_TILT, LOCKSTEP_WAIT, NO_FAULT,
                                          READ_CHUNK, STATUS_NAMES, ArmRefused, HardwareDriver, LatencyLimits)
@@ -278,7 +278,18 @@ class OnboardDriver(HardwareDriver):
                 self._write(protocol.DISARM, (), t)
             self._write(protocol.HEARTBEAT, (), t)
 
-    def confirm_disarm(self) -> bool | None:
+    def confirm_disarm(self, tries: int = DISARM_TRIES) -> bool | None:
+        """DISARM, retried while the robot's flags still say ARMED (``tries`` in all, as host mode's):
+        True, False (still ARMED after every try: the run makes it a fault), None (no frame said)."""
+        answer = None
+        for _ in range(tries):
+            self.disarm_tries += 1
+            answer = self._confirm_disarm_once()
+            if answer is not False:
+                return answer
+        return answer
+
+    def _confirm_disarm_once(self) -> bool | None:
         """Send DISARM and read until a SENSOR frame acknowledges it (``DISARM_CONFIRM_WAIT`` s;
         lockstep: up to ``DISARM_CONFIRM_PERIODS`` periods, each asked for by a HEARTBEAT once the
         previous one's SYNC came): True if its flags say disarmed, False if not, None if no such
@@ -430,6 +441,14 @@ def run_onboard(url: str, params: RobotParams, options, duration: float = 10.0, 
     message = "ok" if driver.fault == NO_FAULT else driver.fault_message()
     if armed and driver.leaves_robot_holding:
         message += "; " + holding_text(driver.robot_holding)
+    if driver.robot_disarmed is False:  # an unconfirmed DISARM: a fault, whatever ended the run (as host mode)
+        text = (f"the robot still reports ARMED after {driver.disarm_tries} DISARMs: it ignores DISARM; "
+                "switch it off")
+        if driver.fault == NO_FAULT:
+            driver.set_fault(FAULT_DISARM, text, t_end)
+            message = text
+        else:
+            message = f"{message}; and {text}"
     samples = run_log.rows if run_log is not None else driver.timing.ticks
     figures = metrics.accumulator.metrics()
     return OnboardResult(t_end, driver.fault, driver.fault_time, message, stopped is not None, samples, stopped,
