@@ -34,13 +34,16 @@ EARLY, LATE = 1000, 6000  # virtual-time budgets, ms (page load and playback)
 BODY_BLUE_MINUS_RED = 0.25
 
 
-def screenshot_command(html, png, budget, profile):
+def screenshot_command(html, png, budget, profile, at=None):
+    """Chromium's screenshot of ``html`` after ``budget`` ms of virtual time; ``at``: of the run's
+    time ``at`` s (``run.html#t=AT``: paused there), so the picture does not follow the renderer's
+    speed (a busy machine's playback got less far in the same budget)."""
     chromium = shutil.which("chromium")
     assert chromium, "Debian's chromium is not installed (apt-get install chromium; .ci/run does it)"
     return [chromium, "--headless", "--no-sandbox", "--enable-unsafe-swiftshader", "--hide-scrollbars",
             f"--window-size={WINDOW}", f"--virtual-time-budget={budget}", f"--screenshot={png}", "--disable-gpu",
             "--no-first-run", "--disable-background-networking", "--disable-component-update", "--disable-sync",
-            f"--user-data-dir={profile}", html.as_uri()]
+            f"--user-data-dir={profile}", html.as_uri() + ("" if at is None else f"#t={at}")]
 
 
 def body_mask(image):
@@ -60,7 +63,8 @@ def test_animation_is_standalone_and_the_robot_moves(tmp_path):
     assert not re.search(r"url\(\s*[\"']?https?:", text, re.I)
 
     shots = {budget: tmp_path / f"shot_{budget}.png" for budget in (EARLY, LATE)}
-    procs = [subprocess.Popen(screenshot_command(html, png, budget, tmp_path / f"profile_{budget}"),
+    procs = [subprocess.Popen(screenshot_command(html, png, budget, tmp_path / f"profile_{budget}",
+                                                 at=0.0 if budget == EARLY else 10.0),
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
              for budget, png in shots.items()]
     for p in procs:
@@ -73,10 +77,8 @@ def test_animation_is_standalone_and_the_robot_moves(tmp_path):
     # the robot moved over the floor. The BalanceBug's 1 m is over three of its sizes, so the
     # camera follows it (issue 22: it stays large in the frame) and the floor slides under it:
     # the picture below the legend changes, and the body turned (its pixels differ)
-    # (how far the playback got by the late shot follows the renderer's speed under load: 0.0124 on a
-    # busy machine, 0.03 on a quiet one; two shots of one frame differ by 0, software GL being exact)
-    scene = (slice(early.shape[0] // 4, None), slice(None))
-    assert np.abs(early[scene][..., :3] - late[scene][..., :3]).mean() > 0.005
+    scene = (slice(early.shape[0] // 4, None), slice(None))  # the shots are of t = 0 and 10 s (#t=)
+    assert np.abs(early[scene][..., :3] - late[scene][..., :3]).mean() > 0.02
     assert (masks[0] != masks[1]).sum() > 0.03 * max(masks[0].sum(), masks[1].sum())
 
 
@@ -241,7 +243,8 @@ def test_heavy_and_light_robots_fill_the_frame(tmp_path):
         for budget in (EARLY, LATE):
             shots[name, budget] = tmp_path / f"{name}_{budget}.png"
             procs.append(subprocess.Popen(screenshot_command(html, shots[name, budget], budget,
-                                                             tmp_path / f"profile_{name}_{budget}"),
+                                                             tmp_path / f"profile_{name}_{budget}",
+                                                             at=0.0 if budget == EARLY else 8.0),
                                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
     for p in procs:
         assert p.wait(timeout=240) == 0

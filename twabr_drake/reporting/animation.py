@@ -350,8 +350,17 @@ def hud_html(t0: float, t1: float, lines, minimap=None) -> str:
 <script>
 (function () {{
   var label = document.getElementById("twabr-time");{script}
+  // run.html#t=4.5 opens paused at t = 4.5 s of the run (a still that does not depend on how fast
+  // the page played: screenshots, a figure for a report)
+  var still = /[#&]t=([0-9.]+)/.exec(window.location.hash);
   function tick() {{
     if (typeof viewer !== "undefined" && viewer.animator) {{
+      if (still && viewer.animator.seek) {{
+        viewer.animator.pause();
+        var at = Math.max(0, Math.min(parseFloat(still[1]), {t1!r}) - {t0!r});
+        viewer.animator.seek(at);
+        viewer.animator.display_progress(at);
+      }}
       label.textContent = "t = " + ({t0!r} + viewer.animator.time).toFixed(2) + " s of {t1:.2f} s";
       {move}
     }}
