@@ -363,8 +363,10 @@ def test_ctrl_c_zeroes_the_torque_and_disarms(tmp_path):
     """SIGINT while a wheel is driven (real time): exit 130, the robot's last torque zero, disarmed."""
     truth = tmp_path / "stand.csv"
     emulator, url = _serve(["--on-stand", "--truth", truth], tmp_path)
+    # SIGINT as a terminal gives it: a background job (nohup, CI) starts its children with it ignored
     proc = subprocess.Popen([*TWABR, "check-robot", "--port", url, "--watch-truth", truth], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, cwd=REPO)
+                            stderr=subprocess.PIPE, text=True, cwd=REPO,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     seen = []
     for line in proc.stdout:
         seen.append(line)

@@ -150,7 +150,9 @@ def test_link_cut_ends_in_zero_torque_and_a_clear_exit(emulator, tmp_path):
         skip_if_the_host_stalled(code, err, emu)
     assert code == 3 and "link lost" in report["message"]
     assert "fault" in err and "zero torque sent, robot disarmed" in err and len(err.strip().splitlines()) == 1
+    emu.proc.wait(timeout=120)  # its physics run on after the cut (until the robot lies on the floor), then it says why
     cut = re.search(r"link cut .* at unix time ([0-9.]+), monotonic time ([0-9.]+)", emu.text())
+    assert "the robot fell at t = " in emu.text()  # zero torque, no controller on board: the truth's honest end
     # caught at once (the next read or write fails), and the process is gone soon after
     assert 0 < report["fault_wall_time"] - float(cut.group(2)) < 0.5
     assert 0 < exited - float(cut.group(1)) < 10.0  # soon after (a loaded machine's pydrake exit takes seconds)
