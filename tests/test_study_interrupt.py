@@ -146,14 +146,8 @@ def dask_scheduler(tmp_path):
                                        "--no-dashboard"], cwd=REPO, **quiet))
         from distributed import Client
 
-        for attempt in range(3):
-            try:  # distributed's client waits only 10 s for its own IO-loop thread: on a busy machine, again
-                with Client(address, timeout=60) as client:
-                    client.wait_for_workers(2, timeout=60)
-                return
-            except AssertionError:
-                if attempt == 2:
-                    raise
+        with Client(address, timeout=60) as client:
+            client.wait_for_workers(2, timeout=60)
 
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
