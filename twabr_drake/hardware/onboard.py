@@ -47,11 +47,11 @@ from twabr_drake.controllers.reference_shaping import ReferenceShaper
 from twabr_drake.errors import InputError
 from twabr_drake.hardware import protocol
 from twabr_drake.hardware.clock import OffsetFit
-from twabr_drake.hardware.driver import (DISARM_TRIES, FAULT_ARM, FAULT_DISARM, FAULT_BAD_COMMAND, FAULT_CLOCK, FAULT_IMPLAUSIBLE, FAULT_LATENCY,
+from twabr_drake.hardware.driver import (DISARM_TRIES, FAULT_ARM, FAULT_BAD_COMMAND, FAULT_CLOCK, FAULT_IMPLAUSIBLE, FAULT_LATENCY,
                                          FAULT_LINK_LOST, FAULT_LOG, FAULT_OVERRUN, FAULT_ROBOT_FLAG,
                                          FAULT_SENSOR_TIMEOUT, FAULT_STALE, FAULT_TILT, LOCKSTEP_WAIT, NO_FAULT,
                                          READ_CHUNK, STATUS_NAMES, ArmRefused, HardwareDriver, LatencyLimits)
-from twabr_drake.hardware.run import (CALIBRATION_TIME, holding_text, SAMPLES_AFTER_FAULT, RunLog, RunResult, Stopped, _StopSignals,
+from twabr_drake.hardware.run import (CALIBRATION_TIME, end_message, SAMPLES_AFTER_FAULT, RunLog, RunResult, Stopped, _StopSignals,
                                       check_link_delay, run_limits)
 from twabr_drake.hardware.run_metrics import RunMetrics
 from twabr_drake.model.params import RobotParams
@@ -438,17 +438,7 @@ def run_onboard(url: str, params: RobotParams, options, duration: float = 10.0, 
         if run_log is not None:
             run_log.close()
         driver.close()
-    message = "ok" if driver.fault == NO_FAULT else driver.fault_message()
-    if armed and driver.leaves_robot_holding:
-        message += "; " + holding_text(driver.robot_holding)
-    if driver.robot_disarmed is False:  # an unconfirmed DISARM: a fault, whatever ended the run (as host mode)
-        text = (f"the robot still reports ARMED after {driver.disarm_tries} DISARMs: it ignores DISARM; "
-                "switch it off")
-        if driver.fault == NO_FAULT:
-            driver.set_fault(FAULT_DISARM, text, t_end)
-            message = text
-        else:
-            message = f"{message}; and {text}"
+    message = end_message(driver, armed, t_end)
     samples = run_log.rows if run_log is not None else driver.timing.ticks
     figures = metrics.accumulator.metrics()
     return OnboardResult(t_end, driver.fault, driver.fault_time, message, stopped is not None, samples, stopped,

@@ -353,20 +353,26 @@ def run_on_robot(url: str, params: RobotParams, controller: str = DEFAULT_CONTRO
         if run_log is not None:
             run_log.close()
         driver.close()
+    message = end_message(driver, driver.arm_attempted, t_end)
+    samples = run_log.rows if run_log is not None else driver.timing.ticks
+    return RunResult(t_end, driver.fault, driver.fault_time, message, stopped is not None, samples, stopped,
+                     driver.fault_wall_time, driver.timing_report(), driver.steps_lost_time)
+
+
+def end_message(driver, armed: bool, t_end: float) -> str:
+    """The run's outcome, host and onboard mode alike: "ok" or the fault; a robot left holding
+    (``holding_text``); a DISARM the robot's flags never confirmed, made a fault (``FAULT_DISARM``)."""
     message = "ok" if driver.fault == NO_FAULT else driver.fault_message()
-    if driver.arm_attempted and driver.leaves_robot_holding:
+    if armed and driver.leaves_robot_holding:
         message += "; " + holding_text(driver.robot_holding)
     if driver.robot_disarmed is False:  # an unconfirmed DISARM: a fault, whatever ended the run
         text = (f"the robot still reports ARMED after {driver.disarm_tries} DISARMs: it ignores DISARM; "
                 "switch it off")
         if driver.fault == NO_FAULT:
             driver.set_fault(FAULT_DISARM, text, t_end)
-            message = text
-        else:
-            message = f"{message}; and {text}"
-    samples = run_log.rows if run_log is not None else driver.timing.ticks
-    return RunResult(t_end, driver.fault, driver.fault_time, message, stopped is not None, samples, stopped,
-                     driver.fault_wall_time, driver.timing_report(), driver.steps_lost_time)
+            return text
+        message = f"{message}; and {text}"
+    return message
 
 
 def holding_text(holding: bool | None) -> str:
