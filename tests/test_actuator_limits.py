@@ -161,3 +161,108 @@ def test_simulated_loop_enforces_the_current_limit():
     assert peak <= LIMIT + FRICTION * speed + 1e-9  # the limit, and the friction outside it
     assert peak >= LIMIT - FRICTION * speed  # and it was reached
     assert limited.extra["max_abs_wheel_torque"] == pytest.approx(peak)
+    assert not limited.metrics["fell"]
+
+
+# --- controllability and observability on the scaled model -----------------------------------------
+
+ROBOTS = [HOVERBOARD, "models/nxtway_gs_motor.yaml", "models/nxtway_gs.yaml", "models/balancebug.yaml",
+          "models/balancebug_stepper.yaml"]
+
+
+def _model(path, equilibrium="upright"):
+    from conftest import REPO
+
+    from twabr_drake.analysis.linearize import linearize
+
+    robot = load_robot(path if Path(path).is_absolute() else REPO / path)
+    return linearize(robot.params, equilibrium, actuator=robot.actuator)
+
+
+PBH_GAP = 1e-10  # measured: reachable modes >= 2e-6, lost ones <= 5e-18 (relative), on every robot here
+
+
+def _pbh(A, B):
+    """The Popov-Belevitch-Hautus test in the model's own units, by scipy's SVD: per eigenvalue of A the
+    smallest singular value of [lambda I - A, B] over ||[A, B]|| (0 for a mode B cannot reach)."""
+    import scipy.linalg
+
+    n, norm = A.shape[0], np.linalg.norm(np.hstack([A, B]), 2)
+    return [scipy.linalg.svdvals(np.hstack([z * np.eye(n) - A, B]))[-1] / norm for z in np.linalg.eigvals(A)]
+
+
+@pytest.mark.parametrize("equilibrium", ["upright", "downward"])
+@pytest.mark.parametrize("path", ROBOTS)
+def test_every_robot_is_controllable_and_observable(path, equilibrium):
+    """Each robot balances, so each is controllable from its command and observable from x, alpha, theta;
+    the PBH test agrees, and so does python-control's ctrb (numpy's round-off rank tolerance) with time in
+    units of the fastest mode (1 / max |eig A|; in seconds it says rank 5 for the NXTway-GS). The hoverboard's and the NXTway-GS's [B, AB, ...] in their own units span 12 to
+    15 decades (their motors' -100 and -250 1/s modes against the body's 4 and 7 1/s), which a relative
+    rank tolerance of 1e-9 on the raw matrix read as rank 2."""
+    from twabr_drake.analysis.linearize import controllability, observability, output_matrix
+
+    A, B = _model(path, equilibrium)
+    C = output_matrix()
+    ctrb, obsv = controllability(A, B), observability(A, C)
+    print(f"{Path(path).name} {equilibrium}: {ctrb}, {obsv}")
+    assert (ctrb.rank, ctrb.full_rank, obsv.rank, obsv.full_rank) == (6, True, 6, True)
+    assert min(_pbh(A, B)) > PBH_GAP and min(_pbh(A.T, C.T)) > PBH_GAP
+    import control
+
+    w = np.max(np.abs(np.linalg.eigvals(A)))
+    assert np.linalg.matrix_rank(control.ctrb(A / w, B / w)) == 6 == np.linalg.matrix_rank(control.obsv(A / w, C))
+    assert ctrb.condition_number <= ctrb.unscaled_condition_number
+
+
+@pytest.mark.parametrize("path", ROBOTS)
+def test_uncontrollable_and_unobservable_modes_are_still_found(path):
+    """The scaling must not hide a lost mode. Both wheels given the same command: the yaw's two states
+    (alpha, alpha_dot) are unreachable, the other four reachable. Only the tilt measured: theta and
+    theta_dot are seen, and v where it enters the tilt's dynamics (A[theta_dot, v] != 0: the back-EMF
+    and the viscous friction; not on the acceleration-input model), never x or the yaw. PBH agrees."""
+    from twabr_drake.analysis.linearize import controllability, observability, output_matrix
+    from twabr_drake.model.plant import THETA_DOT, V
+
+    A, B = _model(path)
+    same = np.column_stack([B[:, 0] + B[:, 1]] * 2)
+    ctrb = controllability(A, same)
+    assert (ctrb.rank, ctrb.full_rank) == (4, False) and min(_pbh(A, same)) < PBH_GAP
+    C = output_matrix([4])
+    obsv = observability(A, C)
+    seen = 3 if A[THETA_DOT, V] != 0 else 2
+    assert (obsv.rank, obsv.full_rank) == (seen, False) and min(_pbh(A.T, C.T)) < PBH_GAP
+
+
+def test_the_verdict_does_not_depend_on_units():
+    """A change of units of the states (mm for m, mrad for rad: a similarity), of the command (mV) and of
+    time (ms) leaves controllability as it is, and the scaled condition number nearly so."""
+    from twabr_drake.analysis.linearize import controllability, observability, output_matrix
+
+    A, B = _model(HOVERBOARD)
+    T = np.diag([1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3])  # x = T x_new: x_new in mm, mrad
+    T[1, 1] = 1.0  # v stays in m/s
+    scale_u, scale_t = 1e-3, 1e-3
+    A_new = np.linalg.solve(T, A @ T) * scale_t
+    B_new = np.linalg.solve(T, B) * scale_u * scale_t
+    C_new = output_matrix() @ T
+    before, after = controllability(A, B), controllability(A_new, B_new)
+    assert after.full_rank and observability(A_new, C_new).full_rank
+    print(f"scaled condition {before.condition_number:.4g} -> {after.condition_number:.4g}, unscaled "
+          f"{before.unscaled_condition_number:.4g} -> {after.unscaled_condition_number:.4g}")
+    assert after.condition_number == pytest.approx(before.condition_number, rel=0.5)
+
+
+def test_linearize_cli_on_the_hoverboard_robot():
+    text = _cli("linearize", "--params", HOVERBOARD).stdout
+    print(text)
+    assert "u = [V_r, V_l] the dc_motor's motor voltage (V)" in text
+    assert "B (per V) =" in text and "T_r" not in text
+    assert "controllable: True (rank 6" in text and "observable from ['x', 'alpha', 'theta']: True (rank 6" in text
+    out = json.loads(_cli("linearize", "--params", HOVERBOARD, "--json").stdout)
+    assert (out["input_names"], out["input_unit"], out["command_unit"]) == (["V_r", "V_l"], "V", "V")
+    assert out["controllable"] is True and out["observable"] is True and out["controllability_rank"] == 6
+    assert out["controllability_condition_unscaled"] > 1e12 > out["controllability_condition"]
+    torque = json.loads(_cli("linearize", "--json").stdout)
+    assert (torque["input_names"], torque["command_unit"]) == (["T_r", "T_l"], "N m")
+    stepper = _cli("discretize", "--params", "models/balancebug_stepper.yaml").stdout
+    assert "u = [phi_ddot_r, phi_ddot_l]" in stepper and "B_d (per rad/s^2) =" in stepper

@@ -19,7 +19,7 @@ from twabr_drake.model.params import RobotParams, load_params
 from twabr_drake.model.plant import MEASURED, NUM_CONTINUOUS_STATES, NUM_INPUTS, NUM_STATES, THETA, TwabrPlant
 
 EQUILIBRIA = {"upright": 0.0, "downward": np.pi}
-# Rank decisions use a relative singular-value tolerance well above round-off.
+# Rank decisions (on the scaled model) use a relative singular-value tolerance well above round-off.
 RANK_TOL = 1e-9
 
 
@@ -89,18 +89,103 @@ def linearize(params: RobotParams | None = None, equilibrium: str = "upright", r
 
 @dataclasses.dataclass(frozen=True)
 class RankReport:
-    """Rank and 2-norm condition number of a controllability/observability matrix."""
+    """Controllability (observability) of a model, judged on its scaled form (:func:`scaled_model`).
+
+    ``rank``: the dimension of the controllable (observable) subspace, by the orthogonal staircase
+    reduction of the scaled model, a singular value counted while it is above ``RANK_TOL`` times
+    the scaled model's norm; ``full_rank``: rank == n. ``condition_number``: the 2-norm condition
+    number of the scaled model's [B, AB, ..., A^(n-1) B] (of [C; CA; ...]); ``unscaled_condition_number``
+    that of the matrix in the model's own units (N m or V, m, rad, s: often 1e12 or more for a
+    well controllable robot, its fast motor modes against its slow ones, so no rank is read from it).
+    """
 
     rank: int
     full_rank: bool
     condition_number: float
+    unscaled_condition_number: float = float("nan")
 
 
-def _rank_report(matrix, n) -> RankReport:
+def _condition(matrix, n) -> float:
     sv = np.linalg.svd(matrix, compute_uv=False)
-    rank = int(np.sum(sv > RANK_TOL * sv[0]))
-    cond = float(sv[0] / sv[n - 1]) if sv[n - 1] > 0 else float("inf")
-    return RankReport(rank, rank == n, cond)
+    return float(sv[0] / sv[n - 1]) if sv[n - 1] > 0 else float("inf")
+
+
+BALANCE_SWEEPS = 100  # the scaling's sweeps (it converges in a few)
+ROUND_OFF = 64 * np.finfo(float).eps  # relative: an entry this small against its matrix's largest is a residue
+
+
+def _clean(matrix) -> np.ndarray:
+    matrix = np.array(matrix, dtype=float)
+    if matrix.size:
+        matrix[np.abs(matrix) <= ROUND_OFF * np.max(np.abs(matrix))] = 0.0
+    return matrix
+
+
+def scaled_model(A, B, C=None):
+    """(A_s, B_s, C_s, T): the model with its states, inputs, outputs and time scaled to like magnitudes.
+
+    States: x = T x_s with T diagonal (powers of 2), chosen so that each state's row of [A, B] and
+    column of [A; C] have like norms (the balancing of MATLAB's ``ssbal``, SLICOT TB01ID, on the
+    system matrix [A, B; C, 0]): metres against radians, volts against N m. Time: A and B divided by
+    the scaled A's norm (the fastest mode's rate is then about 1). Inputs and outputs: the columns
+    of B_s and the rows of C_s of unit norm. None of these changes which modes are controllable or
+    observable (a similarity, a time unit, units of the inputs and outputs); they keep the
+    rank decision away from the units the robot file happens to use. Entries within round-off
+    of their matrix's largest (``ROUND_OFF``: the sum of two wheels' equal and opposite columns) are
+    zeroed first: the balancing would otherwise blow such a residue up into a coupling."""
+    A, B = _clean(A), _clean(np.atleast_2d(np.asarray(B, dtype=float)))
+    C = np.zeros((0, A.shape[0])) if C is None else _clean(np.atleast_2d(np.asarray(C, dtype=float)))
+    n = A.shape[0]
+    d = np.ones(n)
+    off = ~np.eye(n, dtype=bool)
+    for _ in range(BALANCE_SWEEPS):
+        changed = False
+        for i in range(n):
+            row = np.sum(np.abs(A[i][off[i]])) + np.sum(np.abs(B[i]))
+            col = np.sum(np.abs(A[:, i][off[:, i]])) + np.sum(np.abs(C[:, i]))
+            if row == 0 or col == 0:
+                continue
+            f = 2.0 ** np.round(0.5 * np.log2(row / col))
+            if f == 1:
+                continue
+            A[i, :] /= f
+            A[:, i] *= f
+            B[i, :] /= f
+            C[:, i] *= f
+            d[i] *= f
+            changed = True
+        if not changed:
+            break
+    rate = np.linalg.norm(A, 2)
+    if rate > 0:
+        A, B = A / rate, B / rate
+    norms = np.linalg.norm(B, axis=0)
+    B = B / np.where(norms > 0, norms, 1.0)
+    if C.shape[0]:
+        norms = np.linalg.norm(C, axis=1)
+        C = C / np.where(norms > 0, norms, 1.0)[:, None]
+    return A, B, C, np.diag(d)
+
+
+def controllable_dimension(A, B, tol=RANK_TOL) -> int:
+    """Dimension of the controllable subspace of (A, B) by the orthogonal staircase reduction
+    (Van Dooren 1981; SLICOT AB01ND): a singular value counts while > ``tol`` max(||A||, ||B||)."""
+    A, B = np.asarray(A, dtype=float), np.atleast_2d(np.asarray(B, dtype=float))
+    threshold = tol * max(np.linalg.norm(A, 2), np.linalg.norm(B, 2))
+    if threshold == 0:
+        return 0
+    dim, A_rest, B_rest = 0, A, B
+    while A_rest.shape[0]:
+        U, sv, _ = np.linalg.svd(B_rest)
+        r = int(np.sum(sv > threshold))
+        if r == 0:
+            break
+        dim += r
+        if r == A_rest.shape[0]:
+            break
+        A_t = U.T @ A_rest @ U
+        A_rest, B_rest = A_t[r:, r:], A_t[r:, :r]
+    return dim
 
 
 def controllability_matrix(A, B) -> np.ndarray:
@@ -113,14 +198,23 @@ def controllability_matrix(A, B) -> np.ndarray:
 
 
 def controllability(A, B) -> RankReport:
-    """Rank of [B, AB, ..., A^(n-1) B] by SVD, with its condition number."""
-    return _rank_report(controllability_matrix(A, B), np.asarray(A).shape[0])
+    """Is (A, B) controllable, judged on the scaled model (:func:`scaled_model`, :class:`RankReport`)."""
+    A = np.asarray(A, dtype=float)
+    n = A.shape[0]
+    A_s, B_s, _, _ = scaled_model(A, B)
+    rank = controllable_dimension(A_s, B_s)
+    return RankReport(rank, rank == n, _condition(controllability_matrix(A_s, B_s), n),
+                      _condition(controllability_matrix(A, B), n))
 
 
 def observability(A, C) -> RankReport:
-    """Rank of [C; CA; ...; C A^(n-1)] (the controllability matrix of (A', C'), transposed)."""
+    """Is (A, C) observable: the controllability of (A', C'), judged on the scaled model."""
     A, C = np.asarray(A, dtype=float), np.atleast_2d(np.asarray(C, dtype=float))
-    return _rank_report(controllability_matrix(A.T, C.T).T, A.shape[0])
+    n = A.shape[0]
+    A_s, _, C_s, _ = scaled_model(A, np.zeros((n, 0)), C)
+    rank = controllable_dimension(A_s.T, C_s.T)
+    return RankReport(rank, rank == n, _condition(controllability_matrix(A_s.T, C_s.T), n),
+                      _condition(controllability_matrix(A.T, C.T), n))
 
 
 def require_controllable(A, B, what="design"):

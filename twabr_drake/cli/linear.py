@@ -8,7 +8,7 @@ from twabr_drake.analysis.discretize import discretize
 from twabr_drake.analysis.linearize import controllability, linearize, observability, output_matrix
 from twabr_drake.cli.common import finite_float, format_matrix, print_json
 from twabr_drake.model.robot_file import load_robot
-from twabr_drake.model.plant import INPUT_NAMES, MEASUREMENT_NAMES, STATE_NAMES
+from twabr_drake.model.plant import MEASUREMENT_NAMES, STATE_NAMES
 
 
 def add_model_args(p):
@@ -28,8 +28,8 @@ def _linear_report(args, discrete):
     ctrb, obsv = controllability(A, B), observability(A, C)
     result = {
         "equilibrium": args.equilibrium, "rotor": args.rotor, "actuator": actuator.type,
-        "input_unit": actuator.command_unit,
-        "state_names": list(STATE_NAMES), "input_names": list(INPUT_NAMES),
+        "input_unit": actuator.command_unit, "command_unit": actuator.command_unit,
+        "state_names": list(STATE_NAMES), "input_names": list(actuator.command_names),
         "output_names": list(MEASUREMENT_NAMES),
         "A": A, "B": B, "C": C, "D": np.zeros((C.shape[0], B.shape[1])), "dt": 0.0,
         "eigenvalues": [[float(e.real), float(e.imag)] for e in eig],
@@ -37,6 +37,10 @@ def _linear_report(args, discrete):
         "controllable": ctrb.full_rank, "observable": obsv.full_rank,
         "controllability_rank": ctrb.rank, "controllability_condition": ctrb.condition_number,
         "observability_rank": obsv.rank, "observability_condition": obsv.condition_number,
+        # the rank and the conditions above are of the scaled model (analysis.linearize.scaled_model); these, in
+        # the model's own units, say how far apart its modes are, not whether it is controllable
+        "controllability_condition_unscaled": ctrb.unscaled_condition_number,
+        "observability_condition_unscaled": obsv.unscaled_condition_number,
     }
     if discrete:
         Ts = params.sample_time if args.Ts is None else args.Ts
@@ -50,21 +54,25 @@ def _linear_report(args, discrete):
         print_json(result)
         return 0
     title = "Discretized" if discrete else "Linearized"
-    print(f"{title} TWABR about {args.equilibrium} (rotor: {args.rotor}), x_dot = A x + B u"
-          + ("" if actuator.is_ideal_torque else f", u the {actuator.type}'s {actuator.command_meaning} "
-             f"({actuator.command_unit})"))
+    inputs = actuator.command_names
+    print(f"{title} TWABR about {args.equilibrium} (rotor: {args.rotor}), x_dot = A x + B u, "
+          f"u = [{', '.join(inputs)}] "
+          + (f"the wheel torques ({actuator.command_unit})" if actuator.is_ideal_torque else
+             f"the {actuator.type}'s {actuator.command_meaning} ({actuator.command_unit})"))
     print(format_matrix("A", A, STATE_NAMES, STATE_NAMES))
-    print(format_matrix("B", B, STATE_NAMES, INPUT_NAMES))
+    print(format_matrix(f"B (per {actuator.command_unit})", B, STATE_NAMES, inputs))
     print(format_matrix("C", C, MEASUREMENT_NAMES, STATE_NAMES))
     print("open-loop poles (1/s): " + ", ".join(f"{e.real:.6g}{e.imag:+.6g}j" if e.imag else f"{e.real:.6g}"
                                                for e in eig))
     print(f"controllable: {ctrb.full_rank} (rank {ctrb.rank}, condition {ctrb.condition_number:.3g}); "
           f"observable from {list(MEASUREMENT_NAMES)}: {obsv.full_rank} (rank {obsv.rank}, "
-          f"condition {obsv.condition_number:.3g})")
+          f"condition {obsv.condition_number:.3g}); judged on the model scaled in its states, "
+          f"inputs, outputs and time (unscaled conditions {ctrb.unscaled_condition_number:.3g}, "
+          f"{obsv.unscaled_condition_number:.3g})")
     if discrete:
         print(f"\nzero-order hold, Ts = {result['Ts']} s: x(k+1) = A_d x(k) + B_d u(k)")
         print(format_matrix("A_d", result["Ad"], STATE_NAMES, STATE_NAMES))
-        print(format_matrix("B_d", result["Bd"], STATE_NAMES, INPUT_NAMES))
+        print(format_matrix(f"B_d (per {actuator.command_unit})", result["Bd"], STATE_NAMES, inputs))
     return 0
 
 

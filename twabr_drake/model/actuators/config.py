@@ -8,13 +8,34 @@ Three types:
 * ``dc_motor``: a DC motor per wheel, driven by a voltage (PWM over the battery). The command
   is the motor voltage, V, saturated at the battery voltage ``V_max``. With the current
   i = (V - n K_b omega_rel) / R_m (``L_m = 0``; else L_m di/dt = V - R_m i - n K_b omega_rel)
-  the torque at the wheel is T = n K_t i - friction * omega_rel, omega_rel the wheel's speed
-  relative to the body (rad/s) and n the gear ratio.
+  the torque at the wheel is T = clip(n K_t i, +-torque_limit) - friction * omega_rel,
+  omega_rel the wheel's speed relative to the body (rad/s) and n the gear ratio.
 * ``stepper``: a stepper motor per wheel behind a step/direction driver (A4988). The command
   is the wheel's angular acceleration relative to the body, rad/s^2, limited at
   ``max_acceleration``; the driver integrates it to a step rate at the microstep resolution
   2 pi / (steps_per_rev microsteps) rad, and the rotor follows the commanded step position
   while the torque it needs stays below the pull-out curve; past it, steps are lost.
+
+What each limit means, by type (per wheel; every one is enforced wherever the robot runs:
+``twabr simulate``, the contact plant, ``twabr robot-emulator``, the designs' simulations):
+
+============  ==============================  ==================================================
+type          the command's limit             the robot's ``torque_limit`` (N m)
+============  ==============================  ==================================================
+torque        ``torque_limit`` (N m)          the command's limit: the torque saturates there
+dc_motor      ``V_max`` (V), the battery      the driver's current limit at the wheel: the
+                                              electrical torque n K_t i is clipped at it,
+                                              |i| <= torque_limit / (n K_t) (the friction
+                                              outside the clip). A limit at the stall torque
+                                              n K_t V_max / R_m only acts while the back-EMF
+                                              adds to the voltage (braking, reversing)
+stepper       ``max_acceleration`` (rad/s^2)  not enforced: the pull-out curve is the
+                                              stepper's torque limit (past it steps are
+                                              lost) and the step generator's rate stays
+                                              within ``max_step_rate`` (microsteps/s); give
+                                              the curve's low-speed torque (it bounds the
+                                              N m figures: a deadband compensation)
+============  ==============================  ==================================================
 
 ``pullout_torque`` is the stepper's pull-out torque-speed curve: a list of
 ``[speed rad/s, torque N m]`` points, speeds strictly increasing from 0, torques >= 0,
@@ -44,6 +65,8 @@ TORQUE, DC_MOTOR, STEPPER = ACTUATOR_TYPES
 COMMAND_UNITS = {TORQUE: "N m", DC_MOTOR: "V", STEPPER: "rad/s^2"}
 COMMAND_MEANINGS = {TORQUE: "wheel torque", DC_MOTOR: "motor voltage",
                     STEPPER: "wheel angular acceleration relative to the body"}
+# The names of the command's two entries (right, left), as tables and plots label them.
+COMMAND_NAMES = {TORQUE: ("T_r", "T_l"), DC_MOTOR: ("V_r", "V_l"), STEPPER: ("phi_ddot_r", "phi_ddot_l")}
 WHEELS = ("r", "l")
 
 # Keys each type may set (the nonidealities and the wiring keys: any type).
@@ -108,12 +131,19 @@ class ActuatorConfig:
         return COMMAND_MEANINGS[self.type]
 
     @property
+    def command_names(self) -> tuple:
+        """The command's entries (right, left): ``T_r, T_l`` (N m), ``V_r, V_l`` (V) or
+        ``phi_ddot_r, phi_ddot_l`` (rad/s^2)."""
+        return COMMAND_NAMES[self.type]
+
+    @property
     def is_ideal_torque(self) -> bool:
         return self.type == TORQUE
 
     def command_limit(self, params) -> float:
         """Limit of the command per wheel in :attr:`command_unit`: the robot's
-        ``torque_limit`` (N m), ``V_max`` (V) or ``max_acceleration`` (rad/s^2)."""
+        ``torque_limit`` (N m), ``V_max`` (V) or ``max_acceleration`` (rad/s^2). ``params`` is read for
+        type torque only (None will do for the others)."""
         if self.type == DC_MOTOR:
             return self.V_max
         if self.type == STEPPER:
