@@ -266,3 +266,66 @@ def test_linearize_cli_on_the_hoverboard_robot():
     assert (torque["input_names"], torque["command_unit"]) == (["T_r", "T_l"], "N m")
     stepper = _cli("discretize", "--params", "models/balancebug_stepper.yaml").stdout
     assert "u = [phi_ddot_r, phi_ddot_l]" in stepper and "B_d (per rad/s^2) =" in stepper
+
+
+# --- figures in the command's unit, with its limit ---------------------------------------------------
+
+def _lines_at(axis, value):
+    return [line for line in axis.get_lines() if np.allclose(line.get_ydata(), value)]
+
+
+def _panel(fig, title_start):
+    (axis,) = [a for a in fig.axes if a.axison and a.get_title().startswith(title_start)]
+    return axis
+
+
+def test_dc_motor_run_is_drawn_in_volts_with_both_limits():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # the figure's own module: only to close it
+
+    from twabr_drake.reporting.plotting import plot_closed_loop
+
+    run = _hoverboard_run(LIMIT, duration=0.5)
+    fig = plot_closed_loop(run, torque_limit=LIMIT)  # as twabr simulate --plot calls it
+    command = _panel(fig, "applied voltage")
+    assert command.get_ylabel() == "voltage [V]"
+    assert [line.get_label() for line in command.get_lines()[:2]] == ["V_r", "V_l"]
+    assert _lines_at(command, V_MAX) and _lines_at(command, -V_MAX)  # the battery, not 15
+    assert not _lines_at(command, LIMIT)
+    wheel = _panel(fig, "wheel torque")
+    assert wheel.get_ylabel() == "wheel torque [N m]" and _lines_at(wheel, LIMIT) and _lines_at(wheel, -LIMIT)
+    speed = _panel(fig, "wheel speed")
+    assert _lines_at(speed, V_MAX / K_B)  # the no-load speed at V_max, V_max / (n K_b)
+    (box,) = [t.get_text() for a in fig.axes for t in a.texts]
+    assert "max |command|:" in box and "V (limit 36)" in box and "(limit 15)" in box and "N m (limit 36)" not in box
+    plt.close(fig)
+
+
+def test_stepper_run_is_drawn_in_rad_per_s2_with_its_limits():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # the figure's own module: only to close it
+
+    from conftest import REPO
+
+    from twabr_drake.controllers.options import LoopOptions
+    from twabr_drake.reporting.plotting import plot_closed_loop
+    from twabr_drake.simulation.closed_loop import simulate_closed_loop
+
+    robot = load_robot(REPO / "models" / "balancebug_stepper.yaml")
+    run = simulate_closed_loop(robot.params, LoopOptions("pole", actuator=robot.actuator), theta0=0.05, duration=0.5)
+    fig = plot_closed_loop(run, torque_limit=robot.params.torque_limit)
+    command = _panel(fig, "applied wheel acceleration")
+    assert command.get_ylabel() == "wheel acceleration [rad/s^2]"
+    assert _lines_at(command, 400.0) and _lines_at(command, -400.0)  # max_acceleration
+    wheel = _panel(fig, "wheel torque (pull-out")
+    pullout = [line for line in wheel.get_lines() if line.get_label().startswith("pull-out")]
+    assert len(pullout) == 2 and np.all(pullout[0].get_ydata() <= 0.4) and np.max(pullout[0].get_ydata()) == 0.4
+    speed = _panel(fig, "wheel speed")
+    assert _lines_at(speed, 20000 * 2 * math.pi / (200 * 16))  # max_step_rate microsteps/s as rad/s
+    (box,) = [t.get_text() for a in fig.axes for t in a.texts]
+    assert "rad/s^2 (limit 400)" in box and "steps lost: 0 full steps" in box
+    plt.close(fig)
