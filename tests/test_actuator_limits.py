@@ -196,8 +196,8 @@ def _pbh(A, B):
 def test_every_robot_is_controllable_and_observable(path, equilibrium):
     """Each robot balances, so each is controllable from its command and observable from x, alpha, theta;
     the PBH test agrees, and so does python-control's ctrb (numpy's round-off rank tolerance) with time in
-    units of the fastest mode (1 / max |eig A|; in seconds it says rank 5 for the NXTway-GS). The hoverboard's and the NXTway-GS's [B, AB, ...] in their own units span 12 to
-    15 decades (their motors' -100 and -250 1/s modes against the body's 4 and 7 1/s), which a relative
+    units of the fastest mode (1 / max |eig A|; in seconds it says rank 5 for the NXTway-GS). The
+    hoverboard's and the NXTway-GS's [B, AB, ...] in their own units span 12 to 15 decades (their motors' -100 and -250 1/s modes against the body's 4 and 7 1/s), which a relative
     rank tolerance of 1e-9 on the raw matrix read as rank 2."""
     from twabr_drake.analysis.linearize import controllability, observability, output_matrix
 
@@ -329,3 +329,63 @@ def test_stepper_run_is_drawn_in_rad_per_s2_with_its_limits():
     (box,) = [t.get_text() for a in fig.axes for t in a.texts]
     assert "rad/s^2 (limit 400)" in box and "steps lost: 0 full steps" in box
     plt.close(fig)
+
+
+# --- check-robot: a DC motor's deadband, in volts -----------------------------------------------------
+
+def _check_dc_robot_on_stand(tmp_path, deadband, file_deadband=0.0):
+    """check-robot on the emulated hoverboard robot on its stand, its motor-to-wheel deadband ``deadband``
+    (N m at the wheel: the emulator's nonideal chain), its file stating ``file_deadband``. The emulated
+    wheels have bearing friction (0.1 N m s/rad, 0.09 s with their inertia): behind a dead zone the motor's
+    back-EMF cannot brake them, and a wheel coasting on from its own ramp would move while the other's ramps."""
+    import queue
+    import re
+    import threading
+
+    from twabr_drake.hardware.check_robot import TruthWatcher, check_robot
+    from twabr_drake.hardware.driver import HardwareDriver
+    from twabr_drake.hardware.emulator import EmulatorSettings, RobotEmulator, serve_tcp
+    from twabr_drake.hardware.wiring_faults import Wiring
+
+    robot = load_robot(HOVERBOARD)
+    actuator = dataclasses.replace(robot.actuator, deadband=file_deadband)
+    truth = tmp_path / "stand.csv"
+    truth_params = dataclasses.replace(robot.params, c_r=0.1, c_l=0.1)
+    bot = RobotEmulator(truth_params, EmulatorSettings(max_time=60.0, on_stand=True, theta0=0.1, deadband=deadband),
+                        truth_path=truth, actuator=robot.actuator)
+    lines = queue.Queue()
+    thread = threading.Thread(target=serve_tcp, args=(bot, "127.0.0.1:0", lines.put, True), daemon=True)
+    thread.start()
+    url = re.search(r"socket://\S+", lines.get(timeout=30)).group(0)
+    driver = HardwareDriver(url, robot.params, lockstep=True, command_limit=V_MAX)
+    said = []
+    report = check_robot(driver, robot.params, Wiring(), robot.sensors.counts_per_rev,
+                         TruthWatcher(truth, robot.params), say=said.append, actuator=actuator)
+    thread.join(30)
+    return report, said
+
+
+def test_check_robot_finds_a_dc_motors_deadband_in_volts(tmp_path):
+    """A 2 N m dead zone between motor and wheel: the wheel starts at 2 R_m / (n K_t) = 0.82 V (the wheel at
+    rest, no back-EMF), past the 0.45 V (1.25 % of V_max) the check allows; the patch is the deadband in N m.
+    Without a dead zone it passes; with the patch in the file it passes. The ramp (1.8 V/s) is seen to move
+    the wheel 3 counts (5.9 mrad) about 77 ms, 0.14 V, after the start (the back-EMF holds its speed): the
+    check takes that off; left on, a clean NXTway-GS (0.4 V/s, 360 counts) would show a 0.15 V deadband."""
+    report, said = _check_dc_robot_on_stand(tmp_path, deadband=2.0)
+    (check,) = [c for c in report.checks if c.name == "deadband"]
+    print(check.line(), check.patch)
+    start = 2.0 * R_M / K_T
+    assert report.aborted is None and not check.passed and check.unit == "V"
+    # within two periods of the ramp (2 x 9 mV) and the wheel's lag J / D = 4 ms behind the back-EMF's law
+    # (the 0.1 N m s/rad bearing friction, not in the file's D, makes it 0.3 % slower still)
+    tolerance = 1.8 * (2 * 0.005 + 0.009 / 2.18)
+    assert min(check.measured) == pytest.approx(start, abs=tolerance)
+    assert check.patch["actuator"]["deadband"] == pytest.approx(2.0, abs=tolerance * K_T / R_M)
+    assert report.faults == ["deadband"]
+    assert any(" V/s" in line for line in said) and not any("N m/s" in line for line in said)
+    clean, _ = _check_dc_robot_on_stand(tmp_path, deadband=0.0)
+    (check,) = [c for c in clean.checks if c.name == "deadband"]
+    assert check.passed and max(check.measured) < tolerance and clean.faults == []
+    patched, _ = _check_dc_robot_on_stand(tmp_path, deadband=2.0, file_deadband=2.0)
+    (check,) = [c for c in patched.checks if c.name == "deadband"]
+    assert check.passed, check.line()

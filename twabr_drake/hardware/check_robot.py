@@ -423,13 +423,12 @@ def check_robot(driver: HardwareDriver, params, wiring: Wiring, counts_per_rev: 
     ``wiring`` (the robot file's); ``observe(prompt, t0, t1) -> WheelMotion`` sees the
     wheels. ``actuator`` (the robot file's ActuatorConfig; None: a torque source): the
     command's unit; the steps scale with the driver's ``command_limit``, and the deadband
-    check (a torque) is made for a ``type: torque`` robot only. Zero torque and DISARM at
-    the end, whatever happens. ``delay_limit``: (s, why) the loop delay the link check accepts
-    (the CLI: what the default controller's design tolerates, ``latency.delay_tolerance``)."""
+    check is made for a ``type: torque`` robot (N m) and a DC motor (V; :func:`_deadband_check`).
+    Zero torque and DISARM at the end, whatever happens. ``delay_limit``: (s, why) the loop delay
+    the link check accepts (the CLI: what the default controller's design tolerates, ``latency.delay_tolerance``)."""
     b = BringUp(driver, say, integrating=actuator is not None and actuator.command_unit == ACCELERATION_UNIT)
     limit = driver.command_limit
     unit = "N m" if actuator is None else actuator.command_unit
-    torque_type = actuator is None or actuator.is_ideal_torque
     checks, aborted = [], None
     expected_rate = SENSOR_FRAMES_PER_PERIOD / params.sample_time
     try:
@@ -442,15 +441,10 @@ def check_robot(driver: HardwareDriver, params, wiring: Wiring, counts_per_rev: 
         starts = [_retried(b, _ramp, k, limit, unit) for k in (RIGHT, LEFT)]
         if any(s is None for s in starts):
             raise Aborted(f"no encoder moved on the {' and '.join(WHEELS[k] for k, s in enumerate(starts) if s is None)} "
-                          f"channel up to {RAMP_MAX_FRACTION * limit:.3g} N m: is the motor driver powered?")
-        measured = min(starts)
-        if torque_type:
-            ok = measured <= DEADBAND_LIMIT_FRACTION * limit
-            new = round(wiring.deadband + measured, 3)
-            checks.append(Check("deadband", ok, [round(s, 4) for s in starts],
-                                f"<= {DEADBAND_LIMIT_FRACTION * limit:.3g}", "N m",
-                                "the torque at which each channel's wheel starts to turn",
-                                None if ok else "deadband", {} if ok else {"actuator": {"deadband": new}}))
+                          f"channel up to {RAMP_MAX_FRACTION * limit:.3g} {unit}: is the motor driver powered?")
+        deadband = _deadband_check(starts, limit, wiring, actuator, MOVE_COUNTS * 2 * math.pi / counts_per_rev)
+        if deadband is not None:
+            checks.append(deadband)
         motions = [_retried(b, _drive, k, starts[k] + DRIVE_FRACTION * limit, counts_per_rev, observe, unit)
                    for k in (RIGHT, LEFT)]
     except Aborted as err:
@@ -464,6 +458,39 @@ def check_robot(driver: HardwareDriver, params, wiring: Wiring, counts_per_rev: 
         return Report(checks, merge_patches(checks), faults_of(checks), aborted)
     checks += _wheel_checks(motions, wiring, counts_per_rev)
     return Report(checks, merge_patches(checks), faults_of(checks))
+
+
+def _deadband_check(starts, limit: float, wiring: Wiring, actuator=None, move_angle: float = 0.0):
+    """The deadband from the ramps' start commands ``starts`` [right, left] (the command's unit), or None
+    for a stepper (its command is an acceleration: no start threshold to read). A torque robot: the
+    start torque (N m, beyond the file's deadband, which the driver already adds) within
+    DEADBAND_LIMIT_FRACTION of the torque limit. A DC motor: the same in volts, of V_max, beyond the
+    file's deadband in volts (d R_m / (n K_t): the wheel at rest, no back-EMF). Its wheel is seen to move
+    late: past the start the back-EMF damping D (``back_emf_damping``) holds the speed at k t / D under
+    the torque ramp k = rate n K_t / R_m, so ``move_angle`` (rad, MOVE_COUNTS) takes t = sqrt(2 D angle / k)
+    more of the ramp, taken off. The patch gives the deadband in N m at the wheel, n K_t V / R_m."""
+    if actuator is not None and actuator.type == STEPPER:
+        return None
+    if actuator is None or actuator.is_ideal_torque:
+        measured = min(starts)
+        ok = measured <= DEADBAND_LIMIT_FRACTION * limit
+        new = round(wiring.deadband + measured, 3)
+        return Check("deadband", ok, [round(s, 4) for s in starts], f"<= {DEADBAND_LIMIT_FRACTION * limit:.3g}",
+                     "N m", "the torque at which each channel's wheel starts to turn",
+                     None if ok else "deadband", {} if ok else {"actuator": {"deadband": new}})
+    per_volt = actuator.gear_ratio * actuator.K_t / actuator.R_m  # N m/V at rest
+    rate = RAMP_RATE_FRACTION * limit  # V/s
+    lag = rate * math.sqrt(2 * actuator.back_emf_damping() * move_angle / (rate * per_volt))  # V
+    starts = [max(0.0, s - lag) for s in starts]
+    stated = actuator.deadband / per_volt  # V, the file's deadband
+    measured = min(starts)
+    ok = measured - stated <= DEADBAND_LIMIT_FRACTION * limit
+    new = round(measured * per_volt, 4)
+    return Check("deadband", ok, [round(s, 4) for s in starts],
+                 f"<= {stated + DEADBAND_LIMIT_FRACTION * limit:.3g}", "V",
+                 f"the voltage at which each channel's wheel starts to turn, seen {lag:.3g} V later "
+                 f"(deadband {new:g} N m at the wheel)", None if ok else "deadband",
+                 {} if ok else {"actuator": {"deadband": new}})
 
 
 def _wheel_checks(motions, wiring: Wiring, counts_per_rev: int) -> list:
