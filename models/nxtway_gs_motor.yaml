@@ -21,7 +21,7 @@ Jrd: 0.0            # kg m^2, not in the published model
 gamma: 1.0          # gear ratio n = 1
 c_r: 0.0            # N m s/rad: the body-motor friction fm is the actuator's (friction:)
 c_l: 0.0            # N m s/rad
-torque_limit: 0.379  # N m, stall torque Kt * 8 V / Rm (the command is limited at V_max instead)
+torque_limit: 0.379  # N m, the current limit at the wheel: the stall current at 8 V (Kt * 8 V / Rm; acts when braking)
 sample_time: 0.004   # s, the published balance loop period
 
 actuator:

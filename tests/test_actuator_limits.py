@@ -162,6 +162,10 @@ def test_simulated_loop_enforces_the_current_limit():
     assert peak >= LIMIT - FRICTION * speed  # and it was reached
     assert limited.extra["max_abs_wheel_torque"] == pytest.approx(peak)
     assert not limited.metrics["fell"]
+    from conftest import REPO
+
+    readme = " ".join((REPO / "README.md").read_text().split())
+    assert f"peaks at {peak:.3f} N m at the wheels, {peak_free:.3f} N m with the current limit taken away" in readme
 
 
 # --- controllability and observability on the scaled model -----------------------------------------
