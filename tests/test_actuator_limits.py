@@ -393,3 +393,33 @@ def test_check_robot_finds_a_dc_motors_deadband_in_volts(tmp_path):
     patched, _ = _check_dc_robot_on_stand(tmp_path, deadband=2.0, file_deadband=2.0)
     (check,) = [c for c in patched.checks if c.name == "deadband"]
     assert check.passed, check.line()
+
+
+# --- a stepper's limits -------------------------------------------------------------------------------
+
+def test_stepper_step_rate_is_held_at_max_step_rate():
+    """The step generator integrates the acceleration command, d w / dt = u, and stops at +-max_step_rate:
+    400 rad/s^2 for 0.2 s would be 80 rad/s; the BalanceBug's 20000 microsteps/s is 39.27 rad/s, reached at
+    0.098 s and held (then the other way down, from the held rate)."""
+    from pydrake.systems.analysis import Simulator
+
+    from conftest import REPO
+
+    from twabr_drake.model.actuators.stepper import Stepper
+
+    robot = load_robot(REPO / "models" / "balancebug_stepper.yaml")
+    stepper = Stepper(robot.params, robot.actuator)
+    simulator = Simulator(stepper)
+    context = simulator.get_mutable_context()
+    stepper.GetInputPort("state").FixValue(context, np.zeros(6))
+    command = stepper.GetInputPort("command").FixValue(context, [400.0, -400.0])
+    simulator.AdvanceTo(0.05)
+    rate = stepper.GetOutputPort("step_rate").Eval(context)
+    np.testing.assert_allclose(rate, [400 * 0.05 / (2 * math.pi / 3200)] * np.array([1, -1]), rtol=1e-6)
+    simulator.AdvanceTo(0.2)
+    # held from the integrator step that crosses it: over by at most u h (measured 0.04 microsteps/s)
+    np.testing.assert_allclose(stepper.GetOutputPort("step_rate").Eval(context), [20000.0, -20000.0], rtol=1e-5)
+    command.GetMutableData().set_value(np.array([-400.0, 400.0]))
+    simulator.AdvanceTo(0.25)
+    np.testing.assert_allclose(stepper.GetOutputPort("step_rate").Eval(context),
+                               [20000.0 - 400 * 0.05 / (2 * math.pi / 3200)] * np.array([1, -1]), rtol=1e-5)
