@@ -289,3 +289,48 @@ def test_auto_on_the_batch_tries_and_chooses_as_one_by_one(params, monkeypatch):
     assert batch.best.scale == alone.best.scale
     assert batch.best.metrics["settling_time"] == alone.best.metrics["settling_time"]
     assert len(batch.tried) > len(scales)  # a bisection ran
+
+
+def test_auto_runs_its_tiers_together_and_chooses_as_tier_by_tier(params, monkeypatch):
+    # design --auto's tiers (LQR: R x1 .. x64) in one batch run per stage: the same candidates, results
+    # and choice as one run per stage and tier (a sample's numbers do not depend on its batch).
+    from twabr_drake.studies import autotune
+
+    options = LoopOptions("lqr")
+    scales = (0.5, 2.0, 8.0)
+    together = autotune.autotune(params, options, (0.5, 0.5), 0.02, 6.0, scales=scales)
+    monkeypatch.setattr(autotune, "TIERS_TOGETHER", False)
+    one_by_one = autotune.autotune(params, options, (0.5, 0.5), 0.02, 6.0, scales=scales)
+    assert len({t.tier for t in together.tried}) == 4  # every tier searched
+    assert [(t.tier, t.scale, t.ok, t.reason) for t in together.tried] == \
+        [(t.tier, t.scale, t.ok, t.reason) for t in one_by_one.tried]
+    assert (together.best.tier, together.best.scale) == (one_by_one.best.tier, one_by_one.best.scale)
+    assert together.best.metrics["settling_time"] == one_by_one.best.metrics["settling_time"]
+    assert together.tiers_skipped == one_by_one.tiers_skipped
+
+
+@pytest.mark.parametrize("controller", ["observer", "lqi"])
+def test_batch_dc_motor_equals_the_python_diagram(controller):
+    # design --auto on a DC-motor robot (NXTway-GS with its motors: the command in volts) runs its
+    # candidates on the batch: the motor's torque n K_t (V - n K_b omega) / R_m - friction omega, the
+    # voltage clipped at V_max; against the Python diagram with the DcMotor system.
+    from twabr_drake import load_robot
+    from twabr_drake.api import options_from_files
+
+    robot = load_robot("nxtway_gs_motor")
+    options = options_from_files(robot, controller)
+    assert options.actuator.type == "dc_motor" and not options.actuator.L_m
+    gains = design(robot.params, options)
+    step = (0.3, 0.5)
+    batch = simulate_batch([robot.params], gains, theta0=0.05, reference=step, duration=2.0,
+                           observed=options.observed, actuator=options.actuator, substeps=2 * default_substeps(gains))
+    old = simulate_closed_loop(robot.params, options, 0.05, step, 2.0, gains=gains, accuracy=1e-8)
+    t, state, torque, command = batch.run(0)
+    deviation = np.max(np.abs(state - old.logs["state"]))
+    print(f"batch vs Python diagram, nxtway_gs_motor {controller}: {deviation:.2g} in state, "
+          f"peak |V| {np.max(np.abs(command)):.3f} V")
+    assert np.max(np.abs(command)) > 1.0  # volts, not a torque in N m
+    np.testing.assert_allclose(state, old.logs["state"], rtol=0, atol=TOL)
+    np.testing.assert_allclose(command, old.logs["command"], rtol=0, atol=1e-4)
+    assert batch.metrics[0]["settling_time"] == old.metrics["settling_time"]
+    assert batch.metrics[0]["max_abs_torque"] == pytest.approx(old.metrics["max_abs_torque"], abs=1e-4)

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import argparse
 import os
 import sys
 
@@ -22,7 +23,8 @@ from twabr_drake.controllers.registry import DEFAULT_CONTROLLER
 from twabr_drake.controllers.settings import field_specs
 from twabr_drake.errors import InputError
 from twabr_drake.model.yaml_input import read_yaml, short_path
-from twabr_drake.studies.autotune import autotune, same_family
+from twabr_drake.studies.autotune import STOP_WORDS, SearchIncomplete, autotune, same_family
+from twabr_drake.studies.search_progress import Progress
 from twabr_drake.io_paths import atomic_write
 
 AUTO_DEFAULT_STEP = (1.0, 1.5708)  # m, rad: --auto's step when none is given (the main job's)
@@ -113,8 +115,13 @@ def run_design(args) -> int:
     if args.auto:
         # a setting the user chose (file or flag) is kept; --auto varies the others
         fixed = [f.name for f in field_specs(options.spec.settings) if f.key in control.values]
-        auto = autotune(params, options, args.maneuver, args.theta0, args.duration, tilt_limit=robot.link.tilt_limit,
-                        fixed=fixed, floors=floors_of(args))
+        show = sys.stderr.isatty() if args.progress is None else args.progress
+        progress = Progress(f"design --auto {args.controller}", max_time=args.max_time, show=show)
+        try:
+            auto = autotune(params, options, args.maneuver, args.theta0, args.duration,
+                            tilt_limit=robot.link.tilt_limit, fixed=fixed, floors=floors_of(args), progress=progress)
+        except SearchIncomplete as stop:
+            return report_incomplete(args, stop)
         options = auto.best.options
     d = design(params, options)
     z = closed_loop_poles(d)
@@ -140,7 +147,8 @@ def run_design(args) -> int:
                                   "min_disk_margin_db": auto.floors.min_disk_margin_db,
                                   "max_overshoot_percent": auto.floors.max_overshoot},
                        "tier": auto.tier, "tiers_skipped": [{"tier": label, "why": why}
-                                                            for label, why in auto.tiers_skipped]}
+                                                            for label, why in auto.tiers_skipped],
+                       "stopped": auto.stopped or None}
     margins = design_margins(d)
     out["margins"] = margins.to_json() if margins is not None else None
     warning = None if auto is not None else floors_warning("design", margins, floors_of(args))
@@ -166,6 +174,9 @@ def run_design(args) -> int:
         print("observer poles (s, 1/s): " + ", ".join(f"{complex(p):.4g}" for p in options.observer_poles))
     if auto is not None:
         b = auto.best
+        if auto.stopped:
+            print(f"--auto {STOP_WORDS[auto.stopped]} after {len(auto.tried)} candidates: the best accepted so far "
+                  "(the search did not finish; a faster design may pass)")
         print(f"--auto: scale {b.scale:.3g} settles the maneuver {list(args.maneuver)} in "
               f"{b.metrics['settling_time']:.2f} s (max |torque| {b.metrics['max_abs_torque']:.3f} N m, "
               f"max |theta| {b.metrics['max_abs_theta']:.3f} rad); {limit_sentence(auto)}")
@@ -184,6 +195,19 @@ def run_design(args) -> int:
     if args.output:
         print(f"wrote the control: section to {args.output}")
     return 0
+
+
+def report_incomplete(args, stop: SearchIncomplete) -> int:
+    """A search stopped by --max-time or Ctrl-C with no candidate accepted: the best so far and why it
+    was not, on stderr (and --json); nothing written. Exit 1 (max-time) or 130 (Ctrl-C)."""
+    from twabr_drake.cli.commands import EXIT_INTERRUPTED
+
+    sys.stderr.write(f"{stop}\n")
+    if args.json:
+        print_json({"controller": args.controller, "auto": {
+            "stopped": stop.why, "accepted": False, "best_so_far": None if stop.best is None else candidate_json(stop.best),
+            "tried": [candidate_json(t) for t in stop.tried]}})
+    return EXIT_INTERRUPTED if stop.why == "interrupted" else 1
 
 
 def add_parser(sub, func):
@@ -213,6 +237,11 @@ def add_parser(sub, func):
     p.add_argument("--max-overshoot", type=finite_float("--max-overshoot", lo=0, hi=1000),
                    default=DEFAULT_MAX_OVERSHOOT, metavar="PCT",
                    help="--auto keeps designs whose distance overshoots the step by at most PCT percent")
+    p.add_argument("--max-time", type=finite_float("--max-time", lo=0, lo_strict=True, hi=86400), metavar="S",
+                   help="stop --auto after S seconds (Ctrl-C stops it too): the best accepted design so far is the "
+                   "result, or, if none was accepted yet, the best so far is reported with why (exit 1, nothing written)")
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                   help="--auto's progress bar on stderr (default: when stderr is a terminal)")
     p.add_argument("--output", metavar="FILE.yaml", help="write the control: section (for --gains)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=func)

@@ -47,11 +47,15 @@ from twabr_drake.model.params import RobotParams
 from twabr_drake.model.settings import DEFAULT_TILT_LIMIT
 from twabr_drake.simulation.closed_loop import simulate_closed_loop
 from twabr_drake.simulation.reference_plan import plan_loop_reference
+from twabr_drake.studies.search_progress import Progress, SearchStopped, quiet
 
 REFINEMENTS = 4  # bisection steps between the fastest passing scale and the next
 # Candidates of a controller with a linear law run together on the batch simulator
 # (False: one by one on the Python diagram, as before; benchmarks/design_speed.py compares).
 USE_BATCH = True
+# The tiers' candidates together on the batch simulator: one run per stage for all tiers (False: one
+# run per stage and tier, as before; tests/test_batch.py checks both try and choose the same).
+TIERS_TOGETHER = True
 FINAL_ERROR = (1e-3, 1e-3)  # m, rad
 
 
@@ -64,6 +68,7 @@ class Candidate:
     metrics: dict | None
     margins: object = None  # analysis.floors.Margins of its design (None: no design)
     tier: str = ""  # the controller's tier it belongs to ("": none)
+    checked: bool = False  # its delay check ran (or the floors ask for none): a passing candidate is accepted
 
 
 @dataclasses.dataclass
@@ -74,6 +79,7 @@ class AutoResult:
     floors: Floors = Floors()
     tier: str = ""  # the tier the best belongs to ("": the options as given)
     tiers_skipped: tuple = ()  # (label, why) of the tiers before it that had no passing candidate
+    stopped: str = ""  # the search stopped early: "max-time" or "interrupted" ("": it ran to its end)
 
 
 def scaled_options(options: LoopOptions, scale: float) -> LoopOptions:
@@ -136,48 +142,69 @@ def evaluate(params: RobotParams, options: LoopOptions, maneuver, theta0: float,
 def _batchable(options: LoopOptions, maneuver) -> bool:
     from twabr_drake.studies.batch import runs_on_batch  # start-up: studies.batch loads only for batched runs
 
-    return USE_BATCH and runs_on_batch(options) and not hasattr(maneuver, "value")
+    return USE_BATCH and runs_on_batch(options, dc_motor=True) and not hasattr(maneuver, "value")
 
 
 def evaluate_many(params: RobotParams, candidates, maneuver, theta0: float, duration: float,
-                  tilt_limit=DEFAULT_TILT_LIMIT, floors: Floors = Floors()) -> list:
+                  tilt_limit=DEFAULT_TILT_LIMIT, floors: Floors = Floors(), progress: Progress | None = None) -> list:
     """:func:`evaluate` of each candidate (LoopOptions that differ in their settings only):
     the runs of a controller with a linear law together on the batch simulator
-    (:mod:`twabr_drake.studies.batch`), the others one by one."""
+    (:mod:`twabr_drake.studies.batch`), the others one by one. ``progress`` counts them (and
+    stops the search at its deadline)."""
+    progress = progress or quiet()
+    progress.expect(len(candidates))
     if not candidates or not _batchable(candidates[0], maneuver):
-        return [evaluate(params, c, maneuver, theta0, duration, tilt_limit, floors) for c in candidates]
+        out = []
+        for c in candidates:
+            progress.check()
+            out.append(evaluate(params, c, maneuver, theta0, duration, tilt_limit, floors))
+            progress.advance(1)
+        return out
     from twabr_drake.studies.batch import simulate_batch  # start-up: studies.batch loads only for batched runs
 
     prepared = [_prepare(params, c, maneuver, tilt_limit, floors) for c in candidates]
     out = [(False, reason, None, margins) for _, reason, margins in prepared]
     runnable = [i for i, (gains, _, _) in enumerate(prepared) if gains is not None]
+    progress.advance(len(candidates) - len(runnable))
     if runnable:
         first = candidates[runnable[0]]
         if not np.isfinite(theta0) or abs(theta0) >= np.pi / 2:
             raise InputError(f"theta0 must be within (-pi/2, pi/2) rad, got {theta0!r}")
+        per_step = len(runnable) / max(1, int(np.floor(duration / prepared[runnable[0]][0].Ts + 1e-9)))
+        counted = [0.0]
+
+        def on_step():
+            counted[0] += per_step
+            progress.advance(per_step)
         run = simulate_batch([params] * len(runnable), [prepared[i][0] for i in runnable], theta0=theta0,
                              reference=maneuver, duration=duration, noise=first.noise, delay=first.delay,
-                             seeds=first.seed, observed=first.observed, rotor=first.rotor, keep_logs=False)
+                             seeds=first.seed, observed=first.observed, rotor=first.rotor, keep_logs=False,
+                             on_step=on_step, actuator=first.actuator)
+        progress.advance(max(0.0, len(runnable) - counted[0]))  # the runs that ended early (all fell)
         for i, m in zip(runnable, run.metrics):
             out[i] = (*_judge(candidates[i], m, duration, floors), prepared[i][2])
     return out
 
 
-def _delay_check(params, passed, maneuver, theta0, duration, tilt_limit, floors: Floors):
+def _delay_check(params, passed, maneuver, theta0, duration, tilt_limit, floors: Floors, progress=None):
     """Fail (in place) the ``passed`` candidates whose maneuver with one sample of actuation
     delay does not settle; the fastest first. Candidates on the batch simulator are checked
     together; the others one by one until one survives (the slower ones are not needed:
     the fastest survivor wins)."""
     if floors.min_delay_margin < 1 or not passed:
+        for t in passed:
+            t.checked = True
         return
     order = sorted(passed, key=lambda t: (t.metrics["settling_time"], -t.scale))
     delayed = [dataclasses.replace(t.options, delay=True) for t in order]
     batch = _batchable(delayed[0], maneuver)
     for start in range(0, len(order), len(order) if batch else 1):
         chunk = range(start, len(order) if batch else start + 1)
-        results = evaluate_many(params, [delayed[i] for i in chunk], maneuver, theta0, duration, tilt_limit, Floors())
+        results = evaluate_many(params, [delayed[i] for i in chunk], maneuver, theta0, duration, tilt_limit, Floors(),
+                                progress)
         for i, (_, reason, m, _) in zip(chunk, results):
             why = _delayed_failure(m, reason, duration)
+            order[i].checked = True
             if why:
                 order[i].ok, order[i].reason = False, f"the delay check: with one sample of delay {why}"
         if not batch and order[start].ok:
@@ -198,24 +225,32 @@ def _delayed_failure(m, reason, duration) -> str:
     return ""
 
 
-def _search_all(params, bases, maneuver, theta0, duration, tilt_limit, scales, floors=Floors(), tier=""):
+def _search_all(params, bases, maneuver, theta0, duration, tilt_limit, scales, floors=Floors(), tier="",
+                progress=None):
     """Every base's grid of scales, then its refinement by bisection between the fastest
     scale that passed and the next. Returns the tried candidates, base by base: each grid,
-    then the scales its bisection tried.
+    then the scales its bisection tried. ``scales`` and ``tier``: one for all bases, or a
+    list with one per base (the bases of several tiers searched together).
 
     On the batch simulator the candidates of all bases run together: first the grids, then
     every scale any bisection could try (the tree of ``REFINEMENTS`` levels of geometric
     midpoints, each computed as the bisection computes it), after which each bisection is
     replayed on those results: it tries, in order, the very scales it would have tried one
     by one, and only those are reported."""
+    per_base = lambda value: list(value) if isinstance(value, list) else [value] * len(bases)  # noqa: E731
+    scales, tiers = per_base(scales), per_base(tier)
+
     def evaluate_pairs(pairs):
         options = [scaled_options(bases[b], c) for b, c in pairs]
-        results = evaluate_many(params, options, maneuver, theta0, duration, tilt_limit, floors)
-        return [Candidate(float(c), o, ok, reason, metrics, margins, tier)
+        results = evaluate_many(params, options, maneuver, theta0, duration, tilt_limit, floors, progress)
+        done = [Candidate(float(c), o, ok, reason, metrics, margins, tiers[b])
                 for (b, c), o, (ok, reason, metrics, margins) in zip(pairs, options, results)]
+        if progress is not None:
+            progress.done.extend(done)
+        return done
 
     tried = [[] for _ in bases]
-    grid_pairs = [(b, c) for b in range(len(bases)) for c in sorted(scales)]
+    grid_pairs = [(b, c) for b in range(len(bases)) for c in sorted(scales[b])]
     for (b, _), t in zip(grid_pairs, evaluate_pairs(grid_pairs)):
         tried[b].append(t)
     brackets, lower_kind = {}, {}
@@ -333,37 +368,131 @@ def no_design_message(controller: str, tried, maneuver, tiers) -> str:
 
 
 def autotune(params: RobotParams, options: LoopOptions, maneuver, theta0: float = 0.0, duration: float = 10.0,
-             scales=None, tilt_limit: float = DEFAULT_TILT_LIMIT, fixed=(), floors: Floors = Floors()) -> AutoResult:
+             scales=None, tilt_limit: float = DEFAULT_TILT_LIMIT, fixed=(), floors: Floors = Floors(),
+             progress: Progress | None = None) -> AutoResult:
     """Search the scales of each base the controller's ``candidates`` give;
     ``fixed``: settings fields the user fixed (not varied by the bases). The
     passing candidate that settles first wins. ``floors``: the robustness floors
     (:class:`twabr_drake.analysis.floors.Floors`). Every tier of the controller's
-    ``tiers`` is searched."""
+    ``tiers`` is searched.
+
+    ``progress`` (:class:`~twabr_drake.studies.search_progress.Progress`) shows the search and
+    holds its deadline: stopped by it (or Ctrl-C), the result is the best accepted candidate so far
+    (``AutoResult.stopped`` says why), or :class:`SearchIncomplete` when none was accepted yet.
+    """
     spec = options.spec
     tiers = spec.tiers(options, tuple(fixed)) if spec.tiers else [("", options)]
     tried, skipped = [], []
+    progress = progress or quiet()
 
-    def search(tiers):
+    def plan(tiers):
+        """(label, bases, scales) of each tier."""
+        out = []
         for label, tier_options in tiers:
             bases, default_scales = spec.candidates(params, tier_options, tuple(fixed))
-            tier_scales = default_scales if scales is None else scales
-            these = _search_all(params, bases, maneuver, theta0, duration, tilt_limit, tier_scales, floors, label)
-            _delay_check(params, [t for t in these if t.ok], maneuver, theta0, duration, tilt_limit, floors)
+            out.append((label, bases, default_scales if scales is None else scales))
+        return out
+
+    def search(tiers):
+        plans = plan(tiers)
+        if TIERS_TOGETHER and not spec.saturation_allowed and _batchable(options, maneuver):
+            # every tier is searched: their candidates run together on the batch (one run per stage, not
+            # one per stage and tier; a sample's numbers do not depend on its batch)
+            labels = [label for label, bases, _ in plans for _ in bases]
+            these = _search_all(params, [b for _, bases, _ in plans for b in bases], maneuver, theta0, duration,
+                                tilt_limit, [s for _, bases, s in plans for _ in bases], floors, labels, progress)
+            _delay_check(params, [t for t in these if t.ok], maneuver, theta0, duration, tilt_limit, floors, progress)
+            tried.extend(these)
+            for label, _, _ in plans:
+                mine = [t for t in these if t.tier == label]
+                if not any(t.ok for t in mine):
+                    skipped.append((label, failure_summary(mine, 1)))
+            return
+        for label, bases, tier_scales in plans:
+            these = _search_all(params, bases, maneuver, theta0, duration, tilt_limit, tier_scales, floors, label,
+                                progress)
+            _delay_check(params, [t for t in these if t.ok], maneuver, theta0, duration, tilt_limit, floors, progress)
             tried.extend(these)
             if not any(t.ok for t in these):
                 skipped.append((label, failure_summary(these, 1)))
             elif spec.saturation_allowed:
                 break  # it keeps the torque limit itself: a larger R buys it no room, only a slower balance
-    search(tiers)
-    if spec.fallback_tiers and not any(t.ok for t in tried):
-        more = spec.fallback_tiers(options, tuple(fixed))
-        search(more)
-        tiers = [*tiers, *more]
+    stopped = ""
+    try:
+        search(tiers)
+        if spec.fallback_tiers and not any(t.ok for t in tried):
+            more = spec.fallback_tiers(options, tuple(fixed))
+            search(more)
+            tiers = [*tiers, *more]
+    except SearchStopped as stop:
+        stopped = stop.why
+    except KeyboardInterrupt:
+        stopped = "interrupted"
+    except Exception as err:  # a Ctrl-C inside an extension surfaces as its error, caused by the interrupt
+        if not _caused_by_interrupt(err):
+            raise
+        stopped = "interrupted"
+    finally:
+        progress.close()
+    if stopped:
+        tried = _stopped_tried(tried, progress.done)
     passed = [t for t in tried if t.ok]
     if not passed:
+        if stopped:
+            raise SearchIncomplete(stopped, tried, options.controller)
         raise InputError(no_design_message(options.controller, tried, maneuver, tiers))
     best = min(passed, key=lambda t: (t.metrics["settling_time"], -t.scale))
     same_base = [t for t in tried if t.tier == best.tier and same_family(t, best)]
     faster = sorted((t for t in same_base if t.scale > best.scale and not t.ok), key=lambda t: t.scale)
     limited_by = faster[0].reason if faster else "slower settling of the faster designs"
-    return AutoResult(best, limited_by, tried, floors, best.tier, tuple(skipped))
+    return AutoResult(best, limited_by, tried, floors, best.tier, tuple(skipped), stopped)
+
+
+def _caused_by_interrupt(err) -> bool:
+    seen = set()
+    while err is not None and id(err) not in seen:
+        if isinstance(err, KeyboardInterrupt):
+            return True
+        seen.add(id(err))
+        err = err.__cause__ or err.__context__
+    return False
+
+
+def _stopped_tried(tried, done) -> list:
+    """Every candidate evaluated before a stop: the finished stages' (``tried``), then the others
+    that finished (``done``), once each; a passing one whose delay check did not run is not
+    accepted, and says so."""
+    seen = {id(t) for t in tried}
+    unfinished = [t for t in done if id(t) not in seen]
+    for t in unfinished:
+        if t.ok and not t.checked:
+            t.ok, t.reason = False, "not accepted: the search stopped before its delay check"
+    return list(tried) + unfinished
+
+
+STOP_WORDS = {"max-time": "reached --max-time", "interrupted": "was interrupted (Ctrl-C)"}
+
+
+def best_so_far(tried):
+    """The candidate nearest to passing: the first to settle among those that ran, else the one
+    that stayed up longest, else the first tried (None: none was tried)."""
+    settled = [t for t in tried if t.metrics and t.metrics.get("settling_time") is not None]
+    if settled:
+        return min(settled, key=lambda t: (t.metrics["settling_time"], -t.scale))
+    ran = [t for t in tried if t.metrics]
+    if ran:
+        return max(ran, key=lambda t: (t.metrics["t_final"], t.scale))
+    return tried[0] if tried else None
+
+
+class SearchIncomplete(Exception):
+    """``design --auto`` stopped (``why``: ``"max-time"`` or ``"interrupted"``) before any candidate
+    was accepted: ``best`` is the best so far (or None) and ``best.reason`` why it was not accepted."""
+
+    def __init__(self, why: str, tried, controller: str):
+        self.why, self.tried, self.best = why, tried, best_so_far(tried)
+        best = "no candidate had finished" if self.best is None else (
+            f"best so far: scale {self.best.scale:.3g}{f' ({self.best.tier})' if self.best.tier else ''}, "
+            f"not accepted: {self.best.reason}")
+        super().__init__(f"design --auto {STOP_WORDS[why]} after {len(tried)} {controller} candidate(s) with none "
+                         f"accepted; {best}")

@@ -63,6 +63,7 @@ import numpy as np
 
 from twabr_drake.errors import InputError
 from twabr_drake.model import dynamics
+from twabr_drake.model.actuators.config import DC_MOTOR
 from twabr_drake.model.conventions import DYNAMIC_PARAMS, check_rotor
 from twabr_drake.model.plant import ALPHA, ALPHA_DOT, MEASURED, NUM_INPUTS, NUM_STATES, THETA, THETA_DOT, TRACKED, V, X
 from twabr_drake.simulation.metrics import (ALPHA_BAND_FLOOR, FELL_ANGLE, SETTLING_BAND, THETA_SETTLED, X_BAND_FLOOR,
@@ -179,7 +180,7 @@ class BatchDynamics:
     rotor : {"lab", "relative"}
     """
 
-    def __init__(self, params, rotor: str = "lab"):
+    def __init__(self, params, rotor: str = "lab", actuator=None):
         check_rotor(rotor)
         constants, self._nu_dot = _split_functions(rotor)
         if hasattr(params, "replace"):  # one robot
@@ -188,16 +189,21 @@ class BatchDynamics:
             values = [np.array([getattr(p, k) for p in params], dtype=float) for k in DYNAMIC_PARAMS]
         with np.errstate(all="ignore"):
             self._constants = constants(*values)
+        self._motor = None if actuator is None or actuator.is_ideal_torque else DcMotorLaw(params, actuator)
 
     def subset(self, mask: np.ndarray) -> BatchDynamics:
         """The dynamics of the samples ``mask`` selects (of the S this one has)."""
         sub = BatchDynamics.__new__(BatchDynamics)
         sub._nu_dot = self._nu_dot
         sub._constants = tuple(c[mask] if np.ndim(c) else c for c in self._constants)
+        sub._motor = None if self._motor is None else self._motor.subset(mask)
         return sub
 
     def derivative(self, s: np.ndarray, tau: np.ndarray) -> np.ndarray:
-        """ds/dt (6, S) of the six lab states ``s`` (6, S) under the torques ``tau`` (2, S), N m."""
+        """ds/dt (6, S) of the six lab states ``s`` (6, S) under the torques ``tau`` (2, S), N m (with a
+        DC motor: under the voltages ``tau``, V, the motor's torque following the state within the step)."""
+        if self._motor is not None:
+            tau = self._motor.torque(s, tau)
         v_dot, alpha_ddot, theta_ddot = self._nu_dot(s[ALPHA], s[THETA], s[V], s[ALPHA_DOT], s[THETA_DOT],
                                                      tau[0], tau[1], *self._constants)
         out = np.empty_like(s)
@@ -215,6 +221,37 @@ class BatchDynamics:
             k4 = f(s + h * k3, tau)
             s = s + (h / 6) * (k1 + 2 * (k2 + k3) + k4)
         return s
+
+
+class DcMotorLaw:
+    """A DC motor per wheel with its current following the voltage at once (``L_m = 0``), as
+    :class:`~twabr_drake.model.actuators.dc_motor.DcMotor`: the wheel torque
+    n K_t (V - n K_b omega_rel) / R_m, clipped at the current limit (+-``torque_limit`` N m at the
+    wheel), less friction omega_rel, with omega_rel = (v +- b alpha_dot) / r - theta_dot."""
+
+    def __init__(self, params, actuator):
+        if actuator.type != DC_MOTOR or actuator.L_m:
+            raise InputError(f"the batch simulator runs a DC motor with L_m = 0 only, got type {actuator.type}"
+                             f"{f', L_m = {actuator.L_m:g} H' if actuator.type == DC_MOTOR else ''}")
+        robots = [params] if hasattr(params, "replace") else list(params)
+        per_sample = lambda name: np.array([getattr(p, name) for p in robots], dtype=float)  # noqa: E731
+        self.r, self.b, self.limit = per_sample("r"), per_sample("b"), per_sample("torque_limit")
+        a = actuator
+        self.gain, self.back_emf = a.gear_ratio * a.K_t / a.R_m, a.gear_ratio * a.K_b
+        self.friction = a.friction
+
+    def subset(self, mask):
+        sub = DcMotorLaw.__new__(DcMotorLaw)
+        sub.__dict__.update(self.__dict__)
+        if self.r.size > 1:
+            sub.r, sub.b, sub.limit = self.r[mask], self.b[mask], self.limit[mask]
+        return sub
+
+    def torque(self, s, volts):
+        omega = np.stack([(s[V] + self.b * s[ALPHA_DOT]) / self.r - s[THETA_DOT],
+                          (s[V] - self.b * s[ALPHA_DOT]) / self.r - s[THETA_DOT]])
+        electrical = np.clip(self.gain * (volts - self.back_emf * omega), -self.limit, self.limit)
+        return electrical - self.friction * omega
 
 
 # ---------------------------------------------------------------- noise
@@ -403,7 +440,7 @@ def _matvec(M, x):
 def simulate_batch(plant_params, design, initial_states=None, theta0=0.0, reference=(0.0, 0.0),
                    duration: float = 10.0, noise=None, delay: bool = False, seeds=0, observed: bool = False,
                    design_params=None, rotor: str = "lab", substeps: int | None = None,
-                   keep_logs: bool = True) -> BatchRun:
+                   keep_logs: bool = True, on_step=None, actuator=None) -> BatchRun:
     """Run S closed loops of a linear control law on the nonlinear plant, together.
 
     The law is the design's: u(k) = -K x(k) + N y_r, held over (t_k, t_(k+1)]
@@ -430,6 +467,10 @@ def simulate_batch(plant_params, design, initial_states=None, theta0=0.0, refere
     rotor : {"lab", "relative"}, the plant's rotor convention.
     substeps : RK4 steps per sample period; default :func:`default_substeps` of the (first) design.
     keep_logs : False: the ``BatchRun`` keeps only t, lengths and metrics (gathered as the runs go).
+    on_step : called with no arguments after each control period (a progress bar; it may raise to stop).
+    actuator : None or type torque (the command is the wheel torque, limited at ``torque_limit``), or a
+        DC motor with ``L_m = 0`` (:class:`DcMotorLaw`: the command is the voltage, limited at ``V_max``;
+        the logs' and metrics' torque is the command, V, as the Python loop's).
     """
     plant_params = [plant_params] if hasattr(plant_params, "replace") else list(plant_params)
     S = len(plant_params)
@@ -470,8 +511,11 @@ def simulate_batch(plant_params, design, initial_states=None, theta0=0.0, refere
     else:
         s = np.array(_per_sample(initial_states, S, (NUM_STATES,), "initial_states").T)
     x0 = s.T.copy()
-    limit = np.array([p.torque_limit for p in plant_params], dtype=float)
-    dynamics = BatchDynamics(plant_params, rotor)  # per-sample arrays even for one robot: the same numbers
+    if actuator is not None and actuator.is_ideal_torque:
+        actuator = None
+    limit = np.array([p.torque_limit if actuator is None else actuator.command_limit(p) for p in plant_params],
+                     dtype=float)
+    dynamics = BatchDynamics(plant_params, rotor, actuator)  # per-sample arrays even for one robot: the same numbers
 
     steps = int(math.floor(duration / Ts + 1e-9))  # control periods; logs at t_0 .. t_steps
     t = np.arange(steps + 1) * Ts
@@ -550,6 +594,8 @@ def simulate_batch(plant_params, design, initial_states=None, theta0=0.0, refere
             else:
                 s = s.copy()
                 s[:, alive] = running.rk4(s[:, alive], applied[:, alive], h, substeps)
+        if on_step is not None:
+            on_step()
     if not keep_logs:
         return BatchRun(t, None, None, None, lengths, figures.result(t, s, lengths))
     metrics = []
@@ -564,12 +610,19 @@ def simulate_batch(plant_params, design, initial_states=None, theta0=0.0, refere
 
 # ---------------------------------------------------------------- studies
 
-def runs_on_batch(options) -> bool:
+def runs_on_batch(options, dc_motor: bool = False) -> bool:
     """Whether the controller of ``options`` has a law the batch simulator runs
-    (its registry entry's ``linear_law``) on a robot it models: the ideal torque source (a DC
-    motor or a stepper, nonidealities, a deadband compensation: ``options.python_loop_only``, run on
-    the Python loop)."""
-    return bool(getattr(options.spec, "linear_law", False)) and not options.python_loop_only
+    (its registry entry's ``linear_law``) on a robot it models: the ideal torque source, and
+    (``dc_motor``: a caller that passes the actuator, ``design --auto``) a DC motor whose current
+    follows the voltage (``L_m = 0``). A stepper, an inductive motor, nonidealities or a
+    deadband compensation run on the Python loop. (A robustness study stays on the Python loop
+    with a DC motor: it may sample the motor's constants, which the batch would not see.)"""
+    if not getattr(options.spec, "linear_law", False):
+        return False
+    a = options.actuator
+    motor_ok = a is None or a.is_ideal_torque or (dc_motor and a.type == DC_MOTOR and not a.L_m and not a.deadband
+                                                    and not a.backlash and not a.coulomb_friction)
+    return motor_ok and not options.deadband_compensation and not (options.nonideal is not None and options.nonideal.any)
 
 
 def loop_metrics(config, params, seeds, initial_states, reference, duration: float,

@@ -33,7 +33,8 @@ def scaled(options, scale: float):
 
 def pole_base(params, options):
     """The poles ``--auto`` starts from (see the module docstring)."""
-    A, _ = linearize(params, "upright", options.rotor)
+    # the design model's own modes: a DC motor's back-EMF damping is part of the plant the poles are placed on
+    A, _ = linearize(params, "upright", options.rotor, options.actuator)
     stable = [float(np.real(p)) for p in np.linalg.eigvals(A) if np.real(p) < -1e-9 and abs(np.imag(p)) < 1e-9]
     poles = _sorted_poles(options)
     # a requested pole at an open-loop pole (a file's rounded motor mode) is that mode, not another one
