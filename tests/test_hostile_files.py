@@ -233,7 +233,10 @@ def test_twabr_identify_on_a_nxtway_log_with_the_balancebug_prior_exits_2_unless
                    str(packaged_params_path().parent / "nxtway_gs.yaml"))
     assert both.returncode == 0, both.stderr  # the same robot twice, and its own prior
     told = run_cli("identify", "--log", str(log), "--allow-other-robot")
-    assert told.returncode == 0, told.stderr
+    # told: past the fingerprint check; the BalanceBug's geometry on the NXTway's log then identifies nothing
+    # within 2 %, which identify refuses rather than write the prior back as identified (issue 30)
+    assert "not from the --params robot" not in told.stderr, told.stderr
+    assert told.returncode == 0 or (told.returncode == 2 and "no robot file written" in told.stderr), told.stderr
 
 
 # ---------------------------------------------------------------- 8. a log larger than the job could need

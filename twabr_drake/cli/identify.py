@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from twabr_drake.cli.common import print_json
+from twabr_drake.cli.common import finite_float, print_json
 
 
 def cmd_identify(args):
@@ -27,5 +27,13 @@ def add_parser(sub, func):
     p.add_argument("--overwrite", action="store_true", help="replace an --output file that identify did not write")
     p.add_argument("--rotor", choices=["lab", "relative"], default="lab", help="rotor inertia convention")
     p.add_argument("--plot", metavar="FILE.png", help="measured vs identified on the held-out data")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--mass", type=finite_float("--mass", lo=0, lo_strict=True, hi=700), metavar="KG",
+                   help="the robot's weighed mass M + 2 m (kg): fixes the scale a DC motor's voltage or a stepper's "
+                   "acceleration input leaves open (default: the prior's)")
+    p.add_argument("--columns", metavar="MAP", help="a log of other firmware: which column is which signal, "
+                   "key=column[:unit],... (a leading - flips a sign) or a YAML file of key: column[:unit]; keys t, "
+                   "theta, theta_dot, x, alpha or wheel_r, wheel_l or wheel_rate_r, wheel_rate_l, u_r, u_l (the "
+                   "command: N m, V, duty, %%, rad/s^2); units s ms us, m cm mm, rad mrad deg rev counts, rad/s deg/s "
+                   "rpm counts/s")
+    p.add_argument("--json", action="store_true", help="print one JSON object (also when identify refuses)")
     p.set_defaults(func=func)

@@ -43,10 +43,10 @@ def cmd_run(args):
                          "give one of them, not both (it would be compensated twice)")
     say = sys.stderr if args.json else sys.stdout  # with --json, stdout holds only the JSON object
     excitation = None
-    if args.excite:  # an identification experiment: reference chirp and torque dither about the reference
-        from twabr_drake.hardware.excitation import Excitation, ExcitationPlan  # start-up: --excite only
+    if args.excite:  # an identification experiment: reference chirp and command dither about the reference
+        from twabr_drake.hardware.excitation import ExcitationPlan, sized_excitation  # start-up: --excite only
 
-        excitation = Excitation(duration=args.duration)
+        excitation = sized_excitation(params, options.actuator, args.rotor, args.duration)  # in the command's unit
         plan = ExcitationPlan(excitation)
     else:
         plan = plan_loop_reference(params, options, (args.ref_x, args.ref_alpha), link.tilt_limit,
@@ -99,6 +99,12 @@ def cmd_run(args):
     if result.timing.get("protocol_version") == 1 and result.timing.get("ticks"):  # armed with --allow-v1
         print(f"twabr run: {V1_TEXT} (--allow-v1): {V1_LATENCY_TEXT}", file=say, flush=True)
     figures = metrics.system.metrics() if metrics.system is not None else {}
+    if excitation is not None:  # its amplitudes and spectrum: in the log's first lines and the JSON
+        from twabr_drake.hardware.excitation import describe_excitation, log_comment_lines, prepend_log_lines
+
+        figures["excitation"] = describe_excitation(excitation, params.sample_time)
+        if args.log and os.path.exists(args.log):
+            prepend_log_lines(args.log, log_comment_lines(excitation, params.sample_time))
     if args.plot:
         from twabr_drake.reporting.identify_plot import plot_logs  # matplotlib: only when asked for
 
@@ -218,8 +224,9 @@ def add_parser(sub, func):
     add_meshcat_args(p, what="the estimated pose")
     add_rerun_args(p)
     p.add_argument("--excite", action="store_true", help="identification experiment over the whole --duration "
-                   "(60 s recommended): a reference chirp and a PRBS torque dither about the reference "
-                   "(twabr_drake/hardware/excitation.py); log it with --log for twabr identify")
+                   "(60 s recommended): a reference chirp and a PRBS dither on the command (N m, V or rad/s^2, sized to "
+                   "the actuator's limit) about the reference (twabr_drake/hardware/excitation.py); log it with "
+                   "--log for twabr identify")
     p.add_argument("--plot", metavar="FILE.png", help="write a figure of the run (measured x, alpha, theta, "
                    "the reference and the torques, from the log)")
     p.set_defaults(func=func)

@@ -48,19 +48,26 @@ def cmd_simulate(args):
         from twabr_drake.model.multibody import TwabrMultibody  # Drake's MultibodyPlant: only when asked for
 
         plant = TwabrMultibody(params)
-    if args.excite:  # an identification experiment: reference chirp and torque dither about the reference
-        from twabr_drake.hardware.excitation import Excitation, ExcitationPlan, excite_loop  # start-up: --excite only
+    excitation, loop_options = None, options
+    if args.excite:  # an identification experiment: reference chirp and command dither about the reference
+        from twabr_drake.hardware.excitation import ExcitationPlan, excite_loop, sized_excitation  # start-up
 
         if args.trajectory:
             raise InputError("--excite makes its own reference; drop --trajectory")
-        excitation = Excitation(duration=args.duration, seed=args.seed)
-        reference, plant = excite_loop(excitation, params, reference, plant, args.rotor)
+        # in the command's unit, sized to the actuator; the actuator (and its nonidealities) after the dither
+        excitation = sized_excitation(params, options.actuator, args.rotor, args.duration, args.seed)
+        reference, plant = excite_loop(excitation, params, reference, plant, args.rotor, options.actuator,
+                                       options.nonideal)
+        if options.actuator is not None and not options.actuator.is_ideal_torque:
+            import dataclasses  # start-up: --excite only
+
+            loop_options = dataclasses.replace(options, nonideal=None)  # inside the dithered plant
         plan = ExcitationPlan(excitation)
     meshcat, visualize = meshcat_view(args, params)
     recording, telemetry = rerun_view(args, params)
     visualize = combine_views(visualize, telemetry)
     start = time.perf_counter()
-    result = simulate_closed_loop(params, options, args.theta0, reference, args.duration,
+    result = simulate_closed_loop(params, loop_options, args.theta0, reference, args.duration,
                                   reference_rates=rates_of(plan), plant=plant, visualize=visualize,
                                   realtime_rate=1.0 if args.meshcat else 0.0, gains=gains)
     wall = time.perf_counter() - start
@@ -77,8 +84,16 @@ def cmd_simulate(args):
                delay=args.delay, wall_time_s=wall)
     out.update(reference_mode=plan.mode, reference_ramp_time_s=plan.ramp_time,
                reference_rates=list(rates_of(plan) or [None, None]))
+    if excitation is not None:
+        from twabr_drake.hardware.excitation import describe_excitation  # start-up: --excite only
+
+        out["excitation"] = describe_excitation(excitation, params.sample_time)
     if args.log:
         out["log_rows"] = write_run_log(result, args.log, robot.fingerprint())
+        if excitation is not None:  # the excitation's amplitudes and spectrum in the log's first lines
+            from twabr_drake.hardware.excitation import log_comment_lines, prepend_log_lines  # start-up
+
+            prepend_log_lines(args.log, log_comment_lines(excitation, params.sample_time))
     if args.animate:
         from twabr_drake.reporting.animation import write_animation  # Meshcat: only when asked for
 
@@ -187,8 +202,9 @@ def add_parser(sub, func):
     p.add_argument("--plant", choices=["lagrange", "multibody"], default="lagrange",
                    help="Euler-Lagrange model (rolling without slip) or MultibodyPlant with wheel-floor contact")
     p.add_argument("--excite", action="store_true", help="identification experiment over the whole --duration "
-                   "(60 s recommended): a reference chirp and a PRBS torque dither about the reference "
-                   "(twabr_drake/hardware/excitation.py); log it with --log for twabr identify")
+                   "(60 s recommended): a reference chirp and a PRBS dither on the command (N m, V or rad/s^2, sized to "
+                   "the actuator's limit) about the reference (twabr_drake/hardware/excitation.py); log it with "
+                   "--log for twabr identify")
     p.add_argument("--plot", metavar="FILE.png", help="write a figure of the run")
     p.add_argument("--log", metavar="FILE.csv", help="write every control sample (states, measurements, "
                    "estimates, commands, torques, MPC solves) as CSV")

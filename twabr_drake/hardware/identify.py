@@ -79,6 +79,9 @@ import numpy as np
 import yaml
 
 from twabr_drake.errors import InputError
+from twabr_drake.model.actuators.config import DC_MOTOR, STEPPER
+from twabr_drake.model.actuators.inverse_dynamics import required_torque
+from twabr_drake.model.actuators.kinematics import relative_speed_jacobian
 from twabr_drake.model.conventions import DYNAMIC_PARAMS, check_rotor
 from twabr_drake.model.dynamics import numeric_dynamics
 from twabr_drake.model.params import PACKAGED_ROBOTS, PARAM_SPECS, RobotParams, packaged_params_path
@@ -254,8 +257,13 @@ def read_log(path, sample_time: float | None = None) -> dict:
         raise
     with f:
         try:
+            comments, used = [], 0
             head = f.readline(MAX_HEADER_BYTES + 1)
-            if len(head) > MAX_HEADER_BYTES:
+            while head.startswith("#") and used + len(head) <= MAX_HEADER_BYTES:  # the log's own notes
+                comments.append(head.rstrip("\r\n"))
+                used += len(head)
+                head = f.readline(MAX_HEADER_BYTES + 1)
+            if used + len(head) > MAX_HEADER_BYTES:
                 raise InputError(f"--log {path}: its first line (the header) is longer than {MAX_HEADER_BYTES} "
                                  "characters: not a log of twabr run --log or simulate --log")
             header = next(csv.reader([head]), [])
@@ -293,7 +301,30 @@ def read_log(path, sample_time: float | None = None) -> dict:
     if rows == 0:
         raise InputError(f"--log {path}: needs a header and rows")
     data = np.frombuffer(values, dtype=float).reshape(rows, len(header))
-    return {name: data[:, i] for i, name in enumerate(header)}
+    out = LogData({name: data[:, i] for i, name in enumerate(header)})
+    out.comments = comments
+    return out
+
+
+class LogData(dict):
+    """A log's columns (name -> float array) and ``comments``: its first lines starting with ``#``
+    (``twabr --excite`` writes the excitation there)."""
+
+    comments: list = []
+
+
+def log_excitation(log) -> dict | None:
+    """The excitation a log says it was recorded with (its ``# excitation: {json}`` line), or None."""
+    from twabr_drake.hardware.excitation import EXCITATION_LINE  # the line's prefix (excitation imports Drake)
+
+    for line in getattr(log, "comments", []):
+        if line.startswith(EXCITATION_LINE):
+            try:
+                value = json.loads(line[len(EXCITATION_LINE):])
+            except ValueError:
+                return None
+            return value if isinstance(value, dict) else None
+    return None
 
 
 def _column(log, names, path):
@@ -301,6 +332,151 @@ def _column(log, names, path):
         if name in log:
             return log[name]
     raise InputError(f"--log {path}: no column {' or '.join(names)} (a log of twabr run --log or simulate --log)")
+
+
+# ------------------------------------------------------------------ logs of other firmware: --columns
+
+# Each signal a log of other firmware may hold: (its kind of unit, what twabr's log calls it).
+COLUMN_KEYS = {"t": "time", "x": "length", "alpha": "angle", "theta": "angle", "theta_dot": "rate",
+               "wheel_r": "angle", "wheel_l": "angle", "wheel_rate_r": "rate", "wheel_rate_l": "rate",
+               "u_r": "command", "u_l": "command"}
+# unit -> factor to SI (counts: per the robot's sensors: counts_per_rev; duty: of the DC motor's V_max)
+UNITS = {"time": {"s": 1.0, "ms": 1e-3, "us": 1e-6},
+         "length": {"m": 1.0, "cm": 1e-2, "mm": 1e-3},
+         "angle": {"rad": 1.0, "mrad": 1e-3, "deg": math.pi / 180, "rev": 2 * math.pi, "counts": None},
+         "rate": {"rad/s": 1.0, "deg/s": math.pi / 180, "rpm": 2 * math.pi / 60, "counts/s": None},
+         "command": {"N m": 1.0, "mN m": 1e-3, "V": 1.0, "mV": 1e-3, "duty": None, "%": None,
+                     "rad/s^2": 1.0, "deg/s^2": math.pi / 180}}
+COMMAND_FAMILY = {"N m": "N m", "mN m": "N m", "V": "V", "mV": "V", "duty": "V", "%": "V",
+                  "rad/s^2": "rad/s^2", "deg/s^2": "rad/s^2"}
+DEFAULT_UNITS = {"time": "s", "length": "m", "angle": "rad", "rate": "rad/s"}
+
+
+@dataclasses.dataclass(frozen=True)
+class ColumnMap:
+    """Which column of another firmware's CSV is which signal, in which unit (``--columns``).
+
+    ``entries``: signal -> (column, unit, sign). Signals (:data:`COLUMN_KEYS`): ``t``; the tilt
+    ``theta`` and, if logged, the gyro's ``theta_dot``; the pose ``x``, ``alpha``, or the wheel
+    angles ``wheel_r``, ``wheel_l`` (as the encoders count them: x = r (wheel_r + wheel_l) / 2,
+    alpha = r (wheel_r - wheel_l) / (2 b)), or their rates ``wheel_rate_r``, ``wheel_rate_l``
+    (integrated); the command ``u_r``, ``u_l``, applied from its row's time to the next, in the
+    robot's command unit (N m, V, rad/s^2: a DC motor's also ``duty`` in [-1, 1] or ``%`` of V_max).
+    """
+
+    entries: dict
+
+    def apply(self, log, robot, path: str = "log"):
+        """The log in twabr's own column names (``t, meas_x, meas_alpha, meas_theta[, meas_theta_dot],
+        torque_T_r, torque_T_l``), in SI units and the robot's command unit."""
+        params, actuator = robot.params, robot.actuator
+        counts = float(robot.sensors.counts_per_rev)
+
+        def column(key):
+            name, unit, sign = self.entries[key]
+            if name not in log:
+                raise InputError(f"--columns: {key} = {name!r}, but {path} has no such column (it has "
+                                 f"{', '.join(k for k in log)[:300]})")
+            kind = COLUMN_KEYS[key]
+            factor = UNITS[kind][unit]
+            if factor is None:
+                if unit in ("counts", "counts/s"):
+                    factor = 2 * math.pi / counts
+                else:
+                    if actuator is None or actuator.type != DC_MOTOR:
+                        raise InputError(f"--columns: {key} in {unit}: a duty is a DC motor's command (its V_max); "
+                                         f"{robot.source}'s command is in {_unit(actuator)}")
+                    factor = actuator.V_max * (0.01 if unit == "%" else 1.0)
+            return sign * factor * np.asarray(log[name], dtype=float)
+
+        for key in ("u_r", "u_l"):
+            unit = self.entries[key][1]
+            if COMMAND_FAMILY[unit] != _unit(actuator):
+                raise InputError(f"--columns: {key} in {unit}, but {robot.source}'s command is in {_unit(actuator)} "
+                                 f"({'the ideal torque source' if _unit(actuator) == 'N m' else actuator.type})")
+        out = LogData()
+        out.comments = list(getattr(log, "comments", []))
+        out["t"] = column("t")
+        if "x" in self.entries:
+            out["meas_x"], out["meas_alpha"] = column("x"), column("alpha")
+        else:
+            if "wheel_r" in self.entries:
+                beta_r, beta_l = column("wheel_r"), column("wheel_l")
+            else:
+                from scipy.integrate import cumulative_trapezoid  # scipy: only for a log of wheel rates
+
+                beta_r, beta_l = (cumulative_trapezoid(column(k), out["t"], initial=0.0)
+                                  for k in ("wheel_rate_r", "wheel_rate_l"))
+            out["meas_x"] = params.r * (beta_r + beta_l) / 2
+            out["meas_alpha"] = params.r * (beta_r - beta_l) / (2 * params.b)
+        out["meas_theta"] = column("theta")
+        if "theta_dot" in self.entries:
+            out["meas_theta_dot"] = column("theta_dot")
+        out["torque_T_r"], out["torque_T_l"] = column("u_r"), column("u_l")
+        if FINGERPRINT_COLUMN in log:
+            out[FINGERPRINT_COLUMN] = log[FINGERPRINT_COLUMN]
+        return out
+
+
+def _unit(actuator) -> str:
+    return "N m" if actuator is None or actuator.is_ideal_torque else actuator.command_unit
+
+
+def column_map(spec) -> ColumnMap:
+    """``--columns``: ``key=column[:unit],...`` (a leading ``-`` on the column flips its sign), or a
+    YAML file of ``key: column[:unit]`` or ``key: {column: NAME, unit: UNIT, sign: -1}``."""
+    if isinstance(spec, ColumnMap):
+        return spec
+    text = str(spec)
+    if "=" not in text and os.path.exists(text):
+        data = read_yaml(text, "--columns file")
+        if not isinstance(data, dict):
+            raise InputError(f"--columns {text}: expected a mapping of signal: column (keys "
+                             f"{', '.join(COLUMN_KEYS)})")
+        items = list(data.items())
+    else:
+        items = []
+        for part in filter(None, (p.strip() for p in text.split(","))):
+            if "=" not in part:
+                raise InputError(f"--columns: {part!r} is not key=column[:unit] (keys {', '.join(COLUMN_KEYS)}), "
+                                 "or give a mapping file")
+            key, value = part.split("=", 1)
+            items.append((key.strip(), value.strip()))
+    entries = {}
+    for key, value in items:
+        if key not in COLUMN_KEYS:
+            raise InputError(f"--columns: unknown signal {key!r}; the signals are {', '.join(COLUMN_KEYS)}")
+        sign = 1.0
+        if isinstance(value, dict):
+            name, unit, sign = value.get("column"), value.get("unit"), float(value.get("sign", 1))
+        elif isinstance(value, str):
+            head, _, tail = value.rpartition(":")
+            name, unit = (head.strip(), tail.strip()) if head and tail.strip() in UNITS[COLUMN_KEYS[key]] \
+                else (value, None)
+        else:
+            raise InputError(f"--columns: {key} must name a column, got {value!r}")
+        if not isinstance(name, str) or not name:
+            raise InputError(f"--columns: {key} must name a column, got {name!r}")
+        if name.startswith("-"):
+            name, sign = name[1:], -sign
+        kind = COLUMN_KEYS[key]
+        if unit is None:
+            if kind == "command":
+                raise InputError(f"--columns: {key} needs its unit (one of {', '.join(UNITS[kind])}), e.g. "
+                                 f"{key}={name}:V")
+            unit = DEFAULT_UNITS[kind]
+        if unit not in UNITS[kind]:
+            raise InputError(f"--columns: {key} in {unit!r}: a {kind} is in one of {', '.join(UNITS[kind])}")
+        if sign not in (1.0, -1.0):
+            raise InputError(f"--columns: {key}'s sign must be 1 or -1, got {sign!r}")
+        entries[key] = (name, unit, sign)
+    missing = [k for k in ("t", "theta", "u_r", "u_l") if k not in entries]
+    pose = [("x", "alpha"), ("wheel_r", "wheel_l"), ("wheel_rate_r", "wheel_rate_l")]
+    if not any(all(k in entries for k in pair) for pair in pose):
+        missing.append("x and alpha, or wheel_r and wheel_l, or wheel_rate_r and wheel_rate_l")
+    if missing:
+        raise InputError(f"--columns: missing {', '.join(missing)} (the signals: {', '.join(COLUMN_KEYS)})")
+    return ColumnMap(entries)
 
 
 GYRO_COLUMNS = ("meas_theta_dot",)  # the gyro's bias-corrected pitch rate, when a log has it
@@ -426,6 +602,69 @@ def regression_data(signals, tau, params: RobotParams, reg: Regressor, trim: int
     return A[:, sl], b[:, sl]
 
 
+# ------------------------------------------------------------------ the actuator's command
+
+def motor_gain(actuator) -> float:
+    """A DC motor's wheel torque per volt at rest, n K_t / R_m (N m/V)."""
+    return actuator.gear_ratio * actuator.K_t / actuator.R_m
+
+
+def motor_damping(actuator) -> float:
+    """A DC motor's damping at the wheel with the voltage held, n^2 K_t K_b / R_m + friction (N m s/rad)."""
+    return actuator.back_emf_damping()
+
+
+def command_torque(actuator, params: RobotParams, state, u, rotor: str = "lab"):
+    """The wheel torques [T_r, T_l] (N m) the command ``u`` (the log's, in the actuator's unit) gives at
+    the lab ``state`` (6,): the torque itself; a DC motor's n K_t / R_m V - (n^2 K_t K_b / R_m +
+    friction) omega_rel (quasi-static current); a stepper's the torque its accelerations need."""
+    if actuator is None or actuator.is_ideal_torque:
+        return np.asarray(u, dtype=float)
+    if actuator.type == DC_MOTOR:
+        omega = relative_speed_jacobian(params) @ np.asarray(state, dtype=float)
+        return motor_gain(actuator) * np.asarray(u, dtype=float) - motor_damping(actuator) * omega
+    return np.array(required_torque([float(v) for v in state], [float(v) for v in u], params, rotor, "math"))
+
+
+def torque_free_combination(params: RobotParams, reg: Regressor) -> np.ndarray:
+    """n (3,) with n^T E_hat = 0, its pitch entry 1: the combination of (1) the wheel torques do not
+    enter (pitch + r forward for the lab's model), what an acceleration-input log can tell."""
+    known = _known(params)
+    E = np.column_stack([np.array(reg.rhs(1.0, 0.0, *known), dtype=float),
+                         np.array(reg.rhs(0.0, 1.0, *known), dtype=float)])
+    n = np.linalg.svd(E.T)[2][-1]
+    return n / n[EQUATIONS.index("pitch")]
+
+
+ANCHOR_LUMPED = "M*l"  # the stepper's scale: gravity's lever M l, at s times the prior's
+
+
+def actuator_equations(A, b, actuator, params: RobotParams, reg: Regressor, prior_pi):
+    """The equations of the fit for the robot's actuator, from (1) with the logged command as tau:
+    (A, b, equation names, residual floors, anchor lumped index or None, scale_free).
+
+    * torque: (1) as it is (the torque in N m fixes the scale).
+    * DC motor: tau = n K_t / R_m V - damping omega_rel. The damping multiplies the relative
+      wheel speed as the plant's c_r, c_l do: the lumped ``c_l + c_r`` becomes the total damping.
+      The gain is taken at its prior (b times it): the fit is of the lumped parameters over
+      s = gain / prior gain, which the robot's mass fixes (:func:`physical_from_lumped`).
+    * stepper: the torques are not measured: the one combination of (1) free of them
+      (:func:`torque_free_combination`), homogeneous in the lumped parameters; M l is held at its
+      prior (the anchor), the others are fitted as ratios to it (the c's drop out: a stepper's
+      wheels move as commanded whatever the friction)."""
+    floors = residual_floors(params, reg)
+    if actuator is None or actuator.is_ideal_torque:
+        return A, b, EQUATIONS, floors, None, False
+    if actuator.type == DC_MOTOR:
+        return A, motor_gain(actuator) * b, EQUATIONS, floors, None, True
+    n = torque_free_combination(params, reg)
+    row = np.einsum("i,inp->np", n, A)[None]
+    j = reg.names.index(ANCHOR_LUMPED)
+    rhs = -row[:, :, j] * prior_pi[j]
+    row[:, :, j] = 0.0
+    return row, rhs, ("pitch + r forward",), np.array([float(np.abs(n) @ floors)]), j, True
+
+
 # ------------------------------------------------------------------ least squares
 
 def residual_floors(params: RobotParams, reg: Regressor) -> np.ndarray:
@@ -470,14 +709,16 @@ class LumpedFit:
 
 
 def least_squares(A: np.ndarray, b: np.ndarray, prior: np.ndarray, sizes: np.ndarray | None = None,
-                  floors: np.ndarray | None = None) -> LumpedFit:
-    """Solve W pi = E_hat tau (A (3, n, p), b (3, n)) as described in the module docstring.
+                  floors: np.ndarray | None = None, equations=EQUATIONS) -> LumpedFit:
+    """Solve W pi = E_hat tau (A (k, n, p), b (k, n); k = 3 equations, or those ``equations`` name:
+    a stepper's one, :func:`actuator_equations`) as described in the module docstring.
 
-    ``floors`` (3,): the smallest residual standard deviation each equation is weighted by
+    ``floors`` (k,): the smallest residual standard deviation each equation is weighted by
     (default: none), so an equation the data do not excite (a robot that never turns: its yaw
     equation fits noise-free data to 1e-9) cannot make its tiny columns count."""
     p = prior.size
-    floors = np.full(3, 1e-12) if floors is None else np.maximum(np.asarray(floors, dtype=float), 1e-12)
+    rows = A.shape[0]
+    floors = np.full(rows, 1e-12) if floors is None else np.maximum(np.asarray(floors, dtype=float), 1e-12)
     sizes = np.abs(prior) if sizes is None else np.asarray(sizes, dtype=float)
     scale = np.where(sizes > 0, sizes, 1.0)  # relative parameters pi / size
 
@@ -520,7 +761,7 @@ def least_squares(A: np.ndarray, b: np.ndarray, prior: np.ndarray, sizes: np.nda
     # still estimated (fixing them at a wrong prior would bias the rest), but the robot file keeps their prior
     identifiable = estimated & (ci <= IDENTIFIABLE_CI * scale)
     residual = np.einsum("inp,p->in", A, value) - b
-    rms = {name: float(np.sqrt(np.mean(residual[i] ** 2))) for i, name in enumerate(EQUATIONS)}
+    rms = {name: float(np.sqrt(np.mean(residual[i] ** 2))) for i, name in enumerate(equations)}
     condition = float(sigma[0] / sigma[rank - 1]) if rank else math.inf
     return LumpedFit(value, prior, ci, identifiable, sigma, rank, condition, rms, weights, estimated)
 
@@ -540,7 +781,7 @@ def _solve_subset(As, bs, A, b, weights, scale, prior, subset):
     value[subset] = z * scale[subset]
     residual = np.einsum("inp,p->in", A, value) - b
     # weighted residuals: unit variance per equation by construction; correlation inflates
-    inflation = max(n / _effective_samples(weights[i] * residual[i]) for i in range(3))
+    inflation = max(n / _effective_samples(weights[i] * residual[i]) for i in range(A.shape[0]))
     s2 = float(np.sum((np.concatenate([w * residual[i] for i, w in enumerate(weights)])) ** 2)) / max(
         As.shape[0] - Asub.shape[1], 1)
     cov = s2 * inflation * np.linalg.pinv(Asub.T @ Asub)
@@ -550,72 +791,217 @@ def _solve_subset(As, bs, A, b, weights, scale, prior, subset):
 # ------------------------------------------------------------------ back to physical parameters
 
 def physical_from_lumped(prior: RobotParams, target: np.ndarray, mask: np.ndarray, rotor: str = "lab",
-                         cov: np.ndarray | None = None):
+                         cov: np.ndarray | None = None, actuator=None, scale_free: bool = False,
+                         mass: float | None = None, anchor: int | None = None) -> "PhysicalFit":
     """The physical parameters nearest the prior (least sum of squared relative changes)
-    whose lumped parameters ``mask`` equal ``target``.
+    whose lumped parameters ``mask`` equal ``target``, within the physical ranges.
 
     Parameters at zero in the prior stay zero (the prior says they are negligible).
-    Returns (RobotParams, identified: dict name -> bool, ci95: dict name -> half-width or None).
+    ``actuator`` (a DC motor): its K_t, K_b and friction are parameters too (R_m and the gear
+    are measured: kept), the lumped ``c_l + c_r`` is the total damping c_l + c_r + 2 (n^2 K_t
+    K_b / R_m + friction), and ``target`` was fitted with the motor's gain n K_t / R_m at its
+    prior. ``scale_free``: the logs fix the lumped parameters only up to a common scale s (a
+    voltage or acceleration input: no torque in N m is measured); s is found with the robot's
+    mass M + 2 m = ``mass`` (kg, weighed; default the prior's), the anchor (the gain for a DC
+    motor, lumped ``anchor`` for a stepper) at s times its prior.
+
+    First the equations exactly, by Gauss-Newton with the least change (what the data cannot
+    tell keeps the prior); where that leaves the physical ranges (positive masses and
+    inertias, the triangle inequality of the body's inertias, Jwa <= m r^2), the constrained
+    least squares (SLSQP): the lumped misfit weighted by ``cov`` under those constraints.
     """
+    from scipy.optimize import minimize  # scipy.optimize: slow to import, only this function needs it
+
+    dc = actuator is not None and actuator.type == DC_MOTOR
     free = [k for k in UNKNOWN_PARAMS if getattr(prior, k) != 0]
-    p0 = np.array([getattr(prior, k) for k in free])
+    motor = [k for k in MOTOR_PARAMS if dc and getattr(actuator, k)]
+    names = free + motor
+    p0 = np.array([getattr(prior, k) for k in free] + [getattr(actuator, k) for k in motor], dtype=float)
     reg = derive_regressor(rotor)
     known = _known(prior)
     base = {k: getattr(prior, k) for k in UNKNOWN_PARAMS}
+    if dc:
+        base.update({k: getattr(actuator, k) for k in MOTOR_PARAMS})
     idx = np.flatnonzero(mask)
+    goal = np.asarray(target, dtype=float)[idx]
+    mass0 = float(mass) if mass is not None else prior.M + 2 * prior.m
+    gain0 = motor_gain(actuator) if dc else None
+    c_sum = reg.names.index("c_l + c_r")
+    n_var = len(names) + (1 if scale_free else 0)
 
-    def pi(z):
-        values = dict(base, **{k: p0[i] * (1 + z[i]) for i, k in enumerate(free)})
-        return np.array(reg.lumped_function(*(values[k] for k in UNKNOWN_PARAMS), *known))[idx]
+    def values(v):
+        return dict(base, **{k: p0[i] * (1 + v[i]) for i, k in enumerate(names)})
 
-    goal = target[idx]
-    z = np.zeros(len(free))
-    J = np.zeros((idx.size, len(free)))
-    for _ in range(50):
-        f = pi(z)
-        for i in range(len(free)):
-            h = 1e-7
-            dz = z.copy()
-            dz[i] += h
-            J[:, i] = (pi(dz) - f) / h / goal
-        step_target = (goal - f) / goal + J @ z
-        z_new = np.linalg.pinv(J, rcond=1e-10) @ step_target
-        if np.max(np.abs(z_new - z)) < 1e-12:
-            z = z_new
+    def scale(v):
+        return math.exp(SCALE_STEP * v[-1]) if scale_free else 1.0
+
+    def lumped(vals):
+        pi = np.array(reg.lumped_function(*(vals[k] for k in UNKNOWN_PARAMS), *known), dtype=float)
+        if dc:  # the motor's damping at the wheel adds to the plant's c_r, c_l (the same relative speed)
+            pi[c_sum] += 2 * (actuator.gear_ratio**2 * vals["K_t"] * vals["K_b"] / actuator.R_m + vals["friction"])
+        return pi
+
+    def equations(v):
+        """Relative misfits: the identifiable lumped parameters, then the anchor and the mass (exact)."""
+        vals, s = values(v), scale(v)
+        out = list(lumped(vals)[idx] / (s * goal) - 1.0)
+        if scale_free and dc:
+            out.append(actuator.gear_ratio * vals["K_t"] / actuator.R_m / (s * gain0) - 1.0)
+        if scale_free and anchor is not None:
+            out.append(lumped(vals)[anchor] / (s * target[anchor]) - 1.0)
+        if scale_free:
+            out.append((vals["M"] + 2 * vals["m"]) / mass0 - 1.0)
+        return np.array(out)
+
+    n_soft = idx.size
+
+    def jacobian(v):
+        f = equations(v)
+        J = np.zeros((f.size, n_var))
+        for i in range(n_var):
+            dv = v.copy()
+            dv[i] += 1e-7
+            J[:, i] = (equations(dv) - f) / 1e-7
+        return J
+
+    v = np.zeros(n_var)
+    for _ in range(50):  # the equations exactly, least change (minimum norm)
+        f, J = equations(v), jacobian(v)
+        v_new = np.linalg.pinv(J, rcond=1e-10) @ (J @ v - f)  # the least-norm v of the linearized equations
+        if not np.all(np.isfinite(v_new)):
             break
-        z = z_new
-    values = dict(base, **{k: p0[i] * (1 + z[i]) for i, k in enumerate(free)})
-    try:
-        params = prior.replace(**values)
-    except ValueError as err:
-        raise InputError(f"identify: the identified lumped parameters need physical values outside their "
-                         f"ranges ({err}); check the logs and --params") from None
+        step = np.max(np.abs(v_new - v))
+        v = v_new
+        if step < 1e-12:
+            break
+    constrained = []
+    problems = _physical_problems(values(v), prior, actuator, motor)
+    if problems or not np.all(np.isfinite(v)):
+        # the constrained least squares: misfits weighted by their intervals, a small pull to the prior
+        rel_ci = np.ones(n_soft)
+        if cov is not None and idx.size:
+            rel_ci = np.sqrt(np.maximum(np.diag(cov)[idx], 0.0)) / np.abs(goal)
+        rel_ci = np.maximum(rel_ci, MIN_RELATIVE_SIGMA)
+        exact = slice(n_soft, None)
+
+        def objective(w):
+            f = equations(w)
+            return float(np.sum((f[:n_soft] / rel_ci) ** 2) + PRIOR_PULL * np.sum(w[:len(names)] ** 2))
+
+        constraints = [{"type": "ineq", "fun": lambda w: _inequalities(values(w), prior)}]
+        if scale_free:
+            constraints.append({"type": "eq", "fun": lambda w: equations(w)[exact]})
+        bounds = _bounds(names, p0) + ([(-50.0, 50.0)] if scale_free else [])
+        start = np.clip(np.where(np.isfinite(v), v, 0.0), [lo for lo, _ in bounds], [hi for _, hi in bounds])
+        best = None
+        for guess in (start, np.zeros(n_var)):
+            res = minimize(objective, guess, method="SLSQP", bounds=bounds, constraints=constraints,
+                           options={"maxiter": 500, "ftol": 1e-14})
+            if not _physical_problems(values(res.x), prior, actuator, motor) and (best is None or res.fun < best.fun):
+                best = res
+        if best is None:
+            raise InputError(f"identify: no physical robot has the identified lumped parameters "
+                             f"({'; '.join(problems)}): check the logs and --params")
+        v = best.x
+        constrained = [name for name, value in zip(INEQUALITY_NAMES, _inequalities(values(v), prior))
+                       if value < ACTIVE_TOLERANCE]
+        constrained += [names[i] for i, (lo, hi) in enumerate(bounds[:len(names)])
+                        if v[i] - lo < ACTIVE_TOLERANCE or hi - v[i] < ACTIVE_TOLERANCE]
+    vals = values(v)
+    params = prior.replace(**{k: vals[k] for k in UNKNOWN_PARAMS})
+    fitted_actuator = dataclasses.replace(actuator, **{k: vals[k] for k in MOTOR_PARAMS}) if dc else actuator
+    J = jacobian(v)
     J_pinv = np.linalg.pinv(J, rcond=1e-10)
-    projector = np.eye(len(free)) - J_pinv @ J  # null space of the identifiable lumped parameters
-    identified = {k: False for k in UNKNOWN_PARAMS}
-    ci95 = {k: None for k in UNKNOWN_PARAMS}
-    cov_z = None
+    projector = np.eye(n_var) - J_pinv @ J  # null space of the identifiable lumped parameters
+    identified = {k: False for k in UNKNOWN_PARAMS + (MOTOR_PARAMS if dc else ())}
+    ci95 = {k: None for k in identified}
+    cov_v = None
     if cov is not None and idx.size:
-        rel = cov[np.ix_(idx, idx)] / np.outer(goal, goal)
-        cov_z = J_pinv @ rel @ J_pinv.T
-    for i, k in enumerate(free):
+        rel = np.zeros((J.shape[0], J.shape[0]))
+        rel[:n_soft, :n_soft] = cov[np.ix_(idx, idx)] / np.outer(goal, goal)
+        cov_v = J_pinv @ rel @ J_pinv.T
+    for i, k in enumerate(names):
         if np.linalg.norm(projector[:, i]) < 1e-6:
             identified[k] = True
-            if cov_z is not None:
-                ci95[k] = float(Z95 * math.sqrt(max(cov_z[i, i], 0.0)) * p0[i])
-    return params, identified, ci95
+            if cov_v is not None:
+                ci95[k] = float(Z95 * math.sqrt(max(cov_v[i, i], 0.0)) * p0[i])
+    s = scale(v)
+    s_ci = None
+    if scale_free and cov_v is not None:
+        s_ci = float(Z95 * math.sqrt(max(cov_v[-1, -1], 0.0)) * SCALE_STEP * s)
+    return PhysicalFit(params, fitted_actuator, identified, ci95, s, s_ci, constrained, lumped(vals))
+
+
+MOTOR_PARAMS = ("K_t", "K_b", "friction")  # a DC motor's constants the fit may change (R_m, the gear: measured)
+SCALE_STEP = 10.0  # ln s = SCALE_STEP v: the scale's variable barely weighs in the least change
+PRIOR_PULL = 1e-8  # the constrained fit's pull to the prior (what the data cannot tell)
+MIN_RELATIVE_SIGMA = 1e-5  # a lumped parameter's weight at most as if it were known to this part
+ACTIVE_TOLERANCE = 1e-6  # a constraint within this (relative) is at its edge
+INEQUALITY_NAMES = ("Jxx <= Jyy + Jzz", "Jyy <= Jxx + Jzz", "Jzz <= Jxx + Jyy", "Jwa <= m r^2")
+
+
+@dataclasses.dataclass
+class PhysicalFit:
+    params: RobotParams
+    actuator: object  # the ActuatorConfig with the identified motor constants (a DC motor), else the prior's
+    identified: dict  # name -> bool
+    ci95: dict  # name -> 95 % half-width or None
+    scale: float  # s: the logs' scale (1 for a torque input)
+    scale_ci95: float | None
+    constrained: list  # the physical constraints the result sits at (empty: the equations held exactly)
+    lumped: np.ndarray  # the result's lumped parameters (the DC motor's damping in c_l + c_r)
+
+
+def _inequalities(vals: dict, prior: RobotParams) -> np.ndarray:
+    """>= 0 where physical, relative to the inertias' size: the triangle inequalities, Jwa <= m r^2."""
+    J = (vals["Jxx"], vals["Jyy"], vals["Jzz"])
+    size = max(sum(J), 1e-300)
+    out = [(J[1] + J[2] - J[0]) / size, (J[0] + J[2] - J[1]) / size, (J[0] + J[1] - J[2]) / size]
+    rim = vals["m"] * prior.r**2
+    out.append((rim - vals["Jwa"]) / max(rim, 1e-300))
+    return np.array(out) - 1e-10  # strictly inside the file's check (its tolerance 1e-9)
+
+
+def _bounds(names, p0):
+    """Relative changes within each parameter's physical range (PARAM_SPECS; the motor's ranges)."""
+    out = []
+    for k, v0 in zip(names, p0):
+        lo, hi = PARAM_SPECS[k][:2] if k in PARAM_SPECS else MOTOR_RANGES[k]
+        out.append((lo / v0 - 1.0, hi / v0 - 1.0))
+    return out
+
+
+MOTOR_RANGES = {"K_t": (1e-4, 100.0), "K_b": (1e-4, 100.0), "friction": (0.0, 100.0)}  # config.py's
+
+
+def _physical_problems(vals: dict, prior: RobotParams, actuator, motor) -> list:
+    """What keeps ``vals`` from being a robot (empty: a robot)."""
+    problems = []
+    if not all(np.isfinite(float(v)) for v in vals.values()):
+        return ["not finite"]
+    try:
+        prior.replace(**{k: vals[k] for k in UNKNOWN_PARAMS})
+    except ValueError as err:
+        problems.append(str(err))
+    for k in motor:
+        lo, hi = MOTOR_RANGES[k]
+        if not lo <= vals[k] <= hi:
+            problems.append(f"actuator.{k} = {vals[k]:.4g} outside [{lo:g}, {hi:g}]")
+    return problems
 
 
 # ------------------------------------------------------------------ validation
 
-def _simulate_window(params, rotor, x0, tau, Ts):
-    """Open-loop RK4 of the nonlinear model from x0 (6,) with ZOH torques tau (2, m): (6, m + 1) states."""
+def _simulate_window(params, rotor, x0, tau, Ts, actuator=None):
+    """Open-loop RK4 of the nonlinear model from x0 (6,) with ZOH commands tau (2, m) (torques, or the
+    ``actuator``'s command: :func:`command_torque`): (6, m + 1) states."""
     f = numeric_dynamics(rotor, "math")
     p = [getattr(params, k) for k in DYNAMIC_PARAMS]
 
     def deriv(s, u):
         x, v, alpha, alpha_dot, theta, theta_dot = s
-        v_dot, alpha_ddot, theta_ddot = f(alpha, theta, v, alpha_dot, theta_dot, u[0], u[1], *p)
+        T = command_torque(actuator, params, s, u, rotor)
+        v_dot, alpha_ddot, theta_ddot = f(alpha, theta, v, alpha_dot, theta_dot, T[0], T[1], *p)
         return np.array([v, v_dot, alpha_dot, alpha_ddot, theta_dot, theta_ddot])
 
     out = np.zeros((6, tau.shape[1] + 1))
@@ -637,14 +1023,15 @@ def _simulate_window(params, rotor, x0, tau, Ts):
     return out
 
 
-def _jacobian(params, rotor, state):
-    """d(state_dot)/d(state) (6 x 6) of the nonlinear model at ``state`` and zero torque (central differences)."""
+def _jacobian(params, rotor, state, actuator=None):
+    """d(state_dot)/d(state) (6 x 6) of the nonlinear model at ``state`` and zero command (central differences)."""
     f = numeric_dynamics(rotor, "math")
     p = [getattr(params, k) for k in DYNAMIC_PARAMS]
 
     def deriv(s):
         x, v, alpha, alpha_dot, theta, theta_dot = s
-        v_dot, alpha_ddot, theta_ddot = f(alpha, theta, v, alpha_dot, theta_dot, 0.0, 0.0, *p)
+        T = command_torque(actuator, params, s, (0.0, 0.0), rotor)
+        v_dot, alpha_ddot, theta_ddot = f(alpha, theta, v, alpha_dot, theta_dot, T[0], T[1], *p)
         return np.array([v, v_dot, alpha_dot, alpha_ddot, theta_dot, theta_ddot])
 
     J = np.zeros((6, 6))
@@ -656,14 +1043,14 @@ def _jacobian(params, rotor, state):
     return J
 
 
-def predict_window(params, rotor, x0_guess, tau, y, Ts):
+def predict_window(params, rotor, x0_guess, tau, y, Ts, actuator=None):
     """The model's outputs [x, alpha, theta] over a window from the initial state that fits
     the measured ``y`` (3, m + 1) best (one Gauss-Newton step from ``x0_guess`` with the
     linearized sensitivity, as MATLAB's ``compare`` estimates initial conditions)."""
     from scipy.linalg import expm  # scipy.linalg: slow to import, only this function needs it
 
-    first = _simulate_window(params, rotor, x0_guess, tau, Ts)
-    A = _jacobian(params, rotor, np.asarray(x0_guess, dtype=float))
+    first = _simulate_window(params, rotor, x0_guess, tau, Ts, actuator)
+    A = _jacobian(params, rotor, np.asarray(x0_guess, dtype=float), actuator)
     step = expm(A * Ts)
     m = tau.shape[1] + 1
     Phi = np.zeros((3 * m, 6))
@@ -677,12 +1064,15 @@ def predict_window(params, rotor, x0_guess, tau, y, Ts):
     weights = 1.0 / np.maximum(np.std(y, axis=1), 1e-6)  # each output counts alike
     Wr = np.tile(weights, m)
     delta, *_ = np.linalg.lstsq(Phi * Wr[:, None], residual * Wr, rcond=None)
-    return _simulate_window(params, rotor, x0_guess + delta, tau, Ts)[[0, 2, 4]]
+    return _simulate_window(params, rotor, x0_guess + delta, tau, Ts, actuator)[[0, 2, 4]]
 
 
 def validation_fit(segments, params_by_name: dict, rotor: str, Ts: float) -> dict:
-    """Fit (%) per measured output of each model in ``params_by_name`` on the held-out samples:
-    100 (1 - |y - y_hat| / |y - mean(y)|) over the windows, each window's mean removed."""
+    """Fit (%) per measured output of each model in ``params_by_name`` (name -> params, or
+    (params, actuator)) on the held-out samples: 100 (1 - |y - y_hat| / |y - mean(y)|) over the
+    windows, each window's mean removed."""
+    params_by_name = {name: value if isinstance(value, tuple) else (value, None)
+                      for name, value in params_by_name.items()}
     window = max(2, int(round(VALIDATION_WINDOW / Ts)))
     errors = {name: np.zeros(3) for name in params_by_name}
     spread = np.zeros(3)
@@ -696,8 +1086,9 @@ def validation_fit(segments, params_by_name: dict, rotor: str, Ts: float) -> dic
             measured = y[:, k0:k0 + window + 1]
             spread += np.sum((measured - measured.mean(axis=1, keepdims=True)) ** 2, axis=1)
             windows += 1
-            for name, params in params_by_name.items():
-                predicted = predict_window(params, rotor, state[:, k0], seg.tau[:, k0:k0 + window], measured, Ts)
+            for name, (params, actuator) in params_by_name.items():
+                predicted = predict_window(params, rotor, state[:, k0], seg.tau[:, k0:k0 + window], measured, Ts,
+                                           actuator)
                 diff = np.where(np.isfinite(predicted), predicted - measured, measured)
                 errors[name] += np.sum(diff**2, axis=1)
     if windows == 0:
@@ -726,6 +1117,21 @@ class Identification:
     sources: list
     samples: int
     data: dict = dataclasses.field(default_factory=dict)  # for the plot: held-out measured and simulated
+    actuator: object = None  # the prior's ActuatorConfig (None: the ideal torque source)
+    fitted_actuator: object = None  # the identified one (a DC motor's constants), else the prior's
+    scale: float = 1.0  # s: the logs' common scale of the lumped parameters (voltage, acceleration input)
+    scale_ci95: float | None = None
+    mass: float | None = None  # kg, M + 2 m the scale was fixed with
+    mass_source: str | None = None
+    constrained: list = dataclasses.field(default_factory=list)  # the physical constraints at their edge
+    not_identified: dict = dataclasses.field(default_factory=dict)  # name -> why it is the prior's
+    excitation: list = dataclasses.field(default_factory=list)  # per log: its header's excitation (or None)
+    refused: str | None = None  # why nothing is written as identified (None: a result)
+    motor: dict = dataclasses.field(default_factory=dict)  # a DC motor's identified combinations
+
+    @property
+    def command_unit(self) -> str:
+        return "N m" if self.actuator is None or self.actuator.is_ideal_torque else self.actuator.command_unit
 
     def report(self) -> dict:
         """The JSON of ``twabr identify --json``."""
@@ -740,12 +1146,28 @@ class Identification:
         lumped = {name: {"value": float(fit.value[j]), "prior": float(fit.prior[j]),
                          "ci95": None if not estimated[j] else float(fit.ci95[j]),
                          "identifiable": bool(fit.identifiable[j]), "estimated": bool(estimated[j]),
-                         "in_robot_file": float(fit.value[j] if fit.identifiable[j] else fit.prior[j])}
+                         "in_robot_file": float(self.result_lumped[j])}
                   for j, name in enumerate(self.names)}
-        return {"parameters": parameters, "lumped": lumped, "rank": fit.rank, "condition": fit.condition,
-                "singular_values": [float(s) for s in fit.singular_values],
-                "residual_rms": fit.residual_rms, "validation_fit": self.validation, "rotor": self.rotor,
-                "logs": self.sources, "samples": self.samples}
+        out = {"parameters": parameters, "lumped": lumped, "rank": fit.rank, "condition": fit.condition,
+               "singular_values": [float(s) for s in fit.singular_values],
+               "residual_rms": fit.residual_rms, "validation_fit": self.validation, "rotor": self.rotor,
+               "logs": self.sources, "samples": self.samples,
+               "actuator": "torque" if self.actuator is None else self.actuator.type,
+               "command_unit": self.command_unit, "scale": self.scale, "scale_ci95": self.scale_ci95,
+               "mass": self.mass, "mass_source": self.mass_source, "constrained": list(self.constrained),
+               "not_identified": dict(self.not_identified), "excitation": self.excitation,
+               "refused": self.refused}
+        if self.actuator is not None and self.actuator.type == DC_MOTOR:
+            fitted = self.fitted_actuator
+            out["motor"] = dict(self.motor)
+            out["motor"].update({k: {"value": getattr(fitted, k), "prior": getattr(self.actuator, k),
+                                     "ci95": self.ci95.get(k), "identified": bool(self.identified.get(k, False))}
+                                 for k in MOTOR_PARAMS + ("R_m",)})
+        return out
+
+    @property
+    def result_lumped(self) -> np.ndarray:
+        return self.data.get("result_lumped", np.where(self.fit.identifiable, self.fit.value, self.fit.prior))
 
 
 def log_robots(log: dict, path) -> set:
@@ -781,28 +1203,47 @@ def check_log_robots(logs: dict, robot, allow_other_robot: bool = False) -> None
                              "--params, or --allow-other-robot")
 
 
+
+
+SCALE_NOTE = {DC_MOTOR: "a voltage input fixes the lumped parameters and the motor's gain n K_t / R_m only up to a "
+                        "common scale",
+              STEPPER: "an acceleration input fixes the lumped parameters only up to a common scale"}
+
+
 def identify(paths, prior_robot=None, rotor: str = "lab", validation_fraction: float = VALIDATION_FRACTION,
-             allow_other_robot: bool = False):
-    """Identify from one or more log files (see the module docstring); returns :class:`Identification`.
-    Logs from another robot than ``prior_robot``, or from several, are refused unless ``allow_other_robot``
-    (:func:`check_log_robots`)."""
+             allow_other_robot: bool = False, mass: float | None = None, columns=None):
+    """Identify from one or more log files (see the module docstring); returns :class:`Identification`
+    (its ``refused`` says why nothing is identified, if so: :func:`identify_command` then writes no file
+    and exits 2). Logs from another robot than ``prior_robot``, or from several, are refused unless
+    ``allow_other_robot`` (:func:`check_log_robots`). ``mass``: the robot's weighed mass M + 2 m (kg),
+    which fixes the scale of a voltage- or acceleration-input log (default: the prior's).
+    ``columns``: a :class:`ColumnMap` for logs of other firmware."""
     robot = prior_robot if prior_robot is not None and not isinstance(prior_robot, (str, Path)) \
         else load_robot(prior_robot)
     prior = robot.params
+    actuator = None if robot.actuator is None or robot.actuator.is_ideal_torque else robot.actuator
     filter_tau = robot.link.filter_tau
     reg = derive_regressor(rotor)
     if not 0 < validation_fraction < 1:
         raise InputError(f"validation fraction must be in (0, 1), got {validation_fraction!r}")
-    As, bs, held_out, sources, samples = [], [], [], [], 0
+    if mass is not None and not (isinstance(mass, (int, float)) and 2e-3 <= mass <= 700):
+        raise InputError(f"--mass must be the robot's mass M + 2 m in [0.002, 700] kg, got {mass!r}")
+    As, bs, held_out, sources, samples, excitations = [], [], [], [], 0, []
     logs = {str(path): read_log(path, prior.sample_time) for path in paths}
     check_log_robots(logs, robot, allow_other_robot)
+    prior_pi = lumped_values(prior, rotor)
     for path in paths:
-        seg = segment_from_log(logs[str(path)], str(path))
+        log = logs[str(path)]
+        excitations.append(log_excitation(log))
+        if columns is not None:
+            log = columns.apply(log, robot, str(path))
+        seg = segment_from_log(log, str(path))
         signals, tau = filtered_signals(seg, prior, filter_tau)
         n = seg.t.size
         split = int(round(n * (1 - validation_fraction)))
         trim = _trim_samples(prior.sample_time)
         A, b = regression_data({k: signals[k][:split] for k in SIGNALS}, tau[:, :split], prior, reg, trim)
+        A, b, equations, floors, anchor, scale_free = actuator_equations(A, b, actuator, prior, reg, prior_pi)
         As.append(A)
         bs.append(b)
         held_out.append((seg, signals, split))
@@ -810,17 +1251,84 @@ def identify(paths, prior_robot=None, rotor: str = "lab", validation_fraction: f
         samples += A.shape[1]
     A = np.concatenate(As, axis=1)
     b = np.concatenate(bs, axis=1)
-    prior_pi = lumped_values(prior, rotor)
-    fit = least_squares(A, b, prior_pi, lumped_sizes(prior, rotor), residual_floors(prior, reg))
-    cov = np.diag(np.where(fit.identifiable, (np.nan_to_num(fit.ci95) / Z95) ** 2, 0.0))
-    params, identified, ci95 = physical_from_lumped(prior, fit.value, fit.identifiable, rotor, cov)
-    validation = validation_fit(held_out, {"identified": params, "prior": prior}, rotor, prior.sample_time)
-    fits = {"x": validation["identified"]["x"], "alpha": validation["identified"]["alpha"],
-            "theta": validation["identified"]["theta"], "prior": validation["prior"],
-            "window_s": validation["window_s"], "windows": validation["windows"],
-            "held_out_fraction": validation_fraction}
-    result = Identification(prior, params, rotor, reg.names, fit, identified, ci95, fits, sources, samples)
+    fit_prior, sizes = prior_pi.copy(), lumped_sizes(prior, rotor)
+    if actuator is not None and actuator.type == DC_MOTOR:  # c_l + c_r is the total damping, the motor's with it
+        c_sum, c_diff = reg.names.index("c_l + c_r"), reg.names.index("-c_l + c_r")
+        fit_prior[c_sum] += 2 * motor_damping(actuator)
+        sizes[c_sum] += 2 * motor_damping(actuator)
+        sizes[c_diff] = sizes[c_sum]
+    fit = least_squares(A, b, fit_prior, sizes, floors, equations)
+    not_identified = {}
+    for j, name in enumerate(reg.names):
+        if fit.identifiable[j]:
+            continue
+        if anchor is not None and j == anchor:
+            why = "the scale's anchor: held at s times the prior (the stepper's torques are not measured)"
+        elif fit.estimated is not None and fit.estimated[j]:
+            why = (f"its 95 % interval +-{fit.ci95[j]:.3g} is wider than {100 * IDENTIFIABLE_CI:g} % of its size: "
+                   "the prior's value is kept")
+        else:
+            why = "the logs do not excite it (null space): the prior's value is kept"
+        not_identified[name] = why
+    result = Identification(prior, prior, rotor, reg.names, fit, {k: False for k in UNKNOWN_PARAMS},
+                            {k: None for k in UNKNOWN_PARAMS}, {}, sources, samples,
+                            actuator=actuator, fitted_actuator=actuator, excitation=excitations,
+                            not_identified=not_identified)
     result.data = {"held_out": held_out}
+    if not fit.identifiable.any():
+        result.refused = ("the logs tell none of the lumped parameters within "
+                          f"{100 * IDENTIFIABLE_CI:g} % (rank {fit.rank} of {len(reg.names)}): record an "
+                          "identification experiment (twabr run --excite --duration 60 --log FILE.csv)")
+        return result
+    mass_value = float(mass) if mass is not None else prior.M + 2 * prior.m
+    cov = np.diag(np.where(fit.identifiable, (np.nan_to_num(fit.ci95) / Z95) ** 2, 0.0))
+    try:
+        physical = physical_from_lumped(prior, fit.value, fit.identifiable, rotor, cov, actuator, scale_free,
+                                        mass_value if scale_free else None, anchor)
+    except InputError as err:
+        result.refused = str(err).removeprefix("identify: ")
+        return result
+    s = physical.scale
+    if scale_free:
+        # the lumped parameters in their own units: the fit's (relative to the anchor) times s
+        fit.value = np.where(fit.estimated, fit.value * s, fit.value)
+        fit.ci95 = fit.ci95 * s
+        result.mass, result.mass_source = mass_value, "--mass" if mass is not None else \
+            "the prior (--params): weigh the robot and give --mass"
+    result.params, result.identified, result.ci95 = physical.params, physical.identified, physical.ci95
+    result.fitted_actuator, result.scale, result.scale_ci95 = physical.actuator, s, physical.scale_ci95
+    result.constrained = physical.constrained
+    result.data["result_lumped"] = physical.lumped
+    if actuator is not None and actuator.type == DC_MOTOR:
+        c_sum = reg.names.index("c_l + c_r")
+        result.motor = {"gain": {"name": "n K_t / R_m", "unit": "N m/V", "value": motor_gain(physical.actuator),
+                                 "prior": motor_gain(actuator),
+                                 "ci95": None if physical.scale_ci95 is None else
+                                 motor_gain(actuator) * physical.scale_ci95,
+                                 "identified": True},
+                        "damping": {"name": "c_l + c_r + 2 (n^2 K_t K_b / R_m + friction)", "unit": "N m s/rad",
+                                    "value": float(physical.lumped[c_sum]), "prior": float(prior_pi[c_sum] + 2 *
+                                                                                          motor_damping(actuator)),
+                                    "identified": bool(fit.identifiable[c_sum])}}
+        not_identified["R_m"] = "measured (an ohmmeter): kept; the voltage logs tell n K_t / R_m, not R_m"
+        for k in MOTOR_PARAMS:
+            if not physical.identified.get(k):
+                not_identified[k] = ("the logs tell the total damping c_l + c_r + 2 (n^2 K_t K_b / R_m + friction) "
+                                     "only: nearest the prior") if k != "K_t" else \
+                    "with R_m kept, from the gain n K_t / R_m"
+    if actuator is not None and actuator.type == STEPPER:
+        for name in ("c_l + c_r", "-c_l + c_r"):
+            not_identified[name] = ("a stepper's wheels move as commanded whatever the friction: the prior's value "
+                                    "is kept")
+    for k in UNKNOWN_PARAMS:
+        if not physical.identified[k] and k not in not_identified:
+            not_identified.setdefault(k, "only in lumped combinations (nearest the prior that has them)")
+    validation = validation_fit(held_out, {"identified": (physical.params, physical.actuator),
+                                           "prior": (prior, actuator)}, rotor, prior.sample_time)
+    result.validation = {"x": validation["identified"]["x"], "alpha": validation["identified"]["alpha"],
+                         "theta": validation["identified"]["theta"], "prior": validation["prior"],
+                         "window_s": validation["window_s"], "windows": validation["windows"],
+                         "held_out_fraction": validation_fraction}
     return result
 
 
@@ -828,8 +1336,11 @@ def identify(paths, prior_robot=None, rotor: str = "lab", validation_fraction: f
 
 def write_robot_file(result: Identification, prior_path, output) -> None:
     """The prior's file with its physical values replaced by the identified ones; its
-    ``sensors:``, ``link:`` and ``control:`` sections kept (a ``control:`` section's
-    ``designed_for`` and a ``nominal:`` section, which name the prior robot, dropped)."""
+    ``sensors:``, ``link:``, ``actuator:`` (a DC motor's K_t, K_b, friction identified) and
+    ``control:`` sections kept (a ``control:`` section's ``designed_for`` and a ``nominal:``
+    section, which name the prior robot, dropped)."""
+    if result.refused:
+        raise InputError(f"identify: {result.refused}")
     output = Path(output)
     if prior_path is None:
         prior_path = packaged_params_path()
@@ -838,16 +1349,19 @@ def write_robot_file(result: Identification, prior_path, output) -> None:
     data = read_yaml(prior_path, "parameter file")
     data = data if isinstance(data, dict) else {}
     out = {k: float(getattr(result.params, k)) for k in PARAM_SPECS}
-    for section in ("control", "sensors", "link"):
+    for section in ("actuator", "control", "sensors", "link"):
         if isinstance(data.get(section), dict):
             section_data = dict(data[section])
             section_data.pop("designed_for", None)
+            if section == "actuator" and result.fitted_actuator is not None and \
+                    result.fitted_actuator.type == DC_MOTOR:
+                section_data.update({k: float(getattr(result.fitted_actuator, k)) for k in MOTOR_PARAMS})
             out[section] = section_data
     lines = [f"{IDENTIFIED_HEADER}{', '.join(result.sources)}",
-             f"# prior: {prior_path}; rotor convention {result.rotor}",
+             f"# prior: {prior_path}; rotor convention {result.rotor}; the command in {result.command_unit}",
              "# identified (95 % interval): " + ", ".join(
-                 f"{k} = {getattr(result.params, k):.6g} +- {result.ci95[k]:.2g}" if result.ci95.get(k) else k
-                 for k in UNKNOWN_PARAMS if result.identified.get(k)) if any(result.identified.values())
+                 f"{k} = {_value(result, k):.6g} +- {result.ci95[k]:.2g}" if result.ci95.get(k) else k
+                 for k in result.identified if result.identified.get(k)) if any(result.identified.values())
              else "# no physical parameter is identified on its own",
              "# lumped parameters (value, 95 % interval, identifiable):"]
     for j, name in enumerate(result.names):
@@ -855,6 +1369,10 @@ def write_robot_file(result: Identification, prior_path, output) -> None:
             lines.append(f"#   {name} = {result.fit.value[j]:.6g} +- {result.fit.ci95[j]:.3g}")
         else:
             lines.append(f"#   {name} = {result.fit.prior[j]:.6g} (the prior: not identifiable)")
+    if result.mass is not None:
+        lines.append(f"# scale: M + 2 m = {result.mass:.6g} kg ({result.mass_source})")
+    if result.constrained:
+        lines.append(f"# at the physical constraints: {', '.join(result.constrained)}")
     lines.append("# every other value is the prior's, changed as little as the identified lumped parameters allow")
     text = "\n".join(lines) + "\n" + yaml.safe_dump(out, sort_keys=False, default_flow_style=False)
     try:
@@ -863,24 +1381,46 @@ def write_robot_file(result: Identification, prior_path, output) -> None:
         raise InputError(f"--output: cannot write {str(output)!r}: {err.strerror}") from None
 
 
+def _value(result: Identification, k: str) -> float:
+    return getattr(result.params, k) if k in UNKNOWN_PARAMS else getattr(result.fitted_actuator, k)
+
+
 # ------------------------------------------------------------------ command
 
 def summary_lines(result: Identification) -> list:
     fit = result.fit
-    lines = [f"identify: {result.samples} samples from {len(result.sources)} log(s); regressor rank {fit.rank} of "
-             f"{len(result.names)}, condition number {fit.condition:.3g}"]
+    unit = result.command_unit
+    lines = [f"identify: {result.samples} samples from {len(result.sources)} log(s) (the command in {unit}); "
+             f"regressor rank {fit.rank} of {len(result.names)}, condition number {fit.condition:.3g}"]
+    for path, e in zip(result.sources, result.excitation):
+        if e:
+            d = e.get("dither", {})
+            lines.append(f"  {path}: excitation {e.get('duration_s', 0):g} s, dither +-{d.get('amplitude', 0):.3g} "
+                         f"{d.get('unit', '')} (PRBS hold {d.get('hold_samples')})")
     lines.append("lumped parameters (identified +- 95 %, prior):")
     for j, name in enumerate(result.names):
         if fit.identifiable[j]:
             lines.append(f"  {name:<48} {fit.value[j]:.6g} +- {fit.ci95[j]:.2g}  (prior {fit.prior[j]:.6g})")
-        elif fit.estimated is not None and fit.estimated[j]:
-            lines.append(f"  {name:<48} not identifiable: {fit.value[j]:.3g} +- {fit.ci95[j]:.2g}, "
-                         f"wider than {100 * IDENTIFIABLE_CI:g} %: the robot file keeps the prior {fit.prior[j]:.6g}")
         else:
-            lines.append(f"  {name:<48} not identifiable (null space): kept the prior {fit.prior[j]:.6g}")
-    ids = [k for k in UNKNOWN_PARAMS if result.identified[k]]
+            lines.append(f"  {name:<48} not identifiable: {result.not_identified.get(name, 'kept the prior')}"
+                         f" ({fit.prior[j]:.6g})")
+    if result.mass is not None:
+        lines.append(f"scale: {SCALE_NOTE.get(result.actuator.type, '')}; fixed by M + 2 m = {result.mass:.4g} kg "
+                     f"({result.mass_source}): s = {result.scale:.4g}")
+    for key, entry in result.motor.items() if result.refused is None else ():
+        if key in ("gain", "damping"):
+            lines.append(f"motor {entry['name']} = {entry['value']:.5g} {entry['unit']} (prior {entry['prior']:.5g})")
+    if result.refused is not None:
+        lines.append(f"refused: {result.refused}")
+        return lines
+    ids = [k for k in result.identified if result.identified[k]]
     lines.append("physical parameters identified on their own: " + (", ".join(
-        f"{k} = {getattr(result.params, k):.4g}" for k in ids) if ids else "none (only the lumped ones)"))
+        f"{k} = {_value(result, k):.4g}" for k in ids) if ids else "none (only the lumped ones)"))
+    kept = [k for k in result.not_identified if k in UNKNOWN_PARAMS or k in MOTOR_PARAMS or k == "R_m"]
+    if kept:
+        lines.append("kept from the prior (the data cannot tell them apart): " + ", ".join(kept))
+    if result.constrained:
+        lines.append(f"the result sits at the physical constraints: {', '.join(result.constrained)}")
     rms = ", ".join(f"{k} {v:.3g}" for k, v in fit.residual_rms.items())
     lines.append(f"residual rms: {rms} (N, N m, N m)")
     v = result.validation
@@ -903,9 +1443,28 @@ def _written_by_identify(path) -> bool:
         return False
 
 
+def _emit(report: dict, print_json) -> None:
+    if print_json is not None:
+        print_json(report)
+    else:
+        print(json.dumps(report, indent=2, allow_nan=False, default=lambda v: None))
+
+
 def identify_command(args, print_json=None) -> int:
     """``twabr identify --log RUN.csv [--log ...] [--params PRIOR] --output ROBOT.yaml [--rotor] [--json]
-    [--plot FILE.png]``. ``args.log``: a list of paths."""
+    [--plot FILE.png] [--mass KG] [--columns MAP]``. ``args.log``: a list of paths. With ``--json`` a
+    refusal (bad input, or logs that tell nothing) prints ``{"refused": why, ...}`` before its one
+    stderr line (exit 2)."""
+    want_json = getattr(args, "json", False)
+    try:
+        return _identify_command(args, print_json, want_json)
+    except InputError as err:
+        if want_json and not getattr(err, "reported", False):
+            _emit({"refused": str(err), "error": str(err)}, print_json)
+        raise
+
+
+def _identify_command(args, print_json, want_json) -> int:
     logs = getattr(args, "logs", None) or getattr(args, "log", None) or []
     logs = list(logs) if isinstance(logs, (list, tuple)) else [logs]
     if not logs or any(p is None for p in logs):
@@ -914,22 +1473,30 @@ def identify_command(args, print_json=None) -> int:
     if output and Path(output).exists() and not getattr(args, "overwrite", False) and not _written_by_identify(output):
         raise InputError(f"--output {output} exists and was not written by twabr identify: identify does not "
                          "replace a robot file (give another name, or --overwrite)")
+    columns = getattr(args, "columns", None)
     result = identify(logs, getattr(args, "params", None), getattr(args, "rotor", None) or "lab",
-                      allow_other_robot=getattr(args, "allow_other_robot", False))
+                      allow_other_robot=getattr(args, "allow_other_robot", False), mass=getattr(args, "mass", None),
+                      columns=column_map(columns) if columns else None)
+    if result.refused is not None:
+        if want_json:
+            _emit(result.report(), print_json)
+        else:
+            for line in summary_lines(result):
+                print(line)
+        err = InputError(f"identify: {result.refused}; no robot file written")
+        err.reported = True
+        raise err
     if output:
         write_robot_file(result, getattr(args, "params", None), output)
     if getattr(args, "plot", None):
         from twabr_drake.reporting.identify_plot import plot_identification  # cycle: identify_plot imports this module
 
         plot_identification(result, args.plot)
-    if getattr(args, "json", False):
+    if want_json:
         report = result.report()
         if output:
             report["output"] = str(output)
-        if print_json is not None:
-            print_json(report)
-        else:
-            print(json.dumps(report, indent=2, allow_nan=False, default=lambda v: None))
+        _emit(report, print_json)
     else:
         for line in summary_lines(result):
             print(line)

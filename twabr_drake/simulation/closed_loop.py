@@ -122,6 +122,10 @@ def _closed_loop_system(params, options, d, plant, log, visualize):
         export("wheel_torque", ports.wheel_torque)
     if ports.actuator is not None and ports.actuator.HasOutputPort("lost_steps"):
         export("lost_steps", ports.actuator.GetOutputPort("lost_steps"))
+    elif ports.actuator is None:  # a plant with its actuator inside (--excite: the dither before it)
+        for name in ("wheel_torque", "lost_steps"):
+            if plant.HasOutputPort(name):
+                export(name, plant.GetOutputPort(name))
     export("command", ports.command)
     export("measurement", ports.measurement)
     if ports.estimate is not None:
