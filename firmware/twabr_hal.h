@@ -4,6 +4,12 @@
  * block for long: the core is polled from the main loop (twabr_robot_step) or from a
  * timer (twabr_robot_sample). Units: seconds never appear here; time is microseconds of a
  * free-running 32-bit clock that may wrap; torques are N m at the wheel.
+ *
+ * The wheels' output is the one of the robot's actuator (the build's TWABR_ACTUATOR,
+ * twabr_robot.h): implement that one function only, the core calls no other.
+ *   TWABR_ACTUATOR_TORQUE (default)  twabr_hal_set_torque    N m
+ *   TWABR_ACTUATOR_DC_MOTOR          twabr_hal_set_pwm       duty in [-1, 1] = V / V_max
+ *   TWABR_ACTUATOR_STEPPER           twabr_hal_set_step_rate microsteps/s
  */
 #ifndef TWABR_HAL_H
 #define TWABR_HAL_H
@@ -33,6 +39,19 @@ void twabr_hal_read_imu(int16_t acc[3], int16_t gyro[3]);
  * (0, 0) means no torque (steppers: hold or free-wheel as the board decides). Called after
  * every event that may change the torque, and at every sample. */
 void twabr_hal_set_torque(float t_r, float t_l);
+
+/* TWABR_ACTUATOR_DC_MOTOR: drive the motors at PWM duty cycles in [-1, 1] (the sign is the
+ * direction, forward positive), duty = V / V_max of the core's voltage command, already clipped
+ * to +-V_max; (0, 0) when disarmed. Called as often as twabr_hal_set_torque would be. */
+void twabr_hal_set_pwm(float duty_r, float duty_l);
+
+/* TWABR_ACTUATOR_STEPPER: issue steps at these rates, microsteps/s (the sign is the direction,
+ * forward positive), already within +-max_step_rate. The core integrates the wheel acceleration
+ * command (rad/s^2, clipped to +-max_acceleration) into the rate at every call: the rate ramps
+ * between control periods, so call-to-call steps are small; set the step timer's period to
+ * 1 / |rate| (no steps below a rate of, say, 1/s). Disarmed, the core ramps the rate down to 0 at
+ * max_acceleration (a stepper stopped at once would lose steps) and holds it there. */
+void twabr_hal_set_step_rate(float rate_r, float rate_l);
 
 /* Non-blocking UART input: copy up to cap received bytes into buf, return how many (0: none). */
 size_t twabr_hal_uart_read(uint8_t *buf, size_t cap);

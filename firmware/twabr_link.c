@@ -72,6 +72,7 @@ int twabr_payload_size(uint8_t version, uint8_t type)
     case TWABR_SENSOR: return version == TWABR_V1 ? (int)TWABR_SENSOR_V1_SIZE : (int)TWABR_SENSOR_V2_SIZE;
     case TWABR_SYNC: return 4;
     case TWABR_TELEMETRY: return version == TWABR_V2 ? (int)TWABR_TELEMETRY_SIZE : -1;
+    case TWABR_INFO: return version == TWABR_V2 ? (int)TWABR_INFO_SIZE : -1;
     case TWABR_TORQUE: return 8;
     case TWABR_ARM: return version == TWABR_V2 ? 1 : 0;
     case TWABR_DISARM: return 0;

@@ -22,6 +22,7 @@ extern "C" {
 #define TWABR_SENSOR    0x01u /* robot -> host */
 #define TWABR_SYNC      0x02u /* robot -> host, lockstep test mode only */
 #define TWABR_TELEMETRY 0x03u /* robot -> host, v2 onboard mode */
+#define TWABR_INFO      0x04u /* robot -> host, v2: the robot's actuator and command unit (session start) */
 #define TWABR_TORQUE    0x10u /* host -> robot */
 #define TWABR_ARM       0x11u
 #define TWABR_DISARM    0x12u
@@ -31,6 +32,15 @@ extern "C" {
 /* ARM's mode byte (v2). */
 #define TWABR_MODE_HOST    0u
 #define TWABR_MODE_ONBOARD 1u
+
+/* INFO's actuator byte (the robot file's actuator: type) and unit byte (the command's unit:
+ * what TORQUE and TELEMETRY's T_r, T_l carry). */
+#define TWABR_ACTUATOR_TORQUE   0u /* an ideal torque source: N m */
+#define TWABR_ACTUATOR_DC_MOTOR 1u /* a DC motor on PWM: V (duty = V / V_max) */
+#define TWABR_ACTUATOR_STEPPER  2u /* a stepper behind a step/direction driver: rad/s^2 */
+#define TWABR_UNIT_NM       0u
+#define TWABR_UNIT_VOLT     1u
+#define TWABR_UNIT_RAD_S2   2u
 
 /* Flags (u16, both versions). */
 #define TWABR_FLAG_ARMED      (1u << 0)
@@ -46,6 +56,7 @@ extern "C" {
 #define TWABR_SENSOR_V1_SIZE 26u
 #define TWABR_SENSOR_V2_SIZE 28u
 #define TWABR_TELEMETRY_SIZE 52u
+#define TWABR_INFO_SIZE 8u /* u8 actuator, u8 unit, u16 reserved (0), f32 command limit (in the unit) */
 
 #define TWABR_HEADER_SIZE 4u
 #define TWABR_CRC_SIZE 2u

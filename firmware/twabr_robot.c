@@ -4,7 +4,12 @@
  * A lost host (no accepted frame for watchdog_us while armed): a robot built with a controller
  * holds (its controller runs on, the reference frozen where the robot is, HOLD set), in onboard
  * mode and in host mode alike (host mode keeps the controller's estimate tracking the robot,
- * so the handover is immediate); without one it zeroes the torque and disarms (WATCHDOG). */
+ * so the handover is immediate); without one it zeroes the torque and disarms (WATCHDOG).
+ *
+ * The command is the actuator's (TWABR_ACTUATOR): a torque (N m), a voltage (V: the HAL gets the
+ * PWM duty V / v_max) or a wheel acceleration (rad/s^2: integrated here into the step rate the HAL
+ * gets, microsteps/s), each clipped to its own limit. In protocol v2 the robot announces its
+ * actuator (INFO) when the host first speaks v2 and, while disarmed, every info_every samples. */
 #include "twabr_robot.h"
 
 #include <math.h>
@@ -13,7 +18,15 @@
 
 #if TWABR_WITH_CONTROLLER
 #include "twabr_controller.h"
+#ifndef TWABR_CONTROLLER_ACTUATOR
+#define TWABR_CONTROLLER_ACTUATOR TWABR_ACTUATOR_TORQUE /* generated before the actuators: N m */
 #endif
+#if TWABR_CONTROLLER_ACTUATOR != TWABR_ACTUATOR
+#error "twabr_controller.h was generated for another actuator: build with -DTWABR_ACTUATOR=<its TWABR_CONTROLLER_ACTUATOR>"
+#endif
+#endif
+
+#define TWO_PI_F 6.28318530717958647692f
 
 #define RX_CHUNK 64u
 
@@ -45,7 +58,12 @@ static struct {
     uint32_t last_cmd_us;     /* newest frame that feeds the watchdog */
     float command[2];         /* host mode: the last TORQUE received while armed, clipped */
     float onboard_torque[2];  /* onboard mode: the controller's last torque, clipped */
-    float applied[2];
+    float applied[2];         /* the command applied, in the actuator's unit */
+    float rate[2];            /* stepper: the step rate given to the HAL, microsteps/s */
+    uint32_t rate_us;         /* stepper: the time the rate was last advanced to */
+    uint8_t rate_started;
+    uint8_t driving;          /* stepper: applied[] was an armed command since rate_us (else: ramp down) */
+    uint16_t info_count;      /* v2, disarmed: SENSOR frames since the last INFO */
     float reference[2];       /* x_r (m), alpha_r (rad) */
     uint8_t started;
     uint32_t next_sample_us;
@@ -69,6 +87,11 @@ void twabr_robot_default_config(twabr_robot_config_t *cfg)
     cfg->torque_limit = 0.0f;
     cfg->fell_angle = 1.2f;
     cfg->fell_samples = 20u;
+    cfg->v_max = 0.0f;
+    cfg->max_acceleration = 0.0f;
+    cfg->max_step_rate = 0.0f;
+    cfg->microsteps_per_rev = 0u;
+    cfg->info_every = 10u;
 }
 
 static void new_session(void)
@@ -80,6 +103,45 @@ static void new_session(void)
     R.watchdog = 0;
     R.have_rx = 0;
     R.reference[0] = R.reference[1] = 0.0f;
+    R.info_count = 0;
+}
+
+static void send(uint8_t type, const uint8_t *payload, size_t n);
+static void drive(void);
+
+/* The limit of the command, in its unit. */
+float twabr_robot_command_limit(void)
+{
+#if TWABR_ACTUATOR == TWABR_ACTUATOR_DC_MOTOR
+    return R.cfg.v_max;
+#elif TWABR_ACTUATOR == TWABR_ACTUATOR_STEPPER
+    return R.cfg.max_acceleration;
+#else
+    return R.cfg.torque_limit;
+#endif
+}
+
+uint8_t twabr_robot_actuator(void)
+{
+    return (uint8_t)TWABR_ACTUATOR;
+}
+
+/* v2: the robot's actuator, its command's unit and limit. */
+static void send_info(void)
+{
+    uint8_t p[TWABR_INFO_SIZE];
+    p[0] = (uint8_t)TWABR_ACTUATOR;
+#if TWABR_ACTUATOR == TWABR_ACTUATOR_DC_MOTOR
+    p[1] = (uint8_t)TWABR_UNIT_VOLT;
+#elif TWABR_ACTUATOR == TWABR_ACTUATOR_STEPPER
+    p[1] = (uint8_t)TWABR_UNIT_RAD_S2;
+#else
+    p[1] = (uint8_t)TWABR_UNIT_NM;
+#endif
+    twabr_put_u16(p + 2, 0u);
+    twabr_put_f32(p + 4, twabr_robot_command_limit());
+    send(TWABR_INFO, p, sizeof p);
+    R.info_count = 0;
 }
 
 void twabr_robot_init(const twabr_robot_config_t *cfg)
@@ -97,7 +159,7 @@ void twabr_robot_init(const twabr_robot_config_t *cfg)
 #endif
     twabr_decoder_init(&R.decoder, TWABR_ACCEPT_HOST_FRAMES, (1u << (TWABR_V1 - 1)) | (1u << (TWABR_V2 - 1)));
     new_session();
-    twabr_hal_set_torque(0.0f, 0.0f);
+    drive();                                      /* zero: no torque, duty or step rate */
 }
 
 void twabr_robot_new_connection(void)
@@ -110,10 +172,10 @@ void twabr_robot_set_frame_hook(twabr_frame_hook_t hook)
     R.hook = hook;
 }
 
-/* |v| <= limit; NaN or infinity as zero. */
+/* |v| <= the command's limit; NaN or infinity as zero. */
 static float safe_torque(float v)
 {
-    float limit = R.cfg.torque_limit;
+    float limit = twabr_robot_command_limit();
     if (!isfinite(v)) {
         return 0.0f;
     }
@@ -217,9 +279,57 @@ static void arm(const twabr_frame_t *f, uint32_t now_us)
 #endif
 }
 
-/* The torque of the current state to the motors: the host's command or the controller's while armed, else 0. */
-static void output(void)
+/* Stepper: the step rate advanced to now_us with the acceleration applied since the last advance
+ * (an armed command), or ramped towards 0 at max_acceleration (disarmed), within +-max_step_rate. */
+static void advance_rate(uint32_t now_us)
 {
+#if TWABR_ACTUATOR == TWABR_ACTUATOR_STEPPER
+    float per_rad = (float)R.cfg.microsteps_per_rev / TWO_PI_F; /* microsteps per rad */
+    float dt, limit = R.cfg.max_step_rate;
+    int i;
+    if (!R.rate_started) {
+        R.rate_started = 1;
+        R.rate_us = now_us;
+        return;
+    }
+    dt = (float)elapsed(now_us, R.rate_us) * 1e-6f;
+    if (dt <= 0.0f) {
+        return;                                   /* not later than the last advance (or before it) */
+    }
+    R.rate_us = now_us;
+    for (i = 0; i < 2; i++) {
+        float r = R.rate[i];
+        if (R.driving) {
+            r += R.applied[i] * per_rad * dt;
+        } else {
+            float slow = R.cfg.max_acceleration * per_rad * dt;
+            r = r > slow ? r - slow : (r < -slow ? r + slow : 0.0f);
+        }
+        R.rate[i] = r > limit ? limit : (r < -limit ? -limit : r);
+    }
+#else
+    (void)now_us;
+#endif
+}
+
+/* The command to the motors through the HAL's output of this actuator. */
+static void drive(void)
+{
+#if TWABR_ACTUATOR == TWABR_ACTUATOR_DC_MOTOR
+    float v_max = R.cfg.v_max;
+    twabr_hal_set_pwm(v_max > 0.0f ? R.applied[0] / v_max : 0.0f, v_max > 0.0f ? R.applied[1] / v_max : 0.0f);
+#elif TWABR_ACTUATOR == TWABR_ACTUATOR_STEPPER
+    R.driving = R.armed;
+    twabr_hal_set_step_rate(R.rate[0], R.rate[1]);
+#else
+    twabr_hal_set_torque(R.applied[0], R.applied[1]);
+#endif
+}
+
+/* The command of the current state to the motors at now_us: the host's or the controller's while armed, else 0. */
+static void output(uint32_t now_us)
+{
+    advance_rate(now_us);
     if (R.armed) {
         const float *u = R.onboard ? R.onboard_torque : R.command;
         R.applied[0] = u[0];
@@ -227,13 +337,16 @@ static void output(void)
     } else {
         R.applied[0] = R.applied[1] = 0.0f;
     }
-    twabr_hal_set_torque(R.applied[0], R.applied[1]);
+    drive();
 }
 
 static void handle(const twabr_frame_t *f, uint32_t now_us)
 {
-    if (f->version == TWABR_V2) {
+    if (f->version == TWABR_V2 && R.version != TWABR_V2) {
         R.version = TWABR_V2;                     /* speak v2 for the rest of this connection */
+        if (R.cfg.info_every > 0u) {
+            send_info();                          /* and say what the wheels take */
+        }
     }
     R.have_rx = 1;
     R.last_rx_us = now_us;
@@ -277,7 +390,7 @@ static void handle(const twabr_frame_t *f, uint32_t now_us)
     default:
         break;
     }
-    output();                                     /* a TORQUE moves, a DISARM stops the motors at once */
+    output(now_us);                               /* a TORQUE moves, a DISARM stops the motors at once */
     if (R.hook) {
         R.hook(f);
     }
@@ -322,7 +435,7 @@ void twabr_robot_update(uint32_t now_us)
     if (!R.armed && R.have_rx && R.cfg.session_us > 0u && elapsed(now_us, R.last_rx_us) > (int32_t)R.cfg.session_us) {
         new_session();                            /* a silent link: the next host starts afresh */
     }
-    output();
+    output(now_us);
 }
 
 uint16_t twabr_robot_flags(void)
@@ -411,9 +524,10 @@ static void control(const sample_t *s)
     cycles = twabr_hal_cycles() - c0;
     R.onboard_torque[0] = safe_torque((float)torque[0]);
     R.onboard_torque[1] = safe_torque((float)torque[1]);
+    advance_rate(s->t_us);                        /* the old command up to now, the new one from now on */
     R.applied[0] = R.onboard_torque[0];
     R.applied[1] = R.onboard_torque[1];
-    twabr_hal_set_torque(R.applied[0], R.applied[1]);
+    drive();
     x_hat = twabr_controller_estimate();
     twabr_put_u32(p, s->t_us);
     for (i = 0; i < 6; i++) {
@@ -465,6 +579,13 @@ void twabr_robot_sample(uint32_t now_us)
         }
     }
 #endif
+    if (R.version == TWABR_V2 && !R.armed && R.cfg.info_every > 0u) { /* disarmed: announced again now and then */
+        if (R.info_count >= R.cfg.info_every - 1u) {
+            send_info();
+        } else {
+            R.info_count++;
+        }
+    }
     send_sensor(&s);
 #if TWABR_WITH_CONTROLLER
     if (run_control && R.onboard) {
@@ -518,6 +639,12 @@ void twabr_robot_torque(float out[2])
 {
     out[0] = R.applied[0];
     out[1] = R.applied[1];
+}
+
+void twabr_robot_step_rate(float out[2])
+{
+    out[0] = R.rate[0];
+    out[1] = R.rate[1];
 }
 
 uint8_t twabr_robot_version(void)

@@ -658,24 +658,6 @@ def test_readme_actuator_figures():
     assert B_i[3, 0] == pytest.approx(yaw, abs=5e-6)
 
 
-@pytest.mark.parametrize("args", [
-    ["codegen", "--params", STEPPER_FILE, "--output", "GEN"],
-    ["simulate", "--params", MOTOR_FILE, "--codegen"],
-    ["run", "--port", "socket://127.0.0.1:9", "--onboard", "--params", MOTOR_FILE],
-    ["robot-emulator", "--listen", "127.0.0.1:0", "--firmware", "--params", STEPPER_FILE],
-])
-def test_generated_chain_refuses_actuator_robots(args, tmp_path):
-    """The generated C and the firmware core limit and apply N m: a DC-motor or stepper robot is refused
-    (exit 2, one line naming the actuator), not run in the wrong unit."""
-    import subprocess
-    import sys
-
-    args = [str(tmp_path / "gen") if a == "GEN" else a for a in args]
-    out = subprocess.run([sys.executable, "-m", "twabr_drake.cli", *args], capture_output=True, text=True, timeout=120)
-    assert out.returncode == 2, out.stderr
-    assert "actuator type" in out.stderr and "made for type torque (N m) only" in out.stderr
-
-
 def test_motor_inductance_in_the_loop(tmp_path):
     """The electrical time constant L_m / R_m is the simulated motor's (the design model's current follows the
     voltage at once): with L_m / R_m = 1.5 ms, 0.37 of the 4 ms period, the NXTway-GS still balances the

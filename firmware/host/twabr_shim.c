@@ -26,9 +26,18 @@ static struct {
     uint32_t cycles, cycles_per_call;
     float torque[2];
     uint32_t torque_calls;
+    float duty[2];       /* TWABR_ACTUATOR_DC_MOTOR: the HAL's PWM duty */
+    float step_rate[2];  /* TWABR_ACTUATOR_STEPPER: the HAL's step rate, microsteps/s */
     twabr_frame_t log[LOG_CAP];
     int log_n;
 } S;
+
+/* The actuator's limits for the next shim_init (TWABR_ACTUATOR is the build's). */
+static struct {
+    float v_max, max_acceleration, max_step_rate;
+    uint32_t microsteps_per_rev;
+    uint16_t info_every;
+} A;
 
 /* ---------------------------------------------------------------- the HAL */
 uint32_t twabr_hal_micros(void) { return 0u; } /* the shim's callers pass now_us themselves */
@@ -55,6 +64,20 @@ void twabr_hal_set_torque(float t_r, float t_l)
 {
     S.torque[0] = t_r;
     S.torque[1] = t_l;
+    S.torque_calls++;
+}
+
+void twabr_hal_set_pwm(float duty_r, float duty_l)
+{
+    S.duty[0] = duty_r;
+    S.duty[1] = duty_l;
+    S.torque_calls++;
+}
+
+void twabr_hal_set_step_rate(float rate_r, float rate_l)
+{
+    S.step_rate[0] = rate_r;
+    S.step_rate[1] = rate_l;
     S.torque_calls++;
 }
 
@@ -93,6 +116,17 @@ static void record(const twabr_frame_t *f)
 }
 
 int shim_has_controller(void) { return TWABR_WITH_CONTROLLER; }
+int shim_actuator(void) { return TWABR_ACTUATOR; }
+
+void shim_configure_info(uint16_t info_every) { A.info_every = info_every; }
+
+void shim_configure_actuator(float v_max, float max_acceleration, float max_step_rate, uint32_t microsteps_per_rev)
+{
+    A.v_max = v_max;
+    A.max_acceleration = max_acceleration;
+    A.max_step_rate = max_step_rate;
+    A.microsteps_per_rev = microsteps_per_rev;
+}
 
 void shim_init(uint32_t sensor_period_us, uint16_t samples_per_control, uint16_t calib_samples, uint32_t watchdog_us,
                uint32_t session_us, float torque_limit, float fell_angle, uint16_t fell_samples,
@@ -110,6 +144,11 @@ void shim_init(uint32_t sensor_period_us, uint16_t samples_per_control, uint16_t
     cfg.fell_angle = fell_angle;
     cfg.fell_samples = fell_samples;
     cfg.hold_timeout_us = hold_timeout_us;
+    cfg.v_max = A.v_max;
+    cfg.max_acceleration = A.max_acceleration;
+    cfg.max_step_rate = A.max_step_rate;
+    cfg.microsteps_per_rev = A.microsteps_per_rev;
+    cfg.info_every = A.info_every;
     twabr_robot_init(&cfg);
     twabr_robot_set_frame_hook(record);
 }
@@ -179,6 +218,20 @@ void shim_hal_torque(float out[2])
 }
 
 void shim_core_torque(float out[2]) { twabr_robot_torque(out); }
+void shim_core_step_rate(float out[2]) { twabr_robot_step_rate(out); }
+float shim_command_limit(void) { return twabr_robot_command_limit(); }
+
+void shim_hal_duty(float out[2])
+{
+    out[0] = S.duty[0];
+    out[1] = S.duty[1];
+}
+
+void shim_hal_step_rate(float out[2])
+{
+    out[0] = S.step_rate[0];
+    out[1] = S.step_rate[1];
+}
 uint16_t shim_flags(void) { return twabr_robot_flags(); }
 uint8_t shim_version(void) { return twabr_robot_version(); }
 

@@ -64,6 +64,19 @@ void twabr_hal_set_torque(float t_r, float t_l)
     torque[1] = t_l;
 }
 
+/* The outputs of the other actuators (TWABR_ACTUATOR 1, 2) in the same report: the duty, the step rate. */
+void twabr_hal_set_pwm(float duty_r, float duty_l)
+{
+    torque[0] = duty_r;
+    torque[1] = duty_l;
+}
+
+void twabr_hal_set_step_rate(float rate_r, float rate_l)
+{
+    torque[0] = rate_r;
+    torque[1] = rate_l;
+}
+
 size_t twabr_hal_uart_read(uint8_t *buf, size_t cap)
 {
     (void)buf;

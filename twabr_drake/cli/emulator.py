@@ -8,7 +8,7 @@ from twabr_drake.cli.common import MAX_WALL_TIME, finite_float, flag_at, int_in_
 from twabr_drake.model.actuators.nonideal import MAX_BACKLASH, MAX_COULOMB_FRICTION, MAX_DEADBAND
 from twabr_drake.hardware.emulator import EmulatorSettings, RobotEmulator, serve_pty, serve_tcp
 from twabr_drake.errors import InputError
-from twabr_drake.model.actuators.config import STEPPER, require_torque_actuator
+from twabr_drake.model.actuators.config import STEPPER
 from twabr_drake.model.robot_file import load_robot
 from twabr_drake.model.sensors import WHEELS
 from twabr_drake.model.settings import DEFAULT_COUNTS_PER_REV, SENSOR_FRAMES_PER_PERIOD
@@ -39,11 +39,10 @@ def cmd_robot_emulator(args):
                                 coulomb_friction=args.coulomb_friction, hold_timeout=args.hold_timeout,
                                 run_out=args.run_out)
     if args.firmware or args.controller_dir:
-        require_torque_actuator(robot.actuator, "--firmware", robot.source)
         from twabr_drake.hardware.firmware_emulator import make_emulator  # start-up: --firmware, --controller-dir only
 
         emulator = make_emulator(params, settings, truth_path=args.truth, firmware=True,
-                                 controller_dir=args.controller_dir)
+                                 controller_dir=args.controller_dir, actuator=robot.actuator)
     else:
         emulator = RobotEmulator(params, settings, truth_path=args.truth, actuator=robot.actuator)
     if args.lockstep:

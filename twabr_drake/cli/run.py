@@ -13,7 +13,6 @@ from twabr_drake.cli.common import (EXIT_FAULT, MAX_WALL_TIME, add_controller_ar
                                     keep_meshcat_open, meshcat_view, print_json, robot_control, warn_late_arrival)
 from twabr_drake.controllers.registry import DEFAULT_CONTROLLER
 from twabr_drake.errors import InputError
-from twabr_drake.model.actuators.config import require_torque_actuator
 from twabr_drake.hardware.run import request_realtime, run_on_robot, run_options, steps_lost_text, timing_summary
 from twabr_drake.model.settings import DEFAULT_TILT_LIMIT, MAX_TILT_LIMIT
 from twabr_drake.simulation.reference_plan import plan_loop_reference, rates_of
@@ -26,8 +25,6 @@ def cmd_run(args):
     if args.onboard:
         refuse_with_onboard(args)
     robot, control = robot_control(args)
-    if args.onboard:
-        require_torque_actuator(robot.actuator, "--onboard", robot.source)
     params = robot.params
     given = {k: getattr(args, k) for k in ("sensor_timeout", "max_lag", "tilt_limit", "arm_tilt")
              if getattr(args, k) is not None}
@@ -166,7 +163,8 @@ def run_onboard_command(args, params, link, options, plan):
     else:
         from twabr_drake.hardware.run_metrics import metric_lines  # start-up: only when a run starts
 
-        for line in metric_lines(result.figures, params.torque_limit) if result.figures.get("t_final") is not None \
+        limit, unit = options.command_limit(params), "N m" if options.actuator is None else options.actuator.command_unit
+        for line in metric_lines(result.figures, limit, unit) if result.figures.get("t_final") is not None \
                 else []:
             print(f"twabr run: {line} (the robot's estimate)")
         print(f"twabr run: {timing_summary(result)}")

@@ -17,8 +17,15 @@ the reference shaper, the torque limit), with one frame per control period:
    or rate limited (``ReferenceShaper``: the step sees r(k), then r moves
    towards the target by at most rates Ts);
 4. the controller's law (each controller kind's emitter, :mod:`.law`);
-5. the torque limit (``Saturation``: each wheel clipped to +-torque_limit; a
-   non-finite command gives zero torque and sets a status bit).
+5. the command's limit (``Saturation``: each wheel clipped to +-the limit of the
+   robot's actuator, in its unit: ``torque_limit`` N m, a DC motor's ``V_max`` V, a
+   stepper's ``max_acceleration`` rad/s^2; a non-finite command gives zero and sets a
+   status bit).
+
+The chain ends in the actuator's command (the design model's input, ``options.actuator``):
+a wheel torque (N m), a motor voltage (V) or a wheel acceleration relative to the body
+(rad/s^2). What turns it into the motor's drive is the firmware's (``firmware/``): the PWM
+duty V / V_max for a DC motor, the step rate a stepper's step generator integrates.
 
 Calibration and arming follow ``HardwareDriver.calibrate`` and the C API of
 the team's RULES: the gyro bias is the mean pitch-rate reading of the frames
@@ -41,6 +48,11 @@ from twabr_drake.controllers.registry import get_controller
 from twabr_drake.model.robot_file import fingerprint
 from twabr_drake.model.settings import LinkSettings
 from twabr_drake.hardware import protocol
+from twabr_drake.model.actuators.config import COMMAND_UNITS, DC_MOTOR, STEPPER, TORQUE
+
+# TWABR_CONTROLLER_ACTUATOR of the header: the firmware's TWABR_ACTUATOR codes (firmware/twabr_robot.h)
+# and the protocol's (protocol.ACTUATOR_CODES)
+ACTUATOR_CODES = protocol.ACTUATOR_CODES
 
 HEADER = "twabr_controller.h"
 SOURCE = "twabr_controller.c"
@@ -61,8 +73,47 @@ def law_emitter(controller: str):
     return emitter
 
 
-def _fingerprint(params) -> str:
-    return fingerprint(params)
+def _fingerprint(params, actuator=None) -> str:
+    return fingerprint(params, actuator)
+
+
+class CommandSpec:
+    """The chain's command: the actuator's type, unit and limit (per wheel, in that unit), and
+    the constants the firmware turns it into a drive with.
+
+    Parameters
+    ----------
+    params : RobotParams (``torque_limit``, N m).
+    actuator : ActuatorConfig, or None for the ideal torque source.
+    """
+
+    def __init__(self, params, actuator=None):
+        self.actuator = None if actuator is None or actuator.is_ideal_torque else actuator
+        self.type = TORQUE if self.actuator is None else self.actuator.type
+        self.code = ACTUATOR_CODES[self.type]
+        self.unit = COMMAND_UNITS[self.type]
+        self.limit = params.torque_limit if self.actuator is None else self.actuator.command_limit(params)
+
+    @classmethod
+    def of(cls, params, actuator=None):
+        return cls(params, actuator)
+
+    def defines(self) -> list[str]:
+        """The header's ``#define`` lines of the command (after the torque limit's)."""
+        a = self.actuator
+        out = [f"#define TWABR_CONTROLLER_ACTUATOR {self.code}  /* 0 torque (N m), 1 dc_motor (V), 2 stepper "
+               "(rad/s^2): the firmware's TWABR_ACTUATOR */",
+               f'#define TWABR_COMMAND_UNIT "{self.unit}"',
+               f"#define TWABR_COMMAND_LIMIT {self.limit!r}  /* {self.unit} per wheel: the chain's command is "
+               "clipped to it */"]
+        if self.type == DC_MOTOR:
+            out.append(f"#define TWABR_V_MAX {a.V_max!r}  /* V, the battery: PWM duty = V / TWABR_V_MAX */")
+        if self.type == STEPPER:
+            out += [f"#define TWABR_MAX_ACCELERATION {a.max_acceleration!r}  /* rad/s^2 */",
+                    f"#define TWABR_MAX_STEP_RATE {a.max_step_rate!r}  /* microsteps/s */",
+                    f"#define TWABR_MICROSTEPS_PER_REV {a.steps_per_rev * a.microsteps}  /* steps_per_rev x "
+                    "microsteps */"]
+        return out
 
 
 def emit(design, params, options, precision: str = "double", reference_rates=None, link=None,
@@ -99,15 +150,18 @@ def emit(design, params, options, precision: str = "double", reference_rates=Non
         if not np.all(rates >= 0):
             raise InputError(f"reference rates must be >= 0 (m/s, rad/s), got {rates.tolist()}")
         steps = rates * design.Ts  # as ReferenceShaper: its _step
-    info = dict(controller=options.controller, robot=robot_name, fingerprint=_fingerprint(params),
+    actuator = getattr(options, "actuator", None)
+    info = dict(controller=options.controller, robot=robot_name, fingerprint=_fingerprint(params, actuator),
                 Ts=design.Ts, precision=precision, observed=observed, law=law.description,
                 shaped=shaped, rates=None if not shaped else [float(r) for r in reference_rates])
-    files = {HEADER: _header(w, params, link, info), SOURCE: _source(w, design, params, link, law, observed, steps)}
+    command = CommandSpec.of(params, actuator)
+    files = {HEADER: _header(w, params, link, info, command),
+             SOURCE: _source(w, design, params, link, law, observed, steps, command)}
     files.update(law.files)
     return files
 
 
-def _header(w, params, link, info) -> str:
+def _header(w, params, link, info, command) -> str:
     rates = "a step (no shaping)" if not info["shaped"] else \
         f"rate limited to {info['rates'][0]:.6g} m/s and {info['rates'][1]:.6g} rad/s (ReferenceShaper)"
     return f"""/* {HEADER}: generated by `twabr codegen`; do not edit.
@@ -125,8 +179,8 @@ def _header(w, params, link, info) -> str:
  * positive); acc[3] accelerometer, {protocol.ACCEL_LSB_PER_MS2!r} LSB per m/s^2 (body x forward,
  * y left, z up); gyro[3] rate gyro, {protocol.GYRO_LSB_PER_RADS!r} LSB per rad/s (gyro[1]: pitch
  * rate); flags as in the protocol (unused here).
- * Reference: x_r m, alpha_r rad. Torque: [T_r, T_l] N m per wheel, within
- * +-TWABR_TORQUE_LIMIT. Estimate: [x m, v m/s, alpha rad, alpha_dot rad/s, theta rad,
+ * Reference: x_r m, alpha_r rad. Command ("torque" in the API): [u_r, u_l] per wheel in
+ * TWABR_COMMAND_UNIT ({command.unit}: {command_what(command.type)}), within +-TWABR_COMMAND_LIMIT. Estimate: [x m, v m/s, alpha rad, alpha_dot rad/s, theta rad,
  * theta_dot rad/s], the state the controller acted on in the last step.
  *
  * Dependencies: <stdint.h>, <math.h>; no heap, no recursion, all state static.
@@ -143,7 +197,8 @@ typedef {w.real} twabr_real;
 #define TWABR_CONTROLLER "{info['controller']}"
 #define TWABR_FINGERPRINT "{info['fingerprint']}"
 #define TWABR_PRECISION_{info['precision'].upper()} 1
-#define TWABR_TORQUE_LIMIT {params.torque_limit!r}     /* N m per wheel */
+#define TWABR_TORQUE_LIMIT {params.torque_limit!r}     /* N m per wheel (the robot file's torque_limit) */
+{chr(10).join(command.defines())}
 #define TWABR_COUNTS_PER_REV {link.counts_per_rev}
 #define TWABR_NUM_STATES 6
 
@@ -164,7 +219,7 @@ void twabr_controller_init(void);                          /* power-on: reset ev
 void twabr_controller_calibrate(const twabr_sensor_t *s);  /* before ARM, at rest: gyro bias + tilt */
 void twabr_controller_arm(void);                           /* at ARM: zero integrators, estimate from sensors */
 void twabr_controller_set_reference(twabr_real x_r, twabr_real alpha_r);  /* m, rad */
-void twabr_controller_step(const twabr_sensor_t *s, twabr_real torque[2]); /* once per period; N m */
+void twabr_controller_step(const twabr_sensor_t *s, twabr_real torque[2]); /* once per period; TWABR_COMMAND_UNIT */
 const twabr_real *twabr_controller_estimate(void);        /* x_hat[6] */
 /* Host mode on a robot that can take over: once per period, the estimate follows the robot under
  * the torque applied (the host's), so that a lost host hands over to twabr_controller_step at once. */
@@ -176,7 +231,7 @@ uint32_t twabr_controller_status(void);                    /* TWABR_STATUS_* bit
 """
 
 
-def _source(w, design, params, link, law, observed, steps) -> str:
+def _source(w, design, params, link, law, observed, steps, command) -> str:
     n = w.num
     lines = [f"/* {SOURCE}: generated by `twabr codegen`; do not edit. See {HEADER}. */",
              f'#include "{HEADER}"', "#include <math.h>", ""]
@@ -190,7 +245,7 @@ def _source(w, design, params, link, law, observed, steps) -> str:
         f"#define GYRO_LSB {n(protocol.GYRO_LSB_PER_RADS)}   /* LSB per rad/s */",
         f"#define FILTER_TAU {n(link.filter_tau)}     /* s, complementary filter crossover */",
         f"#define US_TO_S {n(1e-6)}",
-        f"#define TORQUE_LIMIT {n(params.torque_limit)}  /* N m */",
+        f"#define TORQUE_LIMIT {n(command.limit)}  /* {command.unit}: the command's limit (TWABR_COMMAND_LIMIT) */",
         f"#define SHAPED {1 if steps is not None else 0}",
         f"#define OBSERVED {1 if observed else 0}",
         f"#define TWABR_ATAN2 {w.fn('atan2')}",
@@ -201,11 +256,16 @@ def _source(w, design, params, link, law, observed, steps) -> str:
         lines.append(w.const_vector("REF_STEP", steps, "reference steps per sample: rates * Ts, m and rad"))
     if observed:
         lines.append(w.const_matrix("OBS_A", design.A_d, "A_d: the sampled model"))
-        lines.append(w.const_matrix("OBS_B", design.B_d, "B_d, per N m"))
+        lines.append(w.const_matrix("OBS_B", design.B_d, f"B_d, per {command.unit}"))
         lines.append(w.const_matrix("OBS_L", design.L, "L: observer gain on y - C_d xi, y = [x, alpha, theta]"))
     lines += ["", "/* ---------------------------------------------------------------- control law */",
               law.source.strip(), "", _CHAIN]
     return "\n".join(lines) + "\n"
+
+
+def command_what(kind: str) -> str:
+    return {TORQUE: "wheel torque", DC_MOTOR: "motor voltage; PWM duty = u / TWABR_V_MAX",
+            STEPPER: "wheel acceleration relative to the body; the step generator integrates it"}[kind]
 
 
 _CHAIN = r"""

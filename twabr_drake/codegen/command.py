@@ -20,7 +20,6 @@ from pathlib import Path
 
 from twabr_drake.errors import InputError
 from twabr_drake.cli.common import command_options, robot_control
-from twabr_drake.model.actuators.config import require_torque_actuator
 from twabr_drake.model.actuators.nonideal import Nonidealities
 from twabr_drake.hardware.run import run_options
 from twabr_drake.simulation.closed_loop import design
@@ -63,7 +62,6 @@ def cross_size(files: dict):
 def codegen_loop(args):
     """(robot, options, design, rates, plan) of the codegen/simulate flags: the loop ``twabr run`` runs."""
     robot, control = robot_control(args)
-    require_torque_actuator(robot.actuator, "codegen", robot.source)
     params = robot.params
     options = run_options(args.controller, params, command_options(args, control, rotor=getattr(args, "rotor", "lab")),
                           lockstep=True)
@@ -149,14 +147,15 @@ def simulate_codegen(args, precision: str = "double", duration=None, theta0=None
     robot, options, d, rates, plan = codegen_loop(args)
     if Nonidealities.from_section(robot.actuator).any or options.deadband_compensation:
         raise InputError(f"{robot.source}: actuator deadband, backlash or coulomb_friction (or "
-                         "deadband_compensation) does not apply with --codegen: the SIL loop's plant is the ideal "
-                         "torque source and the generated chain has no compensation; simulate without --codegen")
+                         "deadband_compensation) does not apply with --codegen: the SIL loop's plant has no "
+                         "nonidealities and the generated chain has no compensation; simulate without --codegen")
     files, report = generate(robot, options, d, rates, precision)
     library = ChainLibrary(compile_library(files), precision)
     frames = FrameSettings(counts_per_rev=robot.sensors.counts_per_rev, seed=getattr(args, "seed", 0))
     run = run_sil_loop(robot.params, library, (args.ref_x, args.ref_alpha),
                        getattr(args, "duration", 10.0) if duration is None else duration,
-                       getattr(args, "theta0", 0.02) if theta0 is None else theta0, frames, options.rotor)
+                       getattr(args, "theta0", 0.02) if theta0 is None else theta0, frames, options.rotor,
+                       actuator=options.actuator)
     out = {"controller": options.controller, "codegen": True, "codegen_precision": precision, **run.metrics,
            "reference": [float(args.ref_x), float(args.ref_alpha)], "theta0": run.state[4, 0], "Ts": d.Ts,
            "reference_mode": plan.mode, "reference_ramp_time_s": plan.ramp_time,

@@ -10,6 +10,12 @@ C chain -> plant, and :func:`run_python_loop` the same plant and frames through
 the host's own chain (:class:`HostSensing`, then ``build_closed_loop``'s
 observer, controller, reference shaper and torque limit, as ``twabr run``
 builds them), so the two can be compared sample for sample.
+
+A DC-motor or stepper robot (``actuator``): the chain's command is the actuator's (V, or
+rad/s^2 relative to the body), and the plant is the actuator's model in front of the
+Lagrange plant (``ActuatedPlant``: ``DcMotor`` with its back EMF; ``Stepper``, whose step
+generator integrates the acceleration to a step rate within ``max_step_rate`` and whose
+rotor follows while the torque stays below its pull-out curve).
 """
 
 from __future__ import annotations
@@ -30,6 +36,7 @@ from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 from twabr_drake.cache import cache_dir, key_of
 from twabr_drake.codegen.frames import NUM_FRAME, FrameSettings, HostSensing, SensorFrames, calibrate, initial_estimate
 from twabr_drake.errors import InputError
+from twabr_drake.model.actuators.systems import ActuatedPlant, actuator_system
 from twabr_drake.model.plant import TwabrPlant, set_initial_state
 from twabr_drake.model.settings import LinkSettings
 from twabr_drake.simulation.closed_loop import build_closed_loop, design as make_design
@@ -224,12 +231,16 @@ class TorqueFrameValues(LeafSystem):
         output.SetFromVector(self._torque.Eval(context).astype(np.float32).astype(float))
 
 
-def _plant_and_frames(builder, params, frames: FrameSettings, duration, theta0, rotor, Ts):
-    """The plant behind its sensor frames and the float32 torque of the link; returns
-    (plant, sensors, the torque input port, x0)."""
+def _plant_and_frames(builder, params, frames: FrameSettings, duration, theta0, rotor, Ts, actuator=None):
+    """The plant behind its sensor frames and the float32 command of the link; returns
+    (plant, sensors, the command input port, x0). ``actuator``: a DC motor's or a stepper's
+    model in front of the plant (the command in its unit); None or type torque: N m."""
     x0 = np.zeros(6)
     x0[4] = theta0
-    plant = builder.AddNamedSystem("plant", TwabrPlant(params, rotor))
+    plant = TwabrPlant(params, rotor)
+    if actuator is not None and not actuator.is_ideal_torque:
+        plant = ActuatedPlant(plant, actuator_system(params, actuator, rotor))
+    plant = builder.AddNamedSystem("plant", plant)
     sensors = builder.AddNamedSystem("sensor_frames", SensorFrames(params, frames, Ts, duration, x0))
     applied = builder.AddNamedSystem("torque_frame", TorqueFrameValues())
     builder.Connect(applied.GetOutputPort("applied"), plant.GetInputPort("torque"))
@@ -257,23 +268,26 @@ def _simulate(diagram, plant, x0, Ts, duration, logs, before=None):
     return {name: (sink.FindLog(context).sample_times(), sink.FindLog(context).data()) for name, sink in logs.items()}
 
 
-def _run(data, sensors, params, reference, x0, estimate=None) -> LoopRun:
+def _run(data, sensors, params, reference, x0, estimate=None, limit=None) -> LoopRun:
     t, state = data["state"]
     torque, frame = data["torque"][1], data["frame"][1]
-    metrics = step_metrics(t, state, torque, torque, np.asarray(reference, dtype=float), x0, params.torque_limit)
+    limit = params.torque_limit if limit is None else limit  # the command's, in its unit
+    metrics = step_metrics(t, state, torque, torque, np.asarray(reference, dtype=float), x0, limit)
     return LoopRun(t, state, torque, frame, sensors.calibration_frames(), metrics, estimate)
 
 
 def run_sil_loop(params, library: ChainLibrary, reference=(0.0, 0.0), duration: float = 8.0, theta0: float = 0.02,
-                 frames: FrameSettings = FrameSettings(), rotor: str = "lab") -> LoopRun:
+                 frames: FrameSettings = FrameSettings(), rotor: str = "lab", actuator=None) -> LoopRun:
     """The nonlinear plant, its sensor frames and the generated chain in the loop.
 
     The chain is calibrated on ``calibration_time`` s of frames at rest at tilt
     ``theta0`` (rad), given the target ``reference`` (m, rad), armed at t = 0.
+    ``actuator``: the robot's (the chain must have been generated for it): its model
+    takes the chain's command (``LoopRun.torque`` is then in its unit).
     """
     Ts = params.sample_time
     builder = DiagramBuilder()
-    plant, sensors, torque_in, x0 = _plant_and_frames(builder, params, frames, duration, theta0, rotor, Ts)
+    plant, sensors, torque_in, x0 = _plant_and_frames(builder, params, frames, duration, theta0, rotor, Ts, actuator)
     chain = builder.AddNamedSystem("generated_chain", GeneratedChain(library, Ts))
     target = builder.AddNamedSystem("reference", ConstantVectorSource(np.asarray(reference, dtype=float)))
     builder.Connect(sensors.GetOutputPort("frame"), chain.GetInputPort("frame"))
@@ -286,7 +300,8 @@ def run_sil_loop(params, library: ChainLibrary, reference=(0.0, 0.0), duration: 
     diagram = builder.Build()
     library.start(sensors.calibration_frames(), reference)
     data = _simulate(diagram, plant, x0, Ts, duration, logs)
-    return _run(data, sensors, params, reference, x0, data["estimate"][1])
+    limit = None if actuator is None or actuator.is_ideal_torque else actuator.command_limit(params)
+    return _run(data, sensors, params, reference, x0, data["estimate"][1], limit)
 
 
 def run_python_loop(params, options, design=None, reference=(0.0, 0.0), reference_rates=None, duration: float = 8.0,
@@ -301,7 +316,8 @@ def run_python_loop(params, options, design=None, reference=(0.0, 0.0), referenc
     d = design if design is not None else make_design(params, options)
     Ts = d.Ts
     inner = DiagramBuilder()
-    plant, sensors, torque_in, x0 = _plant_and_frames(inner, params, frames, duration, theta0, options.rotor, Ts)
+    plant, sensors, torque_in, x0 = _plant_and_frames(inner, params, frames, duration, theta0, options.rotor, Ts,
+                                                      options.actuator)
     cal = calibrate(sensors.calibration_frames())
     sensing = inner.AddNamedSystem("host_sensing", HostSensing(params, link, cal, Ts))
     inner.Connect(sensors.GetOutputPort("frame"), sensing.GetInputPort("frame"))
@@ -325,4 +341,5 @@ def run_python_loop(params, options, design=None, reference=(0.0, 0.0), referenc
         def before(context):
             observer.GetMyMutableContextFromRoot(context).SetDiscreteState(0, held)
     data = _simulate(loop.diagram, plant, x0, Ts, duration, logs, before)
-    return _run(data, sensors, params, reference, x0, data["estimate"][1] if "estimate" in data else None)
+    return _run(data, sensors, params, reference, x0, data["estimate"][1] if "estimate" in data else None,
+                options.command_limit(params))

@@ -427,6 +427,8 @@ def check_robot(driver: HardwareDriver, params, wiring: Wiring, counts_per_rev: 
     Zero torque and DISARM at the end, whatever happens. ``delay_limit``: (s, why) the loop delay
     the link check accepts (the CLI: what the default controller's design tolerates, ``latency.delay_tolerance``)."""
     b = BringUp(driver, say, integrating=actuator is not None and actuator.command_unit == ACCELERATION_UNIT)
+    if actuator is not None:  # the session's handshake: a v2 robot announcing another actuator is not armed
+        driver.actuator_type = actuator.type
     limit = driver.command_limit
     unit = "N m" if actuator is None else actuator.command_unit
     checks, aborted = [], None
@@ -435,6 +437,8 @@ def check_robot(driver: HardwareDriver, params, wiring: Wiring, counts_per_rev: 
         checks += _rest(b, params, wiring, expected_rate, delay_limit)
         if not all(c.passed for c in checks if c.name in ("stand_lean", "imu_z_up")):
             raise Aborted("the robot is not on its stand as step 1 asks (see stand_lean, imu_z_up)")
+        if driver.actuator_problem():  # (protocol v2 INFO) before ARM: nothing moves in the wrong unit
+            raise Aborted(driver.actuator_problem())
         b.announce("arming: the wheels may turn from now on; Ctrl-C stops (zero torque, DISARM)")
         driver.arm()
         b.run(0.1, np.zeros(2))

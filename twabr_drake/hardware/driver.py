@@ -214,8 +214,11 @@ class HardwareDriver(LeafSystem):
     def __init__(self, url: str, params: RobotParams, link: LinkSettings = LinkSettings(),
                  lockstep: bool = False, clock=time.monotonic, baudrate: int = 115200,
                  limits: LatencyLimits | None = None, version: int = protocol.V2, wiring: Wiring = Wiring(),
-                 command_limit: float | None = None, allow_v1: bool | None = None):
+                 command_limit: float | None = None, allow_v1: bool | None = None, actuator=None):
         super().__init__()
+        # the robot file's actuator type: a v2 robot that announces another (INFO) is not armed
+        self.actuator_type = getattr(actuator, "type", actuator) or "torque"
+        self.robot_info = None  # protocol.RobotInfo of the robot's newest INFO frame (v2), or None
         self.allow_v1 = version == protocol.V1 if allow_v1 is None else bool(allow_v1)
         self.wiring = wiring
         self.params = params
@@ -242,7 +245,7 @@ class HardwareDriver(LeafSystem):
         self._steps = 0  # lockstep: periods the robot was asked to advance
         self._synced = 0  # lockstep: periods it reported done
         self.clock = (lambda: self._steps * self.Ts) if lockstep else clock
-        self.decoder = protocol.FrameDecoder(accept=(protocol.SENSOR, protocol.SYNC))
+        self.decoder = protocol.FrameDecoder(accept=(protocol.SENSOR, protocol.SYNC, protocol.INFO))
         self.filter = ComplementaryFilter(link.filter_tau)
         self._seq = 0
         self.armed = False
@@ -364,6 +367,9 @@ class HardwareDriver(LeafSystem):
                 if self._robot_seq is not None:  # one sequence for all the robot's frames
                     self.dropped += (frame.seq - self._robot_seq - 1) % 65536
                 self._robot_seq = frame.seq
+                if frame.type == protocol.INFO:  # the robot's actuator (v2): judged at ARM
+                    self.robot_info = protocol.RobotInfo.from_frame(frame)
+                    continue
                 if frame.type == protocol.SYNC:
                     if not self.lockstep:
                         raise serial.SerialException("the robot sent a lockstep SYNC frame: it runs in lockstep "
@@ -411,6 +417,8 @@ class HardwareDriver(LeafSystem):
         if self.peer_version != protocol.V2 and not self.allow_v1:
             raise ArmRefused(f"{V1_TEXT} (no v2 frame from it): {V1_LATENCY_TEXT}; arm it only "
                              "if you accept that (twabr run --allow-v1)")
+        if self.actuator_problem():
+            raise ArmRefused(self.actuator_problem())
         self.fault, self.fault_time, self.fault_wall_time, self._fault_text = NO_FAULT, None, None, "none"
         self._missed = 0
         self._crc_history.clear()
@@ -421,6 +429,15 @@ class HardwareDriver(LeafSystem):
         self.arm_attempted = True
         self._arm_seq = self._seq
         self.armed = self._write(protocol.ARM)
+
+    def actuator_problem(self) -> str | None:
+        """Why the robot's actuator is not the robot file's (its v2 INFO; none: a torque robot), or None
+        (v1: a robot that cannot say)."""
+        if self.peer_version != protocol.V2:
+            return None
+        if self.robot_info is None:
+            return protocol.unannounced_mismatch(self.actuator_type)
+        return self.robot_info.mismatch(self.actuator_type)
 
     @property
     def leaves_robot_holding(self) -> bool:
@@ -936,6 +953,7 @@ class HardwareDriver(LeafSystem):
             "link_delay_before_arm_s": self.link_delay(),
             "time_stamps_backwards": self.robot_clock.backwards, "time_stamps_jumped": self.robot_clock.jumps,
             "robot_clock_drift": self.offset_fit.slope,
+            "robot_actuator": None if self.robot_info is None else dataclasses.asdict(self.robot_info),
             "robot_disarmed": self.robot_disarmed, "disarm_tries": self.disarm_tries,
             "robot_holding": self.robot_holding if self.leaves_robot_holding else None,
             "left_holding": bool(self.arm_attempted and self.leaves_robot_holding),

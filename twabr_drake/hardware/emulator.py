@@ -241,6 +241,7 @@ class RobotEmulator:
         self.applied = np.zeros(NUM_INPUTS)  # the torque of the last physics step
         self.last_command_time = None
         self.version = protocol.V1  # what it speaks on this connection: v1 until a v2 host frame arrives
+        self._info_count = None  # v2: SENSOR frames since its INFO (None: INFO due with the next frame)
         self.ack_seq = None  # seq of the newest host frame acted on (v2)
         self.seq = 0
         self.t = 0.0  # robot time, s
@@ -288,6 +289,8 @@ class RobotEmulator:
         if self._first_frame is None:
             self._first_frame = now
         if frame.version >= protocol.V2:
+            if self.version != protocol.V2:
+                self._info_count = None  # the host speaks v2: say what the wheels take with the next frame
             self.version = protocol.V2
         if frame.type == protocol.ARM and frame.version >= protocol.V2 and frame.payload[0] != protocol.MODE_HOST:
             return  # onboard mode: not emulated, not acted on, not acknowledged
@@ -372,15 +375,32 @@ class RobotEmulator:
             "armed" if self.armed else "stopped" if self.ever_armed else "never armed"
         return (f"upright at t = {self.t:.2f} s, {what}: theta {s[THETA]:+.3f} rad, x {s[X]:+.3f} m")
 
+    def info_frame(self) -> bytes:
+        """v2: the INFO frame due before this SENSOR frame (when the host first spoke v2, then while
+        disarmed before every ``protocol.INFO_EVERY``-th), else b""."""
+        if self.version < protocol.V2:
+            return b""
+        if self._info_count is not None and (self.armed or self._info_count < protocol.INFO_EVERY - 1):
+            self._info_count += 0 if self.armed else 1
+            return b""
+        self._info_count = 1 if self._info_count is None else 0  # (the firmware counts this frame after its INFO)
+        kind = "torque" if self.actuator is None else self.actuator.type
+        info = protocol.RobotInfo(kind, protocol.ACTUATOR_UNITS[kind], float(self.command_limit))
+        frame = protocol.encode(protocol.INFO, self.seq, info.payload(), protocol.V2)
+        self.seq = (self.seq + 1) & 0xFFFF
+        return frame
+
     def sensor_frame(self) -> bytes:
-        """The next SENSOR frame (this connection's version; v2 with ack_seq)."""
+        """The next SENSOR frame (this connection's version; v2 with ack_seq), after an INFO frame
+        when one is due (:meth:`info_frame`)."""
+        info = self.info_frame()
         counts, a_raw, g_raw = self.sensor_readings()
         fields = (self._t_us(), counts[0], counts[1], *a_raw, *g_raw, self.status_flags())
         if self.version >= protocol.V2:
             fields += (0 if self.ack_seq is None else self.ack_seq,)
         frame = protocol.encode(protocol.SENSOR, self.seq, fields, self.version)
         self.seq = (self.seq + 1) & 0xFFFF
-        return frame
+        return info + frame
 
     def _sync_frame(self) -> bytes:
         """Lockstep: the SYNC after a period's sensor frames (one seq for all the robot's frames)."""

@@ -9,6 +9,10 @@ whose sensors, faults and clock are set from Python, so the core runs in virtual
 >>> fw.receive(protocol.encode(protocol.ARM, 0), now_us=0)              # doctest: +SKIP
 >>> fw.set_sensors(0, 0, (0, 0, 8192), (0, 0, 0)); out = fw.sample(5000) # doctest: +SKIP
 
+The core is built for one actuator (``-DTWABR_ACTUATOR``: the ideal torque source, a DC motor
+on PWM or a stepper on a step generator; :class:`FirmwareCore`'s ``actuator``): its command is
+clipped in that actuator's unit, and its HAL output is a torque, a PWM duty or a step rate.
+
 The shared library is compiled once per set of sources and flags with the system C compiler
 (``$CC``, else ``gcc``) into the project's cache directory (``twabr_drake.cache``). Each
 :class:`FirmwareCore` loads its own copy, so two cores never share the C core's static state.
@@ -99,6 +103,22 @@ def controller_constants(controller_dir) -> dict:
     return constants
 
 
+def controller_actuator(controller_dir) -> str:
+    """The actuator type a generated controller was made for (its ``TWABR_CONTROLLER_ACTUATOR``;
+    a header from before the actuators: ``torque``)."""
+    code = controller_constants(controller_dir).get("TWABR_CONTROLLER_ACTUATOR", 0)
+    return protocol.ACTUATOR_NAMES.get(int(code), f"unknown ({code:g})")
+
+
+def check_controller_actuator(controller_dir, actuator_type: str) -> None:
+    """InputError unless the generated controller in ``controller_dir`` was made for ``actuator_type``."""
+    made_for = controller_actuator(controller_dir)
+    if made_for != actuator_type:
+        raise InputError(f"controller_dir {str(controller_dir)!r}: the generated controller's command is for actuator "
+                         f"type {made_for}, the robot's actuator is type {actuator_type}: generate it for this robot "
+                         "(twabr codegen --params ...)")
+
+
 def build(controller_dir=None, extra_cflags=()) -> Path:
     """Compile the core (and a generated controller) into a cached shared library; its path."""
     missing = compiler_missing()
@@ -159,6 +179,13 @@ def _load(path: Path) -> ctypes.CDLL:
         "shim_version": (ctypes.c_uint8, []),
         "shim_stats": (None, [u32p]),
         "shim_has_controller": (ctypes.c_int, []),
+        "shim_actuator": (ctypes.c_int, []),
+        "shim_configure_info": (None, [ctypes.c_uint16]),
+        "shim_configure_actuator": (None, [ctypes.c_float, ctypes.c_float, ctypes.c_float, ctypes.c_uint32]),
+        "shim_core_step_rate": (None, [f32p]),
+        "shim_command_limit": (ctypes.c_float, []),
+        "shim_hal_duty": (None, [f32p]),
+        "shim_hal_step_rate": (None, [f32p]),
         "twabr_crc16": (ctypes.c_uint16, [ctypes.c_char_p, ctypes.c_size_t]),
         "twabr_cobs_encode": (ctypes.c_size_t, [ctypes.c_char_p, ctypes.c_size_t, u8p]),
         "twabr_cobs_decode": (ctypes.c_int, [ctypes.c_char_p, ctypes.c_size_t, u8p, ctypes.c_size_t]),
@@ -214,12 +241,21 @@ class FirmwareCore:
     hold_timeout_s : built with a controller, a lost host is a HOLD (the controller holds the robot
         where it is); after this long holding, zero torque, WATCHDOG, disarm (0: hold until a fall,
         a DISARM or a sensor fault).
+    actuator : the robot's ``ActuatorConfig`` (None or type torque: the ideal torque source). A DC
+        motor: the command is a voltage clipped to ``V_max``, the HAL gets the duty V / V_max
+        (:attr:`duty`); a stepper: an acceleration (rad/s^2) clipped to ``max_acceleration``,
+        integrated to the HAL's step rate (:attr:`step_rate`, microsteps/s) within
+        ``max_step_rate``. A ``controller_dir`` must have been generated for the same type.
+    info_every : protocol v2: the core's INFO frame (its actuator) when the host first speaks v2, then,
+        disarmed, before every n-th SENSOR frame; 0 (the default here: the frame-level tests of the core
+        see only the frames they ask for): never. A firmware's default is ``protocol.INFO_EVERY``
+        (``FirmwareEmulator`` uses it).
     """
 
     def __init__(self, torque_limit: float, samples_per_control: int = 2, watchdog_s: float = WATCHDOG_S,
                  calib_samples: int = 100, session_s: float = SESSION_S, fell_angle: float = FELL_ANGLE,
                  fell_samples: int = FELL_SAMPLES, controller_dir=None, sensor_period_s: float = 0.0,
-                 hold_timeout_s: float = 0.0):
+                 hold_timeout_s: float = 0.0, actuator=None, info_every: int = 0):
         if not 0 <= torque_limit < 1e6:
             raise InputError(f"torque_limit must be in [0, 1e6) N m, got {torque_limit!r}")
         for name, value, hi in (("samples_per_control", samples_per_control, 65535),
@@ -230,9 +266,22 @@ class FirmwareCore:
                             ("hold_timeout_s", hold_timeout_s)):
             if not 0 <= value <= 2000:
                 raise InputError(f"{name} must be in [0, 2000] s, got {value!r}")
-        self.lib = _load(build(controller_dir))
+        self.actuator = None if actuator is None or actuator.is_ideal_torque else actuator
+        self.actuator_type = "torque" if self.actuator is None else self.actuator.type
+        code = protocol.ACTUATOR_CODES[self.actuator_type]
+        if controller_dir is not None:
+            check_controller_actuator(controller_dir, self.actuator_type)
+        self.lib = _load(build(controller_dir, (f"-DTWABR_ACTUATOR={code}",) if code else ()))
         self.link = Link(self.lib)
         self.has_controller = bool(self.lib.shim_has_controller())
+        if not (isinstance(info_every, (int, np.integer)) and 0 <= info_every <= 65535):
+            raise InputError(f"info_every must be an integer in [0, 65535], got {info_every!r}")
+        self.lib.shim_configure_info(info_every)
+        a = self.actuator
+        if a is not None and a.type == "dc_motor":
+            self.lib.shim_configure_actuator(a.V_max, 0.0, 0.0, 0)
+        elif a is not None:
+            self.lib.shim_configure_actuator(0.0, a.max_acceleration, a.max_step_rate, a.steps_per_rev * a.microsteps)
         self.lib.shim_init(round(sensor_period_s * 1e6), samples_per_control, calib_samples, round(watchdog_s * 1e6),
                            round(session_s * 1e6), torque_limit, fell_angle, fell_samples, round(hold_timeout_s * 1e6))
         self._types = (ctypes.c_uint8 * MAX_ACCEPTED)()
@@ -311,6 +360,29 @@ class FirmwareCore:
         """The torque the HAL was last told to apply, N m."""
         self.lib.shim_hal_torque(self._f2)
         return np.array(self._f2[:], dtype=float)
+
+    @property
+    def command(self) -> np.ndarray:
+        """The command the core applies now, in its actuator's unit (N m, V, rad/s^2)."""
+        self.lib.shim_core_torque(self._f2)
+        return np.array(self._f2[:], dtype=float)
+
+    @property
+    def duty(self) -> np.ndarray:
+        """A DC motor build: the PWM duty the HAL was last given, in [-1, 1]."""
+        self.lib.shim_hal_duty(self._f2)
+        return np.array(self._f2[:], dtype=float)
+
+    @property
+    def step_rate(self) -> np.ndarray:
+        """A stepper build: the step rate the HAL was last given, microsteps/s."""
+        self.lib.shim_hal_step_rate(self._f2)
+        return np.array(self._f2[:], dtype=float)
+
+    @property
+    def command_limit(self) -> float:
+        """The limit the core clips the command to, in its unit (its INFO frame's)."""
+        return float(self.lib.shim_command_limit())
 
     @property
     def flags(self) -> int:

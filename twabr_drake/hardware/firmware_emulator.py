@@ -19,6 +19,12 @@ How the two meet, per sensor period (the emulator's ``_tick``):
   the core samples them and sends its SENSOR frame (and TELEMETRY in onboard mode); the
   injected faults act on those bytes;
 - ``_sync_frame``: lockstep's SYNC is the core's, in the robot's one sequence of frames.
+
+A DC-motor or stepper robot (``actuator``): the core is built for that actuator and the plant
+has the actuator's model in front (``ActuatedPlant``), driven by what the HAL outputs: a DC
+motor the voltage duty x ``V_max`` (the PWM over the battery); a stepper the step rate the core
+integrated (the plant's step generator is given the acceleration that brings its rate to the
+core's at the end of each physics step: the core's rate is the one the wheels follow).
 """
 
 from __future__ import annotations
@@ -27,10 +33,14 @@ import dataclasses
 import math
 from pathlib import Path
 
+import numpy as np
+
 from twabr_drake.errors import InputError
 from twabr_drake.hardware import protocol
 from twabr_drake.hardware.emulator import EmulatorSettings, RobotEmulator
-from twabr_drake.hardware.firmware_core import CALIBRATION_S, FirmwareBuildError, FirmwareCore, controller_constants
+from twabr_drake.hardware.firmware_core import (CALIBRATION_S, FirmwareBuildError, FirmwareCore, controller_actuator,
+                                                controller_constants)
+from twabr_drake.model.actuators.config import DC_MOTOR, STEPPER, TORQUE
 from twabr_drake.model.settings import SENSOR_FRAMES_PER_PERIOD
 
 @dataclasses.dataclass
@@ -72,14 +82,16 @@ class FirmwareEmulator(RobotEmulator):
         ``settings.watchdog``, its torque limit ``params.torque_limit``).
     controller_dir : a ``twabr codegen`` output directory: the core is built with it and
         accepts ARM in onboard mode (protocol v2); None: host mode only.
+    actuator : the robot file's ``ActuatorConfig`` (None: the ideal torque source): the core's
+        build and limits, and the actuator model in front of the plant.
     """
 
     def __init__(self, params, settings: EmulatorSettings = EmulatorSettings(), truth_path=None, rotor: str = "lab",
-                 controller_dir=None):
+                 controller_dir=None, actuator=None):
         rate = settings.sensor_rate or None
         dt = 1.0 / rate if rate else params.sample_time / SENSOR_FRAMES_PER_PERIOD
         if controller_dir is not None:
-            check_controller(controller_dir, params, settings)
+            check_controller(controller_dir, params, settings, actuator)
             per_period = params.sample_time / dt
             if abs(per_period - round(per_period)) > 1e-9 or round(per_period) < 1:
                 raise InputError(f"--controller-dir needs --sensor-rate * sample_time to be a whole number >= 1 "
@@ -89,8 +101,11 @@ class FirmwareEmulator(RobotEmulator):
         self.core = FirmwareCore(torque_limit=params.torque_limit,
                                  samples_per_control=max(1, round(params.sample_time / dt)),
                                  watchdog_s=settings.watchdog, calib_samples=max(1, round(CALIBRATION_S / dt)),
-                                 controller_dir=controller_dir, hold_timeout_s=settings.hold_timeout)
-        super().__init__(params, settings, truth_path, rotor)
+                                 controller_dir=controller_dir, hold_timeout_s=settings.hold_timeout,
+                                 actuator=actuator, info_every=protocol.INFO_EVERY)
+        super().__init__(params, settings, truth_path, rotor, actuator=actuator)
+        self._tx = b""  # the core's bytes sent outside a sample (INFO when the host first speaks v2)
+        self._stepper = self.plant.actuator if self.actuator is not None and self.actuator.type == STEPPER else None
         if abs(self.dt - dt) > 1e-12:  # the emulator's own rule for its sensor rate changed: follow it
             raise AssertionError(f"sensor period {self.dt} s, core configured for {dt} s")
 
@@ -102,6 +117,7 @@ class FirmwareEmulator(RobotEmulator):
 
     def handle(self, frame, now: float):
         accepted = self.core.receive(frame.data, _us(now))
+        self._tx += self.core.take_output()
         if accepted:
             frame.type, frame.seq, frame.version = accepted[-1].type, accepted[-1].seq, accepted[-1].version
             if self._first_frame is None:
@@ -120,11 +136,24 @@ class FirmwareEmulator(RobotEmulator):
 
     # ------------------------------------------------------------ the seams of RobotEmulator
     def _applied_torque(self, now: float):
-        """The core's watchdog and faults at robot time ``now``; the torque it applies, N m."""
+        """The core's watchdog and faults at robot time ``now``; what its HAL output makes the plant's
+        input over the next physics step (``self._span`` s): the torque (N m), the voltage duty x V_max
+        (V), or (a stepper) the acceleration (rad/s^2) that takes the plant's step rate to the rate the
+        core gives its HAL at the step's end."""
         self._hal_faults()
-        self.core.poll(_us(now))
+        self._tx += self.core.poll(_us(now))
         self._sync_status()
-        return self.core.torque
+        if self.actuator is None:
+            return self.core.torque
+        if self.actuator.type == DC_MOTOR:
+            return self.core.duty * self.actuator.V_max
+        until = self.t + self._span
+        self._tx += self.core.poll(_us(until))  # the step rate the core gives its HAL at the step's end (it ramps)
+        target = self.core.step_rate * self.actuator.microstep_angle  # rad/s, per motor
+        context = self._stepper.GetMyContextFromRoot(self.context)
+        now_rate = self._stepper.GetOutputPort("step_rate").Eval(context) * self.actuator.microstep_angle
+        motors = np.linalg.solve(self.wiring.motor_matrix(), now_rate)  # the wheels' rates as the motors' outputs
+        return (target - motors) / self._span
 
     def status_flags(self) -> int:
         return self.core.flags
@@ -135,7 +164,7 @@ class FirmwareEmulator(RobotEmulator):
         counts, acc, gyro = self.sensor_readings()
         self._hal_faults()
         self.core.set_sensors(counts[0], counts[1], acc, gyro)
-        out = self.core.sample(self._t_us())
+        out, self._tx = self._tx + self.core.sample(self._t_us()), b""
         self._sync_status()
         return out
 
@@ -143,29 +172,38 @@ class FirmwareEmulator(RobotEmulator):
         return self.core.sync(self._t_us())
 
 
-def check_controller(controller_dir, params, settings: EmulatorSettings) -> None:
+def check_controller(controller_dir, params, settings: EmulatorSettings, actuator=None) -> None:
     """InputError unless the generated controller was made for this robot's sample time,
-    encoders and torque limit (the numbers in its header)."""
+    encoders, torque limit and actuator (its type and command limit; the numbers in its header)."""
     if not (Path(controller_dir) / "twabr_controller.h").is_file():
         raise InputError(f"--controller-dir {str(controller_dir)!r} must hold twabr_controller.h "
                          "(the output of twabr codegen)")
+    kind = TORQUE if actuator is None or actuator.is_ideal_torque else actuator.type
+    made_for = controller_actuator(controller_dir)
+    if made_for != kind:
+        raise InputError(f"--controller-dir: the generated controller's command is for actuator type {made_for}, "
+                         f"the robot's actuator is type {kind}: generate it for this robot (twabr codegen --params ...)")
     c = controller_constants(controller_dir)
+    limit = params.torque_limit if kind == TORQUE else actuator.command_limit(params)
+    unit = "N m" if kind == TORQUE else actuator.command_unit
     for name, want, what in (("TWABR_TS", params.sample_time, "the robot's sample_time (s)"),
                              ("TWABR_COUNTS_PER_REV", settings.counts_per_rev, "the emulator's counts_per_rev"),
-                             ("TWABR_TORQUE_LIMIT", params.torque_limit, "the robot's torque_limit (N m)")):
+                             ("TWABR_TORQUE_LIMIT", params.torque_limit, "the robot's torque_limit (N m)"),
+                             ("TWABR_COMMAND_LIMIT", limit, f"the robot's command limit ({unit})")):
         if name in c and not math.isclose(c[name], want, rel_tol=1e-9, abs_tol=1e-12):
             raise InputError(f"--controller-dir: the generated controller has {name} = {c[name]:g}, "
                              f"not {what} = {want:g}: generate it for this robot (twabr codegen --params ...)")
 
 
 def make_emulator(params, settings: EmulatorSettings, truth_path=None, rotor: str = "lab", firmware: bool = False,
-                  controller_dir=None) -> RobotEmulator:
+                  controller_dir=None, actuator=None) -> RobotEmulator:
     """The CLI's robot: the Python rules, or (``firmware``) the C firmware core."""
     if firmware or controller_dir is not None:
         try:
-            return FirmwareEmulator(params, settings, truth_path, rotor, controller_dir=controller_dir)
+            return FirmwareEmulator(params, settings, truth_path, rotor, controller_dir=controller_dir,
+                                    actuator=actuator)
         except FirmwareBuildError as err:
             raise InputError(f"--firmware: {err}") from None
-    return RobotEmulator(params, settings, truth_path, rotor)
+    return RobotEmulator(params, settings, truth_path, rotor, actuator=actuator)
 
 

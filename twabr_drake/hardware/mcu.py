@@ -292,17 +292,25 @@ def _script_c(chunks, samples, config: dict) -> str:
             f"  .sensor_period_us = 0u, .samples_per_control = {int(c['samples_per_control'])}u,\n"
             f"  .calib_samples = {int(c['calib_samples'])}u, .watchdog_us = {round(c['watchdog_s'] * 1e6)}u,\n"
             f"  .session_us = {round(c['session_s'] * 1e6)}u, .torque_limit = {_f32(c['torque_limit'])},\n"
-            f"  .fell_angle = {_f32(c['fell_angle'])}, .fell_samples = {int(c['fell_samples'])}u\n}};\n")
+            f"  .fell_angle = {_f32(c['fell_angle'])}, .fell_samples = {int(c['fell_samples'])}u,\n"
+            f"  .v_max = {_f32(c.get('v_max', 0.0))}, .max_acceleration = {_f32(c.get('max_acceleration', 0.0))},\n"
+            f"  .max_step_rate = {_f32(c.get('max_step_rate', 0.0))}, "
+            f".microsteps_per_rev = {int(c.get('microsteps_per_rev', 0))}u,\n"
+            f"  .info_every = {int(c.get('info_every', 0))}u\n}};\n")
 
 
 def run_core_on_mcu(chunks, samples, *, torque_limit: float, samples_per_control: int = 2, calib_samples: int = 100,
                     watchdog_s: float = 0.1, session_s: float = 1.0, fell_angle: float = 1.2, fell_samples: int = 20,
-                    controller_dir=None, opt: str = "-O2", timeout: float = 120.0, workdir=None) -> CoreRun:
+                    controller_dir=None, opt: str = "-O2", timeout: float = 120.0, workdir=None, actuator=None,
+                    info_every: int = 0) -> CoreRun:
     """The firmware core (``firmware/``, with a generated controller if ``controller_dir``) on the
     emulated Cortex-M4F over a script: ``chunks`` of host bytes ``(t_us, bytes)``, handed to
     ``twabr_robot_receive`` at their time, and sensor ``samples`` ``(t_us, enc_r, enc_l, acc[3],
     gyro[3], hal_faults)``, each one ``twabr_robot_sample``. Chunks due at or before a sample are
-    received before it. Returns every byte the core sent and the torque after each sample."""
+    received before it. Returns every byte the core sent and the torque after each sample.
+    ``actuator`` (an ActuatorConfig; None: torque): the core built for it (``-DTWABR_ACTUATOR``, its
+    limits), and ``CoreRun.torque`` is then its HAL output (the PWM duty, the step rate in
+    microsteps/s); ``info_every``: the core's INFO period (0: none, as ``FirmwareCore``'s default)."""
     _check_toolchain()
     if not samples:
         raise InputError("samples must hold at least one sensor sample")
@@ -310,10 +318,17 @@ def run_core_on_mcu(chunks, samples, *, torque_limit: float, samples_per_control
     work = Path(workdir) if workdir else Path(tempfile.mkdtemp(prefix="twabr-mcu-core-"))
     work.mkdir(parents=True, exist_ok=True)
     script = work / "twabr_mcu_script.c"
-    script.write_text(_script_c(chunks, samples, dict(
-        samples_per_control=samples_per_control, calib_samples=calib_samples, watchdog_s=watchdog_s,
-        session_s=session_s, torque_limit=torque_limit, fell_angle=fell_angle, fell_samples=fell_samples)))
-    flags, sources = [f"-I{fw}", f"-I{fw / 'mcu'}"], []
+    config = dict(samples_per_control=samples_per_control, calib_samples=calib_samples, watchdog_s=watchdog_s,
+                  session_s=session_s, torque_limit=torque_limit, fell_angle=fell_angle, fell_samples=fell_samples,
+                  info_every=info_every)
+    kind = "torque" if actuator is None or actuator.is_ideal_torque else actuator.type
+    if kind == "dc_motor":
+        config["v_max"] = actuator.V_max
+    elif kind == "stepper":
+        config.update(max_acceleration=actuator.max_acceleration, max_step_rate=actuator.max_step_rate,
+                      microsteps_per_rev=actuator.steps_per_rev * actuator.microsteps)
+    script.write_text(_script_c(chunks, samples, config))
+    flags, sources = [f"-I{fw}", f"-I{fw / 'mcu'}", f"-DTWABR_ACTUATOR={protocol.ACTUATOR_CODES[kind]}"], []
     if controller_dir is not None:
         sources = _controller_sources(controller_dir, ())
         flags += [f"-I{controller_dir}", "-DTWABR_WITH_CONTROLLER=1"]

@@ -5,11 +5,16 @@ plans the reference as ``twabr run`` does (the feasible step, or its rate-limite
 sends ARM with mode 1, a REFERENCE every control period, DISARM at the end, and watches the
 robot through its SENSOR and TELEMETRY frames.
 
+A DC-motor or stepper robot (``actuator``: the options' ``actuator``) runs a chain whose command is
+its actuator's (V, rad/s^2; ``twabr codegen --params``); a robot announcing another actuator (v2
+INFO) is refused before the REFERENCE and the ARM.
+
 :class:`OnboardDriver` is a :class:`~twabr_drake.hardware.driver.HardwareDriver` (its decoder,
 checked robot clock, ack_seq round trips, latency limits and safety rules) whose command is a
 REFERENCE instead of a TORQUE (input port ``reference`` [x_r, alpha_r], m and rad; the base's
 ``torque`` input is not used) and which also reads TELEMETRY (output ports ``estimate``: the
-robot's x_hat [6]; ``applied_torque``: the torque the robot applied [2], N m; ``telemetry``:
+robot's x_hat [6]; ``applied_torque``: the command the robot applied [2], in its actuator's unit (N m,
+V, rad/s^2); ``telemetry``:
 ``TELEMETRY_NAMES``). On top of host mode's rules, while armed, each a fault (zero torque: the
 robot disarms at the DISARM that follows):
 
@@ -95,9 +100,11 @@ class OnboardDriver(HardwareDriver):
     COMMAND = protocol.REFERENCE
 
     def __init__(self, url: str, params: RobotParams, link: LinkSettings = LinkSettings(), lockstep: bool = False,
-                 clock=time.monotonic, baudrate: int = 115200, limits: LatencyLimits | None = None):
-        super().__init__(url, params, link, lockstep, clock, baudrate, limits, protocol.V2)
-        self.decoder = protocol.FrameDecoder(accept=(protocol.SENSOR, protocol.TELEMETRY, protocol.SYNC))
+                 clock=time.monotonic, baudrate: int = 115200, limits: LatencyLimits | None = None, actuator=None):
+        super().__init__(url, params, link, lockstep, clock, baudrate, limits, protocol.V2,
+                         command_limit=None if actuator is None else actuator.command_limit(params), actuator=actuator)
+        self.decoder = protocol.FrameDecoder(accept=(protocol.SENSOR, protocol.TELEMETRY, protocol.SYNC,
+                                                     protocol.INFO))
         self.reference_sent = np.full(NUM_REFERENCES, np.nan)
         self.telemetry_frames = 0  # valid TELEMETRY frames
         self.telemetry_rejected = 0  # decoded, but stale, not newer than the last, or stamped off the robot's clock
@@ -163,6 +170,8 @@ class OnboardDriver(HardwareDriver):
         if self.peer_version != protocol.V2:
             raise ArmRefused("the robot does not speak protocol v2 (only v2 has onboard mode): "
                              f"{'it answered in v1' if self.peer_version == protocol.V1 else 'no v2 frame from it'}")
+        if self.actuator_problem():  # before the REFERENCE, too: nothing of this run reaches another actuator
+            raise ArmRefused(self.actuator_problem())
         if reference is not None:
             reference = np.asarray(reference, dtype=float)
             if reference.shape != (NUM_REFERENCES,) or not np.all(np.isfinite(reference)):
@@ -378,7 +387,7 @@ def run_onboard(url: str, params: RobotParams, options, duration: float = 10.0, 
     if reference.shape != (NUM_REFERENCES,) or not np.all(np.isfinite(reference)):
         raise InputError(f"reference must be two finite numbers [x_r, alpha_r], got {reference!r}")
     Ts = params.sample_time
-    driver = OnboardDriver(url, params, link=link, lockstep=lockstep, limits=limits)
+    driver = OnboardDriver(url, params, link=link, lockstep=lockstep, limits=limits, actuator=options.actuator)
     run_log = None
     try:
         if limits is None:
@@ -392,9 +401,9 @@ def run_onboard(url: str, params: RobotParams, options, duration: float = 10.0, 
             builder.Connect(port, shaper.GetInputPort("target"))
             port = shaper.GetOutputPort("reference")
         builder.Connect(port, driver.GetInputPort("reference"))
-        metrics = builder.AddNamedSystem("run_metrics", RunMetrics(Ts, reference, params.torque_limit))
+        metrics = builder.AddNamedSystem("run_metrics", RunMetrics(Ts, reference, options.command_limit(params)))
         builder.Connect(driver.GetOutputPort("estimate"), metrics.GetInputPort("state"))
-        for name in ("command", "torque"):  # the robot's torque, after its limit
+        for name in ("command", "torque"):  # the robot's command (N m, V, rad/s^2), after its limit
             builder.Connect(driver.GetOutputPort("applied_torque"), metrics.GetInputPort(name))
         if log_path:
             columns = _log_columns()

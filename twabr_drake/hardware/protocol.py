@@ -27,6 +27,7 @@ DELIMITER = b"\x00"
 SENSOR = 0x01  # robot -> host
 SYNC = 0x02  # robot -> host, lockstep test mode only: "step done, robot time t_us"
 TELEMETRY = 0x03  # robot -> host, v2 onboard mode: the robot's own estimate and torques, once per period
+INFO = 0x04  # robot -> host, v2: the robot's actuator type, command unit and limit (at a session's start)
 TORQUE = 0x10  # host -> robot
 ARM = 0x11
 DISARM = 0x12
@@ -55,12 +56,61 @@ PAYLOADS_V2 = {
     TELEMETRY: struct.Struct("<I6f4fIHH"),
     ARM: struct.Struct("<B"),  # mode
     REFERENCE: struct.Struct("<ff"),  # x_r (m), alpha_r (rad)
+    INFO: struct.Struct("<BBHf"),  # actuator (ACTUATOR_CODES), unit (UNIT_CODES), reserved 0, command limit
 }
 LAYOUTS = {V1: PAYLOADS_V1, V2: PAYLOADS_V2}
 PAYLOADS = PAYLOADS_V1  # the v1 layouts, by their old name
 MESSAGE_TYPES = frozenset(PAYLOADS_V2)  # every type of either version
 MAX_FRAME = HEADER.size + max(p.size for layouts in LAYOUTS.values() for p in layouts.values()) + CRC.size  # 58
 MAX_ENCODED = MAX_FRAME + MAX_FRAME // 254 + 1  # COBS overhead: 60
+
+# The robot's actuator (v2 INFO): the type of the robot file's actuator: section, and the unit of
+# the command a TORQUE frame (and TELEMETRY's T_r, T_l) carries. The firmware's TWABR_ACTUATOR_*.
+ACTUATOR_CODES = {"torque": 0, "dc_motor": 1, "stepper": 2}
+ACTUATOR_NAMES = {code: name for name, code in ACTUATOR_CODES.items()}
+UNIT_CODES = {"N m": 0, "V": 1, "rad/s^2": 2}
+UNIT_NAMES = {code: name for name, code in UNIT_CODES.items()}
+ACTUATOR_UNITS = {"torque": "N m", "dc_motor": "V", "stepper": "rad/s^2"}  # the command unit of each type
+INFO_EVERY = 10  # a robot re-sends INFO before every 10th SENSOR frame while disarmed (firmware TWABR_INFO_EVERY)
+
+
+@dataclasses.dataclass(frozen=True)
+class RobotInfo:
+    """What a v2 robot's INFO frame says: its actuator type (``torque``, ``dc_motor``, ``stepper``;
+    ``unknown (n)`` for a code this host does not know), its command's unit and limit (in that unit)."""
+
+    actuator: str
+    unit: str
+    command_limit: float
+
+    @classmethod
+    def from_frame(cls, frame) -> "RobotInfo":
+        kind, unit, _, limit = frame.payload
+        return cls(ACTUATOR_NAMES.get(kind, f"unknown ({kind})"), UNIT_NAMES.get(unit, f"unknown ({unit})"),
+                   float(limit))
+
+    def payload(self) -> tuple:
+        return (ACTUATOR_CODES[self.actuator], UNIT_CODES[self.unit], 0, self.command_limit)
+
+    def mismatch(self, actuator: str) -> str | None:
+        """Why a host whose robot file has actuator type ``actuator`` must not arm this robot, or None."""
+        unit = ACTUATOR_UNITS.get(actuator, "?")
+        if self.actuator == actuator and self.unit == unit:
+            return None
+        return (f"the robot announces actuator type {self.actuator} (its command in {self.unit}, limit "
+                f"{self.command_limit:g}), but the robot file says type {actuator} (in {unit}): the commands "
+                "would be in the wrong unit; use the robot's own robot file (its actuator: section), or build the "
+                "firmware for this actuator (TWABR_ACTUATOR)")
+
+
+def unannounced_mismatch(actuator: str) -> str | None:
+    """Why a host with a robot file of actuator type ``actuator`` must not arm a v2 robot that sent no
+    INFO (a firmware from before INFO drives a torque, N m), or None."""
+    if actuator == "torque":
+        return None
+    return (f"the robot has not announced its actuator (no v2 INFO frame: a firmware that drives torques, N m), "
+            f"but the robot file says type {actuator} (its command in {ACTUATOR_UNITS.get(actuator, '?')}): "
+            "update the firmware, or use a robot file of type torque")
 
 # IMU scaling (MPU-6050 at +-4 g and +-1000 deg/s).
 ACCEL_LSB_PER_MS2 = 8192 / 9.80665

@@ -296,7 +296,8 @@ def run_on_robot(url: str, params: RobotParams, controller: str = DEFAULT_CONTRO
         raise InputError(f"duration must be > 0 s, got {duration!r}")
     options = options or run_options(controller, params, None, horizon, lockstep)
     driver = HardwareDriver(url, params, link=link, lockstep=lockstep, limits=limits, wiring=wiring,
-                            command_limit=options.command_limit(params), allow_v1=allow_v1)
+                            command_limit=options.command_limit(params), allow_v1=allow_v1,
+                            actuator=options.actuator)
     run_log = None
     try:
         plant, loop_reference = driver, reference

@@ -11,6 +11,14 @@
 // Files this sketch needs in its folder (README.md): twabr_hal.h, twabr_link.h, twabr_link.c,
 // twabr_robot.h, twabr_robot.c from firmware/, and for onboard mode twabr_controller.h and
 // twabr_controller.c from `twabr codegen` plus -DTWABR_WITH_CONTROLLER=1 (build_opt.h).
+//
+// Two builds (build_opt.h; README.md):
+// - -DTWABR_ACTUATOR=2 (TWABR_ACTUATOR_STEPPER), for models/balancebug_stepper.yaml: the command is
+//   the wheel acceleration (rad/s^2); the core clips it at max_acceleration, integrates it into the
+//   step rate (microsteps/s, within max_step_rate) and gives it to twabr_hal_set_step_rate, which
+//   hands it to the step timer as it is: the A4988s take the rate the design model assumes.
+// - no TWABR_ACTUATOR (torque), for models/balancebug.yaml: the command is a torque, turned into
+//   wheel speed here through an effective inertia (an approximation, WHEEL_INERTIA below).
 
 #include <Arduino.h>
 #include <Wire.h>
@@ -30,6 +38,9 @@ static const int32_t STEPS_PER_REV = 3200;       // 200 full steps x 1/16 micros
 // BalanceBug's estimates. An approximation: tune it on the robot (README.md).
 static const float WHEEL_INERTIA = 7.7e-4f;      // kg m^2
 static const float MAX_WHEEL_SPEED = 25.0f;      // rad/s (12,700 steps/s, under the 40 kHz step timer's reach)
+// From models/balancebug_stepper.yaml (the stepper build): the core's limits.
+static const float MAX_ACCELERATION = 400.0f;    // rad/s^2 (actuator: max_acceleration)
+static const float MAX_STEP_RATE = 20000.0f;     // microsteps/s (actuator: max_step_rate; the timer issues 40 kHz)
 
 // ------------------------------------------------------------------ pins
 static const int PIN_STEP_R = 25, PIN_DIR_R = 26, PIN_STEP_L = 32, PIN_DIR_L = 33, PIN_ENABLE = 27;
@@ -47,8 +58,10 @@ static volatile int32_t step_count[2] = {0, 0};   // the "encoders": steps issue
 static volatile uint32_t phase_inc[2] = {0, 0};   // per timer tick, 2^32 = one step
 static volatile int8_t step_dir[2] = {1, 1};
 static uint32_t phase[2] = {0, 0};
+#if TWABR_ACTUATOR != TWABR_ACTUATOR_STEPPER
 static float wheel_speed[2] = {0.0f, 0.0f};       // rad/s
-static float torque_cmd[2] = {0.0f, 0.0f};        // N m, from twabr_hal_set_torque
+static float torque_cmd[2] = {0.0f, 0.0f};        // N m, from twabr_hal_set_torque (torque build)
+#endif
 static uint32_t last_integration_us = 0;
 
 static void IRAM_ATTR on_step_timer()
@@ -68,25 +81,12 @@ static void IRAM_ATTR on_step_timer()
     portEXIT_CRITICAL_ISR(&step_mux);
 }
 
-// Torque -> wheel speed (integrated here, in the main loop) -> step rate for the ISR.
-static void integrate_wheels(bool armed)
+// A signed step rate (steps/s, forward positive) per wheel to the ISR: DIR, then the phase increment.
+static void set_step_rates(const float steps_per_s_signed[2])
 {
-    uint32_t now = micros();
-    float dt = (float)(now - last_integration_us) * 1e-6f;
-    last_integration_us = now;
-    if (dt > 0.02f) {
-        dt = 0.02f;                               // a stalled loop must not make a speed jump
-    }
-    digitalWrite(PIN_ENABLE, armed ? LOW : HIGH); // disarmed: drivers off, wheels free
     for (int w = 0; w < 2; w++) {
-        if (!armed) {
-            wheel_speed[w] = 0.0f;
-        } else {
-            wheel_speed[w] += torque_cmd[w] / WHEEL_INERTIA * dt;
-            wheel_speed[w] = constrain(wheel_speed[w], -MAX_WHEEL_SPEED, MAX_WHEEL_SPEED);
-        }
-        float steps_per_s = fabsf(wheel_speed[w]) * STEPS_PER_REV / (2.0f * (float)PI);
-        int8_t dir = wheel_speed[w] >= 0.0f ? 1 : -1;
+        float steps_per_s = fabsf(steps_per_s_signed[w]);
+        int8_t dir = steps_per_s_signed[w] >= 0.0f ? 1 : -1;
         uint32_t inc = (uint32_t)(steps_per_s / STEP_TIMER_HZ * 4294967296.0f);
         portENTER_CRITICAL(&step_mux);
         // DIR first (the ISR's next step is at least one 25 us tick later: the A4988's 200 ns setup).
@@ -101,6 +101,31 @@ static void integrate_wheels(bool armed)
         portEXIT_CRITICAL(&step_mux);
     }
 }
+
+#if TWABR_ACTUATOR != TWABR_ACTUATOR_STEPPER
+// Torque build: torque -> wheel speed (integrated here, in the main loop) -> step rate for the ISR.
+static void integrate_wheels(bool armed)
+{
+    uint32_t now = micros();
+    float dt = (float)(now - last_integration_us) * 1e-6f;
+    float rates[2];
+    last_integration_us = now;
+    if (dt > 0.02f) {
+        dt = 0.02f;                               // a stalled loop must not make a speed jump
+    }
+    digitalWrite(PIN_ENABLE, armed ? LOW : HIGH); // disarmed: drivers off, wheels free
+    for (int w = 0; w < 2; w++) {
+        if (!armed) {
+            wheel_speed[w] = 0.0f;
+        } else {
+            wheel_speed[w] += torque_cmd[w] / WHEEL_INERTIA * dt;
+            wheel_speed[w] = constrain(wheel_speed[w], -MAX_WHEEL_SPEED, MAX_WHEEL_SPEED);
+        }
+        rates[w] = wheel_speed[w] * STEPS_PER_REV / (2.0f * (float)PI);
+    }
+    set_step_rates(rates);
+}
+#endif
 
 // ------------------------------------------------------------------ the HAL (twabr_hal.h)
 extern "C" uint32_t twabr_hal_micros(void) { return micros(); }
@@ -136,11 +161,24 @@ extern "C" void twabr_hal_read_imu(int16_t acc[3], int16_t gyro[3])
     }
 }
 
+#if TWABR_ACTUATOR == TWABR_ACTUATOR_STEPPER
+// The stepper build: the core's step rate (microsteps/s, ramped by it at every twabr_robot_step, within
+// MAX_STEP_RATE) straight to the step timer; the drivers on while armed or still stopping (the core ramps
+// the rate down at MAX_ACCELERATION after a DISARM), off once the rate is 0 and the robot disarmed.
+extern "C" void twabr_hal_set_step_rate(float rate_r, float rate_l)
+{
+    const float rates[2] = {rate_r, rate_l};
+    bool moving = rate_r != 0.0f || rate_l != 0.0f;
+    digitalWrite(PIN_ENABLE, (moving || (twabr_robot_flags() & TWABR_FLAG_ARMED)) ? LOW : HIGH);
+    set_step_rates(rates);
+}
+#else
 extern "C" void twabr_hal_set_torque(float t_r, float t_l)
 {
     torque_cmd[0] = t_r;
     torque_cmd[1] = t_l;
 }
+#endif
 
 extern "C" size_t twabr_hal_uart_read(uint8_t *buf, size_t cap)
 {
@@ -201,12 +239,17 @@ void setup()
     cfg.samples_per_control = 2;                  // TWABR_TS = 10 ms = 2 x 5 ms
     cfg.calib_samples = 100;                      // 0.5 s at 200 Hz
     cfg.torque_limit = TORQUE_LIMIT;
-    twabr_robot_init(&cfg);
+    cfg.max_acceleration = MAX_ACCELERATION;      // the stepper build's limits (unused by the torque build)
+    cfg.max_step_rate = MAX_STEP_RATE;
+    cfg.microsteps_per_rev = (uint32_t)STEPS_PER_REV;
     last_integration_us = micros();
+    twabr_robot_init(&cfg);
 }
 
 void loop()
 {
-    twabr_robot_step(twabr_hal_micros());         // UART in, watchdog, a sample when due, torque out
+    twabr_robot_step(twabr_hal_micros());         // UART in, watchdog, a sample when due, the command out
+#if TWABR_ACTUATOR != TWABR_ACTUATOR_STEPPER
     integrate_wheels((twabr_robot_flags() & TWABR_FLAG_ARMED) != 0);
+#endif
 }

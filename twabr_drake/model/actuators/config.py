@@ -317,13 +317,3 @@ def to_dict(actuator: ActuatorConfig) -> dict:
     out["invert_motor"] = list(actuator.invert_motor)
     out["swap_motors"] = actuator.swap_motors
     return out
-
-
-def require_torque_actuator(actuator: ActuatorConfig, what: str, source: str = "the robot file") -> None:
-    """Refuse a DC-motor or stepper robot where only the ideal torque source is implemented (the
-    generated C chain and the firmware core limit and apply a torque in N m): an ``InputError``
-    naming ``what`` and the actuator's type, instead of a chain in the wrong unit."""
-    if actuator is not None and not actuator.is_ideal_torque:
-        raise InputError(f"{what}: {source} has actuator type {actuator.type} (its command in {actuator.command_unit}); "
-                         "the generated controller and the firmware core are made for type torque (N m) only: "
-                         "run the host loop (twabr run without --onboard, twabr simulate without --codegen)")

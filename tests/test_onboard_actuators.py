@@ -1,0 +1,259 @@
+"""``twabr run --onboard`` against ``robot-emulator --firmware`` for DC-motor and stepper robots, and the
+protocol v2 actuator handshake (issue 30, item 5).
+
+The robot is ``FirmwareEmulator``: the C firmware core built for the robot's actuator with the
+generated observer chain (``twabr codegen --precision single``) as its logic, its HAL output (the
+PWM duty of a DC motor, the step rate of a stepper) driving the actuator's model in front of the
+plant; lockstep (virtual time). What is judged comes from the emulator's truth file (the plant's
+state while the robot was armed), not from the host's figures.
+"""
+
+from __future__ import annotations
+
+import csv
+import queue
+import re
+import threading
+
+import numpy as np
+import pytest
+
+from conftest import run_cli
+from twabr_drake.hardware import firmware_core, protocol
+
+if firmware_core.compiler_missing():
+    pytest.skip(f"onboard mode not tested: {firmware_core.compiler_missing()}", allow_module_level=True)
+
+from twabr_drake.hardware.driver import ArmRefused, HardwareDriver  # noqa: E402
+from twabr_drake.hardware.emulator import EmulatorSettings, RobotEmulator, serve_tcp  # noqa: E402
+from twabr_drake.hardware.firmware_emulator import FirmwareEmulator  # noqa: E402
+from twabr_drake.hardware.onboard import run_onboard  # noqa: E402
+
+ROBOTS = ("nxtway_gs_motor", "balancebug_stepper")
+CONTROLLER = "observer"
+TARGET = 0.5  # m
+DURATION = 10.0  # s
+
+
+def _robot(name):
+    from twabr_drake.controllers.control_section import load_robot
+
+    return load_robot(name)
+
+
+def _loop(robot_file, reference):
+    """The loop `twabr run` plans for this robot (its actuator in the options), the reference's rates."""
+    from twabr_drake.controllers.options import loop_options
+    from twabr_drake.hardware.run import run_options
+    from twabr_drake.simulation.reference_plan import plan_loop_reference, rates_of
+
+    actuator = None if robot_file.actuator.is_ideal_torque else robot_file.actuator
+    options = run_options(CONTROLLER, robot_file.params,
+                          loop_options(robot_file.control, CONTROLLER, robot_params=robot_file.design_params,
+                                       tilt_limit=robot_file.link.tilt_limit, actuator=actuator), lockstep=True)
+    plan = plan_loop_reference(robot_file.params, options, reference, robot_file.link.tilt_limit, shape=True,
+                               on_robot=True)
+    return options, rates_of(plan)
+
+
+class Robot:
+    """An emulator in a thread of this process serving one host on loopback, in lockstep."""
+
+    def __init__(self, emulator, truth_path):
+        self.emulator, self.truth_path = emulator, truth_path
+        lines = queue.Queue()
+        self.thread = threading.Thread(target=serve_tcp, args=(emulator, "127.0.0.1:0", lines.put, True), daemon=True)
+        self.thread.start()
+        self.url = re.search(r"socket://\S+", lines.get(timeout=60)).group(0)
+
+    def truth(self):
+        self.thread.join(120)
+        assert not self.thread.is_alive(), "the emulator did not stop when the host left"
+        with open(self.truth_path) as f:
+            return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+@pytest.fixture(scope="module")
+def generated(tmp_path_factory):
+    out = {}
+    for name in ROBOTS:
+        folder = tmp_path_factory.mktemp(name)
+        run_cli("codegen", "--params", name, "--controller", CONTROLLER, "--precision", "single", "--output", folder,
+                "--overwrite", check=True)
+        out[name] = folder
+    return out
+
+
+def _firmware_robot(robot_file, gen, tmp_path, actuator="file"):
+    actuator = robot_file.actuator if actuator == "file" else actuator
+    emulator = FirmwareEmulator(robot_file.params, EmulatorSettings(counts_per_rev=robot_file.sensors.counts_per_rev,
+                                                                    max_time=60.0),
+                                truth_path=tmp_path / "truth.csv", controller_dir=gen, actuator=actuator)
+    return Robot(emulator, tmp_path / "truth.csv")
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_onboard_balances_10_s_and_tracks_half_a_metre(name, generated, tmp_path):
+    """The robot's own generated controller through its actuator: 10 s armed, upright (|theta| < 0.3 rad,
+    the tilt limit 0.8), x within 2 cm of 0.5 m at the end (the truth), its command within the actuator's
+    limit (8 V, 400 rad/s^2), no lost steps; the run reports the robot's actuator and ends disarmed."""
+    robot_file = _robot(name)
+    bot = _firmware_robot(robot_file, generated[name], tmp_path)
+    options, rates = _loop(robot_file, (TARGET, 0.0))
+    result = run_onboard(bot.url, robot_file.params, options, DURATION, (TARGET, 0.0), rates, link=robot_file.link,
+                         lockstep=True)
+    truth = bot.truth()
+    report = result.report()
+    assert result.exit_code == 0 and not result.fault, result.message
+    assert report["robot_disarmed"] is True
+    a = robot_file.actuator
+    assert report["robot_actuator"] == {"actuator": a.type, "unit": a.command_unit,
+                                        "command_limit": a.command_limit(robot_file.params)}
+    armed = [r for r in truth if r["armed"] == 1]
+    assert armed[-1]["t"] - armed[0]["t"] >= DURATION - 0.05
+    theta = np.array([r["theta"] for r in armed])
+    assert np.max(np.abs(theta)) < 0.3
+    assert armed[-1]["x"] == pytest.approx(TARGET, abs=0.02)
+    command = np.array([[r["T_r"], r["T_l"]] for r in armed])
+    assert np.max(np.abs(command)) <= a.command_limit(robot_file.params) + 1e-6
+    assert not bot.emulator.lost_steps
+
+
+def test_stepper_plant_follows_the_step_rate_the_core_gives_its_hal(generated, tmp_path):
+    """The firmware emulator's stepper runs at the core's step rate: after a short onboard run the plant's
+    step generator rate equals the core's (float32 rounding), and the wheels' speed is that rate."""
+    robot_file = _robot("balancebug_stepper")
+    bot = _firmware_robot(robot_file, generated["balancebug_stepper"], tmp_path)
+    options, rates = _loop(robot_file, (TARGET, 0.0))
+    result = run_onboard(bot.url, robot_file.params, options, 2.0, (TARGET, 0.0), rates, link=robot_file.link,
+                         lockstep=True)
+    assert result.exit_code == 0, result.message
+    bot.truth()
+    emu = bot.emulator
+    context = emu._stepper.GetMyContextFromRoot(emu.context)
+    plant_rate = emu._stepper.GetOutputPort("step_rate").Eval(context)
+    assert plant_rate == pytest.approx(emu.core.step_rate, abs=0.05)
+
+
+def _host_driver(url, robot_file, lockstep=True):
+    actuator = None if robot_file.actuator.is_ideal_torque else robot_file.actuator
+    return HardwareDriver(url, robot_file.params, link=robot_file.link, lockstep=lockstep,
+                          command_limit=robot_file.actuator.command_limit(robot_file.params), actuator=actuator)
+
+
+@pytest.mark.parametrize("robot_of_file,robot_of_emulator", [("balancebug_stepper", "balancebug"),
+                                                            ("nxtway_gs_motor", "balancebug_stepper"),
+                                                            ("balancebug", "nxtway_gs_motor")])
+@pytest.mark.parametrize("firmware", [False, True])
+def test_a_robot_announcing_another_actuator_is_refused_before_arm(robot_of_file, robot_of_emulator, firmware,
+                                                                   tmp_path):
+    """Host mode: the robot announces its actuator (v2 INFO) and the host whose robot file says
+    otherwise refuses to arm, naming both; no ARM reaches the robot (it never armed)."""
+    emulated, hosted = _robot(robot_of_emulator), _robot(robot_of_file)
+    settings = EmulatorSettings(counts_per_rev=emulated.sensors.counts_per_rev, max_time=20.0)
+    cls = FirmwareEmulator if firmware else RobotEmulator
+    emulator = cls(emulated.params, settings, truth_path=tmp_path / "truth.csv", actuator=emulated.actuator)
+    bot = Robot(emulator, tmp_path / "truth.csv")
+    driver = _host_driver(bot.url, hosted)
+    try:
+        driver.calibrate(0.5)
+        assert driver.robot_info is not None and driver.robot_info.actuator == emulated.actuator.type
+        with pytest.raises(ArmRefused, match=f"announces actuator type {emulated.actuator.type}.*robot file says "
+                                             f"type {hosted.actuator.type}"):
+            driver.arm()
+    finally:
+        driver.close()
+    bot.truth()
+    assert not emulator.ever_armed
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_the_same_actuator_arms_and_a_torque_file_against_a_silent_robot_arms(name, tmp_path):
+    """The robot's own file arms (host mode, v2, INFO matches); a robot that does not announce (a firmware
+    from before INFO: torque) arms a torque file only."""
+    robot_file = _robot(name)
+    emulator = RobotEmulator(robot_file.params, EmulatorSettings(counts_per_rev=robot_file.sensors.counts_per_rev,
+                                                                 max_time=20.0),
+                             truth_path=tmp_path / "truth.csv", actuator=robot_file.actuator)
+    bot = Robot(emulator, tmp_path / "truth.csv")
+    driver = _host_driver(bot.url, robot_file)
+    try:
+        driver.calibrate(0.5)
+        driver.arm()
+    finally:
+        driver.close()
+    bot.truth()
+    assert emulator.ever_armed
+    assert protocol.unannounced_mismatch("torque") is None
+    assert "has not announced its actuator" in protocol.unannounced_mismatch(robot_file.actuator.type)
+
+
+def test_onboard_host_with_another_actuators_file_is_refused_before_arm(generated, tmp_path):
+    """Onboard mode: a stepper firmware (its generated chain) and a host with the DC-motor file: refused
+    before the REFERENCE and the ARM (exit as a refused ARM: ConnectionError), the robot never armed."""
+    stepper, motor = _robot("balancebug_stepper"), _robot("nxtway_gs_motor")
+    bot = _firmware_robot(stepper, generated["balancebug_stepper"], tmp_path)
+    options, rates = _loop(motor, (0.0, 0.0))
+    with pytest.raises(ConnectionError, match="announces actuator type stepper"):
+        run_onboard(bot.url, stepper.params, options, 1.0, (0.0, 0.0), rates, link=stepper.link, lockstep=True)
+    bot.truth()
+    assert not bot.emulator.ever_armed
+
+
+def test_check_robot_with_a_stepper_file_stops_before_arm_on_a_torque_robot(tmp_path):
+    """`twabr check-robot --params balancebug_stepper` against a torque robot on its stand: stopped after the
+    rest step with the robot's announcement and the file's type named, exit 3, the robot never armed."""
+    import subprocess
+    import sys
+
+    from conftest import REPO
+
+    truth = tmp_path / "truth.csv"
+    emu = subprocess.Popen([sys.executable, "-m", "twabr_drake.cli", "robot-emulator", "--listen", "127.0.0.1:0",
+                            "--lockstep", "--on-stand", "--truth", str(truth), "--max-time", "60"],
+                           stdout=subprocess.PIPE, text=True, cwd=REPO)
+    try:
+        url = re.search(r"socket://\S+", emu.stdout.readline()).group(0)
+        out = run_cli("check-robot", "--port", url, "--lockstep", "--params", "balancebug_stepper", "--watch-truth",
+                      truth, timeout=120)
+    finally:
+        emu.terminate()
+        emu.wait(30)
+    assert out.returncode == 3, out.stdout + out.stderr
+    assert "announces actuator type torque" in out.stdout + out.stderr
+    with open(truth) as f:
+        assert all(row["armed"] == "0" for row in csv.DictReader(f))
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_cli_run_onboard_against_robot_emulator_firmware(name, generated, tmp_path):
+    """The commands of the docs as two processes, lockstep: `twabr robot-emulator --params R --firmware
+    --controller-dir gen/` and `twabr run --params R --onboard --ref-x 0.5 --duration 10`: exit 0, the
+    robot's actuator in --json, and the emulator's truth within 2 cm of 0.5 m at the end of the armed run."""
+    import json
+    import subprocess
+    import sys
+
+    from conftest import REPO
+
+    truth = tmp_path / "truth.csv"
+    emu = subprocess.Popen([sys.executable, "-m", "twabr_drake.cli", "robot-emulator", "--params", name, "--listen",
+                            "127.0.0.1:0", "--lockstep", "--firmware", "--controller-dir", str(generated[name]),
+                            "--truth", str(truth), "--max-time", "60"], stdout=subprocess.PIPE, text=True, cwd=REPO)
+    try:
+        url = re.search(r"socket://\S+", emu.stdout.readline()).group(0)
+        out = run_cli("run", "--params", name, "--port", url, "--onboard", "--lockstep", "--ref-x", TARGET,
+                      "--duration", DURATION, "--json", timeout=300)
+        emu.wait(120)
+    finally:
+        if emu.poll() is None:
+            emu.terminate()
+            emu.wait(30)
+    assert out.returncode == 0, out.stderr
+    report = json.loads(out.stdout)
+    assert report["robot_actuator"]["actuator"] == _robot(name).actuator.type
+    with open(truth) as f:
+        armed = [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f) if row["armed"] == "1"]
+    assert armed[-1]["t"] - armed[0]["t"] >= DURATION - 0.05
+    assert max(abs(r["theta"]) for r in armed) < 0.3
+    assert armed[-1]["x"] == pytest.approx(TARGET, abs=0.02)
