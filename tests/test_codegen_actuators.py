@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 import shutil
 import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,7 +23,10 @@ from conftest import run_cli
 from twabr_drake.hardware import firmware_core, protocol
 
 ROBOTS = ("nxtway_gs_motor", "balancebug_stepper")
-CODES = {"nxtway_gs_motor": protocol.ACTUATOR_CODES["dc_motor"], "balancebug_stepper": protocol.ACTUATOR_CODES["stepper"]}
+# and the issue's two owner robots (an 8 kg hoverboard-wheel DC robot, a 0.35 kg NEMA 8 stepper robot)
+OWN_ROBOTS = ("tests/data/hoverboard_dc.yaml", "tests/data/small_stepper.yaml")
+CODES = {"nxtway_gs_motor": protocol.ACTUATOR_CODES["dc_motor"], "balancebug_stepper": protocol.ACTUATOR_CODES["stepper"],
+         OWN_ROBOTS[0]: protocol.ACTUATOR_CODES["dc_motor"], OWN_ROBOTS[1]: protocol.ACTUATOR_CODES["stepper"]}
 HOST_FLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-pedantic", "-Werror")
 ARM_FLAGS = ("-std=c99", "-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16", "-O2", "-Wall",
              "-Wextra", "-pedantic", "-Werror")
@@ -41,9 +45,9 @@ def _args(robot, controller, out):
 def generated(tmp_path_factory):
     """{(robot, controller): the CLI's output folder} for the observer and pole loops of both robots."""
     out = {}
-    for robot in ROBOTS:
-        for controller in ("observer", "pole"):
-            folder = tmp_path_factory.mktemp(f"{robot}_{controller}")
+    for robot in ROBOTS + OWN_ROBOTS:
+        for controller in ("observer", "pole") if robot in ROBOTS else ("observer",):
+            folder = tmp_path_factory.mktemp(f"{Path(robot).stem}_{controller}")
             run_cli("codegen", "--params", robot, "--controller", controller, "--precision", "single", "--output",
                     folder, "--overwrite", check=True)
             out[robot, controller] = folder
@@ -55,7 +59,7 @@ def _compile(cc, flags, sources, includes, defines=(), out=None):
     return subprocess.run(cmd, capture_output=True, text=True, cwd=out)
 
 
-@pytest.mark.parametrize("robot", ROBOTS)
+@pytest.mark.parametrize("robot", ROBOTS + OWN_ROBOTS)
 def test_codegen_single_compiles_warning_free_for_the_host_and_the_cortex_m4(robot, generated, tmp_path):
     """The chain alone and the firmware core built with it (TWABR_WITH_CONTROLLER, the robot's
     TWABR_ACTUATOR): no warning with -Wall -Wextra -pedantic -Werror, host gcc and arm-none-eabi-gcc."""
@@ -226,8 +230,6 @@ def test_the_balancebug_sketch_drives_its_steppers_at_the_cores_step_rate(tmp_pa
     down at 400 rad/s^2, issues 0.5 a t^2 x 3200 / (2 pi) steps plus the ramp's (the step timer's count)."""
     if shutil.which("g++") is None or HOST_CC is None:
         pytest.skip("no C/C++ compiler for the sketch")
-    from pathlib import Path
-
     fw_dir = firmware_core.firmware_dir()
     stubs = Path(__file__).parent / "esp32_host_stubs"
     sketch = fw_dir / "examples" / "balancebug_esp32" / "balancebug_esp32.ino"

@@ -257,3 +257,51 @@ def test_cli_run_onboard_against_robot_emulator_firmware(name, generated, tmp_pa
     assert armed[-1]["t"] - armed[0]["t"] >= DURATION - 0.05
     assert max(abs(r["theta"]) for r in armed) < 0.3
     assert armed[-1]["x"] == pytest.approx(TARGET, abs=0.02)
+
+
+HOVERBOARD = "tests/data/hoverboard_dc.yaml"  # an 8 kg body on 0.085 m DC hub wheels at 36 V (issue 30)
+SMALL_STEPPER = "tests/data/small_stepper.yaml"  # 0.35 kg on 42 mm wheels, NEMA 8 steppers (issue 30)
+
+
+@pytest.mark.parametrize("robot", [SMALL_STEPPER, HOVERBOARD])
+def test_robots_written_from_the_docs_balance_onboard(robot, tmp_path):
+    """The issue's two owner robots through the whole chain, as the docs say: (the hoverboard: its
+    observer from `design --auto`, the default poles drag the motor's fast modes) `codegen --precision
+    single`, `robot-emulator --firmware --controller-dir`, `run --onboard --ref-x 0.5 --duration 10`:
+    upright, within 2 cm of 0.5 m at the end (the emulator's truth), the command within its limit."""
+    import subprocess
+    import sys
+
+    from conftest import REPO, shared_design
+
+    gains = []
+    if robot == HOVERBOARD:
+        gains_file = tmp_path / "gains.yaml"
+        proc = shared_design("--params", robot, "--controller", CONTROLLER, "--auto", "--max-time", "240",
+                             output=gains_file)
+        assert proc.returncode == 0, proc.stderr
+        gains = ["--gains", gains_file]
+    gen = tmp_path / "gen"
+    run_cli("codegen", "--params", robot, *gains, "--controller", CONTROLLER, "--precision", "single", "--output", gen,
+            check=True)
+    truth = tmp_path / "truth.csv"
+    emu = subprocess.Popen([sys.executable, "-m", "twabr_drake.cli", "robot-emulator", "--params", robot, "--listen",
+                            "127.0.0.1:0", "--lockstep", "--firmware", "--controller-dir", str(gen), "--truth",
+                            str(truth), "--max-time", "60"], stdout=subprocess.PIPE, text=True, cwd=REPO)
+    try:
+        url = re.search(r"socket://\S+", emu.stdout.readline()).group(0)
+        out = run_cli("run", "--params", robot, *gains, "--port", url, "--onboard", "--lockstep", "--ref-x", TARGET,
+                      "--duration", DURATION, timeout=300)
+        emu.wait(120)
+    finally:
+        if emu.poll() is None:
+            emu.terminate()
+            emu.wait(30)
+    assert out.returncode == 0, out.stderr
+    a = _robot(robot).actuator
+    with open(truth) as f:
+        armed = [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f) if row["armed"] == "1"]
+    assert armed[-1]["t"] - armed[0]["t"] >= DURATION - 0.05
+    assert max(abs(r["theta"]) for r in armed) < 0.3
+    assert armed[-1]["x"] == pytest.approx(TARGET, abs=0.02)
+    assert max(max(abs(r["T_r"]), abs(r["T_l"])) for r in armed) <= a.command_limit(_robot(robot).params) + 1e-6
