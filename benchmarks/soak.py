@@ -7,7 +7,9 @@
 Python emulator; ``--mode onboard``: the firmware core with the generated observer
 (`robot-emulator --firmware --controller-dir`) and `twabr run --onboard`. Both processes ask for
 SCHED_FIFO and locked memory (`--realtime`: root, CAP_SYS_NICE or chrt; each says in one line
-what it got). Every second the resident memory of both is sampled (/proc/PID/status VmRSS).
+what it got). Every second from the first armed sample on the resident memory of both is sampled
+(/proc/PID/status VmRSS; the start, imports and all, is not sampled: on a busy machine it takes
+seconds, which an 8 s soak's first third would count as growth).
 
 Reported (``--json``): the run's exit code, its message and stalls, the lines both ends printed
 about real-time priority, the largest tilt of the truth, and each process's memory: first
@@ -58,6 +60,19 @@ def memory_summary(samples: list) -> dict:
     return {"first_mb": first, "last_mb": last, "growth_mb": None if None in (first, last) else last - first}
 
 
+def _armed(truth: Path) -> bool:
+    """Whether the emulator's truth log has an armed row yet (its last line's ``armed`` column)."""
+    try:
+        with open(truth, "rb") as f:
+            header = f.readline().decode().strip().split(",")
+            f.seek(0, 2)
+            f.seek(max(0, f.tell() - 4096))
+            last = f.read().decode(errors="replace").strip().splitlines()[-1].split(",")
+    except (OSError, IndexError):
+        return False
+    return "armed" in header and len(last) == len(header) and last[header.index("armed")] == "1"
+
+
 def soak(mode: str, duration: float, folder: Path) -> dict:
     emulator = [*TWABR, "robot-emulator", "--listen", "127.0.0.1:0", "--realtime", "--max-time", str(duration + 120),
                 "--truth", str(folder / "truth.csv")]
@@ -83,10 +98,15 @@ def soak(mode: str, duration: float, folder: Path) -> dict:
     host = subprocess.Popen([*run, "--port", url], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     memory = {"emulator": [], "run": []}
     start = time.monotonic()
+    armed = False
     while host.poll() is None:
         now = time.monotonic() - start
-        memory["emulator"].append((now, rss_mb(emu.pid)))
-        memory["run"].append((now, rss_mb(host.pid)))
+        # memory is sampled from the first armed second on: the start (imports, a busy machine's
+        # seconds of them) is not a leak
+        armed = armed or _armed(folder / "truth.csv")
+        if armed:
+            memory["emulator"].append((now, rss_mb(emu.pid)))
+            memory["run"].append((now, rss_mb(host.pid)))
         time.sleep(1.0)
     out, err = host.communicate()
     try:  # the emulator ends with its session (a holding robot after --run-out)

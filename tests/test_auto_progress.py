@@ -114,3 +114,25 @@ def test_ctrl_c_stops_the_search_with_a_report():
     err = "".join(chunks)
     assert proc.returncode == 130, err
     assert "design --auto was interrupted (Ctrl-C) after" in err
+
+
+def test_a_stepper_design_is_screened_on_the_servo_and_confirmed_on_the_stepper(tmp_path):
+    """A stepper robot's --auto: candidates whose maneuver needs more than the pull-out torque fail with
+    that reason (a weak motor: 0.3 x the BalanceBug's curve; the reference check's margin catches most
+    before the screen), and the chosen design performs the maneuver
+    on the full stepper model without losing a step (simulate --gains, as a user checks it)."""
+    import yaml
+
+    data = yaml.safe_load((REPO / "models" / "balancebug_stepper.yaml").read_text())
+    data["actuator"]["pullout_torque"] = [[w, 0.3 * t] for w, t in data["actuator"]["pullout_torque"]]
+    robot, gains = tmp_path / "weak_stepper.yaml", tmp_path / "g.yaml"
+    robot.write_text(yaml.safe_dump(data))
+    proc = run_cli("design", "--params", robot, "--controller", "pole", "--auto", "--ref-x", 0.5, "--ref-alpha", 0,
+                   "--output", gains, "--json", timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    auto = json.loads(proc.stdout)["auto"]
+    assert any("pull-out" in t["reason"] for t in auto["tried"])  # the reference check's or the screen's
+    out = json.loads(run_cli("simulate", "--params", robot, "--gains", gains, "--controller", "pole", "--theta0", 0,
+                             "--ref-x", 0.5, "--ref-alpha", 0, "--json", check=True).stdout)
+    assert not out["fell"] and out["lost_steps"] == 0
+    assert out["settling_time"] == pytest.approx(auto["settling_time"], abs=1e-9)  # the confirmed run's figure

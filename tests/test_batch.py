@@ -334,3 +334,78 @@ def test_batch_dc_motor_equals_the_python_diagram(controller):
     np.testing.assert_allclose(command, old.logs["command"], rtol=0, atol=1e-4)
     assert batch.metrics[0]["settling_time"] == old.metrics["settling_time"]
     assert batch.metrics[0]["max_abs_torque"] == pytest.approx(old.metrics["max_abs_torque"], abs=1e-4)
+
+
+def test_batch_stepper_servo_is_the_inverse_dynamics():
+    # A stepper robot's candidates run on the ideal servo of its design model: the torque that gives the
+    # commanded wheel accelerations (the inverse dynamics, required_torque), the plant under it.
+    from twabr_drake import load_robot
+    from twabr_drake.model.actuators.inverse_dynamics import required_torque
+    from twabr_drake.model.actuators.kinematics import relative_wheel_speeds
+    from twabr_drake.model.plant import TwabrPlant
+
+    robot = load_robot("balancebug_stepper")
+    rng = np.random.default_rng(3)
+    states, accels = rng.uniform(-1.0, 1.0, (6, 4)), rng.uniform(-300, 300, (2, 4))
+    dynamics = BatchDynamics([robot.params] * 4, "lab", robot.actuator)
+    nu_dot, tau = dynamics.servo_nu_dot(states, accels)
+    for i in range(4):
+        expected = required_torque(states[:, i].tolist(), accels[:, i].tolist(), robot.params, "lab", "math")
+        np.testing.assert_allclose(tau[:, i], expected, rtol=1e-9, atol=1e-12)
+        plant = TwabrPlant(robot.params, "lab")
+        context = plant.CreateDefaultContext()
+        context.SetContinuousState(np.concatenate([states[:, i], [0.0, 0.0]]))
+        plant.GetInputPort("torque").FixValue(context, tau[:, i])
+        derivative = plant.EvalTimeDerivatives(context).CopyToVector()
+        np.testing.assert_allclose(nu_dot[:, i], derivative[[1, 3, 5]], rtol=1e-9, atol=1e-9)
+        # the wheels' accelerations relative to the body are the command
+        r, b = robot.params.r, robot.params.b
+        v_dot, alpha_ddot, theta_ddot = nu_dot[:, i]
+        np.testing.assert_allclose([(v_dot + b * alpha_ddot) / r - theta_ddot, (v_dot - b * alpha_ddot) / r - theta_ddot],
+                                   accels[:, i], rtol=1e-9)
+        assert np.isfinite(relative_wheel_speeds(states[:, i], robot.params)).all()
+
+
+def test_batch_stepper_servo_follows_the_stepper_model():
+    # The ideal servo screens design --auto's candidates; the Python loop's stepper (the rotor's
+    # following error behind a stiff servo) stays within a millimetre and a milliradian of it on the
+    # maneuver, and its settling within a few samples: the screen's choice is the stepper's.
+    from twabr_drake import load_robot
+    from twabr_drake.api import options_from_files
+
+    robot = load_robot("balancebug_stepper")
+    options = options_from_files(robot, "pole")
+    gains = design(robot.params, options)
+    step = (0.5, 0.5)
+    batch = simulate_batch([robot.params], gains, theta0=0.05, reference=step, duration=4.0,
+                           actuator=options.actuator)
+    full = simulate_closed_loop(robot.params, options, 0.05, step, 4.0, gains=gains)
+    t, state, command, _ = batch.run(0)
+    deviation = np.max(np.abs(state - full.logs["state"]), axis=1)
+    print(f"ideal servo vs stepper model: {deviation} (x, v, alpha, alpha_dot, theta, theta_dot); pull-out ratio "
+          f"{batch.metrics[0]['pullout_ratio']:.2f}; settling {batch.metrics[0]['settling_time']} vs "
+          f"{full.metrics['settling_time']} s")
+    assert full.extra["lost_steps"] == 0 and 0 < batch.metrics[0]["pullout_ratio"] < 1
+    assert deviation[0] < 1e-3 and deviation[2] < 1e-3 and deviation[4] < 1e-3
+    assert abs(batch.metrics[0]["settling_time"] - full.metrics["settling_time"]) <= 5 * robot.params.sample_time
+
+
+def test_the_screen_fails_a_candidate_beyond_the_pullout_torque():
+    # the batch's stepper reports the largest torque over the pull-out torque; above 1 --auto's judge fails it
+    from twabr_drake import load_robot
+    from twabr_drake.api import options_from_files
+    from twabr_drake.studies.autotune import _judge
+
+    robot = load_robot("balancebug_stepper")
+    weak = dataclasses.replace(robot.actuator, pullout_torque=tuple((w, 0.02 * t) for w, t in
+                                                                    robot.actuator.pullout_torque))
+    options = dataclasses.replace(options_from_files(robot, "pole"), actuator=weak)
+    gains = design(robot.params, options)
+    run = simulate_batch([robot.params], gains, theta0=0.05, reference=(0.5, 0.0), duration=3.0, actuator=weak,
+                         keep_logs=False)
+    strong = simulate_batch([robot.params], gains, theta0=0.05, reference=(0.5, 0.0), duration=3.0,
+                            actuator=robot.actuator, keep_logs=False)
+    ratio = run.metrics[0]["pullout_ratio"]
+    assert ratio == pytest.approx(50 * strong.metrics[0]["pullout_ratio"], rel=1e-9)  # the same run, 1/50 the curve
+    ok, reason, _ = _judge(options, run.metrics[0], 3.0)
+    assert ratio > 1 and not ok and reason.startswith(f"the pull-out torque: the wheels need {ratio:.2f} x")

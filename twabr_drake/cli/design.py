@@ -86,6 +86,14 @@ def floors_of(args) -> Floors:
     return Floors(args.min_delay_margin, args.min_disk_margin, args.max_overshoot)
 
 
+def peak_command(options, value: float) -> str:
+    """The run's peak command in its unit: "max |torque| 0.123 N m", "max |command| 7.91 V"."""
+    a = options.actuator
+    if a is None or a.is_ideal_torque:
+        return f"max |torque| {value:.3f} N m"
+    return f"max |command| {value:.4g} {a.command_unit}"
+
+
 def candidate_json(t) -> dict:
     """One ``--auto`` candidate in ``auto.tried``: its scale, result and margins."""
     m = t.metrics or {}
@@ -178,7 +186,7 @@ def run_design(args) -> int:
             print(f"--auto {STOP_WORDS[auto.stopped]} after {len(auto.tried)} candidates: the best accepted so far "
                   "(the search did not finish; a faster design may pass)")
         print(f"--auto: scale {b.scale:.3g} settles the maneuver {list(args.maneuver)} in "
-              f"{b.metrics['settling_time']:.2f} s (max |torque| {b.metrics['max_abs_torque']:.3f} N m, "
+              f"{b.metrics['settling_time']:.2f} s ({peak_command(options, b.metrics['max_abs_torque'])}, "
               f"max |theta| {b.metrics['max_abs_theta']:.3f} rad); {limit_sentence(auto)}")
     if margins is not None:
         print(f"margins: {margins.text()}, phase +-{margins.disk_phase_deg:.1f} deg")

@@ -43,6 +43,7 @@ from twabr_drake.controllers.design import design
 from twabr_drake.controllers.options import LoopOptions
 from twabr_drake.controllers.reference_shaping import InfeasibleStep
 from twabr_drake.errors import InputError
+from twabr_drake.model.actuators.config import STEPPER
 from twabr_drake.model.params import RobotParams
 from twabr_drake.model.settings import DEFAULT_TILT_LIMIT
 from twabr_drake.simulation.closed_loop import simulate_closed_loop
@@ -118,6 +119,8 @@ def _judge(options: LoopOptions, m: dict, duration: float, floors: Floors = Floo
         return False, f"the robot falls at t = {m['t_final']:.2f} s", m
     if not options.spec.saturation_allowed and m["saturated_fraction"] > 0:
         return False, f"the torque limit: {100 * m['saturated_fraction']:.1f} % of samples saturate", m
+    if m.get("pullout_ratio", 0.0) > 1:
+        return False, _pullout_reason(m), m
     if m["settling_time"] is None:
         return False, f"no settling within {duration:g} s", m
     error = np.abs(m["final_error"][:2])
@@ -127,6 +130,11 @@ def _judge(options: LoopOptions, m: dict, duration: float, floors: Floors = Floo
     if overshoot:
         return False, overshoot, m
     return True, "", m
+
+
+def _pullout_reason(m) -> str:
+    return (f"the pull-out torque: the wheels need {m['pullout_ratio']:.2f} x the stepper's pull-out torque at "
+            "their speed (steps would be lost)")
 
 
 def evaluate(params: RobotParams, options: LoopOptions, maneuver, theta0: float, duration: float,
@@ -142,7 +150,7 @@ def evaluate(params: RobotParams, options: LoopOptions, maneuver, theta0: float,
 def _batchable(options: LoopOptions, maneuver) -> bool:
     from twabr_drake.studies.batch import runs_on_batch  # start-up: studies.batch loads only for batched runs
 
-    return USE_BATCH and runs_on_batch(options, dc_motor=True) and not hasattr(maneuver, "value")
+    return USE_BATCH and runs_on_batch(options, actuators=True) and not hasattr(maneuver, "value")
 
 
 def evaluate_many(params: RobotParams, candidates, maneuver, theta0: float, duration: float,
@@ -217,6 +225,8 @@ def _delayed_failure(m, reason, duration) -> str:
         return reason
     if m["fell"]:
         return f"the robot falls at t = {m['t_final']:.2f} s"
+    if m.get("pullout_ratio", 0.0) > 1:
+        return _pullout_reason(m)
     if m["settling_time"] is None:
         return f"it does not settle within {duration:g} s"
     error = np.abs(m["final_error"][:2])
@@ -258,12 +268,14 @@ def _search_all(params, bases, maneuver, theta0, duration, tilt_limit, scales, f
         passed = [i for i, t in enumerate(tried[b]) if t.ok]
         if passed and passed[-1] + 1 < len(tried[b]):
             brackets[b] = (tried[b][passed[-1]].scale, tried[b][passed[-1] + 1].scale)
-        elif not passed:  # none passed: between a floor and another reason, a window the grid stepped over
-            for lo_t, hi_t in zip(tried[b], tried[b][1:]):
-                kinds = (_kind(lo_t), _kind(hi_t))
-                if kinds[0] != kinds[1] and any("margin floor" in k for k in kinds):
-                    brackets[b], lower_kind[b] = (lo_t.scale, hi_t.scale), kinds[0]
-                    break
+        elif not passed:  # none passed: a window the grid may have stepped over
+            pairs = list(zip(tried[b], tried[b][1:]))
+            # between a floor and another reason, or else between too slow and too fast (the last such pair)
+            window = [(lo_t, hi_t) for lo_t, hi_t in pairs if _kind(lo_t) != _kind(hi_t) and
+                      any("margin floor" in k for k in (_kind(lo_t), _kind(hi_t)))][:1] or \
+                [(lo_t, hi_t) for lo_t, hi_t in pairs if _kind(lo_t) == TOO_SLOW != _kind(hi_t)][-1:]
+            for lo_t, hi_t in window:
+                brackets[b], lower_kind[b] = (lo_t.scale, hi_t.scale), _kind(lo_t)
 
     def move(b, t, lo, hi):
         """The bracket after trying t: up if it passed or failed as the lower end did, else down."""
@@ -299,9 +311,17 @@ def _search_all(params, bases, maneuver, theta0, duration, tilt_limit, scales, f
     return [t for per_base in tried for t in per_base]
 
 
+TOO_SLOW = "too slow"  # the kind of "no settling within ..." and "final error ...": the run ends before it settles
+
+
 def _kind(t: Candidate) -> str:
-    """A failure's kind: its reason up to the first colon, numbers aside ("ok" if it passed)."""
-    return "ok" if t.ok else re.sub(r"[-+]?\d[\d.e+-]*", "#", t.reason.split(":")[0])
+    """A failure's kind: its reason up to the first colon, numbers aside ("ok" if it passed;
+    ``TOO_SLOW`` for a run that ends before it settles)."""
+    if t.ok:
+        return "ok"
+    if t.reason.startswith(("no settling within", "final error")):
+        return TOO_SLOW
+    return re.sub(r"[-+]?\d[\d.e+-]*", "#", t.reason.split(":")[0])
 
 
 def same_family(a: Candidate, b: Candidate) -> bool:
@@ -437,6 +457,8 @@ def autotune(params: RobotParams, options: LoopOptions, maneuver, theta0: float 
     if stopped:
         tried = _stopped_tried(tried, progress.done)
     passed = [t for t in tried if t.ok]
+    if passed and _screened(options, maneuver) and not stopped:
+        passed = _confirm_on_the_stepper(params, passed, maneuver, theta0, duration, floors, progress)
     if not passed:
         if stopped:
             raise SearchIncomplete(stopped, tried, options.controller)
@@ -446,6 +468,34 @@ def autotune(params: RobotParams, options: LoopOptions, maneuver, theta0: float 
     faster = sorted((t for t in same_base if t.scale > best.scale and not t.ok), key=lambda t: t.scale)
     limited_by = faster[0].reason if faster else "slower settling of the faster designs"
     return AutoResult(best, limited_by, tried, floors, best.tier, tuple(skipped), stopped)
+
+
+CONFIRMATIONS = 6  # passing candidates at most tried on the full stepper model, fastest first
+
+
+def _screened(options, maneuver) -> bool:
+    """A stepper's candidates ran on the batch's ideal servo: the winner is confirmed on the stepper."""
+    a = options.actuator
+    return a is not None and a.type == STEPPER and _batchable(options, maneuver)
+
+
+def _confirm_on_the_stepper(params, passed, maneuver, theta0, duration, floors, progress) -> list:
+    """The fastest ``passed`` candidate that also performs the maneuver on the Python loop's stepper
+    (the rotor's following error, the pull-out torque: no step lost), its metrics those of that
+    run; the ones before it fail (in place) with the stepper's reason. [] if none of the first
+    ``CONFIRMATIONS`` does."""
+    order = sorted(passed, key=lambda t: (t.metrics["settling_time"], -t.scale))
+    for t in order[:CONFIRMATIONS]:
+        progress.expect(1)
+        run = simulate_closed_loop(params, t.options, theta0, maneuver, duration)
+        progress.advance(1)
+        ok, reason, m = _judge(t.options, run.metrics, duration, floors)
+        lost = run.extra.get("lost_steps", 0)
+        if ok and not lost:
+            t.metrics = m
+            return [t]
+        t.ok, t.reason = False, f"on the stepper model: {reason or f'{lost} steps lost'}"
+    return []
 
 
 def _caused_by_interrupt(err) -> bool:

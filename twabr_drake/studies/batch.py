@@ -63,7 +63,7 @@ import numpy as np
 
 from twabr_drake.errors import InputError
 from twabr_drake.model import dynamics
-from twabr_drake.model.actuators.config import DC_MOTOR
+from twabr_drake.model.actuators.config import DC_MOTOR, STEPPER
 from twabr_drake.model.conventions import DYNAMIC_PARAMS, check_rotor
 from twabr_drake.model.plant import ALPHA, ALPHA_DOT, MEASURED, NUM_INPUTS, NUM_STATES, THETA, THETA_DOT, TRACKED, V, X
 from twabr_drake.simulation.metrics import (ALPHA_BAND_FLOOR, FELL_ANGLE, SETTLING_BAND, THETA_SETTLED, X_BAND_FLOOR,
@@ -189,7 +189,11 @@ class BatchDynamics:
             values = [np.array([getattr(p, k) for p in params], dtype=float) for k in DYNAMIC_PARAMS]
         with np.errstate(all="ignore"):
             self._constants = constants(*values)
-        self._motor = None if actuator is None or actuator.is_ideal_torque else DcMotorLaw(params, actuator)
+        self._motor = None
+        if actuator is not None and actuator.type == STEPPER:
+            self._motor = ServoLaw(params, actuator)
+        elif actuator is not None and not actuator.is_ideal_torque:
+            self._motor = DcMotorLaw(params, actuator)
 
     def subset(self, mask: np.ndarray) -> BatchDynamics:
         """The dynamics of the samples ``mask`` selects (of the S this one has)."""
@@ -202,14 +206,38 @@ class BatchDynamics:
     def derivative(self, s: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """ds/dt (6, S) of the six lab states ``s`` (6, S) under the torques ``tau`` (2, S), N m (with a
         DC motor: under the voltages ``tau``, V, the motor's torque following the state within the step)."""
-        if self._motor is not None:
-            tau = self._motor.torque(s, tau)
-        v_dot, alpha_ddot, theta_ddot = self._nu_dot(s[ALPHA], s[THETA], s[V], s[ALPHA_DOT], s[THETA_DOT],
-                                                     tau[0], tau[1], *self._constants)
+        if isinstance(self._motor, ServoLaw):
+            v_dot, alpha_ddot, theta_ddot = self.servo_nu_dot(s, tau)[0]
+        else:
+            if self._motor is not None:
+                tau = self._motor.torque(s, tau)
+            v_dot, alpha_ddot, theta_ddot = self._nu_dot(s[ALPHA], s[THETA], s[V], s[ALPHA_DOT], s[THETA_DOT],
+                                                         tau[0], tau[1], *self._constants)
         out = np.empty_like(s)
         out[X], out[V], out[ALPHA] = s[V], v_dot, s[ALPHA_DOT]
         out[ALPHA_DOT], out[THETA], out[THETA_DOT] = alpha_ddot, s[THETA_DOT], theta_ddot
         return out
+
+    def servo_nu_dot(self, s: np.ndarray, u: np.ndarray):
+        """(nu_dot (3, S), tau (2, S) N m) of the ideal stepper servo: the torque that gives the wheels
+        the accelerations ``u`` (rad/s^2, relative to the body; held at zero past the step-rate limit),
+        from the dynamics' affine form nu_dot = a + B_t tau (as
+        :func:`~twabr_drake.model.actuators.inverse_dynamics.required_torque`)."""
+        servo = self._motor
+        omega = servo.omega(s)
+        u = np.where((np.abs(omega) >= servo.max_rate) & (np.sign(u) == np.sign(omega)), 0.0, u)
+        args = (s[ALPHA], s[THETA], s[V], s[ALPHA_DOT], s[THETA_DOT])
+        zero, one = np.zeros_like(s[V]), np.ones_like(s[V])
+        a = np.array(self._nu_dot(*args, zero, zero, *self._constants))
+        B_r = np.array(self._nu_dot(*args, one, zero, *self._constants)) - a
+        B_l = np.array(self._nu_dot(*args, zero, one, *self._constants)) - a
+        G = servo.G
+        Ga = _matvec(G, a)
+        GB = np.stack([_matvec(G, B_r), _matvec(G, B_l)], axis=1)  # (2, 2, S): rows wheel, columns torque
+        rhs = u - Ga
+        det = GB[0, 0] * GB[1, 1] - GB[0, 1] * GB[1, 0]
+        tau = np.stack([(GB[1, 1] * rhs[0] - GB[0, 1] * rhs[1]) / det, (GB[0, 0] * rhs[1] - GB[1, 0] * rhs[0]) / det])
+        return a + B_r * tau[0] + B_l * tau[1], tau
 
     def rk4(self, s: np.ndarray, tau: np.ndarray, h: float, steps: int) -> np.ndarray:
         """``steps`` classical Runge-Kutta steps of ``h`` s from ``s`` (6, S) with the torque held."""
@@ -252,6 +280,38 @@ class DcMotorLaw:
                           (s[V] - self.b * s[ALPHA_DOT]) / self.r - s[THETA_DOT]])
         electrical = np.clip(self.gain * (volts - self.back_emf * omega), -self.limit, self.limit)
         return electrical - self.friction * omega
+
+
+class ServoLaw:
+    """A stepper as the ideal servo of its design model: the wheels' accelerations relative to the
+    body are the command (rad/s^2), none past the step-rate limit (``max_step_rate`` microsteps/s
+    as a wheel speed); the torque it takes is checked against the pull-out curve
+    (:meth:`pullout_ratio`) instead of losing steps. (The Python loop's
+    :class:`~twabr_drake.model.actuators.stepper.Stepper` models the rotor's following error.)"""
+
+    def __init__(self, params, actuator):
+        robots = [params] if hasattr(params, "replace") else list(params)
+        if len({(p.r, p.b) for p in robots}) > 1:
+            raise InputError("the batch simulator runs a stepper robot's samples with one wheel radius and track")
+        p = robots[0]
+        self.r, self.b = p.r, p.b
+        self.G = np.array([[1 / p.r, p.b / p.r, -1.0], [1 / p.r, -p.b / p.r, -1.0]])  # phi_ddot = G nu_dot
+        self.max_rate = actuator.max_step_rate * actuator.microstep_angle  # rad/s
+        curve = np.asarray(actuator.pullout_torque, dtype=float)
+        self.speeds, self.torques = curve[:, 0], curve[:, 1]
+
+    def subset(self, mask):
+        return self
+
+    def omega(self, s):
+        return np.stack([(s[V] + self.b * s[ALPHA_DOT]) / self.r - s[THETA_DOT],
+                         (s[V] - self.b * s[ALPHA_DOT]) / self.r - s[THETA_DOT]])
+
+    def pullout_ratio(self, s, tau):
+        """max over the wheels of |tau| / T_po(|omega_rel|) (S,): above 1 the real stepper loses steps."""
+        limit = np.interp(np.abs(self.omega(s)), self.speeds, self.torques)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.max(np.where(limit > 0, np.abs(tau) / limit, np.where(np.abs(tau) > 0, np.inf, 0.0)), axis=0)
 
 
 # ---------------------------------------------------------------- noise
@@ -468,9 +528,12 @@ def simulate_batch(plant_params, design, initial_states=None, theta0=0.0, refere
     substeps : RK4 steps per sample period; default :func:`default_substeps` of the (first) design.
     keep_logs : False: the ``BatchRun`` keeps only t, lengths and metrics (gathered as the runs go).
     on_step : called with no arguments after each control period (a progress bar; it may raise to stop).
-    actuator : None or type torque (the command is the wheel torque, limited at ``torque_limit``), or a
-        DC motor with ``L_m = 0`` (:class:`DcMotorLaw`: the command is the voltage, limited at ``V_max``;
-        the logs' and metrics' torque is the command, V, as the Python loop's).
+    actuator : None or type torque (the command is the wheel torque, limited at ``torque_limit``), a
+        DC motor with ``L_m = 0`` (:class:`DcMotorLaw`: the command is the voltage, limited at ``V_max``)
+        or a stepper (:class:`ServoLaw`: the command is the wheels' acceleration, limited at
+        ``max_acceleration``; each run's metrics gain ``pullout_ratio``, the largest torque it needed
+        over the pull-out torque at its speed). The logs' and metrics' torque is the command, as the
+        Python loop's.
     """
     plant_params = [plant_params] if hasattr(plant_params, "replace") else list(plant_params)
     S = len(plant_params)
@@ -516,6 +579,8 @@ def simulate_batch(plant_params, design, initial_states=None, theta0=0.0, refere
     limit = np.array([p.torque_limit if actuator is None else actuator.command_limit(p) for p in plant_params],
                      dtype=float)
     dynamics = BatchDynamics(plant_params, rotor, actuator)  # per-sample arrays even for one robot: the same numbers
+    servo = isinstance(dynamics._motor, ServoLaw)
+    pullout = np.zeros(S)  # a stepper's largest |torque| / pull-out torque so far
 
     steps = int(math.floor(duration / Ts + 1e-9))  # control periods; logs at t_0 .. t_steps
     t = np.arange(steps + 1) * Ts
@@ -588,6 +653,10 @@ def simulate_batch(plant_params, design, initial_states=None, theta0=0.0, refere
             u = np.clip(u, -limit, limit)
         queued, held = held, u
         applied = np.clip(queued if delay else held, -limit, limit)  # over (t_k, t_(k+1)]
+        if servo:  # the torque the stepper must give at t_k, against its pull-out curve
+            with np.errstate(all="ignore"):
+                _, tau = running.servo_nu_dot(s[:, alive], applied[:, alive])
+                pullout[alive] = np.maximum(pullout[alive], dynamics._motor.pullout_ratio(s[:, alive], tau))
         with np.errstate(all="ignore"):
             if running is dynamics:
                 s = dynamics.rk4(s, applied, h, substeps)
@@ -597,31 +666,41 @@ def simulate_batch(plant_params, design, initial_states=None, theta0=0.0, refere
         if on_step is not None:
             on_step()
     if not keep_logs:
-        return BatchRun(t, None, None, None, lengths, figures.result(t, s, lengths))
+        metrics = figures.result(t, s, lengths)
+        if servo:
+            for m, ratio in zip(metrics, pullout):
+                m["pullout_ratio"] = float(ratio)
+        return BatchRun(t, None, None, None, lengths, metrics)
     metrics = []
     for i in range(S):
         n = lengths[i]
         metrics.append(step_metrics(t[:n], log_state[:n, :, i].T, log_torque[:n, :, i].T, log_command[:n, :, i].T,
                                     r[:, i], x0[i], plant_params[i].torque_limit,
                                     fell=bool(abs(log_state[n - 1, THETA, i]) > FELL_ANGLE)))
+    if servo:
+        for m, ratio in zip(metrics, pullout):
+            m["pullout_ratio"] = float(ratio)
     return BatchRun(t, log_state.transpose(2, 1, 0), log_torque.transpose(2, 1, 0), log_command.transpose(2, 1, 0),
                     lengths, metrics)
 
 
 # ---------------------------------------------------------------- studies
 
-def runs_on_batch(options, dc_motor: bool = False) -> bool:
+def runs_on_batch(options, actuators: bool = False) -> bool:
     """Whether the controller of ``options`` has a law the batch simulator runs
     (its registry entry's ``linear_law``) on a robot it models: the ideal torque source, and
-    (``dc_motor``: a caller that passes the actuator, ``design --auto``) a DC motor whose current
-    follows the voltage (``L_m = 0``). A stepper, an inductive motor, nonidealities or a
-    deadband compensation run on the Python loop. (A robustness study stays on the Python loop
-    with a DC motor: it may sample the motor's constants, which the batch would not see.)"""
+    (``actuators``: a caller that passes the actuator, ``design --auto``) a DC motor whose current
+    follows the voltage (``L_m = 0``) or a stepper as the ideal servo of its design model
+    (:class:`ServoLaw`; ``design --auto`` confirms its choice on the Python loop's stepper). An
+    inductive motor, nonidealities or a deadband compensation run on the Python loop. (A
+    robustness study stays on the Python loop with an actuator: it may sample the motor's
+    constants, which the batch would not see.)"""
     if not getattr(options.spec, "linear_law", False):
         return False
     a = options.actuator
-    motor_ok = a is None or a.is_ideal_torque or (dc_motor and a.type == DC_MOTOR and not a.L_m and not a.deadband
-                                                    and not a.backlash and not a.coulomb_friction)
+    plain = a is None or not (a.deadband or a.backlash or a.coulomb_friction)
+    motor_ok = a is None or a.is_ideal_torque or (actuators and plain and (
+        (a.type == DC_MOTOR and not a.L_m) or a.type == STEPPER))
     return motor_ok and not options.deadband_compensation and not (options.nonideal is not None and options.nonideal.any)
 
 
