@@ -64,6 +64,7 @@ static struct {
     uint8_t rate_started;
     uint8_t driving;          /* stepper: applied[] was an armed command since rate_us (else: ramp down) */
     uint16_t info_count;      /* v2, disarmed: SENSOR frames since the last INFO */
+    uint8_t info_sent;        /* an INFO went out since the last SENSOR frame (it stands before this one) */
     float reference[2];       /* x_r (m), alpha_r (rad) */
     uint8_t started;
     uint32_t next_sample_us;
@@ -142,6 +143,7 @@ static void send_info(void)
     twabr_put_f32(p + 4, twabr_robot_command_limit());
     send(TWABR_INFO, p, sizeof p);
     R.info_count = 0;
+    R.info_sent = 1;
 }
 
 void twabr_robot_init(const twabr_robot_config_t *cfg)
@@ -580,12 +582,15 @@ void twabr_robot_sample(uint32_t now_us)
     }
 #endif
     if (R.version == TWABR_V2 && !R.armed && R.cfg.info_every > 0u) { /* disarmed: announced again now and then */
-        if (R.info_count >= R.cfg.info_every - 1u) {
-            send_info();
-        } else {
-            R.info_count++;
+        if (!R.info_sent) {
+            if (R.info_count >= R.cfg.info_every - 1u) {
+                send_info();
+            } else {
+                R.info_count++;
+            }
         }
     }
+    R.info_sent = 0;
     send_sensor(&s);
 #if TWABR_WITH_CONTROLLER
     if (run_control && R.onboard) {

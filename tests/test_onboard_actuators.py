@@ -305,3 +305,92 @@ def test_robots_written_from_the_docs_balance_onboard(robot, tmp_path):
     assert max(abs(r["theta"]) for r in armed) < 0.3
     assert armed[-1]["x"] == pytest.approx(TARGET, abs=0.02)
     assert max(max(abs(r["T_r"]), abs(r["T_l"])) for r in armed) <= a.command_limit(_robot(robot).params) + 1e-6
+
+
+def _types_after(out):
+    return [f.type for f in protocol.FrameDecoder(accept=(protocol.SENSOR, protocol.INFO)).feed(out)]
+
+
+def test_info_is_sent_as_docs_protocol_says_by_the_core_and_the_python_emulator():
+    """docs/protocol.md: no INFO in version 1; INFO before the next SENSOR frame once the host speaks v2, then
+    while disarmed before every 10th SENSOR frame, none while armed; the firmware core and the Python emulator
+    alike (the same frame types in the same order), each INFO naming the robot's actuator."""
+    a = _robot("balancebug_stepper").actuator
+    core = firmware_core.FirmwareCore(torque_limit=0.4, actuator=a, info_every=protocol.INFO_EVERY)
+    core.set_sensors(0, 0, (0, 0, 8192), (0, 0, 0))
+    emu = RobotEmulator(_robot("balancebug_stepper").params, EmulatorSettings(), actuator=a)
+    script = {3: protocol.encode(protocol.HEARTBEAT, 0, (), protocol.V1),
+              5: protocol.encode(protocol.HEARTBEAT, 1, (), protocol.V2),
+              30: protocol.encode(protocol.ARM, 2, (protocol.MODE_HOST,), protocol.V2),
+              45: protocol.encode(protocol.DISARM, 3, (), protocol.V2)}
+    core_types, emu_types = [], []
+    for k in range(60):
+        t = (k + 1) * 5000
+        if k in script:
+            core.receive(script[k], t - 1000)
+            for frame in emu.decoder.feed(script[k]):
+                emu.handle(frame, t * 1e-6 - 1e-3)
+        if 30 <= k < 45:  # armed: the host feeds the watchdog
+            hb = protocol.encode(protocol.HEARTBEAT, 100 + k, (), protocol.V2)
+            core.receive(hb, t - 500)
+            for frame in emu.decoder.feed(hb):
+                emu.handle(frame, t * 1e-6 - 5e-4)
+        core_types.append(_types_after(core.take_output() + core.sample(t)))
+        emu.t = t * 1e-6
+        emu_types.append(_types_after(emu.sensor_frame()))
+    info_at = [k for k, types in enumerate(core_types) if protocol.INFO in types]
+    # the host's first v2 frame before frame 5; disarmed frames counted (the count waits while armed, 30..44)
+    assert info_at == [5, 15, 25, 50], info_at
+    assert all(protocol.INFO not in core_types[k] for k in range(30, 45))  # armed: none
+    assert all(types[-1] == protocol.SENSOR for types in core_types)
+    assert emu_types == core_types
+    frames = protocol.FrameDecoder(accept=(protocol.INFO,)).feed(core.sample(400000))
+    assert all(protocol.RobotInfo.from_frame(f) == protocol.RobotInfo("stepper", "rad/s^2", 400.0) for f in frames)
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_cli_host_mode_against_the_firmware_core_of_the_actuator(name, tmp_path):
+    """Host mode on the firmware built for the actuator (`robot-emulator --params R --firmware`, no controller):
+    the host's controller sends V or rad/s^2 in TORQUE, the core clips and turns it into the duty or the step
+    rate that drives the plant's actuator; 10 s, 0.5 m: upright and within 2 cm at the end (the truth)."""
+    import subprocess
+    import sys
+
+    from conftest import REPO
+
+    truth = tmp_path / "truth.csv"
+    emu = subprocess.Popen([sys.executable, "-m", "twabr_drake.cli", "robot-emulator", "--params", name, "--listen",
+                            "127.0.0.1:0", "--lockstep", "--firmware", "--truth", str(truth), "--max-time", "60"],
+                           stdout=subprocess.PIPE, text=True, cwd=REPO)
+    try:
+        url = re.search(r"socket://\S+", emu.stdout.readline()).group(0)
+        out = run_cli("run", "--params", name, "--port", url, "--lockstep", "--ref-x", TARGET, "--duration", DURATION,
+                      timeout=300)
+        emu.wait(120)
+    finally:
+        if emu.poll() is None:
+            emu.terminate()
+            emu.wait(30)
+    assert out.returncode == 0, out.stderr
+    with open(truth) as f:
+        armed = [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f) if row["armed"] == "1"]
+    assert armed[-1]["t"] - armed[0]["t"] >= DURATION - 0.05
+    assert max(abs(r["theta"]) for r in armed) < 0.3
+    assert armed[-1]["x"] == pytest.approx(TARGET, abs=0.02)
+
+
+def test_a_chain_for_another_actuator_or_limit_is_refused_by_the_firmware_emulator(generated, tmp_path):
+    """robot-emulator --controller-dir: a DC motor's chain on a stepper robot, or a stepper chain for another
+    max_acceleration, is refused naming the type or the limit (no core built with the wrong command)."""
+    import dataclasses
+
+    from twabr_drake.errors import InputError
+
+    stepper = _robot("balancebug_stepper")
+    settings = EmulatorSettings(counts_per_rev=stepper.sensors.counts_per_rev)
+    with pytest.raises(InputError, match="actuator type dc_motor, the robot's actuator is type stepper"):
+        FirmwareEmulator(stepper.params, settings, controller_dir=generated["nxtway_gs_motor"],
+                         actuator=stepper.actuator)
+    other = dataclasses.replace(stepper.actuator, max_acceleration=300.0)
+    with pytest.raises(InputError, match="TWABR_COMMAND_LIMIT = 400.*command limit \\(rad/s\\^2\\) = 300"):
+        FirmwareEmulator(stepper.params, settings, controller_dir=generated["balancebug_stepper"], actuator=other)

@@ -383,7 +383,7 @@ class RobotEmulator:
         if self._info_count is not None and (self.armed or self._info_count < protocol.INFO_EVERY - 1):
             self._info_count += 0 if self.armed else 1
             return b""
-        self._info_count = 1 if self._info_count is None else 0  # (the firmware counts this frame after its INFO)
+        self._info_count = 0
         kind = "torque" if self.actuator is None else self.actuator.type
         info = protocol.RobotInfo(kind, protocol.ACTUATOR_UNITS[kind], float(self.command_limit))
         frame = protocol.encode(protocol.INFO, self.seq, info.payload(), protocol.V2)
