@@ -208,14 +208,23 @@ def test_stepper_core_integrates_the_acceleration_to_the_step_rate():
 
 
 @pytest.mark.parametrize("robot", ROBOTS)
-def test_sil_loop_drives_the_actuator_model_balances_and_tracks(robot, generated):
+@pytest.mark.parametrize("controller", ["observer", "lqi", "mpc"])
+def test_sil_loop_drives_the_actuator_model_balances_and_tracks(robot, controller, tmp_path):
     """twabr simulate --codegen single on the actuator robot: the generated chain drives the DC motor's
     model (back EMF) or the stepper's (step generator, pull-out curve) through the emulator's sensor
-    frames; 10 s, a 0.5 m step: upright, within 2 cm of 0.5 m at the end."""
+    frames; 10 s, a 0.5 m step: upright, within 2 cm of 0.5 m at the end. The law's own limit (LQI's
+    anti-windup, MPC's input bound) is the command's: 8 V, 400 rad/s^2."""
     from twabr_drake.codegen.command import simulate_codegen
     from twabr_drake.cli.commands import build_parser
 
-    args = build_parser().parse_args(["simulate", "--params", robot, "--controller", "observer", "--codegen", "single",
+    limit = {"nxtway_gs_motor": 8.0, "balancebug_stepper": 400.0}[robot]
+    if controller != "observer":
+        run_cli("codegen", "--params", robot, "--controller", controller, "--precision", "double", "--output",
+                tmp_path / "gen", check=True)
+        text = (tmp_path / "gen" / "twabr_controller.c").read_text()
+        name = "LAW_TORQUE_LIMIT" if controller == "lqi" else "MPC_TORQUE_LIMIT"
+        assert f"#define {name} {limit!r}" in text
+    args = build_parser().parse_args(["simulate", "--params", robot, "--controller", controller, "--codegen", "single",
                                       "--ref-x", "0.5", "--json"])
     out = simulate_codegen(args, "single", duration=10.0)
     assert not out["fell"]

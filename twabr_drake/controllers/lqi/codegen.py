@@ -17,7 +17,8 @@ from twabr_drake.codegen.law import LawCode
 def emit_law(design, params, options, w) -> LawCode:
     """The law of an LQI design (``design.K`` = K_x, ``design.K_i``, ``design.N``).
 
-    The torque limit is ``params.torque_limit`` (as the registry's LQI system).
+    The limit is the command's, ``options.command_limit(params)`` (as the registry's LQI system: the
+    torque limit, or a DC motor's V_max, a stepper's max_acceleration).
     """
     K_x = np.asarray(design.K, dtype=float).reshape(2, 6)
     K_i = np.asarray(design.K_i, dtype=float).reshape(2, 2)
@@ -27,7 +28,7 @@ def emit_law(design, params, options, w) -> LawCode:
         + w.const_matrix("LAW_KI", K_i, "K_i: integrator gain, N m per [m s, rad s]")
         + w.const_matrix("LAW_N", N, "N: reference feedforward, N m per [m, rad]")
         + f"#define LAW_TS {w.num(design.Ts)}\n"
-        + f"#define LAW_TORQUE_LIMIT {w.num(params.torque_limit)}\n"
+        + f"#define LAW_TORQUE_LIMIT {w.num(options.command_limit(params))}\n"  # the command's (V, rad/s^2)
         + """
 /* The integrator xi of y_r - [x, alpha], m s and rad s. */
 static twabr_real law_xi[2];
