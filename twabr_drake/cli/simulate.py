@@ -151,14 +151,15 @@ def cmd_simulate(args):
                          f"(exit code {EXIT_FELL})\n")
         return EXIT_FELL
     if result.metrics["settling_time"] is None and not args.excite:
-        why = why_not_settled(result.metrics, result.reference, params.torque_limit)
+        why = why_not_settled(result.metrics, result.reference, options.command_limit(params),
+                              out.get("command_unit", "N m"))
         sys.stderr.write(f"twabr simulate: the loop did not settle within {args.duration:g} s: {why} "
                          f"(exit code {EXIT_NOT_SETTLED})\n")
         return EXIT_NOT_SETTLED
     return 0
 
 
-def why_not_settled(m: dict, reference, torque_limit: float) -> str:
+def why_not_settled(m: dict, reference, torque_limit: float, unit: str = "N m") -> str:
     """Why a run that did not fall did not settle, from its metrics: what was outside its band at
     the end (the settling bands of :mod:`twabr_drake.simulation.metrics`), and the saturation."""
     x_error, alpha_error, theta = m["final_error"]
@@ -175,7 +176,8 @@ def why_not_settled(m: dict, reference, torque_limit: float) -> str:
     if not parts:
         parts.append("it left its settling bands late in the run (a longer --duration may settle)")
     if m["saturated_fraction"] > 0:
-        parts.append(f"{100 * m['saturated_fraction']:.0f} % of samples at the {torque_limit:g} N m torque limit"
+        what = "torque limit" if unit == "N m" else "command limit"
+        parts.append(f"{100 * m['saturated_fraction']:.0f} % of samples at the {torque_limit:g} {unit} {what}"
                      + (" (a limit cycle: a design with a larger delay margin, or a gentler step)"
                         if m["saturated_fraction"] > 0.1 else ""))
     return "; ".join(parts)
