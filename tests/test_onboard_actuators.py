@@ -394,3 +394,14 @@ def test_a_chain_for_another_actuator_or_limit_is_refused_by_the_firmware_emulat
     other = dataclasses.replace(stepper.actuator, max_acceleration=300.0)
     with pytest.raises(InputError, match="TWABR_COMMAND_LIMIT = 400.*command limit \\(rad/s\\^2\\) = 300"):
         FirmwareEmulator(stepper.params, settings, controller_dir=generated["balancebug_stepper"], actuator=other)
+
+
+def test_lost_steps_reach_the_firmware_cores_flags():
+    """The firmware emulator's stepper losing steps (its plant past the pull-out torque) is the HAL fault
+    STEPS_LOST the core puts in its SENSOR frames, as the Python emulator does."""
+    r = _robot("balancebug_stepper")
+    emu = FirmwareEmulator(r.params, EmulatorSettings(counts_per_rev=r.sensors.counts_per_rev), actuator=r.actuator)
+    flags = lambda: protocol.FrameDecoder(accept=(protocol.SENSOR,)).feed(emu.sensor_frame())[-1].payload[9]  # noqa
+    assert not flags() & protocol.FLAG_STEPS_LOST
+    emu.lost_steps = 4  # as step() sets it from the plant's lost_steps
+    assert flags() & protocol.FLAG_STEPS_LOST

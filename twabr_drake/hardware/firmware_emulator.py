@@ -131,8 +131,9 @@ class FirmwareEmulator(RobotEmulator):
         self.version = self.core.version
 
     def _hal_faults(self):
+        # a stepper's lost steps (past its pull-out torque) as a driver with stall detection reports them
         self.core.set_hal_flags(fell=self.fell or self._raised(protocol.FLAG_FELL),
-                                watchdog=self._raised(protocol.FLAG_WATCHDOG))
+                                watchdog=self._raised(protocol.FLAG_WATCHDOG), steps_lost=bool(self.lost_steps))
 
     # ------------------------------------------------------------ the seams of RobotEmulator
     def _applied_torque(self, now: float):
