@@ -7,7 +7,8 @@ design flags), plans the reference of ``--ref-x/--ref-alpha`` (shaped with
 ``--shape-reference``: the rates go into the C), writes the files and reports
 ``files``, ``controller``, ``precision``, ``Ts``, ``flash_bytes`` and ``ram_bytes``
 (the chain's own objects for a Cortex-M4F, from ``arm-none-eabi-size``; null
-without the cross compiler).
+without the cross compiler); the text output also names the chain's command (the
+actuator's: N m, V or rad/s^2) and its limit.
 """
 
 from __future__ import annotations
@@ -20,11 +21,12 @@ from pathlib import Path
 
 from twabr_drake.errors import InputError
 from twabr_drake.cli.common import command_options, robot_control
+from twabr_drake.model.actuators.config import COMMAND_MEANINGS
 from twabr_drake.model.actuators.nonideal import Nonidealities
 from twabr_drake.hardware.run import run_options
 from twabr_drake.simulation.closed_loop import design
 from twabr_drake.simulation.reference_plan import plan_loop_reference, rates_of
-from twabr_drake.codegen.chain import HEADER, SOURCE, emit
+from twabr_drake.codegen.chain import HEADER, SOURCE, CommandSpec, emit
 from twabr_drake.io_paths import check_own_files_dir, write_text_atomic
 
 CODEGEN_FILES = (HEADER, SOURCE)  # what --output holds after twabr codegen
@@ -105,6 +107,9 @@ def run_codegen(args, print_json) -> int:
         print(f"twabr codegen: {options.controller} for {robot.name} (Ts = {d.Ts:g} s, {args.precision} precision): "
               f"{', '.join(report['files'])}")
         print(f"  {plan.describe()}")
+        command = CommandSpec.of(robot.params, options.actuator)
+        print(f"  command per wheel: the {COMMAND_MEANINGS[command.type]} ({command.type}), clipped to "
+              f"+-{command.limit:g} {command.unit}")
         if report["flash_bytes"] is None:
             print("  size: no arm-none-eabi-gcc here (install gcc-arm-none-eabi for the Cortex-M4F figures)")
         else:
