@@ -382,9 +382,13 @@ def no_design_message(controller: str, tried, maneuver, tiers) -> str:
     others = ", ".join(f"{label} ({n})" for label, n in sorted(labels.items(), key=lambda kv: -kv[1])[:2])
     scales = sorted(t.scale for t in tried)
     where = f", {tiers[0][0]} to {tiers[-1][0]}" if len(tiers) > 1 else ""
+    advice = _advice(first)
+    slow = sum(1 for t in tried if _kind(t) == TOO_SLOW)
+    if slow and "longer --duration" not in advice:  # the gentler ones may settle in a longer run
+        advice += f", or a longer --duration ({slow} not settled)"
     return (f"design --auto: none of {len(tried)} {controller} candidates (scales {scales[0]:.3g}-{scales[-1]:.3g}"
             f"{where}) performs the step {[float(v) for v in maneuver]} within the floors; most fail {first} "
-            f"({len(groups[0])}){f', then {others}' if others else ''}. {_advice(first)}")
+            f"({len(groups[0])}){f', then {others}' if others else ''}. {advice}")
 
 
 def autotune(params: RobotParams, options: LoopOptions, maneuver, theta0: float = 0.0, duration: float = 10.0,
