@@ -405,3 +405,26 @@ def test_lost_steps_reach_the_firmware_cores_flags():
     assert not flags() & protocol.FLAG_STEPS_LOST
     emu.lost_steps = 4  # as step() sets it from the plant's lost_steps
     assert flags() & protocol.FLAG_STEPS_LOST
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_a_cut_link_leaves_the_actuator_robot_holding_itself(name, generated, tmp_path):
+    """Lost host (docs/protocol.md, HOLD) with the actuator's firmware: the link is cut 3 s after the host's
+    first frame; the robot's own chain keeps driving its duty or step rate and holds it upright where it was
+    for the emulator's 5 s run-out (|theta| < 0.05 rad, |x| < 5 cm), still armed (HOLD)."""
+    robot_file = _robot(name)
+    emulator = FirmwareEmulator(robot_file.params, EmulatorSettings(
+        counts_per_rev=robot_file.sensors.counts_per_rev, max_time=60.0, disconnect_after=3.0, run_out=5.0),
+        truth_path=tmp_path / "truth.csv", controller_dir=generated[name], actuator=robot_file.actuator)
+    bot = Robot(emulator, tmp_path / "truth.csv")
+    options, rates = _loop(robot_file, (0.0, 0.0))
+    result = run_onboard(bot.url, robot_file.params, options, DURATION, (0.0, 0.0), rates, link=robot_file.link,
+                         lockstep=True)
+    truth = bot.truth()
+    assert "link lost" in result.message and "no DISARM sent" in result.message
+    cut = max(r["t"] for r in truth) - 5.0  # the run-out: 5 s after the host left
+    after = [r for r in truth if r["t"] > cut]
+    assert after[-1]["t"] - after[0]["t"] >= 4.9
+    assert all(r["armed"] == 1 for r in after)
+    assert max(abs(r["theta"]) for r in after) < 0.05 and max(abs(r["x"]) for r in after) < 0.05
+    assert emulator.status_flags() & protocol.FLAG_HOLD
