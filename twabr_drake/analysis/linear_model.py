@@ -16,7 +16,7 @@ import numpy as np
 from twabr_drake.analysis.discretize import discretize
 from twabr_drake.analysis.linearize import linearize, output_matrix
 from twabr_drake.model.params import RobotParams
-from twabr_drake.model.plant import MEASURED, TRACKED
+from twabr_drake.model.plant import INPUT_NAMES, MEASURED, TRACKED
 
 LINEAR_MODELS_KEPT = 16
 
@@ -30,6 +30,8 @@ class LinearModel:
     Ts: float
     A: np.ndarray | None = None
     B: np.ndarray | None = None
+    input_names: tuple = INPUT_NAMES  # the command's: T_r T_l (N m), V_r V_l (V), phi_ddot_r phi_ddot_l (rad/s^2)
+    command_unit: str = "N m"
 
     @property
     def C(self) -> np.ndarray:
@@ -67,4 +69,6 @@ def _linear_model(params: RobotParams, rotor: str, equilibrium: str, actuator=No
     for a in arrays:
         if isinstance(a, np.ndarray):
             a.flags.writeable = False
-    return LinearModel(*arrays)
+    if actuator is None:
+        return LinearModel(*arrays)
+    return LinearModel(*arrays, input_names=tuple(actuator.command_names), command_unit=actuator.command_unit)

@@ -188,7 +188,8 @@ def analyze(d, A, C=None, reference=DEFAULT_REFERENCE, duration: float = DEFAULT
 
     report = {
         "observed": d.L is not None, "Ts": d.Ts,
-        "input_names": list(INPUT_NAMES), "reference": [float(r) for r in reference],
+        "input_names": list(getattr(d.model, "input_names", INPUT_NAMES)),
+        "command_unit": getattr(d.model, "command_unit", "N m"), "reference": [float(r) for r in reference],
         "open_loop_poles": as_pairs(sort_poles(np.linalg.eigvals(A))),
         "closed_loop_poles_z": as_pairs(feedback.z), "closed_loop_poles_s": as_pairs(feedback.s),
         "damping": feedback.damping.tolist(), "natural_frequency": feedback.natural_frequency.tolist(),

@@ -64,7 +64,7 @@ def run_analyze(args) -> int:
     print(f"  disk margin, both wheels at once: gain {_db(lo)} / {_db(hi)} dB "
           f"(x{r['disk_margin_gain_range'][0]:.3f} to x{r['disk_margin_gain_range'][1]:.3f}), "
           f"phase +-{r['disk_margin_phase_deg']:.1f} deg")
-    for i, name in enumerate(INPUT_NAMES):
+    for i, name in enumerate(r.get("input_names", INPUT_NAMES)):
         lo, hi = r["gain_margins_db"][i]
         print(f"  {name} alone, other wheel closed: gain {_db(lo)} / {_db(hi)} dB, "
               f"phase {r['phase_margins_deg'][i]:.1f} deg")

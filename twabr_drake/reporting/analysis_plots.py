@@ -34,6 +34,7 @@ def plot_analysis(analysis, path=None, title=None):
 
     a, r = analysis, analysis.report
     Ts = r["Ts"]
+    names = r.get("input_names", INPUT_NAMES)  # the command's (V_r, V_l for a DC motor)
     fig = plt.figure(figsize=(16, 9.5), constrained_layout=True)
     grid = fig.add_gridspec(2, 3)
     ax = np.empty((2, 3), dtype=object)
@@ -97,7 +98,7 @@ def plot_analysis(analysis, path=None, title=None):
     mag.semilogx(w, _db(sv[:, -1]), "k--", lw=1, label="sigma_min(L)")
     channel_response = [a.loop.channel(i).frequency_response(w * Ts)[:, 0, 0] for i in range(len(a.channels))]
     for i, (Li, c) in enumerate(zip(channel_response, a.channels)):
-        mag.semilogx(w, _db(Li), color=f"C{i}", label=f"|L_{INPUT_NAMES[i]}| (other wheel closed)",
+        mag.semilogx(w, _db(Li), color=f"C{i}", label=f"|L_{names[i]}| (other wheel closed)",
                      **WHEEL_STYLES[i % 2])
         for wc in c.crossover:
             mag.axvline(wc, color=f"C{i}", ls=":", lw=1)
@@ -116,7 +117,7 @@ def plot_analysis(analysis, path=None, title=None):
     ph = ax[1, 2]
     for i, (Li, c) in enumerate(zip(channel_response, a.channels)):
         ph.semilogx(w, np.degrees(np.unwrap(np.angle(Li))), color=f"C{i}",
-                    label=f"angle L_{INPUT_NAMES[i]}", **WHEEL_STYLES[i % 2])
+                    label=f"angle L_{names[i]}", **WHEEL_STYLES[i % 2])
         for wc in c.crossover:
             ph.axvline(wc, color=f"C{i}", ls=":", lw=1)
     for k in (-180, 180):
@@ -128,7 +129,7 @@ def plot_analysis(analysis, path=None, title=None):
     low, high = r["disk_margin_gain_db"]
     text = [f"disk margin (both wheels): gain {low:+.2f} / {high:+.2f} dB, "
             f"phase +-{r['disk_margin_phase_deg']:.1f} deg"]
-    for i, name in enumerate(INPUT_NAMES):
+    for i, name in enumerate(names):
         lo, hi = r["gain_margins_db"][i]
         text.append(f"{name}: gain {_fmt_db(lo)} / {_fmt_db(hi)} dB, phase {r['phase_margins_deg'][i]:.1f} deg")
     text.append(f"delay margin: {r['delay_margin_samples']} samples ({r['delay_margin_s'] * 1e3:.0f} ms)")
