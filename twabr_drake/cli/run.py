@@ -97,6 +97,7 @@ def cmd_run(args):
         print(f"twabr run: {V1_TEXT} (--allow-v1): {V1_LATENCY_TEXT}", file=say, flush=True)
     figures = metrics.system.metrics() if metrics.system is not None else {}
     if excitation is not None:  # its amplitudes and spectrum: in the log's first lines and the JSON
+        # start-up: --excite only
         from twabr_drake.hardware.excitation import describe_excitation, log_comment_lines, prepend_log_lines
 
         figures["excitation"] = describe_excitation(excitation, params.sample_time)

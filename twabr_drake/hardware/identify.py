@@ -1264,6 +1264,10 @@ def identify(paths, prior_robot=None, rotor: str = "lab", validation_fraction: f
             continue
         if anchor is not None and j == anchor:
             why = "the scale's anchor: held at s times the prior (the stepper's torques are not measured)"
+        elif fit.estimated is not None and fit.estimated[j] and scale_free:
+            why = (f"its 95 % interval +-{fit.ci95[j]:.3g} is wider than {100 * IDENTIFIABLE_CI:g} % of its size: "
+                   "the estimate is used with its interval (the prior is at another scale: the logged command "
+                   "is not a torque)")
         elif fit.estimated is not None and fit.estimated[j]:
             why = (f"its 95 % interval +-{fit.ci95[j]:.3g} is wider than {100 * IDENTIFIABLE_CI:g} % of its size: "
                    "the prior's value is kept")
@@ -1281,9 +1285,13 @@ def identify(paths, prior_robot=None, rotor: str = "lab", validation_fraction: f
                           "identification experiment (twabr run --excite --duration 60 --log FILE.csv)")
         return result
     mass_value = float(mass) if mass is not None else prior.M + 2 * prior.m
-    cov = np.diag(np.where(fit.identifiable, (np.nan_to_num(fit.ci95) / Z95) ** 2, 0.0))
+    # a torque input: the identifiable lumped parameters, the prior for the others. A voltage or acceleration
+    # input fixes them only relative to each other: every estimated one (weighted by its interval), since a
+    # prior kept beside them would be at another scale
+    used = fit.estimated if scale_free else fit.identifiable
+    cov = np.diag(np.where(used, (np.nan_to_num(fit.ci95) / Z95) ** 2, 0.0))
     try:
-        physical = physical_from_lumped(prior, fit.value, fit.identifiable, rotor, cov, actuator, scale_free,
+        physical = physical_from_lumped(prior, fit.value, used, rotor, cov, actuator, scale_free,
                                         mass_value if scale_free else None, anchor)
     except InputError as err:
         result.refused = str(err).removeprefix("identify: ")
@@ -1418,7 +1426,8 @@ def summary_lines(result: Identification) -> list:
         f"{k} = {_value(result, k):.4g}" for k in ids) if ids else "none (only the lumped ones)"))
     kept = [k for k in result.not_identified if k in UNKNOWN_PARAMS or k in MOTOR_PARAMS or k == "R_m"]
     if kept:
-        lines.append("kept from the prior (the data cannot tell them apart): " + ", ".join(kept))
+        lines.append("not identified on their own (the nearest values to the prior that have the identified lumped "
+                     "values): " + ", ".join(kept))
     if result.constrained:
         lines.append(f"the result sits at the physical constraints: {', '.join(result.constrained)}")
     rms = ", ".join(f"{k} {v:.3g}" for k, v in fit.residual_rms.items())

@@ -12,7 +12,8 @@ from __future__ import annotations
 import numpy as np
 
 from twabr_drake.errors import InputError
-from twabr_drake.hardware.identify import VALIDATION_WINDOW, _column, _trim_samples, predict_window, read_log
+from twabr_drake.hardware.identify import (VALIDATION_WINDOW, _column, _trim_samples, log_excitation, predict_window,
+                                           read_log)
 from twabr_drake.io_paths import atomic_path, check_output_path, figure_suffixes
 
 PANELS = (("x", "distance x [m]", "x_r"), ("alpha", "heading alpha [rad]", "alpha_r"),
@@ -59,9 +60,10 @@ def plot_logs(path, output, compare=None, title=None):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt  # matplotlib: only when a figure is drawn (slow to import)
 
-    runs = [(str(path), log_signals(read_log(path), str(path)))]
-    if compare:
-        runs.append((str(compare), log_signals(read_log(compare), str(compare))))
+    logs = [read_log(path)] + ([read_log(compare)] if compare else [])
+    runs = [(str(p), log_signals(log, str(p))) for p, log in zip([path, compare], logs)]
+    # an --excite log says its command's unit (an actuator robot's V or rad/s^2); others are taken as N m
+    units = {(log_excitation(log) or {}).get("dither", {}).get("unit", "N m") for log in logs}
     fig, axes = plt.subplots(len(PANELS), 1, sharex=True, figsize=(9, 9))
     for (name, s), style in zip(runs, ("-", "--")):
         label = name.rsplit("/", 1)[-1]
@@ -73,6 +75,8 @@ def plot_logs(path, output, compare=None, title=None):
                 ax.plot(s["t"], s[key], style, label=f"{key}, {label}")
                 if ref and ref in s:
                     ax.plot(s["t"], s[ref], ":", color="0.4", label=f"{ref}, {label}")
+            if key == "T" and units != {"N m"}:
+                ylabel = f"command applied [{', '.join(sorted(units))}]"
             ax.set_ylabel(ylabel)
             ax.grid(True, alpha=0.3)
     for ax in axes:
@@ -125,8 +129,9 @@ def plot_identification(result, output, windows: int = 4):
         t = seg.t[k0:k0 + window + 1]
         measured = y[:, k0:k0 + window + 1]
         predictions = {name: predict_window(params, result.rotor, state[:, k0], seg.tau[:, k0:k0 + window],
-                                            measured, Ts)
-                       for name, params in (("identified", result.params), ("prior", result.prior))}
+                                            measured, Ts, actuator)
+                       for name, params, actuator in (("identified", result.params, result.fitted_actuator),
+                                                      ("prior", result.prior, result.actuator))}
         for i, ax in enumerate(axes):
             ax.plot(t, measured[i], "k-", lw=1.2, label="measured" if n == 0 else None)
             ax.plot(t, predictions["identified"][i], "C0--", label="identified" if n == 0 else None)
