@@ -27,6 +27,14 @@ from conftest import REPO
 LAUNCH = ("import sys\nimport twabr_drake.cli as cli\nprint('up', flush=True)\nsys.argv[0] = 'twabr'\n"
           "sys.exit(cli.main())\n")
 DELAYS = (0.0, 0.05, 0.1, 0.2, 0.4, 0.7, 1.0, 1.5)  # s after the child's first twabr line
+# a search that runs for tens of seconds on any machine (the BalanceBug's default --auto ends within 4 s on a
+# quiet one: signalled there, it had already finished)
+LONG_AUTO = ["design", "--params", "nxtway_gs", "--controller", "lqr", "--auto", "--duration", "20"]
+
+
+def _search_report(line: str) -> bool:
+    """design --auto's one line when Ctrl-C stops its search (issue 30): the best so far and why."""
+    return line.startswith("design --auto was interrupted (Ctrl-C) after ")
 
 
 def _terminal_signals():
@@ -45,7 +53,7 @@ def _log(tmp_path):
 def _commands(tmp_path):
     return {"identify": ["identify", "--log", str(_log(tmp_path))],
             "codegen": ["codegen", "--output", str(tmp_path / "gen")],
-            "design --auto": ["design", "--auto"]}
+            "design --auto": LONG_AUTO}
 
 
 def _interrupt(cmd, delay, wait_for_up=True):
@@ -78,23 +86,24 @@ def test_ctrl_c_at_any_moment_of_the_start_exits_130_in_one_line(tmp_path, name)
         # one line, after what the command said before it (design --auto's progress line, once imported)
         said = [line for line in lines[:-1] if not (name == "design --auto" and line.startswith("design --auto: "))]
         assert code == 130 and lines and not said, (name, delay, code, err[-3000:])
-        assert lines[-1] in ("twabr: interrupted", f"twabr {name.split()[0]}: interrupted"), (name, delay, err)
+        assert lines[-1] in ("twabr: interrupted", f"twabr {name.split()[0]}: interrupted") or \
+            _search_report(lines[-1]), (name, delay, err)
         assert "Traceback" not in err and "ImportError" not in err
 
 
 def test_the_entry_points_exit_130_in_one_line(tmp_path):
     """``twabr`` (the console script of twabr_drake.cli:main, where installed) and ``python -m
     twabr_drake.cli``, signalled during the imports (0.3 s: past Python's own start-up) and later,
-    mid-command (design --auto runs for minutes)."""
+    mid-command (the NXTway-GS's LQR --auto runs for tens of seconds)."""
     script = shutil.which("twabr", path=os.path.dirname(sys.executable))
     entries = [[sys.executable, "-m", "twabr_drake.cli"]] + ([[script]] if script else [])
     for entry in entries:
         for delay in (0.3, 4.0):
-            code, _, err = _interrupt([*entry, "design", "--auto"], delay, wait_for_up=False)
+            code, _, err = _interrupt([*entry, *LONG_AUTO], delay, wait_for_up=False)
             lines = err.strip().splitlines()
             # the interrupt's one line, after what the command said before it (design --auto's progress)
-            assert code == 130 and lines[-1] in ("twabr: interrupted", "twabr design: interrupted"), \
-                (entry, delay, code, err[-3000:])
+            assert code == 130 and (lines[-1] in ("twabr: interrupted", "twabr design: interrupted") or
+                                    _search_report(lines[-1])), (entry, delay, code, err[-3000:])
             assert all(line.startswith("design --auto: ") for line in lines[:-1]), (entry, delay, err[-3000:])
             assert "Traceback" not in err
 
