@@ -1409,6 +1409,9 @@ def summary_lines(result: Identification) -> list:
     for j, name in enumerate(result.names):
         if fit.identifiable[j]:
             lines.append(f"  {name:<48} {fit.value[j]:.6g} +- {fit.ci95[j]:.2g}  (prior {fit.prior[j]:.6g})")
+        elif fit.estimated is not None and fit.estimated[j]:
+            lines.append(f"  {name:<48} {fit.value[j]:.4g} +- {fit.ci95[j]:.2g}, not identifiable: "
+                         f"{result.not_identified.get(name, 'kept the prior')} (prior {fit.prior[j]:.6g})")
         else:
             lines.append(f"  {name:<48} not identifiable: {result.not_identified.get(name, 'kept the prior')}"
                          f" ({fit.prior[j]:.6g})")
