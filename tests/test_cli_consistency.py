@@ -34,6 +34,7 @@ DIFFERENCES = {
                                     "hand is not upright), not a loop's initial condition",
     ("--theta0", "robustness"): "one tilt for every sample; unset, the samples draw from --theta0-range",
     ("--log", "identify"): "the logs identify reads (repeatable), where the others write one",
+    ("--max-time", "design"): "--auto's search stops only when asked to (the emulator's session ends after an hour)",
 }
 
 

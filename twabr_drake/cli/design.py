@@ -208,7 +208,7 @@ def run_design(args) -> int:
 def report_incomplete(args, stop: SearchIncomplete) -> int:
     """A search stopped by --max-time or Ctrl-C with no candidate accepted: the best so far and why it
     was not, on stderr (and --json); nothing written. Exit 1 (max-time) or 130 (Ctrl-C)."""
-    from twabr_drake.cli.commands import EXIT_INTERRUPTED
+    from twabr_drake.cli.commands import EXIT_INTERRUPTED  # the commands import this module: not at its top
 
     sys.stderr.write(f"{stop}\n")
     if args.json:

@@ -48,7 +48,7 @@ def _actuator(result):
 
 def _wheel_speeds(result):
     """The wheels' speeds relative to the body (rad/s, (2, k)) from the logged state, or None."""
-    from twabr_drake.model.actuators.kinematics import relative_wheel_speeds
+    from twabr_drake.model.actuators.kinematics import relative_wheel_speeds  # start-up: only an actuator's figure
 
     params = getattr(getattr(result.loop, "plant", None), "params", None)
     if params is None:
