@@ -55,7 +55,8 @@ def test_a_stop_before_the_delay_check_accepts_nothing_and_says_why(params, monk
         autotune.autotune(params, LoopOptions("pole"), (0.5, 0.0), 0.02, 6.0, scales=(0.4, 0.8), progress=progress)
     tried = stop.value.tried
     assert tried and not any(t.ok for t in tried)
-    assert stop.value.best.reason == "not accepted: the search stopped before its delay check"
+    assert stop.value.best.reason == "the search stopped before its delay check"
+    assert "not accepted: the search stopped before its delay check" in str(stop.value)
     assert stop.value.best.metrics["settling_time"] == min(
         t.metrics["settling_time"] for t in tried if t.metrics and t.metrics["settling_time"] is not None)
 

@@ -77,10 +77,10 @@ def test_ctrl_c_at_any_moment_of_the_start_exits_130_in_one_line(tmp_path, name)
     args = _commands(tmp_path)[name]
     for delay in DELAYS:
         code, out, err = _interrupt([sys.executable, "-c", LAUNCH, *args], delay)
-        if code == -signal.SIGINT and not err.strip() and out.strip():
-            # the command had done its work and said so (a busy machine's codegen ends within 1 s of the
-            # import): the Ctrl-C came during the interpreter's teardown, after Python restored SIGINT's
-            # default, and ended it as it ends any program (a shell reports 130); nothing to clean up
+        if code in (0, -signal.SIGINT) and not err.strip() and out.strip():
+            # the command had done its work and said so (a quiet machine's codegen ends within 1.5 s of the
+            # import): the Ctrl-C came after it, or during the interpreter's teardown, after Python restored
+            # SIGINT's default, and ended it as it ends any program (a shell reports 130); nothing to clean up
             continue
         lines = err.strip().splitlines()
         # one line, after what the command said before it (design --auto's progress line, once imported)

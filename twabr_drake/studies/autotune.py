@@ -520,7 +520,7 @@ def _stopped_tried(tried, done) -> list:
     unfinished = [t for t in done if id(t) not in seen]
     for t in unfinished:
         if t.ok and not t.checked:
-            t.ok, t.reason = False, "not accepted: the search stopped before its delay check"
+            t.ok, t.reason = False, "the search stopped before its delay check"
     return list(tried) + unfinished
 
 
