@@ -53,6 +53,16 @@ def pytest_cmdline_main(config):
         config.option.numprocesses = 0
 
 
+def wait_for_dask_workers(address, count, env=None, timeout=150):
+    """Until ``count`` Dask workers joined the scheduler at ``address``, seen from a fresh process: a
+    ``Client`` in a pytest worker's own process, after other tests' Dask clients there, hung for many
+    minutes past its timeout (twice, on quiet machines); a subprocess's hang is a TimeoutExpired."""
+    code = ("import sys\nfrom distributed import Client\n"
+            "with Client(sys.argv[1], timeout=60) as c:\n    c.wait_for_workers(int(sys.argv[2]), timeout=60)\n")
+    subprocess.run([sys.executable, "-c", code, address, str(count)], check=True, timeout=timeout, env=env,
+                   capture_output=True)
+
+
 def shared_design(*args, output, timeout=1800):
     """``twabr design ARGS --output OUTPUT --json``, computed once per test run and shared by
     every test and worker that asks for the same ARGS (an --auto design is minutes of CPU): the

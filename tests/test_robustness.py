@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import REPO, run_cli
+from conftest import REPO, run_cli, wait_for_dask_workers
 
 from twabr_drake.model.plant import THETA
 from twabr_drake.simulation.closed_loop import LoopOptions, simulate_closed_loop
@@ -113,10 +113,7 @@ def dask_cluster(tmp_path_factory):
     try:
         procs.append(subprocess.Popen([dask, "worker", address, "--nworkers", "2", "--nthreads", "1", "--no-dashboard"],
                                       cwd=REPO, **quiet))
-        from distributed import Client
-
-        with Client(address, timeout=60) as client:
-            client.wait_for_workers(2, timeout=60)
+        wait_for_dask_workers(address, 2, env)
         yield address
     finally:
         for proc in reversed(procs):

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import REPO
+from conftest import REPO, wait_for_dask_workers
 from twabr_drake.errors import InputError
 from twabr_drake.io_paths import clear_study_files, prepare_output_dir
 
@@ -144,10 +144,7 @@ def dask_scheduler(tmp_path):
     def add_worker():
         procs.append(subprocess.Popen([dask, "worker", address, "--nworkers", "2", "--nthreads", "1",
                                        "--no-dashboard"], cwd=REPO, **quiet))
-        from distributed import Client
-
-        with Client(address, timeout=60) as client:
-            client.wait_for_workers(2, timeout=60)
+        wait_for_dask_workers(address, 2, env)
 
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
