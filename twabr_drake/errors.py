@@ -56,3 +56,16 @@ def did_you_mean(words, choices) -> str:
     if len(words) == 1:
         return f"; did you mean {pairs[0][1]!r}?"
     return "; did you mean " + ", ".join(f"{c!r} for {short_repr(w)}" for w, c in pairs) + "?"
+
+
+def interrupted(err: BaseException) -> bool:
+    """Whether ``err`` is, or was caused by, a KeyboardInterrupt: a Ctrl-C inside an extension
+    module's import surfaces as its ``ImportError: initialization failed`` (pybind11), the
+    KeyboardInterrupt as its cause."""
+    seen = set()
+    while err is not None and id(err) not in seen:
+        if isinstance(err, KeyboardInterrupt):
+            return True
+        seen.add(id(err))
+        err = err.__cause__ or err.__context__
+    return False

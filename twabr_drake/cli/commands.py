@@ -17,7 +17,7 @@ from twabr_drake.cli import analyze, codegen, design, emulator, identify, linear
 from twabr_drake.cli import check_robot
 from twabr_drake.cli.common import (EXIT_BAD_INPUT, EXIT_FAULT, EXIT_FELL, Parser, finish_help,  # noqa: F401
                                     print_json)
-from twabr_drake.errors import InputError
+from twabr_drake.errors import InputError, interrupted
 from twabr_drake.io_paths import check_output_paths
 from twabr_drake import __version__
 
@@ -57,19 +57,6 @@ def build_parser():
 
 
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports a program Ctrl-C ended
-
-
-def interrupted(err: BaseException) -> bool:
-    """Whether ``err`` is, or was caused by, a KeyboardInterrupt: a Ctrl-C inside an extension
-    module's import surfaces as its ``ImportError: initialization failed`` (pybind11), the
-    KeyboardInterrupt as its cause."""
-    seen = set()
-    while err is not None and id(err) not in seen:
-        if isinstance(err, KeyboardInterrupt):
-            return True
-        seen.add(id(err))
-        err = err.__cause__ or err.__context__
-    return False
 
 
 def main(argv=None):

@@ -42,7 +42,7 @@ from twabr_drake.analysis.floors import Floors, design_margins, margin_shortfall
 from twabr_drake.controllers.design import design
 from twabr_drake.controllers.options import LoopOptions
 from twabr_drake.controllers.reference_shaping import InfeasibleStep
-from twabr_drake.errors import InputError
+from twabr_drake.errors import InputError, interrupted
 from twabr_drake.model.actuators.config import STEPPER
 from twabr_drake.model.params import RobotParams
 from twabr_drake.model.settings import DEFAULT_TILT_LIMIT
@@ -453,7 +453,7 @@ def autotune(params: RobotParams, options: LoopOptions, maneuver, theta0: float 
     except KeyboardInterrupt:
         stopped = "interrupted"
     except Exception as err:  # a Ctrl-C inside an extension surfaces as its error, caused by the interrupt
-        if not _caused_by_interrupt(err):
+        if not interrupted(err):
             raise
         stopped = "interrupted"
     finally:
@@ -500,16 +500,6 @@ def _confirm_on_the_stepper(params, passed, maneuver, theta0, duration, floors, 
             return [t]
         t.ok, t.reason = False, f"on the stepper model: {reason or f'{lost} steps lost'}"
     return []
-
-
-def _caused_by_interrupt(err) -> bool:
-    seen = set()
-    while err is not None and id(err) not in seen:
-        if isinstance(err, KeyboardInterrupt):
-            return True
-        seen.add(id(err))
-        err = err.__cause__ or err.__context__
-    return False
 
 
 def _stopped_tried(tried, done) -> list:
